@@ -1,0 +1,1 @@
+"""The ``multical`` command line interface."""

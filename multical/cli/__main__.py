@@ -1,0 +1,5 @@
+import sys
+
+from multical.cli.main import main
+
+sys.exit(main())

@@ -1,0 +1,177 @@
+"""The ``multical`` command line.
+
+Exit codes: 0 success, 2 bad input (one line on stderr naming the problem), 1 a bug.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from multical.cli import render
+from multical.identify.calibrate import calibrate
+from multical.identify.noise import NoiseModel
+from multical.identify.result import load_result
+from multical.io.csvfiles import (
+    read_joints_csv,
+    read_validation_csv,
+    write_positions_csv,
+    write_validation_csv,
+)
+from multical.kinematics.mdh import fk_tcp
+from multical.measurement.errors import InputError
+from multical.measurement.session import load_session
+
+
+class UsageError(Exception):
+    """A user error found by the CLI itself."""
+
+
+def _noise_from_args(args: argparse.Namespace) -> NoiseModel | None:
+    if not args.weighted:
+        return None
+    try:
+        return NoiseModel(
+            sensor_mm=args.sensor_sigma_mm,
+            encoder_rad=float(np.deg2rad(args.encoder_sigma_deg)),
+            datum_mm=args.datum_sigma_mm,
+        )
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    session = load_session(args.session)
+    result = calibrate(
+        session,
+        parameters=args.parameters,
+        noise=_noise_from_args(args),
+        initial_frame=args.initial_frame,
+    )
+    if args.output:
+        result.save(args.output)
+    render.calibration_summary(result, session, args.output)
+    return 0
+
+
+def cmd_predict(args: argparse.Namespace) -> int:
+    result = load_result(args.result)
+    joints = read_joints_csv(args.joints, result.robot.n_joints)
+    xyz = result.predict(joints)
+    write_positions_csv(args.output, xyz)
+    render.console().print(f"wrote {len(xyz)} TCP positions (base frame, mm) to {args.output}")
+    return 0
+
+
+def cmd_score(args: argparse.Namespace) -> int:
+    from multical.validation import accuracy
+
+    path = Path(args.model)
+    try:
+        result = load_result(path)
+        n_joints = result.robot.n_joints
+        predict = result.predict
+        label = "calibrated"
+    except InputError:
+        session = load_session(path)
+        n_joints = session.robot.n_joints
+        tcp = session.tcp_mdh
+
+        def predict(q_deg: np.ndarray) -> np.ndarray:
+            return fk_tcp(tcp, np.deg2rad(q_deg))
+
+        label = "nominal"
+    q, measured = read_validation_csv(args.validation, n_joints)
+    render.accuracy_table({label: accuracy(predict(q), measured)})
+    return 0
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from multical.robots.rod import Rod
+    from multical.simulate import SimulationNoise, simulate_session, simulate_validation
+
+    rod = Rod(*args.rod)
+    noise = SimulationNoise(args.sensor_sigma_mm, float(np.deg2rad(args.encoder_sigma_deg)), args.datum_sigma_mm)
+    session, truth = simulate_session(rod=rod, per_position=args.per_position, noise=noise, seed=args.seed)
+    session.save(args.output)
+    msg = f"wrote {session.n_readings} readings to {args.output}"
+    if args.validation:
+        q, p = simulate_validation(truth, session.robot, args.validation_count, seed=args.seed + 1)
+        write_validation_csv(args.validation, np.rad2deg(q), p)
+        msg += f"; {len(q)} validation configurations to {args.validation}"
+    render.console().print(msg)
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from multical.cli.demo import run_demo
+
+    return run_demo(seeds=args.seeds, per_position=args.per_position)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="multical", description=__doc__.splitlines()[0] if __doc__ else None)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    c = sub.add_parser("calibrate", help="identify MDH errors and the device pose from a session")
+    c.add_argument("session", help="multical.session/1 JSON file")
+    c.add_argument("-o", "--output", help="write the multical.result/1 JSON here")
+    c.add_argument("--parameters", default="default", choices=["default", "all"],
+                   help="error set: the minimal complete one (default) or all 5N for diagnosis")
+    c.add_argument("--initial-frame", default="kabsch", choices=["kabsch", "eq4"])
+    c.add_argument("--weighted", action="store_true", help="weight by the noise model below")
+    c.add_argument("--sensor-sigma-mm", type=float, default=0.003)
+    c.add_argument("--encoder-sigma-deg", type=float, default=0.0)
+    c.add_argument("--datum-sigma-mm", type=float, default=0.0)
+    c.set_defaults(func=cmd_calibrate)
+
+    pr = sub.add_parser("predict", help="TCP positions for joint angles with a calibrated model")
+    pr.add_argument("result", help="multical.result/1 JSON file")
+    pr.add_argument("joints", help="CSV with header j1_deg,...,jN_deg")
+    pr.add_argument("-o", "--output", required=True, help="CSV with x_mm,y_mm,z_mm (base frame)")
+    pr.set_defaults(func=cmd_predict)
+
+    sc = sub.add_parser("score", help="accuracy on a validation set (rigid registration)")
+    sc.add_argument("model", help="a result file, or a session file to score its nominal model")
+    sc.add_argument("validation", help="CSV with j1_deg..jN_deg,x_mm,y_mm,z_mm")
+    sc.set_defaults(func=cmd_score)
+
+    si = sub.add_parser("simulate", help="a simulated TX90 session (and validation set)")
+    si.add_argument("-o", "--output", required=True)
+    si.add_argument("--validation", help="also write a validation CSV here")
+    si.add_argument("--validation-count", type=int, default=100)
+    si.add_argument("--per-position", type=int, default=8)
+    si.add_argument("--rod", type=float, nargs=3, default=[125.0, 500.0, 90.0],
+                    metavar=("L1_MM", "L2_MM", "GAMMA_DEG"))
+    si.add_argument("--sensor-sigma-mm", type=float, default=0.003)
+    si.add_argument("--encoder-sigma-deg", type=float, default=0.0)
+    si.add_argument("--datum-sigma-mm", type=float, default=0.0)
+    si.add_argument("--seed", type=int, default=0)
+    si.set_defaults(func=cmd_simulate)
+
+    d = sub.add_parser("demo", help="simulate, calibrate and validate TX90 cells; print before/after")
+    d.add_argument("--seeds", type=int, default=20)
+    d.add_argument("--per-position", type=int, default=8)
+    d.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        code = int(args.func(args))
+    except (InputError, UsageError) as exc:
+        print(f"multical: error: {exc}", file=sys.stderr)
+        return 2
+    except (OSError, RuntimeError) as exc:
+        print(f"multical: error: {exc}", file=sys.stderr)
+        return 2
+    return code
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,62 @@
+"""Terminal rendering of results (rich)."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from multical.identify.result import CalibrationResult
+from multical.measurement.session import Session
+from multical.validation import AccuracyStats
+
+
+@lru_cache(maxsize=1)
+def console() -> Console:
+    return Console(highlight=False)
+
+
+def _is_angle(name: str) -> bool:
+    return name.startswith(("dtheta", "dalpha", "dbeta", "W_r"))
+
+
+def calibration_summary(result: CalibrationResult, session: Session, output: str | None) -> None:
+    c = console()
+    k = len(result.names) - 6
+    t = Table(title=f"Identified MDH errors ({session.robot.model}, {session.n_readings} readings)")
+    t.add_column("error")
+    t.add_column("value", justify="right")
+    t.add_column("± 1σ", justify="right")
+    t.add_column("unit")
+    for name, v, se in zip(result.names[:k], result.x[:k], result.std_errors[:k], strict=True):
+        ang = _is_angle(name)
+        f = np.rad2deg if ang else (lambda x: x)
+        se_s = "n/a" if not np.isfinite(se) else f"{f(se):.5f}"
+        t.add_row(name, f"{f(v):+.5f}", se_s, "deg" if ang else "mm")
+    c.print(t)
+    o = result.observability
+    rs = result.residual_stats()
+    c.print(
+        f"observability O1 {o.O1:.4f}  O2 {o.O2:.4f}  O3 {o.O3:.4f}  condition {o.condition_number:.1f}"
+        f"  rank {result.rank}/{len(result.names)}"
+    )
+    c.print(
+        f"residuals rms {rs['rms_mm'] * 1000:.1f} um, max {rs['max_mm'] * 1000:.1f} um; "
+        f"noise estimate {rs['sigma_mm'] * 1000:.1f} um per axis; solver: {result.message} "
+        f"({result.iterations} iterations)"
+    )
+    for w in result.warnings:
+        c.print(f"[yellow]warning:[/] {w}")
+    if output:
+        c.print(f"wrote {output}")
+
+
+def accuracy_table(rows: dict[str, AccuracyStats], title: str = "TCP position error (mm)") -> None:
+    t = Table(title=title)
+    for col in ("model", "mean", "max", "median", "std", "n"):
+        t.add_column(col, justify="right" if col != "model" else "left")
+    for label, s in rows.items():
+        t.add_row(label, f"{s.mean_mm:.3f}", f"{s.max_mm:.3f}", f"{s.median_mm:.3f}", f"{s.std_mm:.3f}", str(s.n))
+    console().print(t)

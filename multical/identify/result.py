@@ -1,0 +1,200 @@
+"""The calibration result (``multical.result/1``): what was identified, how well, and caveats."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from multical.kinematics.mdh import fk_tcp, mdh_from_rows, mdh_to_rows
+from multical.measurement.errors import InputError
+from multical.observability.indices import Observability
+from multical.robots.model import Robot
+from multical.robots.rod import Rod
+
+Array = NDArray[np.float64]
+RESULT_FORMAT = "multical.result/1"
+
+
+@dataclass
+class CalibrationResult:
+    """Outcome of :func:`multical.calibrate`, shaped like ``scipy.optimize.OptimizeResult``.
+
+    robot : the calibrated robot (flange model, joint limits of the nominal);
+    nominal : the robot as given in the session; rod : the measuring rod;
+    T_base_W : (4, 4) identified device pose, mm;
+    names : the k + 6 unknowns (MDH errors then the W pose increments);
+    x : (k + 6,) identified values (errors in mm / rad; pose increments are 0 at the solution
+        by construction and listed for their standard errors);
+    std_errors : (k + 6,) one-sigma standard errors, NaN for unidentified directions;
+    correlation : (k + 6, k + 6) parameter correlation matrix;
+    residual_mm : (n, 3) measurement residuals at the solution, ``f(q, e) - T_base_W p_W``.
+    """
+
+    robot: Robot
+    nominal: Robot
+    rod: Rod
+    T_base_W: Array
+    names: list[str]
+    x: Array
+    std_errors: Array
+    correlation: Array
+    residual_mm: Array
+    observability: Observability
+    rank: int
+    sigma_mm: float
+    success: bool
+    message: str
+    iterations: int
+    cost: float
+    warnings: list[str] = field(default_factory=list)
+    coupled: list[tuple[str, str, float]] = field(default_factory=list)
+    options: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def tcp_mdh(self) -> Array:
+        """(N, 5) calibrated TCP model (rod folded into the last link)."""
+        return self.rod.tcp_mdh(self.robot.mdh)
+
+    @property
+    def errors(self) -> dict[str, float]:
+        """Identified MDH errors by name (mm, rad)."""
+        k = len(self.names) - 6
+        return {n: float(v) for n, v in zip(self.names[:k], self.x[:k], strict=True)}
+
+    def residual_stats(self) -> dict[str, float]:
+        d = np.linalg.norm(self.residual_mm, axis=1)
+        return {
+            "rms_mm": float(np.sqrt(np.mean(d**2))),
+            "mean_mm": float(d.mean()),
+            "max_mm": float(d.max()),
+            "sigma_mm": float(self.sigma_mm),
+            "n_readings": len(d),
+        }
+
+    def predict(self, joints_deg: ArrayLike) -> Array:
+        """TCP (n, 3) in the base frame, mm, for joints_deg (n, N) with the calibrated model."""
+        q = np.atleast_2d(np.asarray(joints_deg, dtype=float))
+        if q.shape[1] != self.robot.n_joints:
+            raise InputError(
+                "joints_deg", f"has {q.shape[1]} columns; the robot has {self.robot.n_joints} joints"
+            )
+        if not np.all(np.isfinite(q)):
+            raise InputError("joints_deg", "contains non-finite values")
+        return fk_tcp(self.tcp_mdh, np.deg2rad(q))
+
+    # --- multical.result/1 -------------------------------------------------------------
+
+    def to_dict(self) -> dict[str, Any]:
+        k = len(self.names) - 6
+        angle = [n.startswith(("dtheta", "dalpha", "dbeta", "W_r")) for n in self.names]
+
+        def shown(v: float, is_angle: bool) -> float | None:
+            if not np.isfinite(v):
+                return None
+            return float(np.rad2deg(v)) if is_angle else float(v)
+
+        return {
+            "format": RESULT_FORMAT,
+            "robot": {
+                "model": self.robot.model,
+                "mdh": mdh_to_rows(self.robot.mdh),
+                "joint_limits_deg": np.rad2deg(self.robot.joint_limits_rad).tolist(),
+            },
+            "nominal": {"mdh": mdh_to_rows(self.nominal.mdh)},
+            "rod": {"l1_mm": self.rod.l1_mm, "l2_mm": self.rod.l2_mm, "gamma_deg": self.rod.gamma_deg},
+            "T_base_W": self.T_base_W.tolist(),
+            "errors": [
+                {
+                    "name": n,
+                    "unit": "deg" if angle[i] else "mm",
+                    "value": shown(float(self.x[i]), angle[i]),
+                    "std_error": shown(float(self.std_errors[i]), angle[i]),
+                }
+                for i, n in enumerate(self.names[:k])
+            ],
+            "pose_std_errors": {
+                n: shown(float(self.std_errors[k + j]), angle[k + j])
+                for j, n in enumerate(self.names[k:])
+            },
+            "correlation": {"names": self.names, "matrix": np.round(self.correlation, 6).tolist()},
+            "coupled": [{"a": a, "b": b, "rho": rho} for a, b, rho in self.coupled],
+            "residuals": self.residual_stats(),
+            "observability": self.observability.as_dict(),
+            "rank": self.rank,
+            "solver": {
+                "success": self.success,
+                "message": self.message,
+                "iterations": self.iterations,
+                "cost": self.cost,
+                "options": self.options,
+            },
+            "warnings": list(self.warnings),
+        }
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=1, allow_nan=False))
+
+
+def load_result(source: str | Path | dict[str, Any]) -> CalibrationResult:
+    """Read a ``multical.result/1`` file (or parsed document) back into a result."""
+    if isinstance(source, dict):
+        doc = source
+    else:
+        try:
+            doc = json.loads(Path(source).read_text())
+        except OSError as exc:
+            raise InputError("", f"cannot read result file {str(source)!r}: {exc.strerror}") from None
+        except json.JSONDecodeError as exc:
+            raise InputError("", f"{source} is not valid JSON (line {exc.lineno}: {exc.msg})") from None
+    if not isinstance(doc, dict) or doc.get("format") != RESULT_FORMAT:
+        got = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
+        raise InputError("format", f"is {got!r}; expected {RESULT_FORMAT!r}")
+    try:
+        rob = doc["robot"]
+        limits = np.deg2rad(np.asarray(rob["joint_limits_deg"], dtype=float))
+        robot = Robot(rob["model"], mdh_from_rows(rob["mdh"]), limits)
+        nominal = Robot(rob["model"], mdh_from_rows(doc["nominal"]["mdh"]), limits)
+        rod = Rod(**doc["rod"])
+        names = list(doc["correlation"]["names"])
+        k = len(names) - 6
+        angle = [n.startswith(("dtheta", "dalpha", "dbeta", "W_r")) for n in names]
+
+        def internal(v: float | None, is_angle: bool) -> float:
+            if v is None:
+                return float("nan")
+            return float(np.deg2rad(v)) if is_angle else float(v)
+
+        x = [internal(e["value"], angle[i]) for i, e in enumerate(doc["errors"])] + [0.0] * 6
+        se = [internal(e["std_error"], angle[i]) for i, e in enumerate(doc["errors"])]
+        se += [internal(doc["pose_std_errors"][n], angle[k + j]) for j, n in enumerate(names[k:])]
+        obs = Observability(**doc["observability"])
+        res = doc["residuals"]
+        solver = doc["solver"]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError("", f"result file is incomplete or malformed ({exc!r})") from None
+    return CalibrationResult(
+        robot=robot,
+        nominal=nominal,
+        rod=rod,
+        T_base_W=np.asarray(doc["T_base_W"], dtype=float),
+        names=names,
+        x=np.asarray(x),
+        std_errors=np.asarray(se),
+        correlation=np.asarray(doc["correlation"]["matrix"], dtype=float),
+        residual_mm=np.zeros((0, 3)),
+        observability=obs,
+        rank=int(doc["rank"]),
+        sigma_mm=float(res["sigma_mm"]),
+        success=bool(solver["success"]),
+        message=str(solver["message"]),
+        iterations=int(solver["iterations"]),
+        cost=float(solver["cost"]),
+        warnings=list(doc.get("warnings", [])),
+        coupled=[(c["a"], c["b"], float(c["rho"])) for c in doc.get("coupled", [])],
+        options=dict(solver.get("options", {})),
+    )

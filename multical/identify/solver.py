@@ -1,0 +1,255 @@
+"""Identification of the MDH errors and the device pose (digest Section 3, Eq. 4-10).
+
+Pipeline: nominal FK and Jacobian -> initial ``T_base_W`` (Kabsch, or the paper's Eq. 4-5) ->
+rank analysis of the identification Jacobian -> linearised error step (Eq. 9) ->
+Levenberg-Marquardt over the errors and the 6D pose (Eq. 10) with the analytic Jacobian.
+
+Residual (3n,), config-major: ``r = f(q, e) - T_base_W p_W`` (mm), optionally whitened by a
+:class:`~multical.identify.noise.NoiseModel`. The pose is updated on the manifold:
+``R <- Exp(omega) R``, ``t <- t + v``; so d r / d omega = [R p_W]_x and d r / d v = -I.
+
+Speed: the problem is nearly linear (errors are ~1e-3 of the link lengths), so the Jacobian
+of the errors is reused while the model predicts the cost reduction well (ratio > 0.75) and
+refreshed otherwise; it is always re-evaluated at the solution, where convergence is confirmed
+with the fresh Jacobian and the covariance is taken.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from multical.identify.identifiability import Identifiability, analyse
+from multical.identify.initial import InitialFrame, initial_frame
+from multical.identify.noise import NoiseModel
+from multical.identify.parameters import physical_scale
+from multical.kinematics.mdh import THETA, chain, fk_tcp, jacobian_from_chain
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """Options of :func:`solve`. Tolerances are in mm of TCP motion (angles at 1 m)."""
+
+    max_iterations: int = 100
+    step_tol_mm: float = 1e-8
+    initial_frame: InitialFrame = "kabsch"
+    noise: NoiseModel | None = None
+    linear_step: bool = True
+
+
+@dataclass
+class SolveOutput:
+    errors: Array  # (k,) identified errors, mm / rad
+    R_base_W: Array
+    t_base_W_mm: Array
+    residual_mm: Array  # (n, 3) unweighted, f(q, e) - T p_W
+    J: Array  # (3n, k + 6) at the solution, weighted if a noise model is given
+    r: Array  # (3n,) at the solution, weighted if a noise model is given
+    identifiability: Identifiability
+    iterations: int
+    n_fk: int
+    n_jacobian: int
+    success: bool
+    message: str
+    T_initial: Array
+
+
+_JACOBIAN_REUSE_MM = 0.01
+"""The final Jacobian (covariance, convergence test) may come from a point this close to the
+solution (mm at the TCP): its relative change is ~1e-5, far below any statistical meaning."""
+
+
+class _Problem:
+    """Fixed data of one identification; evaluation never mutates it."""
+
+    def __init__(
+        self,
+        tcp_mdh: Array,
+        flat_mask: NDArray[np.bool_],
+        q_rad: Array,
+        p_W: Array,
+        position_index: NDArray[np.int64],
+    ) -> None:
+        self.mdh0 = np.asarray(tcp_mdh, dtype=float)
+        self.sel = np.flatnonzero(flat_mask)
+        self.q = q_rad
+        self.p_W = p_W
+        self.position_index = position_index
+        self.n = q_rad.shape[0]
+        self.W: Array | None = None
+
+    def mdh(self, e: Array) -> Array:
+        m = self.mdh0.ravel().copy()
+        m[self.sel] += e
+        return m.reshape(self.mdh0.shape)
+
+    def raw_residual(self, tcp: Array, R: Array, t: Array) -> Array:
+        return tcp - (self.p_W @ R.T + t)
+
+    def weigh(self, x: Array) -> Array:
+        return x if self.W is None else self.W @ x
+
+    def full_jacobian(self, e: Array) -> tuple[Array, Array]:
+        """TCP (n, 3) and the Jacobian over every MDH parameter (5N, 3, n)."""
+        ch = chain(self.mdh(e), self.q)
+        return ch.tcp_base, jacobian_from_chain(ch)
+
+    def jacobian(self, Je_full: Array, R: Array) -> Array:
+        """(3n, k + 6): error columns (selected) then pose columns (omega, v)."""
+        n = self.n
+        Je = Je_full[self.sel].reshape(len(self.sel), 3 * n)  # (k, 3, n) -> rows per axis
+        Je = Je.reshape(len(self.sel), 3, n).transpose(2, 1, 0).reshape(3 * n, len(self.sel))
+        w = self.p_W @ R.T
+        Jp = np.zeros((n, 3, 6))
+        Jp[:, 0, 1], Jp[:, 0, 2] = -w[:, 2], w[:, 1]  # [w]_x
+        Jp[:, 1, 0], Jp[:, 1, 2] = w[:, 2], -w[:, 0]
+        Jp[:, 2, 0], Jp[:, 2, 1] = -w[:, 1], w[:, 0]
+        Jp[:, 0, 3] = Jp[:, 1, 4] = Jp[:, 2, 5] = -1.0
+        return self.weigh(np.hstack([Je, Jp.reshape(3 * n, 6)]))
+
+
+def _rotation(omega: Array) -> Array:
+    """Rodrigues for one small rotation vector (the hot path; exp_so3 handles batches)."""
+    theta2 = float(omega @ omega)
+    x, y, z = omega
+    K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    if theta2 < 1e-16:
+        return np.eye(3) + K + 0.5 * (K @ K)
+    theta = np.sqrt(theta2)
+    return np.eye(3) + (np.sin(theta) / theta) * K + ((1.0 - np.cos(theta)) / theta2) * (K @ K)
+
+
+def _retract(e: Array, R: Array, t: Array, delta: Array, k: int) -> tuple[Array, Array, Array]:
+    return e + delta[:k], _rotation(delta[k : k + 3]) @ R, t + delta[k + 3 :]
+
+
+def _least_squares_step(Jr: Array, r: Array) -> Array:
+    """Gauss-Newton step of a full-column-rank system via the normal equations."""
+    return -np.linalg.solve(Jr.T @ Jr, Jr.T @ r)
+
+
+def solve(
+    tcp_mdh: Array,
+    flat_mask: NDArray[np.bool_],
+    q_rad: Array,
+    p_W: Array,
+    position_index: NDArray[np.int64],
+    names: list[str],
+    options: SolverOptions | None = None,
+) -> SolveOutput:
+    """Identify the selected MDH errors and ``T_base_W``.
+
+    tcp_mdh : (N, 5) nominal TCP model; flat_mask : (5N,) errors to identify;
+    q_rad : (n, N) joints, rad; p_W : (n, 3) ball centres in W, mm (Eq. 2);
+    position_index : (n,) mounting of each reading; names : k + 6 unknown names.
+    """
+    opt = options or SolverOptions()
+    prob = _Problem(tcp_mdh, flat_mask, q_rad, p_W, position_index)
+    k = len(prob.sel)
+    p = k + 6
+
+    # Nominal evaluation: FK for the initial frame, Jacobian for rank, Eq. 9 and the first step.
+    tcp0, Jfull0 = prob.full_jacobian(np.zeros(k))
+    n_fk, n_jac = 1, 1
+    T0 = initial_frame(p_W, tcp0, opt.initial_frame)
+    R, t = T0[:3, :3].copy(), T0[:3, 3].copy()
+    e = np.zeros(k)
+    if opt.noise is not None:
+        J_q = np.transpose(Jfull0[THETA::5], (2, 1, 0))  # (n, 3, N)
+        prob.W = opt.noise.whitening(position_index, J_q)
+    J = prob.jacobian(Jfull0, R)
+    ident = analyse(J, names)
+    P = ident.basis  # None when full rank
+
+    def reduced(Jm: Array) -> Array:
+        return Jm if P is None else Jm @ P
+
+    def lift(z: Array) -> Array:
+        return z if P is None else P @ z
+
+    tcp = tcp0
+    r = prob.weigh(prob.raw_residual(tcp, R, t).ravel())
+    if opt.linear_step:
+        # Eq. 9, the linearised identification, here with the pose columns beside the errors:
+        # holding W at its initial estimate would make the errors absorb that estimate's misfit,
+        # which the iterations then have to undo.
+        step = lift(_least_squares_step(reduced(J), r))
+        e, R, t = _retract(e, R, t, step, k)
+        # Re-linearise here, a few um from the solution: later steps then shrink quadratically.
+        tcp, Jfull0 = prob.full_jacobian(e)
+        n_fk += 1
+        n_jac += 1
+        r = prob.weigh(prob.raw_residual(tcp, R, t).ravel())
+        J = prob.jacobian(Jfull0, R)
+
+    step_scale = physical_scale(flat_mask)
+    scale = np.linalg.norm(reduced(J), axis=0)
+    scale[scale == 0] = 1.0
+    cost = 0.5 * float(r @ r)
+    lam = 1e-6
+    Jfull_last = Jfull0
+    moved_mm = 0.0  # distance moved since the error Jacobian was evaluated, mm at the TCP
+    success, message = False, "iteration limit reached"
+    it = 0
+    for it in range(1, opt.max_iterations + 1):
+        Jr = reduced(J)
+        A = Jr.T @ Jr
+        g = Jr.T @ r
+        scale = np.maximum(scale, np.sqrt(np.diag(A)))
+        try:
+            z = -np.linalg.solve(A + lam * np.diag(scale**2), g)
+        except np.linalg.LinAlgError:
+            lam = max(lam * 10, 1e-6)
+            continue
+        delta = lift(z)
+        step_mm = float(np.max(np.abs(delta) * step_scale))
+        if step_mm <= opt.step_tol_mm and moved_mm <= _JACOBIAN_REUSE_MM:
+            # A step this small cannot change the fit: take it without another evaluation
+            # (the TCP moves < step_tol_mm, so the last FK stands for it).
+            e, R, t = _retract(e, R, t, delta, k)
+            success, message = True, "converged: step below tolerance"
+            break
+        e_t, R_t, t_t = _retract(e, R, t, delta, k)
+        tcp_t = fk_tcp(prob.mdh(e_t), q_rad)
+        n_fk += 1
+        r_t = prob.weigh(prob.raw_residual(tcp_t, R_t, t_t).ravel())
+        cost_t = 0.5 * float(r_t @ r_t)
+        predicted = -float(g @ z) - 0.5 * float(z @ A @ z)
+        actual = cost - cost_t
+        rho = actual / predicted if predicted > 0 else (1.0 if actual >= 0 else -1.0)
+        if actual < 0:
+            lam = max(lam * 4, 1e-9)
+            if step_mm <= opt.step_tol_mm:
+                success, message = True, "converged: no further decrease possible"
+                break
+            continue
+        e, R, t, r, cost, tcp = e_t, R_t, t_t, r_t, cost_t, tcp_t
+        lam = max(lam * max(1 / 3, 1 - (2 * rho - 1) ** 3), 1e-12)
+        moved_mm += step_mm
+        if rho < 0.75 or (step_mm <= opt.step_tol_mm and moved_mm > _JACOBIAN_REUSE_MM):
+            # The linear model predicted poorly, or we are converging far from where the
+            # Jacobian was taken: re-linearise (the whole Jacobian is frozen otherwise).
+            _, Jfull_last = prob.full_jacobian(e)
+            n_jac += 1
+            moved_mm = 0.0
+            J = prob.jacobian(Jfull_last, R)
+    raw = prob.raw_residual(tcp, R, t)
+    return SolveOutput(
+        errors=e,
+        R_base_W=R,
+        t_base_W_mm=t,
+        residual_mm=raw,
+        J=J,
+        r=prob.weigh(raw.ravel()),
+        identifiability=ident,
+        iterations=it,
+        n_fk=n_fk,
+        n_jacobian=n_jac,
+        success=success,
+        message=message,
+        T_initial=T0,
+    )

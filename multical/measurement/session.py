@@ -1,0 +1,282 @@
+"""The ``multical.session/1`` interchange format (docs/formats.md) and the measurement model.
+
+A reading is taken with the device at mounting position j: the ball centre in the device frame
+W is ``p_W = P_j + displacement`` (digest Eq. 2), where ``P_j`` is the CMM-measured datum of
+position j and the displacement is what the three orthogonal sensors read about their datum.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from multical.measurement.errors import SessionError
+from multical.robots.model import Robot
+from multical.robots.presets import PRESETS, preset
+from multical.robots.rod import Rod
+
+Array = NDArray[np.float64]
+
+FORMAT = "multical.session/1"
+SENSOR_HALF_RANGE_MM = 15.0
+"""The sensors' 30 mm range centred on the virtual datum point: readings lie within +-15 mm."""
+MDH_FIELDS = ("theta_deg", "d_mm", "a_mm", "alpha_deg", "beta_deg")
+
+
+@dataclass(frozen=True)
+class Session:
+    """A validated measurement session.
+
+    robot : nominal robot (flange model); rod : the measuring rod;
+    fixture_positions_W_mm : (p, 3) datum of each mounting position in W, mm;
+    position_index : (n,) 0-based mounting position of each reading;
+    joints_rad : (n, N) joint angles as reached, rad;
+    displacement_mm : (n, 3) sensor readings about the datum, along W's axes, mm.
+    """
+
+    robot: Robot
+    rod: Rod
+    fixture_positions_W_mm: Array
+    position_index: NDArray[np.int64]
+    joints_rad: Array
+    displacement_mm: Array
+
+    @property
+    def n_readings(self) -> int:
+        return int(self.joints_rad.shape[0])
+
+    @property
+    def p_W_mm(self) -> Array:
+        """(n, 3) measured ball centres in the device frame W, mm (Eq. 2)."""
+        return self.fixture_positions_W_mm[self.position_index] + self.displacement_mm
+
+    @property
+    def tcp_mdh(self) -> Array:
+        """(N, 5) nominal TCP model: the flange table with the rod folded into the last link."""
+        return self.rod.tcp_mdh(self.robot.mdh)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The session as a ``multical.session/1`` document (mm, degrees)."""
+        return {
+            "format": FORMAT,
+            "robot": {"model": self.robot.model, "mdh": self.robot.mdh_rows()},
+            "rod": {"l1_mm": self.rod.l1_mm, "l2_mm": self.rod.l2_mm, "gamma_deg": self.rod.gamma_deg},
+            "fixture": {"positions_mm": self.fixture_positions_W_mm.tolist()},
+            "measurements": [
+                {
+                    "position": int(j) + 1,
+                    "joints_deg": [round(float(v), 9) for v in np.rad2deg(q)],
+                    "displacement_mm": [round(float(v), 9) for v in d],
+                }
+                for j, q, d in zip(
+                    self.position_index, self.joints_rad, self.displacement_mm, strict=True
+                )
+            ],
+        }
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=1))
+
+    def subset(self, index: NDArray[np.int64] | list[int]) -> Session:
+        """The readings at ``index`` only (same robot, rod and fixture)."""
+        idx = np.asarray(index)
+        return Session(
+            self.robot,
+            self.rod,
+            self.fixture_positions_W_mm,
+            self.position_index[idx],
+            self.joints_rad[idx],
+            self.displacement_mm[idx],
+        )
+
+
+# --- validation helpers: each names the field it refuses -----------------------------------
+
+
+def _number(value: Any, field: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise SessionError(field, f"expected a number, got {type(value).__name__} {value!r}")
+    if not math.isfinite(value):
+        raise SessionError(field, f"is {value}; every number must be finite")
+    return float(value)
+
+
+def _vector(value: Any, field: str, length: int, what: str) -> list[float]:
+    if not isinstance(value, list):
+        raise SessionError(field, f"expected a list of {length} numbers ({what})")
+    if len(value) != length:
+        raise SessionError(field, f"has {len(value)} values; expected {length} ({what})")
+    return [_number(v, f"{field}[{i}]") for i, v in enumerate(value)]
+
+
+def _object(value: Any, field: str) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise SessionError(field, f"expected an object, got {type(value).__name__}")
+    return value
+
+
+def _require(obj: dict[str, Any], key: str, field: str) -> Any:
+    if key not in obj:
+        raise SessionError(f"{field}.{key}" if field else key, "is missing")
+    return obj[key]
+
+
+def _parse_robot(doc: dict[str, Any]) -> Robot:
+    robot = _object(_require(doc, "robot", ""), "robot")
+    model = robot.get("model", "custom")
+    if not isinstance(model, str) or not model:
+        raise SessionError("robot.model", "expected a non-empty string")
+    rows_in = robot.get("mdh")
+    if rows_in is None:
+        if model not in PRESETS:
+            raise SessionError(
+                "robot.mdh",
+                f"is missing and {model!r} is not a known model "
+                f"({', '.join(sorted(PRESETS))}); give the MDH table",
+            )
+        return preset(model)
+    if not isinstance(rows_in, list) or not rows_in:
+        raise SessionError("robot.mdh", "expected a non-empty list of MDH rows")
+    rows = []
+    for i, row in enumerate(rows_in):
+        f = f"robot.mdh[{i}]"
+        row = _object(row, f)
+        parsed = {}
+        for key in MDH_FIELDS:
+            if key not in row:
+                if key == "beta_deg":
+                    parsed[key] = 0.0
+                    continue
+                raise SessionError(f"{f}.{key}", f"is missing; each row needs {', '.join(MDH_FIELDS)}")
+            parsed[key] = _number(row[key], f"{f}.{key}")
+        rows.append(parsed)
+    limits = robot.get("joint_limits_deg")
+    if limits is not None:
+        if not isinstance(limits, list) or len(limits) != len(rows):
+            raise SessionError("robot.joint_limits_deg", f"expected {len(rows)} [lower, upper] pairs")
+        lim = [_vector(v, f"robot.joint_limits_deg[{i}]", 2, "lower, upper in degrees") for i, v in enumerate(limits)]
+        for i, (lo, hi) in enumerate(lim):
+            if lo >= hi:
+                raise SessionError(f"robot.joint_limits_deg[{i}]", f"lower {lo} is not below upper {hi}")
+        return Robot.from_rows(model, rows, np.array(lim))
+    if model in PRESETS and len(rows) == preset(model).n_joints:
+        return Robot.from_rows(model, rows, np.rad2deg(preset(model).joint_limits_rad))
+    return Robot.from_rows(model, rows)
+
+
+def _parse_rod(doc: dict[str, Any]) -> Rod:
+    rod = _object(_require(doc, "rod", ""), "rod")
+    l1 = _number(_require(rod, "l1_mm", "rod"), "rod.l1_mm")
+    l2 = _number(_require(rod, "l2_mm", "rod"), "rod.l2_mm")
+    gamma = _number(_require(rod, "gamma_deg", "rod"), "rod.gamma_deg")
+    if l1 < 0 or l2 < 0:
+        raise SessionError("rod", f"segment lengths must be >= 0 mm, got l1_mm={l1}, l2_mm={l2}")
+    return Rod(l1, l2, gamma)
+
+
+def _parse_fixture(doc: dict[str, Any]) -> Array:
+    fixture = _object(_require(doc, "fixture", ""), "fixture")
+    positions = _require(fixture, "positions_mm", "fixture")
+    if not isinstance(positions, list) or not positions:
+        raise SessionError("fixture.positions_mm", "expected a non-empty list of [x, y, z] in mm")
+    return np.array(
+        [_vector(p, f"fixture.positions_mm[{i}]", 3, "x, y, z in mm") for i, p in enumerate(positions)]
+    )
+
+
+def session_from_dict(doc: Any, *, min_readings: int | None = None) -> Session:
+    """Validate a ``multical.session/1`` document and build a :class:`Session`.
+
+    Raises :class:`SessionError` naming the first offending field. ``min_readings`` defaults to
+    the number the default identification needs (unknowns / 3, plus one for spare equations).
+    """
+    doc = _object(doc, "session")
+    fmt = doc.get("format")
+    if fmt != FORMAT:
+        raise SessionError("format", f"is {fmt!r}; expected {FORMAT!r}")
+    robot = _parse_robot(doc)
+    rod = _parse_rod(doc)
+    positions = _parse_fixture(doc)
+    meas = _require(doc, "measurements", "")
+    if not isinstance(meas, list):
+        raise SessionError("measurements", "expected a list of readings")
+    N = robot.n_joints
+    idx, joints, disp = [], [], []
+    seen: dict[tuple[int, tuple[float, ...]], int] = {}
+    for i, m in enumerate(meas):
+        f = f"measurements[{i}]"
+        m = _object(m, f)
+        pos = _require(m, "position", f)
+        if isinstance(pos, bool) or not isinstance(pos, int):
+            raise SessionError(f"{f}.position", f"expected an integer 1..{len(positions)}, got {pos!r}")
+        if not 1 <= pos <= len(positions):
+            raise SessionError(
+                f"{f}.position",
+                f"is {pos}; the fixture has {len(positions)} mounting positions (1..{len(positions)})",
+            )
+        q_in = _require(m, "joints_deg", f)
+        if isinstance(q_in, list) and len(q_in) != N:
+            raise SessionError(f"{f}.joints_deg", f"has {len(q_in)} values; the robot has {N} joints")
+        q = _vector(q_in, f"{f}.joints_deg", N, "joint angles in degrees")
+        d = _vector(_require(m, "displacement_mm", f), f"{f}.displacement_mm", 3, "dx, dy, dz in mm")
+        for axis, v in zip("xyz", d, strict=True):
+            if abs(v) > SENSOR_HALF_RANGE_MM:
+                raise SessionError(
+                    f"{f}.displacement_mm",
+                    f"{axis} = {v} mm is outside the sensors' +-{SENSOR_HALF_RANGE_MM:g} mm about the "
+                    "datum; re-zero the device or drop the reading",
+                )
+        key = (pos, tuple(q))
+        if key in seen:
+            raise SessionError(
+                f,
+                f"repeats measurements[{seen[key]}] (same position and joints_deg); "
+                "a reading must be taken once — remove the duplicate",
+            )
+        seen[key] = i
+        idx.append(pos - 1)
+        joints.append(q)
+        disp.append(d)
+    if min_readings is None:
+        from multical.identify.parameters import default_error_mask
+
+        unknowns = int(default_error_mask(rod.tcp_mdh(robot.mdh)).sum()) + 6
+        min_readings = unknowns // 3 + 1
+    if len(meas) < min_readings:
+        raise SessionError(
+            "measurements",
+            f"has {len(meas)} readings; identifying the errors and the device pose needs at least "
+            f"{min_readings} (3 equations each, more than the unknowns) — measure more configurations",
+        )
+    return Session(
+        robot,
+        rod,
+        positions,
+        np.array(idx, dtype=np.int64),
+        np.deg2rad(np.array(joints, dtype=float).reshape(-1, N)),
+        np.array(disp, dtype=float).reshape(-1, 3),
+    )
+
+
+def load_session(source: str | Path | dict[str, Any]) -> Session:
+    """Load and validate a session from a file path or an already parsed document."""
+    if isinstance(source, dict):
+        return session_from_dict(source)
+    path = Path(source)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise SessionError("", f"cannot read session file {str(path)!r}: {exc.strerror}") from None
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise SessionError(
+            "", f"{path} is not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})"
+        ) from None
+    return session_from_dict(doc)

@@ -1,0 +1,50 @@
+"""The MultiCal measuring rod (digest Eq. 1) and the TCP model it makes."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from multical.kinematics.mdh import A, D
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Rod:
+    """Two straight segments of lengths l1_mm, l2_mm at included angle gamma_deg, ending in the ball.
+
+    The ball centre (the TCP) in the flange frame is ``(l2 sin(gamma), 0, l1 - l2 cos(gamma))``.
+    """
+
+    l1_mm: float
+    l2_mm: float
+    gamma_deg: float
+
+    @property
+    def tcp_flange_mm(self) -> Array:
+        """(3,) ball centre in the flange frame, mm (Eq. 1)."""
+        g = np.deg2rad(self.gamma_deg)
+        return np.array([self.l2_mm * np.sin(g), 0.0, self.l1_mm - self.l2_mm * np.cos(g)])
+
+    def tcp_mdh(self, flange_mdh: Array) -> Array:
+        """The TCP model: the flange table with x_tool added to the last ``a`` and z_tool to its ``d``.
+
+        flange_mdh : (N, 5) -> (N, 5). Exact for any last-link alpha/beta, since the last
+        link's Rx Ry come after its translation and the TCP is that frame's origin.
+        """
+        x_tool, _, z_tool = self.tcp_flange_mm
+        m = np.array(flange_mdh, dtype=float, copy=True)
+        m[-1, A] += x_tool
+        m[-1, D] += z_tool
+        return m
+
+    def flange_mdh(self, tcp_mdh: Array) -> Array:
+        """Inverse of :meth:`tcp_mdh`."""
+        x_tool, _, z_tool = self.tcp_flange_mm
+        m = np.array(tcp_mdh, dtype=float, copy=True)
+        m[-1, A] -= x_tool
+        m[-1, D] -= z_tool
+        return m

@@ -1,0 +1,233 @@
+"""A small session simulator: a robot with known true errors measured by a MultiCal device.
+
+It is the ground truth for tests and the demo. The planning issue replaces the random
+configurations with observability-optimal ones; the simulation-study issue adds compliance,
+rod sag and closed-loop alignment on top of this module rather than beside it.
+
+Model of one reading at mounting position j (device frame W, true pose ``T_base_W``):
+the controller, which knows only the nominal model, drives the ball to the datum
+``T_base_W_guess P_j``; the real ball sits at ``f_true(q)``; the sensors read
+``T_W_base f_true(q) - (P_j + datum error of this mounting)`` plus sensor noise; the joint
+angles are recorded with encoder noise. Configurations come from random joint starts within
+the limits, solved onto the datum by damped least squares (so their orientations are varied),
+and are kept only above the fixture's table plane.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from multical.identify.parameters import default_error_mask, is_angle
+from multical.kinematics.mdh import THETA, chain, fk_tcp, jacobian_from_chain
+from multical.kinematics.transforms import apply_T, from_rpy_rad, inv_T, make_T
+from multical.measurement.session import Session
+from multical.robots.model import Robot
+from multical.robots.presets import staubli_tx90
+from multical.robots.rod import Rod
+
+Array = NDArray[np.float64]
+
+PAPER_FIXTURE_W_MM = np.array(
+    [
+        [0.0, 0.0, 0.0],
+        [164.796, -1.234, -0.295],
+        [83.911, 191.802, -0.584],
+        [2.836, 384.875, -0.434],
+        [167.969, 384.015, -1.195],
+    ]
+)
+"""The paper's Table 1: datum of each mounting position in W, mm."""
+
+
+def default_T_base_W() -> Array:
+    """A placement inside the paper's recommended region: horizontal, 400-570 mm from axis 1,
+    100 mm below the base frame, turned 2 deg about z (the true pose need not be known)."""
+    return make_T(from_rpy_rad(np.deg2rad([0.05, -0.08, 2.0])), [400.0, -190.0, -100.0])
+
+
+@dataclass(frozen=True)
+class SimulationNoise:
+    """Standard deviations of the simulated measurement (defaults: the paper's hardware)."""
+
+    sensor_mm: float = 0.003
+    encoder_rad: float = 0.0
+    datum_mm: float = 0.0
+
+
+@dataclass(frozen=True)
+class Truth:
+    """What the simulator knows and the identification must find."""
+
+    flange_mdh: Array  # (N, 5) true flange model
+    tcp_mdh: Array  # (N, 5) true TCP model (rod folded in)
+    T_base_W: Array  # (4, 4) true device pose
+    errors: Array  # (N, 5) true errors of the TCP model against the nominal one
+
+
+def random_errors(
+    robot: Robot,
+    rod: Rod,
+    rng: np.random.Generator,
+    length_sd_mm: float = 0.4,
+    angle_sd_deg: float = 0.04,
+    identifiable_only: bool = True,
+) -> Array:
+    """(N, 5) Gaussian MDH errors: lengths in mm, angles in rad.
+
+    With ``identifiable_only`` the errors live on the default identifiable set, so a
+    noise-free session determines them exactly (others would alias into those).
+    The defaults give the TX90 roughly the paper's uncalibrated 2.2 mm mean error.
+    """
+    N = robot.n_joints
+    ang = is_angle(N).reshape(N, 5)
+    e = np.where(
+        ang, rng.normal(0, np.deg2rad(angle_sd_deg), (N, 5)), rng.normal(0, length_sd_mm, (N, 5))
+    )
+    if identifiable_only:
+        e = e * default_error_mask(rod.tcp_mdh(robot.mdh))
+    return e
+
+
+def solve_position_ik(
+    mdh: Array,
+    targets_base_mm: Array,
+    q_start_rad: Array,
+    iterations: int = 60,
+    damping_mm: float = 1.0,
+) -> tuple[Array, Array]:
+    """Batched damped-least-squares IK of the TCP position, from given starts.
+
+    mdh : (N, 5) TCP model; targets_base_mm : (n, 3); q_start_rad : (n, N).
+    Returns joints (n, N) rad and the remaining position error (n,) mm. Redundant DOF stay
+    near the start (minimum-norm steps), so varied starts give varied orientations.
+    """
+    q = np.array(q_start_rad, dtype=float, copy=True)
+    lam2 = damping_mm**2
+    for _ in range(iterations):
+        ch = chain(mdh, q)
+        err = targets_base_mm - ch.tcp_base
+        Jq = np.transpose(jacobian_from_chain(ch)[THETA::5], (2, 1, 0))  # (n, 3, N)
+        JJt = Jq @ np.swapaxes(Jq, 1, 2) + lam2 * np.eye(3)
+        q += (np.swapaxes(Jq, 1, 2) @ np.linalg.solve(JJt, err[..., None]))[..., 0]
+        if np.max(np.linalg.norm(err, axis=1)) < 1e-10:
+            break
+    return q, np.linalg.norm(targets_base_mm - fk_tcp(mdh, q), axis=1)
+
+
+def _wrap(q: Array) -> Array:
+    return (q + np.pi) % (2 * np.pi) - np.pi
+
+
+def _above_table(mdh: Array, q: Array, table_z_mm: float, clearance_mm: float) -> NDArray[np.bool_]:
+    z = chain(mdh, q).frames[2:-1, 3, 2]  # link origins 2..N-1 (the TCP sits on the device)
+    return np.all(z > table_z_mm + clearance_mm, axis=0)
+
+
+def reach_datum(
+    robot: Robot,
+    tcp_mdh: Array,
+    target_base_mm: Array,
+    count: int,
+    rng: np.random.Generator,
+    table_z_mm: float | None = None,
+    clearance_mm: float = 80.0,
+) -> Array:
+    """``count`` joint configurations (count, N) putting the TCP on one point, within limits."""
+    found: list[Array] = []
+    lo, hi = robot.joint_limits_rad[:, 0], robot.joint_limits_rad[:, 1]
+    span_lo, span_hi = np.maximum(lo, -np.pi), np.minimum(hi, np.pi)
+    for _ in range(20):
+        starts = rng.uniform(span_lo, span_hi, (max(4 * count, 32), robot.n_joints))
+        q, err = solve_position_ik(tcp_mdh, np.broadcast_to(target_base_mm, (len(starts), 3)), starts)
+        q = np.where((q < lo) | (q > hi), _wrap(q), q)
+        ok = (err < 1e-6) & robot.within_limits(q)
+        if table_z_mm is not None:
+            ok &= _above_table(tcp_mdh, q, table_z_mm, clearance_mm)
+        # Keep the wrist away from singularity (|sin q5| small) so every reading is informative.
+        ok &= np.abs(np.sin(q[:, 4])) > 0.2 if robot.n_joints == 6 else ok
+        found.extend(q[ok])
+        if len(found) >= count:
+            break
+    if len(found) < count:
+        raise RuntimeError(
+            f"found only {len(found)} of {count} configurations reaching {target_base_mm}; "
+            "move the fixture closer to the robot"
+        )
+    return np.array(found[:count])
+
+
+def simulate_session(
+    robot: Robot | None = None,
+    rod: Rod | None = None,
+    *,
+    errors: Array | None = None,
+    per_position: int = 8,
+    fixture_W_mm: Array | None = None,
+    T_base_W: Array | None = None,
+    noise: SimulationNoise | None = None,
+    seed: int | np.random.Generator = 0,
+    configurations_rad: Array | None = None,
+    position_index: NDArray[np.int64] | None = None,
+) -> tuple[Session, Truth]:
+    """A simulated ``Session`` and its ``Truth``.
+
+    errors : (N, 5) true TCP-model errors (default: :func:`random_errors`); per_position :
+    readings per mounting; configurations_rad / position_index : use these joints instead of
+    solving for new ones (reproduce a plan).
+    """
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    robot = robot or staubli_tx90()
+    rod = rod or Rod(125.0, 500.0, 90.0)
+    fixture = PAPER_FIXTURE_W_MM if fixture_W_mm is None else np.asarray(fixture_W_mm, float)
+    T = default_T_base_W() if T_base_W is None else np.asarray(T_base_W, float)
+    noise = noise or SimulationNoise()
+    nominal = rod.tcp_mdh(robot.mdh)
+    e = random_errors(robot, rod, rng) if errors is None else np.asarray(errors, float)
+    true_tcp = nominal + e
+    if configurations_rad is None:
+        table_z = float(apply_T(T, fixture)[:, 2].min())
+        qs, idx = [], []
+        for j, P in enumerate(fixture):
+            qs.append(reach_datum(robot, nominal, apply_T(T, P), per_position, rng, table_z))
+            idx += [j] * per_position
+        q_true = np.vstack(qs)
+        pos = np.array(idx, dtype=np.int64)
+    else:
+        q_true = np.asarray(configurations_rad, float)
+        pos = np.asarray(position_index, dtype=np.int64)
+    datum_offset = rng.normal(0, noise.datum_mm, (len(fixture), 3))
+    p_W_true = apply_T(inv_T(T), fk_tcp(true_tcp, q_true))
+    disp = p_W_true - (fixture[pos] + datum_offset[pos])
+    disp = disp + rng.normal(0, noise.sensor_mm, disp.shape)
+    q_rec = q_true + rng.normal(0, noise.encoder_rad, q_true.shape)
+    session = Session(robot, rod, fixture, pos, q_rec, disp)
+    return session, Truth(rod.flange_mdh(true_tcp), true_tcp, T, e)
+
+
+def workspace_configurations(
+    robot: Robot, count: int, rng: np.random.Generator, tcp_mdh: Array | None = None,
+    floor_z_mm: float = -150.0,
+) -> Array:
+    """(count, N) random configurations over the joint ranges with the TCP above a floor."""
+    mdh = robot.mdh if tcp_mdh is None else tcp_mdh
+    lo, hi = robot.joint_limits_rad[:, 0], robot.joint_limits_rad[:, 1]
+    out: list[Array] = []
+    while len(out) < count:
+        q = rng.uniform(np.maximum(lo, -np.pi), np.minimum(hi, np.pi), (2 * count, robot.n_joints))
+        ok = fk_tcp(mdh, q)[:, 2] > floor_z_mm
+        out.extend(q[ok])
+    return np.array(out[:count])
+
+
+def simulate_validation(
+    truth: Truth, robot: Robot, count: int = 100, noise_mm: float = 0.043, seed: int = 1
+) -> tuple[Array, Array]:
+    """The paper's validation set: ``count`` whole-workspace joints (rad) and the TCP measured
+    by a laser scanner (noise ``noise_mm``) in the base frame. Returns (joints (n, N), p (n, 3))."""
+    rng = np.random.default_rng(seed)
+    q = workspace_configurations(robot, count, rng, truth.tcp_mdh)
+    p = fk_tcp(truth.tcp_mdh, q) + rng.normal(0, noise_mm, (count, 3))
+    return q, p
