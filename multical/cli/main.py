@@ -6,6 +6,7 @@ Exit codes: 0 success, 2 bad input (one line on stderr naming the problem), 1 a 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -15,7 +16,7 @@ import numpy as np
 from multical.cli import render
 from multical.identify.calibrate import calibrate
 from multical.identify.noise import NoiseModel
-from multical.identify.result import load_result
+from multical.identify.result import RESULT_FORMAT, load_result
 from multical.io.csvfiles import (
     read_joints_csv,
     read_validation_csv,
@@ -24,6 +25,7 @@ from multical.io.csvfiles import (
 )
 from multical.kinematics.mdh import fk_tcp
 from multical.measurement.errors import InputError
+from multical.measurement.session import FORMAT as SESSION_FORMAT
 from multical.measurement.session import load_session
 
 
@@ -67,24 +69,34 @@ def cmd_predict(args: argparse.Namespace) -> int:
     return 0
 
 
+def _document_format(path: str) -> str | None:
+    """The ``format`` field of a JSON file, or None; read errors surface in the loaders."""
+    try:
+        doc = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
+    return doc.get("format") if isinstance(doc, dict) else None
+
+
 def cmd_score(args: argparse.Namespace) -> int:
     from multical.validation import accuracy
 
-    path = Path(args.model)
-    try:
-        result = load_result(path)
-        n_joints = result.robot.n_joints
-        predict = result.predict
-        label = "calibrated"
-    except InputError:
-        session = load_session(path)
-        n_joints = session.robot.n_joints
+    if _document_format(args.model) == RESULT_FORMAT:
+        result = load_result(args.model)
+        n_joints, predict, label = result.robot.n_joints, result.predict, "calibrated"
+    elif _document_format(args.model) == SESSION_FORMAT:
+        session = load_session(args.model)
         tcp = session.tcp_mdh
 
         def predict(q_deg: np.ndarray) -> np.ndarray:
             return fk_tcp(tcp, np.deg2rad(q_deg))
 
-        label = "nominal"
+        n_joints, label = session.robot.n_joints, "nominal"
+    else:
+        raise UsageError(
+            f"{args.model}: expected a {RESULT_FORMAT} result or a {SESSION_FORMAT} session file "
+            "(readable JSON with that format field)"
+        )
     q, measured = read_validation_csv(args.validation, n_joints)
     render.accuracy_table({label: accuracy(predict(q), measured)})
     return 0

@@ -11,13 +11,13 @@ from scipy.stats import chi2
 from multical.identify.identifiability import coupled_pairs
 from multical.identify.initial import InitialFrame
 from multical.identify.noise import NoiseModel
-from multical.identify.parameters import POSE_NAMES, default_error_mask, error_names, physical_scale
+from multical.identify.parameters import POSE_NAMES, default_error_mask, error_names
 from multical.identify.result import CalibrationResult
 from multical.identify.solver import SolverOptions, solve
 from multical.kinematics.transforms import make_T
 from multical.measurement.errors import InputError
 from multical.measurement.session import Session, load_session
-from multical.observability.indices import observability
+from multical.observability.indices import observability_from_singular_values
 
 Array = NDArray[np.float64]
 
@@ -124,8 +124,9 @@ def calibrate(
     if not out.success:
         warnings.append(f"solver did not converge: {out.message}")
 
-    # Columns per unit of physical_scale: angles as arc length at ANGLE_SCALE_MM.
-    obs = observability(out.J / physical_scale(mask), session.n_readings)
+    # From the identification Jacobian at the nominal model, scaled by physical_scale (angles
+    # as arc length at ANGLE_SCALE_MM): the figure a configuration plan is judged by.
+    obs = observability_from_singular_values(ident.singular_values, session.n_readings)
     cal_tcp = session.tcp_mdh.ravel().copy()
     cal_tcp[mask] += out.errors
     cal_flange = session.rod.flange_mdh(cal_tcp.reshape(N, 5))

@@ -46,28 +46,33 @@ def _describe(vec: Array, names: list[str], top: int = 4) -> str:
     return " ".join(parts) if parts else names[int(order[0])]
 
 
-def analyse(J: Array, names: list[str]) -> Identifiability:
+def analyse(J: Array, names: list[str], scale: Array) -> Identifiability:
     """Rank analysis of the identification Jacobian J (m, p) with column names ``names``.
 
-    Columns are scaled to unit norm first, so the test does not depend on units.
+    ``scale`` (p,) turns parameters into lengths (``physical_scale``): the analysis is of
+    ``J / scale``, whose columns are TCP mm per mm of parameter (angles as arc at 1 m). A
+    parameter the TCP barely feels in those terms is reported weak or unidentifiable, as it
+    is; scaling columns to unit norm instead would hide that. The singular values are also
+    those of the observability indices.
     """
-    norms = np.linalg.norm(J, axis=0)
-    scale = np.where(norms > 1e-12 * max(norms.max(), 1e-300), norms, np.inf)
     Jn = J / scale
-    _, s, Vt = np.linalg.svd(Jn, full_matrices=False)
+    # Spectrum (and right singular vectors) from the normal matrix: eigh of (p, p) costs half
+    # an SVD of (m, p) here, and a singular-value ratio of RANK_RTOL (an eigenvalue ratio of
+    # RANK_RTOL^2 = 1e-12) is still far above its round-off (~1e-16 of the largest).
+    N = Jn.T @ Jn
+    lam = np.linalg.eigvalsh(N)[::-1]
     p = J.shape[1]
-    s_full = np.zeros(p)
-    s_full[: s.size] = s
+    s_full = np.sqrt(np.clip(lam, 0.0, None))
     smax = s_full[0] if s_full[0] > 0 else 1.0
     keep = s_full > RANK_RTOL * smax
     rank = int(keep.sum())
-    V = np.zeros((p, p))
-    V[:, : Vt.shape[0]] = Vt.T
-    if Vt.shape[0] < p:  # fewer equations than unknowns: complete the basis
-        q, _ = np.linalg.qr(np.hstack([Vt.T, np.eye(p)]))
-        V = q[:, :p]
-    null = V[:, ~keep]
     result = Identifiability(rank, p, s_full, None)
+    weak = np.flatnonzero(keep & (s_full < WEAK_RTOL * smax))
+    if rank == p and weak.size == 0:
+        return result  # the common case: nothing to name, no basis needed
+    lam, V = np.linalg.eigh(N)
+    V = V[:, ::-1]
+    null = V[:, ~keep]
     if rank < p:
         # Map back to physical coordinates: delta = diag(1/scale) V_r z.
         result.basis = V[:, keep] / scale[:, None]
@@ -75,7 +80,6 @@ def analyse(J: Array, names: list[str]) -> Identifiability:
         result.null_directions = [_describe(null[:, j], names) for j in range(null.shape[1])]
         share = np.linalg.norm(null, axis=1)
         result.unidentifiable = [names[j] for j in range(p) if share[j] > 0.5]
-    weak = np.flatnonzero(keep & (s_full < WEAK_RTOL * smax))
     result.weak_directions = [
         f"{_describe(V[:, j], names)} (singular value ratio {s_full[j] / smax:.1e})" for j in weak
     ]
@@ -85,8 +89,6 @@ def analyse(J: Array, names: list[str]) -> Identifiability:
 def coupled_pairs(correlation: Array, names: list[str], limit: float = COUPLING_ABS_RHO) -> list[tuple[str, str, float]]:
     """Pairs (name_i, name_j, rho) with |rho| > limit, strongest first."""
     c = np.asarray(correlation)
-    iu = np.triu_indices_from(c, k=1)
-    rho = c[iu]
-    sel = np.flatnonzero(np.abs(rho) > limit)
-    sel = sel[np.argsort(-np.abs(rho[sel]))]
-    return [(names[iu[0][k]], names[iu[1][k]], float(rho[k])) for k in sel]
+    ii, jj = np.nonzero(np.abs(np.triu(c, 1)) > limit)
+    pairs = [(names[i], names[j], float(c[i, j])) for i, j in zip(ii, jj, strict=True)]
+    return sorted(pairs, key=lambda t: -abs(t[2]))

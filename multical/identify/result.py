@@ -54,6 +54,8 @@ class CalibrationResult:
     warnings: list[str] = field(default_factory=list)
     coupled: list[tuple[str, str, float]] = field(default_factory=list)
     options: dict[str, Any] = field(default_factory=dict)
+    stored_residuals: dict[str, float] | None = None
+    """Residual statistics read from a result file (the per-reading residuals are not kept)."""
 
     @property
     def tcp_mdh(self) -> Array:
@@ -67,6 +69,8 @@ class CalibrationResult:
         return {n: float(v) for n, v in zip(self.names[:k], self.x[:k], strict=True)}
 
     def residual_stats(self) -> dict[str, float]:
+        if len(self.residual_mm) == 0 and self.stored_residuals is not None:
+            return dict(self.stored_residuals)
         d = np.linalg.norm(self.residual_mm, axis=1)
         return {
             "rms_mm": float(np.sqrt(np.mean(d**2))),
@@ -123,7 +127,10 @@ class CalibrationResult:
             },
             "correlation": {"names": self.names, "matrix": np.round(self.correlation, 6).tolist()},
             "coupled": [{"a": a, "b": b, "rho": rho} for a, b, rho in self.coupled],
-            "residuals": self.residual_stats(),
+            "residuals": {
+                k: (None if isinstance(v, float) and not np.isfinite(v) else v)
+                for k, v in self.residual_stats().items()
+            },
             "observability": self.observability.as_dict(),
             "rank": self.rank,
             "solver": {
@@ -140,61 +147,87 @@ class CalibrationResult:
         Path(path).write_text(json.dumps(self.to_dict(), indent=1, allow_nan=False))
 
 
+class _Doc:
+    """Typed access into a parsed result document; errors name the field and the file."""
+
+    def __init__(self, doc: Any, where: str) -> None:
+        self.doc, self.where = doc, where
+
+    def get(self, path: str) -> Any:
+        node = self.doc
+        for key in path.split("."):
+            if not isinstance(node, dict) or key not in node:
+                raise InputError(path, f"is missing from {self.where}; is it a {RESULT_FORMAT} file?")
+            node = node[key]
+        return node
+
+    def convert(self, path: str, fn: Any) -> Any:
+        try:
+            return fn(self.get(path))
+        except InputError:
+            raise
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(path, f"is malformed in {self.where} ({exc})") from None
+
+
 def load_result(source: str | Path | dict[str, Any]) -> CalibrationResult:
     """Read a ``multical.result/1`` file (or parsed document) back into a result."""
     if isinstance(source, dict):
-        doc = source
+        doc, where = source, "the result document"
     else:
+        where = str(source)
         try:
             doc = json.loads(Path(source).read_text())
         except OSError as exc:
-            raise InputError("", f"cannot read result file {str(source)!r}: {exc.strerror}") from None
+            raise InputError("", f"cannot read result file {where!r}: {exc.strerror}") from None
         except json.JSONDecodeError as exc:
-            raise InputError("", f"{source} is not valid JSON (line {exc.lineno}: {exc.msg})") from None
+            raise InputError("", f"{where} is not valid JSON (line {exc.lineno}: {exc.msg})") from None
     if not isinstance(doc, dict) or doc.get("format") != RESULT_FORMAT:
         got = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
-        raise InputError("format", f"is {got!r}; expected {RESULT_FORMAT!r}")
-    try:
-        rob = doc["robot"]
-        limits = np.deg2rad(np.asarray(rob["joint_limits_deg"], dtype=float))
-        robot = Robot(rob["model"], mdh_from_rows(rob["mdh"]), limits)
-        nominal = Robot(rob["model"], mdh_from_rows(doc["nominal"]["mdh"]), limits)
-        rod = Rod(**doc["rod"])
-        names = list(doc["correlation"]["names"])
-        k = len(names) - 6
-        angle = [n.startswith(("dtheta", "dalpha", "dbeta", "W_r")) for n in names]
+        raise InputError("format", f"is {got!r} in {where}; expected {RESULT_FORMAT!r}")
+    d = _Doc(doc, where)
+    limits = d.convert("robot.joint_limits_deg", lambda v: np.deg2rad(np.asarray(v, dtype=float)))
+    model = d.convert("robot.model", str)
+    robot = d.convert("robot.mdh", lambda v: Robot(model, mdh_from_rows(v), limits))
+    nominal = d.convert("nominal.mdh", lambda v: Robot(model, mdh_from_rows(v), limits))
+    rod = d.convert("rod", lambda v: Rod(float(v["l1_mm"]), float(v["l2_mm"]), float(v["gamma_deg"])))
+    names = d.convert("correlation.names", lambda v: [str(n) for n in v])
+    k = len(names) - 6
+    angle = [n.startswith(("dtheta", "dalpha", "dbeta", "W_r")) for n in names]
 
-        def internal(v: float | None, is_angle: bool) -> float:
-            if v is None:
-                return float("nan")
-            return float(np.deg2rad(v)) if is_angle else float(v)
+    def internal(v: float | None, is_angle: bool) -> float:
+        if v is None:
+            return float("nan")
+        return float(np.deg2rad(v)) if is_angle else float(v)
 
-        x = [internal(e["value"], angle[i]) for i, e in enumerate(doc["errors"])] + [0.0] * 6
-        se = [internal(e["std_error"], angle[i]) for i, e in enumerate(doc["errors"])]
-        se += [internal(doc["pose_std_errors"][n], angle[k + j]) for j, n in enumerate(names[k:])]
-        obs = Observability(**doc["observability"])
-        res = doc["residuals"]
-        solver = doc["solver"]
-    except (KeyError, TypeError, ValueError) as exc:
-        raise InputError("", f"result file is incomplete or malformed ({exc!r})") from None
+    errors = d.get("errors")
+    if not isinstance(errors, list) or len(errors) != k:
+        raise InputError("errors", f"in {where} must list {k} errors, one per name")
+    x = d.convert("errors", lambda v: [internal(e["value"], angle[i]) for i, e in enumerate(v)])
+    se = d.convert("errors", lambda v: [internal(e["std_error"], angle[i]) for i, e in enumerate(v)])
+    se += d.convert(
+        "pose_std_errors", lambda v: [internal(v[n], angle[k + j]) for j, n in enumerate(names[k:])]
+    )
+    T = d.convert("T_base_W", lambda v: np.asarray(v, dtype=float).reshape(4, 4))
     return CalibrationResult(
         robot=robot,
         nominal=nominal,
         rod=rod,
-        T_base_W=np.asarray(doc["T_base_W"], dtype=float),
+        T_base_W=T,
         names=names,
-        x=np.asarray(x),
+        x=np.asarray(x + [0.0] * 6),
         std_errors=np.asarray(se),
-        correlation=np.asarray(doc["correlation"]["matrix"], dtype=float),
+        correlation=d.convert("correlation.matrix", lambda v: np.asarray(v, dtype=float)),
         residual_mm=np.zeros((0, 3)),
-        observability=obs,
-        rank=int(doc["rank"]),
-        sigma_mm=float(res["sigma_mm"]),
-        success=bool(solver["success"]),
-        message=str(solver["message"]),
-        iterations=int(solver["iterations"]),
-        cost=float(solver["cost"]),
-        warnings=list(doc.get("warnings", [])),
+        observability=d.convert("observability", Observability.from_dict),
+        rank=d.convert("rank", int),
+        sigma_mm=d.convert("residuals.sigma_mm", lambda v: float("nan") if v is None else float(v)),
+        success=d.convert("solver.success", bool),
+        message=d.convert("solver.message", str),
+        iterations=d.convert("solver.iterations", int),
+        cost=d.convert("solver.cost", float),
+        warnings=d.convert("warnings", lambda v: [str(w) for w in v]) if "warnings" in doc else [],
         coupled=[(c["a"], c["b"], float(c["rho"])) for c in doc.get("coupled", [])],
-        options=dict(solver.get("options", {})),
+        options=dict(d.get("solver").get("options", {})),
+        stored_residuals=d.convert("residuals", dict),
     )

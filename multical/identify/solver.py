@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg.lapack import dposv
 
 from multical.identify.identifiability import Identifiability, analyse
 from multical.identify.initial import InitialFrame, initial_frame
@@ -36,6 +37,9 @@ class SolverOptions:
 
     max_iterations: int = 100
     step_tol_mm: float = 1e-8
+    ftol: float = 1e-10
+    """Stop when the Gauss-Newton model promises less than this relative cost reduction; below
+    it the cost is at its round-off floor and the step moves the TCP by well under 1 nm."""
     initial_frame: InitialFrame = "kabsch"
     noise: NoiseModel | None = None
     linear_step: bool = True
@@ -99,17 +103,18 @@ class _Problem:
         return ch.tcp_base, jacobian_from_chain(ch)
 
     def jacobian(self, Je_full: Array, R: Array) -> Array:
-        """(3n, k + 6): error columns (selected) then pose columns (omega, v)."""
-        n = self.n
-        Je = Je_full[self.sel].reshape(len(self.sel), 3 * n)  # (k, 3, n) -> rows per axis
-        Je = Je.reshape(len(self.sel), 3, n).transpose(2, 1, 0).reshape(3 * n, len(self.sel))
+        """(3n, k + 6): error columns (selected) then pose columns (omega, v). A new array."""
+        n, k = self.n, len(self.sel)
+        J = np.empty((n, 3, k + 6))
+        J[:, :, :k] = Je_full[self.sel].T  # (k, 3, n) -> (n, 3, k)
         w = self.p_W @ R.T
-        Jp = np.zeros((n, 3, 6))
-        Jp[:, 0, 1], Jp[:, 0, 2] = -w[:, 2], w[:, 1]  # [w]_x
-        Jp[:, 1, 0], Jp[:, 1, 2] = w[:, 2], -w[:, 0]
-        Jp[:, 2, 0], Jp[:, 2, 1] = -w[:, 1], w[:, 0]
-        Jp[:, 0, 3] = Jp[:, 1, 4] = Jp[:, 2, 5] = -1.0
-        return self.weigh(np.hstack([Je, Jp.reshape(3 * n, 6)]))
+        w0, w1, w2 = w[:, 0], w[:, 1], w[:, 2]
+        J[:, :, k:] = 0.0
+        J[:, 0, k + 1], J[:, 0, k + 2] = -w2, w1  # d r / d omega = [R p_W]_x
+        J[:, 1, k], J[:, 1, k + 2] = w2, -w0
+        J[:, 2, k], J[:, 2, k + 1] = -w1, w0
+        J[:, 0, k + 3] = J[:, 1, k + 4] = J[:, 2, k + 5] = -1.0  # d r / d v = -I
+        return self.weigh(J.reshape(3 * n, k + 6))
 
 
 def _rotation(omega: Array) -> Array:
@@ -127,9 +132,17 @@ def _retract(e: Array, R: Array, t: Array, delta: Array, k: int) -> tuple[Array,
     return e + delta[:k], _rotation(delta[k : k + 3]) @ R, t + delta[k + 3 :]
 
 
+def _spd_solve(A: Array, b: Array) -> Array:
+    """Solve A x = b for symmetric positive definite A (LAPACK dposv: no wrapper overhead)."""
+    _, x, info = dposv(A, b)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"normal matrix not positive definite (dposv info {info})")
+    return np.asarray(x)
+
+
 def _least_squares_step(Jr: Array, r: Array) -> Array:
     """Gauss-Newton step of a full-column-rank system via the normal equations."""
-    return -np.linalg.solve(Jr.T @ Jr, Jr.T @ r)
+    return -_spd_solve(Jr.T @ Jr, Jr.T @ r)
 
 
 def solve(
@@ -162,7 +175,7 @@ def solve(
         J_q = np.transpose(Jfull0[THETA::5], (2, 1, 0))  # (n, 3, N)
         prob.W = opt.noise.whitening(position_index, J_q)
     J = prob.jacobian(Jfull0, R)
-    ident = analyse(J, names)
+    ident = analyse(J, names, physical_scale(flat_mask))
     P = ident.basis  # None when full rank
 
     def reduced(Jm: Array) -> Array:
@@ -179,7 +192,8 @@ def solve(
         # which the iterations then have to undo.
         step = lift(_least_squares_step(reduced(J), r))
         e, R, t = _retract(e, R, t, step, k)
-        # Re-linearise here, a few um from the solution: later steps then shrink quadratically.
+        # Re-linearise here, usually a few um from the solution: later steps then shrink
+        # quadratically.
         tcp, Jfull0 = prob.full_jacobian(e)
         n_fk += 1
         n_jac += 1
@@ -192,6 +206,12 @@ def solve(
     cost = 0.5 * float(r @ r)
     lam = 1e-6
     Jfull_last = Jfull0
+
+    def refresh(e: Array, R: Array) -> tuple[Array, Array, float]:
+        nonlocal n_jac
+        _, Jf = prob.full_jacobian(e)
+        n_jac += 1
+        return prob.jacobian(Jf, R), Jf, 0.0
     moved_mm = 0.0  # distance moved since the error Jacobian was evaluated, mm at the TCP
     success, message = False, "iteration limit reached"
     it = 0
@@ -199,15 +219,20 @@ def solve(
         Jr = reduced(J)
         A = Jr.T @ Jr
         g = Jr.T @ r
-        scale = np.maximum(scale, np.sqrt(np.diag(A)))
+        diag = A.diagonal()
+        np.maximum(scale, np.sqrt(diag), out=scale)
+        damped = A.copy()
+        damped.flat[:: A.shape[0] + 1] += lam * scale**2
         try:
-            z = -np.linalg.solve(A + lam * np.diag(scale**2), g)
+            z = -_spd_solve(damped, g)
         except np.linalg.LinAlgError:
             lam = max(lam * 10, 1e-6)
             continue
         delta = lift(z)
         step_mm = float(np.max(np.abs(delta) * step_scale))
-        if step_mm <= opt.step_tol_mm and moved_mm <= _JACOBIAN_REUSE_MM:
+        predicted = -float(g @ z) - 0.5 * float(z @ A @ z)
+        negligible = step_mm <= opt.step_tol_mm or predicted <= opt.ftol * cost
+        if negligible and moved_mm <= _JACOBIAN_REUSE_MM:
             # A step this small cannot change the fit: take it without another evaluation
             # (the TCP moves < step_tol_mm, so the last FK stands for it).
             e, R, t = _retract(e, R, t, delta, k)
@@ -218,25 +243,25 @@ def solve(
         n_fk += 1
         r_t = prob.weigh(prob.raw_residual(tcp_t, R_t, t_t).ravel())
         cost_t = 0.5 * float(r_t @ r_t)
-        predicted = -float(g @ z) - 0.5 * float(z @ A @ z)
         actual = cost - cost_t
         rho = actual / predicted if predicted > 0 else (1.0 if actual >= 0 else -1.0)
+        stale = moved_mm > _JACOBIAN_REUSE_MM
         if actual < 0:
             lam = max(lam * 4, 1e-9)
-            if step_mm <= opt.step_tol_mm:
-                success, message = True, "converged: no further decrease possible"
-                break
+            if negligible:
+                if not stale:
+                    success, message = True, "converged: no further decrease possible"
+                    break
+                lam = 1e-6
+                J, Jfull_last, moved_mm = refresh(e, R)
             continue
         e, R, t, r, cost, tcp = e_t, R_t, t_t, r_t, cost_t, tcp_t
         lam = max(lam * max(1 / 3, 1 - (2 * rho - 1) ** 3), 1e-12)
         moved_mm += step_mm
-        if rho < 0.75 or (step_mm <= opt.step_tol_mm and moved_mm > _JACOBIAN_REUSE_MM):
-            # The linear model predicted poorly, or we are converging far from where the
-            # Jacobian was taken: re-linearise (the whole Jacobian is frozen otherwise).
-            _, Jfull_last = prob.full_jacobian(e)
-            n_jac += 1
-            moved_mm = 0.0
-            J = prob.jacobian(Jfull_last, R)
+        if abs(rho - 1.0) > 0.25 or (negligible and moved_mm > _JACOBIAN_REUSE_MM):
+            # The linear model predicted the decrease poorly, or we are converging far from
+            # where the Jacobian was taken: re-linearise (it is frozen otherwise).
+            J, Jfull_last, moved_mm = refresh(e, R)
     raw = prob.raw_residual(tcp, R, t)
     return SolveOutput(
         errors=e,

@@ -63,8 +63,10 @@ def read_joints_csv(path: str | Path, n_joints: int) -> Array:
     """(n, N) joint angles in degrees from a CSV with columns ``j1_deg..jN_deg``."""
     header, rows = _read(path)
     present = [h for h in header if h.startswith("j") and h.endswith("_deg")]
-    if len(present) != n_joints and all(c in header for c in joint_columns(len(present))):
-        raise InputError(str(path), f"has {len(present)} joint columns; the robot has {n_joints} joints")
+    if present and len(present) != n_joints and present == joint_columns(len(present)):
+        raise InputError(
+            str(path), f"has {len(present)} joint columns; the robot has {n_joints} joints"
+        )
     cols = joint_columns(n_joints)
     return _numbers(path, rows, _columns(path, header, cols), cols)
 

@@ -29,19 +29,24 @@ THETA, D, A, ALPHA, BETA = range(5)
 class Chain(NamedTuple):
     """Frames of one evaluation, stored component-major for speed.
 
-    ``frames`` (N+1, 4, 3, n): for frame i (0 = base, N = TCP frame) the base-frame x, y, z
-    axes and origin (mm) as columns 0..3, each a 3-vector over the n configurations.
-    ``x_mid`` (N, 3, n): for link i the x axis after ``Rz(theta_i + q_i)``, the direction of
-    ``a_i`` and the axis of ``alpha_i``.
+    ``frames`` (N+1, 3, n, 4): for frame i (0 = base, N = TCP frame), row component r and
+    configuration j, the base-frame x, y, z axes and origin (mm) as the last axis 0..3.
+    ``rotated`` (N, 3, n, 4): for link i the frame ``T_{base,i-1} Rz(theta_i + q_i)``; its
+    x axis (last index 0) is the direction of ``a_i`` and the axis of ``alpha_i``.
     """
 
     frames: Array
-    x_mid: Array
+    rotated: Array
 
     @property
     def tcp_base(self) -> Array:
         """(n, 3) TCP in the base frame, mm."""
-        return self.frames[-1, 3].T
+        return self.frames[-1, :, :, 3].T
+
+    @property
+    def x_mid(self) -> Array:
+        """(N, 3, n) x axis after ``Rz(theta_i + q_i)`` of each link."""
+        return self.rotated[..., 0]
 
 
 def _as_joints(mdh: Array, q_rad: ArrayLike) -> Array:
@@ -56,50 +61,49 @@ def _as_joints(mdh: Array, q_rad: ArrayLike) -> Array:
 
 
 def _link_constants(mdh: Array) -> Array:
-    """(N, 4, 4) transposed constant part ``Tz(d) Tx(a) Rx(alpha) Ry(beta)`` of each link."""
+    """(N, 4, 4) constant part ``Tz(d) Tx(a) Rx(alpha) Ry(beta)`` of each link: entry [k, j] is
+    the weight of old column k (x, y, z, origin) in new column j."""
     N = mdh.shape[0]
     ca, sa = np.cos(mdh[:, ALPHA]), np.sin(mdh[:, ALPHA])
     cb, sb = np.cos(mdh[:, BETA]), np.sin(mdh[:, BETA])
-    C_T = np.zeros((N, 4, 4))
-    # Row j of C_T is column j of C: the new axis j in the coordinates of the rotated frame.
-    C_T[:, 0, 0], C_T[:, 0, 1], C_T[:, 0, 2] = cb, sa * sb, -ca * sb
-    C_T[:, 1, 1], C_T[:, 1, 2] = ca, sa
-    C_T[:, 2, 0], C_T[:, 2, 1], C_T[:, 2, 2] = sb, -sa * cb, ca * cb
-    C_T[:, 3, 0], C_T[:, 3, 2], C_T[:, 3, 3] = mdh[:, A], mdh[:, D], 1.0
-    return C_T
+    C = np.zeros((N, 4, 4))
+    C[:, 0, 0], C[:, 1, 0], C[:, 2, 0] = cb, sa * sb, -ca * sb
+    C[:, 1, 1], C[:, 2, 1] = ca, sa
+    C[:, 0, 2], C[:, 1, 2], C[:, 2, 2] = sb, -sa * cb, ca * cb
+    C[:, 0, 3], C[:, 2, 3], C[:, 3, 3] = mdh[:, A], mdh[:, D], 1.0
+    return C
 
 
 def _propagate(mdh: Array, q_rad: ArrayLike, keep_all: bool) -> tuple[Array, Array | None]:
-    """Walk the chain; return every frame (N+1, 4, 3, n) and ``x_mid``, or just the last frame."""
+    """Walk the chain; return every frame and rotated frame, or just the last frame.
+
+    Per link: ``T_prev Rz(theta)`` mixes only the x and y columns, ``x' + i y' =
+    exp(-i theta) (x + i y)``, one complex multiply over all configurations (the x and y
+    columns are adjacent in memory, so they view as one complex column); then the constant
+    ``Tz Tx Rx Ry`` is one GEMM over all configurations and columns at once.
+    """
     mdh = np.asarray(mdh, dtype=float)
     q = _as_joints(mdh, q_rad)
     n, N = q.shape
-    th = q.T + mdh[:, THETA, None]
-    c, s = np.cos(th), np.sin(th)  # (N, n)
-    C_T = _link_constants(mdh)
-    frames = np.empty((N + 1 if keep_all else 1, 4, 3, n))
+    phase = np.exp(-1j * (q.T + mdh[:, THETA, None]))  # (N, n)
+    C = _link_constants(mdh)
+    frames = np.empty((N + 1 if keep_all else 2, 3, n, 4))
     frames[0] = 0.0
-    frames[0, 0, 0] = frames[0, 1, 1] = frames[0, 2, 2] = 1.0
-    x_mid = np.empty((N, 3, n)) if keep_all else None
-    rotated = np.empty((4, 3, n))
-    tmp = np.empty((3, n))
+    for r in range(3):
+        frames[0, r, :, r] = 1.0
+    rotated = np.empty((N if keep_all else 1, 3, n, 4))
     for i in range(N):
-        cur = frames[i] if keep_all else frames[0]
-        nxt = frames[i + 1] if keep_all else frames[0]
-        X, Y = cur[0], cur[1]
-        # T_prev @ Rz(theta): only the x and y columns mix.
-        np.multiply(c[i], X, out=rotated[0])
-        np.multiply(s[i], Y, out=tmp)
-        rotated[0] += tmp
-        np.multiply(c[i], Y, out=rotated[1])
-        np.multiply(s[i], X, out=tmp)
-        rotated[1] -= tmp
-        rotated[2:] = cur[2:]
-        if x_mid is not None:
-            x_mid[i] = rotated[0]
-        # ... @ C: one GEMM over all configurations, columns (x, y, z, origin) at once.
-        np.matmul(C_T[i], rotated.reshape(4, 3 * n), out=nxt.reshape(4, 3 * n))
-    return frames, x_mid
+        cur = frames[i] if keep_all else frames[i % 2]
+        nxt = frames[i + 1] if keep_all else frames[(i + 1) % 2]
+        rot = rotated[i] if keep_all else rotated[0]
+        cur_c = cur.view(np.complex128)  # (3, n, 2): x + i y, z + i origin
+        rot_c = rot.view(np.complex128)
+        np.multiply(phase[i], cur_c[..., 0], out=rot_c[..., 0])
+        rot_c[..., 1] = cur_c[..., 1]
+        np.matmul(rot.reshape(3 * n, 4), C[i], out=nxt.reshape(3 * n, 4))
+    if keep_all:
+        return frames, rotated
+    return frames[N % 2][None], None
 
 
 def chain(mdh: ArrayLike, q_rad: ArrayLike) -> Chain:
@@ -107,33 +111,33 @@ def chain(mdh: ArrayLike, q_rad: ArrayLike) -> Chain:
 
     mdh : (N, 5) MDH table (see module doc); q_rad : (n, N) joint angles, rad.
     """
-    frames, x_mid = _propagate(np.asarray(mdh, dtype=float), q_rad, keep_all=True)
-    assert x_mid is not None
-    return Chain(frames, x_mid)
+    frames, rotated = _propagate(np.asarray(mdh, dtype=float), q_rad, keep_all=True)
+    assert rotated is not None
+    return Chain(frames, rotated)
 
 
 def fk_pose(mdh: ArrayLike, q_rad: ArrayLike) -> Array:
     """TCP frame ``T_base_tcp`` (frame N). mdh : (N, 5); q_rad : (n, N) -> (n, 4, 4), mm."""
-    last = _propagate(np.asarray(mdh, dtype=float), q_rad, keep_all=False)[0][0]
-    T = np.zeros((last.shape[-1], 4, 4))
-    T[:, :3, :] = np.transpose(last, (2, 1, 0))
+    last = _propagate(np.asarray(mdh, dtype=float), q_rad, keep_all=False)[0][0]  # (3, n, 4)
+    T = np.zeros((last.shape[1], 4, 4))
+    T[:, :3, :] = np.transpose(last, (1, 0, 2))
     T[:, 3, 3] = 1.0
     return T
 
 
 def fk_frames(mdh: ArrayLike, q_rad: ArrayLike) -> Array:
     """Homogeneous frames ``T_base_i`` for i = 1..N. mdh : (N, 5); q_rad : (n, N) -> (n, N, 4, 4)."""
-    fr = chain(mdh, q_rad).frames[1:]  # (N, 4 cols, 3 rows, n)
-    N, _, _, n = fr.shape
+    fr = chain(mdh, q_rad).frames[1:]  # (N, 3 rows, n, 4 cols)
+    N, _, n, _ = fr.shape
     T = np.zeros((n, N, 4, 4))
-    T[..., :3, :] = np.transpose(fr, (3, 0, 2, 1))
+    T[..., :3, :] = np.transpose(fr, (2, 0, 1, 3))
     T[..., 3, 3] = 1.0
     return T
 
 
 def fk_tcp(mdh: ArrayLike, q_rad: ArrayLike) -> Array:
     """TCP (origin of frame N) in the base frame. mdh : (N, 5); q_rad : (n, N) -> (n, 3), mm."""
-    return _propagate(np.asarray(mdh, dtype=float), q_rad, keep_all=False)[0][0, 3].T
+    return _propagate(np.asarray(mdh, dtype=float), q_rad, keep_all=False)[0][0, :, :, 3].T
 
 
 def _cross(a: Array, b: Array) -> Array:
@@ -155,17 +159,20 @@ def jacobian_from_chain(ch: Chain) -> Array:
     """
     fr = ch.frames
     N = fr.shape[0] - 1
-    n = fr.shape[-1]
-    p = fr[N, 3]
-    z_prev = fr[:N, 2]  # joint axis of link i: z of frame i-1
-    y_cur = fr[1:, 1]  # axis of beta_i: Ry comes last, so it is frame i's own y axis
+    n = fr.shape[2]
+    origins = fr[..., 3]  # (N+1, 3, n)
+    p = origins[N]
+    z_prev = fr[:N, :, :, 2]  # joint axis of link i: z of frame i-1
+    y_cur = fr[1:, :, :, 1]  # axis of beta_i: Ry comes last, so it is frame i's own y axis
+    x_mid = ch.x_mid
     J = np.empty((N, 5, 3, n))
-    axes = np.concatenate([z_prev, ch.x_mid, y_cur])
-    levers = np.concatenate([p - fr[:N, 3], p - fr[1:, 3], p - fr[1:, 3]])
+    axes = np.concatenate([z_prev, x_mid, y_cur])
+    lever_cur = p - origins[1:]
+    levers = np.concatenate([p - origins[:N], lever_cur, lever_cur])
     rot = _cross(axes, levers)
     J[:, THETA] = rot[:N]
     J[:, D] = z_prev
-    J[:, A] = ch.x_mid
+    J[:, A] = x_mid
     J[:, ALPHA] = rot[N : 2 * N]
     J[:, BETA] = rot[2 * N :]
     return J.reshape(5 * N, 3, n)

@@ -140,12 +140,20 @@ def kabsch(p_from: ArrayLike, p_to: ArrayLike, weights: ArrayLike | None = None)
     b = np.asarray(p_to, dtype=float)
     if a.shape != b.shape or a.ndim != 2 or a.shape[1] != 3:
         raise ValueError(f"kabsch needs two (n, 3) arrays of equal shape, got {a.shape} and {b.shape}")
-    w = np.ones(len(a)) if weights is None else np.asarray(weights, dtype=float)
-    w = w / w.sum()
-    ca, cb = w @ a, w @ b
-    H = ((a - ca) * w[:, None]).T @ (b - cb)
+    if weights is None:
+        ca, cb = a.mean(0), b.mean(0)
+        H = (a - ca).T @ (b - cb)
+    else:
+        w = np.asarray(weights, dtype=float)
+        w = w / w.sum()
+        ca, cb = w @ a, w @ b
+        H = ((a - ca) * w[:, None]).T @ (b - cb)
     U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(Vt.T @ U.T))
-    D = np.diag([1.0, 1.0, d])
-    R = Vt.T @ D @ U.T
-    return make_T(R, cb - R @ ca)
+    R = Vt.T @ U.T
+    if np.linalg.det(R) < 0:  # a reflection fits better: flip the weakest axis
+        Vt[2] *= -1.0
+        R = Vt.T @ U.T
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = cb - R @ ca
+    return T

@@ -65,7 +65,11 @@ class Session:
         """The session as a ``multical.session/1`` document (mm, degrees)."""
         return {
             "format": FORMAT,
-            "robot": {"model": self.robot.model, "mdh": self.robot.mdh_rows()},
+            "robot": {
+                "model": self.robot.model,
+                "mdh": self.robot.mdh_rows(),
+                "joint_limits_deg": np.rad2deg(self.robot.joint_limits_rad).tolist(),
+            },
             "rod": {"l1_mm": self.rod.l1_mm, "l2_mm": self.rod.l2_mm, "gamma_deg": self.rod.gamma_deg},
             "fixture": {"positions_mm": self.fixture_positions_W_mm.tolist()},
             "measurements": [
@@ -102,9 +106,13 @@ class Session:
 def _number(value: Any, field: str) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise SessionError(field, f"expected a number, got {type(value).__name__} {value!r}")
-    if not math.isfinite(value):
+    try:
+        number = float(value)
+    except OverflowError:
+        raise SessionError(field, "is too large for a floating-point number") from None
+    if not math.isfinite(number):
         raise SessionError(field, f"is {value}; every number must be finite")
-    return float(value)
+    return number
 
 
 def _vector(value: Any, field: str, length: int, what: str) -> list[float]:
@@ -213,6 +221,8 @@ def session_from_dict(doc: Any, *, min_readings: int | None = None) -> Session:
         f = f"measurements[{i}]"
         m = _object(m, f)
         pos = _require(m, "position", f)
+        if isinstance(pos, float) and pos.is_integer():
+            pos = int(pos)
         if isinstance(pos, bool) or not isinstance(pos, int):
             raise SessionError(f"{f}.position", f"expected an integer 1..{len(positions)}, got {pos!r}")
         if not 1 <= pos <= len(positions):

@@ -122,7 +122,7 @@ def _wrap(q: Array) -> Array:
 
 
 def _above_table(mdh: Array, q: Array, table_z_mm: float, clearance_mm: float) -> NDArray[np.bool_]:
-    z = chain(mdh, q).frames[2:-1, 3, 2]  # link origins 2..N-1 (the TCP sits on the device)
+    z = chain(mdh, q).frames[2:-1, 2, :, 3]  # link origins 2..N-1 (the TCP sits on the device)
     return np.all(z > table_z_mm + clearance_mm, axis=0)
 
 

@@ -1,0 +1,264 @@
+"""Benchmark: the 40-configuration Staubli TX90 identification against textbook SciPy.
+
+Contender: ``multical.calibrate(session)`` (the whole call: initial frame, rank analysis,
+solve, covariance, observability). Baseline: the paper's Eq. 10 solved as it would be from
+the textbook, ``scipy.optimize.least_squares`` on
+
+    r(x) = T(x) p_ij^W - f(q_ij, e),   x = (e (21 default MDH errors), rotation vector, t)
+
+with a numeric Jacobian (``jac='2-point'``), methods 'trf' (SciPy's default) and 'lm', the
+residual built on the library's vectorised ``fk_tcp``, started where our solver starts (e = 0,
+Kabsch pose of the nominal TCP onto the measured points), tolerances 1e-12 so that it
+reaches the optimum. Both get the same sessions: 5 mounting positions x 8 readings, sensor
+noise 3 um, one session per seed.
+
+Same answer: for every session the TCP predictions of the two calibrated models over 100
+whole-workspace configurations must agree to < 1e-6 mm and the parameter vectors (errors,
+rotation vector, translation; mm and rad) to ~1e-7; both costs are evaluated with the
+baseline's residual, so if they disagree the lower cost says which one is better.
+
+Run: ``.venv/bin/python bench/calibrate.py [--quick]`` (or everything via ``bench/run.py``).
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+import numpy as np
+from _harness import console, fmt_ratio, run_rounds
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+import multical
+from multical.identify.parameters import default_error_mask, error_names
+from multical.kinematics.mdh import fk_tcp
+from multical.kinematics.transforms import kabsch
+from multical.measurement.session import Session
+from multical.simulate import SimulationNoise, simulate_session, workspace_configurations
+
+SEEDS = tuple(range(10))
+ROUNDS = 40
+QUICK_SEEDS = tuple(range(3))
+QUICK_ROUNDS = 3
+TOL = 1e-12
+PREDICTION_TOL_MM = 1e-6
+PARAMETER_TOL = 1e-7
+TARGET_SPEEDUP = 50.0
+TARGET_OURS_MS = 0.5
+
+
+def make_sessions(seeds: tuple[int, ...]) -> list[Session]:
+    """One simulated 40-reading TX90 session per seed."""
+    return [
+        simulate_session(per_position=8, seed=s, noise=SimulationNoise(sensor_mm=0.003))[0]
+        for s in seeds
+    ]
+
+
+class Eq10:
+    """The baseline's problem: Eq. 10 over x = (e, rotation vector of R_base_W, t_base_W)."""
+
+    def __init__(self, session: Session) -> None:
+        self.p_W = session.p_W_mm
+        self.q = session.joints_rad
+        self.mdh0 = session.tcp_mdh
+        self.sel = np.flatnonzero(default_error_mask(self.mdh0).ravel())
+        self.k = len(self.sel)
+        self.calls = 0
+
+    def mdh(self, e: np.ndarray) -> np.ndarray:
+        m = self.mdh0.ravel().copy()
+        m[self.sel] += e
+        return m.reshape(self.mdh0.shape)
+
+    def residual(self, x: np.ndarray) -> np.ndarray:
+        self.calls += 1
+        k = self.k
+        R = Rotation.from_rotvec(x[k : k + 3]).as_matrix()
+        return (self.p_W @ R.T + x[k + 3 :] - fk_tcp(self.mdh(x[:k]), self.q)).ravel()
+
+    def x0(self) -> np.ndarray:
+        T = kabsch(self.p_W, fk_tcp(self.mdh0, self.q))  # T_base_W
+        return np.concatenate(
+            [np.zeros(self.k), Rotation.from_matrix(T[:3, :3]).as_rotvec(), T[:3, 3]]
+        )
+
+    def cost(self, x: np.ndarray) -> float:
+        r = self.residual(x)
+        return 0.5 * float(r @ r)
+
+
+def solve_baseline(session: Session, method: str) -> tuple[Eq10, Any]:
+    prob = Eq10(session)
+    sol = least_squares(
+        prob.residual, prob.x0(), jac="2-point", method=method, ftol=TOL, xtol=TOL, gtol=TOL
+    )
+    return prob, sol
+
+
+def ours_vector(result: multical.CalibrationResult, k: int) -> np.ndarray:
+    """Our solution in the baseline's parameters: (errors, rotation vector, translation)."""
+    R, t = result.T_base_W[:3, :3], result.T_base_W[:3, 3]
+    return np.concatenate([result.x[:k], Rotation.from_matrix(R).as_rotvec(), t])
+
+
+def our_counts(session: Session) -> dict[str, Any]:
+    """FK / Jacobian evaluations of our solver and its start (not part of the public API)."""
+    try:
+        from multical.identify.parameters import POSE_NAMES
+        from multical.identify.solver import solve
+
+        mask = default_error_mask(session.tcp_mdh).ravel()
+        names = [n for n, m in zip(error_names(session.robot.n_joints), mask, strict=True) if m]
+        out = solve(
+            session.tcp_mdh,
+            mask,
+            session.joints_rad,
+            session.p_W_mm,
+            session.position_index,
+            [*names, *POSE_NAMES],
+        )
+        return {
+            "n_fk": out.n_fk,
+            "n_jacobian": out.n_jacobian,
+            "T_initial": out.T_initial,
+            "errors": out.errors,
+        }
+    except Exception as exc:  # the solver's internals may change under us: report, don't fail
+        console.print(f"[yellow]our solver's evaluation counts are unavailable: {exc!r}")
+        return {"n_fk": None, "n_jacobian": None, "T_initial": None, "errors": None}
+
+
+def check_session(seed: int, session: Session, q_check: np.ndarray) -> dict[str, Any]:
+    """Solve once with each solver and compare the answers (untimed)."""
+    res = multical.calibrate(session)
+    counts = our_counts(session)
+    k = len(res.names) - 6
+    if counts["errors"] is not None and not np.allclose(
+        counts["errors"], res.x[:k], rtol=0, atol=1e-12
+    ):
+        # solve() with default options no longer is what calibrate() runs: counts would mislead
+        console.print(f"[yellow]seed {seed}: solve() differs from calibrate(); counts dropped")
+        counts = {"n_fk": None, "n_jacobian": None, "T_initial": None, "errors": None}
+    row: dict[str, Any] = {
+        "seed": seed,
+        "ours_iterations": res.iterations,
+        "ours_success": bool(res.success),
+        "ours_message": res.message,
+        "ours_n_fk": counts["n_fk"],
+        "ours_n_jacobian": counts["n_jacobian"],
+    }
+    pred_ours = fk_tcp(res.tcp_mdh, q_check)
+    for method in ("trf", "lm"):
+        prob, sol = solve_baseline(session, method)
+        calls = prob.calls
+        x_ours = ours_vector(res, prob.k)
+        if counts["T_initial"] is not None:
+            T0 = kabsch(prob.p_W, fk_tcp(prob.mdh0, prob.q))
+            row["same_start"] = float(np.max(np.abs(T0 - counts["T_initial"])))
+        names_ok = list(res.names[: prob.k]) == [
+            error_names(session.robot.n_joints)[i] for i in prob.sel
+        ]
+        dx = np.abs(sol.x - x_ours)
+        row[method] = {
+            "residual_calls": calls,
+            "nfev": int(sol.nfev),
+            "njev": None if sol.njev is None else int(sol.njev),
+            "status": int(sol.status),
+            "message": sol.message,
+            "pred_diff_mm": float(
+                np.max(np.abs(fk_tcp(prob.mdh(sol.x[: prob.k]), q_check) - pred_ours))
+            ),
+            "param_diff": float(dx.max()),
+            "errors_diff": float(dx[: prob.k].max()),
+            "rotvec_diff_rad": float(dx[prob.k : prob.k + 3].max()),
+            "t_diff_mm": float(dx[prob.k + 3 :].max()),
+            "cost_baseline": prob.cost(sol.x),
+            "cost_ours": prob.cost(x_ours),
+            "names_match": names_ok,
+        }
+        d = row[method]
+        d["agree"] = bool(
+            d["pred_diff_mm"] < PREDICTION_TOL_MM and d["param_diff"] < PARAMETER_TOL and names_ok
+        )
+        # Which optimum is lower; differences ~1e-11 relative are the cost's round-off floor.
+        d["lower_cost"] = "ours" if d["cost_ours"] < d["cost_baseline"] else method
+    row["ours_cost_reported"] = float(res.cost)
+    return row
+
+
+def main(quick: bool = False, rounds: int | None = None, progress: bool = True) -> dict[str, Any]:
+    seeds = QUICK_SEEDS if quick else SEEDS
+    rounds = rounds or (QUICK_ROUNDS if quick else ROUNDS)
+    sessions = make_sessions(seeds)
+    robot = sessions[0].robot
+    q_check = workspace_configurations(robot, 100, np.random.default_rng(7))
+
+    checks = [check_session(s, ses, q_check) for s, ses in zip(seeds, sessions, strict=True)]
+
+    contenders = {
+        "ours": multical.calibrate,
+        "trf": lambda s: solve_baseline(s, "trf"),
+        "lm": lambda s: solve_baseline(s, "lm"),
+    }
+    timing = run_rounds(contenders, sessions, rounds, label="calibrate", progress=progress)
+
+    def med(key: str, method: str | None = None) -> float:
+        vals = [(c[method][key] if method else c[key]) for c in checks]
+        vals = [v for v in vals if v is not None]
+        return float(np.median(vals)) if vals else float("nan")
+
+    out: dict[str, Any] = {
+        "sessions": len(sessions),
+        "seeds": list(seeds),
+        "readings": sessions[0].n_readings,
+        "unknowns": int(default_error_mask(sessions[0].tcp_mdh).sum()) + 6,
+        "rounds": rounds,
+        "ms": {n: timing.median_ms(n) for n in contenders},
+        "speedup": {m: timing.ratio(m, "ours") for m in ("trf", "lm")},
+        "checks": checks,
+        "agree": all(c[m]["agree"] for c in checks for m in ("trf", "lm")),
+        "max_pred_diff_mm": {m: max(c[m]["pred_diff_mm"] for c in checks) for m in ("trf", "lm")},
+        "max_param_diff": {m: max(c[m]["param_diff"] for c in checks) for m in ("trf", "lm")},
+        "median_residual_calls": {m: med("residual_calls", m) for m in ("trf", "lm")},
+        "median_nfev": {m: med("nfev", m) for m in ("trf", "lm")},
+        "median_njev": {m: med("njev", m) for m in ("trf", "lm")},
+        "ours_all_success": all(c["ours_success"] for c in checks),
+        "max_start_diff": max((c.get("same_start", float("nan")) for c in checks), default=None),
+        "ours_median_iterations": med("ours_iterations"),
+        "ours_median_n_fk": med("ours_n_fk"),
+        "ours_median_n_jacobian": med("ours_n_jacobian"),
+        "targets": {"speedup": TARGET_SPEEDUP, "ours_ms": TARGET_OURS_MS},
+    }
+    return out
+
+
+def print_report(res: dict[str, Any]) -> None:
+    print(
+        f"TX90 identification: {res['sessions']} sessions x {res['readings']} readings, "
+        f"{res['unknowns']} unknowns, {res['rounds']} interleaved rounds"
+    )
+    for name, ms in res["ms"].items():
+        print(f"  {name:5s} {ms:8.3f} ms per solve (median of per-round means)")
+    for m, r in res["speedup"].items():
+        print(f"  speed-up over {m}: {fmt_ratio(r)}  (median, 10-90 % of per-round ratios)")
+    print("  agreement per session (max |dTCP| mm over 100 workspace configs; max |dx|):")
+    for c in res["checks"]:
+        parts = []
+        for m in ("trf", "lm"):
+            d = c[m]
+            parts.append(
+                f"{m}: dTCP {d['pred_diff_mm']:.1e} dx {d['param_diff']:.1e} "
+                f"calls {d['residual_calls']} {'ok' if d['agree'] else 'DISAGREE'}"
+            )
+        print(f"    seed {c['seed']}: " + " | ".join(parts) + f" | ours it {c['ours_iterations']}")
+    print(f"  all agree: {res['agree']}")
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="3 sessions, 3 rounds (smoke run)")
+    ap.add_argument("--rounds", type=int, default=None)
+    args = ap.parse_args()
+    print_report(main(quick=args.quick, rounds=args.rounds))

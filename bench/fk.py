@@ -1,0 +1,107 @@
+"""Benchmark: batch forward kinematics of the TX90 (rod folded in) against roboticstoolbox.
+
+Contenders on the same 100 000 random configurations (uniform within the joint limits):
+``multical.kinematics.mdh.fk_pose`` (n, 4, 4) and ``fk_tcp`` (n, 3); baseline: the
+roboticstoolbox-python ``ETS.eval(q)`` of the same MDH chain, built per link as
+``Rz(theta) Rz(q) tz(d) tx(a) Rx(alpha) Ry(beta)`` (for positions, its translation column).
+The results must agree to 1e-9 (mm for positions, unitless for the rotation part).
+
+Run: ``.venv/bin/python bench/fk.py [--quick]`` (or everything via ``bench/run.py``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import warnings
+from typing import Any
+
+import numpy as np
+from _harness import fmt_ratio, run_rounds
+
+from multical.kinematics.mdh import fk_pose, fk_tcp
+from multical.robots import Rod, staubli_tx90
+
+N_CONFIGS = 100_000
+ROUNDS = 20
+QUICK_ROUNDS = 3
+AGREE_TOL = 1e-9
+TARGET_SPEEDUP = 2.0
+
+
+def build_ets(mdh: np.ndarray) -> Any:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        from roboticstoolbox import ET, ETS
+    ets = ETS()
+    for theta, d, a, alpha, beta in mdh:
+        ets = ets * ET.Rz(theta) * ET.Rz() * ET.tz(d) * ET.tx(a) * ET.Rx(alpha) * ET.Ry(beta)
+    return ets
+
+
+def configurations(n: int, seed: int = 0) -> np.ndarray:
+    lo, hi = staubli_tx90().joint_limits_rad.T
+    return np.random.default_rng(seed).uniform(lo, hi, (n, len(lo)))
+
+
+def main(quick: bool = False, rounds: int | None = None, progress: bool = True) -> dict[str, Any]:
+    rounds = rounds or (QUICK_ROUNDS if quick else ROUNDS)
+    robot = staubli_tx90()
+    mdh = Rod(125.0, 500.0, 90.0).tcp_mdh(robot.mdh)
+    ets = build_ets(mdh)
+    q = configurations(N_CONFIGS)
+
+    T_ours = fk_pose(mdh, q)
+    T_rtb = ets.eval(q)
+    p_ours = fk_tcp(mdh, q)
+    diff_pos = float(np.max(np.abs(T_ours[:, :3, 3] - T_rtb[:, :3, 3])))
+    diff_rot = float(np.max(np.abs(T_ours[:, :3, :3] - T_rtb[:, :3, :3])))
+    diff_bottom = float(np.max(np.abs(T_ours[:, 3] - T_rtb[:, 3])))
+    diff_tcp = float(np.max(np.abs(p_ours - T_rtb[:, :3, 3])))
+    del T_ours, T_rtb, p_ours
+
+    contenders = {
+        "fk_pose": lambda qq: fk_pose(mdh, qq),
+        "fk_tcp": lambda qq: fk_tcp(mdh, qq),
+        "rtb": lambda qq: ets.eval(qq),
+        "rtb_tcp": lambda qq: ets.eval(qq)[:, :3, 3].copy(),
+    }
+    timing = run_rounds(contenders, [q], rounds, label="fk", progress=progress)
+    return {
+        "n_configs": N_CONFIGS,
+        "rounds": rounds,
+        "ets": str(ets),
+        "ms": {n: timing.median_ms(n) for n in contenders},
+        "speedup": {
+            "fk_pose": timing.ratio("rtb", "fk_pose"),
+            "fk_tcp": timing.ratio("rtb_tcp", "fk_tcp"),
+        },
+        "max_diff": {
+            "position_mm": diff_pos,
+            "rotation": diff_rot,
+            "bottom_row": diff_bottom,
+            "fk_tcp_mm": diff_tcp,
+        },
+        "agree": max(diff_pos, diff_rot, diff_bottom, diff_tcp) < AGREE_TOL,
+        "targets": {"speedup": TARGET_SPEEDUP},
+    }
+
+
+def print_report(res: dict[str, Any]) -> None:
+    print(f"TX90 batch FK: {res['n_configs']} configurations, {res['rounds']} interleaved rounds")
+    for name, ms in res["ms"].items():
+        print(f"  {name:8s} {ms:8.2f} ms per batch (median)")
+    for name, r in res["speedup"].items():
+        print(f"  speed-up of {name} over roboticstoolbox: {fmt_ratio(r)}")
+    d = res["max_diff"]
+    print(
+        f"  max |diff|: position {d['position_mm']:.1e} mm, rotation {d['rotation']:.1e}, "
+        f"fk_tcp {d['fk_tcp_mm']:.1e} mm; agree to {AGREE_TOL:g}: {res['agree']}"
+    )
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="3 rounds (smoke run)")
+    ap.add_argument("--rounds", type=int, default=None)
+    args = ap.parse_args()
+    print_report(main(quick=args.quick, rounds=args.rounds))
