@@ -36,6 +36,10 @@ def accuracy(predicted_mm: Array, measured_mm: Array) -> AccuracyStats:
     """Mean / max / median / std / rms of the registered position errors, mm."""
     d = registered_errors(predicted_mm, measured_mm)
     return AccuracyStats(
-        float(d.mean()), float(d.max()), float(np.median(d)), float(d.std()),
-        float(np.sqrt(np.mean(d**2))), len(d),
+        float(d.mean()),
+        float(d.max()),
+        float(np.median(d)),
+        float(d.std()),
+        float(np.sqrt(np.mean(d**2))),
+        len(d),
     )

@@ -15,8 +15,14 @@ from multical.validation import AccuracyStats, registered_errors
 
 
 def _stats(d: np.ndarray) -> AccuracyStats:
-    return AccuracyStats(float(d.mean()), float(d.max()), float(np.median(d)), float(d.std()),
-                         float(np.sqrt(np.mean(d**2))), len(d))
+    return AccuracyStats(
+        float(d.mean()),
+        float(d.max()),
+        float(np.median(d)),
+        float(d.std()),
+        float(np.sqrt(np.mean(d**2))),
+        len(d),
+    )
 
 
 def run_demo(seeds: int = 20, per_position: int = 8) -> int:
@@ -31,7 +37,10 @@ def run_demo(seeds: int = 20, per_position: int = 8) -> int:
     solve_s = 0.0
     noise = SimulationNoise(sensor_mm=0.003, encoder_rad=float(np.deg2rad(0.0005)), datum_mm=0.017)
     with Progress(
-        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
         console=c,
     ) as progress:
         task = progress.add_task("simulate, calibrate, validate", total=seeds)
@@ -45,7 +54,10 @@ def run_demo(seeds: int = 20, per_position: int = 8) -> int:
             after.append(registered_errors(fk_tcp(result.tcp_mdh, q), measured))
             progress.advance(task)
     render.accuracy_table(
-        {"before (nominal)": _stats(np.concatenate(before)), "after (calibrated)": _stats(np.concatenate(after))},
+        {
+            "before (nominal)": _stats(np.concatenate(before)),
+            "after (calibrated)": _stats(np.concatenate(after)),
+        },
         title=f"TCP position error over {seeds} cells x 100 validation configurations (mm)",
     )
     c.print(f"mean identification time {solve_s / seeds * 1000:.2f} ms per session")

@@ -81,24 +81,20 @@ def _document_format(path: str) -> str | None:
 def cmd_score(args: argparse.Namespace) -> int:
     from multical.validation import accuracy
 
-    if _document_format(args.model) == RESULT_FORMAT:
+    fmt = _document_format(args.model)
+    if fmt == RESULT_FORMAT:
         result = load_result(args.model)
-        n_joints, predict, label = result.robot.n_joints, result.predict, "calibrated"
-    elif _document_format(args.model) == SESSION_FORMAT:
+        n_joints, tcp_mdh, label = result.robot.n_joints, result.tcp_mdh, "calibrated"
+    elif fmt == SESSION_FORMAT:
         session = load_session(args.model)
-        tcp = session.tcp_mdh
-
-        def predict(q_deg: np.ndarray) -> np.ndarray:
-            return fk_tcp(tcp, np.deg2rad(q_deg))
-
-        n_joints, label = session.robot.n_joints, "nominal"
+        n_joints, tcp_mdh, label = session.robot.n_joints, session.tcp_mdh, "nominal"
     else:
         raise UsageError(
             f"{args.model}: expected a {RESULT_FORMAT} result or a {SESSION_FORMAT} session file "
             "(readable JSON with that format field)"
         )
     q, measured = read_validation_csv(args.validation, n_joints)
-    render.accuracy_table({label: accuracy(predict(q), measured)})
+    render.accuracy_table({label: accuracy(fk_tcp(tcp_mdh, np.deg2rad(q)), measured)})
     return 0
 
 
@@ -107,8 +103,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from multical.simulate import SimulationNoise, simulate_session, simulate_validation
 
     rod = Rod(*args.rod)
-    noise = SimulationNoise(args.sensor_sigma_mm, float(np.deg2rad(args.encoder_sigma_deg)), args.datum_sigma_mm)
-    session, truth = simulate_session(rod=rod, per_position=args.per_position, noise=noise, seed=args.seed)
+    noise = SimulationNoise(
+        args.sensor_sigma_mm, float(np.deg2rad(args.encoder_sigma_deg)), args.datum_sigma_mm
+    )
+    session, truth = simulate_session(
+        rod=rod, per_position=args.per_position, noise=noise, seed=args.seed
+    )
     session.save(args.output)
     msg = f"wrote {session.n_readings} readings to {args.output}"
     if args.validation:
@@ -126,14 +126,20 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="multical", description=__doc__.splitlines()[0] if __doc__ else None)
+    p = argparse.ArgumentParser(
+        prog="multical", description=__doc__.splitlines()[0] if __doc__ else None
+    )
     sub = p.add_subparsers(dest="command", required=True)
 
     c = sub.add_parser("calibrate", help="identify MDH errors and the device pose from a session")
     c.add_argument("session", help="multical.session/1 JSON file")
     c.add_argument("-o", "--output", help="write the multical.result/1 JSON here")
-    c.add_argument("--parameters", default="default", choices=["default", "all"],
-                   help="error set: the minimal complete one (default) or all 5N for diagnosis")
+    c.add_argument(
+        "--parameters",
+        default="default",
+        choices=["default", "all"],
+        help="error set: the minimal complete one (default) or all 5N for diagnosis",
+    )
     c.add_argument("--initial-frame", default="kabsch", choices=["kabsch", "eq4"])
     c.add_argument("--weighted", action="store_true", help="weight by the noise model below")
     c.add_argument("--sensor-sigma-mm", type=float, default=0.003)
@@ -157,15 +163,22 @@ def build_parser() -> argparse.ArgumentParser:
     si.add_argument("--validation", help="also write a validation CSV here")
     si.add_argument("--validation-count", type=int, default=100)
     si.add_argument("--per-position", type=int, default=8)
-    si.add_argument("--rod", type=float, nargs=3, default=[125.0, 500.0, 90.0],
-                    metavar=("L1_MM", "L2_MM", "GAMMA_DEG"))
+    si.add_argument(
+        "--rod",
+        type=float,
+        nargs=3,
+        default=[125.0, 500.0, 90.0],
+        metavar=("L1_MM", "L2_MM", "GAMMA_DEG"),
+    )
     si.add_argument("--sensor-sigma-mm", type=float, default=0.003)
     si.add_argument("--encoder-sigma-deg", type=float, default=0.0)
     si.add_argument("--datum-sigma-mm", type=float, default=0.0)
     si.add_argument("--seed", type=int, default=0)
     si.set_defaults(func=cmd_simulate)
 
-    d = sub.add_parser("demo", help="simulate, calibrate and validate TX90 cells; print before/after")
+    d = sub.add_parser(
+        "demo", help="simulate, calibrate and validate TX90 cells; print before/after"
+    )
     d.add_argument("--seeds", type=int, default=20)
     d.add_argument("--per-position", type=int, default=8)
     d.set_defaults(func=cmd_demo)

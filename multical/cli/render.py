@@ -28,7 +28,7 @@ def calibration_summary(result: CalibrationResult, session: Session, output: str
     t = Table(title=f"Identified MDH errors ({session.robot.model}, {session.n_readings} readings)")
     t.add_column("error")
     t.add_column("value", justify="right")
-    t.add_column("± 1σ", justify="right")
+    t.add_column("± 1 sigma", justify="right")
     t.add_column("unit")
     for name, v, se in zip(result.names[:k], result.x[:k], result.std_errors[:k], strict=True):
         ang = _is_angle(name)
@@ -39,7 +39,8 @@ def calibration_summary(result: CalibrationResult, session: Session, output: str
     o = result.observability
     rs = result.residual_stats()
     c.print(
-        f"observability O1 {o.O1:.4f}  O2 {o.O2:.4f}  O3 {o.O3:.4f}  condition {o.condition_number:.1f}"
+        f"observability O1 {o.O1:.4f}  O2 {o.O2:.4f}  O3 {o.O3:.4f}  "
+        f"condition {o.condition_number:.1f}"
         f"  rank {result.rank}/{len(result.names)}"
     )
     c.print(
@@ -58,5 +59,12 @@ def accuracy_table(rows: dict[str, AccuracyStats], title: str = "TCP position er
     for col in ("model", "mean", "max", "median", "std", "n"):
         t.add_column(col, justify="right" if col != "model" else "left")
     for label, s in rows.items():
-        t.add_row(label, f"{s.mean_mm:.3f}", f"{s.max_mm:.3f}", f"{s.median_mm:.3f}", f"{s.std_mm:.3f}", str(s.n))
+        t.add_row(
+            label,
+            f"{s.mean_mm:.3f}",
+            f"{s.max_mm:.3f}",
+            f"{s.median_mm:.3f}",
+            f"{s.std_mm:.3f}",
+            str(s.n),
+        )
     console().print(t)

@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg.lapack import dpotrf, dpotri
 from scipy.stats import chi2
 
 from multical.identify.identifiability import coupled_pairs
@@ -22,6 +23,17 @@ from multical.observability.indices import observability_from_singular_values
 Array = NDArray[np.float64]
 
 
+def _spd_inverse(A: Array) -> Array:
+    """Inverse of a symmetric positive definite matrix by Cholesky (LAPACK dpotrf/dpotri)."""
+    L, info = dpotrf(A, lower=1)
+    if info == 0:
+        inv, info = dpotri(L, lower=1)
+        if info == 0:
+            full: Array = np.tril(inv) + np.tril(inv, -1).T
+            return full
+    return np.asarray(np.linalg.pinv(A), dtype=float)
+
+
 def _resolve_mask(session: Session, parameters: Any) -> NDArray[np.bool_]:
     N = session.robot.n_joints
     if parameters is None or parameters == "default":
@@ -36,7 +48,9 @@ def _resolve_mask(session: Session, parameters: Any) -> NDArray[np.bool_]:
     mask = np.zeros(5 * N, dtype=bool)
     for name in parameters:
         if name not in all_names:
-            raise InputError("parameters", f"unknown error {name!r}; names look like 'dtheta2', 'da1'")
+            raise InputError(
+                "parameters", f"unknown error {name!r}; names look like 'dtheta2', 'da1'"
+            )
         mask[all_names.index(name)] = True
     return mask
 
@@ -63,7 +77,6 @@ def calibrate(
     mask = _resolve_mask(session, parameters)
     N = session.robot.n_joints
     names = [n for n, m in zip(error_names(N), mask, strict=True) if m] + list(POSE_NAMES)
-    k = int(mask.sum())
     options = SolverOptions(
         max_iterations=max_iterations,
         initial_frame=initial_frame,
@@ -71,7 +84,13 @@ def calibrate(
         linear_step=linear_step,
     )
     out = solve(
-        session.tcp_mdh, mask, session.joints_rad, session.p_W_mm, session.position_index, names, options
+        session.tcp_mdh,
+        mask,
+        session.joints_rad,
+        session.p_W_mm,
+        session.position_index,
+        names,
+        options,
     )
     ident = out.identifiability
     m, p = out.J.shape
@@ -80,7 +99,7 @@ def calibrate(
     # Covariance in the identified subspace, lifted back; unidentified parameters get NaN.
     basis = ident.basis if ident.basis is not None else np.eye(p)
     Jr = out.J @ basis
-    cov_z = np.linalg.inv(Jr.T @ Jr)
+    cov_z = _spd_inverse(Jr.T @ Jr)
     dof = m - ident.rank
     rss = float(out.r @ out.r)
     if noise is None:
@@ -95,7 +114,8 @@ def calibrate(
             if not lo <= rss <= hi:
                 warnings.append(
                     f"the noise model does not fit the residuals (chi-square {rss:.1f} for {dof} "
-                    f"degrees of freedom, expected {lo:.0f}-{hi:.0f}); standard errors assume it does"
+                    f"degrees of freedom, expected {lo:.0f}-{hi:.0f}); "
+                    "standard errors assume it does"
                 )
     std = np.sqrt(np.clip(np.diag(cov), 0, None))
     unident = set(ident.unidentifiable)
@@ -118,7 +138,9 @@ def calibrate(
         warnings.append(f"weakly identifiable combination (noise amplified): {wd}")
     pairs = coupled_pairs(corr, names)
     for a, b, rho in pairs[:10]:
-        warnings.append(f"{a} and {b} are coupled (correlation {rho:+.3f}); their split is uncertain")
+        warnings.append(
+            f"{a} and {b} are coupled (correlation {rho:+.3f}); their split is uncertain"
+        )
     if dof <= 0:
         warnings.append("no spare equations: the residual cannot estimate the noise")
     if not out.success:
@@ -151,7 +173,9 @@ def calibrate(
         warnings=warnings,
         coupled=pairs,
         options={
-            "parameters": "custom" if parameters not in (None, "default", "all") else (parameters or "default"),
+            "parameters": "custom"
+            if parameters not in (None, "default", "all")
+            else (parameters or "default"),
             "initial_frame": initial_frame,
             "weighted": noise is not None,
             "noise": None if noise is None else vars(noise),

@@ -46,7 +46,25 @@ def _describe(vec: Array, names: list[str], top: int = 4) -> str:
     return " ".join(parts) if parts else names[int(order[0])]
 
 
-def analyse(J: Array, names: list[str], scale: Array) -> Identifiability:
+def _select_columns(Jn: Array, order: NDArray[np.int64], tol: float) -> list[int]:
+    """Greedy column selection in priority order: keep a column when its part orthogonal to
+    the kept ones exceeds ``tol`` (so exact and near dependencies drop the later column)."""
+    kept: list[int] = []
+    Q = np.zeros((Jn.shape[0], 0))
+    for j in order:
+        c = Jn[:, j]
+        resid = c - Q @ (Q.T @ c)
+        resid -= Q @ (Q.T @ resid)  # re-orthogonalise once (classical Gram-Schmidt, twice)
+        norm = float(np.linalg.norm(resid))
+        if norm > tol:
+            kept.append(int(j))
+            Q = np.hstack([Q, (resid / norm)[:, None]])
+    return sorted(kept)
+
+
+def analyse(
+    J: Array, names: list[str], scale: Array, priority: NDArray[np.int64] | None = None
+) -> Identifiability:
     """Rank analysis of the identification Jacobian J (m, p) with column names ``names``.
 
     ``scale`` (p,) turns parameters into lengths (``physical_scale``): the analysis is of
@@ -54,6 +72,10 @@ def analyse(J: Array, names: list[str], scale: Array) -> Identifiability:
     parameter the TCP barely feels in those terms is reported weak or unidentifiable, as it
     is; scaling columns to unit norm instead would hide that. The singular values are also
     those of the observability indices.
+
+    When the set is rank deficient, the unknowns are chosen greedily in ``priority`` order
+    (default: as given) and the rest are held at nominal and named unidentifiable, rather
+    than spreading a minimum-norm solution over them: a dropped error then really is zero.
     """
     Jn = J / scale
     # Spectrum (and right singular vectors) from the normal matrix: eigh of (p, p) costs half
@@ -74,19 +96,21 @@ def analyse(J: Array, names: list[str], scale: Array) -> Identifiability:
     V = V[:, ::-1]
     null = V[:, ~keep]
     if rank < p:
-        # Map back to physical coordinates: delta = diag(1/scale) V_r z.
-        result.basis = V[:, keep] / scale[:, None]
-        result.basis[~np.isfinite(result.basis)] = 0.0
+        order = np.arange(p) if priority is None else np.asarray(priority)
+        kept = _select_columns(Jn, order, RANK_RTOL * smax)
+        result.rank = len(kept)
+        result.basis = np.eye(p)[:, kept]
         result.null_directions = [_describe(null[:, j], names) for j in range(null.shape[1])]
-        share = np.linalg.norm(null, axis=1)
-        result.unidentifiable = [names[j] for j in range(p) if share[j] > 0.5]
+        result.unidentifiable = [names[j] for j in range(p) if j not in set(kept)]
     result.weak_directions = [
         f"{_describe(V[:, j], names)} (singular value ratio {s_full[j] / smax:.1e})" for j in weak
     ]
     return result
 
 
-def coupled_pairs(correlation: Array, names: list[str], limit: float = COUPLING_ABS_RHO) -> list[tuple[str, str, float]]:
+def coupled_pairs(
+    correlation: Array, names: list[str], limit: float = COUPLING_ABS_RHO
+) -> list[tuple[str, str, float]]:
     """Pairs (name_i, name_j, rho) with |rho| > limit, strongest first."""
     c = np.asarray(correlation)
     ii, jj = np.nonzero(np.abs(np.triu(c, 1)) > limit)

@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from multical.kinematics.mdh import ALPHA, BETA, COLUMNS, D, THETA
+from multical.kinematics.mdh import ALPHA, BETA, COLUMNS, THETA, D
 
 Array = NDArray[np.float64]
 

@@ -85,7 +85,8 @@ class CalibrationResult:
         q = np.atleast_2d(np.asarray(joints_deg, dtype=float))
         if q.shape[1] != self.robot.n_joints:
             raise InputError(
-                "joints_deg", f"has {q.shape[1]} columns; the robot has {self.robot.n_joints} joints"
+                "joints_deg",
+                f"has {q.shape[1]} columns; the robot has {self.robot.n_joints} joints",
             )
         if not np.all(np.isfinite(q)):
             raise InputError("joints_deg", "contains non-finite values")
@@ -110,7 +111,11 @@ class CalibrationResult:
                 "joint_limits_deg": np.rad2deg(self.robot.joint_limits_rad).tolist(),
             },
             "nominal": {"mdh": mdh_to_rows(self.nominal.mdh)},
-            "rod": {"l1_mm": self.rod.l1_mm, "l2_mm": self.rod.l2_mm, "gamma_deg": self.rod.gamma_deg},
+            "rod": {
+                "l1_mm": self.rod.l1_mm,
+                "l2_mm": self.rod.l2_mm,
+                "gamma_deg": self.rod.gamma_deg,
+            },
             "T_base_W": self.T_base_W.tolist(),
             "errors": [
                 {
@@ -157,7 +162,9 @@ class _Doc:
         node = self.doc
         for key in path.split("."):
             if not isinstance(node, dict) or key not in node:
-                raise InputError(path, f"is missing from {self.where}; is it a {RESULT_FORMAT} file?")
+                raise InputError(
+                    path, f"is missing from {self.where}; is it a {RESULT_FORMAT} file?"
+                )
             node = node[key]
         return node
 
@@ -181,7 +188,9 @@ def load_result(source: str | Path | dict[str, Any]) -> CalibrationResult:
         except OSError as exc:
             raise InputError("", f"cannot read result file {where!r}: {exc.strerror}") from None
         except json.JSONDecodeError as exc:
-            raise InputError("", f"{where} is not valid JSON (line {exc.lineno}: {exc.msg})") from None
+            raise InputError(
+                "", f"{where} is not valid JSON (line {exc.lineno}: {exc.msg})"
+            ) from None
     if not isinstance(doc, dict) or doc.get("format") != RESULT_FORMAT:
         got = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
         raise InputError("format", f"is {got!r} in {where}; expected {RESULT_FORMAT!r}")
@@ -190,7 +199,9 @@ def load_result(source: str | Path | dict[str, Any]) -> CalibrationResult:
     model = d.convert("robot.model", str)
     robot = d.convert("robot.mdh", lambda v: Robot(model, mdh_from_rows(v), limits))
     nominal = d.convert("nominal.mdh", lambda v: Robot(model, mdh_from_rows(v), limits))
-    rod = d.convert("rod", lambda v: Rod(float(v["l1_mm"]), float(v["l2_mm"]), float(v["gamma_deg"])))
+    rod = d.convert(
+        "rod", lambda v: Rod(float(v["l1_mm"]), float(v["l2_mm"]), float(v["gamma_deg"]))
+    )
     names = d.convert("correlation.names", lambda v: [str(n) for n in v])
     k = len(names) - 6
     angle = [n.startswith(("dtheta", "dalpha", "dbeta", "W_r")) for n in names]
@@ -204,7 +215,9 @@ def load_result(source: str | Path | dict[str, Any]) -> CalibrationResult:
     if not isinstance(errors, list) or len(errors) != k:
         raise InputError("errors", f"in {where} must list {k} errors, one per name")
     x = d.convert("errors", lambda v: [internal(e["value"], angle[i]) for i, e in enumerate(v)])
-    se = d.convert("errors", lambda v: [internal(e["std_error"], angle[i]) for i, e in enumerate(v)])
+    se = d.convert(
+        "errors", lambda v: [internal(e["std_error"], angle[i]) for i, e in enumerate(v)]
+    )
     se += d.convert(
         "pose_std_errors", lambda v: [internal(v[n], angle[k + j]) for j, n in enumerate(names[k:])]
     )

@@ -25,7 +25,7 @@ from scipy.linalg.lapack import dposv
 from multical.identify.identifiability import Identifiability, analyse
 from multical.identify.initial import InitialFrame, initial_frame
 from multical.identify.noise import NoiseModel
-from multical.identify.parameters import physical_scale
+from multical.identify.parameters import default_error_mask, physical_scale
 from multical.kinematics.mdh import THETA, chain, fk_tcp, jacobian_from_chain
 
 Array = NDArray[np.float64]
@@ -102,12 +102,16 @@ class _Problem:
         ch = chain(self.mdh(e), self.q)
         return ch.tcp_base, jacobian_from_chain(ch)
 
-    def jacobian(self, Je_full: Array, R: Array) -> Array:
-        """(3n, k + 6): error columns (selected) then pose columns (omega, v). A new array."""
+    def jacobian(self, Je_full: Array, R: Array, w_base: Array | None = None) -> Array:
+        """(3n, k + 6): error columns (selected) then pose columns (omega, v). A new array.
+
+        ``w_base`` (n, 3) replaces ``R p_W`` in the pose columns: passing the model TCP minus
+        t gives the design Jacobian of the noise-free problem (see :func:`solve`).
+        """
         n, k = self.n, len(self.sel)
         J = np.empty((n, 3, k + 6))
         J[:, :, :k] = Je_full[self.sel].T  # (k, 3, n) -> (n, 3, k)
-        w = self.p_W @ R.T
+        w = self.p_W @ R.T if w_base is None else w_base
         w0, w1, w2 = w[:, 0], w[:, 1], w[:, 2]
         J[:, :, k:] = 0.0
         J[:, 0, k + 1], J[:, 0, k + 2] = -w2, w1  # d r / d omega = [R p_W]_x
@@ -163,7 +167,6 @@ def solve(
     opt = options or SolverOptions()
     prob = _Problem(tcp_mdh, flat_mask, q_rad, p_W, position_index)
     k = len(prob.sel)
-    p = k + 6
 
     # Nominal evaluation: FK for the initial frame, Jacobian for rank, Eq. 9 and the first step.
     tcp0, Jfull0 = prob.full_jacobian(np.zeros(k))
@@ -175,7 +178,17 @@ def solve(
         J_q = np.transpose(Jfull0[THETA::5], (2, 1, 0))  # (n, 3, N)
         prob.W = opt.noise.whitening(position_index, J_q)
     J = prob.jacobian(Jfull0, R)
-    ident = analyse(J, names, physical_scale(flat_mask))
+    step_scale = physical_scale(flat_mask)
+    # Identifiability from the design Jacobian: pose columns taken at the model TCP, as if the
+    # readings fitted exactly. The symmetries between the W pose and the errors (a turn about
+    # the base z axis, say) leave the cost unchanged but turn the residual with them, so the
+    # Jacobian at a misfit start (~1 mm) shows them as merely weak (~1e-3), not as null.
+    # If something cannot be identified, keep the pose and the default (minimal) errors first.
+    preferred = default_error_mask(prob.mdh0).ravel()[prob.sel]
+    priority = np.concatenate(
+        [np.arange(k, k + 6), np.flatnonzero(preferred), np.flatnonzero(~preferred)]
+    )
+    ident = analyse(prob.jacobian(Jfull0, R, w_base=tcp0 - t), names, step_scale, priority)
     P = ident.basis  # None when full rank
 
     def reduced(Jm: Array) -> Array:
@@ -200,22 +213,22 @@ def solve(
         r = prob.weigh(prob.raw_residual(tcp, R, t).ravel())
         J = prob.jacobian(Jfull0, R)
 
-    step_scale = physical_scale(flat_mask)
     scale = np.linalg.norm(reduced(J), axis=0)
     scale[scale == 0] = 1.0
     cost = 0.5 * float(r @ r)
     lam = 1e-6
-    Jfull_last = Jfull0
 
-    def refresh(e: Array, R: Array) -> tuple[Array, Array, float]:
+    def refresh(e: Array, R: Array) -> tuple[Array, float]:
+        """Re-linearise at (e, R): the Jacobian, and the distance moved since (zero)."""
         nonlocal n_jac
         _, Jf = prob.full_jacobian(e)
         n_jac += 1
-        return prob.jacobian(Jf, R), Jf, 0.0
+        return prob.jacobian(Jf, R), 0.0
+
     moved_mm = 0.0  # distance moved since the error Jacobian was evaluated, mm at the TCP
     success, message = False, "iteration limit reached"
     it = 0
-    for it in range(1, opt.max_iterations + 1):
+    for it in range(1, opt.max_iterations + 1):  # noqa: B007 (reported after the loop)
         Jr = reduced(J)
         A = Jr.T @ Jr
         g = Jr.T @ r
@@ -253,7 +266,7 @@ def solve(
                     success, message = True, "converged: no further decrease possible"
                     break
                 lam = 1e-6
-                J, Jfull_last, moved_mm = refresh(e, R)
+                J, moved_mm = refresh(e, R)
             continue
         e, R, t, r, cost, tcp = e_t, R_t, t_t, r_t, cost_t, tcp_t
         lam = max(lam * max(1 / 3, 1 - (2 * rho - 1) ** 3), 1e-12)
@@ -261,7 +274,7 @@ def solve(
         if abs(rho - 1.0) > 0.25 or (negligible and moved_mm > _JACOBIAN_REUSE_MM):
             # The linear model predicted the decrease poorly, or we are converging far from
             # where the Jacobian was taken: re-linearise (it is frozen otherwise).
-            J, Jfull_last, moved_mm = refresh(e, R)
+            J, moved_mm = refresh(e, R)
     raw = prob.raw_residual(tcp, R, t)
     return SolveOutput(
         errors=e,

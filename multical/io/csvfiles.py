@@ -1,5 +1,7 @@
-"""CSV interchange (docs/formats.md): JOINTS.csv ``j1_deg..jN_deg``, POSITIONS.csv ``x_mm,y_mm,z_mm``;
-a validation set has both (joints then the measured TCP in the base frame)."""
+"""CSV interchange (docs/formats.md).
+
+JOINTS.csv has ``j1_deg..jN_deg``, POSITIONS.csv ``x_mm,y_mm,z_mm``; a validation set has
+both (joints, then the measured TCP in the base frame)."""
 
 from __future__ import annotations
 

@@ -126,7 +126,7 @@ def fk_pose(mdh: ArrayLike, q_rad: ArrayLike) -> Array:
 
 
 def fk_frames(mdh: ArrayLike, q_rad: ArrayLike) -> Array:
-    """Homogeneous frames ``T_base_i`` for i = 1..N. mdh : (N, 5); q_rad : (n, N) -> (n, N, 4, 4)."""
+    """Homogeneous frames ``T_base_i``, i = 1..N. mdh : (N, 5); q_rad : (n, N) -> (n, N, 4, 4)."""
     fr = chain(mdh, q_rad).frames[1:]  # (N, 3 rows, n, 4 cols)
     N, _, n, _ = fr.shape
     T = np.zeros((n, N, 4, 4))

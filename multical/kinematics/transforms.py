@@ -27,21 +27,27 @@ def rot_x(angle_rad: ArrayLike) -> Array:
     """Rotation about x. angle_rad : (...) -> (..., 3, 3)."""
     a = np.asarray(angle_rad, dtype=float)
     c, s, o, z = np.cos(a), np.sin(a), np.ones_like(a), np.zeros_like(a)
-    return np.stack([np.stack([o, z, z], -1), np.stack([z, c, -s], -1), np.stack([z, s, c], -1)], -2)
+    return np.stack(
+        [np.stack([o, z, z], -1), np.stack([z, c, -s], -1), np.stack([z, s, c], -1)], -2
+    )
 
 
 def rot_y(angle_rad: ArrayLike) -> Array:
     """Rotation about y. angle_rad : (...) -> (..., 3, 3)."""
     a = np.asarray(angle_rad, dtype=float)
     c, s, o, z = np.cos(a), np.sin(a), np.ones_like(a), np.zeros_like(a)
-    return np.stack([np.stack([c, z, s], -1), np.stack([z, o, z], -1), np.stack([-s, z, c], -1)], -2)
+    return np.stack(
+        [np.stack([c, z, s], -1), np.stack([z, o, z], -1), np.stack([-s, z, c], -1)], -2
+    )
 
 
 def rot_z(angle_rad: ArrayLike) -> Array:
     """Rotation about z. angle_rad : (...) -> (..., 3, 3)."""
     a = np.asarray(angle_rad, dtype=float)
     c, s, o, z = np.cos(a), np.sin(a), np.ones_like(a), np.zeros_like(a)
-    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
+    return np.stack(
+        [np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2
+    )
 
 
 def exp_so3(omega_rad: ArrayLike) -> Array:
@@ -57,27 +63,32 @@ def exp_so3(omega_rad: ArrayLike) -> Array:
 
 
 def log_so3(R: ArrayLike) -> Array:
-    """Rotation vector of a rotation matrix, the inverse of :func:`exp_so3` for angles < pi.
+    """Rotation vector of a rotation matrix, the inverse of :func:`exp_so3` (angle in [0, pi]).
 
-    R : (..., 3, 3) -> (..., 3), radians.
+    R : (..., 3, 3) -> (..., 3), radians. The angle comes from ``atan2(|v| / 2, (tr - 1) / 2)``
+    (v the antisymmetric part), accurate over the whole range; beyond pi/2 the axis comes from
+    the symmetric part, which stays well conditioned where v vanishes near pi.
     """
     R = np.asarray(R, dtype=float)
-    cos = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
-    theta = np.arccos(cos)
-    v = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
+    v = np.stack(
+        [R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1
+    )
+    vnorm = np.linalg.norm(v, axis=-1)
+    cos = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0
+    theta = np.arctan2(vnorm / 2.0, cos)
     small = theta < 1e-8
-    near_pi = theta > np.pi - 1e-6
-    sin = np.sin(np.where(small, 1.0, theta))
-    scale = np.where(small, 0.5 + theta**2 / 12.0, theta / (2.0 * sin))
+    # theta / (2 sin theta) = theta / |v|; its series near 0 avoids 0/0.
+    scale = np.where(small, 0.5 + theta**2 / 12.0, theta / np.where(small, 1.0, vnorm))
     w = scale[..., None] * v
-    if np.any(near_pi):
-        # Near pi the antisymmetric part vanishes: take the axis from the symmetric part.
+    wide = theta > np.pi / 2
+    if np.any(wide):
+        # u u^T = (S - cos I) / (1 - cos) with S the symmetric part; take the best column.
         S = (R + np.swapaxes(R, -1, -2)) / 2.0 - cos[..., None, None] * np.eye(3)
-        col = np.argmax(np.abs(np.diagonal(S, axis1=-2, axis2=-1)), axis=-1)
+        col = np.argmax(np.diagonal(S, axis1=-2, axis2=-1), axis=-1)
         axis = np.take_along_axis(S, col[..., None, None].repeat(3, -1), -2)[..., 0, :]
         axis = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
         axis = axis * np.where(np.sum(axis * v, -1, keepdims=True) < 0, -1.0, 1.0)
-        w = np.where(near_pi[..., None], theta[..., None] * axis, w)
+        w = np.where(wide[..., None], theta[..., None] * axis, w)
     return w
 
 
@@ -139,7 +150,9 @@ def kabsch(p_from: ArrayLike, p_to: ArrayLike, weights: ArrayLike | None = None)
     a = np.asarray(p_from, dtype=float)
     b = np.asarray(p_to, dtype=float)
     if a.shape != b.shape or a.ndim != 2 or a.shape[1] != 3:
-        raise ValueError(f"kabsch needs two (n, 3) arrays of equal shape, got {a.shape} and {b.shape}")
+        raise ValueError(
+            f"kabsch needs two (n, 3) arrays of equal shape, got {a.shape} and {b.shape}"
+        )
     if weights is None:
         ca, cb = a.mean(0), b.mean(0)
         H = (a - ca).T @ (b - cb)

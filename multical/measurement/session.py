@@ -70,7 +70,11 @@ class Session:
                 "mdh": self.robot.mdh_rows(),
                 "joint_limits_deg": np.rad2deg(self.robot.joint_limits_rad).tolist(),
             },
-            "rod": {"l1_mm": self.rod.l1_mm, "l2_mm": self.rod.l2_mm, "gamma_deg": self.rod.gamma_deg},
+            "rod": {
+                "l1_mm": self.rod.l1_mm,
+                "l2_mm": self.rod.l2_mm,
+                "gamma_deg": self.rod.gamma_deg,
+            },
             "fixture": {"positions_mm": self.fixture_positions_W_mm.tolist()},
             "measurements": [
                 {
@@ -161,17 +165,26 @@ def _parse_robot(doc: dict[str, Any]) -> Robot:
                 if key == "beta_deg":
                     parsed[key] = 0.0
                     continue
-                raise SessionError(f"{f}.{key}", f"is missing; each row needs {', '.join(MDH_FIELDS)}")
+                raise SessionError(
+                    f"{f}.{key}", f"is missing; each row needs {', '.join(MDH_FIELDS)}"
+                )
             parsed[key] = _number(row[key], f"{f}.{key}")
         rows.append(parsed)
     limits = robot.get("joint_limits_deg")
     if limits is not None:
         if not isinstance(limits, list) or len(limits) != len(rows):
-            raise SessionError("robot.joint_limits_deg", f"expected {len(rows)} [lower, upper] pairs")
-        lim = [_vector(v, f"robot.joint_limits_deg[{i}]", 2, "lower, upper in degrees") for i, v in enumerate(limits)]
+            raise SessionError(
+                "robot.joint_limits_deg", f"expected {len(rows)} [lower, upper] pairs"
+            )
+        lim = [
+            _vector(v, f"robot.joint_limits_deg[{i}]", 2, "lower, upper in degrees")
+            for i, v in enumerate(limits)
+        ]
         for i, (lo, hi) in enumerate(lim):
             if lo >= hi:
-                raise SessionError(f"robot.joint_limits_deg[{i}]", f"lower {lo} is not below upper {hi}")
+                raise SessionError(
+                    f"robot.joint_limits_deg[{i}]", f"lower {lo} is not below upper {hi}"
+                )
         return Robot.from_rows(model, rows, np.array(lim))
     if model in PRESETS and len(rows) == preset(model).n_joints:
         return Robot.from_rows(model, rows, np.rad2deg(preset(model).joint_limits_rad))
@@ -194,7 +207,10 @@ def _parse_fixture(doc: dict[str, Any]) -> Array:
     if not isinstance(positions, list) or not positions:
         raise SessionError("fixture.positions_mm", "expected a non-empty list of [x, y, z] in mm")
     return np.array(
-        [_vector(p, f"fixture.positions_mm[{i}]", 3, "x, y, z in mm") for i, p in enumerate(positions)]
+        [
+            _vector(p, f"fixture.positions_mm[{i}]", 3, "x, y, z in mm")
+            for i, p in enumerate(positions)
+        ]
     )
 
 
@@ -224,23 +240,30 @@ def session_from_dict(doc: Any, *, min_readings: int | None = None) -> Session:
         if isinstance(pos, float) and pos.is_integer():
             pos = int(pos)
         if isinstance(pos, bool) or not isinstance(pos, int):
-            raise SessionError(f"{f}.position", f"expected an integer 1..{len(positions)}, got {pos!r}")
+            raise SessionError(
+                f"{f}.position", f"expected an integer 1..{len(positions)}, got {pos!r}"
+            )
         if not 1 <= pos <= len(positions):
             raise SessionError(
                 f"{f}.position",
-                f"is {pos}; the fixture has {len(positions)} mounting positions (1..{len(positions)})",
+                f"is {pos}; the fixture has {len(positions)} mounting positions "
+                f"(1..{len(positions)})",
             )
         q_in = _require(m, "joints_deg", f)
         if isinstance(q_in, list) and len(q_in) != N:
-            raise SessionError(f"{f}.joints_deg", f"has {len(q_in)} values; the robot has {N} joints")
+            raise SessionError(
+                f"{f}.joints_deg", f"has {len(q_in)} values; the robot has {N} joints"
+            )
         q = _vector(q_in, f"{f}.joints_deg", N, "joint angles in degrees")
-        d = _vector(_require(m, "displacement_mm", f), f"{f}.displacement_mm", 3, "dx, dy, dz in mm")
+        d = _vector(
+            _require(m, "displacement_mm", f), f"{f}.displacement_mm", 3, "dx, dy, dz in mm"
+        )
         for axis, v in zip("xyz", d, strict=True):
             if abs(v) > SENSOR_HALF_RANGE_MM:
                 raise SessionError(
                     f"{f}.displacement_mm",
-                    f"{axis} = {v} mm is outside the sensors' +-{SENSOR_HALF_RANGE_MM:g} mm about the "
-                    "datum; re-zero the device or drop the reading",
+                    f"{axis} = {v} mm is outside the sensors' +-{SENSOR_HALF_RANGE_MM:g} mm "
+                    "about the datum; re-zero the device or drop the reading",
                 )
         key = (pos, tuple(q))
         if key in seen:
@@ -262,7 +285,8 @@ def session_from_dict(doc: Any, *, min_readings: int | None = None) -> Session:
         raise SessionError(
             "measurements",
             f"has {len(meas)} readings; identifying the errors and the device pose needs at least "
-            f"{min_readings} (3 equations each, more than the unknowns) — measure more configurations",
+            f"{min_readings} (3 equations each, more than the unknowns) — "
+            "measure more configurations",
         )
     return Session(
         robot,

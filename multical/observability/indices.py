@@ -35,8 +35,10 @@ class Observability:
 
     def as_dict(self) -> dict[str, float | int | None]:
         """Plain values for JSON; an infinite condition number (rank deficiency) becomes None."""
-        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-                for k, v in asdict(self).items()}
+        return {
+            k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+            for k, v in asdict(self).items()
+        }
 
     @classmethod
     def from_dict(cls, d: dict[str, float | int | None]) -> Observability:

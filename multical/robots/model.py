@@ -33,7 +33,9 @@ class Robot:
         if mdh.ndim != 2 or mdh.shape[1] != 5 or mdh.shape[0] < 1:
             raise ValueError(f"mdh has shape {mdh.shape}; expected (N, 5)")
         if lim.shape != (mdh.shape[0], 2):
-            raise ValueError(f"joint_limits_rad has shape {lim.shape}; expected ({mdh.shape[0]}, 2)")
+            raise ValueError(
+                f"joint_limits_rad has shape {lim.shape}; expected ({mdh.shape[0]}, 2)"
+            )
         if np.any(lim[:, 0] >= lim[:, 1]):
             raise ValueError("joint_limits_rad: every lower limit must be below its upper limit")
         object.__setattr__(self, "mdh", mdh)

@@ -32,7 +32,13 @@ def staubli_tx90() -> Robot:
     """Staubli TX90 (repeatability 0.03 mm), flange model: link 6 has d = 100 mm, a = 0."""
     rows = np.array(_TX90_ROWS_DEG)
     mdh = np.column_stack(
-        [np.deg2rad(rows[:, 0]), rows[:, 1], rows[:, 2], np.deg2rad(rows[:, 3]), np.deg2rad(rows[:, 4])]
+        [
+            np.deg2rad(rows[:, 0]),
+            rows[:, 1],
+            rows[:, 2],
+            np.deg2rad(rows[:, 3]),
+            np.deg2rad(rows[:, 4]),
+        ]
     )
     return Robot("staubli_tx90", mdh, np.deg2rad(np.array(_TX90_LIMITS_DEG)), (425.0, 425.0))
 

@@ -14,7 +14,7 @@ Array = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class Rod:
-    """Two straight segments of lengths l1_mm, l2_mm at included angle gamma_deg, ending in the ball.
+    """Two straight segments (l1_mm, l2_mm) at included angle gamma_deg, ending in the ball.
 
     The ball centre (the TCP) in the flange frame is ``(l2 sin(gamma), 0, l1 - l2 cos(gamma))``.
     """
@@ -30,10 +30,13 @@ class Rod:
         return np.array([self.l2_mm * np.sin(g), 0.0, self.l1_mm - self.l2_mm * np.cos(g)])
 
     def tcp_mdh(self, flange_mdh: Array) -> Array:
-        """The TCP model: the flange table with x_tool added to the last ``a`` and z_tool to its ``d``.
+        """The TCP model: the flange table with x_tool added to the last ``a``, z_tool to its ``d``.
 
-        flange_mdh : (N, 5) -> (N, 5). Exact for any last-link alpha/beta, since the last
-        link's Rx Ry come after its translation and the TCP is that frame's origin.
+        flange_mdh : (N, 5) -> (N, 5). This fold is the project's convention (design.md,
+        Table 2 of the paper). It equals the rod placed in the flange frame when the last link
+        has alpha_N = beta_N = 0, as the TX90 and usual 6R flanges do; with a tilted last link
+        it places the rod in the frame before ``Rx(alpha_N) Ry(beta_N)``, which then never move
+        the ball (so they are not identified).
         """
         x_tool, _, z_tool = self.tcp_flange_mm
         m = np.array(flange_mdh, dtype=float, copy=True)

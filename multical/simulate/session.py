@@ -141,7 +141,9 @@ def reach_datum(
     span_lo, span_hi = np.maximum(lo, -np.pi), np.minimum(hi, np.pi)
     for _ in range(20):
         starts = rng.uniform(span_lo, span_hi, (max(4 * count, 32), robot.n_joints))
-        q, err = solve_position_ik(tcp_mdh, np.broadcast_to(target_base_mm, (len(starts), 3)), starts)
+        q, err = solve_position_ik(
+            tcp_mdh, np.broadcast_to(target_base_mm, (len(starts), 3)), starts
+        )
         q = np.where((q < lo) | (q > hi), _wrap(q), q)
         ok = (err < 1e-6) & robot.within_limits(q)
         if table_z_mm is not None:
@@ -208,7 +210,10 @@ def simulate_session(
 
 
 def workspace_configurations(
-    robot: Robot, count: int, rng: np.random.Generator, tcp_mdh: Array | None = None,
+    robot: Robot,
+    count: int,
+    rng: np.random.Generator,
+    tcp_mdh: Array | None = None,
     floor_z_mm: float = -150.0,
 ) -> Array:
     """(count, N) random configurations over the joint ranges with the TCP above a floor."""

@@ -53,7 +53,9 @@ def assert_columns_close(J: np.ndarray, J_fd: np.ndarray) -> None:
     cols_fd = J_fd.reshape(-1, J_fd.shape[-1])
     scale = np.maximum(np.max(np.abs(cols_fd), axis=0), 1.0)
     err = np.max(np.abs(cols - cols_fd), axis=0) / scale
-    assert np.max(err) < REL_TOL, f"worst column {int(np.argmax(err))}: relative error {np.max(err):.3g}"
+    assert np.max(err) < REL_TOL, (
+        f"worst column {int(np.argmax(err))}: relative error {np.max(err):.3g}"
+    )
 
 
 def fd_parameter_jacobian(mdh: np.ndarray, q: np.ndarray) -> np.ndarray:

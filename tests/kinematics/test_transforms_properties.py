@@ -44,18 +44,18 @@ def batch_arrays(shape_tail: tuple[int, ...], bound: float):
 def rotation_vectors(draw, min_angle: float, max_angle: float):
     """(batch shape, w (..., 3)) with |w| in [min_angle, max_angle]."""
     b = draw(BATCH_SHAPES)
-    axis = draw(arrays(np.float64, b + (3,), elements=floats(1.0)))
+    axis = draw(arrays(np.float64, (*b, 3), elements=floats(1.0)))
     norm = np.linalg.norm(axis, axis=-1, keepdims=True)
     assume(np.all(norm > 1e-3))
-    angle = draw(arrays(np.float64, b + (1,), elements=st.floats(min_angle, max_angle)))
+    angle = draw(arrays(np.float64, (*b, 1), elements=st.floats(min_angle, max_angle)))
     return b, axis / norm * angle
 
 
 @st.composite
 def rigid_transforms(draw, batch: tuple[int, ...] | None = None):
     b = draw(BATCH_SHAPES) if batch is None else batch
-    w = draw(arrays(np.float64, b + (3,), elements=floats(4.0)))
-    t = draw(arrays(np.float64, b + (3,), elements=floats(2000.0)))
+    w = draw(arrays(np.float64, (*b, 3), elements=floats(4.0)))
+    t = draw(arrays(np.float64, (*b, 3), elements=floats(2000.0)))
     return make_T(exp_so3(w), t)
 
 
@@ -176,7 +176,9 @@ def test_inv_T_is_inverse(T):
     assert Ti.shape == T.shape
     np.testing.assert_allclose(Ti @ T, eye, rtol=0, atol=1e-9)
     np.testing.assert_allclose(T @ Ti, eye, rtol=0, atol=1e-9)
-    np.testing.assert_array_equal(Ti[..., 3, :], np.broadcast_to([0.0, 0.0, 0.0, 1.0], T.shape[:-1]))
+    np.testing.assert_array_equal(
+        Ti[..., 3, :], np.broadcast_to([0.0, 0.0, 0.0, 1.0], T.shape[:-1])
+    )
 
 
 @SETTINGS
