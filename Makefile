@@ -31,6 +31,6 @@ test: lint
 test-all: lint
 	$(BIN)/pytest -q
 
-## bench: benchmarks against their baselines (writes nothing; copy results to docs/benchmarks.md)
+## bench: benchmarks against their side-by-side baselines (prints; `bench/run.py --write` updates docs/benchmarks.md)
 bench: setup
 	$(BIN)/python bench/run.py

@@ -2,18 +2,25 @@
 
 The machine is shared and noisy, so absolute times drift between runs and even within one.
 Every round therefore runs every contender on every case, in a shuffled order, back to back;
-a contender's time for a round is its mean over the cases of that round, and the speed-up is
-taken per round (baseline / contender of the same round) before any statistic is taken.
+a contender's time for a round is its median over the cases of that round, and the speed-up
+is taken per round (baseline / contender of the same round) before any statistic is taken.
+Medians, not means: on a loaded machine a call is now and then preempted for a scheduler
+slice (several ms), which inflates a 1 ms call far more than a 15 ms one; a mean lets a few
+such calls decide the ratio.
 Reported: medians over rounds, and the median with the 10th-90th percentile of the per-round
 ratios. The garbage collector is off inside a round and run between rounds.
 """
 
 from __future__ import annotations
 
+import ctypes
 import gc
+import glob
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -31,8 +38,8 @@ class Rounds:
     times: dict[str, np.ndarray]
 
     def per_round(self, name: str) -> np.ndarray:
-        """(rounds,) mean seconds per call of each round."""
-        return self.times[name].mean(axis=1)
+        """(rounds,) median seconds per call of each round (over its cases)."""
+        return np.median(self.times[name], axis=1)
 
     def median_ms(self, name: str) -> float:
         return float(np.median(self.per_round(name)) * 1e3)
@@ -87,6 +94,54 @@ def run_rounds(
                 gc.enable()
             bar.advance(task)
     return Rounds(times)
+
+
+class OpenBLAS:
+    """numpy's bundled OpenBLAS, asked through ctypes (no threadpoolctl here); None-safe."""
+
+    def __init__(self) -> None:
+        self.lib: ctypes.CDLL | None = None
+        self.suffix = ""
+        libdir = Path(np.__file__).resolve().parent.parent / "numpy.libs"
+        for path in sorted(glob.glob(str(libdir / "libscipy_openblas*.so"))):
+            try:
+                lib = ctypes.CDLL(path)
+            except OSError:
+                continue
+            for suffix in ("64_", ""):
+                if hasattr(lib, f"scipy_openblas_get_num_threads{suffix}"):
+                    self.lib, self.suffix = lib, suffix
+                    return
+
+    def _fn(self, name: str) -> Any:
+        assert self.lib is not None
+        return getattr(self.lib, f"scipy_openblas_{name}{self.suffix}")
+
+    def corename(self) -> str | None:
+        if self.lib is None:
+            return None
+        fn = self._fn("get_corename")
+        fn.restype = ctypes.c_char_p
+        return str(fn().decode())
+
+    def threads(self) -> int | None:
+        return None if self.lib is None else int(self._fn("get_num_threads")())
+
+    @contextmanager
+    def limit(self, n: int) -> Iterator[None]:
+        """Run with ``n`` BLAS threads (no-op if OpenBLAS cannot be reached)."""
+        before = self.threads()
+        if before is None:
+            yield
+            return
+        self._fn("set_num_threads")(ctypes.c_int(n))
+        try:
+            yield
+        finally:
+            self._fn("set_num_threads")(ctypes.c_int(before))
+
+
+openblas = OpenBLAS()
 
 
 def fmt_ratio(r: dict[str, float]) -> str:

@@ -89,8 +89,48 @@ class Eq10:
         return 0.5 * float(r @ r)
 
 
-def solve_baseline(session: Session, method: str) -> tuple[Eq10, Any]:
-    prob = Eq10(session)
+def _elementary(n: int, kind: str, value: np.ndarray | float) -> np.ndarray:
+    """(n, 4, 4) elementary transform: rotation about or translation along x, y or z."""
+    v = np.broadcast_to(np.asarray(value, dtype=float), (n,))
+    T = np.zeros((n, 4, 4))
+    T[:, range(4), range(4)] = 1.0
+    axis = "xyz".index(kind[1])
+    if kind[0] == "T":
+        T[:, axis, 3] = v
+    else:
+        i, j = [a for a in range(3) if a != axis]
+        c, s = np.cos(v), np.sin(v)
+        sign = -1.0 if axis == 1 else 1.0  # Ry: [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+        T[:, i, i], T[:, j, j] = c, c
+        T[:, i, j], T[:, j, i] = -sign * s, sign * s
+    return T
+
+
+def textbook_fk_tcp(mdh: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """FK as the convention reads: per link Rz(theta + q) Tz(d) Tx(a) Rx(alpha) Ry(beta),
+    five elementary (n, 4, 4) matrices multiplied in turn, vectorised over configurations."""
+    n = len(q)
+    T = np.broadcast_to(np.eye(4), (n, 4, 4))
+    for i, (theta, d, a, alpha, beta) in enumerate(mdh):
+        T = T @ _elementary(n, "Rz", theta + q[:, i]) @ _elementary(n, "Tz", d)
+        T = T @ _elementary(n, "Tx", a) @ _elementary(n, "Rx", alpha) @ _elementary(n, "Ry", beta)
+    return T[:, :3, 3]
+
+
+class Eq10TextbookFK(Eq10):
+    """The same problem with a textbook FK in the residual (what a first implementation has)."""
+
+    def residual(self, x: np.ndarray) -> np.ndarray:
+        self.calls += 1
+        k = self.k
+        R = Rotation.from_rotvec(x[k : k + 3]).as_matrix()
+        return (self.p_W @ R.T + x[k + 3 :] - textbook_fk_tcp(self.mdh(x[:k]), self.q)).ravel()
+
+
+def solve_baseline(
+    session: Session, method: str, problem: type[Eq10] | None = None
+) -> tuple[Eq10, Any]:
+    prob = (problem or Eq10)(session)
     sol = least_squares(
         prob.residual, prob.x0(), jac="2-point", method=method, ftol=TOL, xtol=TOL, gtol=TOL
     )
@@ -130,6 +170,16 @@ def our_counts(session: Session) -> dict[str, Any]:
         return {"n_fk": None, "n_jacobian": None, "T_initial": None, "errors": None}
 
 
+def _our_ftol() -> float | None:
+    try:
+        from multical.identify.solver import SolverOptions
+
+        v = getattr(SolverOptions(), "ftol", None)
+        return None if v is None else float(v)
+    except Exception:
+        return None
+
+
 def check_session(seed: int, session: Session, q_check: np.ndarray) -> dict[str, Any]:
     """Solve once with each solver and compare the answers (untimed)."""
     res = multical.calibrate(session)
@@ -164,7 +214,8 @@ def check_session(seed: int, session: Session, q_check: np.ndarray) -> dict[str,
         row[method] = {
             "residual_calls": calls,
             "nfev": int(sol.nfev),
-            "njev": None if sol.njev is None else int(sol.njev),
+            # 'lm' does not report njev; each 2-point Jacobian costs one call per unknown
+            "njev": int(sol.njev) if sol.njev is not None else (calls - sol.nfev) // sol.x.size,
             "status": int(sol.status),
             "message": sol.message,
             "pred_diff_mm": float(
@@ -184,6 +235,18 @@ def check_session(seed: int, session: Session, q_check: np.ndarray) -> dict[str,
         )
         # Which optimum is lower; differences ~1e-11 relative are the cost's round-off floor.
         d["lower_cost"] = "ours" if d["cost_ours"] < d["cost_baseline"] else method
+    prob, sol = solve_baseline(session, "trf", Eq10TextbookFK)
+    row["trf_textbook_fk"] = {
+        "pred_diff_mm": float(
+            np.max(np.abs(fk_tcp(prob.mdh(sol.x[: prob.k]), q_check) - pred_ours))
+        ),
+        "fk_diff_mm": float(
+            np.max(np.abs(textbook_fk_tcp(prob.mdh0, prob.q) - fk_tcp(prob.mdh0, prob.q)))
+        ),
+    }
+    row["trf_textbook_fk"]["agree"] = bool(
+        row["trf_textbook_fk"]["pred_diff_mm"] < PREDICTION_TOL_MM
+    )
     row["ours_cost_reported"] = float(res.cost)
     return row
 
@@ -201,6 +264,7 @@ def main(quick: bool = False, rounds: int | None = None, progress: bool = True) 
         "ours": multical.calibrate,
         "trf": lambda s: solve_baseline(s, "trf"),
         "lm": lambda s: solve_baseline(s, "lm"),
+        "trf_textbook_fk": lambda s: solve_baseline(s, "trf", Eq10TextbookFK),
     }
     timing = run_rounds(contenders, sessions, rounds, label="calibrate", progress=progress)
 
@@ -216,7 +280,16 @@ def main(quick: bool = False, rounds: int | None = None, progress: bool = True) 
         "unknowns": int(default_error_mask(sessions[0].tcp_mdh).sum()) + 6,
         "rounds": rounds,
         "ms": {n: timing.median_ms(n) for n in contenders},
-        "speedup": {m: timing.ratio(m, "ours") for m in ("trf", "lm")},
+        "ms_per_session": {n: np.median(timing.times[n], axis=0) * 1e3 for n in contenders},
+        # share of calls > 3x their session's median: the machine's noise, made visible
+        "slow_calls": {
+            n: float(np.mean(timing.times[n] > 3 * np.median(timing.times[n], axis=0)))
+            for n in contenders
+        },
+        "ms_mean": {n: float(timing.times[n].mean() * 1e3) for n in contenders},
+        "speedup": {m: timing.ratio(m, "ours") for m in ("trf", "lm", "trf_textbook_fk")},
+        "textbook_fk_agree": all(c["trf_textbook_fk"]["agree"] for c in checks),
+        "textbook_fk_max_pred_diff_mm": max(c["trf_textbook_fk"]["pred_diff_mm"] for c in checks),
         "checks": checks,
         "agree": all(c[m]["agree"] for c in checks for m in ("trf", "lm")),
         "max_pred_diff_mm": {m: max(c[m]["pred_diff_mm"] for c in checks) for m in ("trf", "lm")},
@@ -225,6 +298,7 @@ def main(quick: bool = False, rounds: int | None = None, progress: bool = True) 
         "median_nfev": {m: med("nfev", m) for m in ("trf", "lm")},
         "median_njev": {m: med("njev", m) for m in ("trf", "lm")},
         "ours_all_success": all(c["ours_success"] for c in checks),
+        "ours_ftol": _our_ftol(),
         "max_start_diff": max((c.get("same_start", float("nan")) for c in checks), default=None),
         "ours_median_iterations": med("ours_iterations"),
         "ours_median_n_fk": med("ours_n_fk"),
@@ -240,8 +314,8 @@ def print_report(res: dict[str, Any]) -> None:
         f"{res['unknowns']} unknowns, {res['rounds']} interleaved rounds"
     )
     for name, ms in res["ms"].items():
-        print(f"  {name:5s} {ms:8.3f} ms per solve (median of per-round means)")
-    for m, r in res["speedup"].items():
+        print(f"  {name:5s} {ms:8.3f} ms per solve (median over rounds)")
+    for m, r in res["speedup"].items():  # trf_textbook_fk: same problem, textbook FK
         print(f"  speed-up over {m}: {fmt_ratio(r)}  (median, 10-90 % of per-round ratios)")
     print("  agreement per session (max |dTCP| mm over 100 workspace configs; max |dx|):")
     for c in res["checks"]:

@@ -16,7 +16,7 @@ import warnings
 from typing import Any
 
 import numpy as np
-from _harness import fmt_ratio, run_rounds
+from _harness import fmt_ratio, openblas, run_rounds
 
 from multical.kinematics.mdh import fk_pose, fk_tcp
 from multical.robots import Rod, staubli_tx90
@@ -65,16 +65,34 @@ def main(quick: bool = False, rounds: int | None = None, progress: bool = True) 
         "rtb": lambda qq: ets.eval(qq),
         "rtb_tcp": lambda qq: ets.eval(qq)[:, :3, 3].copy(),
     }
+    if openblas.threads() is not None:
+        # Each link is one (4, 4) @ (4, 3n) GEMM, which OpenBLAS threads; roboticstoolbox is
+        # single-threaded C. On a loaded 2-core machine the threaded GEMM can lose badly, so
+        # the single-thread times are shown beside the default ones.
+        def one_thread(fn: Any) -> Any:
+            def run(qq: np.ndarray) -> np.ndarray:
+                with openblas.limit(1):
+                    return fn(mdh, qq)
+
+            return run
+
+        contenders["fk_pose_1t"] = one_thread(fk_pose)
+        contenders["fk_tcp_1t"] = one_thread(fk_tcp)
     timing = run_rounds(contenders, [q], rounds, label="fk", progress=progress)
+    speedup = {
+        "fk_pose": timing.ratio("rtb", "fk_pose"),
+        "fk_tcp": timing.ratio("rtb_tcp", "fk_tcp"),
+    }
+    if "fk_pose_1t" in contenders:
+        speedup["fk_pose_1t"] = timing.ratio("rtb", "fk_pose_1t")
+        speedup["fk_tcp_1t"] = timing.ratio("rtb_tcp", "fk_tcp_1t")
     return {
         "n_configs": N_CONFIGS,
         "rounds": rounds,
         "ets": str(ets),
         "ms": {n: timing.median_ms(n) for n in contenders},
-        "speedup": {
-            "fk_pose": timing.ratio("rtb", "fk_pose"),
-            "fk_tcp": timing.ratio("rtb_tcp", "fk_tcp"),
-        },
+        "speedup": speedup,
+        "blas_threads": openblas.threads(),
         "max_diff": {
             "position_mm": diff_pos,
             "rotation": diff_rot,
@@ -89,7 +107,7 @@ def main(quick: bool = False, rounds: int | None = None, progress: bool = True) 
 def print_report(res: dict[str, Any]) -> None:
     print(f"TX90 batch FK: {res['n_configs']} configurations, {res['rounds']} interleaved rounds")
     for name, ms in res["ms"].items():
-        print(f"  {name:8s} {ms:8.2f} ms per batch (median)")
+        print(f"  {name:10s} {ms:8.2f} ms per batch (median)")
     for name, r in res["speedup"].items():
         print(f"  speed-up of {name} over roboticstoolbox: {fmt_ratio(r)}")
     d = res["max_diff"]

@@ -10,9 +10,7 @@ Run from the repository root. A full run takes well under two minutes on 2 cores
 from __future__ import annotations
 
 import argparse
-import ctypes
 import datetime as dt
-import glob
 import hashlib
 import os
 import platform
@@ -26,7 +24,7 @@ import calibrate
 import fk
 import numpy as np
 import scipy
-from _harness import console
+from _harness import console, openblas
 
 ROOT = Path(__file__).resolve().parent.parent
 DOC = ROOT / "docs" / "benchmarks.md"
@@ -38,10 +36,12 @@ INTRO = """# Benchmarks
 Each benchmark times our code against a baseline measured side by side in the same run: the
 machines are shared and noisy, so only ratios taken within one run mean anything. Every round
 runs every contender on every case back to back, in a shuffled order, with the garbage
-collector off; a contender's time for a round is its mean over the cases, times are the
+collector off; a contender's time for a round is its median over the cases, times are the
 medians over rounds, and a speed-up is the median (with the 10th-90th percentile) of the
-per-round ratios baseline / ours. One untimed warm-up round comes first. Every benchmark
-also checks that both sides give the same answer.
+per-round ratios baseline / ours. Medians throughout, because on a loaded machine a call is
+now and then preempted for a scheduler slice of several ms, which inflates a 1 ms solve far
+more than a 15 ms one. One untimed warm-up round comes first. Every benchmark also checks
+that both sides give the same answer.
 
 - `bench/calibrate.py`: the 40-configuration Staubli TX90 identification (5 mounting
   positions x 8 readings, 3 um sensor noise, 10 seeds): `multical.calibrate(session)` against
@@ -53,10 +53,13 @@ also checks that both sides give the same answer.
   to < 1e-7 (mm, rad).
 - `bench/fk.py`: batch FK of 100 000 random TX90 configurations (rod folded in):
   `fk_pose` (n, 4, 4) and `fk_tcp` (n, 3) against roboticstoolbox-python `ETS.eval(q)` of the
-  same MDH chain; results agree to 1e-9.
+  same MDH chain; results agree to 1e-9. Ours is also timed with OpenBLAS held to one
+  thread, since its per-link GEMM is threaded and suffers on a loaded machine.
 
-`make bench` prints the tables without writing anything; the section below was written by
-the command it names. Nothing in the tests asserts a timing.
+`make bench` (`.venv/bin/python bench/run.py`) prints the tables without writing anything;
+`.venv/bin/python bench/run.py --write`, from the repository root, regenerates the section
+below (the text above it is kept); `--quick` is a shorter smoke run. Nothing in the tests
+asserts a timing.
 
 """
 
@@ -72,26 +75,6 @@ def _cpu_model() -> str:
     except OSError:
         pass
     return platform.processor() or "unknown"
-
-
-def _openblas_core() -> str | None:
-    """The kernel set OpenBLAS picked at load time (its DYNAMIC_ARCH choice), if we can ask."""
-    libdir = Path(np.__file__).resolve().parent.parent / "numpy.libs"
-    for path in glob.glob(str(libdir / "libscipy_openblas*.so")):
-        try:
-            lib = ctypes.CDLL(path)
-        except OSError:
-            continue
-        for sym in (
-            "scipy_openblas_get_corename64_",
-            "scipy_openblas_get_corename",
-            "openblas_get_corename",
-        ):
-            fn = getattr(lib, sym, None)
-            if fn is not None:
-                fn.restype = ctypes.c_char_p
-                return fn().decode()
-    return None
 
 
 def _source_fingerprint() -> str:
@@ -116,7 +99,8 @@ def machine() -> dict[str, Any]:
         "scipy": scipy.__version__,
         "roboticstoolbox": roboticstoolbox.__version__,
         "openblas_coretype_env": os.environ.get("OPENBLAS_CORETYPE"),
-        "openblas_core": _openblas_core(),
+        "openblas_core": openblas.corename(),
+        "blas_threads": openblas.threads(),
         "threads_env": {
             k: os.environ[k] for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS") if k in os.environ
         },
@@ -165,11 +149,24 @@ def tables(cal: dict[str, Any], fkr: dict[str, Any]) -> str:
             f"{_yes(all(c[m]['agree'] for c in cal['checks']))} "
             f"(dTCP <= {cal['max_pred_diff_mm'][m]:.0e} mm, dx <= {cal['max_param_diff'][m]:.0e}) |"
         )
-    d = fkr["max_diff"]
-    for ours, base, what in (("fk_pose", "rtb", "poses"), ("fk_tcp", "rtb_tcp", "positions")):
-        diff = max(d["position_mm"], d["rotation"]) if ours == "fk_pose" else d["fk_tcp_mm"]
+    if "trf_textbook_fk" in cal["speedup"]:
         lines.append(
-            f"| FK, {fkr['n_configs']:,} configurations ({what}): `{ours}` vs `ETS.eval` | "
+            f"| same, baseline with a textbook FK (five elementary 4x4 per link): `calibrate` vs "
+            f"`least_squares` trf | {_ms(c_ms['ours'])} | {_ms(c_ms['trf_textbook_fk'])} | "
+            f"{_ratio(cal['speedup']['trf_textbook_fk'])} | (context) | "
+            f"{_yes(cal['textbook_fk_agree'])} "
+            f"(dTCP <= {cal['textbook_fk_max_pred_diff_mm']:.0e} mm) |"
+        )
+    d = fkr["max_diff"]
+    rows = [("fk_pose", "rtb", "poses"), ("fk_tcp", "rtb_tcp", "positions")]
+    if "fk_pose_1t" in fkr["ms"]:
+        rows.append(("fk_pose_1t", "rtb", "poses, 1 BLAS thread"))
+        rows.append(("fk_tcp_1t", "rtb_tcp", "positions, 1 BLAS thread"))
+    for ours, base, what in rows:
+        diff = d["fk_tcp_mm"] if ours == "fk_tcp" else max(d["position_mm"], d["rotation"])
+        name = ours.removesuffix("_1t")
+        lines.append(
+            f"| FK, {fkr['n_configs']:,} configurations ({what}): `{name}` vs `ETS.eval` | "
             f"{_ms(f_ms[ours])} | {_ms(f_ms[base])} | {_ratio(fkr['speedup'][ours])} | "
             f">= {fkr['targets']['speedup']:g}x | {_yes(diff < fk.AGREE_TOL)} (<= {diff:.0e}) |"
         )
@@ -177,7 +174,10 @@ def tables(cal: dict[str, Any], fkr: dict[str, Any]) -> str:
         "",
         f"Identification: {cal['sessions']} sessions (seeds {cal['seeds'][0]}-{cal['seeds'][-1]}), "
         f"{cal['unknowns']} unknowns, {cal['rounds']} rounds; FK: {fkr['rounds']} rounds. "
-        "Times are per solve (identification) or per batch (FK).",
+        "Times are per solve (identification) or per batch (FK). The FK rows with 1 BLAS thread "
+        "run ours with OpenBLAS limited to one thread (its per-link (4, 4) @ (4, 3n) "
+        "product is a threaded GEMM; roboticstoolbox is single-threaded C): on a loaded 2-core "
+        "machine the threaded default can be several times slower.",
         "",
         "Work per solve (median over sessions):",
         "",
@@ -190,34 +190,60 @@ def tables(cal: dict[str, Any], fkr: dict[str, Any]) -> str:
         lines.append(
             f"| `least_squares` {m}, 2-point | {cal['median_nfev'][m]:g} steps (nfev) | "
             f"{cal['median_residual_calls'][m]:g} residual calls | "
-            f"{'-' if np.isnan(cal['median_njev'][m]) else format(cal['median_njev'][m], 'g')} "
-            "numeric (27 calls each) |"
+            f"{cal['median_njev'][m]:g} numeric ({cal['unknowns']} calls each"
+            + (", derived from the call count" if m == "lm" else "")
+            + ") |"
         )
     lines += [
         "",
-        "Same answer per session (max |TCP difference| over 100 workspace configurations; max",
-        "|parameter difference|; the cost 0.5 |r|^2 of each solution by the baseline's residual):",
+        "Same answer per session: max |TCP difference| over 100 workspace configurations, max "
+        "|parameter difference|, the cost 0.5 |r|^2 of each solution by the baseline's residual, "
+        "and the median ms per solve of the session:",
         "",
         "| seed | trf dTCP (mm) | trf dx | lm dTCP (mm) | lm dx | cost ours | cost trf | cost lm "
-        "| calls trf / lm | ours iterations |",
-        "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| calls trf / lm | ours iterations | ms ours / trf / lm |",
+        "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
-    for c in cal["checks"]:
+    per = cal["ms_per_session"]
+    for j, c in enumerate(cal["checks"]):
         tr, lm = c["trf"], c["lm"]
+        ms = f"{per['ours'][j]:.2f} / {per['trf'][j]:.1f} / {per['lm'][j]:.1f}"
         lines.append(
             f"| {c['seed']} | {tr['pred_diff_mm']:.1e} | {tr['param_diff']:.1e} | "
             f"{lm['pred_diff_mm']:.1e} | {lm['param_diff']:.1e} | {tr['cost_ours']:.12e} | "
             f"{tr['cost_baseline']:.12e} | {lm['cost_baseline']:.12e} | "
-            f"{tr['residual_calls']} / {lm['residual_calls']} | {c['ours_iterations']} |"
+            f"{tr['residual_calls']} / {lm['residual_calls']} | {c['ours_iterations']} | {ms} |"
         )
+    slow, mean = cal["slow_calls"], cal["ms_mean"]
+    lines += [
+        "",
+        "Noise of this run: calls slower than 3x their session's median: "
+        + ", ".join(f"{n} {100 * v:.1f} %" for n, v in slow.items())
+        + "; mean ms per solve (all calls, outliers included): "
+        + ", ".join(f"{n} {v:.2f}" for n, v in mean.items())
+        + ".",
+    ]
     start = cal["max_start_diff"]
+    excess = [
+        (c["trf"]["cost_ours"] - min(c["trf"]["cost_baseline"], c["lm"]["cost_baseline"]))
+        / c["trf"]["cost_ours"]
+        for c in cal["checks"]
+    ]
+    n_ours_best = sum(e <= 0 for e in excess)
+    worst = max(max(excess), 0.0)
     lines += [
         "",
         f"Ours converged on every session: {_yes(cal['ours_all_success'])}. Both solvers start "
         "from the same Kabsch pose"
         + (f" (max |T0 difference| {start:.0e})." if start is not None else ".")
-        + " Costs that differ by ~1e-11 relative are at the cost's round-off floor (the "
-        "residuals, ~3 um, are differences of ~1 m coordinates): the same optimum.",
+        + f" Lowest final cost: ours in {n_ours_best} of {len(cal['checks'])} sessions; ours "
+        f"ends at most {worst:.0e} (relative) above the lower of trf and lm. Gaps of this size "
+        + (
+            f"are within ours' stopping rule (predicted decrease < {ftol:g} of the cost) and "
+            if (ftol := cal.get("ours_ftol")) is not None
+            else "are "
+        )
+        + "near the cost's round-off (~3 um residuals of ~1 m coordinates): the same optimum.",
     ]
     for c in cal["checks"]:
         for m in ("trf", "lm"):
@@ -230,18 +256,26 @@ def tables(cal: dict[str, Any], fkr: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _load(v: tuple[float, ...]) -> str:
+    return " / ".join(f"{x:.2f}" for x in v)
+
+
 def machine_block(m: dict[str, Any], cmd: str, when: str, seconds: float) -> str:
     core = m["openblas_coretype_env"]
     return "\n".join(
         [
             f"- date: {when}",
             f"- command (from the repository root): `{cmd}` ({seconds:.0f} s)",
-            f"- machine: {m['nproc']} CPUs (nproc), {m['cpu']}; load average at start "
-            + ", ".join(f"{x:.2f}" for x in m["loadavg"]),
+            f"- machine: {m['nproc']} CPUs (nproc), {m['cpu']}; load average (1, 5, 15 min) "
+            f"at start {_load(m['loadavg'])}, at the end {_load(m['loadavg_end'])}",
             f"- Python {m['python']}, numpy {m['numpy']}, scipy {m['scipy']}, "
             f"roboticstoolbox-python {m['roboticstoolbox']}",
             f"- OPENBLAS_CORETYPE: {'set to ' + repr(core) if core is not None else 'not set'}"
-            + (f" (OpenBLAS runs its {m['openblas_core']} kernels)" if m["openblas_core"] else "")
+            + (
+                f" (OpenBLAS runs its {m['openblas_core']} kernels, {m['blas_threads']} threads)"
+                if m["openblas_core"]
+                else ""
+            )
             + (
                 "; " + ", ".join(f"{k}={v}" for k, v in m["threads_env"].items())
                 if m["threads_env"]
@@ -283,6 +317,7 @@ def main(argv: list[str] | None = None) -> int:
     cal = calibrate.main(quick=args.quick, progress=not args.no_progress)
     fkr = fk.main(quick=args.quick, progress=not args.no_progress)
     seconds = time.perf_counter() - t0
+    m["loadavg_end"] = os.getloadavg()
     if _source_fingerprint() != m["source"]:
         m["source"] += " at the start; the sources changed during the run"
 

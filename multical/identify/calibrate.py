@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg.lapack import dpotrf, dpotri
+from scipy.linalg.lapack import dposv
 from scipy.stats import chi2
 
 from multical.identify.identifiability import coupled_pairs
@@ -24,13 +24,10 @@ Array = NDArray[np.float64]
 
 
 def _spd_inverse(A: Array) -> Array:
-    """Inverse of a symmetric positive definite matrix by Cholesky (LAPACK dpotrf/dpotri)."""
-    L, info = dpotrf(A, lower=1)
+    """Inverse of a symmetric positive definite matrix: one Cholesky solve against I (dposv)."""
+    _, inv, info = dposv(A, np.eye(A.shape[0]))
     if info == 0:
-        inv, info = dpotri(L, lower=1)
-        if info == 0:
-            full: Array = np.tril(inv) + np.tril(inv, -1).T
-            return full
+        return np.asarray(inv)
     return np.asarray(np.linalg.pinv(A), dtype=float)
 
 

@@ -16,6 +16,8 @@ For the Staubli TX90 with the rod this is exactly the 21 errors of Table 2 of th
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -44,11 +46,16 @@ def axes_parallel(mdh: Array, tol_deg: float = PARALLEL_AXES_TOL_DEG) -> NDArray
 def default_error_mask(tcp_mdh: Array) -> NDArray[np.bool_]:
     """(N, 5) True for the MDH errors identified by default (module doc). tcp_mdh : (N, 5)."""
     m = np.asarray(tcp_mdh, dtype=float)
-    N = m.shape[0]
+    # Only the parallel-axes pattern matters: cache on it (this runs on every solve).
+    return _default_mask(tuple(axes_parallel(m).tolist())).copy()
+
+
+@lru_cache(maxsize=64)
+def _default_mask(parallel: tuple[bool, ...]) -> NDArray[np.bool_]:
+    N = len(parallel)
     mask = np.zeros((N, 5), dtype=bool)
     mask[:, [THETA, D, 2, ALPHA]] = True
     mask[0, [THETA, D]] = False
-    parallel = axes_parallel(m)
     for i in range(N - 1):
         if parallel[i]:
             mask[i, BETA] = True
@@ -59,7 +66,12 @@ def default_error_mask(tcp_mdh: Array) -> NDArray[np.bool_]:
 
 def error_names(n_links: int) -> list[str]:
     """Names of the flattened error vector: ``dtheta1, dd1, da1, dalpha1, dbeta1, dtheta2 ...``."""
-    return [f"d{col}{i + 1}" for i in range(n_links) for col in COLUMNS]
+    return list(_error_names(n_links))
+
+
+@lru_cache(maxsize=16)
+def _error_names(n_links: int) -> tuple[str, ...]:
+    return tuple(f"d{col}{i + 1}" for i in range(n_links) for col in COLUMNS)
 
 
 def is_angle(n_links: int) -> NDArray[np.bool_]:
@@ -74,8 +86,13 @@ def physical_scale(flat_mask: NDArray[np.bool_], with_pose: bool = True) -> Arra
     length), and column j of ``J / physical_scale`` is the TCP motion (mm) per such mm. Used
     for observability indices and step tolerances.
     """
-    n_links = flat_mask.size // 5
-    s = np.where(is_angle(n_links), ANGLE_SCALE_MM, 1.0)[flat_mask]
+    return _physical_scale(flat_mask.tobytes(), flat_mask.size, with_pose).copy()
+
+
+@lru_cache(maxsize=64)
+def _physical_scale(mask_bytes: bytes, size: int, with_pose: bool) -> Array:
+    flat_mask = np.frombuffer(mask_bytes, dtype=bool, count=size)
+    s = np.where(is_angle(size // 5), ANGLE_SCALE_MM, 1.0)[flat_mask]
     if with_pose:
         s = np.concatenate([s, [ANGLE_SCALE_MM] * 3, [1.0] * 3])
     return s

@@ -16,6 +16,7 @@ with the fresh Jacobian and the covariance is taken.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -123,13 +124,21 @@ class _Problem:
 
 def _rotation(omega: Array) -> Array:
     """Rodrigues for one small rotation vector (the hot path; exp_so3 handles batches)."""
-    theta2 = float(omega @ omega)
-    x, y, z = omega
-    K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    x, y, z = (float(v) for v in omega)
+    theta2 = x * x + y * y + z * z
     if theta2 < 1e-16:
-        return np.eye(3) + K + 0.5 * (K @ K)
-    theta = np.sqrt(theta2)
-    return np.eye(3) + (np.sin(theta) / theta) * K + ((1.0 - np.cos(theta)) / theta2) * (K @ K)
+        a, b = 1.0 - theta2 / 6.0, 0.5 - theta2 / 24.0
+    else:
+        theta = math.sqrt(theta2)
+        a, b = math.sin(theta) / theta, (1.0 - math.cos(theta)) / theta2
+    # I + a K + b K^2 with K = [omega]_x, written out (K^2 = omega omega^T - theta^2 I).
+    return np.array(
+        [
+            [1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y],
+            [b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x],
+            [b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y)],
+        ]
+    )
 
 
 def _retract(e: Array, R: Array, t: Array, delta: Array, k: int) -> tuple[Array, Array, Array]:

@@ -87,20 +87,20 @@ def _propagate(mdh: Array, q_rad: ArrayLike, keep_all: bool) -> tuple[Array, Arr
     n, N = q.shape
     phase = np.exp(-1j * (q.T + mdh[:, THETA, None]))  # (N, n)
     C = _link_constants(mdh)
-    frames = np.empty((N + 1 if keep_all else 2, 3, n, 4))
+    n_frames = N + 1 if keep_all else 2  # just the last frame: two buffers, ping-pong
+    frames = np.empty((n_frames, 3, n, 4))
     frames[0] = 0.0
-    for r in range(3):
-        frames[0, r, :, r] = 1.0
+    frames[0, 0, :, 0] = frames[0, 1, :, 1] = frames[0, 2, :, 2] = 1.0
     rotated = np.empty((N if keep_all else 1, 3, n, 4))
+    # Views made once: (x + i y, z + i origin) as complex columns, and (3n, 4) for the GEMM.
+    frames_c, rotated_c = frames.view(np.complex128), rotated.view(np.complex128)
+    frames_2d, rotated_2d = frames.reshape(n_frames, 3 * n, 4), rotated.reshape(-1, 3 * n, 4)
     for i in range(N):
-        cur = frames[i] if keep_all else frames[i % 2]
-        nxt = frames[i + 1] if keep_all else frames[(i + 1) % 2]
-        rot = rotated[i] if keep_all else rotated[0]
-        cur_c = cur.view(np.complex128)  # (3, n, 2): x + i y, z + i origin
-        rot_c = rot.view(np.complex128)
-        np.multiply(phase[i], cur_c[..., 0], out=rot_c[..., 0])
-        rot_c[..., 1] = cur_c[..., 1]
-        np.matmul(rot.reshape(3 * n, 4), C[i], out=nxt.reshape(3 * n, 4))
+        cur, nxt = (i, i + 1) if keep_all else (i % 2, (i + 1) % 2)
+        r = i if keep_all else 0
+        np.multiply(phase[i], frames_c[cur, :, :, 0], out=rotated_c[r, :, :, 0])
+        rotated_c[r, :, :, 1] = frames_c[cur, :, :, 1]
+        np.matmul(rotated_2d[r], C[i], out=frames_2d[nxt])
     if keep_all:
         return frames, rotated
     return frames[N % 2][None], None
