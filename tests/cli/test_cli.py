@@ -26,7 +26,7 @@ import multical
 from multical.kinematics.transforms import apply_T, kabsch
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-EXAMPLES = REPO_ROOT / ".." / "shared" / "examples"
+EXAMPLES = REPO_ROOT / "tests" / "data" / "examples"
 SESSION_FILE = EXAMPLES / "tx90-session.json"
 VALIDATION_FILE = EXAMPLES / "tx90-validation.csv"
 JOINT_COLUMNS = [f"j{i}_deg" for i in range(1, 7)]

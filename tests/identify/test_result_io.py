@@ -14,7 +14,7 @@ import multical
 from multical.simulate import simulate_session
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-EXAMPLES = REPO_ROOT / ".." / "shared" / "examples"
+EXAMPLES = REPO_ROOT / "tests" / "data" / "examples"
 SESSION_FILE = EXAMPLES / "tx90-session.json"
 
 

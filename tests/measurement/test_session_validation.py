@@ -20,7 +20,7 @@ import multical
 from multical.measurement import session_from_dict
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-EXAMPLES = REPO_ROOT / ".." / "shared" / "examples"
+EXAMPLES = REPO_ROOT / "tests" / "data" / "examples"
 SESSION_FILE = EXAMPLES / "tx90-session.json"
 
 Doc = dict[str, Any]
