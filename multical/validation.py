@@ -25,6 +25,19 @@ class AccuracyStats:
     def as_dict(self) -> dict[str, float | int]:
         return asdict(self)
 
+    @classmethod
+    def from_errors(cls, errors_mm: Array) -> AccuracyStats:
+        """Statistics of position errors (n,) in mm."""
+        d = np.asarray(errors_mm, dtype=float)
+        return cls(
+            float(d.mean()),
+            float(d.max()),
+            float(np.median(d)),
+            float(d.std()),
+            float(np.sqrt(np.mean(d**2))),
+            len(d),
+        )
+
 
 def registered_errors(predicted_mm: Array, measured_mm: Array) -> Array:
     """(n,) distances after the rigid registration of predicted (n, 3) onto measured (n, 3)."""
@@ -34,12 +47,4 @@ def registered_errors(predicted_mm: Array, measured_mm: Array) -> Array:
 
 def accuracy(predicted_mm: Array, measured_mm: Array) -> AccuracyStats:
     """Mean / max / median / std / rms of the registered position errors, mm."""
-    d = registered_errors(predicted_mm, measured_mm)
-    return AccuracyStats(
-        float(d.mean()),
-        float(d.max()),
-        float(np.median(d)),
-        float(d.std()),
-        float(np.sqrt(np.mean(d**2))),
-        len(d),
-    )
+    return AccuracyStats.from_errors(registered_errors(predicted_mm, measured_mm))

@@ -14,17 +14,6 @@ from multical.simulate import SimulationNoise, simulate_session, simulate_valida
 from multical.validation import AccuracyStats, registered_errors
 
 
-def _stats(d: np.ndarray) -> AccuracyStats:
-    return AccuracyStats(
-        float(d.mean()),
-        float(d.max()),
-        float(np.median(d)),
-        float(d.std()),
-        float(np.sqrt(np.mean(d**2))),
-        len(d),
-    )
-
-
 def run_demo(seeds: int = 20, per_position: int = 8) -> int:
     c = render.console()
     c.print(
@@ -55,8 +44,8 @@ def run_demo(seeds: int = 20, per_position: int = 8) -> int:
             progress.advance(task)
     render.accuracy_table(
         {
-            "before (nominal)": _stats(np.concatenate(before)),
-            "after (calibrated)": _stats(np.concatenate(after)),
+            "before (nominal)": AccuracyStats.from_errors(np.concatenate(before)),
+            "after (calibrated)": AccuracyStats.from_errors(np.concatenate(after)),
         },
         title=f"TCP position error over {seeds} cells x 100 validation configurations (mm)",
     )
