@@ -103,11 +103,14 @@ class _Problem:
         ch = chain(self.mdh(e), self.q)
         return ch.tcp_base, jacobian_from_chain(ch)
 
-    def jacobian(self, Je_full: Array, R: Array, w_base: Array | None = None) -> Array:
+    def jacobian(
+        self, Je_full: Array, R: Array, w_base: Array | None = None, weighted: bool = True
+    ) -> Array:
         """(3n, k + 6): error columns (selected) then pose columns (omega, v). A new array.
 
         ``w_base`` (n, 3) replaces ``R p_W`` in the pose columns: passing the model TCP minus
         t gives the design Jacobian of the noise-free problem (see :func:`solve`).
+        ``weighted`` applies the noise model's whitening (if any).
         """
         n, k = self.n, len(self.sel)
         J = np.empty((n, 3, k + 6))
@@ -119,7 +122,8 @@ class _Problem:
         J[:, 1, k], J[:, 1, k + 2] = w2, -w0
         J[:, 2, k], J[:, 2, k + 1] = -w1, w0
         J[:, 0, k + 3] = J[:, 1, k + 4] = J[:, 2, k + 5] = -1.0  # d r / d v = -I
-        return self.weigh(J.reshape(3 * n, k + 6))
+        J2 = J.reshape(3 * n, k + 6)
+        return self.weigh(J2) if weighted else J2
 
 
 def _rotation(omega: Array) -> Array:
@@ -197,7 +201,8 @@ def solve(
     priority = np.concatenate(
         [np.arange(k, k + 6), np.flatnonzero(preferred), np.flatnonzero(~preferred)]
     )
-    ident = analyse(prob.jacobian(Jfull0, R, w_base=tcp0 - t), names, step_scale, priority)
+    design = prob.jacobian(Jfull0, R, w_base=tcp0 - t, weighted=False)
+    ident = analyse(design, names, step_scale, priority)
     P = ident.basis  # None when full rank
 
     def reduced(Jm: Array) -> Array:
