@@ -260,8 +260,25 @@ def main(quick: bool = False, rounds: int | None = None, progress: bool = True) 
 
     checks = [check_session(s, ses, q_check) for s, ses in zip(seeds, sessions, strict=True)]
 
+    def solve_only(session: Session) -> object:
+        """The identification alone (what least_squares returns), without calibrate()'s report."""
+        from multical.identify.parameters import POSE_NAMES
+        from multical.identify.solver import solve
+
+        mask = default_error_mask(session.tcp_mdh).ravel()
+        names = [n for n, m in zip(error_names(session.robot.n_joints), mask, strict=True) if m]
+        return solve(
+            session.tcp_mdh,
+            mask,
+            session.joints_rad,
+            session.p_W_mm,
+            session.position_index,
+            [*names, *POSE_NAMES],
+        )
+
     contenders = {
         "ours": multical.calibrate,
+        "ours_solve": solve_only,
         "trf": lambda s: solve_baseline(s, "trf"),
         "lm": lambda s: solve_baseline(s, "lm"),
         "trf_textbook_fk": lambda s: solve_baseline(s, "trf", Eq10TextbookFK),
@@ -288,6 +305,7 @@ def main(quick: bool = False, rounds: int | None = None, progress: bool = True) 
         },
         "ms_mean": {n: float(timing.times[n].mean() * 1e3) for n in contenders},
         "speedup": {m: timing.ratio(m, "ours") for m in ("trf", "lm", "trf_textbook_fk")},
+        "speedup_solve_only": {m: timing.ratio(m, "ours_solve") for m in ("trf", "lm")},
         "textbook_fk_agree": all(c["trf_textbook_fk"]["agree"] for c in checks),
         "textbook_fk_max_pred_diff_mm": max(c["trf_textbook_fk"]["pred_diff_mm"] for c in checks),
         "checks": checks,

@@ -149,6 +149,14 @@ def tables(cal: dict[str, Any], fkr: dict[str, Any]) -> str:
             f"{_yes(all(c[m]['agree'] for c in cal['checks']))} "
             f"(dTCP <= {cal['max_pred_diff_mm'][m]:.0e} mm, dx <= {cal['max_param_diff'][m]:.0e}) |"
         )
+    if "speedup_solve_only" in cal:
+        for m in ("trf", "lm"):
+            lines.append(
+                f"| same, ours without the report (`identify.solver.solve`: identification only, "
+                f"as `least_squares` returns) vs `least_squares` {m} | {_ms(c_ms['ours_solve'])} | "
+                f"{_ms(c_ms[m])} | {_ratio(cal['speedup_solve_only'][m])} | >= {t['speedup']:g}x | "
+                f"(same solver) |"
+            )
     if "trf_textbook_fk" in cal["speedup"]:
         lines.append(
             f"| same, baseline with a textbook FK (five elementary 4x4 per link): `calibrate` vs "

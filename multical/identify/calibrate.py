@@ -94,17 +94,19 @@ def calibrate(
     warnings: list[str] = []
 
     # Covariance in the identified subspace, lifted back; unidentified parameters get NaN.
-    basis = ident.basis if ident.basis is not None else np.eye(p)
-    Jr = out.J @ basis
-    cov_z = _spd_inverse(Jr.T @ Jr)
+    if ident.basis is None:
+        cov_unit = _spd_inverse(out.J.T @ out.J)
+    else:
+        Jr = out.J @ ident.basis
+        cov_unit = ident.basis @ _spd_inverse(Jr.T @ Jr) @ ident.basis.T
     dof = m - ident.rank
     rss = float(out.r @ out.r)
     if noise is None:
         sigma2 = rss / dof if dof > 0 else float("nan")
-        cov = basis @ cov_z @ basis.T * sigma2
+        cov = cov_unit * sigma2
         sigma_mm = float(np.sqrt(sigma2)) if dof > 0 else float("nan")
     else:
-        cov = basis @ cov_z @ basis.T  # absolute: the noise model sets the scale
+        cov = cov_unit  # absolute: the noise model sets the scale
         sigma_mm = float(np.sqrt(np.mean(out.residual_mm**2)))
         if dof > 0:
             lo, hi = chi2.ppf([0.0005, 0.9995], dof)
@@ -114,15 +116,13 @@ def calibrate(
                     f"degrees of freedom, expected {lo:.0f}-{hi:.0f}); "
                     "standard errors assume it does"
                 )
-    std = np.sqrt(np.clip(np.diag(cov), 0, None))
-    unident = set(ident.unidentifiable)
-    for i, name in enumerate(names):
-        if name in unident:
-            std[i] = np.nan
-    with np.errstate(invalid="ignore", divide="ignore"):
-        d = np.sqrt(np.diag(cov))
-        corr = cov / np.outer(d, d)
-    corr[~np.isfinite(corr)] = 0.0
+    d = np.sqrt(np.clip(np.diag(cov), 0, None))
+    std = d.copy()
+    if ident.unidentifiable:
+        unident = set(ident.unidentifiable)
+        std[[i for i, name in enumerate(names) if name in unident]] = np.nan
+    inv_d = np.divide(1.0, d, out=np.zeros_like(d), where=d > 0)
+    corr = cov * inv_d[:, None] * inv_d[None, :]  # unidentified rows and columns are 0
     np.fill_diagonal(corr, 1.0)
 
     if not ident.full_rank:

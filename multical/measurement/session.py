@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -51,15 +52,21 @@ class Session:
     def n_readings(self) -> int:
         return int(self.joints_rad.shape[0])
 
-    @property
+    @cached_property
     def p_W_mm(self) -> Array:
-        """(n, 3) measured ball centres in the device frame W, mm (Eq. 2)."""
-        return self.fixture_positions_W_mm[self.position_index] + self.displacement_mm
+        """(n, 3) measured ball centres in the device frame W, mm (Eq. 2). Read-only."""
+        p = self.fixture_positions_W_mm[self.position_index] + self.displacement_mm
+        p.flags.writeable = False
+        return p
 
-    @property
+    @cached_property
     def tcp_mdh(self) -> Array:
-        """(N, 5) nominal TCP model: the flange table with the rod folded into the last link."""
-        return self.rod.tcp_mdh(self.robot.mdh)
+        """(N, 5) nominal TCP model: the flange table with the rod folded into the last link.
+
+        Read-only (computed once; a Session is immutable)."""
+        m = self.rod.tcp_mdh(self.robot.mdh)
+        m.flags.writeable = False
+        return m
 
     def to_dict(self) -> dict[str, Any]:
         """The session as a ``multical.session/1`` document (mm, degrees)."""
