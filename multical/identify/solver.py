@@ -8,10 +8,12 @@ Residual (3n,), config-major: ``r = f(q, e) - T_base_W p_W`` (mm), optionally wh
 :class:`~multical.identify.noise.NoiseModel`. The pose is updated on the manifold:
 ``R <- Exp(omega) R``, ``t <- t + v``; so d r / d omega = [R p_W]_x and d r / d v = -I.
 
-Speed: the problem is nearly linear (errors are ~1e-3 of the link lengths), so the Jacobian
-of the errors is reused while the model predicts the cost reduction well (ratio > 0.75) and
-refreshed otherwise; it is always re-evaluated at the solution, where convergence is confirmed
-with the fresh Jacobian and the covariance is taken.
+Speed: the problem is nearly linear (errors are ~1e-3 of the link lengths). After the
+linearised step the Jacobian is re-evaluated (usually a few um from the solution) and then
+frozen while the gain ratio (actual / predicted cost decrease) stays within 25 % of 1;
+convergence is only declared with a Jacobian taken within ``_JACOBIAN_REUSE_MM`` of the
+solution, so the answer is that of a fresh-Jacobian Gauss-Newton (tested to ~1e-8).
+Typical TX90 solve: 3 FK evaluations, 2 of them with the Jacobian.
 """
 
 from __future__ import annotations
