@@ -86,7 +86,9 @@ def log_so3(R: ArrayLike) -> Array:
         S = (R + np.swapaxes(R, -1, -2)) / 2.0 - cos[..., None, None] * np.eye(3)
         col = np.argmax(np.diagonal(S, axis1=-2, axis2=-1), axis=-1)
         axis = np.take_along_axis(S, col[..., None, None].repeat(3, -1), -2)[..., 0, :]
-        axis = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
+        norm = np.linalg.norm(axis, axis=-1, keepdims=True)
+        # Small angles in the same batch have S ~ 0; their axis is unused (np.where below).
+        axis = axis / np.where(norm > 0, norm, 1.0)
         axis = axis * np.where(np.sum(axis * v, -1, keepdims=True) < 0, -1.0, 1.0)
         w = np.where(wide[..., None], theta[..., None] * axis, w)
     return w
