@@ -14,7 +14,7 @@ from multical.identify.initial import InitialFrame
 from multical.identify.noise import NoiseModel
 from multical.identify.parameters import POSE_NAMES, default_error_mask, error_names
 from multical.identify.result import CalibrationResult
-from multical.identify.solver import SolverOptions, solve
+from multical.identify.solver import MIN_LEVER_MM, SolverOptions, solve
 from multical.kinematics.transforms import make_T
 from multical.measurement.errors import InputError
 from multical.measurement.session import Session, load_session
@@ -125,6 +125,19 @@ def calibrate(
     corr = cov * inv_d[:, None] * inv_d[None, :]  # unidentified rows and columns are 0
     np.fill_diagonal(corr, 1.0)
 
+    if len(out.blind_axes_W):
+        axes = "; ".join(f"({a[0]:+.2f}, {a[1]:+.2f}, {a[2]:+.2f})" for a in out.blind_axes_W)
+        warnings.append(
+            f"the readings do not spread enough (< {MIN_LEVER_MM:g} mm RMS) to fix the device's "
+            f"orientation about {len(out.blind_axes_W)} axis/axes of W: {axes}; measure at "
+            "more mounting positions, at least three not on one line"
+        )
+    if len(np.unique(session.position_index)) < 3:
+        warnings.append(
+            f"all readings come from {len(np.unique(session.position_index))} mounting "
+            "position(s): the device pose and the errors are only partly separable, and the "
+            "model may not hold away from the measured points; use at least three positions"
+        )
     if not ident.full_rank:
         warnings.append(
             f"the configurations identify only {ident.rank} of {p} unknowns; not identifiable "

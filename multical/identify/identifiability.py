@@ -46,20 +46,30 @@ def _describe(vec: Array, names: list[str], top: int = 4) -> str:
     return " ".join(parts) if parts else names[int(order[0])]
 
 
-def _select_columns(Jn: Array, order: NDArray[np.int64], tol: float) -> list[int]:
-    """Greedy column selection in priority order: keep a column when its part orthogonal to
-    the kept ones exceeds ``tol`` (so exact and near dependencies drop the later column)."""
-    kept: list[int] = []
-    Q = np.zeros((Jn.shape[0], 0))
-    for j in order:
-        c = Jn[:, j]
-        resid = c - Q @ (Q.T @ c)
-        resid -= Q @ (Q.T @ resid)  # re-orthogonalise once (classical Gram-Schmidt, twice)
-        norm = float(np.linalg.norm(resid))
-        if norm > tol:
-            kept.append(int(j))
-            Q = np.hstack([Q, (resid / norm)[:, None]])
-    return sorted(kept)
+NULL_SHARE = 0.3
+"""A column takes part in an unidentified combination when its weight there is at least this
+fraction of the combination's largest weight."""
+
+
+def _drop_dependent(Jn: Array, priority: NDArray[np.int64], threshold: float) -> list[int]:
+    """Columns to keep: while the kept set has a singular value below ``threshold``, take its
+    weakest combination and drop, among the columns with real weight in it, the one of lowest
+    priority (latest in ``priority``).
+
+    Dropping from inside an actual null combination (rather than keeping columns greedily in
+    priority order) never removes a column that is merely nearly parallel to another by
+    round-off, and always removes one that the data cannot tell from the others.
+    """
+    rank_of = {int(j): r for r, j in enumerate(priority)}
+    kept = sorted(rank_of)
+    while kept:
+        lam, V = np.linalg.eigh(Jn[:, kept].T @ Jn[:, kept])
+        if np.sqrt(max(float(lam[0]), 0.0)) > threshold:
+            break
+        weight = np.abs(V[:, 0])
+        involved = [kept[i] for i in np.flatnonzero(weight >= NULL_SHARE * weight.max())]
+        kept.remove(max(involved, key=lambda j: rank_of[j]))
+    return kept
 
 
 def analyse(
@@ -97,7 +107,7 @@ def analyse(
     null = V[:, ~keep]
     if rank < p:
         order = np.arange(p) if priority is None else np.asarray(priority)
-        kept = _select_columns(Jn, order, RANK_RTOL * smax)
+        kept = _drop_dependent(Jn, order, RANK_RTOL * smax)
         result.rank = len(kept)
         result.basis = np.eye(p)[:, kept]
         result.null_directions = [_describe(null[:, j], names) for j in range(null.shape[1])]

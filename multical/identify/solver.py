@@ -60,9 +60,32 @@ class SolveOutput:
     iterations: int
     n_fk: int
     n_jacobian: int
+    blind_axes_W: Array  # (m, 3) axes about which the readings cannot fix W's orientation
     success: bool
     message: str
     T_initial: Array
+
+
+MIN_LEVER_MM = 1.0
+"""W's orientation about an axis is taken as unidentifiable when the readings spread less than
+this (RMS, mm) perpendicular to it: aligned readings at one mounting position (um apart) do
+not fix it, whatever the nominal TCPs' mm scatter makes the design Jacobian suggest."""
+
+
+def unobservable_rotation_axes(p_W: Array) -> Array:
+    """(m, 3) unit axes in W about which the readings p_W (n, 3) cannot fix W's orientation.
+
+    Principal axes of the readings' spread; an axis is blind when the spread along both other
+    axes is below MIN_LEVER_MM.
+    """
+    centred = p_W - p_W.mean(axis=0)
+    _, sv, Vt = np.linalg.svd(centred, full_matrices=False)
+    rms = np.zeros(3)
+    rms[: sv.size] = sv / np.sqrt(max(len(p_W), 1))
+    axes = np.zeros((3, 3))
+    axes[: Vt.shape[0]] = Vt
+    blind = [i for i in range(3) if max(rms[j] for j in range(3) if j != i) < MIN_LEVER_MM]
+    return axes[blind]
 
 
 _JACOBIAN_REUSE_MM = 0.01
@@ -204,6 +227,13 @@ def solve(
         [np.arange(k, k + 6), np.flatnonzero(preferred), np.flatnonzero(~preferred)]
     )
     design = prob.jacobian(Jfull0, R, w_base=tcp0 - t, weighted=False)
+    blind_axes_W = unobservable_rotation_axes(p_W)
+    blind_axes_base = blind_axes_W @ R.T
+    if len(blind_axes_base):
+        # The nominal TCPs scatter by the robot's errors (mm) even where the readings do not:
+        # take the lever arms for W's orientation from the readings themselves.
+        keep = np.eye(3) - blind_axes_base.T @ blind_axes_base
+        design[:, k : k + 3] = design[:, k : k + 3] @ keep
     ident = analyse(design, names, step_scale, priority)
     P = ident.basis  # None when full rank
 
@@ -303,6 +333,7 @@ def solve(
         iterations=it,
         n_fk=n_fk,
         n_jacobian=n_jac,
+        blind_axes_W=blind_axes_W,
         success=success,
         message=message,
         T_initial=T0,

@@ -217,7 +217,9 @@ def test_unidentifiable_configuration_set_is_named():
         for n, se in zip(result.names[:k], result.std_errors[:k], strict=True)
         if not np.isfinite(se)
     }
-    assert nan_names and nan_names <= wrist_names | {"dtheta3", "da3", "dalpha3"}, nan_names
+    # ... and they lie in the arm beyond the shoulder (links 2-6), never the pose or link 1.
+    arm = {n for n in result.names[:k] if n[-1] in "23456"}
+    assert nan_names and nan_names <= arm, nan_names
     # The fit itself still explains the readings to the noise level.
     assert result.residual_stats()["rms_mm"] < 0.02
 
@@ -251,3 +253,42 @@ def test_initial_frames_on_the_coplanar_fixture():
             acc.append(np.linalg.norm(log_so3(T[:3, :3].T @ truth.T_base_W[:3, :3])))
     assert np.median(errs["kabsch"]) < np.deg2rad(0.5)
     assert np.median(errs["eq4"]) > 10 * np.median(errs["kabsch"])
+
+
+def test_two_mounting_positions_pin_only_the_blind_rotation():
+    """Two datums fix W's orientation except about their line: that rotation (and nothing
+    else) is pinned, and the noise-free robot model is still recovered."""
+    from multical.simulate import PAPER_FIXTURE_W_MM
+
+    session, truth = simulate_session(
+        fixture_W_mm=PAPER_FIXTURE_W_MM[[0, 4]], per_position=15, noise=NO_NOISE, seed=1
+    )
+    result = multical.calibrate(session)
+    assert result.rank == 26
+    k = len(result.names) - 6
+    pinned = [n for n, se in zip(result.names, result.std_errors, strict=True) if np.isnan(se)]
+    assert len(pinned) == 1 and pinned[0].startswith("W_r"), pinned
+    assert any("2 mounting position" in w for w in result.warnings), result.warnings
+    q, measured = simulate_validation(truth, session.robot, 100, noise_mm=0.0, seed=7)
+    assert accuracy(fk_tcp(result.tcp_mdh, q), measured).max_mm < 0.05
+    assert np.all(np.isfinite(result.x[:k]))
+
+
+def test_one_mounting_position_says_what_it_cannot_do():
+    """Aligned readings at one position: a point constraint. Any least-squares answer fits the
+    readings and may be far off elsewhere; the result must say so, not look trustworthy."""
+    from multical.simulate import PAPER_FIXTURE_W_MM
+    from multical.simulate.alignment import Alignment
+
+    session, _ = simulate_session(
+        fixture_W_mm=PAPER_FIXTURE_W_MM[[0]],
+        per_position=15,
+        noise=SimulationNoise(sensor_mm=0.003),
+        seed=1,
+        alignment=Alignment(),
+    )
+    result = multical.calibrate(session)
+    assert result.rank <= 24
+    text = " ".join(result.warnings)
+    assert "orientation about 3 axis" in text and "1 mounting position" in text, text
+    assert all(np.isnan(result.std_errors[result.names.index(n)]) for n in ("W_rx", "W_ry", "W_rz"))
