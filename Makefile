@@ -3,7 +3,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test test-all lint bench setup
+.PHONY: demo test test-fast test-all lint bench setup serve bench-ingest
 
 $(BIN)/multical: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -17,20 +17,32 @@ setup: $(BIN)/multical
 demo: setup
 	$(BIN)/multical demo
 
-## lint: ruff (lint + format check) and mypy on the package
+## lint: ruff (lint + format check) and mypy on the packages (library and service)
 lint: setup
-	$(BIN)/ruff check multical tests bench
-	$(BIN)/ruff format --check multical tests bench
+	$(BIN)/ruff check multical app tests bench
+	$(BIN)/ruff format --check multical app tests bench
 	$(BIN)/mypy
+	$(BIN)/mypy -p app
 
-## test: lint, then the default test run (slow tests excluded)
+## test: lint, then every test (the slow statistical ones included; CI runs this: .ci/run)
 test: lint
+	$(BIN)/pytest -q
+
+## test-fast: lint, then the tests without the `slow` marker
+test-fast: lint
 	$(BIN)/pytest -m "not slow" -q
 
-## test-all: lint, then every test including the slow statistical ones
-test-all: lint
-	$(BIN)/pytest -q
+## test-all: the same as test (kept for habit)
+test-all: test
 
 ## bench: benchmarks against their side-by-side baselines (prints; `bench/run.py --write` updates docs/benchmarks.md)
 bench: setup
 	$(BIN)/python bench/run.py
+
+## serve: the monitoring service on http://127.0.0.1:8000 (SQLite in ./data unless MULTICAL_DATABASE_URL is set)
+serve: setup
+	$(BIN)/multical serve
+
+## bench-ingest: gateway ingest through a running uvicorn, SQLite and PostgreSQL (docs/benchmarks.md)
+bench-ingest: setup
+	$(BIN)/python bench/ingest.py

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from multical.cli import render
+from multical.cli import plan as plan_cli
+from multical.cli import render, simulate_study
 from multical.identify.calibrate import calibrate
 from multical.identify.noise import NoiseModel
 from multical.identify.result import RESULT_FORMAT, load_result
@@ -21,7 +22,6 @@ from multical.io.csvfiles import (
     read_joints_csv,
     read_validation_csv,
     write_positions_csv,
-    write_validation_csv,
 )
 from multical.kinematics.mdh import fk_tcp
 from multical.measurement.errors import InputError
@@ -98,34 +98,13 @@ def cmd_score(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_simulate(args: argparse.Namespace) -> int:
-    from multical.robots.rod import Rod
-    from multical.simulate import SimulationNoise, simulate_session, simulate_validation
-
-    rod = Rod(*args.rod)
-    noise = SimulationNoise(
-        args.sensor_sigma_mm, float(np.deg2rad(args.encoder_sigma_deg)), args.datum_sigma_mm
-    )
-    session, truth = simulate_session(
-        rod=rod, per_position=args.per_position, noise=noise, seed=args.seed
-    )
-    session.save(args.output)
-    msg = f"wrote {session.n_readings} readings to {args.output}"
-    if args.validation:
-        q, p = simulate_validation(truth, session.robot, args.validation_count, seed=args.seed + 1)
-        write_validation_csv(args.validation, np.rad2deg(q), p)
-        msg += f"; {len(q)} validation configurations to {args.validation}"
-    render.console().print(msg)
-    return 0
-
-
 def cmd_demo(args: argparse.Namespace) -> int:
     from multical.cli.demo import run_demo
 
     return run_demo(seeds=args.seeds, per_position=args.per_position)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="multical", description=__doc__.splitlines()[0] if __doc__ else None
     )
@@ -158,23 +137,8 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("validation", help="CSV with j1_deg..jN_deg,x_mm,y_mm,z_mm")
     sc.set_defaults(func=cmd_score)
 
-    si = sub.add_parser("simulate", help="a simulated TX90 session (and validation set)")
-    si.add_argument("-o", "--output", required=True)
-    si.add_argument("--validation", help="also write a validation CSV here")
-    si.add_argument("--validation-count", type=int, default=100)
-    si.add_argument("--per-position", type=int, default=8)
-    si.add_argument(
-        "--rod",
-        type=float,
-        nargs=3,
-        default=[125.0, 500.0, 90.0],
-        metavar=("L1_MM", "L2_MM", "GAMMA_DEG"),
-    )
-    si.add_argument("--sensor-sigma-mm", type=float, default=0.003)
-    si.add_argument("--encoder-sigma-deg", type=float, default=0.0)
-    si.add_argument("--datum-sigma-mm", type=float, default=0.0)
-    si.add_argument("--seed", type=int, default=0)
-    si.set_defaults(func=cmd_simulate)
+    simulate_study.register(sub)
+    plan_cli.register(sub)
 
     d = sub.add_parser(
         "demo", help="simulate, calibrate and validate TX90 cells; print before/after"
@@ -182,11 +146,23 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--seeds", type=int, default=20)
     d.add_argument("--per-position", type=int, default=8)
     d.set_defaults(func=cmd_demo)
+    if command is not None and command not in sub.choices:
+        _add_plugin_commands(sub)
     return p
 
 
+def _add_plugin_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Commands of installed plugins (``multical.cli`` entry points; the service adds
+    ``serve`` and ``admin``). Loaded only for a command the library does not know itself."""
+    from importlib.metadata import entry_points
+
+    for ep in entry_points(group="multical.cli"):
+        ep.load()(sub)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser(argv[0] if argv else None).parse_args(argv)
     try:
         code = int(args.func(args))
     except (InputError, UsageError) as exc:

@@ -11,6 +11,13 @@ the controller, which knows only the nominal model, drives the ball to the datum
 angles are recorded with encoder noise. Configurations come from random joint starts within
 the limits, solved onto the datum by damped least squares (so their orientations are varied),
 and are kept only above the fixture's table plane.
+
+Realism, each source off by default (so existing sessions are unchanged): a
+:class:`~multical.simulate.robot.VirtualRobot` adds joint compliance and rod sag to the true
+ball; ``SimulationNoise.fixture_table_mm`` makes the true datums differ from the CMM table;
+an :class:`~multical.simulate.alignment.Alignment` closes the loop on the sensor readings, so
+the recorded configuration is where the real ball met the datum. ``SimulationNoise.paper()``
+and :func:`paper_virtual_robot` are the paper's hardware.
 """
 
 from __future__ import annotations
@@ -27,6 +34,8 @@ from multical.measurement.session import Session
 from multical.robots.model import Robot
 from multical.robots.presets import staubli_tx90
 from multical.robots.rod import Rod
+from multical.simulate.alignment import Alignment, align_to_datum
+from multical.simulate.robot import JointCompliance, RodSag, VirtualRobot
 
 Array = NDArray[np.float64]
 
@@ -48,13 +57,43 @@ def default_T_base_W() -> Array:
     return make_T(from_rpy_rad(np.deg2rad([0.05, -0.08, 2.0])), [400.0, -190.0, -100.0])
 
 
+PAPER_MOUNTING_MEAN_MM = 0.0172
+"""The paper's fast-lock repeatability: mean 3D mounting error 17.2 um (max 35 um)."""
+PAPER_TABLE_RMS_MM = 0.020
+"""Accuracy of the CMM arm that measured the fixture table (Table 1): 20 um, taken as 3D RMS."""
+PAPER_ENCODER_SD_DEG = 0.0005
+"""Joint noise giving ~0.01 mm at the TCP, within the TX90's 0.03 mm repeatability."""
+
+
+def per_axis_sd_from_mean_3d(mean_mm: float) -> float:
+    """Per-axis standard deviation of an isotropic 3D Gaussian with this mean length, mm."""
+    return float(mean_mm / np.sqrt(8.0 / np.pi))
+
+
 @dataclass(frozen=True)
 class SimulationNoise:
-    """Standard deviations of the simulated measurement (defaults: the paper's hardware)."""
+    """Standard deviations of the simulated measurement, mm or rad (per axis).
+
+    sensor_mm : each displacement reading; encoder_rad : each recorded joint angle;
+    datum_mm : each mounting's datum (fast-lock repeatability; one draw per mounting);
+    fixture_table_mm : the CMM table's error on positions 2..p (position 1 defines W), fixed
+    for the fixture. Defaults: the sensor alone; :meth:`paper` is the paper's hardware.
+    """
 
     sensor_mm: float = 0.003
     encoder_rad: float = 0.0
     datum_mm: float = 0.0
+    fixture_table_mm: float = 0.0
+
+    @classmethod
+    def paper(cls) -> SimulationNoise:
+        """3 um sensors, 17.2 um mean mounting error, 20 um table, 0.0005 deg encoders."""
+        return cls(
+            sensor_mm=0.003,
+            encoder_rad=float(np.deg2rad(PAPER_ENCODER_SD_DEG)),
+            datum_mm=per_axis_sd_from_mean_3d(PAPER_MOUNTING_MEAN_MM),
+            fixture_table_mm=PAPER_TABLE_RMS_MM / np.sqrt(3.0),
+        )
 
 
 @dataclass(frozen=True)
@@ -65,6 +104,34 @@ class Truth:
     tcp_mdh: Array  # (N, 5) true TCP model (rod folded in)
     T_base_W: Array  # (4, 4) true device pose
     errors: Array  # (N, 5) true errors of the TCP model against the nominal one
+    virtual: VirtualRobot | None = None  # the true robot (compliance, sag); None: rigid
+    datum_W_mm: Array | None = None  # (p, 3) actual datum of each mounting in W, mm
+
+    def ball_base_mm(self, q_rad: Array) -> Array:
+        """(n, 3) true ball centre (base frame, mm) for motor angles q_rad (n, N)."""
+        if self.virtual is None:
+            return fk_tcp(self.tcp_mdh, q_rad)
+        return self.virtual.ball_base_mm(q_rad)
+
+
+def paper_virtual_robot(
+    rng: np.random.Generator,
+    robot: Robot | None = None,
+    rod: Rod | None = None,
+    compliance: bool = True,
+    rod_sag: bool = True,
+) -> VirtualRobot:
+    """A TX90-like true robot: :func:`random_errors` geometry, TX90-like joint compliance and
+    an aluminium rod's sag (see :mod:`multical.simulate.robot`), each switchable."""
+    robot = robot or staubli_tx90()
+    rod = rod or Rod(125.0, 500.0, 90.0)
+    return VirtualRobot(
+        robot,
+        rod,
+        random_errors(robot, rod, rng),
+        JointCompliance() if compliance else None,
+        RodSag() if rod_sag else None,
+    )
 
 
 def random_errors(
@@ -174,14 +241,22 @@ def simulate_session(
     seed: int | np.random.Generator = 0,
     configurations_rad: Array | None = None,
     position_index: NDArray[np.int64] | None = None,
+    virtual: VirtualRobot | None = None,
+    alignment: Alignment | None = None,
 ) -> tuple[Session, Truth]:
     """A simulated ``Session`` and its ``Truth``.
 
     errors : (N, 5) true TCP-model errors (default: :func:`random_errors`); per_position :
     readings per mounting; configurations_rad / position_index : use these joints instead of
-    solving for new ones (reproduce a plan).
+    solving for new ones (reproduce a plan); virtual : the true robot (its robot, rod and
+    errors replace those arguments; adds compliance and rod sag); alignment : align each
+    reading in closed loop on the sensors (the configurations are then where the loop ends).
     """
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    if virtual is not None:
+        if errors is not None:
+            raise ValueError("errors: give the true errors in virtual.errors, not both")
+        robot, rod, errors = virtual.robot, virtual.rod, virtual.errors
     robot = robot or staubli_tx90()
     rod = rod or Rod(125.0, 500.0, 90.0)
     fixture = PAPER_FIXTURE_W_MM if fixture_W_mm is None else np.asarray(fixture_W_mm, float)
@@ -202,12 +277,22 @@ def simulate_session(
         q_true = np.asarray(configurations_rad, float)
         pos = np.asarray(position_index, dtype=np.int64)
     datum_offset = rng.normal(0, noise.datum_mm, (len(fixture), 3))
-    p_W_true = apply_T(inv_T(T), fk_tcp(true_tcp, q_true))
-    disp = p_W_true - (fixture[pos] + datum_offset[pos])
-    disp = disp + rng.normal(0, noise.sensor_mm, disp.shape)
+    if noise.fixture_table_mm > 0:  # drawn only when on, so rigid sessions stay identical
+        datum_offset[1:] += rng.normal(0, noise.fixture_table_mm, (len(fixture) - 1, 3))
+    datum_W = fixture + datum_offset  # where the sensors read zero
+    ball = fk_tcp(true_tcp, q_true) if virtual is None else virtual.ball_base_mm(q_true)
+    if alignment is None:
+        disp = apply_T(inv_T(T), ball) - datum_W[pos]
+        disp = disp + rng.normal(0, noise.sensor_mm, disp.shape)
+    else:
+        vr = virtual or VirtualRobot(robot, rod, e)
+        aligned = align_to_datum(
+            vr, q_true, apply_T(T, datum_W[pos]), T[:3, :3], noise.sensor_mm, rng, alignment
+        )
+        q_true, disp = aligned.q_rad, aligned.reading_W_mm
     q_rec = q_true + rng.normal(0, noise.encoder_rad, q_true.shape)
     session = Session(robot, rod, fixture, pos, q_rec, disp)
-    return session, Truth(rod.flange_mdh(true_tcp), true_tcp, T, e)
+    return session, Truth(rod.flange_mdh(true_tcp), true_tcp, T, e, virtual, datum_W)
 
 
 def workspace_configurations(
@@ -235,5 +320,5 @@ def simulate_validation(
     by a laser scanner (noise ``noise_mm``) in the base frame. Returns (joints (n, N), p (n, 3))."""
     rng = np.random.default_rng(seed)
     q = workspace_configurations(robot, count, rng, truth.tcp_mdh)
-    p = fk_tcp(truth.tcp_mdh, q) + rng.normal(0, noise_mm, (count, 3))
+    p = truth.ball_base_mm(q) + rng.normal(0, noise_mm, (count, 3))
     return q, p

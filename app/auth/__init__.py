@@ -1,0 +1,1 @@
+"""Authentication and authorization: users, roles, sessions, API and gateway tokens."""

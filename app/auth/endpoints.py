@@ -1,0 +1,145 @@
+"""/api/v1/auth (login is open), /api/v1/users (admin), /api/v1/tokens, gateway tokens."""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Annotated
+
+from fastapi import APIRouter, Query, Request, Response, status
+from sqlalchemy import select
+
+from app.auth import service
+from app.auth.principal import CSRF_COOKIE, SESSION_COOKIE
+from app.auth.schemas import (
+    ApiTokenCreated,
+    ApiTokenOut,
+    GatewayTokenCreate,
+    GatewayTokenCreated,
+    GatewayTokenOut,
+    LoginIn,
+    LoginOut,
+    TokenCreate,
+    UserCreate,
+    UserOut,
+    UserUpdate,
+)
+from app.deps import CurrentAdmin, CurrentViewer, PageDep, SessionDep, SettingsDep
+from app.errors import not_found
+from app.models import ApiToken, Cell, GatewayToken, User, utcnow
+from app.pagination import Page, paginate
+
+router = APIRouter(prefix="/api/v1")
+
+
+@router.post("/auth/login", tags=["auth"], response_model=LoginOut)
+def login(body: LoginIn, db: SessionDep, settings: SettingsDep, response: Response) -> LoginOut:
+    """Open. Sets an HttpOnly session cookie and a readable CSRF cookie; scripts use tokens."""
+    user, secret, csrf = service.login(
+        db, body.username, body.password, settings.session_lifetime_s
+    )
+    common = {
+        "max_age": settings.session_lifetime_s,
+        "samesite": "lax",
+        "secure": settings.session_cookie_secure,
+        "path": "/",
+    }
+    response.set_cookie(SESSION_COOKIE, secret, httponly=True, **common)  # type: ignore[arg-type]
+    response.set_cookie(CSRF_COOKIE, csrf, httponly=False, **common)  # type: ignore[arg-type]
+    expires = utcnow() + dt.timedelta(seconds=settings.session_lifetime_s)
+    return LoginOut(user=UserOut.model_validate(user), csrf_token=csrf, expires_at=expires)
+
+
+@router.post("/auth/logout", tags=["auth"], status_code=status.HTTP_204_NO_CONTENT)
+def logout(db: SessionDep, user: CurrentViewer, request: Request, response: Response) -> None:
+    service.logout(db, request.cookies.get(SESSION_COOKIE))
+    response.delete_cookie(SESSION_COOKIE, path="/")
+    response.delete_cookie(CSRF_COOKIE, path="/")
+
+
+@router.get("/auth/me", tags=["auth"], response_model=UserOut)
+def me(user: CurrentViewer) -> User:
+    return user
+
+
+@router.get("/users", tags=["users"], response_model=Page[UserOut])
+def list_users(db: SessionDep, admin: CurrentAdmin, page: PageDep) -> dict[str, object]:
+    return paginate(db, select(User).order_by(User.id), page.limit, page.offset)
+
+
+@router.post("/users", tags=["users"], response_model=UserOut, status_code=201)
+def create_user(body: UserCreate, db: SessionDep, admin: CurrentAdmin) -> User:
+    return service.create_user(db, body.username, body.password, body.role, admin)
+
+
+@router.get("/users/{user_id}", tags=["users"], response_model=UserOut)
+def get_user(user_id: int, db: SessionDep, admin: CurrentAdmin) -> User:
+    user = db.get(User, user_id)
+    if user is None:
+        raise not_found(f"user {user_id}", "path.user_id")
+    return user
+
+
+@router.patch("/users/{user_id}", tags=["users"], response_model=UserOut)
+def update_user(user_id: int, body: UserUpdate, db: SessionDep, admin: CurrentAdmin) -> User:
+    user = get_user(user_id, db, admin)
+    return service.update_user(
+        db, user, admin, role=body.role, is_active=body.is_active, password=body.password
+    )
+
+
+@router.get("/tokens", tags=["tokens"], response_model=Page[ApiTokenOut])
+def list_api_tokens(
+    db: SessionDep,
+    user: CurrentViewer,
+    page: PageDep,
+    all_users: Annotated[bool, Query(description="admins: every user's tokens")] = False,
+) -> dict[str, object]:
+    stmt = select(ApiToken).order_by(ApiToken.id)
+    if not (all_users and user.role == "admin"):
+        stmt = stmt.where(ApiToken.user_id == user.id)
+    return paginate(db, stmt, page.limit, page.offset)
+
+
+@router.post("/tokens", tags=["tokens"], response_model=ApiTokenCreated, status_code=201)
+def create_api_token(body: TokenCreate, db: SessionDep, user: CurrentViewer) -> ApiTokenCreated:
+    """A bearer token acting as you (with your role)."""
+    token, secret = service.create_api_token(db, user, body.name, body.expires_in_s, user)
+    return ApiTokenCreated(**ApiTokenOut.model_validate(token).model_dump(), token=secret)
+
+
+@router.delete("/tokens/{token_id}", tags=["tokens"], response_model=ApiTokenOut)
+def revoke_api_token(token_id: int, db: SessionDep, user: CurrentViewer) -> ApiToken:
+    return service.revoke_api_token(db, token_id, user)
+
+
+@router.get(
+    "/cells/{cell_id}/gateway-tokens", tags=["tokens"], response_model=Page[GatewayTokenOut]
+)
+def list_gateway_tokens(
+    cell_id: int, db: SessionDep, admin: CurrentAdmin, page: PageDep
+) -> dict[str, object]:
+    if db.get(Cell, cell_id) is None:
+        raise not_found(f"cell {cell_id}", "path.cell_id")
+    stmt = select(GatewayToken).where(GatewayToken.cell_id == cell_id).order_by(GatewayToken.id)
+    return paginate(db, stmt, page.limit, page.offset)
+
+
+@router.post(
+    "/cells/{cell_id}/gateway-tokens",
+    tags=["tokens"],
+    response_model=GatewayTokenCreated,
+    status_code=201,
+)
+def create_gateway_token(
+    cell_id: int, body: GatewayTokenCreate, db: SessionDep, admin: CurrentAdmin
+) -> GatewayTokenCreated:
+    cell = db.get(Cell, cell_id)
+    if cell is None:
+        raise not_found(f"cell {cell_id}", "path.cell_id")
+    token, secret = service.create_gateway_token(db, cell, body.name, admin)
+    return GatewayTokenCreated(**GatewayTokenOut.model_validate(token).model_dump(), token=secret)
+
+
+@router.delete("/gateway-tokens/{token_id}", tags=["tokens"], response_model=GatewayTokenOut)
+def revoke_gateway_token(token_id: int, db: SessionDep, admin: CurrentAdmin) -> GatewayToken:
+    return service.revoke_gateway_token(db, token_id, admin)

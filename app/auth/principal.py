@@ -1,0 +1,124 @@
+"""Who is calling: an operator (by bearer token or session cookie) or a cell's gateway.
+
+The role order is viewer < operator < admin. A gateway token is no operator credential and an
+operator credential reaches no gateway route. Cookie-authenticated unsafe requests must carry
+the session's CSRF token in ``X-CSRF-Token`` (bearer requests cannot be forged cross-site).
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from dataclasses import dataclass
+
+from fastapi import Request
+from sqlalchemy.orm import Session
+
+from app.auth import repository
+from app.auth.security import API_PREFIX, GATEWAY_PREFIX, same, token_hash
+from app.errors import ProblemError
+from app.models import Cell, User, utcnow
+
+SESSION_COOKIE = "multical_session"
+CSRF_COOKIE = "multical_csrf"
+CSRF_HEADER = "X-CSRF-Token"
+ROLE_RANK = {"viewer": 0, "operator": 1, "admin": 2}
+SAFE_METHODS = {"GET", "HEAD", "OPTIONS"}
+_BEARER = {"WWW-Authenticate": "Bearer"}
+
+
+@dataclass(frozen=True)
+class Principal:
+    user: User | None = None
+    cell: Cell | None = None
+    via: str = "none"  # bearer | cookie | gateway | none
+
+
+def _bearer(request: Request) -> str | None:
+    header = request.headers.get("Authorization")
+    if not header:
+        return None
+    scheme, _, token = header.partition(" ")
+    if scheme.lower() != "bearer" or not token.strip():
+        raise ProblemError(
+            401,
+            "use 'Authorization: Bearer <token>'",
+            field="header.Authorization",
+            headers=_BEARER,
+        )
+    return token.strip()
+
+
+def _unauthenticated(detail: str, field: str = "header.Authorization") -> ProblemError:
+    return ProblemError(401, detail, field=field, headers=_BEARER)
+
+
+def _live(expires_at: dt.datetime | None, revoked_at: dt.datetime | None) -> bool:
+    now = utcnow()
+    return revoked_at is None and (expires_at is None or expires_at > now)
+
+
+def identify(request: Request, db: Session) -> Principal:
+    """The caller, or 401 for credentials that are present but wrong."""
+    token = _bearer(request)
+    if token is not None:
+        digest = token_hash(token)
+        if token.startswith(GATEWAY_PREFIX):
+            found_gw = repository.gateway_token(db, digest)
+            if found_gw is None or not _live(None, found_gw[0].revoked_at):
+                raise _unauthenticated("unknown or revoked gateway token")
+            found_gw[0].last_used_at = utcnow()
+            return Principal(cell=found_gw[1], via="gateway")
+        found = repository.api_token(db, digest) if token.startswith(API_PREFIX) else None
+        if found is None or not _live(found[0].expires_at, found[0].revoked_at):
+            raise _unauthenticated("unknown, expired or revoked API token")
+        if not found[1].is_active:
+            raise _unauthenticated("this user is deactivated")
+        return Principal(user=found[1], via="bearer")
+    cookie = request.cookies.get(SESSION_COOKIE)
+    if cookie:
+        found_s = repository.user_session(db, token_hash(cookie))
+        if found_s is None or not _live(found_s[0].expires_at, found_s[0].revoked_at):
+            raise _unauthenticated("session expired; log in again", f"cookie.{SESSION_COOKIE}")
+        if not found_s[1].is_active:
+            raise _unauthenticated("this user is deactivated", f"cookie.{SESSION_COOKIE}")
+        if request.method not in SAFE_METHODS:
+            sent = request.headers.get(CSRF_HEADER, "")
+            if not sent or not same(token_hash(sent), found_s[0].csrf_hash):
+                raise ProblemError(
+                    403,
+                    f"a cookie-authenticated {request.method} needs the session's CSRF token "
+                    f"in the {CSRF_HEADER} header",
+                    field=f"header.{CSRF_HEADER}",
+                )
+        return Principal(user=found_s[1], via="cookie")
+    return Principal()
+
+
+def require_user(principal: Principal, role: str) -> User:
+    if principal.cell is not None:
+        raise ProblemError(
+            403,
+            "a gateway token reaches only /api/v1/gateway/; use an operator's credentials",
+            field="header.Authorization",
+        )
+    if principal.user is None:
+        raise _unauthenticated("credentials required: a bearer token or a login session")
+    if ROLE_RANK[principal.user.role] < ROLE_RANK[role]:
+        raise ProblemError(
+            403,
+            f"needs the {role} role; {principal.user.username} is {principal.user.role}",
+            field="header.Authorization",
+        )
+    return principal.user
+
+
+def require_gateway(principal: Principal) -> Cell:
+    if principal.user is not None:
+        raise ProblemError(
+            403,
+            "gateway routes take a cell's gateway token, not an operator's credentials",
+            field="header.Authorization",
+        )
+    if principal.cell is None:
+        raise _unauthenticated("a cell's gateway token is required")
+    return principal.cell

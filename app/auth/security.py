@@ -1,0 +1,50 @@
+"""Password hashing (argon2id via argon2-cffi) and random tokens stored as SHA-256.
+
+Tokens carry a kind prefix so one lookup finds the right table: ``mco_`` an operator's API
+token, ``mcg_`` a cell's gateway token, ``mcs_`` a browser session.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import secrets
+
+from argon2 import PasswordHasher
+from argon2.exceptions import InvalidHashError, VerificationError, VerifyMismatchError
+
+API_PREFIX = "mco_"
+GATEWAY_PREFIX = "mcg_"
+SESSION_PREFIX = "mcs_"
+
+_hasher = PasswordHasher()
+# verified against when the user does not exist, so timing does not tell which usernames exist
+_DUMMY_HASH = _hasher.hash("not-a-real-password")
+
+
+def hash_password(password: str) -> str:
+    return _hasher.hash(password)
+
+
+def verify_password(password_hash: str | None, password: str) -> bool:
+    try:
+        return _hasher.verify(password_hash or _DUMMY_HASH, password) and password_hash is not None
+    except (VerifyMismatchError, VerificationError, InvalidHashError):
+        return False
+
+
+def new_token(prefix: str) -> str:
+    return prefix + secrets.token_urlsafe(32)
+
+
+def token_hash(token: str) -> str:
+    return hashlib.sha256(token.encode()).hexdigest()
+
+
+def display_prefix(token: str) -> str:
+    """What lists show of a token: its kind and first characters, never the secret."""
+    return token[:10]
+
+
+def same(a: str, b: str) -> bool:
+    return hmac.compare_digest(a.encode(), b.encode())

@@ -1,0 +1,147 @@
+"""Users, logins and tokens. Receives the session; never commits."""
+
+from __future__ import annotations
+
+import datetime as dt
+
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from app import audit
+from app.auth import repository
+from app.auth.security import (
+    API_PREFIX,
+    GATEWAY_PREFIX,
+    SESSION_PREFIX,
+    display_prefix,
+    hash_password,
+    new_token,
+    token_hash,
+    verify_password,
+)
+from app.errors import ProblemError, not_found
+from app.models import ApiToken, Cell, GatewayToken, User, UserSession, utcnow
+
+
+def create_user(db: Session, username: str, password: str, role: str, actor: User | None) -> User:
+    user = User(username=username, password_hash=hash_password(password), role=role)
+    db.add(user)
+    try:
+        with db.begin_nested():
+            db.flush()
+    except IntegrityError:
+        raise ProblemError(
+            409, f"user {username!r} exists already", field="body.username"
+        ) from None
+    audit.record(db, actor, "user.create", "user", user.id, username=username, role=role)
+    return user
+
+
+def update_user(
+    db: Session,
+    user: User,
+    actor: User,
+    *,
+    role: str | None,
+    is_active: bool | None,
+    password: str | None,
+) -> User:
+    changes: dict[str, object] = {}
+    if role is not None and role != user.role:
+        changes["role"] = [user.role, role]
+        user.role = role
+    if is_active is not None and is_active != user.is_active:
+        changes["is_active"] = is_active
+        user.is_active = is_active
+    if password is not None:
+        user.password_hash = hash_password(password)
+        changes["password"] = "changed"
+    if changes:
+        audit.record(db, actor, "user.update", "user", user.id, **changes)
+    return user
+
+
+def login(db: Session, username: str, password: str, lifetime_s: int) -> tuple[User, str, str]:
+    """(user, session secret, csrf secret), or 401 naming the password."""
+    user = repository.user_by_name(db, username)
+    if not verify_password(user.password_hash if user else None, password) or user is None:
+        raise ProblemError(401, "wrong username or password", field="body.password")
+    if not user.is_active:
+        raise ProblemError(401, "this user is deactivated", field="body.username")
+    secret, csrf = new_token(SESSION_PREFIX), new_token("")
+    db.add(
+        UserSession(
+            user_id=user.id,
+            token_hash=token_hash(secret),
+            csrf_hash=token_hash(csrf),
+            expires_at=utcnow() + dt.timedelta(seconds=lifetime_s),
+        )
+    )
+    return user, secret, csrf
+
+
+def logout(db: Session, session_secret: str | None) -> None:
+    if not session_secret:
+        return
+    found = repository.user_session(db, token_hash(session_secret))
+    if found:
+        found[0].revoked_at = utcnow()
+
+
+def create_api_token(
+    db: Session, user: User, name: str, expires_in_s: int | None, actor: User | None
+) -> tuple[ApiToken, str]:
+    secret = new_token(API_PREFIX)
+    expires = utcnow() + dt.timedelta(seconds=expires_in_s) if expires_in_s else None
+    token = ApiToken(
+        user_id=user.id,
+        name=name,
+        token_hash=token_hash(secret),
+        prefix=display_prefix(secret),
+        expires_at=expires,
+    )
+    db.add(token)
+    db.flush()
+    audit.record(db, actor, "api_token.create", "api_token", token.id, user_id=user.id, name=name)
+    return token, secret
+
+
+def revoke_api_token(db: Session, token_id: int, actor: User) -> ApiToken:
+    token = db.get(ApiToken, token_id)
+    if token is None or (token.user_id != actor.id and actor.role != "admin"):
+        raise not_found(f"API token {token_id}", "path.token_id")
+    if token.revoked_at is None:
+        token.revoked_at = utcnow()
+        audit.record(db, actor, "api_token.revoke", "api_token", token.id, user_id=token.user_id)
+    return token
+
+
+def create_gateway_token(
+    db: Session, cell: Cell, name: str, actor: User | None
+) -> tuple[GatewayToken, str]:
+    secret = new_token(GATEWAY_PREFIX)
+    token = GatewayToken(
+        cell_id=cell.id,
+        name=name,
+        token_hash=token_hash(secret),
+        prefix=display_prefix(secret),
+        created_by_id=actor.id if actor else None,
+    )
+    db.add(token)
+    db.flush()
+    audit.record(
+        db, actor, "gateway_token.create", "gateway_token", token.id, cell_id=cell.id, name=name
+    )
+    return token, secret
+
+
+def revoke_gateway_token(db: Session, token_id: int, actor: User) -> GatewayToken:
+    token = db.get(GatewayToken, token_id)
+    if token is None:
+        raise not_found(f"gateway token {token_id}", "path.token_id")
+    if token.revoked_at is None:
+        token.revoked_at = utcnow()
+        audit.record(
+            db, actor, "gateway_token.revoke", "gateway_token", token.id, cell_id=token.cell_id
+        )
+    return token

@@ -1,0 +1,167 @@
+"""``multical serve`` and ``multical admin ...``: registered through the ``multical.cli`` entry
+point, so the library's CLI loads this module only for these commands. Heavy imports stay
+inside the command functions."""
+
+from __future__ import annotations
+
+import argparse
+import getpass
+import sys
+from typing import Any
+
+
+def register(sub: Any) -> None:
+    """Add this package's subcommands to ``multical``'s subparsers."""
+    s = sub.add_parser("serve", help="run the monitoring service (migrates the database first)")
+    s.add_argument("--host", help="default MULTICAL_HOST or 127.0.0.1")
+    s.add_argument("--port", type=int, help="default MULTICAL_PORT or 8000")
+    s.add_argument("--no-migrate", action="store_true", help="skip `alembic upgrade head`")
+    s.add_argument("--workers", type=int, default=1, help="uvicorn worker processes")
+    s.add_argument("--log-level", default="info")
+    s.set_defaults(func=cmd_serve)
+
+    admin = sub.add_parser("admin", help="bootstrap: users, cells and tokens (no server needed)")
+    asub = admin.add_subparsers(dest="admin_command", required=True)
+    u = asub.add_parser("create-user", help="create an operator account")
+    u.add_argument("username")
+    u.add_argument("--role", choices=["viewer", "operator", "admin"], default="admin")
+    u.add_argument(
+        "--password-stdin", action="store_true", help="read the password from standard input"
+    )
+    u.set_defaults(func=cmd_create_user)
+    c = asub.add_parser("create-cell", help="create a robot cell")
+    c.add_argument("name")
+    c.set_defaults(func=cmd_create_cell)
+    t = asub.add_parser(
+        "create-token", help="print a new token: a cell's gateway token or a user's API token"
+    )
+    who = t.add_mutually_exclusive_group(required=True)
+    who.add_argument("--cell", help="gateway token for this cell (name)")
+    who.add_argument("--user", help="API token acting as this user")
+    t.add_argument("--name", default="cli")
+    t.set_defaults(func=cmd_create_token)
+    m = asub.add_parser("migrate", help="alembic upgrade head")
+    m.set_defaults(func=cmd_migrate)
+
+
+def _settings() -> Any:
+    from pydantic import ValidationError
+
+    from app.settings import Settings
+
+    try:
+        return Settings()
+    except ValidationError as exc:
+        raise SystemExit(f"multical: error: {exc.errors()[0]['msg']}") from None
+
+
+def cmd_migrate(args: argparse.Namespace) -> int:
+    from app.migrate import upgrade
+
+    settings = _settings()
+    upgrade(settings.resolved_database_url)
+    return 0
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from app.migrate import upgrade
+
+    settings = _settings()
+    if not args.no_migrate:
+        upgrade(settings.resolved_database_url)
+    host = args.host or settings.host
+    port = settings.port if args.port is None else args.port
+    print(f"multical: serving on http://{host}:{port} (docs at /docs)", file=sys.stderr)
+    uvicorn.run(
+        "app.main:factory",
+        factory=True,
+        host=host,
+        port=port,
+        workers=args.workers,
+        log_level=args.log_level,
+    )
+    return 0
+
+
+def _database() -> Any:
+    from app.db import Database, make_engine
+
+    settings = _settings()
+    database = Database(make_engine(settings.resolved_database_url, pool_size=1))
+    return database
+
+
+def cmd_create_user(args: argparse.Namespace) -> int:
+    from app.auth import service
+    from app.db import unit_of_work
+    from app.errors import ProblemError
+
+    if args.password_stdin:
+        password = sys.stdin.readline().rstrip("\n")
+    else:
+        password = getpass.getpass(f"password for {args.username}: ")
+    if len(password) < 8:
+        print("multical: error: password: use at least 8 characters", file=sys.stderr)
+        return 2
+    database = _database()
+    try:
+        with unit_of_work(database) as db:
+            user = service.create_user(db, args.username, password, args.role, None)
+            print(f"created {user.role} {user.username!r} (id {user.id})")
+    except ProblemError as exc:
+        print(f"multical: error: {exc.field}: {exc.detail}", file=sys.stderr)
+        return 2
+    finally:
+        database.engine.dispose()
+    return 0
+
+
+def cmd_create_cell(args: argparse.Namespace) -> int:
+    from sqlalchemy.exc import IntegrityError
+
+    from app.db import unit_of_work
+    from app.models import Cell
+
+    database = _database()
+    try:
+        with unit_of_work(database) as db:
+            cell = Cell(name=args.name)
+            db.add(cell)
+            db.flush()
+            print(f"created cell {cell.name!r} (id {cell.id})")
+    except IntegrityError:
+        print(f"multical: error: cell {args.name!r} exists already", file=sys.stderr)
+        return 2
+    finally:
+        database.engine.dispose()
+    return 0
+
+
+def cmd_create_token(args: argparse.Namespace) -> int:
+    from sqlalchemy import select
+
+    from app.auth import service
+    from app.db import unit_of_work
+    from app.models import Cell, User
+
+    database = _database()
+    try:
+        with unit_of_work(database) as db:
+            if args.cell is not None:
+                cell = db.scalar(select(Cell).where(Cell.name == args.cell))
+                if cell is None:
+                    print(f"multical: error: --cell: no cell {args.cell!r}", file=sys.stderr)
+                    return 2
+                _, secret = service.create_gateway_token(db, cell, args.name, None)
+            else:
+                user = db.scalar(select(User).where(User.username == args.user))
+                if user is None:
+                    print(f"multical: error: --user: no user {args.user!r}", file=sys.stderr)
+                    return 2
+                _, secret = service.create_api_token(db, user, args.name, None, None)
+    finally:
+        database.engine.dispose()
+    print(secret)
+    return 0

@@ -1,0 +1,108 @@
+"""Engines and sessions: SQLite (WAL) by default, PostgreSQL through the same URL.
+
+Every SQLite connection gets WAL, foreign keys and a busy timeout. Transactions on SQLite are
+begun by us (the driver's own implicit BEGIN is turned off) so that writing requests can take
+the write lock up front (``BEGIN IMMEDIATE``): a deferred transaction that reads and then
+writes fails at once with "database is locked" when another writer got in between, whatever
+the busy timeout says. Within one process, writers also queue on a lock before they take a
+connection: SQLite's busy handler polls with growing sleeps and lets some waiters starve past
+any timeout under many concurrent writers, while the lock hands the database over at once, in
+arrival order. It is an asyncio lock, so waiting requests hold no worker thread.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import AsyncIterator, Iterator
+from contextlib import asynccontextmanager, contextmanager
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import Engine, create_engine, event
+from sqlalchemy.engine import make_url
+from sqlalchemy.orm import Session, sessionmaker
+
+WRITE_LOCK_OPTION = "multical_sqlite_begin"
+
+
+def is_sqlite(url: str) -> bool:
+    return make_url(url).get_backend_name() == "sqlite"
+
+
+def make_engine(url: str, *, busy_timeout_s: float = 30.0, pool_size: int = 10) -> Engine:
+    """An engine for ``url``; creates the SQLite file's folder if needed."""
+    if is_sqlite(url):
+        database = make_url(url).database
+        if database and database != ":memory:":
+            Path(database).parent.mkdir(parents=True, exist_ok=True)
+        engine = create_engine(
+            url,
+            connect_args={"timeout": busy_timeout_s, "check_same_thread": False},
+            pool_size=pool_size,
+            max_overflow=2 * pool_size,
+        )
+        _install_sqlite_hooks(engine, busy_timeout_s)
+        return engine
+    return create_engine(url, pool_size=pool_size, max_overflow=2 * pool_size, pool_pre_ping=True)
+
+
+def _install_sqlite_hooks(engine: Engine, busy_timeout_s: float) -> None:
+    @event.listens_for(engine, "connect")
+    def _on_connect(dbapi_conn: Any, _record: Any) -> None:
+        dbapi_conn.isolation_level = None  # we emit BEGIN ourselves (see module docstring)
+        cur = dbapi_conn.cursor()
+        cur.execute("PRAGMA journal_mode=WAL")
+        cur.execute("PRAGMA foreign_keys=ON")
+        cur.execute(f"PRAGMA busy_timeout={int(busy_timeout_s * 1000)}")
+        cur.execute("PRAGMA synchronous=NORMAL")
+        cur.close()
+
+    @event.listens_for(engine, "begin")
+    def _on_begin(conn: Any) -> None:
+        mode = conn.get_execution_options().get(WRITE_LOCK_OPTION, "DEFERRED")
+        conn.exec_driver_sql(f"BEGIN {mode}")
+
+
+def writer_engine(engine: Engine) -> Engine:
+    """The same pool, but SQLite transactions take the write lock at BEGIN."""
+    if engine.dialect.name != "sqlite":
+        return engine
+    return engine.execution_options(**{WRITE_LOCK_OPTION: "IMMEDIATE"})
+
+
+class Database:
+    """The app's engine and two session factories: readers, and writers (SQLite: IMMEDIATE)."""
+
+    def __init__(self, engine: Engine) -> None:
+        self.engine = engine
+        self.read_sessions = sessionmaker(bind=engine, expire_on_commit=False)
+        self.write_sessions = sessionmaker(bind=writer_engine(engine), expire_on_commit=False)
+        self._serialise_writers = engine.dialect.name == "sqlite"
+        self._write_lock: asyncio.Lock | None = None
+
+    @asynccontextmanager
+    async def write_turn(self) -> AsyncIterator[None]:
+        """Hold while a writing transaction runs (SQLite: one writer at a time anyway)."""
+        if not self._serialise_writers:
+            yield
+            return
+        if self._write_lock is None:
+            self._write_lock = asyncio.Lock()  # bound to the serving event loop
+        async with self._write_lock:
+            yield
+
+    def session(self, *, write: bool) -> Session:
+        return (self.write_sessions if write else self.read_sessions)()
+
+
+@contextmanager
+def unit_of_work(database: Database) -> Iterator[Session]:
+    """A task's or a command's transaction: commit on success, roll back on error (requests
+    get theirs from ``app.deps.SessionDep``). Services and repositories never commit."""
+    with database.write_sessions() as session:
+        try:
+            yield session
+            session.commit()
+        except BaseException:
+            session.rollback()
+            raise

@@ -1,0 +1,1 @@
+"""The gateway contract (design.md): what a cell's PLC gateway calls."""

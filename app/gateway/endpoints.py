@@ -1,0 +1,112 @@
+"""/api/v1/gateway: the contract of design.md, for a cell's gateway token only."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Body, Header, Request, Response, status
+
+from app.deps import GatewayCell, SessionDep, SettingsDep
+from app.errors import ProblemError
+from app.gateway import repository, service
+from app.gateway.schemas import (
+    CellStatus,
+    FailIn,
+    HeartbeatIn,
+    IngestOut,
+    JobOffer,
+    JobState,
+    ReadingIn,
+)
+from app.models import utcnow
+
+router = APIRouter(prefix="/api/v1/gateway", tags=["gateway"])
+IdempotencyKey = Annotated[
+    str,
+    Header(
+        alias="Idempotency-Key",
+        min_length=1,
+        max_length=200,
+        description="one per batch; a retry with the same key stores nothing twice",
+    ),
+]
+
+
+@router.get(
+    "/next-job",
+    response_model=JobOffer,
+    responses={204: {"description": "nothing is due (or the robot is busy)"}},
+)
+def next_job(db: SessionDep, cell: GatewayCell, settings: SettingsDep) -> JobOffer | Response:
+    offer = service.offer(db, cell, settings.heartbeat_timeout_s)
+    return offer if offer is not None else Response(status_code=status.HTTP_204_NO_CONTENT)
+
+
+@router.post(
+    "/jobs/{job_id}/readings",
+    response_model=IngestOut,
+    status_code=201,
+    responses={
+        200: {
+            "model": IngestOut,
+            "description": "a retry: what the first post with this key stored",
+        }
+    },
+)
+def post_readings(
+    job_id: int,
+    db: SessionDep,
+    cell: GatewayCell,
+    settings: SettingsDep,
+    request: Request,
+    response: Response,
+    idempotency_key: IdempotencyKey,
+    readings: Annotated[list[ReadingIn], Body()],
+) -> IngestOut:
+    if len(readings) > settings.max_readings_per_post:
+        raise ProblemError(
+            413,
+            f"{len(readings)} readings; post at most {settings.max_readings_per_post} at a time",
+            field="body",
+        )
+    out = service.ingest(db, cell, job_id, idempotency_key, readings)
+    if out.replayed:
+        response.status_code = status.HTTP_200_OK
+    else:
+        request.app.state.metrics.readings.inc(out.stored)
+    return out
+
+
+@router.post("/jobs/{job_id}/complete", response_model=JobState)
+def complete(job_id: int, db: SessionDep, cell: GatewayCell) -> JobState:
+    job = service.complete(db, cell, job_id)
+    return JobState(job_id=job.id, state=job.state, n_readings=repository.n_readings(db, job.id))
+
+
+@router.post("/jobs/{job_id}/fail", response_model=JobState)
+def fail(job_id: int, body: FailIn, db: SessionDep, cell: GatewayCell) -> JobState:
+    job = service.fail(db, cell, job_id, body.reason)
+    return JobState(job_id=job.id, state=job.state, n_readings=repository.n_readings(db, job.id))
+
+
+@router.get("/status", response_model=CellStatus)
+def cell_status(db: SessionDep, cell: GatewayCell, settings: SettingsDep) -> CellStatus:
+    """The cell's stop flag and alarm level (the PLC reads these). ``robot_state`` is the
+    last heartbeat's, or ``unknown`` once that is older than MULTICAL_HEARTBEAT_TIMEOUT_S."""
+    return CellStatus(
+        cell_id=cell.id,
+        stop_flag=cell.stop_flag,
+        alarm_level=cell.alarm_level,  # type: ignore[arg-type]
+        robot_state=service.robot_state(cell, settings.heartbeat_timeout_s),  # type: ignore[arg-type]
+        job_pending=repository.has_work(db, cell.id),
+        server_time=utcnow(),
+    )
+
+
+@router.post("/heartbeat", response_model=CellStatus)
+def heartbeat(
+    body: HeartbeatIn, db: SessionDep, cell: GatewayCell, settings: SettingsDep
+) -> CellStatus:
+    """The robot's state: idle | busy | fault. Answers with the status."""
+    service.heartbeat(db, cell, body.state)
+    return cell_status(db, cell, settings)

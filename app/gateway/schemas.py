@@ -1,0 +1,69 @@
+"""The gateway contract's payloads (design.md). Fields may be added; meanings hold."""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Annotated, Literal
+
+from pydantic import Field
+
+from app.schemas import Finite, Strict
+
+RobotState = Literal["idle", "busy", "fault"]
+
+
+class Target(Strict):
+    target_id: int
+    joints_deg: list[float]
+
+
+class JobOffer(Strict):
+    job_id: int
+    kind: Literal["check", "calibration"]
+    position: int | None = Field(description="fixture position (1-based) the device is at")
+    targets: list[Target]
+
+
+class ReadingIn(Strict):
+    target_id: int
+    joints_deg: Annotated[list[Finite], Field(min_length=1, max_length=12)] = Field(
+        description="as reached"
+    )
+    displacement_mm: Annotated[list[Finite], Field(min_length=3, max_length=3)] = Field(
+        description="the three sensors about their datum, along W"
+    )
+    measured_at: dt.datetime
+
+
+class IngestOut(Strict):
+    job_id: int
+    idempotency_key: str
+    batch_id: int
+    stored: int = Field(description="readings stored by this key (once, however often posted)")
+    reading_ids: list[int]
+    target_ids: list[int]
+    replayed: bool = Field(description="true: this key was seen before; nothing new stored")
+
+
+class FailIn(Strict):
+    reason: str = Field(min_length=1, max_length=1000)
+
+
+class JobState(Strict):
+    job_id: int
+    state: str
+    n_readings: int
+
+
+class HeartbeatIn(Strict):
+    state: RobotState
+    detail: str = Field("", max_length=1000)
+
+
+class CellStatus(Strict):
+    cell_id: int
+    stop_flag: bool
+    alarm_level: Literal["ok", "warning", "alarm"]
+    robot_state: Literal["unknown", "idle", "busy", "fault"]
+    job_pending: bool
+    server_time: dt.datetime

@@ -1,0 +1,187 @@
+"""The gateway's side of jobs. Never commits.
+
+Idempotent ingest: the batch row (unique per cell and Idempotency-Key) is inserted in a
+savepoint before the readings. A retry finds it and answers what the first post stored; a
+concurrent twin either sees it (SQLite: writers are serialised by BEGIN IMMEDIATE) or blocks
+on the unique index until the first commits and then fails the insert (PostgreSQL), after
+which it reads the winner's row and answers the same.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from typing import Any
+
+from sqlalchemy import insert
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from app.errors import ProblemError, not_found
+from app.gateway import repository
+from app.gateway.schemas import IngestOut, JobOffer, ReadingIn, Target
+from app.jobs.service import targets as job_targets
+from app.models import Cell, IngestBatch, Job, Reading, Robot, utcnow
+
+
+def robot_state(cell: Cell, heartbeat_timeout_s: float) -> str:
+    """The last reported state, or ``unknown`` once the heartbeat is older than the timeout."""
+    last = cell.last_heartbeat_at
+    if last is None or (utcnow() - last).total_seconds() > heartbeat_timeout_s:
+        return "unknown"
+    return cell.robot_state
+
+
+def offer(db: Session, cell: Cell, heartbeat_timeout_s: float) -> JobOffer | None:
+    if robot_state(cell, heartbeat_timeout_s) in ("busy", "fault"):
+        return None  # never hand work to a robot that is producing or faulted
+    job = repository.next_job(db, cell.id)
+    if job is None:
+        return None
+    if job.state == "pending":
+        job.state, job.dispatched_at = "running", utcnow()
+    targets = [
+        t for t in job_targets(db, job.id) if job.position is None or t.position == job.position
+    ]
+    return JobOffer(
+        job_id=job.id,
+        kind=job.kind,  # type: ignore[arg-type]
+        position=job.position,
+        targets=[Target(target_id=t.id, joints_deg=t.joints_deg) for t in targets],
+    )
+
+
+def own_job(db: Session, cell: Cell, job_id: int) -> Job:
+    job = repository.job_of_cell(db, cell.id, job_id)
+    if job is None:
+        raise not_found(f"job {job_id} of this cell", "path.job_id")
+    return job
+
+
+def _digest(readings: list[ReadingIn]) -> str:
+    canonical = json.dumps([r.model_dump(mode="json") for r in readings], sort_keys=True)
+    return hashlib.sha256(canonical.encode()).hexdigest()
+
+
+def _replay(batch: IngestBatch, job_id: int, digest: str) -> IngestOut:
+    if batch.job_id != job_id:
+        raise ProblemError(
+            422,
+            f"this Idempotency-Key was used for job {batch.job_id}; use a new key per batch",
+            field="header.Idempotency-Key",
+        )
+    if batch.request_sha256 != digest:
+        raise ProblemError(
+            422,
+            "this Idempotency-Key was used with a different body; use a new key per batch",
+            field="header.Idempotency-Key",
+        )
+    return IngestOut(**{**batch.response, "replayed": True})
+
+
+def ingest(db: Session, cell: Cell, job_id: int, key: str, readings: list[ReadingIn]) -> IngestOut:
+    from multical.measurement.session import SENSOR_HALF_RANGE_MM
+
+    job = own_job(db, cell, job_id)
+    digest = _digest(readings)
+    seen = repository.batch(db, cell.id, key)
+    if seen is not None:
+        return _replay(seen, job.id, digest)
+    if job.state != "running":
+        raise ProblemError(
+            409,
+            f"the job is {job.state}; readings are taken while it is running (poll next-job first)",
+            field="path.job_id",
+        )
+    robot = db.get(Robot, job.robot_id)
+    n_joints = len(robot.nominal_mdh) if robot else 0
+    targets = {t.id: t for t in job_targets(db, job.id)}
+    for i, r in enumerate(readings):
+        if r.target_id not in targets:
+            raise ProblemError(
+                422, f"{r.target_id} is not a target of job {job.id}", field=f"body[{i}].target_id"
+            )
+        if len(r.joints_deg) != n_joints:
+            raise ProblemError(
+                422,
+                f"has {len(r.joints_deg)} values; the robot has {n_joints} joints",
+                field=f"body[{i}].joints_deg",
+            )
+        for axis, v in zip("xyz", r.displacement_mm, strict=True):
+            if abs(v) > SENSOR_HALF_RANGE_MM:
+                raise ProblemError(
+                    422,
+                    f"{axis} = {v} mm is outside the sensors' +-{SENSOR_HALF_RANGE_MM:g} mm",
+                    field=f"body[{i}].displacement_mm",
+                )
+    batch = IngestBatch(
+        cell_id=cell.id,
+        job_id=job.id,
+        idempotency_key=key,
+        request_sha256=digest,
+        n_readings=len(readings),
+        response={},
+    )
+    try:
+        with db.begin_nested():
+            db.add(batch)
+            db.flush()
+    except IntegrityError:
+        winner = repository.batch(db, cell.id, key)
+        if winner is None:  # pragma: no cover - the unique violation names this row
+            raise
+        return _replay(winner, job.id, digest)
+    rows: list[dict[str, Any]] = [
+        {
+            "session_id": job.session_id,
+            "job_id": job.id,
+            "target_id": r.target_id,
+            "batch_id": batch.id,
+            "position": targets[r.target_id].position,
+            "joints_deg": r.joints_deg,
+            "displacement_mm": r.displacement_mm,
+            "measured_at": r.measured_at,
+        }
+        for r in readings
+    ]
+    ids: list[int] = []
+    if rows:
+        result = db.execute(
+            insert(Reading).returning(Reading.id, sort_by_parameter_order=True), rows
+        )
+        ids = [row[0] for row in result]
+    out = IngestOut(
+        job_id=job.id,
+        idempotency_key=key,
+        batch_id=batch.id,
+        stored=len(ids),
+        reading_ids=ids,
+        target_ids=[r.target_id for r in readings],
+        replayed=False,
+    )
+    batch.response = out.model_dump(mode="json")
+    return out
+
+
+def complete(db: Session, cell: Cell, job_id: int) -> Job:
+    job = own_job(db, cell, job_id)
+    if job.state == "completed":
+        return job  # a retried complete
+    if job.state != "running":
+        raise ProblemError(409, f"the job is {job.state}, not running", field="path.job_id")
+    job.state, job.finished_at = "completed", utcnow()
+    return job
+
+
+def fail(db: Session, cell: Cell, job_id: int, reason: str) -> Job:
+    job = own_job(db, cell, job_id)
+    if job.state == "failed":
+        return job
+    if job.state not in ("running", "pending"):
+        raise ProblemError(409, f"the job is {job.state} already", field="path.job_id")
+    job.state, job.finished_at, job.failure_reason = "failed", utcnow(), reason
+    return job
+
+
+def heartbeat(db: Session, cell: Cell, state: str) -> None:
+    cell.robot_state, cell.last_heartbeat_at = state, utcnow()

@@ -1,0 +1,1 @@
+"""Jobs for a cell gateway: checks and calibration measurements with their targets."""

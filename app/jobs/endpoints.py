@@ -1,0 +1,48 @@
+"""Operator routes for jobs (the gateway's side is app.gateway)."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Query
+from sqlalchemy import select
+
+from app.deps import CurrentOperator, CurrentViewer, PageDep, SessionDep
+from app.jobs import service
+from app.jobs.schemas import JobCreate, JobDetail, JobOut
+from app.models import Job
+from app.pagination import Page, paginate
+
+router = APIRouter(prefix="/api/v1", tags=["jobs"])
+
+
+@router.get("/jobs", response_model=Page[JobOut])
+def list_jobs(
+    db: SessionDep,
+    user: CurrentViewer,
+    page: PageDep,
+    cell_id: Annotated[int | None, Query()] = None,
+    state: Annotated[str | None, Query(max_length=32)] = None,
+) -> dict[str, Any]:
+    stmt = select(Job).order_by(Job.id.desc())
+    if cell_id is not None:
+        stmt = stmt.where(Job.cell_id == cell_id)
+    if state is not None:
+        stmt = stmt.where(Job.state == state)
+    return paginate(db, stmt, page.limit, page.offset)
+
+
+@router.post("/jobs", response_model=JobDetail, status_code=201)
+def create_job(body: JobCreate, db: SessionDep, user: CurrentOperator) -> JobDetail:
+    """A job with explicit targets, handed to the cell's gateway at its next poll."""
+    return service.detail(db, service.create(db, body, user))
+
+
+@router.get("/jobs/{job_id}", response_model=JobDetail)
+def get_job(job_id: int, db: SessionDep, user: CurrentViewer) -> JobDetail:
+    return service.detail(db, service.get(db, job_id))
+
+
+@router.post("/jobs/{job_id}/cancel", response_model=JobOut)
+def cancel_job(job_id: int, db: SessionDep, user: CurrentOperator) -> Job:
+    return service.cancel(db, service.get(db, job_id))

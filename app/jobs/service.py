@@ -1,0 +1,91 @@
+"""Creating and cancelling jobs. Never commits.
+
+A job owns a measurement session (its readings' home) and its targets. The gateway sees
+``pending`` and ``running`` jobs; the recalibration workflow adds states in between.
+"""
+
+from __future__ import annotations
+
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from app.errors import ProblemError, not_found
+from app.jobs.schemas import JobCreate, JobDetail, TargetOut
+from app.models import Job, JobTarget, MeasurementSession, Reading, User, utcnow
+from app.models.jobs import FINAL_STATES
+from app.robots import service as robots
+from app.sessions.service import setup_of_cell
+
+
+def create(db: Session, body: JobCreate, actor: User | None) -> Job:
+    cell = robots.get_cell(db, body.cell_id, "body.cell_id")
+    setup, robot_id, rod_id, fixture_id = setup_of_cell(db, cell)
+    robot = robots.get_robot(db, robot_id, "body.cell_id")
+    n_joints = len(robot.nominal_mdh)
+    for i, t in enumerate(body.targets):
+        if len(t.joints_deg) != n_joints:
+            raise ProblemError(
+                422,
+                f"has {len(t.joints_deg)} values; the robot has {n_joints} joints",
+                field=f"body.targets[{i}].joints_deg",
+            )
+    position = body.position
+    if position is None:
+        fixture = robots.current_fixture(db, cell.id)
+        position = fixture.home_position if fixture else 1
+    ms = MeasurementSession(
+        cell_id=cell.id,
+        robot_id=robot_id,
+        rod_id=rod_id,
+        fixture_id=fixture_id,
+        kind=body.kind,
+        source="gateway",
+        setup=setup,
+        created_by_id=actor.id if actor else None,
+    )
+    db.add(ms)
+    db.flush()
+    job = Job(
+        cell_id=cell.id,
+        robot_id=robot_id,
+        kind=body.kind,
+        state="pending",
+        position=position,
+        session_id=ms.id,
+        created_by_id=actor.id if actor else None,
+    )
+    db.add(job)
+    db.flush()
+    db.add_all(
+        JobTarget(job_id=job.id, seq=i, position=t.position or position, joints_deg=t.joints_deg)
+        for i, t in enumerate(body.targets)
+    )
+    db.flush()
+    return job
+
+
+def get(db: Session, job_id: int) -> Job:
+    job = db.get(Job, job_id)
+    if job is None:
+        raise not_found(f"job {job_id}", "path.job_id")
+    return job
+
+
+def targets(db: Session, job_id: int) -> list[JobTarget]:
+    return list(
+        db.scalars(select(JobTarget).where(JobTarget.job_id == job_id).order_by(JobTarget.seq))
+    )
+
+
+def detail(db: Session, job: Job) -> JobDetail:
+    out = JobDetail.model_validate(job)
+    out.targets = [TargetOut.model_validate(t) for t in targets(db, job.id)]
+    out.n_readings = db.scalar(select(func.count()).where(Reading.job_id == job.id)) or 0
+    return out
+
+
+def cancel(db: Session, job: Job) -> Job:
+    if job.state in FINAL_STATES:
+        raise ProblemError(409, f"the job is {job.state} already", field="path.job_id")
+    job.state, job.finished_at = "cancelled", utcnow()
+    return job

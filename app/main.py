@@ -1,0 +1,68 @@
+"""The app factory: settings are read here, once."""
+
+from __future__ import annotations
+
+from fastapi import FastAPI
+
+from app import errors
+from app.auth.endpoints import router as auth_router
+from app.db import Database, make_engine
+from app.gateway.endpoints import router as gateway_router
+from app.jobs.endpoints import router as jobs_router
+from app.robots.endpoints import router as robots_router
+from app.schedules.endpoints import router as schedules_router
+from app.sessions.endpoints import router as sessions_router
+from app.settings import Settings
+from app.system import metrics as metrics_mod
+from app.system.endpoints import router as system_router
+
+# open routes: everything else needs credentials (tests/app/test_authorization.py checks it)
+OPEN_PATHS = frozenset(
+    {
+        "/api/v1/auth/login",
+        "/healthz",
+        "/metrics",
+        "/docs",
+        "/docs/oauth2-redirect",
+        "/redoc",
+        "/openapi.json",
+    }
+)
+
+
+def create_app(settings: Settings | None = None, database: Database | None = None) -> FastAPI:
+    settings = settings or Settings()
+    app = FastAPI(
+        title="MultiCal monitoring service",
+        version="0.1.0",
+        description="Cells, robots, sessions, parameter versions, and the gateway contract "
+        "(docs/gateway.md). Errors are RFC 9457 problem+json naming the field.",
+        responses=errors.PROBLEM_RESPONSES,
+    )
+    app.state.settings = settings
+    app.state.database = database or Database(
+        make_engine(
+            settings.resolved_database_url,
+            busy_timeout_s=settings.sqlite_busy_timeout_s,
+            pool_size=settings.db_pool_size,
+        )
+    )
+    app.state.metrics = metrics_mod.Metrics()
+    errors.install(app)
+    metrics_mod.install(app, app.state.metrics)
+    for router in (
+        system_router,
+        auth_router,
+        robots_router,
+        sessions_router,
+        jobs_router,
+        schedules_router,
+        gateway_router,
+    ):
+        app.include_router(router)
+    return app
+
+
+def factory() -> FastAPI:
+    """For ``uvicorn --factory app.main:factory``: settings from the environment."""
+    return create_app(Settings())

@@ -1,0 +1,75 @@
+"""Work for a cell's gateway: jobs with their targets, and the idempotent ingest record.
+
+``state`` and ``plan`` are deliberately open: the recalibration workflow (planned, awaiting
+mount, measuring, solving, ...) adds states without a schema change.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Any
+
+from sqlalchemy import CheckConstraint, ForeignKey, Index, String, UniqueConstraint
+from sqlalchemy.orm import Mapped, mapped_column
+
+from app.models.base import Base, utcnow
+
+JOB_KINDS = ("check", "calibration")
+# states the gateway sees; the recalibration workflow adds its own between them
+GATEWAY_STATES = ("pending", "running")
+FINAL_STATES = ("completed", "failed", "cancelled")
+
+
+class Job(Base):
+    __tablename__ = "jobs"
+    __table_args__ = (
+        CheckConstraint("kind IN ('check', 'calibration')", name="kind"),
+        Index("ix_jobs_cell_id_state", "cell_id", "state"),
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    cell_id: Mapped[int] = mapped_column(ForeignKey("cells.id", ondelete="CASCADE"))
+    robot_id: Mapped[int] = mapped_column(ForeignKey("robots.id", ondelete="CASCADE"), index=True)
+    kind: Mapped[str] = mapped_column(String(16))
+    state: Mapped[str] = mapped_column(String(32), default="pending")
+    position: Mapped[int | None]
+    session_id: Mapped[int | None] = mapped_column(
+        ForeignKey("measurement_sessions.id", ondelete="SET NULL")
+    )
+    plan: Mapped[dict[str, Any]] = mapped_column(default=dict)
+    failure_reason: Mapped[str | None] = mapped_column(String(1000))
+    created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+    updated_at: Mapped[dt.datetime] = mapped_column(default=utcnow, onupdate=utcnow)
+    dispatched_at: Mapped[dt.datetime | None]
+    finished_at: Mapped[dt.datetime | None]
+    created_by_id: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"))
+
+
+class JobTarget(Base):
+    """A joint configuration the gateway is to run, at a fixture position (1-based)."""
+
+    __tablename__ = "job_targets"
+    __table_args__ = (UniqueConstraint("job_id", "seq"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    job_id: Mapped[int] = mapped_column(ForeignKey("jobs.id", ondelete="CASCADE"), index=True)
+    seq: Mapped[int]
+    position: Mapped[int]
+    joints_deg: Mapped[list[Any]]
+
+
+class IngestBatch(Base):
+    """One accepted readings post. The unique (cell, key) makes a retried or concurrent post
+    of the same batch store nothing twice; ``response`` is what the first post answered."""
+
+    __tablename__ = "ingest_batches"
+    __table_args__ = (UniqueConstraint("cell_id", "idempotency_key"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    cell_id: Mapped[int] = mapped_column(ForeignKey("cells.id", ondelete="CASCADE"))
+    job_id: Mapped[int] = mapped_column(ForeignKey("jobs.id", ondelete="CASCADE"), index=True)
+    idempotency_key: Mapped[str] = mapped_column(String(200))
+    request_sha256: Mapped[str] = mapped_column(String(64))
+    n_readings: Mapped[int]
+    response: Mapped[dict[str, Any]]
+    created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)

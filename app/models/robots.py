@@ -1,0 +1,134 @@
+"""Cells and what they hold: robot, rods, fixtures, and the robot's parameter versions."""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Any
+
+from sqlalchemy import CheckConstraint, ForeignKey, Index, String, UniqueConstraint, text
+from sqlalchemy.orm import Mapped, mapped_column
+
+from app.models.base import Base, utcnow
+
+ALARM_LEVELS = ("ok", "warning", "alarm")
+ROBOT_STATES = ("unknown", "idle", "busy", "fault")
+
+
+class Cell(Base):
+    """A robot cell: the unit a gateway token is scoped to. Holds the PLC-facing state."""
+
+    __tablename__ = "cells"
+    __table_args__ = (
+        CheckConstraint("alarm_level IN ('ok', 'warning', 'alarm')", name="alarm_level"),
+        CheckConstraint("robot_state IN ('unknown', 'idle', 'busy', 'fault')", name="robot_state"),
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(String(100), unique=True)
+    description: Mapped[str] = mapped_column(String(1000), default="")
+    stop_flag: Mapped[bool] = mapped_column(default=False)
+    alarm_level: Mapped[str] = mapped_column(String(16), default="ok")
+    robot_state: Mapped[str] = mapped_column(String(16), default="unknown")
+    last_heartbeat_at: Mapped[dt.datetime | None]
+    created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+
+
+class Robot(Base):
+    """The cell's robot: model, nominal flange MDH rows (mm/deg) and joint limits (deg)."""
+
+    __tablename__ = "robots"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    cell_id: Mapped[int] = mapped_column(ForeignKey("cells.id", ondelete="CASCADE"), unique=True)
+    name: Mapped[str] = mapped_column(String(100))
+    model: Mapped[str] = mapped_column(String(100))
+    nominal_mdh: Mapped[list[Any]]
+    joint_limits_deg: Mapped[list[Any]]
+    warning_level_mm: Mapped[float] = mapped_column(default=0.3)
+    alarm_level_mm: Mapped[float] = mapped_column(default=0.5)
+    created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+
+
+class Rod(Base):
+    """A measuring rod (Eq. 1): l1, l2 in mm, gamma in degrees. One is current per cell."""
+
+    __tablename__ = "rods"
+    __table_args__ = (
+        Index(
+            "uq_rods_current_cell_id",
+            "cell_id",
+            unique=True,
+            sqlite_where=text("is_current"),
+            postgresql_where=text("is_current"),
+        ),
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    cell_id: Mapped[int] = mapped_column(ForeignKey("cells.id", ondelete="CASCADE"), index=True)
+    name: Mapped[str] = mapped_column(String(100))
+    l1_mm: Mapped[float]
+    l2_mm: Mapped[float]
+    gamma_deg: Mapped[float]
+    is_current: Mapped[bool] = mapped_column(default=True)
+    created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+
+
+class Fixture(Base):
+    """The fixture's five measured mounting positions (device frame W, mm) and the device's
+    home position for checks (1-based index into them). One is current per cell."""
+
+    __tablename__ = "fixtures"
+    __table_args__ = (
+        Index(
+            "uq_fixtures_current_cell_id",
+            "cell_id",
+            unique=True,
+            sqlite_where=text("is_current"),
+            postgresql_where=text("is_current"),
+        ),
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    cell_id: Mapped[int] = mapped_column(ForeignKey("cells.id", ondelete="CASCADE"), index=True)
+    name: Mapped[str] = mapped_column(String(100))
+    positions_mm: Mapped[list[Any]]
+    home_position: Mapped[int] = mapped_column(default=1)
+    is_current: Mapped[bool] = mapped_column(default=True)
+    created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+
+
+class ParameterVersion(Base):
+    """A calibration result (multical.result/1) with its provenance. At most one is active per
+    robot (partial unique index); activation is audited."""
+
+    __tablename__ = "parameter_versions"
+    __table_args__ = (
+        UniqueConstraint("robot_id", "version"),
+        CheckConstraint(
+            "status IN ('candidate', 'active', 'superseded', 'rejected')", name="status"
+        ),
+        Index(
+            "uq_parameter_versions_active_robot_id",
+            "robot_id",
+            unique=True,
+            sqlite_where=text("status = 'active'"),
+            postgresql_where=text("status = 'active'"),
+        ),
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    robot_id: Mapped[int] = mapped_column(ForeignKey("robots.id", ondelete="CASCADE"), index=True)
+    version: Mapped[int]
+    status: Mapped[str] = mapped_column(String(16), default="candidate")
+    mdh: Mapped[list[Any]]
+    result: Mapped[dict[str, Any]]
+    session_id: Mapped[int | None] = mapped_column(
+        ForeignKey("measurement_sessions.id", ondelete="SET NULL")
+    )
+    solver_options: Mapped[dict[str, Any]] = mapped_column(default=dict)
+    note: Mapped[str] = mapped_column(String(1000), default="")
+    created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+    created_by_id: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"))
+    approved_by_id: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"))
+    approved_at: Mapped[dt.datetime | None]
+    activated_at: Mapped[dt.datetime | None]

@@ -1,0 +1,1 @@
+"""Cells, robots, rods, fixtures and parameter versions."""

@@ -1,0 +1,265 @@
+"""Operator routes for cells, robots, rods, fixtures and parameter versions."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Query, status
+from fastapi.responses import JSONResponse
+from sqlalchemy import select
+
+from app.deps import CurrentAdmin, CurrentOperator, CurrentViewer, PageDep, SessionDep
+from app.errors import ProblemError, not_found
+from app.models import Cell, Fixture, ParameterVersion, Robot, Rod
+from app.pagination import Page, paginate
+from app.robots import schemas, service
+from app.robots.service import flush_unique
+
+router = APIRouter(prefix="/api/v1")
+CellFilter = Annotated[int | None, Query(description="only this cell's")]
+
+
+@router.get("/cells", tags=["cells"], response_model=Page[schemas.CellOut])
+def list_cells(db: SessionDep, user: CurrentViewer, page: PageDep) -> dict[str, Any]:
+    return paginate(db, select(Cell).order_by(Cell.id), page.limit, page.offset)
+
+
+@router.post("/cells", tags=["cells"], response_model=schemas.CellOut, status_code=201)
+def create_cell(body: schemas.CellCreate, db: SessionDep, user: CurrentOperator) -> Cell:
+    cell = Cell(name=body.name, description=body.description)
+    db.add(cell)
+    flush_unique(db, "body.name", f"cell {body.name!r}")
+    return cell
+
+
+@router.get("/cells/{cell_id}", tags=["cells"], response_model=schemas.CellOut)
+def get_cell(cell_id: int, db: SessionDep, user: CurrentViewer) -> Cell:
+    return service.get_cell(db, cell_id)
+
+
+@router.patch("/cells/{cell_id}", tags=["cells"], response_model=schemas.CellOut)
+def update_cell(
+    cell_id: int, body: schemas.CellUpdate, db: SessionDep, user: CurrentOperator
+) -> Cell:
+    cell = service.get_cell(db, cell_id)
+    for key, value in body.model_dump(exclude_unset=True).items():
+        if value is None:
+            raise ProblemError(422, "may not be null", field=f"body.{key}")
+        setattr(cell, key, value)
+    flush_unique(db, "body.name", f"cell {body.name!r}")
+    return cell
+
+
+@router.delete("/cells/{cell_id}", tags=["cells"], status_code=status.HTTP_204_NO_CONTENT)
+def delete_cell(cell_id: int, db: SessionDep, user: CurrentAdmin) -> None:
+    """Admins: deletes the cell with everything recorded for it."""
+    db.delete(service.get_cell(db, cell_id))
+
+
+@router.get("/robots", tags=["robots"], response_model=Page[schemas.RobotOut])
+def list_robots(
+    db: SessionDep, user: CurrentViewer, page: PageDep, cell_id: CellFilter = None
+) -> dict[str, Any]:
+    stmt = select(Robot).order_by(Robot.id)
+    if cell_id is not None:
+        stmt = stmt.where(Robot.cell_id == cell_id)
+    out = paginate(db, stmt, page.limit, page.offset)
+    out["items"] = [service.robot_out(db, r) for r in out["items"]]
+    return out
+
+
+@router.post("/robots", tags=["robots"], response_model=schemas.RobotOut, status_code=201)
+def create_robot(
+    body: schemas.RobotCreate, db: SessionDep, user: CurrentOperator
+) -> schemas.RobotOut:
+    return service.robot_out(db, service.create_robot(db, body))
+
+
+@router.get("/robots/{robot_id}", tags=["robots"], response_model=schemas.RobotOut)
+def get_robot(robot_id: int, db: SessionDep, user: CurrentViewer) -> schemas.RobotOut:
+    return service.robot_out(db, service.get_robot(db, robot_id))
+
+
+@router.patch("/robots/{robot_id}", tags=["robots"], response_model=schemas.RobotOut)
+def update_robot(
+    robot_id: int, body: schemas.RobotUpdate, db: SessionDep, user: CurrentOperator
+) -> schemas.RobotOut:
+    robot = service.get_robot(db, robot_id)
+    for key, value in body.model_dump(exclude_unset=True).items():
+        if value is None:
+            raise ProblemError(422, "may not be null", field=f"body.{key}")
+        setattr(robot, key, value)
+    if robot.alarm_level_mm < robot.warning_level_mm:
+        raise ProblemError(422, "must not be below warning_level_mm", field="body.alarm_level_mm")
+    return service.robot_out(db, robot)
+
+
+@router.delete("/robots/{robot_id}", tags=["robots"], status_code=status.HTTP_204_NO_CONTENT)
+def delete_robot(robot_id: int, db: SessionDep, user: CurrentAdmin) -> None:
+    db.delete(service.get_robot(db, robot_id))
+
+
+@router.get("/rods", tags=["rods"], response_model=Page[schemas.RodOut])
+def list_rods(
+    db: SessionDep, user: CurrentViewer, page: PageDep, cell_id: CellFilter = None
+) -> dict[str, Any]:
+    stmt = select(Rod).order_by(Rod.id)
+    if cell_id is not None:
+        stmt = stmt.where(Rod.cell_id == cell_id)
+    return paginate(db, stmt, page.limit, page.offset)
+
+
+@router.post("/rods", tags=["rods"], response_model=schemas.RodOut, status_code=201)
+def create_rod(body: schemas.RodCreate, db: SessionDep, user: CurrentOperator) -> Rod:
+    """The new rod becomes the cell's current one."""
+    return service.add_rod(db, body)
+
+
+@router.get("/rods/{rod_id}", tags=["rods"], response_model=schemas.RodOut)
+def get_rod(rod_id: int, db: SessionDep, user: CurrentViewer) -> Rod:
+    rod = db.get(Rod, rod_id)
+    if rod is None:
+        raise not_found(f"rod {rod_id}", "path.rod_id")
+    return rod
+
+
+@router.delete("/rods/{rod_id}", tags=["rods"], status_code=status.HTTP_204_NO_CONTENT)
+def delete_rod(rod_id: int, db: SessionDep, user: CurrentOperator) -> None:
+    db.delete(get_rod(rod_id, db, user))
+
+
+@router.get("/fixtures", tags=["fixtures"], response_model=Page[schemas.FixtureOut])
+def list_fixtures(
+    db: SessionDep, user: CurrentViewer, page: PageDep, cell_id: CellFilter = None
+) -> dict[str, Any]:
+    stmt = select(Fixture).order_by(Fixture.id)
+    if cell_id is not None:
+        stmt = stmt.where(Fixture.cell_id == cell_id)
+    return paginate(db, stmt, page.limit, page.offset)
+
+
+@router.post("/fixtures", tags=["fixtures"], response_model=schemas.FixtureOut, status_code=201)
+def create_fixture(body: schemas.FixtureCreate, db: SessionDep, user: CurrentOperator) -> Fixture:
+    """The new fixture (five measured positions) becomes the cell's current one."""
+    return service.add_fixture(db, body)
+
+
+@router.get("/fixtures/{fixture_id}", tags=["fixtures"], response_model=schemas.FixtureOut)
+def get_fixture(fixture_id: int, db: SessionDep, user: CurrentViewer) -> Fixture:
+    fixture = db.get(Fixture, fixture_id)
+    if fixture is None:
+        raise not_found(f"fixture {fixture_id}", "path.fixture_id")
+    return fixture
+
+
+@router.delete("/fixtures/{fixture_id}", tags=["fixtures"], status_code=status.HTTP_204_NO_CONTENT)
+def delete_fixture(fixture_id: int, db: SessionDep, user: CurrentOperator) -> None:
+    db.delete(get_fixture(fixture_id, db, user))
+
+
+@router.get(
+    "/robots/{robot_id}/parameter-versions",
+    tags=["parameter versions"],
+    response_model=Page[schemas.ParameterVersionOut],
+)
+def list_versions(
+    robot_id: int, db: SessionDep, user: CurrentViewer, page: PageDep
+) -> dict[str, Any]:
+    service.get_robot(db, robot_id)
+    stmt = (
+        select(ParameterVersion)
+        .where(ParameterVersion.robot_id == robot_id)
+        .order_by(ParameterVersion.version.desc())
+    )
+    return paginate(db, stmt, page.limit, page.offset)
+
+
+@router.post(
+    "/robots/{robot_id}/parameter-versions",
+    tags=["parameter versions"],
+    response_model=schemas.ParameterVersionOut,
+    status_code=201,
+)
+def create_version(
+    robot_id: int, body: schemas.ParameterVersionCreate, db: SessionDep, user: CurrentOperator
+) -> ParameterVersion:
+    """Record a calibration result (multical.result/1) as a candidate version."""
+    return service.create_parameter_version(db, service.get_robot(db, robot_id), body, user)
+
+
+@router.get(
+    "/parameter-versions/{version_id}",
+    tags=["parameter versions"],
+    response_model=schemas.ParameterVersionOut,
+)
+def get_version(version_id: int, db: SessionDep, user: CurrentViewer) -> ParameterVersion:
+    return service.get_version(db, version_id)
+
+
+@router.get("/parameter-versions/{version_id}/export", tags=["parameter versions"])
+def export_version(version_id: int, db: SessionDep, user: CurrentViewer) -> JSONResponse:
+    """The multical.result/1 document, as a download."""
+    version = service.get_version(db, version_id)
+    return JSONResponse(
+        version.result,
+        headers={
+            "Content-Disposition": f'attachment; filename="robot{version.robot_id}'
+            f'-v{version.version}.result.json"'
+        },
+    )
+
+
+@router.get(
+    "/parameter-versions/{version_id}/diff",
+    tags=["parameter versions"],
+    response_model=schemas.ParameterDiff,
+)
+def diff_version(
+    version_id: int,
+    db: SessionDep,
+    user: CurrentViewer,
+    against: Annotated[
+        str, Query(description="'nominal', 'active', or another version's id")
+    ] = "nominal",
+) -> schemas.ParameterDiff:
+    """This version's MDH rows minus the base's (nominal, the active one, or a version id)."""
+    version = service.get_version(db, version_id)
+    robot = service.get_robot(db, version.robot_id, "path.version_id")
+    if against == "nominal":
+        return service.diff(robot.nominal_mdh, version.mdh, "nominal", f"version {version.version}")
+    if against == "active":
+        base = service.active_version(db, robot.id)
+        if base is None:
+            raise ProblemError(404, "the robot has no active version", field="query.against")
+    elif against.isdigit():
+        base = service.get_version(db, int(against), "query.against")
+        if base.robot_id != version.robot_id:
+            raise ProblemError(
+                422, f"version {against} belongs to another robot", field="query.against"
+            )
+    else:
+        raise ProblemError(
+            422, "expected 'nominal', 'active' or a version id", field="query.against"
+        )
+    return service.diff(
+        base.mdh, version.mdh, f"version {base.version}", f"version {version.version}"
+    )
+
+
+@router.post(
+    "/parameter-versions/{version_id}/activate",
+    tags=["parameter versions"],
+    response_model=schemas.ParameterVersionOut,
+)
+def activate_version(version_id: int, db: SessionDep, user: CurrentOperator) -> ParameterVersion:
+    """Approve and activate (audited); the previous active version becomes superseded."""
+    return service.activate(db, service.get_version(db, version_id), user)
+
+
+@router.post(
+    "/parameter-versions/{version_id}/reject",
+    tags=["parameter versions"],
+    response_model=schemas.ParameterVersionOut,
+)
+def reject_version(version_id: int, db: SessionDep, user: CurrentOperator) -> ParameterVersion:
+    return service.reject(db, service.get_version(db, version_id), user)

@@ -1,0 +1,158 @@
+"""Cells, robots, rods, fixtures and parameter versions on the wire (mm and degrees)."""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Annotated, Any, Literal
+
+from pydantic import Field, model_validator
+
+from app.schemas import ORM, Finite, Name, Strict
+
+Vec3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
+
+
+class CellCreate(Strict):
+    name: Name
+    description: str = Field("", max_length=1000)
+
+
+class CellUpdate(Strict):
+    name: Name | None = None
+    description: str | None = Field(None, max_length=1000)
+    stop_flag: bool | None = Field(None, description="the flag the PLC reads from status")
+
+
+class CellOut(ORM):
+    id: int
+    name: str
+    description: str
+    stop_flag: bool
+    alarm_level: Literal["ok", "warning", "alarm"]
+    robot_state: Literal["unknown", "idle", "busy", "fault"]
+    last_heartbeat_at: dt.datetime | None
+    created_at: dt.datetime
+
+
+class MdhRow(Strict):
+    theta_deg: Finite
+    d_mm: Finite
+    a_mm: Finite
+    alpha_deg: Finite
+    beta_deg: Finite = 0.0
+
+
+class RobotCreate(Strict):
+    cell_id: int
+    name: Name
+    model: Name = "staubli_tx90"
+    nominal_mdh: list[MdhRow] | None = Field(
+        None, min_length=1, max_length=12, description="flange model; omit for a known model"
+    )
+    joint_limits_deg: list[Annotated[list[Finite], Field(min_length=2, max_length=2)]] | None = (
+        Field(None, max_length=12)
+    )
+    warning_level_mm: Finite = Field(0.3, gt=0)
+    alarm_level_mm: Finite = Field(0.5, gt=0)
+
+    @model_validator(mode="after")
+    def _levels(self) -> RobotCreate:
+        if self.alarm_level_mm < self.warning_level_mm:
+            raise ValueError("alarm_level_mm must not be below warning_level_mm")
+        return self
+
+
+class RobotUpdate(Strict):
+    name: Name | None = None
+    warning_level_mm: Finite | None = Field(None, gt=0)
+    alarm_level_mm: Finite | None = Field(None, gt=0)
+
+
+class RobotOut(ORM):
+    id: int
+    cell_id: int
+    name: str
+    model: str
+    nominal_mdh: list[MdhRow]
+    joint_limits_deg: list[list[float]]
+    warning_level_mm: float
+    alarm_level_mm: float
+    active_parameter_version_id: int | None = None
+    created_at: dt.datetime
+
+
+class RodCreate(Strict):
+    cell_id: int
+    name: Name = "rod"
+    l1_mm: Finite = Field(gt=0)
+    l2_mm: Finite = Field(gt=0)
+    gamma_deg: Finite = Field(ge=0, le=180)
+
+
+class RodOut(ORM):
+    id: int
+    cell_id: int
+    name: str
+    l1_mm: float
+    l2_mm: float
+    gamma_deg: float
+    is_current: bool
+    created_at: dt.datetime
+
+
+class FixtureCreate(Strict):
+    cell_id: int
+    name: Name = "fixture"
+    positions_mm: list[Vec3] = Field(
+        min_length=5, max_length=5, description="datum of each mounting position in W, mm"
+    )
+    home_position: int = Field(1, ge=1, le=5, description="where the device stays for checks")
+
+
+class FixtureOut(ORM):
+    id: int
+    cell_id: int
+    name: str
+    positions_mm: list[list[float]]
+    home_position: int
+    is_current: bool
+    created_at: dt.datetime
+
+
+class ParameterVersionCreate(Strict):
+    result: dict[str, Any] = Field(description="a multical.result/1 document")
+    session_id: int | None = None
+    note: str = Field("", max_length=1000)
+
+
+class ParameterVersionOut(ORM):
+    id: int
+    robot_id: int
+    version: int
+    status: Literal["candidate", "active", "superseded", "rejected"]
+    mdh: list[MdhRow]
+    session_id: int | None
+    solver_options: dict[str, Any]
+    note: str
+    created_at: dt.datetime
+    created_by_id: int | None
+    approved_by_id: int | None
+    approved_at: dt.datetime | None
+    activated_at: dt.datetime | None
+
+
+class MdhDiffRow(Strict):
+    joint: int
+    theta_deg: float
+    d_mm: float
+    a_mm: float
+    alpha_deg: float
+    beta_deg: float
+
+
+class ParameterDiff(Strict):
+    base: str = Field(description="'nominal' or 'version <n>'")
+    other: str
+    rows: list[MdhDiffRow] = Field(description="other - base, per joint")
+    max_abs_length_mm: float
+    max_abs_angle_deg: float

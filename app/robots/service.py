@@ -1,0 +1,237 @@
+"""Cells, robots, rods, fixtures, parameter versions. Receives the session; never commits."""
+
+from __future__ import annotations
+
+import numpy as np
+from sqlalchemy import select, update
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from app import audit
+from app.errors import ProblemError, not_found
+from app.models import Cell, Fixture, ParameterVersion, Robot, Rod, User, utcnow
+from app.robots import schemas
+
+MDH_KEYS = ("theta_deg", "d_mm", "a_mm", "alpha_deg", "beta_deg")
+
+
+def flush_unique(db: Session, field: str, what: str) -> None:
+    """Flush in a savepoint; a unique violation becomes a 409 naming ``field``."""
+    try:
+        with db.begin_nested():
+            db.flush()
+    except IntegrityError:
+        raise ProblemError(409, f"{what} exists already", field=field) from None
+
+
+def get_cell(db: Session, cell_id: int, field: str = "path.cell_id") -> Cell:
+    cell = db.get(Cell, cell_id)
+    if cell is None:
+        raise not_found(f"cell {cell_id}", field)
+    return cell
+
+
+def get_robot(db: Session, robot_id: int, field: str = "path.robot_id") -> Robot:
+    robot = db.get(Robot, robot_id)
+    if robot is None:
+        raise not_found(f"robot {robot_id}", field)
+    return robot
+
+
+def robot_of_cell(db: Session, cell_id: int) -> Robot | None:
+    return db.scalar(select(Robot).where(Robot.cell_id == cell_id))
+
+
+def current_rod(db: Session, cell_id: int) -> Rod | None:
+    return db.scalar(select(Rod).where(Rod.cell_id == cell_id, Rod.is_current))
+
+
+def current_fixture(db: Session, cell_id: int) -> Fixture | None:
+    return db.scalar(select(Fixture).where(Fixture.cell_id == cell_id, Fixture.is_current))
+
+
+def active_version(db: Session, robot_id: int) -> ParameterVersion | None:
+    return db.scalar(
+        select(ParameterVersion).where(
+            ParameterVersion.robot_id == robot_id, ParameterVersion.status == "active"
+        )
+    )
+
+
+def robot_out(db: Session, robot: Robot) -> schemas.RobotOut:
+    out = schemas.RobotOut.model_validate(robot)
+    active = active_version(db, robot.id)
+    out.active_parameter_version_id = active.id if active else None
+    return out
+
+
+def create_robot(db: Session, body: schemas.RobotCreate) -> Robot:
+    from multical.robots import PRESETS, preset
+
+    get_cell(db, body.cell_id, "body.cell_id")
+    if body.nominal_mdh is None:
+        if body.model not in PRESETS:
+            raise ProblemError(
+                422,
+                f"is missing and {body.model!r} is not a known model "
+                f"({', '.join(sorted(PRESETS))}); give the MDH table",
+                field="body.nominal_mdh",
+            )
+        model = preset(body.model)
+        rows = [{k: float(r[k]) for k in MDH_KEYS} for r in model.mdh_rows()]
+        limits = np.rad2deg(model.joint_limits_rad).tolist()
+    else:
+        rows = [r.model_dump() for r in body.nominal_mdh]
+        limits = None
+    if body.joint_limits_deg is not None:
+        limits = body.joint_limits_deg
+    if limits is None:
+        limits = [[-360.0, 360.0]] * len(rows)
+    if len(limits) != len(rows):
+        raise ProblemError(
+            422,
+            f"has {len(limits)} rows; the robot has {len(rows)} joints",
+            field="body.joint_limits_deg",
+        )
+    robot = Robot(
+        cell_id=body.cell_id,
+        name=body.name,
+        model=body.model,
+        nominal_mdh=rows,
+        joint_limits_deg=[list(map(float, lim)) for lim in limits],
+        warning_level_mm=body.warning_level_mm,
+        alarm_level_mm=body.alarm_level_mm,
+    )
+    db.add(robot)
+    flush_unique(db, "body.cell_id", f"a robot in cell {body.cell_id}")
+    return robot
+
+
+def add_rod(db: Session, body: schemas.RodCreate) -> Rod:
+    get_cell(db, body.cell_id, "body.cell_id")
+    db.execute(update(Rod).where(Rod.cell_id == body.cell_id).values(is_current=False))
+    rod = Rod(**body.model_dump(), is_current=True)
+    db.add(rod)
+    db.flush()
+    return rod
+
+
+def add_fixture(db: Session, body: schemas.FixtureCreate) -> Fixture:
+    get_cell(db, body.cell_id, "body.cell_id")
+    db.execute(update(Fixture).where(Fixture.cell_id == body.cell_id).values(is_current=False))
+    fixture = Fixture(**body.model_dump(), is_current=True)
+    db.add(fixture)
+    db.flush()
+    return fixture
+
+
+def create_parameter_version(
+    db: Session, robot: Robot, body: schemas.ParameterVersionCreate, actor: User
+) -> ParameterVersion:
+    from app.models import MeasurementSession
+    from multical.identify.result import load_result
+    from multical.measurement.errors import InputError
+
+    try:
+        load_result(body.result)
+    except InputError as exc:
+        raise ProblemError(422, exc.reason, field=f"body.result.{exc.field}".rstrip(".")) from None
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ProblemError(
+            422, f"not a multical.result/1 document: {exc}", field="body.result"
+        ) from None
+    rows = body.result["robot"]["mdh"]
+    if len(rows) != len(robot.nominal_mdh):
+        raise ProblemError(
+            422,
+            f"has {len(rows)} rows; robot {robot.id} has {len(robot.nominal_mdh)} joints",
+            field="body.result.robot.mdh",
+        )
+    if body.session_id is not None:
+        ms = db.get(MeasurementSession, body.session_id)
+        if ms is None or ms.robot_id != robot.id:
+            raise not_found(f"session {body.session_id} of robot {robot.id}", "body.session_id")
+    last = db.scalar(
+        select(ParameterVersion.version)
+        .where(ParameterVersion.robot_id == robot.id)
+        .order_by(ParameterVersion.version.desc())
+        .limit(1)
+    )
+    version = ParameterVersion(
+        robot_id=robot.id,
+        version=(last or 0) + 1,
+        mdh=[{k: float(r.get(k, 0.0)) for k in MDH_KEYS} for r in rows],
+        result=body.result,
+        session_id=body.session_id,
+        solver_options=dict((body.result.get("solver") or {}).get("options") or {}),
+        note=body.note,
+        created_by_id=actor.id,
+    )
+    db.add(version)
+    flush_unique(db, "path.robot_id", "this version number")
+    return version
+
+
+def get_version(db: Session, version_id: int, field: str = "path.version_id") -> ParameterVersion:
+    version = db.get(ParameterVersion, version_id)
+    if version is None:
+        raise not_found(f"parameter version {version_id}", field)
+    return version
+
+
+def activate(db: Session, version: ParameterVersion, actor: User) -> ParameterVersion:
+    """Approve and activate: the previous active version becomes superseded (audited)."""
+    if version.status == "active":
+        return version
+    if version.status == "rejected":
+        raise ProblemError(409, "a rejected version cannot be activated", field="path.version_id")
+    previous = active_version(db, version.robot_id)
+    now = utcnow()
+    if previous is not None:
+        previous.status = "superseded"
+        db.flush()
+    if version.approved_at is None:
+        version.approved_at, version.approved_by_id = now, actor.id
+        audit.record(db, actor, "parameter_version.approve", "parameter_version", version.id)
+    version.status, version.activated_at = "active", now
+    audit.record(
+        db,
+        actor,
+        "parameter_version.activate",
+        "parameter_version",
+        version.id,
+        robot_id=version.robot_id,
+        previous_id=previous.id if previous else None,
+    )
+    return version
+
+
+def reject(db: Session, version: ParameterVersion, actor: User) -> ParameterVersion:
+    if version.status != "candidate":
+        raise ProblemError(
+            409,
+            f"only a candidate can be rejected; this one is {version.status}",
+            field="path.version_id",
+        )
+    version.status = "rejected"
+    audit.record(db, actor, "parameter_version.reject", "parameter_version", version.id)
+    return version
+
+
+def diff(
+    base_rows: list[dict[str, float]], other_rows: list[dict[str, float]], base: str, other: str
+) -> schemas.ParameterDiff:
+    a = np.array([[r.get(k, 0.0) for k in MDH_KEYS] for r in base_rows], dtype=float)
+    b = np.array([[r.get(k, 0.0) for k in MDH_KEYS] for r in other_rows], dtype=float)
+    d = b - a
+    rows = [
+        schemas.MdhDiffRow(joint=i + 1, **dict(zip(MDH_KEYS, map(float, row), strict=True)))
+        for i, row in enumerate(d)
+    ]
+    return schemas.ParameterDiff(
+        base=base,
+        other=other,
+        rows=rows,
+        max_abs_length_mm=float(np.abs(d[:, [1, 2]]).max(initial=0.0)),
+        max_abs_angle_deg=float(np.abs(d[:, [0, 3, 4]]).max(initial=0.0)),
+    )

@@ -1,0 +1,1 @@
+"""Measurement sessions (check | calibration | validation) and their readings."""

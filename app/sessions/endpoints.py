@@ -1,0 +1,74 @@
+"""Operator routes for measurement sessions."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Query
+from fastapi.responses import JSONResponse
+from sqlalchemy import select
+
+from app.deps import CurrentOperator, CurrentViewer, PageDep, SessionDep
+from app.models import MeasurementSession, Reading
+from app.pagination import Page, paginate
+from app.sessions import service
+from app.sessions.schemas import ReadingOut, SessionKind, SessionOut, SessionUpload
+
+router = APIRouter(prefix="/api/v1", tags=["sessions"])
+
+
+def _out(db: Any, ms: MeasurementSession) -> SessionOut:
+    out = SessionOut.model_validate(ms)
+    out.n_readings = service.n_readings(db, ms.id)
+    return out
+
+
+@router.get("/sessions", response_model=Page[SessionOut])
+def list_sessions(
+    db: SessionDep,
+    user: CurrentViewer,
+    page: PageDep,
+    cell_id: Annotated[int | None, Query()] = None,
+    robot_id: Annotated[int | None, Query()] = None,
+    kind: Annotated[SessionKind | None, Query()] = None,
+) -> dict[str, Any]:
+    stmt = select(MeasurementSession).order_by(MeasurementSession.id.desc())
+    if cell_id is not None:
+        stmt = stmt.where(MeasurementSession.cell_id == cell_id)
+    if robot_id is not None:
+        stmt = stmt.where(MeasurementSession.robot_id == robot_id)
+    if kind is not None:
+        stmt = stmt.where(MeasurementSession.kind == kind)
+    out = paginate(db, stmt, page.limit, page.offset)
+    out["items"] = [_out(db, ms) for ms in out["items"]]
+    return out
+
+
+@router.post("/sessions", response_model=SessionOut, status_code=201)
+def upload_session(body: SessionUpload, db: SessionDep, user: CurrentOperator) -> SessionOut:
+    """Store a multical.session/1 document (validated; errors name the field)."""
+    return _out(db, service.upload(db, body, user))
+
+
+@router.get("/sessions/{session_id}", response_model=SessionOut)
+def get_session(session_id: int, db: SessionDep, user: CurrentViewer) -> SessionOut:
+    return _out(db, service.get(db, session_id))
+
+
+@router.get("/sessions/{session_id}/readings", response_model=Page[ReadingOut])
+def list_readings(
+    session_id: int, db: SessionDep, user: CurrentViewer, page: PageDep
+) -> dict[str, Any]:
+    service.get(db, session_id)
+    stmt = select(Reading).where(Reading.session_id == session_id).order_by(Reading.id)
+    return paginate(db, stmt, page.limit, page.offset)
+
+
+@router.get("/sessions/{session_id}/export")
+def export_session(session_id: int, db: SessionDep, user: CurrentViewer) -> JSONResponse:
+    """The session as a multical.session/1 download (`multical calibrate` reads it)."""
+    ms = service.get(db, session_id)
+    return JSONResponse(
+        service.export(db, ms),
+        headers={"Content-Disposition": f'attachment; filename="session{ms.id}.json"'},
+    )

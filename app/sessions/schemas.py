@@ -1,0 +1,44 @@
+"""Measurement sessions and readings on the wire."""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Any, Literal
+
+from pydantic import Field
+
+from app.schemas import ORM, Strict
+
+SessionKind = Literal["check", "calibration", "validation"]
+
+
+class SessionUpload(Strict):
+    cell_id: int
+    kind: SessionKind = "calibration"
+    session: dict[str, Any] = Field(description="a multical.session/1 document")
+    note: str = Field("", max_length=1000)
+
+
+class SessionOut(ORM):
+    id: int
+    cell_id: int
+    robot_id: int
+    rod_id: int | None
+    fixture_id: int | None
+    kind: SessionKind
+    source: str
+    note: str
+    created_at: dt.datetime
+    n_readings: int = 0
+
+
+class ReadingOut(ORM):
+    id: int
+    session_id: int
+    job_id: int | None
+    target_id: int | None
+    position: int
+    joints_deg: list[float]
+    displacement_mm: list[float]
+    measured_at: dt.datetime | None
+    received_at: dt.datetime

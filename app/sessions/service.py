@@ -1,0 +1,109 @@
+"""Sessions: upload a multical.session/1 document, export one. Never commits."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sqlalchemy import func, insert, select
+from sqlalchemy.orm import Session
+
+from app.errors import ProblemError, not_found
+from app.models import Cell, MeasurementSession, Reading, User
+from app.robots import service as robots
+from app.sessions.schemas import SessionUpload
+
+FORMAT = "multical.session/1"
+
+
+def setup_of_cell(db: Session, cell: Cell) -> tuple[dict[str, Any], int, int | None, int | None]:
+    """The cell's robot, current rod and fixture in multical.session/1 shape (for snapshots)."""
+    robot = robots.robot_of_cell(db, cell.id)
+    if robot is None:
+        raise ProblemError(409, f"cell {cell.id} has no robot yet", field="body.cell_id")
+    rod, fixture = robots.current_rod(db, cell.id), robots.current_fixture(db, cell.id)
+    setup: dict[str, Any] = {
+        "robot": {
+            "model": robot.model,
+            "mdh": robot.nominal_mdh,
+            "joint_limits_deg": robot.joint_limits_deg,
+        }
+    }
+    active = robots.active_version(db, robot.id)
+    if active is not None:
+        setup["parameter_version_id"] = active.id
+    if rod is not None:
+        setup["rod"] = {"l1_mm": rod.l1_mm, "l2_mm": rod.l2_mm, "gamma_deg": rod.gamma_deg}
+    if fixture is not None:
+        setup["fixture"] = {
+            "positions_mm": fixture.positions_mm,
+            "home_position": fixture.home_position,
+        }
+    return setup, robot.id, rod.id if rod else None, fixture.id if fixture else None
+
+
+def upload(db: Session, body: SessionUpload, actor: User) -> MeasurementSession:
+    from multical.measurement.errors import InputError
+    from multical.measurement.session import session_from_dict
+
+    cell = robots.get_cell(db, body.cell_id, "body.cell_id")
+    try:
+        session_from_dict(body.session, min_readings=1)
+    except InputError as exc:
+        field = f"body.session.{exc.field}" if exc.field else "body.session"
+        raise ProblemError(422, exc.reason, field=field) from None
+    _, robot_id, rod_id, fixture_id = setup_of_cell(db, cell)
+    doc = body.session
+    setup = {k: doc[k] for k in ("robot", "rod", "fixture") if k in doc}
+    ms = MeasurementSession(
+        cell_id=cell.id,
+        robot_id=robot_id,
+        rod_id=rod_id,
+        fixture_id=fixture_id,
+        kind=body.kind,
+        source="upload",
+        setup=setup,
+        note=body.note,
+        created_by_id=actor.id,
+    )
+    db.add(ms)
+    db.flush()
+    rows = [
+        {
+            "session_id": ms.id,
+            "position": int(m["position"]),
+            "joints_deg": [float(v) for v in m["joints_deg"]],
+            "displacement_mm": [float(v) for v in m["displacement_mm"]],
+        }
+        for m in doc["measurements"]
+    ]
+    db.execute(insert(Reading), rows)
+    return ms
+
+
+def get(db: Session, session_id: int) -> MeasurementSession:
+    ms = db.get(MeasurementSession, session_id)
+    if ms is None:
+        raise not_found(f"session {session_id}", "path.session_id")
+    return ms
+
+
+def n_readings(db: Session, session_id: int) -> int:
+    return db.scalar(select(func.count()).where(Reading.session_id == session_id)) or 0
+
+
+def export(db: Session, ms: MeasurementSession) -> dict[str, Any]:
+    """The session as multical.session/1 (readings in the order received)."""
+    readings = db.scalars(
+        select(Reading).where(Reading.session_id == ms.id).order_by(Reading.id)
+    ).all()
+    doc: dict[str, Any] = {"format": FORMAT}
+    for key in ("robot", "rod", "fixture"):
+        if key in ms.setup:
+            doc[key] = dict(ms.setup[key])
+    if "fixture" in doc:
+        doc["fixture"].pop("home_position", None)
+    doc["measurements"] = [
+        {"position": r.position, "joints_deg": r.joints_deg, "displacement_mm": r.displacement_mm}
+        for r in readings
+    ]
+    return doc

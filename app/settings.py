@@ -1,0 +1,49 @@
+"""One typed settings object, read once by the app factory (never at import time)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+DEVELOPMENT_SECRET = "development-only-secret-change-me"
+
+
+class Settings(BaseSettings):
+    """Environment variables ``MULTICAL_<NAME>`` (e.g. ``MULTICAL_DATABASE_URL``)."""
+
+    model_config = SettingsConfigDict(env_prefix="MULTICAL_", extra="ignore")
+
+    environment: Literal["development", "test", "production"] = "development"
+    data_dir: Path = Path("data")
+    # empty: an SQLite file ``multical.sqlite3`` in data_dir (WAL, foreign keys, busy timeout)
+    database_url: str = ""
+    secret_key: str = DEVELOPMENT_SECRET
+    sqlite_busy_timeout_s: float = Field(default=30.0, gt=0)
+    db_pool_size: int = Field(default=10, ge=1)
+    session_lifetime_s: int = Field(default=12 * 3600, gt=0)
+    session_cookie_secure: bool = False
+    max_readings_per_post: int = Field(default=10_000, ge=1)
+    heartbeat_timeout_s: float = Field(default=120.0, gt=0)
+    host: str = "127.0.0.1"
+    port: int = Field(default=8000, ge=0, le=65535)
+
+    @model_validator(mode="after")
+    def _no_default_secret_outside_development(self) -> Settings:
+        if self.environment != "development" and self.secret_key == DEVELOPMENT_SECRET:
+            raise ValueError(
+                "MULTICAL_SECRET_KEY: set a secret of your own outside development "
+                f"(MULTICAL_ENVIRONMENT={self.environment})"
+            )
+        if len(self.secret_key) < 16:
+            raise ValueError("MULTICAL_SECRET_KEY: use at least 16 characters")
+        return self
+
+    @property
+    def resolved_database_url(self) -> str:
+        """The SQLAlchemy URL: MULTICAL_DATABASE_URL, else the SQLite file in data_dir."""
+        if self.database_url:
+            return self.database_url
+        return f"sqlite:///{(self.data_dir / 'multical.sqlite3').resolve()}"

@@ -1,0 +1,264 @@
+"""A measurement plan: pool -> DETMAX selection -> order and cell time; the plan file.
+
+``multical.plan/1`` (JSON), what the service's recalibration jobs and checks take targets from::
+
+    {"format": "multical.plan/1",
+     "robot": {"model": "staubli_tx90", "mdh": [{"theta_deg": ..., "d_mm": ...}, ...]},
+     "rod": {"l1_mm": 125, "l2_mm": 500, "gamma_deg": 90},
+     "fixture": {"positions_mm": [[0, 0, 0], ...], "T_base_W": [[...4 x 4...]],
+                 "origin_mm": [x, y, z], "yaw_deg": ...},
+     "criterion": "O1", "n_configurations": 30,
+     "pool": {"size": 1916, "per_position": [...], "candidates": 7200, "rejected": {...}},
+     "observability": {"O1": ..., "O2": ..., "O3": ..., "O4": ..., "O5": ...,
+                       "condition_number": ..., "n_configurations": 30, "n_parameters": 27},
+     "estimated_cell_time_s": ..., "estimated_cell_time_min": ...,
+     "time_breakdown_s": {"moves": ..., "measuring": ..., "switching": ..., "switches": 4},
+     "positions": [{"position": 1, "targets": [{"target_id": "p1-01", "joints_deg": [...6],
+                    "approach_joints_deg": [...6], "config": {"shoulder": "righty",
+                    "elbow": "positive", "wrist": "positive"}, "end_axis_W": [...3],
+                    "roll_deg": 30.0}, ...]}, ...]}
+
+``positions`` are in execution order, their targets too; ``position`` is 1-based like the
+session file; ``approach_joints_deg`` is the retreat point on the rod's end axis (move there
+joint-interpolated, then approach linearly).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from multical.kinematics.mdh import mdh_to_rows
+from multical.kinematics.transforms import make_T, rot_z
+from multical.measurement.errors import InputError
+from multical.observability.indices import Observability
+from multical.planning.collision import Cell, joint_move_free
+from multical.planning.design import design_rows
+from multical.planning.detmax import Criterion, Selection, detmax
+from multical.planning.ik import BRANCH_FLAGS
+from multical.planning.pool import Pool, generate_pool
+from multical.planning.timing import Schedule, TimeModel, schedule
+from multical.robots.model import Robot
+from multical.robots.rod import Rod
+
+Array = NDArray[np.float64]
+PLAN_FORMAT = "multical.plan/1"
+
+
+def fixture_pose(origin_mm: Array, yaw_deg: float) -> Array:
+    """``T_base_W`` (4, 4) of a horizontal fixture: W's origin (the datum of mounting position 1)
+    at origin_mm (3,) in the base frame, turned yaw_deg about the base z axis."""
+    return make_T(rot_z(np.deg2rad(yaw_deg)), np.asarray(origin_mm, dtype=float))
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A planned measurement: the pool, the chosen configurations and their schedule.
+
+    q_rad : (n, 6) chosen joints in execution order, rad; q_approach_rad : (n, 6) their
+    retreat points; position_index : (n,) 0-based mountings; pool_index : (n,) rows in pool.
+    """
+
+    robot: Robot
+    rod: Rod
+    cell: Cell
+    pool: Pool
+    selection: Selection
+    schedule: Schedule
+    criterion: str
+
+    @property
+    def pool_index(self) -> NDArray[np.int64]:
+        return self.selection.index[self.schedule.order]
+
+    @property
+    def q_rad(self) -> Array:
+        return self.pool.q_rad[self.pool_index]
+
+    @property
+    def q_approach_rad(self) -> Array:
+        return self.pool.q_retreat_rad[self.pool_index]
+
+    @property
+    def position_index(self) -> NDArray[np.int64]:
+        return self.pool.position_index[self.pool_index]
+
+    @property
+    def observability(self) -> Observability:
+        return self.selection.observability
+
+    def to_dict(self) -> dict[str, Any]:
+        T = self.cell.T_base_W
+        names = {1: "righty", -1: "lefty"}, {1: "positive", -1: "negative"}
+        positions: list[dict[str, Any]] = []
+        counters: dict[int, int] = {}
+        for k, row in enumerate(self.pool_index):
+            p = int(self.pool.position_index[row])
+            if not positions or positions[-1]["position"] != p + 1:
+                positions.append({"position": p + 1, "targets": []})
+            counters[p] = counters.get(p, 0) + 1
+            s, e, w = BRANCH_FLAGS[int(self.pool.branch[row])]
+            positions[-1]["targets"].append(
+                {
+                    "target_id": f"p{p + 1}-{counters[p]:02d}",
+                    "joints_deg": np.rad2deg(self.q_rad[k]).round(9).tolist(),
+                    "approach_joints_deg": np.rad2deg(self.q_approach_rad[k]).round(9).tolist(),
+                    "config": {"shoulder": names[0][s], "elbow": names[1][e], "wrist": names[1][w]},
+                    "end_axis_W": self.pool.direction_W[row].round(12).tolist(),
+                    "roll_deg": float(self.pool.roll_deg[row]),
+                }
+            )
+        sc = self.schedule
+        return {
+            "format": PLAN_FORMAT,
+            "robot": {"model": self.robot.model, "mdh": mdh_to_rows(self.robot.mdh)},
+            "rod": {
+                "l1_mm": self.rod.l1_mm,
+                "l2_mm": self.rod.l2_mm,
+                "gamma_deg": self.rod.gamma_deg,
+            },
+            "fixture": {
+                "positions_mm": self.cell.fixture_W_mm.tolist(),
+                "T_base_W": T.tolist(),
+                "origin_mm": T[:3, 3].tolist(),
+                "yaw_deg": float(np.rad2deg(np.arctan2(T[1, 0], T[0, 0]))),
+            },
+            "criterion": self.criterion,
+            "n_configurations": len(self.pool_index),
+            "pool": {
+                "size": len(self.pool),
+                "per_position": self.pool.per_position(len(self.cell.fixture_W_mm)).tolist(),
+                "candidates": self.pool.candidates,
+                "rejected": self.pool.rejected,
+            },
+            "observability": self.observability.as_dict(),
+            "estimated_cell_time_s": round(sc.total_s, 3),
+            "estimated_cell_time_min": round(sc.total_s / 60.0, 3),
+            "time_breakdown_s": {
+                "moves": round(sc.moves_s, 3),
+                "measuring": round(sc.measuring_s, 3),
+                "switching": round(sc.switching_s, 3),
+                "switches": sc.switches,
+                "blocked_moves": sc.blocked_moves,
+                "via_home_moves": sc.via_home_moves,
+            },
+            "positions": positions,
+        }
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=1) + "\n")
+
+
+def blocked_moves(
+    robot: Robot, rod: Rod, cell: Cell, q_approach_rad: Array, position_index: NDArray[np.int64]
+) -> NDArray[np.bool_]:
+    """(n, n) True where the joint-interpolated move between two retreat points collides
+    (sampled, device at the mounting of the move's end; moves across mountings are checked
+    with the device at the later one, as the robot waits while it is switched)."""
+    n = len(q_approach_rad)
+    i, j = np.triu_indices(n, 1)
+    ok = joint_move_free(
+        rod.tcp_mdh(robot.mdh),
+        rod,
+        q_approach_rad[i],
+        q_approach_rad[j],
+        np.maximum(position_index[i], position_index[j]),
+        cell,
+    )
+    out = np.zeros((n, n), dtype=bool)
+    out[i, j] = out[j, i] = ~ok
+    return out
+
+
+def make_plan(
+    robot: Robot,
+    rod: Rod,
+    cell: Cell,
+    n: int,
+    *,
+    criterion: Criterion = "O1",
+    restarts: int = 3,
+    polish: bool = True,
+    seed: int = 0,
+    time_model: TimeModel | None = None,
+    pool: Pool | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> Plan:
+    """Pool, DETMAX selection of n configurations, collision-checked order and cell time.
+
+    restarts, polish : DETMAX starts and the final Fedorov exchange (O1 only), see
+    :func:`multical.planning.detmax.detmax`.
+    """
+    say = progress or (lambda _msg: None)
+    if pool is None:
+        say("pool")
+        pool = generate_pool(robot, rod, cell)
+    if len(pool) < n:
+        raise InputError(
+            "n",
+            f"the pool has only {len(pool)} feasible configurations for n = {n}; "
+            "move the fixture (--fixture) or choose a smaller n",
+        )
+    say("selection")
+    G = design_rows(rod.tcp_mdh(robot.mdh), pool.q_rad, cell.T_base_W)
+    sel = detmax(
+        G,
+        n,
+        criterion=criterion,
+        restarts=restarts,
+        polish=polish,
+        rng=np.random.default_rng(seed),
+    )
+    say("order")
+    qa, pos = pool.q_retreat_rad[sel.index], pool.position_index[sel.index]
+    blocked = blocked_moves(robot, rod, cell, qa, pos)
+    home = np.broadcast_to(np.asarray((time_model or TimeModel()).home_q_rad), qa.shape)
+    home_free = joint_move_free(rod.tcp_mdh(robot.mdh), rod, qa, home, pos, cell)
+    sc = schedule(qa, pos, time_model, blocked=blocked, home_free=home_free)
+    return Plan(robot, rod, cell, pool, sel, sc, criterion)
+
+
+def load_plan(path: str | Path) -> dict[str, Any]:
+    """Read and check a ``multical.plan/1`` file; returns the document (see module doc)."""
+    try:
+        doc = json.loads(Path(path).read_text())
+    except OSError as exc:
+        raise InputError("", f"{path}: cannot read ({exc.strerror})") from None
+    except ValueError as exc:
+        raise InputError("", f"{path}: not JSON ({exc})") from None
+    if not isinstance(doc, dict) or doc.get("format") != PLAN_FORMAT:
+        raise InputError("format", f"expected {PLAN_FORMAT!r}")
+    positions = doc.get("positions")
+    if not isinstance(positions, list) or not positions:
+        raise InputError("positions", "expected a non-empty list of mounting positions")
+    for i, p in enumerate(positions):
+        targets = p.get("targets") if isinstance(p, dict) else None
+        if not isinstance(targets, list):
+            raise InputError(f"positions[{i}].targets", "expected a list of targets")
+        for k, t in enumerate(targets):
+            j = t.get("joints_deg") if isinstance(t, dict) else None
+            if not (
+                isinstance(j, list) and len(j) == 6 and all(isinstance(v, int | float) for v in j)
+            ):
+                raise InputError(
+                    f"positions[{i}].targets[{k}].joints_deg", "expected 6 numbers (degrees)"
+                )
+    return doc
+
+
+def position_targets(doc: dict[str, Any], position: int) -> list[dict[str, Any]]:
+    """The gateway targets ``[{target_id, joints_deg}]`` of mounting ``position`` (1-based) of a
+    checked plan document (:func:`load_plan`), in execution order."""
+    for p in doc["positions"]:
+        if p["position"] == position:
+            return [
+                {"target_id": t["target_id"], "joints_deg": t["joints_deg"]} for t in p["targets"]
+            ]
+    used = ", ".join(str(p["position"]) for p in doc["positions"])
+    raise InputError("position", f"{position}: the plan measures at positions {used} only")

@@ -1,0 +1,167 @@
+"""Every route of the app, enumerated from ``app.routes``: refused without credentials, with
+the wrong role, and (gateway job routes) with another cell's gateway token. Only login,
+health, metrics and the docs are open. A new route without an auth dependency fails here."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from apphelp import make_job
+from conftest import World
+from fastapi.routing import APIRoute, iter_route_contexts
+from fastapi.testclient import TestClient
+
+from app.auth import service as auth
+from app.deps import current_admin, current_operator, current_viewer, gateway_cell
+from app.main import OPEN_PATHS
+
+NEEDS = {current_viewer: "viewer", current_operator: "operator", current_admin: "admin"}
+NEEDS[gateway_cell] = "gateway"
+WRONG = {
+    "viewer": ["A"],
+    "operator": ["viewer", "A"],
+    "admin": ["viewer", "operator", "A"],
+    "gateway": ["viewer", "operator", "admin"],
+}
+RIGHT = {"viewer": "viewer", "operator": "operator", "admin": "admin", "gateway": "A"}
+
+
+def _requirement(route: APIRoute) -> str | None:
+    found: set[str] = set()
+    stack = list(route.dependant.dependencies)
+    while stack:
+        dep = stack.pop()
+        if dep.call in NEEDS:
+            found.add(NEEDS[dep.call])  # type: ignore[index]
+        stack += dep.dependencies
+    assert len(found) <= 1, (route.path, found)
+    return found.pop() if found else None
+
+
+def _routes(app: Any) -> list[tuple[str, str, Any]]:
+    out = []
+    for ctx in iter_route_contexts(app.routes):
+        for method in sorted(ctx.methods or ()):
+            if method != "HEAD":
+                out.append((method, ctx.path, ctx.route))
+    return out
+
+
+def _ids(client: TestClient, world: World, db: Any) -> dict[str, int]:
+    job = make_job(client, world, "A")
+    client.get("/api/v1/gateway/next-job", headers=world.auth("A"))
+    op = world.auth("operator")
+    rid = world.robots["A"].id
+    sched = client.post("/api/v1/schedules", json={"robot_id": rid, "interval_s": 60}, headers=op)
+    rods = client.get("/api/v1/rods", headers=op).json()["items"]
+    fixtures = client.get("/api/v1/fixtures", headers=op).json()["items"]
+    spare_api, _ = auth.create_api_token(db, world.users["viewer"], "spare", None, None)
+    spare_gw, _ = auth.create_gateway_token(db, world.cells["A"], "spare", None)
+    db.commit()
+    return {
+        "cell_id": world.cells["A"].id,
+        "robot_id": rid,
+        "job_id": job["id"],
+        "session_id": job["session_id"],
+        "schedule_id": sched.json()["id"],
+        "rod_id": rods[0]["id"],
+        "fixture_id": fixtures[0]["id"],
+        "user_id": world.users["viewer"].id,
+        "token_id": spare_api.id,
+        "version_id": 1,
+        "gateway_token_id": spare_gw.id,
+    }
+
+
+VALID_GATEWAY_BODIES = {"readings": [], "fail": {"reason": "test"}, "complete": None}
+
+
+def _call(
+    client: TestClient,
+    method: str,
+    path: str,
+    ids: dict[str, int],
+    headers: Any,
+    body: Any = ...,
+) -> Any:
+    url = path
+    for name, value in ids.items():
+        if path.startswith("/api/v1/gateway-tokens") and name == "token_id":
+            value = ids["gateway_token_id"]
+        url = url.replace("{" + name + "}", str(value))
+    assert "{" not in url, f"no id for a parameter of {path}"
+    if body is ...:
+        body = {} if method in ("POST", "PATCH", "PUT") else None
+    r = client.request(method, url, json=body, headers=headers)
+    if 400 <= r.status_code < 500:  # every 4xx of every route: problem+json naming the field
+        assert r.headers["content-type"] == "application/problem+json", (method, path, r.text)
+        assert r.json()["field"] and r.json()["status"] == r.status_code, (method, path, r.text)
+    return r
+
+
+def test_every_route_is_guarded(client: TestClient, world: World, db: Any) -> None:
+    routes = _routes(client.app)
+    assert len(routes) > 50
+    ids = _ids(client, world, db)
+    checked: list[str] = []
+    for method, path, route in routes:
+        if path in OPEN_PATHS:
+            r = _call(client, method, path, ids, {})
+            assert r.status_code not in (401, 403), (method, path, r.status_code)
+            continue
+        assert isinstance(route, APIRoute), path
+        need = _requirement(route)
+        assert need is not None, f"{method} {path} has no authentication dependency"
+        r = _call(client, method, path, ids, {})
+        assert r.status_code == 401, (method, path, "no credentials", r.status_code)
+        assert r.headers["content-type"].startswith("application/problem+json")
+        for who in WRONG[need]:
+            r = _call(client, method, path, ids, world.auth(who))
+            assert r.status_code == 403, (method, path, who, r.status_code, r.text)
+        if need == "gateway" and "{job_id}" in path:
+            # another cell's token, with a valid request: refused as not its job
+            body = VALID_GATEWAY_BODIES[path.rsplit("/", 1)[1]]
+            headers = world.auth("B") | {"Idempotency-Key": "k"}
+            r = _call(client, method, path, ids, headers, body)
+            assert r.status_code == 404, (method, path, "cell B", r.status_code)
+        checked.append(f"{method} {path}")
+    # and the right credentials are not refused (the refusals above are not vacuous);
+    # deletions last, as they take the ids away
+    for method, path, route in sorted(routes, key=lambda r: r[0] == "DELETE"):
+        if path in OPEN_PATHS:
+            continue
+        need = _requirement(route)
+        r = _call(client, method, path, ids, world.auth(RIGHT[need or "viewer"]))
+        assert r.status_code not in (401, 403), (method, path, r.status_code, r.text)
+    assert len(checked) == len(routes) - len([r for r in routes if r[1] in OPEN_PATHS])
+
+
+def test_open_routes_are_exactly_login_health_metrics_docs(client: TestClient) -> None:
+    open_found = {path for _, path, _ in _routes(client.app) if path in OPEN_PATHS}
+    assert open_found == set(OPEN_PATHS)
+
+
+def test_cookie_writes_need_the_csrf_token_on_every_unsafe_route(
+    client: TestClient, world: World, db: Any
+) -> None:
+    ids = _ids(client, world, db)
+    r = client.post("/api/v1/auth/login", json={"username": "admin", "password": "password-admin"})
+    assert r.status_code == 200
+    for method, path, route in _routes(client.app):
+        if path in OPEN_PATHS or method == "GET" or _requirement(route) == "gateway":
+            continue
+        r = _call(client, method, path, ids, {})
+        assert r.status_code == 403, (method, path, r.status_code)
+        assert r.json()["field"] == "header.X-CSRF-Token"
+
+
+def test_other_cells_token_sees_only_its_own_cell(client: TestClient, world: World) -> None:
+    make_job(client, world, "A")
+    gw_b = world.auth("B")
+    assert client.get("/api/v1/gateway/next-job", headers=gw_b).status_code == 204
+    assert (
+        client.get("/api/v1/gateway/status", headers=gw_b).json()["cell_id"] == world.cells["B"].id
+    )
+    client.post("/api/v1/gateway/heartbeat", json={"state": "busy"}, headers=gw_b)
+    a = client.get(f"/api/v1/cells/{world.cells['A'].id}", headers=world.auth("viewer")).json()
+    assert a["robot_state"] == "unknown"

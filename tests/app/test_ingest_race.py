@@ -1,0 +1,101 @@
+"""Two posts of the same batch racing inside the database, made deterministic: the first has
+stored the batch but not committed when the second arrives. The second must wait, then answer
+the first's result and store nothing (PostgreSQL: it blocks on the unique index and takes the
+IntegrityError path; SQLite: it blocks at BEGIN IMMEDIATE and finds the batch)."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+from appdbs import BACKENDS, drop_database, new_database
+from conftest import FIXTURE_MM
+from sqlalchemy import func, select
+
+from app.db import Database, make_engine, unit_of_work
+from app.gateway.schemas import IngestOut, ReadingIn
+from app.gateway.service import ingest
+from app.jobs.schemas import JobCreate, TargetIn
+from app.jobs.service import create as create_job
+from app.jobs.service import targets as job_targets
+from app.migrate import upgrade
+from app.models import Cell, Fixture, IngestBatch, Reading, Rod, utcnow
+from app.robots.schemas import RobotCreate
+from app.robots.service import create_robot
+
+
+def _arrange(database: Database) -> tuple[int, int, list[int]]:
+    with unit_of_work(database) as db:
+        cell = Cell(name="race")
+        db.add(cell)
+        db.flush()
+        create_robot(db, RobotCreate(cell_id=cell.id, name="tx90"))
+        db.add(Rod(cell_id=cell.id, name="rod", l1_mm=125, l2_mm=500, gamma_deg=90))
+        db.add(Fixture(cell_id=cell.id, name="plate", positions_mm=FIXTURE_MM))
+        db.flush()
+        body = JobCreate(
+            cell_id=cell.id, targets=[TargetIn(joints_deg=[k, 10, 80, 0, 30, 0]) for k in range(5)]
+        )
+        job = create_job(db, body, None)
+        job.state, job.dispatched_at = "running", utcnow()
+        db.flush()
+        return cell.id, job.id, [t.id for t in job_targets(db, job.id)]
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_second_post_waits_and_stores_nothing(backend: str, tmp_path: Path) -> None:
+    url = new_database(backend, tmp_path)
+    database = Database(make_engine(url, busy_timeout_s=30, pool_size=2))
+    try:
+        upgrade(url)
+        cell_id, job_id, targets = _arrange(database)
+        readings = [
+            ReadingIn(
+                target_id=t,
+                joints_deg=[0, 10, 80, 0, 30, 0],
+                displacement_mm=[0.01, 0.02, 0.03],
+                measured_at=utcnow(),
+            )
+            for t in targets
+        ]
+        stored_uncommitted, release = threading.Event(), threading.Event()
+        results: dict[str, IngestOut] = {}
+        errors: list[BaseException] = []
+
+        def post(name: str, hold: bool) -> None:
+            try:
+                with unit_of_work(database) as db:
+                    cell = db.get(Cell, cell_id)
+                    assert cell is not None
+                    results[name] = ingest(db, cell, job_id, "the-key", readings)
+                    if hold:
+                        stored_uncommitted.set()
+                        release.wait(30)
+            except BaseException as exc:  # reported below
+                errors.append(exc)
+                stored_uncommitted.set()
+
+        first = threading.Thread(target=post, args=("first", True))
+        first.start()
+        assert stored_uncommitted.wait(30)
+        second = threading.Thread(target=post, args=("second", False))
+        second.start()
+        time.sleep(0.5)
+        assert second.is_alive(), "the second post did not wait for the first"
+        release.set()
+        first.join(30)
+        second.join(30)
+        assert not errors, errors
+        a, b = results["first"], results["second"]
+        assert (a.replayed, b.replayed) == (False, True)
+        assert a.reading_ids == b.reading_ids and a.stored == b.stored == 5
+        with database.read_sessions() as db:
+            count: Any = db.scalar(select(func.count()).select_from(Reading))
+            batches: Any = db.scalar(select(func.count()).select_from(IngestBatch))
+        assert (count, batches) == (5, 1)
+    finally:
+        database.engine.dispose()
+        drop_database(url)
