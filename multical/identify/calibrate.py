@@ -118,8 +118,8 @@ def calibrate(
                 )
     d = np.sqrt(np.clip(np.diag(cov), 0, None))
     std = d.copy()
-    if ident.unidentifiable:
-        unident = set(ident.unidentifiable)
+    if ident.unidentifiable or ident.unfixed:
+        unident = set(ident.unidentifiable) | set(ident.unfixed)
         std[[i for i, name in enumerate(names) if name in unident]] = np.nan
     inv_d = np.divide(1.0, d, out=np.zeros_like(d), where=d > 0)
     corr = cov * inv_d[:, None] * inv_d[None, :]  # unidentified rows and columns are 0

@@ -34,6 +34,8 @@ class Identifiability:
     null_directions: list[str] = field(default_factory=list)
     weak_directions: list[str] = field(default_factory=list)
     unidentifiable: list[str] = field(default_factory=list)
+    unfixed: list[str] = field(default_factory=list)
+    """Pose unknowns left free inside an unidentified combination (no standard error)."""
 
     @property
     def full_rank(self) -> bool:
@@ -51,29 +53,45 @@ NULL_SHARE = 0.3
 fraction of the combination's largest weight."""
 
 
-def _drop_dependent(Jn: Array, priority: NDArray[np.int64], threshold: float) -> list[int]:
-    """Columns to keep: while the kept set has a singular value below ``threshold``, take its
-    weakest combination and drop, among the columns with real weight in it, the one of lowest
-    priority (latest in ``priority``).
+def _drop_dependent(
+    Jn: Array, priority: NDArray[np.int64], threshold: float, droppable: NDArray[np.bool_]
+) -> list[int]:
+    """Columns to keep: while the kept set has combinations with singular value below
+    ``threshold``, drop, among the droppable columns with real weight in one of them, the one
+    of lowest priority (latest in ``priority``).
 
     Dropping from inside an actual null combination (rather than keeping columns greedily in
     priority order) never removes a column that is merely nearly parallel to another by
-    round-off, and always removes one that the data cannot tell from the others.
+    round-off. Only ``droppable`` columns (the MDH errors, whose nominal value is a real
+    prior) are ever dropped: a combination of pose columns alone is left to the solver's
+    damping, since pinning the device pose at its rough initial estimate would bias the errors
+    wherever that direction is weakly, not exactly, unobservable.
     """
     rank_of = {int(j): r for r, j in enumerate(priority)}
     kept = sorted(rank_of)
     while kept:
         lam, V = np.linalg.eigh(Jn[:, kept].T @ Jn[:, kept])
-        if np.sqrt(max(float(lam[0]), 0.0)) > threshold:
+        weak = np.flatnonzero(np.sqrt(np.clip(lam, 0.0, None)) <= threshold)
+        candidates: set[int] = set()
+        for w in weak:
+            weight = np.abs(V[:, w])
+            candidates |= {
+                kept[i]
+                for i in np.flatnonzero(weight >= NULL_SHARE * weight.max())
+                if droppable[kept[i]]
+            }
+        if not candidates:
             break
-        weight = np.abs(V[:, 0])
-        involved = [kept[i] for i in np.flatnonzero(weight >= NULL_SHARE * weight.max())]
-        kept.remove(max(involved, key=lambda j: rank_of[j]))
+        kept.remove(max(candidates, key=lambda j: rank_of[j]))
     return kept
 
 
 def analyse(
-    J: Array, names: list[str], scale: Array, priority: NDArray[np.int64] | None = None
+    J: Array,
+    names: list[str],
+    scale: Array,
+    priority: NDArray[np.int64] | None = None,
+    droppable: NDArray[np.bool_] | None = None,
 ) -> Identifiability:
     """Rank analysis of the identification Jacobian J (m, p) with column names ``names``.
 
@@ -107,11 +125,16 @@ def analyse(
     null = V[:, ~keep]
     if rank < p:
         order = np.arange(p) if priority is None else np.asarray(priority)
-        kept = _drop_dependent(Jn, order, RANK_RTOL * smax)
-        result.rank = len(kept)
-        result.basis = np.eye(p)[:, kept]
+        can_drop = np.ones(p, dtype=bool) if droppable is None else droppable
+        kept = _drop_dependent(Jn, order, RANK_RTOL * smax, can_drop)
+        result.basis = np.eye(p)[:, kept] if len(kept) < p else None
         result.null_directions = [_describe(null[:, j], names) for j in range(null.shape[1])]
         result.unidentifiable = [names[j] for j in range(p) if j not in set(kept)]
+        if len(kept) > rank - 0:  # pose-only combinations remain among the kept columns
+            lam_k, V_k = np.linalg.eigh(Jn[:, kept].T @ Jn[:, kept])
+            null_k = V_k[:, np.sqrt(np.clip(lam_k, 0.0, None)) <= RANK_RTOL * smax]
+            share = np.linalg.norm(null_k, axis=1) if null_k.size else np.zeros(len(kept))
+            result.unfixed = [names[kept[i]] for i in np.flatnonzero(share > 0.3)]
     result.weak_directions = [
         f"{_describe(V[:, j], names)} (singular value ratio {s_full[j] / smax:.1e})" for j in weak
     ]

@@ -88,6 +88,11 @@ def unobservable_rotation_axes(p_W: Array) -> Array:
     return axes[blind]
 
 
+_GAUSS_NEWTON_LAMBDA = 1e-4
+"""Relative damping below which a Levenberg-Marquardt step is essentially Gauss-Newton."""
+_GTOL = 1e-6
+"""Largest cosine between the residual and a Jacobian column at a stationary point."""
+
 _JACOBIAN_REUSE_MM = 0.01
 """The final Jacobian (covariance, convergence test) may come from a point this close to the
 solution (mm at the TCP): its relative change is ~1e-5, far below any statistical meaning."""
@@ -183,8 +188,12 @@ def _spd_solve(A: Array, b: Array) -> Array:
 
 
 def _least_squares_step(Jr: Array, r: Array) -> Array:
-    """Gauss-Newton step of a full-column-rank system via the normal equations."""
-    return -_spd_solve(Jr.T @ Jr, Jr.T @ r)
+    """Gauss-Newton step via the normal equations; minimum-norm where they are singular (a
+    pose direction the readings cannot fix is left where it is)."""
+    try:
+        return -_spd_solve(Jr.T @ Jr, Jr.T @ r)
+    except np.linalg.LinAlgError:
+        return np.asarray(-np.linalg.lstsq(Jr, r, rcond=None)[0], dtype=float)
 
 
 def solve(
@@ -228,13 +237,8 @@ def solve(
     )
     design = prob.jacobian(Jfull0, R, w_base=tcp0 - t, weighted=False)
     blind_axes_W = unobservable_rotation_axes(p_W)
-    blind_axes_base = blind_axes_W @ R.T
-    if len(blind_axes_base):
-        # The nominal TCPs scatter by the robot's errors (mm) even where the readings do not:
-        # take the lever arms for W's orientation from the readings themselves.
-        keep = np.eye(3) - blind_axes_base.T @ blind_axes_base
-        design[:, k : k + 3] = design[:, k : k + 3] @ keep
-    ident = analyse(design, names, step_scale, priority)
+    is_error = np.arange(k + 6) < k
+    ident = analyse(design, names, step_scale, priority, droppable=is_error)
     P = ident.basis  # None when full rank
 
     def reduced(Jm: Array) -> Array:
@@ -290,7 +294,12 @@ def solve(
         delta = lift(z)
         step_mm = float(np.max(np.abs(delta) * step_scale))
         predicted = -float(g @ z) - 0.5 * float(z @ A @ z)
-        negligible = step_mm <= opt.step_tol_mm or predicted <= opt.ftol * cost
+        # A small step means convergence only near Gauss-Newton (heavy damping shrinks every
+        # step) or where the gradient vanishes: MINPACK's cosine test, |J_j . r| / |J_j| |r|.
+        rnorm = math.sqrt(2.0 * cost)
+        cosine = float(np.max(np.abs(g) / np.maximum(np.sqrt(diag) * rnorm, 1e-300)))
+        stationary = lam <= _GAUSS_NEWTON_LAMBDA or cosine <= _GTOL
+        negligible = stationary and (step_mm <= opt.step_tol_mm or predicted <= opt.ftol * cost)
         if negligible and moved_mm <= _JACOBIAN_REUSE_MM:
             # A step this small cannot change the fit: take it without another evaluation
             # (the TCP moves < step_tol_mm, so the last FK stands for it).

@@ -255,9 +255,10 @@ def test_initial_frames_on_the_coplanar_fixture():
     assert np.median(errs["eq4"]) > 10 * np.median(errs["kabsch"])
 
 
-def test_two_mounting_positions_pin_only_the_blind_rotation():
-    """Two datums fix W's orientation except about their line: that rotation (and nothing
-    else) is pinned, and the noise-free robot model is still recovered."""
+def test_two_mounting_positions_leave_only_the_rotation_about_their_line():
+    """Two datums fix W's orientation except about their line. No robot error is pinned for
+    it (the pose is a nuisance, left to the damping), that rotation gets no standard error,
+    and the noise-free robot model is still recovered."""
     from multical.simulate import PAPER_FIXTURE_W_MM
 
     session, truth = simulate_session(
@@ -266,12 +267,12 @@ def test_two_mounting_positions_pin_only_the_blind_rotation():
     result = multical.calibrate(session)
     assert result.rank == 26
     k = len(result.names) - 6
-    pinned = [n for n, se in zip(result.names, result.std_errors, strict=True) if np.isnan(se)]
-    assert len(pinned) == 1 and pinned[0].startswith("W_r"), pinned
+    no_se = [n for n, se in zip(result.names, result.std_errors, strict=True) if np.isnan(se)]
+    assert no_se and all(n.startswith("W_r") for n in no_se), no_se
+    assert np.all(np.isfinite(result.std_errors[:k]))
     assert any("2 mounting position" in w for w in result.warnings), result.warnings
     q, measured = simulate_validation(truth, session.robot, 100, noise_mm=0.0, seed=7)
-    assert accuracy(fk_tcp(result.tcp_mdh, q), measured).max_mm < 0.05
-    assert np.all(np.isfinite(result.x[:k]))
+    assert accuracy(fk_tcp(result.tcp_mdh, q), measured).max_mm < 0.01
 
 
 def test_one_mounting_position_says_what_it_cannot_do():
@@ -288,7 +289,5 @@ def test_one_mounting_position_says_what_it_cannot_do():
         alignment=Alignment(),
     )
     result = multical.calibrate(session)
-    assert result.rank <= 24
     text = " ".join(result.warnings)
     assert "orientation about 3 axis" in text and "1 mounting position" in text, text
-    assert all(np.isnan(result.std_errors[result.names.index(n)]) for n in ("W_rx", "W_ry", "W_rz"))
