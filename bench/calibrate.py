@@ -117,6 +117,42 @@ def textbook_fk_tcp(mdh: np.ndarray, q: np.ndarray) -> np.ndarray:
     return T[:, :3, 3]
 
 
+def plain_lm(session: Session) -> np.ndarray:
+    """A plain analytic-Jacobian numpy Levenberg-Marquardt of Eq. 10 (the issue's yardstick:
+    "a plain analytic-Jacobian numpy LM reaches about 20x"): the library's FK and analytic
+    Jacobian, a fresh Jacobian every iteration, np.linalg.solve, Marquardt damping, no report.
+    Starts where the others start (e = 0, Kabsch pose). Returns (errors, rotvec, t)."""
+    from multical.kinematics.mdh import tcp_jacobian
+    from multical.kinematics.transforms import exp_so3, skew
+
+    prob = Eq10(session)
+    k, p_W, q = prob.k, prob.p_W, prob.q
+    T = kabsch(p_W, fk_tcp(prob.mdh0, q))
+    e, R, t = np.zeros(k), T[:3, :3], T[:3, 3]
+
+    def evaluate(e: np.ndarray, R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        tcp, Jm = tcp_jacobian(prob.mdh(e), q)
+        w = p_W @ R.T
+        r = (tcp - w - t).ravel()
+        Jp = np.concatenate([skew(w), np.broadcast_to(-np.eye(3), (len(q), 3, 3))], axis=2)
+        return r, np.concatenate([Jm[:, :, prob.sel], Jp], axis=2).reshape(len(r), k + 6)
+
+    r, J = evaluate(e, R, t)
+    lam = 1e-3
+    for _ in range(100):
+        A, g = J.T @ J, J.T @ r
+        delta = -np.linalg.solve(A + lam * np.diag(np.diag(A)), g)
+        e_t, R_t, t_t = e + delta[:k], exp_so3(delta[k : k + 3]) @ R, t + delta[k + 3 :]
+        r_t, J_t = evaluate(e_t, R_t, t_t)
+        if r_t @ r_t < r @ r:
+            e, R, t, r, J, lam = e_t, R_t, t_t, r_t, J_t, lam / 10
+            if np.max(np.abs(delta)) < 1e-10:
+                break
+        else:
+            lam *= 10
+    return np.concatenate([e, Rotation.from_matrix(R).as_rotvec(), t])
+
+
 class Eq10TextbookFK(Eq10):
     """The same problem with a textbook FK in the residual (what a first implementation has)."""
 
@@ -279,6 +315,7 @@ def main(quick: bool = False, rounds: int | None = None, progress: bool = True) 
     contenders = {
         "ours": multical.calibrate,
         "ours_solve": solve_only,
+        "plain_lm": plain_lm,
         "trf": lambda s: solve_baseline(s, "trf"),
         "lm": lambda s: solve_baseline(s, "lm"),
         "trf_textbook_fk": lambda s: solve_baseline(s, "trf", Eq10TextbookFK),
@@ -306,6 +343,9 @@ def main(quick: bool = False, rounds: int | None = None, progress: bool = True) 
         "ms_mean": {n: float(timing.times[n].mean() * 1e3) for n in contenders},
         "speedup": {m: timing.ratio(m, "ours") for m in ("trf", "lm", "trf_textbook_fk")},
         "speedup_solve_only": {m: timing.ratio(m, "ours_solve") for m in ("trf", "lm")},
+        "speedup_plain_lm": {
+            m: timing.ratio(m, "plain_lm") for m in ("trf", "lm", "trf_textbook_fk")
+        },
         "textbook_fk_agree": all(c["trf_textbook_fk"]["agree"] for c in checks),
         "textbook_fk_max_pred_diff_mm": max(c["trf_textbook_fk"]["pred_diff_mm"] for c in checks),
         "checks": checks,

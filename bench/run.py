@@ -157,6 +157,15 @@ def tables(cal: dict[str, Any], fkr: dict[str, Any]) -> str:
                 f"{_ms(c_ms[m])} | {_ratio(cal['speedup_solve_only'][m])} | >= {t['speedup']:g}x | "
                 f"(same solver) |"
             )
+    if "speedup_plain_lm" in cal:
+        pl = cal["speedup_plain_lm"]
+        lines.append(
+            f"| yardstick: a plain analytic-Jacobian numpy LM (fresh Jacobian per iteration, no "
+            f"report) vs `least_squares` trf / trf with a textbook FK | "
+            f"{_ms(c_ms['plain_lm'])} | {_ms(c_ms['trf'])} / {_ms(c_ms['trf_textbook_fk'])} | "
+            f"{_ratio(pl['trf'])} / {_ratio(pl['trf_textbook_fk'])} | (context: the issue says "
+            f"about 20x) | - |"
+        )
     if "trf_textbook_fk" in cal["speedup"]:
         lines.append(
             f"| same, baseline with a textbook FK (five elementary 4x4 per link): `calibrate` vs "
