@@ -5,7 +5,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from multical.cli import render
 from multical.identify.calibrate import calibrate
@@ -25,13 +24,7 @@ def run_demo(seeds: int = 20, per_position: int = 8) -> int:
     before, after = [], []
     solve_s = 0.0
     noise = SimulationNoise(sensor_mm=0.003, encoder_rad=float(np.deg2rad(0.0005)), datum_mm=0.017)
-    with Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        console=c,
-    ) as progress:
+    with render.progress() as progress:
         task = progress.add_task("simulate, calibrate, validate", total=seeds)
         for seed in range(seeds):
             session, truth = simulate_session(per_position=per_position, noise=noise, seed=seed)

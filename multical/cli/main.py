@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from multical.cli import export as export_cli
 from multical.cli import plan as plan_cli
 from multical.cli import render, simulate_study
 from multical.identify.calibrate import calibrate
@@ -139,6 +140,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
     simulate_study.register(sub)
     plan_cli.register(sub)
+    export_cli.register(sub)
 
     d = sub.add_parser(
         "demo", help="simulate, calibrate and validate TX90 cells; print before/after"

@@ -6,6 +6,7 @@ from functools import lru_cache
 
 import numpy as np
 from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from multical.identify.result import CalibrationResult
@@ -16,6 +17,17 @@ from multical.validation import AccuracyStats
 @lru_cache(maxsize=1)
 def console() -> Console:
     return Console(highlight=False)
+
+
+def progress() -> Progress:
+    """The CLI's progress bar: description, bar, done/total, elapsed time."""
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=console(),
+    )
 
 
 def _is_angle(name: str) -> bool:

@@ -16,7 +16,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from multical.cli import render
@@ -81,13 +80,7 @@ def _run(specs: list[Any], args: argparse.Namespace, title: str) -> list[dict[st
 
     c = render.console()
     t0 = time.perf_counter()
-    with Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        console=c,
-    ) as progress:
+    with render.progress() as progress:
         task = progress.add_task(title, total=len(specs))
         rows = run_trials(specs, args.workers, lambda k: progress.advance(task, k))
     c.print(f"{len(specs)} trials in {time.perf_counter() - t0:.1f} s on {args.workers} workers")
