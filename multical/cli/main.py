@@ -13,9 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
+from multical.cli import compensate as compensate_cli
 from multical.cli import export as export_cli
 from multical.cli import plan as plan_cli
 from multical.cli import render, simulate_study
+from multical.cli import report as report_cli
 from multical.identify.calibrate import calibrate
 from multical.identify.noise import NoiseModel
 from multical.identify.result import RESULT_FORMAT, load_result
@@ -54,6 +56,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         parameters=args.parameters,
         noise=_noise_from_args(args),
         initial_frame=args.initial_frame,
+        model=args.model,
+        identify_rod_sag=args.identify_rod_sag,
     )
     if args.output:
         result.save(args.output)
@@ -85,17 +89,22 @@ def cmd_score(args: argparse.Namespace) -> int:
     fmt = _document_format(args.model)
     if fmt == RESULT_FORMAT:
         result = load_result(args.model)
-        n_joints, tcp_mdh, label = result.robot.n_joints, result.tcp_mdh, "calibrated"
+        n_joints, label = result.robot.n_joints, "calibrated"
+        predict = result.model_tcp_mm  # with compliance and sag when they were identified
     elif fmt == SESSION_FORMAT:
         session = load_session(args.model)
-        n_joints, tcp_mdh, label = session.robot.n_joints, session.tcp_mdh, "nominal"
+        n_joints, label = session.robot.n_joints, "nominal"
+        tcp_mdh = session.tcp_mdh
+
+        def predict(q_rad: np.ndarray) -> np.ndarray:
+            return fk_tcp(tcp_mdh, q_rad)
     else:
         raise UsageError(
             f"{args.model}: expected a {RESULT_FORMAT} result or a {SESSION_FORMAT} session file "
             "(readable JSON with that format field)"
         )
     q, measured = read_validation_csv(args.validation, n_joints)
-    render.accuracy_table({label: accuracy(fk_tcp(tcp_mdh, np.deg2rad(q)), measured)})
+    render.accuracy_table({label: accuracy(predict(np.deg2rad(q)), measured)})
     return 0
 
 
@@ -121,6 +130,13 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         help="error set: the minimal complete one (default) or all 5N for diagnosis",
     )
     c.add_argument("--initial-frame", default="kabsch", choices=["kabsch", "eq4"])
+    c.add_argument(
+        "--model",
+        default="geometric",
+        choices=["geometric", "compliant"],
+        help="compliant: also identify joint 2/3 stiffness (docs/models.md)",
+    )
+    c.add_argument("--identify-rod-sag", action="store_true", help="with --model compliant")
     c.add_argument("--weighted", action="store_true", help="weight by the noise model below")
     c.add_argument("--sensor-sigma-mm", type=float, default=0.003)
     c.add_argument("--encoder-sigma-deg", type=float, default=0.0)
@@ -141,6 +157,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     simulate_study.register(sub)
     plan_cli.register(sub)
     export_cli.register(sub)
+    compensate_cli.register(sub)
+    report_cli.register(sub)
 
     d = sub.add_parser(
         "demo", help="simulate, calibrate and validate TX90 cells; print before/after"

@@ -56,6 +56,9 @@ class CalibrationResult:
     options: dict[str, Any] = field(default_factory=dict)
     stored_residuals: dict[str, float] | None = None
     """Residual statistics read from a result file (the per-reading residuals are not kept)."""
+    compliance: dict[str, Any] | None = None
+    """The compliant model's block (joint compliance, rod sag; see
+    :mod:`multical.identify.compliance`), None for the geometric model."""
 
     @property
     def tcp_mdh(self) -> Array:
@@ -90,7 +93,17 @@ class CalibrationResult:
             )
         if not np.all(np.isfinite(q)):
             raise InputError("joints_deg", "contains non-finite values")
-        return fk_tcp(self.tcp_mdh, np.deg2rad(q))
+        return self.model_tcp_mm(np.deg2rad(q))
+
+    def model_tcp_mm(self, q_rad: Array) -> Array:
+        """(n, 3) ball centre in the base frame, mm, for encoder angles q_rad (n, N), rad: the
+        calibrated geometry, with joint compliance and rod sag when they were identified."""
+        if self.compliance is None:
+            return fk_tcp(self.tcp_mdh, q_rad)
+        from multical.identify.compliance import from_dict
+
+        model, p = from_dict(self.compliance, self.rod)
+        return model.evaluate(self.tcp_mdh, q_rad, p, jacobian=False)[0]
 
     # --- multical.result/1 -------------------------------------------------------------
 
@@ -146,6 +159,7 @@ class CalibrationResult:
                 "options": self.options,
             },
             "warnings": list(self.warnings),
+            "compliance": self.compliance,
         }
 
     def save(self, path: str | Path) -> None:
@@ -243,4 +257,5 @@ def load_result(source: str | Path | dict[str, Any]) -> CalibrationResult:
         coupled=[(c["a"], c["b"], float(c["rho"])) for c in doc.get("coupled", [])],
         options=dict(d.get("solver").get("options", {})),
         stored_residuals=d.convert("residuals", dict),
+        compliance=doc.get("compliance"),
     )

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -30,6 +31,9 @@ from multical.identify.initial import InitialFrame, initial_frame
 from multical.identify.noise import NoiseModel
 from multical.identify.parameters import default_error_mask, physical_scale
 from multical.kinematics.mdh import THETA, chain, fk_tcp, jacobian_from_chain
+
+if TYPE_CHECKING:
+    from multical.identify.compliance import CompliantModel
 
 Array = NDArray[np.float64]
 
@@ -46,6 +50,10 @@ class SolverOptions:
     initial_frame: InitialFrame = "kabsch"
     noise: NoiseModel | None = None
     linear_step: bool = True
+    initial_T_base_W: Array | None = None
+    """Start from this device pose instead of the initial-frame fit (multi-start)."""
+    compliance: CompliantModel | None = None
+    """Identify joint compliance (and rod sag) too: its unknowns follow the MDH errors."""
 
 
 @dataclass
@@ -108,9 +116,15 @@ class _Problem:
         q_rad: Array,
         p_W: Array,
         position_index: NDArray[np.int64],
+        compliance: CompliantModel | None = None,
     ) -> None:
         self.mdh0 = np.asarray(tcp_mdh, dtype=float)
         self.sel = np.flatnonzero(flat_mask)
+        # Unknowns: the selected MDH errors, then the compliant model's (its Jacobian rows
+        # follow the 5N MDH rows).
+        self.compliance = compliance
+        m = 0 if compliance is None else compliance.n_params
+        self.cols = np.concatenate([self.sel, self.mdh0.size + np.arange(m)])
         self.q = q_rad
         self.p_W = p_W
         self.position_index = position_index
@@ -119,8 +133,14 @@ class _Problem:
 
     def mdh(self, e: Array) -> Array:
         m = self.mdh0.ravel().copy()
-        m[self.sel] += e
+        m[self.sel] += e[: len(self.sel)]
         return m.reshape(self.mdh0.shape)
+
+    def tcp(self, e: Array) -> Array:
+        """(n, 3) model ball centre in the base frame, mm."""
+        if self.compliance is None:
+            return fk_tcp(self.mdh(e), self.q)
+        return self.compliance.evaluate(self.mdh(e), self.q, e[len(self.sel) :], False)[0]
 
     def raw_residual(self, tcp: Array, R: Array, t: Array) -> Array:
         return tcp - (self.p_W @ R.T + t)
@@ -129,7 +149,12 @@ class _Problem:
         return x if self.W is None else self.W @ x
 
     def full_jacobian(self, e: Array) -> tuple[Array, Array]:
-        """TCP (n, 3) and the Jacobian over every MDH parameter (5N, 3, n)."""
+        """TCP (n, 3) and the Jacobian over every MDH parameter (5N, 3, n), then over the
+        compliant model's unknowns (m, 3, n) when there is one."""
+        if self.compliance is not None:
+            tcp, J = self.compliance.evaluate(self.mdh(e), self.q, e[len(self.sel) :])
+            assert J is not None
+            return tcp, J
         ch = chain(self.mdh(e), self.q)
         return ch.tcp_base, jacobian_from_chain(ch)
 
@@ -142,9 +167,9 @@ class _Problem:
         t gives the design Jacobian of the noise-free problem (see :func:`solve`).
         ``weighted`` applies the noise model's whitening (if any).
         """
-        n, k = self.n, len(self.sel)
+        n, k = self.n, len(self.cols)
         J = np.empty((n, 3, k + 6))
-        J[:, :, :k] = Je_full[self.sel].T  # (k, 3, n) -> (n, 3, k)
+        J[:, :, :k] = Je_full[self.cols].T  # (k, 3, n) -> (n, 3, k)
         w = self.p_W @ R.T if w_base is None else w_base
         w0, w1, w2 = w[:, 0], w[:, 1], w[:, 2]
         J[:, :, k:] = 0.0
@@ -212,26 +237,32 @@ def solve(
     position_index : (n,) mounting of each reading; names : k + 6 unknown names.
     """
     opt = options or SolverOptions()
-    prob = _Problem(tcp_mdh, flat_mask, q_rad, p_W, position_index)
-    k = len(prob.sel)
+    prob = _Problem(tcp_mdh, flat_mask, q_rad, p_W, position_index, opt.compliance)
+    k = len(prob.cols)
 
     # Nominal evaluation: FK for the initial frame, Jacobian for rank, Eq. 9 and the first step.
     tcp0, Jfull0 = prob.full_jacobian(np.zeros(k))
     n_fk, n_jac = 1, 1
-    T0 = initial_frame(p_W, tcp0, opt.initial_frame)
+    if opt.initial_T_base_W is None:
+        T0 = initial_frame(p_W, tcp0, opt.initial_frame)
+    else:
+        T0 = np.asarray(opt.initial_T_base_W, dtype=float)
     R, t = T0[:3, :3].copy(), T0[:3, 3].copy()
     e = np.zeros(k)
     if opt.noise is not None:
-        J_q = np.transpose(Jfull0[THETA::5], (2, 1, 0))  # (n, 3, N)
+        J_q = np.transpose(Jfull0[THETA : prob.mdh0.size : 5], (2, 1, 0))  # (n, 3, N)
         prob.W = opt.noise.whitening(position_index, J_q)
     J = prob.jacobian(Jfull0, R)
     step_scale = physical_scale(flat_mask)
+    if opt.compliance is not None:
+        step_scale = np.insert(step_scale, len(prob.sel), opt.compliance.scale)
     # Identifiability from the design Jacobian: pose columns taken at the model TCP, as if the
     # readings fitted exactly. The symmetries between the W pose and the errors (a turn about
     # the base z axis, say) leave the cost unchanged but turn the residual with them, so the
     # Jacobian at a misfit start (~1 mm) shows them as merely weak (~1e-3), not as null.
     # If something cannot be identified, keep the pose and the default (minimal) errors first.
     preferred = default_error_mask(prob.mdh0).ravel()[prob.sel]
+    preferred = np.concatenate([preferred, np.ones(k - len(prob.sel), dtype=bool)])
     priority = np.concatenate(
         [np.arange(k, k + 6), np.flatnonzero(preferred), np.flatnonzero(~preferred)]
     )
@@ -307,7 +338,7 @@ def solve(
             success, message = True, "converged: step below tolerance"
             break
         e_t, R_t, t_t = _retract(e, R, t, delta, k)
-        tcp_t = fk_tcp(prob.mdh(e_t), q_rad)
+        tcp_t = prob.tcp(e_t)
         n_fk += 1
         r_t = prob.weigh(prob.raw_residual(tcp_t, R_t, t_t).ravel())
         cost_t = 0.5 * float(r_t @ r_t)

@@ -291,3 +291,28 @@ def test_one_mounting_position_says_what_it_cannot_do():
     result = multical.calibrate(session)
     text = " ".join(result.warnings)
     assert "orientation about 3 axis" in text and "1 mounting position" in text, text
+
+
+def test_two_positions_restart_escapes_the_wrong_minimum():
+    """A robot of the simulation study's positions sweep (two positions, sensor noise only)
+    whose single-start solve stopped in a wrong minimum of the free rotation (1.2 mm rms
+    residuals): the restarts about the datums' line find the right one."""
+    import importlib
+
+    from multical.simulate import PAPER_FIXTURE_W_MM
+
+    study = importlib.import_module("multical.simulate.study")
+    spec = [
+        s for s in study.positions_specs(12, 0) if s.study == "positions-ideal" and s.positions == 2
+    ][2]
+    virtual = study._virtual_robot(spec)
+    rng = np.random.default_rng([spec.seed, spec.trial, 1, spec.stream])
+    session, _ = simulate_session(
+        virtual=virtual,
+        per_position=15,
+        fixture_W_mm=PAPER_FIXTURE_W_MM[[0, 4]],
+        noise=SimulationNoise(spec.sigma1_mm, 0, 0),
+        seed=rng,
+    )
+    result = multical.calibrate(session)
+    assert result.residual_stats()["rms_mm"] < 0.02

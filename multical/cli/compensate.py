@@ -1,0 +1,77 @@
+"""``multical compensate RESULT.json TARGETS.csv -o JOINTS.csv``.
+
+TARGETS.csv: ``x_mm,y_mm,z_mm`` (the ball centre in the calibrated base frame), optionally
+``roll_deg,pitch_deg,yaw_deg`` (the TCP frame, ``Rz(yaw) Ry(pitch) Rx(roll)``; without them the
+rod points down) and ``j1_deg..jN_deg`` (the program's joints: the IK branch nearest them is
+taken). JOINTS.csv: per target the motor joints ``j1_deg..jN_deg`` for the calibrated model,
+the corrected target ``corrected_x_mm..corrected_yaw_deg`` for a controller that keeps its
+nominal model, the predicted residual ``residual_mm`` and ``reachable`` (0: no branch within
+the joint limits; its numbers are empty).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+
+import numpy as np
+
+from multical.cli import render
+from multical.export.compensate import compensate, target_frames
+from multical.export.urdf import rpy_from_R
+from multical.identify.result import load_result
+from multical.io.csvfiles import _columns, _numbers, _read, joint_columns
+from multical.measurement.errors import InputError
+
+POSITION = ["x_mm", "y_mm", "z_mm"]
+ORIENTATION = ["roll_deg", "pitch_deg", "yaw_deg"]
+
+
+def cmd_compensate(args: argparse.Namespace) -> int:
+    result = load_result(args.result)
+    N = result.robot.n_joints
+    header, rows = _read(args.targets)
+    p = _numbers(args.targets, rows, _columns(args.targets, header, POSITION), POSITION)
+    rpy = None
+    if any(c in header for c in ORIENTATION):
+        cols = _columns(args.targets, header, ORIENTATION)
+        rpy = np.deg2rad(_numbers(args.targets, rows, cols, ORIENTATION))
+    seed = None
+    jc = joint_columns(N)
+    if any(c in header for c in jc):
+        seed = np.deg2rad(_numbers(args.targets, rows, _columns(args.targets, header, jc), jc))
+    if N != 6:
+        raise InputError("result", f"compensation needs a 6-joint robot; this one has {N}")
+    out = compensate(result, target_frames(p, rpy), seed)
+    corrected_cols = [f"corrected_{c}" for c in POSITION + ORIENTATION]
+    with open(args.output, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow([*jc, *corrected_cols, "residual_mm", "reachable"])
+        for q, T, res, ok in zip(
+            out.q_rad, out.corrected_T_base_tcp, out.residual_mm, out.reachable, strict=True
+        ):
+            if not ok:
+                w.writerow([""] * (N + 7) + [0])
+                continue
+            cart = [*T[:3, 3], *np.rad2deg(rpy_from_R(T[:3, :3]))]
+            w.writerow(
+                [f"{v:.6f}" for v in np.rad2deg(q)] + [f"{v:.6f}" for v in cart] + [f"{res:.2e}", 1]
+            )
+    n_ok = int(out.reachable.sum())
+    worst = float(np.nanmax(out.residual_mm)) if n_ok else float("nan")
+    render.console().print(
+        f"wrote joints for {n_ok} of {len(p)} targets to {args.output} "
+        f"(predicted residual max {worst:.2e} mm)"
+        + ("" if n_ok == len(p) else f"; {len(p) - n_ok} unreachable within the joint limits")
+    )
+    return 0
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    c = sub.add_parser(
+        "compensate", help="joints (and corrected targets) reaching Cartesian targets"
+    )
+    c.add_argument("result", help="multical.result/1 JSON file")
+    c.add_argument("targets", help="CSV with x_mm,y_mm,z_mm [,roll_deg,pitch_deg,yaw_deg]")
+    c.add_argument("-o", "--output", required=True, help="CSV of joints and corrected targets")
+    c.set_defaults(func=cmd_compensate)
