@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import Progress
 from rich.table import Table
 
 from multical.measurement.errors import InputError
@@ -70,16 +70,9 @@ def _cell(fixture: str | None, positions_file: str | None) -> Cell:
 
 
 def _progress() -> Progress:
-    from multical.cli.render import console
+    from multical.cli.render import progress
 
-    return Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        console=console(),
-        transient=True,
-    )
+    return progress(transient=True)
 
 
 def cmd_plan(args: argparse.Namespace) -> int:

@@ -19,14 +19,16 @@ def console() -> Console:
     return Console(highlight=False)
 
 
-def progress() -> Progress:
-    """The CLI's progress bar: description, bar, done/total, elapsed time."""
+def progress(transient: bool = False) -> Progress:
+    """The CLI's progress bar: description, bar, done/total, elapsed time (``transient``:
+    removed when done)."""
     return Progress(
-        TextColumn("{task.description}"),
+        TextColumn("[bold]{task.description}"),
         BarColumn(),
         MofNCompleteColumn(),
         TimeElapsedColumn(),
         console=console(),
+        transient=transient,
     )
 
 

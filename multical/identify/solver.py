@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg.lapack import dposv
 
+from multical.identify.design import pose_columns
 from multical.identify.identifiability import Identifiability, analyse
 from multical.identify.initial import InitialFrame, initial_frame
 from multical.identify.noise import NoiseModel
@@ -170,13 +171,7 @@ class _Problem:
         n, k = self.n, len(self.cols)
         J = np.empty((n, 3, k + 6))
         J[:, :, :k] = Je_full[self.cols].T  # (k, 3, n) -> (n, 3, k)
-        w = self.p_W @ R.T if w_base is None else w_base
-        w0, w1, w2 = w[:, 0], w[:, 1], w[:, 2]
-        J[:, :, k:] = 0.0
-        J[:, 0, k + 1], J[:, 0, k + 2] = -w2, w1  # d r / d omega = [R p_W]_x
-        J[:, 1, k], J[:, 1, k + 2] = w2, -w0
-        J[:, 2, k], J[:, 2, k + 1] = -w1, w0
-        J[:, 0, k + 3] = J[:, 1, k + 4] = J[:, 2, k + 5] = -1.0  # d r / d v = -I
+        J[:, :, k:] = pose_columns(self.p_W @ R.T if w_base is None else w_base)
         J2 = J.reshape(3 * n, k + 6)
         return self.weigh(J2) if weighted else J2
 

@@ -1,6 +1,6 @@
 """Per-configuration rows of the identification Jacobian a plan is judged by.
 
-The same design Jacobian the identification's rank test uses (``multical.identify.solver``):
+The same design Jacobian the identification's rank test uses (``multical.identify.design``):
 the default error set (21 errors for the TX90) plus the 6D pose of W, pose columns taken at
 the model TCP (as if the readings fitted exactly), every column scaled by
 ``physical_scale`` (angles as arc length at 1 m). A configuration contributes 3 rows.
@@ -11,8 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from multical.identify.parameters import default_error_mask, physical_scale
-from multical.identify.solver import _Problem
+from multical.identify.design import design_jacobian
 from multical.observability.indices import Observability, observability_from_singular_values
 
 Array = NDArray[np.float64]
@@ -26,15 +25,7 @@ def design_rows(
     tcp_mdh : (N, 5) nominal TCP model; q_rad : (n, N) joints, rad; T_base_W : (4, 4) the
     (planned) device pose, mm; mask : (5N,) errors identified (default: the minimal set).
     """
-    m = np.asarray(tcp_mdh, dtype=float)
-    q = np.atleast_2d(np.asarray(q_rad, dtype=float))
-    flat = default_error_mask(m).ravel() if mask is None else np.asarray(mask, bool).ravel()
-    n = len(q)
-    prob = _Problem(m, flat, q, np.zeros((n, 3)), np.zeros(n, dtype=np.int64))
-    tcp, Jfull = prob.full_jacobian(np.zeros(int(flat.sum())))
-    R, t = np.asarray(T_base_W)[:3, :3], np.asarray(T_base_W)[:3, 3]
-    J = prob.jacobian(Jfull, R, w_base=tcp - t) / physical_scale(flat)
-    return np.asarray(J.reshape(n, 3, -1))
+    return design_jacobian(tcp_mdh, q_rad, t_base_W_mm=np.asarray(T_base_W)[:3, 3], mask=mask)
 
 
 def observability_of(G: Array) -> Observability:

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from multical.identify.design import pose_columns
 from multical.identify.parameters import (
     POSE_NAMES,
     default_error_mask,
@@ -41,7 +42,15 @@ from multical.kinematics.mdh import (
     fk_tcp,
     jacobian_from_chain,
 )
-from multical.kinematics.transforms import apply_T, exp_so3, from_rpy_rad, inv_T, kabsch, make_T
+from multical.kinematics.transforms import (
+    apply_T,
+    exp_so3,
+    from_rpy_rad,
+    inv_T,
+    kabsch,
+    make_T,
+    skew,
+)
 from multical.simulate.robot import VirtualRobot
 from multical.simulate.session import workspace_configurations
 
@@ -100,13 +109,7 @@ def rotation_jacobian(ch: Chain) -> Array:
     return np.transpose(Jw.reshape(5 * N, 3, n), (2, 1, 0))
 
 
-def _cross_matrix(w: Array) -> Array:
-    """(..., 3, 3) matrices [w]_x of vectors w (..., 3)."""
-    K = np.zeros((*w.shape, 3))
-    K[..., 0, 1], K[..., 0, 2] = -w[..., 2], w[..., 1]
-    K[..., 1, 0], K[..., 1, 2] = w[..., 2], -w[..., 0]
-    K[..., 2, 0], K[..., 2, 1] = -w[..., 1], w[..., 0]
-    return K
+_cross_matrix = skew  # [w]_x of vectors w (..., 3): multical.kinematics.transforms.skew
 
 
 def attached_points(mdh: Array, q_rad: Array, s_tcp_mm: Array) -> tuple[Array, Array]:
@@ -130,11 +133,7 @@ def attached_points(mdh: Array, q_rad: Array, s_tcp_mm: Array) -> tuple[Array, A
 Problem = Callable[[Array, Array, Array], tuple[Array, Array]]
 
 
-def _pose_columns(w_base: Array) -> Array:
-    """(n, 3, 6) d r / d (omega, v) of ``r = model - (Exp(omega) R p + t)`` with w = R p."""
-    return np.concatenate(
-        [_cross_matrix(w_base), -np.broadcast_to(np.eye(3), (*w_base.shape, 3))], axis=-1
-    )
+_pose_columns = pose_columns  # the identification's own (multical.identify.design)
 
 
 def levenberg_marquardt(

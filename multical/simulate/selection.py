@@ -11,11 +11,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from multical.identify.parameters import default_error_mask, physical_scale
-from multical.kinematics.mdh import tcp_jacobian
+from multical.identify.design import design_jacobian as _design_jacobian
 from multical.kinematics.transforms import apply_T
 from multical.robots.model import Robot
-from multical.simulate.methods import _pose_columns
 from multical.simulate.session import reach_datum
 
 Array = NDArray[np.float64]
@@ -25,10 +23,7 @@ def design_jacobian(tcp_mdh: Array, q_rad: Array, w_base_mm: Array) -> Array:
     """(n, 3, k + 6) scaled identification Jacobian of point readings: the default errors of
     ``tcp_mdh`` (N, 5) at joints q_rad (n, N), then the pose of the measuring frame, whose
     points sit at ``w_base_mm`` (n, 3) (``R p_W``, base axes, mm)."""
-    mask = default_error_mask(tcp_mdh).ravel()
-    _, J = tcp_jacobian(tcp_mdh, q_rad)
-    full = np.concatenate([J[:, :, mask], _pose_columns(w_base_mm)], axis=-1)
-    return full / physical_scale(mask)
+    return _design_jacobian(tcp_mdh, q_rad, w_base_mm=w_base_mm)
 
 
 def greedy_d_optimal(J: Array, count: int, ridge: float = 1e-9) -> NDArray[np.int64]:
