@@ -20,6 +20,13 @@ def register(sub: Any) -> None:
     s.add_argument("--log-level", default="info")
     s.set_defaults(func=cmd_serve)
 
+    w = sub.add_parser(
+        "worker",
+        help="run task-queue consumers (MULTICAL_QUEUE_URL; with MULTICAL_WORKER=external)",
+    )
+    w.add_argument("--threads", type=int, help="worker threads (default MULTICAL_WORKER_THREADS)")
+    w.set_defaults(func=cmd_worker)
+
     admin = sub.add_parser("admin", help="bootstrap: users, cells and tokens (no server needed)")
     asub = admin.add_subparsers(dest="admin_command", required=True)
     u = asub.add_parser("create-user", help="create an operator account")
@@ -42,6 +49,19 @@ def register(sub: Any) -> None:
     t.set_defaults(func=cmd_create_token)
     m = asub.add_parser("migrate", help="alembic upgrade head")
     m.set_defaults(func=cmd_migrate)
+
+    dbp = sub.add_parser("db", help="back up or restore the database (docs/operations.md)")
+    dsub = dbp.add_subparsers(dest="db_command", required=True)
+    b = dsub.add_parser("backup", help="SQLite: online copy, checked; PostgreSQL: pg_dump")
+    b.add_argument("path", help="the backup file to write")
+    b.add_argument("--force", action="store_true", help="overwrite an existing file")
+    b.set_defaults(func=cmd_db_backup)
+    r = dsub.add_parser("restore", help="SQLite: replace the database with a checked backup")
+    r.add_argument("path", help="a file made by `multical db backup`")
+    r.add_argument(
+        "--force", action="store_true", help="skip the check that no server has the file open"
+    )
+    r.set_defaults(func=cmd_db_restore)
 
 
 def _settings() -> Any:
@@ -82,6 +102,28 @@ def cmd_serve(args: argparse.Namespace) -> int:
         workers=args.workers,
         log_level=args.log_level,
     )
+    return 0
+
+
+def cmd_worker(args: argparse.Namespace) -> int:
+    """A huey consumer in this process: the recovery sweep first, then tasks until SIGINT
+    (finish running tasks) or SIGTERM (stop now)."""
+    import logging
+
+    from app.queue import Queue
+    from app.system.tasks import recover
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    settings = _settings()
+    queue = Queue(settings)
+    threads = args.threads or settings.worker_threads
+    if threads < 1:
+        print("multical: error: --threads: give at least 1", file=sys.stderr)
+        return 2
+    recover(queue.context)
+    where = settings.queue_url or str(settings.data_dir / "queue.sqlite3")
+    print(f"multical: worker with {threads} thread(s) on {where}", file=sys.stderr)
+    queue.consumer(threads, embedded=False).run()
     return 0
 
 
@@ -164,4 +206,47 @@ def cmd_create_token(args: argparse.Namespace) -> int:
     finally:
         database.engine.dispose()
     print(secret)
+    return 0
+
+
+def cmd_db_backup(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from app.system import backup
+
+    url = _settings().resolved_database_url
+    out = Path(args.path)
+    try:
+        database = backup.sqlite_file(url)
+        if database is None:
+            backup.backup_postgres(url, out, force=args.force)
+            print(f"backed up PostgreSQL to {out} (pg_dump custom format)")
+            return 0
+        revision = backup.backup_sqlite(database, out, force=args.force)
+    except backup.BackupError as exc:
+        print(f"multical: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"backed up {database} to {out} ({out.stat().st_size} bytes, revision {revision})")
+    return 0
+
+
+def cmd_db_restore(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from app.system import backup
+
+    url = _settings().resolved_database_url
+    source = Path(args.path)
+    try:
+        database = backup.sqlite_file(url)
+        if database is None:
+            print(
+                f"multical: error: {backup.restore_postgres_guidance(url, source)}", file=sys.stderr
+            )
+            return 2
+        revision = backup.restore_sqlite(source, database, force=args.force)
+    except backup.BackupError as exc:
+        print(f"multical: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"restored {source} into {database} (revision {revision}; `multical serve` migrates)")
     return 0

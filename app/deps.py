@@ -16,6 +16,8 @@ from sqlalchemy.orm import Session
 from app.auth.principal import SAFE_METHODS, Principal, identify, require_gateway, require_user
 from app.db import Database
 from app.models import Cell, User
+from app.queue import Queue
+from app.schemas import MAX_ID
 from app.settings import Settings
 
 
@@ -92,9 +94,17 @@ class PageParams:
     def __init__(
         self,
         limit: Annotated[int, Query(ge=1, le=500, description="items per page")] = 50,
-        offset: Annotated[int, Query(ge=0, description="items to skip")] = 0,
+        offset: Annotated[int, Query(ge=0, le=MAX_ID, description="items to skip")] = 0,
     ) -> None:
         self.limit, self.offset = limit, offset
 
 
 PageDep = Annotated[PageParams, Depends()]
+
+
+def get_queue(request: Request) -> Queue:
+    queue: Queue = request.app.state.queue
+    return queue
+
+
+QueueDep = Annotated[Queue, Depends(get_queue)]

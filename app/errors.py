@@ -15,6 +15,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel
+from sqlalchemy.exc import TimeoutError as PoolTimeout
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 PROBLEM_JSON = "application/problem+json"
@@ -33,6 +34,7 @@ _TITLES = {
     422: "Invalid input",
     429: "Too many requests",
     500: "Internal server error",
+    503: "Service unavailable",
 }
 _TYPES = {401: "unauthenticated", 403: "forbidden", 404: "not-found", 409: "conflict"}
 
@@ -161,7 +163,8 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
-        field = {404: "path", 405: "method"}.get(exc.status_code, "request")
+        # 400: the body could not be read (e.g. not UTF-8)
+        field = {400: "body", 404: "path", 405: "method"}.get(exc.status_code, "request")
         detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
         if exc.status_code == 404 and detail == "Not Found":
             detail = f"no route {request.url.path}"
@@ -172,6 +175,18 @@ def install(app: FastAPI) -> None:
             detail,
             field,
             headers=getattr(exc, "headers", None),
+            instance=request.url.path,
+        )
+
+    @app.exception_handler(PoolTimeout)
+    async def _busy(request: Request, exc: PoolTimeout) -> JSONResponse:
+        """Every pooled connection stayed busy past the pool timeout: overload, not a bug."""
+        log.warning("database pool exhausted on %s %s", request.method, request.url.path)
+        return problem_response(
+            503,
+            "the database is busy (every connection in use); retry shortly",
+            "request",
+            headers={"Retry-After": "1"},
             instance=request.url.path,
         )
 

@@ -2,19 +2,29 @@
 
 from __future__ import annotations
 
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
 from fastapi import FastAPI
 
 from app import errors
+from app.alarms.endpoints import router as alarms_router
 from app.auth.endpoints import router as auth_router
+from app.dashboard.mount import install as install_dashboard  # dashboard
 from app.db import Database, make_engine
 from app.gateway.endpoints import router as gateway_router
 from app.jobs.endpoints import router as jobs_router
+from app.jobs.recalibrations import router as recalibrations_router
+from app.monitoring.endpoints import router as monitoring_router
+from app.queue import Queue
 from app.robots.endpoints import router as robots_router
 from app.schedules.endpoints import router as schedules_router
 from app.sessions.endpoints import router as sessions_router
 from app.settings import Settings
+from app.system import limits
 from app.system import metrics as metrics_mod
 from app.system.endpoints import router as system_router
+from app.viewer.endpoints import install as install_viewer  # viewer
 
 # open routes: everything else needs credentials (tests/app/test_authorization.py checks it)
 OPEN_PATHS = frozenset(
@@ -30,9 +40,29 @@ OPEN_PATHS = frozenset(
 )
 
 
+@asynccontextmanager
+async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+    """The embedded default runs the task consumer in this process (MULTICAL_WORKER)."""
+    settings: Settings = app.state.settings
+    queue: Queue = app.state.queue
+    consumer = None
+    if settings.worker == "embedded":
+        from app.system.tasks import recover
+
+        recover(queue.context)
+        consumer = queue.consumer(settings.worker_threads, embedded=True)
+        consumer.start()
+    try:
+        yield
+    finally:
+        if consumer is not None:
+            consumer.stop(graceful=True)
+
+
 def create_app(settings: Settings | None = None, database: Database | None = None) -> FastAPI:
     settings = settings or Settings()
     app = FastAPI(
+        lifespan=lifespan,
         title="MultiCal monitoring service",
         version="0.1.0",
         description="Cells, robots, sessions, parameter versions, and the gateway contract "
@@ -48,7 +78,9 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
         )
     )
     app.state.metrics = metrics_mod.Metrics()
+    app.state.queue = Queue(settings)
     errors.install(app)
+    limits.install(app, settings.max_body_bytes)
     metrics_mod.install(app, app.state.metrics)
     for router in (
         system_router,
@@ -58,8 +90,13 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
         jobs_router,
         schedules_router,
         gateway_router,
+        monitoring_router,
+        alarms_router,
+        recalibrations_router,
     ):
         app.include_router(router)
+    install_viewer(app, settings)  # viewer
+    install_dashboard(app)  # dashboard: pages mounted last, matching only their own paths
     return app
 
 

@@ -27,8 +27,30 @@ class Settings(BaseSettings):
     session_cookie_secure: bool = False
     max_readings_per_post: int = Field(default=10_000, ge=1)
     heartbeat_timeout_s: float = Field(default=120.0, gt=0)
+    # request bodies above this get 413 (app.system.limits); login failures per username and
+    # per client address within the window get 429 (app.auth.ratelimit, per process)
+    max_body_bytes: int = Field(default=16 * 1024 * 1024, ge=1)
+    login_max_failures: int = Field(default=10, ge=1)
+    login_window_s: float = Field(default=300.0, gt=0)
+    # the task queue: empty = an SQLite file queue.sqlite3 in data_dir; or redis://HOST:PORT/DB
+    queue_url: str = ""
+    # embedded: `multical serve` runs the consumer in its process; external: `multical worker`
+    worker: Literal["embedded", "external"] = "embedded"
+    worker_threads: int = Field(default=2, ge=1, le=64)
+    # alarm webhooks (comma-separated URLs) besides each cell's own; POST JSON, retried
+    webhook_urls: str = ""
+    webhook_timeout_s: float = Field(default=5.0, gt=0)
+    webhook_retries: int = Field(default=5, ge=0)
+    # checks: one sensor reading's sd (mm) and the false-alarm rate of the noise floors
+    check_sensor_sigma_mm: float = Field(default=0.003, gt=0)
+    check_false_alarm_rate: float = Field(default=1e-3, gt=0, lt=1)
+    # a check is overdue once this long past due (s)
+    check_overdue_grace_s: float = Field(default=3600.0, ge=0)
     host: str = "127.0.0.1"
     port: int = Field(default=8000, ge=0, le=65535)
+    # the viser 3D view, proxied at /viser/: its local port (0 = any free port)  # viewer
+    viewer_enabled: bool = True
+    viewer_port: int = Field(default=0, ge=0, le=65535)
 
     @model_validator(mode="after")
     def _no_default_secret_outside_development(self) -> Settings:

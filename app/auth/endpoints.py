@@ -8,7 +8,7 @@ from typing import Annotated
 from fastapi import APIRouter, Query, Request, Response, status
 from sqlalchemy import select
 
-from app.auth import service
+from app.auth import ratelimit, service
 from app.auth.principal import CSRF_COOKIE, SESSION_COOKIE
 from app.auth.schemas import (
     ApiTokenCreated,
@@ -27,16 +27,22 @@ from app.deps import CurrentAdmin, CurrentViewer, PageDep, SessionDep, SettingsD
 from app.errors import not_found
 from app.models import ApiToken, Cell, GatewayToken, User, utcnow
 from app.pagination import Page, paginate
+from app.schemas import Id
 
 router = APIRouter(prefix="/api/v1")
 
 
 @router.post("/auth/login", tags=["auth"], response_model=LoginOut)
-def login(body: LoginIn, db: SessionDep, settings: SettingsDep, response: Response) -> LoginOut:
-    """Open. Sets an HttpOnly session cookie and a readable CSRF cookie; scripts use tokens."""
-    user, secret, csrf = service.login(
-        db, body.username, body.password, settings.session_lifetime_s
-    )
+def login(
+    body: LoginIn, db: SessionDep, settings: SettingsDep, request: Request, response: Response
+) -> LoginOut:
+    """Open. Sets an HttpOnly session cookie and a readable CSRF cookie; scripts use tokens.
+    Failed logins are limited per username and client address (429 with Retry-After)."""
+    limiter = ratelimit.for_app(request.app)
+    with limiter.attempt(body.username, ratelimit.client_address(request)):
+        user, secret, csrf = service.login(
+            db, body.username, body.password, settings.session_lifetime_s
+        )
     common = {
         "max_age": settings.session_lifetime_s,
         "samesite": "lax",
@@ -72,7 +78,7 @@ def create_user(body: UserCreate, db: SessionDep, admin: CurrentAdmin) -> User:
 
 
 @router.get("/users/{user_id}", tags=["users"], response_model=UserOut)
-def get_user(user_id: int, db: SessionDep, admin: CurrentAdmin) -> User:
+def get_user(user_id: Id, db: SessionDep, admin: CurrentAdmin) -> User:
     user = db.get(User, user_id)
     if user is None:
         raise not_found(f"user {user_id}", "path.user_id")
@@ -80,7 +86,7 @@ def get_user(user_id: int, db: SessionDep, admin: CurrentAdmin) -> User:
 
 
 @router.patch("/users/{user_id}", tags=["users"], response_model=UserOut)
-def update_user(user_id: int, body: UserUpdate, db: SessionDep, admin: CurrentAdmin) -> User:
+def update_user(user_id: Id, body: UserUpdate, db: SessionDep, admin: CurrentAdmin) -> User:
     user = get_user(user_id, db, admin)
     return service.update_user(
         db, user, admin, role=body.role, is_active=body.is_active, password=body.password
@@ -108,7 +114,7 @@ def create_api_token(body: TokenCreate, db: SessionDep, user: CurrentViewer) -> 
 
 
 @router.delete("/tokens/{token_id}", tags=["tokens"], response_model=ApiTokenOut)
-def revoke_api_token(token_id: int, db: SessionDep, user: CurrentViewer) -> ApiToken:
+def revoke_api_token(token_id: Id, db: SessionDep, user: CurrentViewer) -> ApiToken:
     return service.revoke_api_token(db, token_id, user)
 
 
@@ -116,7 +122,7 @@ def revoke_api_token(token_id: int, db: SessionDep, user: CurrentViewer) -> ApiT
     "/cells/{cell_id}/gateway-tokens", tags=["tokens"], response_model=Page[GatewayTokenOut]
 )
 def list_gateway_tokens(
-    cell_id: int, db: SessionDep, admin: CurrentAdmin, page: PageDep
+    cell_id: Id, db: SessionDep, admin: CurrentAdmin, page: PageDep
 ) -> dict[str, object]:
     if db.get(Cell, cell_id) is None:
         raise not_found(f"cell {cell_id}", "path.cell_id")
@@ -131,7 +137,7 @@ def list_gateway_tokens(
     status_code=201,
 )
 def create_gateway_token(
-    cell_id: int, body: GatewayTokenCreate, db: SessionDep, admin: CurrentAdmin
+    cell_id: Id, body: GatewayTokenCreate, db: SessionDep, admin: CurrentAdmin
 ) -> GatewayTokenCreated:
     cell = db.get(Cell, cell_id)
     if cell is None:
@@ -141,5 +147,5 @@ def create_gateway_token(
 
 
 @router.delete("/gateway-tokens/{token_id}", tags=["tokens"], response_model=GatewayTokenOut)
-def revoke_gateway_token(token_id: int, db: SessionDep, admin: CurrentAdmin) -> GatewayToken:
+def revoke_gateway_token(token_id: Id, db: SessionDep, admin: CurrentAdmin) -> GatewayToken:
     return service.revoke_gateway_token(db, token_id, admin)

@@ -45,7 +45,9 @@ class UserUpdate(Strict):
 
 class TokenCreate(Strict):
     name: Name
-    expires_in_s: int | None = Field(None, gt=0, description="lifetime; none: until revoked")
+    expires_in_s: int | None = Field(
+        None, gt=0, le=100 * 366 * 86400, description="lifetime; none: until revoked"
+    )
 
 
 class ApiTokenOut(ORM):

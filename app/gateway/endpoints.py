@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Body, Header, Request, Response, status
 
-from app.deps import GatewayCell, SessionDep, SettingsDep
+from app.deps import GatewayCell, QueueDep, SessionDep, SettingsDep
 from app.errors import ProblemError
 from app.gateway import repository, service
 from app.gateway.schemas import (
@@ -19,6 +19,7 @@ from app.gateway.schemas import (
     ReadingIn,
 )
 from app.models import utcnow
+from app.schemas import Id
 
 router = APIRouter(prefix="/api/v1/gateway", tags=["gateway"])
 IdempotencyKey = Annotated[
@@ -54,7 +55,7 @@ def next_job(db: SessionDep, cell: GatewayCell, settings: SettingsDep) -> JobOff
     },
 )
 def post_readings(
-    job_id: int,
+    job_id: Id,
     db: SessionDep,
     cell: GatewayCell,
     settings: SettingsDep,
@@ -78,13 +79,15 @@ def post_readings(
 
 
 @router.post("/jobs/{job_id}/complete", response_model=JobState)
-def complete(job_id: int, db: SessionDep, cell: GatewayCell) -> JobState:
-    job = service.complete(db, cell, job_id)
+def complete(job_id: Id, db: SessionDep, cell: GatewayCell, queue: QueueDep) -> JobState:
+    """Every target needs its reading first. A check is then evaluated on the task queue; a
+    recalibration's position advances its workflow."""
+    job = service.complete(db, cell, job_id, queue)
     return JobState(job_id=job.id, state=job.state, n_readings=repository.n_readings(db, job.id))
 
 
 @router.post("/jobs/{job_id}/fail", response_model=JobState)
-def fail(job_id: int, body: FailIn, db: SessionDep, cell: GatewayCell) -> JobState:
+def fail(job_id: Id, body: FailIn, db: SessionDep, cell: GatewayCell) -> JobState:
     job = service.fail(db, cell, job_id, body.reason)
     return JobState(job_id=job.id, state=job.state, n_readings=repository.n_readings(db, job.id))
 

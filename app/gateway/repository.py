@@ -45,3 +45,14 @@ def batch(db: Session, cell_id: int, key: str) -> IngestBatch | None:
 
 def n_readings(db: Session, job_id: int) -> int:
     return db.scalar(select(func.count()).where(Reading.job_id == job_id)) or 0
+
+
+def read_target_ids(db: Session, job_id: int) -> set[int]:
+    """The targets of a job that have their reading."""
+    return set(
+        db.scalars(
+            select(Reading.target_id).where(
+                Reading.job_id == job_id, Reading.target_id.is_not(None)
+            )
+        )
+    )

@@ -7,7 +7,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field
 
-from app.schemas import Finite, Strict
+from app.schemas import Finite, Id, Strict
 
 RobotState = Literal["idle", "busy", "fault"]
 
@@ -25,7 +25,7 @@ class JobOffer(Strict):
 
 
 class ReadingIn(Strict):
-    target_id: int
+    target_id: Id
     joints_deg: Annotated[list[Finite], Field(min_length=1, max_length=12)] = Field(
         description="as reached"
     )

@@ -22,6 +22,7 @@ from app.gateway import repository
 from app.gateway.schemas import IngestOut, JobOffer, ReadingIn, Target
 from app.jobs.service import targets as job_targets
 from app.models import Cell, IngestBatch, Job, Reading, Robot, utcnow
+from app.queue import Queue, after_commit
 
 
 def robot_state(cell: Cell, heartbeat_timeout_s: float) -> str:
@@ -33,15 +34,23 @@ def robot_state(cell: Cell, heartbeat_timeout_s: float) -> str:
 
 
 def offer(db: Session, cell: Cell, heartbeat_timeout_s: float) -> JobOffer | None:
+    """The job to run now: one already handed out, else the oldest pending, else a due check
+    (made now: checks are handed out only while the robot is idle). Lists only the targets
+    that have no reading yet, so a gateway that restarted mid-job resumes where it was."""
+    from app.monitoring.service import due_check
+
     if robot_state(cell, heartbeat_timeout_s) in ("busy", "fault"):
         return None  # never hand work to a robot that is producing or faulted
-    job = repository.next_job(db, cell.id)
+    job = repository.next_job(db, cell.id) or due_check(db, cell)
     if job is None:
         return None
     if job.state == "pending":
         job.state, job.dispatched_at = "running", utcnow()
+    done = repository.read_target_ids(db, job.id)
     targets = [
-        t for t in job_targets(db, job.id) if job.position is None or t.position == job.position
+        t
+        for t in job_targets(db, job.id)
+        if (job.position is None or t.position == job.position) and t.id not in done
     ]
     return JobOffer(
         job_id=job.id,
@@ -96,11 +105,27 @@ def ingest(db: Session, cell: Cell, job_id: int, key: str, readings: list[Readin
     robot = db.get(Robot, job.robot_id)
     n_joints = len(robot.nominal_mdh) if robot else 0
     targets = {t.id: t for t in job_targets(db, job.id)}
+    done = repository.read_target_ids(db, job.id)
+    in_batch: set[int] = set()
     for i, r in enumerate(readings):
         if r.target_id not in targets:
             raise ProblemError(
                 422, f"{r.target_id} is not a target of job {job.id}", field=f"body[{i}].target_id"
             )
+        if r.target_id in done:
+            raise ProblemError(
+                409,
+                f"target {r.target_id} of job {job.id} has its reading already "
+                "(retry a lost answer with the same Idempotency-Key)",
+                field=f"body[{i}].target_id",
+            )
+        if r.target_id in in_batch:
+            raise ProblemError(
+                422,
+                f"target {r.target_id} appears twice in this batch",
+                field=f"body[{i}].target_id",
+            )
+        in_batch.add(r.target_id)
         if len(r.joints_deg) != n_joints:
             raise ProblemError(
                 422,
@@ -146,10 +171,19 @@ def ingest(db: Session, cell: Cell, job_id: int, key: str, readings: list[Readin
     ]
     ids: list[int] = []
     if rows:
-        result = db.execute(
-            insert(Reading).returning(Reading.id, sort_by_parameter_order=True), rows
-        )
-        ids = [row[0] for row in result]
+        try:
+            with db.begin_nested():
+                result = db.execute(
+                    insert(Reading).returning(Reading.id, sort_by_parameter_order=True), rows
+                )
+                ids = [row[0] for row in result]
+        except IntegrityError:  # another batch (another key) stored one of these targets
+            raise ProblemError(
+                409,
+                f"a target of this batch got its reading from another batch of job {job.id} "
+                "meanwhile; poll next-job for the targets still to measure",
+                field="body",
+            ) from None
     out = IngestOut(
         job_id=job.id,
         idempotency_key=key,
@@ -163,23 +197,43 @@ def ingest(db: Session, cell: Cell, job_id: int, key: str, readings: list[Readin
     return out
 
 
-def complete(db: Session, cell: Cell, job_id: int) -> Job:
+def complete(db: Session, cell: Cell, job_id: int, queue: Queue | None = None) -> Job:
+    """Every target must have its reading. A check is then evaluated on the task queue; a
+    recalibration's job advances its workflow."""
+    from app.jobs import workflow
+
     job = own_job(db, cell, job_id)
     if job.state == "completed":
         return job  # a retried complete
     if job.state != "running":
         raise ProblemError(409, f"the job is {job.state}, not running", field="path.job_id")
+    missing = len(job_targets(db, job.id)) - len(repository.read_target_ids(db, job.id))
+    if missing > 0:
+        raise ProblemError(
+            409,
+            f"{missing} target(s) have no reading yet; post them, or fail the job with a reason",
+            field="path.job_id",
+        )
     job.state, job.finished_at = "completed", utcnow()
+    db.flush()
+    if job.recalibration_id is not None:
+        workflow.on_job_completed(db, queue, job)
+    elif job.kind == "check":
+        after_commit(db, queue, "monitoring.evaluate_check", job.id)
     return job
 
 
 def fail(db: Session, cell: Cell, job_id: int, reason: str) -> Job:
+    from app.jobs import workflow
+
     job = own_job(db, cell, job_id)
     if job.state == "failed":
         return job
     if job.state not in ("running", "pending"):
         raise ProblemError(409, f"the job is {job.state} already", field="path.job_id")
     job.state, job.finished_at, job.failure_reason = "failed", utcnow(), reason
+    db.flush()
+    workflow.on_job_failed(db, job, reason)
     return job
 
 

@@ -12,6 +12,7 @@ from app.jobs import service
 from app.jobs.schemas import JobCreate, JobDetail, JobOut
 from app.models import Job
 from app.pagination import Page, paginate
+from app.schemas import Id
 
 router = APIRouter(prefix="/api/v1", tags=["jobs"])
 
@@ -21,7 +22,7 @@ def list_jobs(
     db: SessionDep,
     user: CurrentViewer,
     page: PageDep,
-    cell_id: Annotated[int | None, Query()] = None,
+    cell_id: Annotated[Id | None, Query()] = None,
     state: Annotated[str | None, Query(max_length=32)] = None,
 ) -> dict[str, Any]:
     stmt = select(Job).order_by(Job.id.desc())
@@ -39,10 +40,10 @@ def create_job(body: JobCreate, db: SessionDep, user: CurrentOperator) -> JobDet
 
 
 @router.get("/jobs/{job_id}", response_model=JobDetail)
-def get_job(job_id: int, db: SessionDep, user: CurrentViewer) -> JobDetail:
+def get_job(job_id: Id, db: SessionDep, user: CurrentViewer) -> JobDetail:
     return service.detail(db, service.get(db, job_id))
 
 
 @router.post("/jobs/{job_id}/cancel", response_model=JobOut)
-def cancel_job(job_id: int, db: SessionDep, user: CurrentOperator) -> Job:
+def cancel_job(job_id: Id, db: SessionDep, user: CurrentOperator) -> Job:
     return service.cancel(db, service.get(db, job_id))

@@ -7,7 +7,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import Field
 
-from app.schemas import ORM, Finite, Strict
+from app.schemas import ORM, Finite, Id, Strict
 
 JobKind = Literal["check", "calibration"]
 Joints = Annotated[list[Finite], Field(min_length=1, max_length=12)]
@@ -19,7 +19,7 @@ class TargetIn(Strict):
 
 
 class JobCreate(Strict):
-    cell_id: int
+    cell_id: Id
     kind: JobKind = "check"
     position: int | None = Field(
         None, ge=1, le=5, description="fixture position; default: the fixture's home position"
@@ -53,3 +53,49 @@ class JobOut(ORM):
 class JobDetail(JobOut):
     targets: list[TargetOut] = Field(default_factory=list)
     n_readings: int = 0
+
+
+class RecalibrationCreate(Strict):
+    robot_id: Id
+    n_configurations: int | None = Field(
+        None, ge=10, le=200, description="configurations over the five positions (default: robot's)"
+    )
+
+
+class MountIn(Strict):
+    position: int = Field(ge=1, le=5, description="the fixture position the device is now at")
+
+
+class ReasonIn(Strict):
+    reason: str = Field(min_length=1, max_length=1000)
+
+
+class RecalibrationProgress(ORM):
+    positions_done: int
+    positions_total: int
+    readings: int
+    readings_expected: int
+
+
+class RecalibrationOut(ORM):
+    id: int
+    cell_id: int
+    robot_id: int
+    state: str
+    n_configurations: int
+    position_order: list[int]
+    step: int
+    current_position: int | None
+    next_action: str
+    progress: RecalibrationProgress
+    session_id: int | None
+    candidate_version_id: int | None
+    previous_version_id: int | None
+    validation: dict[str, Any] | None
+    estimated_cell_time_min: float | None
+    alarm_id: int | None
+    reason: str | None
+    failure_reason: str | None
+    created_at: dt.datetime
+    updated_at: dt.datetime
+    finished_at: dt.datetime | None

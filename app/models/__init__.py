@@ -2,27 +2,42 @@
 
 from app.models.auth import ROLES, ApiToken, GatewayToken, User, UserSession
 from app.models.base import Base, utcnow
-from app.models.jobs import IngestBatch, Job, JobTarget
+from app.models.jobs import IngestBatch, Job, JobTarget, Recalibration
 from app.models.measurement import SESSION_KINDS, MeasurementSession, Reading
-from app.models.monitoring import Alarm, AuditEntry, Schedule
+from app.models.monitoring import (
+    Alarm,
+    AlarmComment,
+    AuditEntry,
+    CheckResult,
+    CheckSet,
+    MonitorState,
+    Notification,
+    Schedule,
+)
 from app.models.robots import Cell, Fixture, ParameterVersion, Robot, Rod
 
 __all__ = [
     "ROLES",
     "SESSION_KINDS",
     "Alarm",
+    "AlarmComment",
     "ApiToken",
     "AuditEntry",
     "Base",
     "Cell",
+    "CheckResult",
+    "CheckSet",
     "Fixture",
     "GatewayToken",
     "IngestBatch",
     "Job",
     "JobTarget",
     "MeasurementSession",
+    "MonitorState",
+    "Notification",
     "ParameterVersion",
     "Reading",
+    "Recalibration",
     "Robot",
     "Rod",
     "Schedule",

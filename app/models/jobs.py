@@ -43,6 +43,72 @@ class Job(Base):
     dispatched_at: Mapped[dt.datetime | None]
     finished_at: Mapped[dt.datetime | None]
     created_by_id: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"))
+    # check jobs: "check" (against the baseline), "baseline" or "validation" (of a recalibration)
+    purpose: Mapped[str] = mapped_column(String(16), default="check")
+    recalibration_id: Mapped[int | None] = mapped_column(
+        ForeignKey("recalibrations.id", ondelete="CASCADE"), index=True
+    )
+    check_set_id: Mapped[int | None] = mapped_column(
+        ForeignKey("check_sets.id", ondelete="SET NULL")
+    )
+
+
+RECALIBRATION_STATES = (
+    "planning",
+    "awaiting_mount",
+    "measuring",
+    "solving",
+    "validating",
+    "awaiting_approval",
+    "active",
+    "rejected",
+    "failed",
+    "cancelled",
+)
+RECALIBRATION_FINAL = ("active", "rejected", "failed", "cancelled")
+
+
+class Recalibration(Base):
+    """The five-position recalibration workflow, persisted (app/jobs/workflow.py):
+
+    planning -> for each position in ``position_order``: awaiting_mount -> measuring ->
+    solving -> validating -> awaiting_approval -> active; or rejected / failed / cancelled at
+    any point with ``reason``. ``step`` counts the positions done."""
+
+    __tablename__ = "recalibrations"
+    __table_args__ = (
+        CheckConstraint(
+            "state IN (" + ", ".join(f"'{s}'" for s in RECALIBRATION_STATES) + ")", name="state"
+        ),
+        Index("ix_recalibrations_robot_id_state", "robot_id", "state"),
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    cell_id: Mapped[int] = mapped_column(ForeignKey("cells.id", ondelete="CASCADE"))
+    robot_id: Mapped[int] = mapped_column(ForeignKey("robots.id", ondelete="CASCADE"))
+    state: Mapped[str] = mapped_column(String(32), default="planning")
+    n_configurations: Mapped[int]
+    plan: Mapped[dict[str, Any] | None]  # multical.plan/1
+    position_order: Mapped[list[Any]] = mapped_column(default=list)
+    step: Mapped[int] = mapped_column(default=0)
+    session_id: Mapped[int | None] = mapped_column(
+        ForeignKey("measurement_sessions.id", ondelete="SET NULL")
+    )
+    candidate_version_id: Mapped[int | None] = mapped_column(
+        ForeignKey("parameter_versions.id", ondelete="SET NULL")
+    )
+    previous_version_id: Mapped[int | None] = mapped_column(
+        ForeignKey("parameter_versions.id", ondelete="SET NULL")
+    )
+    validation: Mapped[dict[str, Any] | None]
+    alarm_id: Mapped[int | None]  # the alarm that proposed it (no FK: alarms refer to jobs)
+    reason: Mapped[str | None] = mapped_column(String(1000))
+    attempt: Mapped[int] = mapped_column(default=0)  # bumped on each state change (tasks CAS it)
+    created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+    updated_at: Mapped[dt.datetime] = mapped_column(default=utcnow, onupdate=utcnow)
+    finished_at: Mapped[dt.datetime | None]
+    created_by_id: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"))
+    decided_by_id: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"))
 
 
 class JobTarget(Base):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import datetime as dt
 from typing import Any
 
-from sqlalchemy import CheckConstraint, ForeignKey, String
+from sqlalchemy import CheckConstraint, ForeignKey, String, UniqueConstraint
 from sqlalchemy.orm import Mapped, mapped_column
 
 from app.models.base import Base, utcnow
@@ -36,9 +36,11 @@ class MeasurementSession(Base):
 
 
 class Reading(Base):
-    """One reading: joints as reached (deg), the three sensors' displacements (mm, along W)."""
+    """One reading: joints as reached (deg), the three sensors' displacements (mm, along W).
+    A job's target is read once (unique job_id, target_id; uploads have neither)."""
 
     __tablename__ = "readings"
+    __table_args__ = (UniqueConstraint("job_id", "target_id"),)
 
     id: Mapped[int] = mapped_column(primary_key=True)
     session_id: Mapped[int] = mapped_column(

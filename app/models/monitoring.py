@@ -5,7 +5,7 @@ from __future__ import annotations
 import datetime as dt
 from typing import Any
 
-from sqlalchemy import CheckConstraint, ForeignKey, String
+from sqlalchemy import CheckConstraint, ForeignKey, Index, String, UniqueConstraint, text
 from sqlalchemy.orm import Mapped, mapped_column
 
 from app.models.base import Base, utcnow
@@ -56,6 +56,117 @@ class Alarm(Base):
     )
     cleared_at: Mapped[dt.datetime | None]
     cleared_by_id: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"))
+    # the check that raised it and the last that kept it; when the condition fell back to ok
+    check_id: Mapped[int | None] = mapped_column(
+        ForeignKey("check_results.id", ondelete="SET NULL")
+    )
+    last_check_id: Mapped[int | None] = mapped_column(
+        ForeignKey("check_results.id", ondelete="SET NULL")
+    )
+    condition_cleared_at: Mapped[dt.datetime | None]
+
+
+class AlarmComment(Base):
+    __tablename__ = "alarm_comments"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    alarm_id: Mapped[int] = mapped_column(ForeignKey("alarms.id", ondelete="CASCADE"), index=True)
+    user_id: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"))
+    text: Mapped[str] = mapped_column(String(2000))
+    at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+
+
+class Notification(Base):
+    """One webhook delivery of an alarm event; retried by the task queue until sent."""
+
+    __tablename__ = "notifications"
+    __table_args__ = (
+        CheckConstraint("state IN ('pending', 'sent', 'failed')", name="state"),
+        Index("ix_notifications_state", "state"),
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    alarm_id: Mapped[int] = mapped_column(ForeignKey("alarms.id", ondelete="CASCADE"), index=True)
+    event: Mapped[str] = mapped_column(String(32))
+    url: Mapped[str] = mapped_column(String(500))
+    payload: Mapped[dict[str, Any]]
+    state: Mapped[str] = mapped_column(String(16), default="pending")
+    attempts: Mapped[int] = mapped_column(default=0)
+    last_error: Mapped[str | None] = mapped_column(String(1000))
+    created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+    sent_at: Mapped[dt.datetime | None]
+
+
+class CheckSet(Base):
+    """A robot's check: k targets at the home position for one parameter version, and their
+    baseline (the readings taken right after that calibration). One is current per robot."""
+
+    __tablename__ = "check_sets"
+    __table_args__ = (
+        Index(
+            "uq_check_sets_current_robot_id",
+            "robot_id",
+            unique=True,
+            sqlite_where=text("is_current"),
+            postgresql_where=text("is_current"),
+        ),
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    robot_id: Mapped[int] = mapped_column(ForeignKey("robots.id", ondelete="CASCADE"), index=True)
+    parameter_version_id: Mapped[int] = mapped_column(
+        ForeignKey("parameter_versions.id", ondelete="CASCADE")
+    )
+    position: Mapped[int]
+    # [[j1..jN] deg] in check order; baseline: {"joints_deg": [...], "displacement_mm": [...]}
+    targets_deg: Mapped[list[Any]]
+    baseline: Mapped[dict[str, Any] | None]
+    baseline_job_id: Mapped[int | None]  # the job that measured it (no FK: jobs refer here)
+    o3_mm: Mapped[float | None]
+    is_current: Mapped[bool] = mapped_column(default=True)
+    created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+
+
+class CheckResult(Base):
+    """The evaluation of one check job (multical.monitoring.evaluate_check) and the levels it
+    led to. A baseline check stores its readings as the baseline and evaluates nothing."""
+
+    __tablename__ = "check_results"
+    __table_args__ = (Index("ix_check_results_robot_id_evaluated_at", "robot_id", "evaluated_at"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    robot_id: Mapped[int] = mapped_column(ForeignKey("robots.id", ondelete="CASCADE"))
+    cell_id: Mapped[int] = mapped_column(ForeignKey("cells.id", ondelete="CASCADE"), index=True)
+    job_id: Mapped[int] = mapped_column(ForeignKey("jobs.id", ondelete="CASCADE"), unique=True)
+    check_set_id: Mapped[int] = mapped_column(ForeignKey("check_sets.id", ondelete="CASCADE"))
+    is_baseline: Mapped[bool] = mapped_column(default=False)
+    robot_drift_mm: Mapped[float | None]
+    device_offset_mm: Mapped[float | None]
+    tcp_error_max_mm: Mapped[float | None]
+    spread_mm: Mapped[float | None]
+    cause: Mapped[str] = mapped_column(String(16), default="ok")
+    robot_level: Mapped[str] = mapped_column(String(16), default="ok")
+    device_level: Mapped[str] = mapped_column(String(16), default="ok")
+    evaluation: Mapped[dict[str, Any]] = mapped_column(default=dict)
+    evaluated_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+
+
+class MonitorState(Base):
+    """The hysteresis state of one alarm condition (robot drift, device offset) per robot."""
+
+    __tablename__ = "monitor_states"
+    __table_args__ = (
+        UniqueConstraint("robot_id", "kind"),
+        CheckConstraint("kind IN ('robot', 'device')", name="kind"),
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    robot_id: Mapped[int] = mapped_column(ForeignKey("robots.id", ondelete="CASCADE"))
+    kind: Mapped[str] = mapped_column(String(16))
+    level: Mapped[str] = mapped_column(String(16), default="ok")
+    checks_at_level: Mapped[int] = mapped_column(default=0)
+    value_mm: Mapped[float | None]
+    updated_at: Mapped[dt.datetime] = mapped_column(default=utcnow, onupdate=utcnow)
 
 
 class AuditEntry(Base):

@@ -30,6 +30,8 @@ class Cell(Base):
     alarm_level: Mapped[str] = mapped_column(String(16), default="ok")
     robot_state: Mapped[str] = mapped_column(String(16), default="unknown")
     last_heartbeat_at: Mapped[dt.datetime | None]
+    # alarm notifications are POSTed here (JSON) besides MULTICAL_WEBHOOK_URLS
+    webhook_url: Mapped[str | None] = mapped_column(String(500))
     created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
 
 
@@ -46,6 +48,13 @@ class Robot(Base):
     joint_limits_deg: Mapped[list[Any]]
     warning_level_mm: Mapped[float] = mapped_column(default=0.3)
     alarm_level_mm: Mapped[float] = mapped_column(default=0.5)
+    # a level is left downwards only below level - hysteresis (multical.monitoring.alarm)
+    hysteresis_mm: Mapped[float] = mapped_column(default=0.05)
+    # an alarm-level robot alarm sets the cell's stop flag
+    stop_on_alarm: Mapped[bool] = mapped_column(default=True)
+    # orientations per check (k) and configurations per recalibration
+    check_targets_k: Mapped[int] = mapped_column(default=6)
+    recalibration_n: Mapped[int] = mapped_column(default=30)
     created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
 
 
@@ -93,6 +102,10 @@ class Fixture(Base):
     name: Mapped[str] = mapped_column(String(100))
     positions_mm: Mapped[list[Any]]
     home_position: Mapped[int] = mapped_column(default=1)
+    # the installed pose of W in the robot base, as `multical plan --fixture X,Y,Z,YAW`:
+    # the planner's T_base_W before the first calibration identifies it
+    base_origin_mm: Mapped[list[Any] | None]
+    base_yaw_deg: Mapped[float | None]
     is_current: Mapped[bool] = mapped_column(default=True)
     created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
 

@@ -8,15 +8,17 @@ from fastapi import APIRouter, Query, status
 from fastapi.responses import JSONResponse
 from sqlalchemy import select
 
-from app.deps import CurrentAdmin, CurrentOperator, CurrentViewer, PageDep, SessionDep
+from app.deps import CurrentAdmin, CurrentOperator, CurrentViewer, PageDep, QueueDep, SessionDep
 from app.errors import ProblemError, not_found
 from app.models import Cell, Fixture, ParameterVersion, Robot, Rod
 from app.pagination import Page, paginate
+from app.queue import after_commit
 from app.robots import schemas, service
 from app.robots.service import flush_unique
+from app.schemas import MAX_ID, Id
 
 router = APIRouter(prefix="/api/v1")
-CellFilter = Annotated[int | None, Query(description="only this cell's")]
+CellFilter = Annotated[Id | None, Query(description="only this cell's")]
 
 
 @router.get("/cells", tags=["cells"], response_model=Page[schemas.CellOut])
@@ -33,13 +35,13 @@ def create_cell(body: schemas.CellCreate, db: SessionDep, user: CurrentOperator)
 
 
 @router.get("/cells/{cell_id}", tags=["cells"], response_model=schemas.CellOut)
-def get_cell(cell_id: int, db: SessionDep, user: CurrentViewer) -> Cell:
+def get_cell(cell_id: Id, db: SessionDep, user: CurrentViewer) -> Cell:
     return service.get_cell(db, cell_id)
 
 
 @router.patch("/cells/{cell_id}", tags=["cells"], response_model=schemas.CellOut)
 def update_cell(
-    cell_id: int, body: schemas.CellUpdate, db: SessionDep, user: CurrentOperator
+    cell_id: Id, body: schemas.CellUpdate, db: SessionDep, user: CurrentOperator
 ) -> Cell:
     cell = service.get_cell(db, cell_id)
     for key, value in body.model_dump(exclude_unset=True).items():
@@ -51,7 +53,7 @@ def update_cell(
 
 
 @router.delete("/cells/{cell_id}", tags=["cells"], status_code=status.HTTP_204_NO_CONTENT)
-def delete_cell(cell_id: int, db: SessionDep, user: CurrentAdmin) -> None:
+def delete_cell(cell_id: Id, db: SessionDep, user: CurrentAdmin) -> None:
     """Admins: deletes the cell with everything recorded for it."""
     db.delete(service.get_cell(db, cell_id))
 
@@ -76,13 +78,13 @@ def create_robot(
 
 
 @router.get("/robots/{robot_id}", tags=["robots"], response_model=schemas.RobotOut)
-def get_robot(robot_id: int, db: SessionDep, user: CurrentViewer) -> schemas.RobotOut:
+def get_robot(robot_id: Id, db: SessionDep, user: CurrentViewer) -> schemas.RobotOut:
     return service.robot_out(db, service.get_robot(db, robot_id))
 
 
 @router.patch("/robots/{robot_id}", tags=["robots"], response_model=schemas.RobotOut)
 def update_robot(
-    robot_id: int, body: schemas.RobotUpdate, db: SessionDep, user: CurrentOperator
+    robot_id: Id, body: schemas.RobotUpdate, db: SessionDep, user: CurrentOperator
 ) -> schemas.RobotOut:
     robot = service.get_robot(db, robot_id)
     for key, value in body.model_dump(exclude_unset=True).items():
@@ -95,7 +97,7 @@ def update_robot(
 
 
 @router.delete("/robots/{robot_id}", tags=["robots"], status_code=status.HTTP_204_NO_CONTENT)
-def delete_robot(robot_id: int, db: SessionDep, user: CurrentAdmin) -> None:
+def delete_robot(robot_id: Id, db: SessionDep, user: CurrentAdmin) -> None:
     db.delete(service.get_robot(db, robot_id))
 
 
@@ -116,7 +118,7 @@ def create_rod(body: schemas.RodCreate, db: SessionDep, user: CurrentOperator) -
 
 
 @router.get("/rods/{rod_id}", tags=["rods"], response_model=schemas.RodOut)
-def get_rod(rod_id: int, db: SessionDep, user: CurrentViewer) -> Rod:
+def get_rod(rod_id: Id, db: SessionDep, user: CurrentViewer) -> Rod:
     rod = db.get(Rod, rod_id)
     if rod is None:
         raise not_found(f"rod {rod_id}", "path.rod_id")
@@ -124,7 +126,7 @@ def get_rod(rod_id: int, db: SessionDep, user: CurrentViewer) -> Rod:
 
 
 @router.delete("/rods/{rod_id}", tags=["rods"], status_code=status.HTTP_204_NO_CONTENT)
-def delete_rod(rod_id: int, db: SessionDep, user: CurrentOperator) -> None:
+def delete_rod(rod_id: Id, db: SessionDep, user: CurrentOperator) -> None:
     db.delete(get_rod(rod_id, db, user))
 
 
@@ -145,7 +147,7 @@ def create_fixture(body: schemas.FixtureCreate, db: SessionDep, user: CurrentOpe
 
 
 @router.get("/fixtures/{fixture_id}", tags=["fixtures"], response_model=schemas.FixtureOut)
-def get_fixture(fixture_id: int, db: SessionDep, user: CurrentViewer) -> Fixture:
+def get_fixture(fixture_id: Id, db: SessionDep, user: CurrentViewer) -> Fixture:
     fixture = db.get(Fixture, fixture_id)
     if fixture is None:
         raise not_found(f"fixture {fixture_id}", "path.fixture_id")
@@ -153,7 +155,7 @@ def get_fixture(fixture_id: int, db: SessionDep, user: CurrentViewer) -> Fixture
 
 
 @router.delete("/fixtures/{fixture_id}", tags=["fixtures"], status_code=status.HTTP_204_NO_CONTENT)
-def delete_fixture(fixture_id: int, db: SessionDep, user: CurrentOperator) -> None:
+def delete_fixture(fixture_id: Id, db: SessionDep, user: CurrentOperator) -> None:
     db.delete(get_fixture(fixture_id, db, user))
 
 
@@ -163,7 +165,7 @@ def delete_fixture(fixture_id: int, db: SessionDep, user: CurrentOperator) -> No
     response_model=Page[schemas.ParameterVersionOut],
 )
 def list_versions(
-    robot_id: int, db: SessionDep, user: CurrentViewer, page: PageDep
+    robot_id: Id, db: SessionDep, user: CurrentViewer, page: PageDep
 ) -> dict[str, Any]:
     service.get_robot(db, robot_id)
     stmt = (
@@ -181,7 +183,7 @@ def list_versions(
     status_code=201,
 )
 def create_version(
-    robot_id: int, body: schemas.ParameterVersionCreate, db: SessionDep, user: CurrentOperator
+    robot_id: Id, body: schemas.ParameterVersionCreate, db: SessionDep, user: CurrentOperator
 ) -> ParameterVersion:
     """Record a calibration result (multical.result/1) as a candidate version."""
     return service.create_parameter_version(db, service.get_robot(db, robot_id), body, user)
@@ -192,12 +194,12 @@ def create_version(
     tags=["parameter versions"],
     response_model=schemas.ParameterVersionOut,
 )
-def get_version(version_id: int, db: SessionDep, user: CurrentViewer) -> ParameterVersion:
+def get_version(version_id: Id, db: SessionDep, user: CurrentViewer) -> ParameterVersion:
     return service.get_version(db, version_id)
 
 
 @router.get("/parameter-versions/{version_id}/export", tags=["parameter versions"])
-def export_version(version_id: int, db: SessionDep, user: CurrentViewer) -> JSONResponse:
+def export_version(version_id: Id, db: SessionDep, user: CurrentViewer) -> JSONResponse:
     """The multical.result/1 document, as a download."""
     version = service.get_version(db, version_id)
     return JSONResponse(
@@ -215,7 +217,7 @@ def export_version(version_id: int, db: SessionDep, user: CurrentViewer) -> JSON
     response_model=schemas.ParameterDiff,
 )
 def diff_version(
-    version_id: int,
+    version_id: Id,
     db: SessionDep,
     user: CurrentViewer,
     against: Annotated[
@@ -231,7 +233,7 @@ def diff_version(
         base = service.active_version(db, robot.id)
         if base is None:
             raise ProblemError(404, "the robot has no active version", field="query.against")
-    elif against.isdigit():
+    elif against.isascii() and against.isdigit() and 1 <= int(against) <= MAX_ID:
         base = service.get_version(db, int(against), "query.against")
         if base.robot_id != version.robot_id:
             raise ProblemError(
@@ -251,9 +253,18 @@ def diff_version(
     tags=["parameter versions"],
     response_model=schemas.ParameterVersionOut,
 )
-def activate_version(version_id: int, db: SessionDep, user: CurrentOperator) -> ParameterVersion:
-    """Approve and activate (audited); the previous active version becomes superseded."""
-    return service.activate(db, service.get_version(db, version_id), user)
+def activate_version(
+    version_id: Id, db: SessionDep, user: CurrentOperator, queue: QueueDep
+) -> ParameterVersion:
+    """Approve and activate (audited); the previous active version becomes superseded (this
+    is also the rollback). New check targets are chosen for it on the task queue and its first
+    check becomes the baseline."""
+    version = service.get_version(db, version_id)
+    was_active = version.status == "active"
+    service.activate(db, version, user)
+    if not was_active:
+        after_commit(db, queue, "monitoring.make_check_set", version.id)
+    return version
 
 
 @router.post(
@@ -261,5 +272,5 @@ def activate_version(version_id: int, db: SessionDep, user: CurrentOperator) -> 
     tags=["parameter versions"],
     response_model=schemas.ParameterVersionOut,
 )
-def reject_version(version_id: int, db: SessionDep, user: CurrentOperator) -> ParameterVersion:
+def reject_version(version_id: Id, db: SessionDep, user: CurrentOperator) -> ParameterVersion:
     return service.reject(db, service.get_version(db, version_id), user)

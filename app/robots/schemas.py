@@ -7,7 +7,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import Field, model_validator
 
-from app.schemas import ORM, Finite, Name, Strict
+from app.schemas import ORM, Finite, Id, Name, Strict
 
 Vec3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
 
@@ -43,7 +43,7 @@ class MdhRow(Strict):
 
 
 class RobotCreate(Strict):
-    cell_id: int
+    cell_id: Id
     name: Name
     model: Name = "staubli_tx90"
     nominal_mdh: list[MdhRow] | None = Field(
@@ -82,7 +82,7 @@ class RobotOut(ORM):
 
 
 class RodCreate(Strict):
-    cell_id: int
+    cell_id: Id
     name: Name = "rod"
     l1_mm: Finite = Field(gt=0)
     l2_mm: Finite = Field(gt=0)
@@ -101,12 +101,18 @@ class RodOut(ORM):
 
 
 class FixtureCreate(Strict):
-    cell_id: int
+    cell_id: Id
     name: Name = "fixture"
     positions_mm: list[Vec3] = Field(
         min_length=5, max_length=5, description="datum of each mounting position in W, mm"
     )
     home_position: int = Field(1, ge=1, le=5, description="where the device stays for checks")
+    base_origin_mm: Vec3 | None = Field(
+        None,
+        description="installed pose of W in the robot base: its origin (the datum of position "
+        "1), mm; the planner's device pose until a calibration identifies it",
+    )
+    base_yaw_deg: Finite | None = Field(None, description="W's turn about the base z axis, deg")
 
 
 class FixtureOut(ORM):
@@ -115,13 +121,15 @@ class FixtureOut(ORM):
     name: str
     positions_mm: list[list[float]]
     home_position: int
+    base_origin_mm: list[float] | None
+    base_yaw_deg: float | None
     is_current: bool
     created_at: dt.datetime
 
 
 class ParameterVersionCreate(Strict):
     result: dict[str, Any] = Field(description="a multical.result/1 document")
-    session_id: int | None = None
+    session_id: Id | None = None
     note: str = Field("", max_length=1000)
 
 

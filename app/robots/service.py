@@ -11,6 +11,7 @@ from app import audit
 from app.errors import ProblemError, not_found
 from app.models import Cell, Fixture, ParameterVersion, Robot, Rod, User, utcnow
 from app.robots import schemas
+from app.schemas import require_finite
 
 MDH_KEYS = ("theta_deg", "d_mm", "a_mm", "alpha_deg", "beta_deg")
 
@@ -132,6 +133,7 @@ def create_parameter_version(
     from multical.identify.result import load_result
     from multical.measurement.errors import InputError
 
+    require_finite(body.result, "body.result")
     try:
         load_result(body.result)
     except InputError as exc:

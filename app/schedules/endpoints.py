@@ -13,6 +13,7 @@ from app.models import Schedule
 from app.pagination import Page, paginate
 from app.robots.service import get_robot
 from app.schedules.schemas import ScheduleCreate, ScheduleOut, ScheduleUpdate
+from app.schemas import Id
 
 router = APIRouter(prefix="/api/v1", tags=["schedules"])
 
@@ -29,7 +30,7 @@ def list_schedules(
     db: SessionDep,
     user: CurrentViewer,
     page: PageDep,
-    robot_id: Annotated[int | None, Query()] = None,
+    robot_id: Annotated[Id | None, Query()] = None,
 ) -> dict[str, Any]:
     stmt = select(Schedule).order_by(Schedule.id)
     if robot_id is not None:
@@ -47,13 +48,13 @@ def create_schedule(body: ScheduleCreate, db: SessionDep, user: CurrentOperator)
 
 
 @router.get("/schedules/{schedule_id}", response_model=ScheduleOut)
-def get_schedule(schedule_id: int, db: SessionDep, user: CurrentViewer) -> Schedule:
+def get_schedule(schedule_id: Id, db: SessionDep, user: CurrentViewer) -> Schedule:
     return _get(db, schedule_id)
 
 
 @router.patch("/schedules/{schedule_id}", response_model=ScheduleOut)
 def update_schedule(
-    schedule_id: int, body: ScheduleUpdate, db: SessionDep, user: CurrentOperator
+    schedule_id: Id, body: ScheduleUpdate, db: SessionDep, user: CurrentOperator
 ) -> Schedule:
     schedule = _get(db, schedule_id)
     changes = body.model_dump(exclude_unset=True)
@@ -72,5 +73,5 @@ def update_schedule(
 
 
 @router.delete("/schedules/{schedule_id}", status_code=status.HTTP_204_NO_CONTENT)
-def delete_schedule(schedule_id: int, db: SessionDep, user: CurrentOperator) -> None:
+def delete_schedule(schedule_id: Id, db: SessionDep, user: CurrentOperator) -> None:
     db.delete(_get(db, schedule_id))

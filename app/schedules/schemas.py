@@ -7,13 +7,13 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from app.schemas import ORM, Strict
+from app.schemas import ORM, Id, Strict
 
 CRON_PATTERN = r"^\S+( \S+){4}$"
 
 
 class ScheduleCreate(Strict):
-    robot_id: int
+    robot_id: Id
     kind: Literal["check"] = "check"
     interval_s: int | None = Field(None, gt=0, le=366 * 86400)
     cron: str | None = Field(None, pattern=CRON_PATTERN, description="5 fields, UTC")

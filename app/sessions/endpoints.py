@@ -11,6 +11,7 @@ from sqlalchemy import select
 from app.deps import CurrentOperator, CurrentViewer, PageDep, SessionDep
 from app.models import MeasurementSession, Reading
 from app.pagination import Page, paginate
+from app.schemas import Id
 from app.sessions import service
 from app.sessions.schemas import ReadingOut, SessionKind, SessionOut, SessionUpload
 
@@ -28,8 +29,8 @@ def list_sessions(
     db: SessionDep,
     user: CurrentViewer,
     page: PageDep,
-    cell_id: Annotated[int | None, Query()] = None,
-    robot_id: Annotated[int | None, Query()] = None,
+    cell_id: Annotated[Id | None, Query()] = None,
+    robot_id: Annotated[Id | None, Query()] = None,
     kind: Annotated[SessionKind | None, Query()] = None,
 ) -> dict[str, Any]:
     stmt = select(MeasurementSession).order_by(MeasurementSession.id.desc())
@@ -51,13 +52,13 @@ def upload_session(body: SessionUpload, db: SessionDep, user: CurrentOperator) -
 
 
 @router.get("/sessions/{session_id}", response_model=SessionOut)
-def get_session(session_id: int, db: SessionDep, user: CurrentViewer) -> SessionOut:
+def get_session(session_id: Id, db: SessionDep, user: CurrentViewer) -> SessionOut:
     return _out(db, service.get(db, session_id))
 
 
 @router.get("/sessions/{session_id}/readings", response_model=Page[ReadingOut])
 def list_readings(
-    session_id: int, db: SessionDep, user: CurrentViewer, page: PageDep
+    session_id: Id, db: SessionDep, user: CurrentViewer, page: PageDep
 ) -> dict[str, Any]:
     service.get(db, session_id)
     stmt = select(Reading).where(Reading.session_id == session_id).order_by(Reading.id)
@@ -65,7 +66,7 @@ def list_readings(
 
 
 @router.get("/sessions/{session_id}/export")
-def export_session(session_id: int, db: SessionDep, user: CurrentViewer) -> JSONResponse:
+def export_session(session_id: Id, db: SessionDep, user: CurrentViewer) -> JSONResponse:
     """The session as a multical.session/1 download (`multical calibrate` reads it)."""
     ms = service.get(db, session_id)
     return JSONResponse(

@@ -7,13 +7,13 @@ from typing import Any, Literal
 
 from pydantic import Field
 
-from app.schemas import ORM, Strict
+from app.schemas import ORM, Id, Strict
 
 SessionKind = Literal["check", "calibration", "validation"]
 
 
 class SessionUpload(Strict):
-    cell_id: int
+    cell_id: Id
     kind: SessionKind = "calibration"
     session: dict[str, Any] = Field(description="a multical.session/1 document")
     note: str = Field("", max_length=1000)

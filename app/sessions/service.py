@@ -10,6 +10,7 @@ from sqlalchemy.orm import Session
 from app.errors import ProblemError, not_found
 from app.models import Cell, MeasurementSession, Reading, User
 from app.robots import service as robots
+from app.schemas import require_finite
 from app.sessions.schemas import SessionUpload
 
 FORMAT = "multical.session/1"
@@ -46,6 +47,7 @@ def upload(db: Session, body: SessionUpload, actor: User) -> MeasurementSession:
     from multical.measurement.session import session_from_dict
 
     cell = robots.get_cell(db, body.cell_id, "body.cell_id")
+    require_finite(body.session, "body.session")
     try:
         session_from_dict(body.session, min_readings=1)
     except InputError as exc:

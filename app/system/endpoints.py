@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from fastapi import APIRouter, Request, Response
+from fastapi.responses import PlainTextResponse
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from sqlalchemy import select, text
 
@@ -33,7 +34,7 @@ def healthz(request: Request) -> dict[str, Any]:
     return {"status": "ok", "database": database.engine.dialect.name}
 
 
-@router.get("/metrics", tags=["system"])
+@router.get("/metrics", tags=["system"], response_class=PlainTextResponse)
 def metrics(request: Request) -> Response:
     """Open. Prometheus text format."""
     return Response(

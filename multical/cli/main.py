@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from multical.cli import cell as cell_cli
 from multical.cli import compensate as compensate_cli
 from multical.cli import export as export_cli
 from multical.cli import plan as plan_cli
@@ -159,6 +160,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     export_cli.register(sub)
     compensate_cli.register(sub)
     report_cli.register(sub)
+    cell_cli.register(sub)
 
     d = sub.add_parser(
         "demo", help="simulate, calibrate and validate TX90 cells; print before/after"

@@ -38,6 +38,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from multical.measurement.errors import InputError
 from multical.observability.indices import Observability
 from multical.planning.design import observability_of
 
@@ -376,3 +377,51 @@ def naive_exchange(G: Array, start: NDArray[np.int64], max_exchanges: int = 10_0
         accepted += 1
     idx = np.flatnonzero(members).astype(np.int64)
     return Selection(idx, observability_of(G[idx]), accepted, "naive-exchange")
+
+
+def cover_positions(
+    G: Array,
+    selection: Selection,
+    position_index: NDArray[np.int64],
+    n_positions: int,
+    min_per_position: int,
+) -> Selection:
+    """Exchange configurations until every mounting position has ``min_per_position`` of them.
+
+    DETMAX may leave a position out when others carry more information; a workflow that
+    mounts the device at every position (and a fit that should not lean on four) wants each
+    one used. For each short position the pool row there with the largest determinant gain
+    comes in and the chosen row whose removal costs least (at a position with spare rows)
+    goes out, by the matrix determinant lemma. The O1 given up is in the result's
+    ``observability`` (compare with the input's).
+    """
+    idx = [int(i) for i in selection.index]
+    if min_per_position <= 0:
+        return selection
+    if n_positions * min_per_position > len(idx):
+        raise InputError(
+            "min_per_position",
+            f"is {min_per_position}; {n_positions} positions x {min_per_position} exceeds the "
+            f"{len(idx)} configurations",
+        )
+    swaps = 0
+    for p in range(n_positions):
+        at_p = np.flatnonzero(position_index == p)
+        while sum(position_index[i] == p for i in idx) < min_per_position:
+            free = np.setdiff1d(at_p, idx)
+            if len(free) == 0:
+                raise InputError(
+                    "min_per_position", f"position {p + 1} has too few feasible configurations"
+                )
+            Minv = _inv(_info(G, np.asarray(idx)))
+            _, gain = _lemma(G[free], Minv, +1.0)
+            c = int(free[int(np.argmax(gain))])
+            counts = np.bincount(position_index[idx], minlength=n_positions)
+            spare = [i for i in idx if counts[position_index[i]] > min_per_position]
+            M_in = _info(G, np.asarray([*idx, c]))
+            _, keep = _lemma(G[np.asarray(spare)], _inv(M_in), -1.0)
+            r = spare[int(np.argmax(keep))]
+            idx = [i for i in idx if i != r] + [c]
+            swaps += 1
+    out = np.sort(np.asarray(idx, dtype=np.int64))
+    return Selection(out, observability_of(G[out]), selection.exchanges + swaps, selection.method)

@@ -40,7 +40,7 @@ from multical.measurement.errors import InputError
 from multical.observability.indices import Observability
 from multical.planning.collision import Cell, joint_move_free
 from multical.planning.design import design_rows
-from multical.planning.detmax import Criterion, Selection, detmax
+from multical.planning.detmax import Criterion, Selection, cover_positions, detmax
 from multical.planning.ik import BRANCH_FLAGS
 from multical.planning.pool import Pool, generate_pool
 from multical.planning.timing import Schedule, TimeModel, schedule
@@ -189,11 +189,14 @@ def make_plan(
     time_model: TimeModel | None = None,
     pool: Pool | None = None,
     progress: Callable[[str], None] | None = None,
+    min_per_position: int = 0,
 ) -> Plan:
     """Pool, DETMAX selection of n configurations, collision-checked order and cell time.
 
     restarts, polish : DETMAX starts and the final Fedorov exchange (O1 only), see
-    :func:`multical.planning.detmax.detmax`.
+    :func:`multical.planning.detmax.detmax`; min_per_position : configurations every
+    mounting position must get (:func:`multical.planning.detmax.cover_positions`; 0: as
+    DETMAX chose).
     """
     say = progress or (lambda _msg: None)
     if pool is None:
@@ -215,6 +218,8 @@ def make_plan(
         polish=polish,
         rng=np.random.default_rng(seed),
     )
+    if min_per_position:
+        sel = cover_positions(G, sel, pool.position_index, len(cell.fixture_W_mm), min_per_position)
     say("order")
     qa, pos = pool.q_retreat_rad[sel.index], pool.position_index[sel.index]
     blocked = blocked_moves(robot, rod, cell, qa, pos)

@@ -7,8 +7,10 @@ become savepoint releases), so tests see an empty database and leave nothing beh
 
 from __future__ import annotations
 
+import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -72,6 +74,10 @@ def db(connection: Connection) -> Iterator[Session]:
 
 
 def test_settings(database_url: str, **extra: Any) -> Settings:
+    """In-process apps: no consumer (the worker's own connections would not see the test's
+    uncommitted transaction); the queue file lives in a temporary data folder."""
+    extra.setdefault("worker", "external")
+    extra.setdefault("data_dir", Path(tempfile.mkdtemp(prefix="multical-test-")))
     return Settings(
         environment="test",
         secret_key="test-secret-0123456789abcdef",

@@ -45,9 +45,11 @@ def multical(env: dict[str, str], *args: str, stdin: str = "") -> str:
 
 
 class LiveServer:
-    def __init__(self, database_url: str, data_dir: Path, workers: int = 1) -> None:
+    def __init__(
+        self, database_url: str, data_dir: Path, workers: int = 1, port: int | None = None
+    ) -> None:
         self.env = service_env(database_url, data_dir)
-        self.port = free_port()
+        self.port = port or free_port()  # the same port again: a server restarted in place
         self.url = f"http://127.0.0.1:{self.port}"
         self.log = data_dir / f"server-{self.port}.log"
         with open(self.log, "w") as log:

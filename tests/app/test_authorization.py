@@ -70,6 +70,10 @@ def _ids(client: TestClient, world: World, db: Any) -> dict[str, int]:
         "token_id": spare_api.id,
         "version_id": 1,
         "gateway_token_id": spare_gw.id,
+        # monitoring routes: ids that need not exist (a guard answers before the lookup)
+        "check_id": 1,
+        "alarm_id": 1,
+        "recalibration_id": 1,
     }
 
 
@@ -165,3 +169,39 @@ def test_other_cells_token_sees_only_its_own_cell(client: TestClient, world: Wor
     client.post("/api/v1/gateway/heartbeat", json={"state": "busy"}, headers=gw_b)
     a = client.get(f"/api/v1/cells/{world.cells['A'].id}", headers=world.auth("viewer")).json()
     assert a["robot_state"] == "unknown"
+
+
+def test_every_route_refuses_wrong_credentials(client: TestClient, world: World, db: Any) -> None:
+    """Present but wrong credentials are 401 on every guarded route, whatever role it needs:
+    unknown tokens of each kind, a revoked and an expired API token, a deactivated user's
+    token, a revoked gateway token, a session cookie that was never issued."""
+    import datetime as dt
+
+    from app.models import utcnow
+
+    ids = _ids(client, world, db)
+    revoked, revoked_secret = auth.create_api_token(db, world.users["admin"], "r", None, None)
+    expired, expired_secret = auth.create_api_token(db, world.users["admin"], "e", None, None)
+    gone_gw, gone_gw_secret = auth.create_gateway_token(db, world.cells["A"], "r", None)
+    idle = auth.create_user(db, "idle", "password-idle", "admin", None)
+    _, idle_secret = auth.create_api_token(db, idle, "i", None, None)
+    revoked.revoked_at = gone_gw.revoked_at = utcnow()
+    expired.expires_at = utcnow() - dt.timedelta(seconds=1)
+    idle.is_active = False
+    db.commit()
+    wrong = [
+        {"Authorization": f"Bearer {t}"}
+        for t in ("mco_unknown", "mcg_unknown", "nonsense", revoked_secret, expired_secret)
+    ]
+    wrong += [{"Authorization": f"Bearer {idle_secret}"}, {"Authorization": "Basic YTpi"}]
+    wrong += [{"Authorization": f"Bearer {gone_gw_secret}"}]
+    wrong += [{"Cookie": "multical_session=mcs_never-issued"}]
+    n = 0
+    for method, path, _route in _routes(client.app):
+        if path in OPEN_PATHS:
+            continue
+        for headers in wrong:
+            r = _call(client, method, path, ids, headers)
+            assert r.status_code == 401, (method, path, headers, r.status_code, r.text)
+            n += 1
+    assert n > 50 * len(wrong)

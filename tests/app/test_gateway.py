@@ -72,9 +72,9 @@ def test_a_stale_busy_heartbeat_does_not_block_work(
 
 
 def test_retried_post_stores_nothing_twice(client: TestClient, world: World, db: Session) -> None:
-    make_job(client, world, n=3)
+    make_job(client, world, n=4)
     offer = _poll(client, world)
-    body = readings_for(offer)
+    body = readings_for(offer)[:3]
     first = _post(client, world, offer["job_id"], body, "batch-1")
     assert first.status_code == 201, first.text
     assert first.json()["stored"] == 3 and first.json()["replayed"] is False
@@ -86,12 +86,20 @@ def test_retried_post_stores_nothing_twice(client: TestClient, world: World, db:
     assert _count(db) == 3
     assert db.scalar(select(func.count()).select_from(IngestBatch)) == 1
     # a new key is a new batch
-    assert _post(client, world, offer["job_id"], body[:1], "batch-2").json()["stored"] == 1
+    last = readings_for(offer)[3:]
+    assert _post(client, world, offer["job_id"], last, "batch-2").json()["stored"] == 1
     assert _count(db) == 4
+    # a target read already, under a new key: refused (a gateway that lost its keys must not
+    # store a reading twice), naming the target
+    assert_problem(
+        _post(client, world, offer["job_id"], body[:1], "batch-3"), 409, "body[0].target_id"
+    )
     # the same key with another body is refused, naming the header
     r = _post(client, world, offer["job_id"], readings_for(offer, 0.5), "batch-1")
     assert_problem(r, 422, "header.Idempotency-Key")
     assert _count(db) == 4
+    # the offer lists only the targets still without a reading: none now
+    assert _poll(client, world)["targets"] == []
 
 
 def test_readings_are_validated_naming_the_field(

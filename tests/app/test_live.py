@@ -156,7 +156,7 @@ def test_concurrent_posts_of_the_same_batch_store_it_once(live: dict[str, Any]) 
 
 def test_concurrent_distinct_batches_all_stored(live: dict[str, Any]) -> None:
     """Ten gateways' batches at once (two cells): none lost, none locked out."""
-    offers = {cell: _take(live, 10, cell) for cell in ("L1", "L2")}
+    offers = {cell: _take(live, 50, cell) for cell in ("L1", "L2")}
     before = {
         cell: live["op"].get(f"/api/v1/jobs/{o['job_id']}").json()["n_readings"]
         for cell, o in offers.items()
@@ -167,7 +167,7 @@ def test_concurrent_distinct_batches_all_stored(live: dict[str, Any]) -> None:
         offer = offers["L1" if i % 2 else "L2"]
         return clients[i].post(
             f"/api/v1/gateway/jobs/{offer['job_id']}/readings",
-            json=_batch(offer),
+            json=_batch(offer)[10 * (i // 2) : 10 * (i // 2) + 10],  # five slices per cell
             headers={"Idempotency-Key": f"distinct-{i}"},
         )
 

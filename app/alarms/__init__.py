@@ -1,0 +1,1 @@
+"""Alarms: hysteresis conditions, lifecycle, stop flag, webhook notifications."""

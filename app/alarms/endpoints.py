@@ -1,0 +1,140 @@
+"""/api/v1/alarms: list, acknowledge, clear, comment; webhook deliveries."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Query
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from app.alarms import service
+from app.alarms.schemas import (
+    AlarmAction,
+    AlarmClear,
+    AlarmOut,
+    CommentIn,
+    CommentOut,
+    NotificationOut,
+)
+from app.deps import CurrentOperator, CurrentViewer, PageDep, QueueDep, SessionDep, SettingsDep
+from app.models import Alarm, AlarmComment, Notification, User
+from app.pagination import Page, paginate
+from app.schemas import Id
+
+router = APIRouter(prefix="/api/v1", tags=["alarms"])
+
+
+def _username(db: Session, user_id: int | None) -> str | None:
+    if user_id is None:
+        return None
+    user = db.get(User, user_id)
+    return user.username if user else None
+
+
+def alarm_out(db: Session, alarm: Alarm) -> AlarmOut:
+    comments = db.execute(
+        select(AlarmComment, User.username)
+        .outerjoin(User, User.id == AlarmComment.user_id)
+        .where(AlarmComment.alarm_id == alarm.id)
+        .order_by(AlarmComment.id)
+    ).all()
+    return AlarmOut(
+        id=alarm.id,
+        cell_id=alarm.cell_id,
+        robot_id=alarm.robot_id,
+        kind=alarm.kind,  # type: ignore[arg-type]
+        level=alarm.level,  # type: ignore[arg-type]
+        state=alarm.state,  # type: ignore[arg-type]
+        message=alarm.message,
+        value_mm=alarm.value_mm,
+        sets_stop_flag=alarm.sets_stop_flag,
+        raised_at=alarm.raised_at,
+        acknowledged_at=alarm.acknowledged_at,
+        acknowledged_by=_username(db, alarm.acknowledged_by_id),
+        cleared_at=alarm.cleared_at,
+        cleared_by=_username(db, alarm.cleared_by_id),
+        condition_cleared_at=alarm.condition_cleared_at,
+        check_id=alarm.check_id,
+        last_check_id=alarm.last_check_id,
+        comments=[CommentOut(at=c.at, username=name, text=c.text) for c, name in comments],
+    )
+
+
+@router.get("/alarms", response_model=Page[AlarmOut])
+def list_alarms(
+    db: SessionDep,
+    user: CurrentViewer,
+    page: PageDep,
+    state: Annotated[
+        Literal["open", "raised", "acknowledged", "cleared"] | None,
+        Query(description="open = raised or acknowledged"),
+    ] = None,
+    cell_id: Annotated[Id | None, Query()] = None,
+    robot_id: Annotated[Id | None, Query()] = None,
+    kind: Annotated[Literal["robot", "device"] | None, Query()] = None,
+) -> dict[str, Any]:
+    stmt = select(Alarm).order_by(Alarm.id.desc())
+    if state == "open":
+        stmt = stmt.where(Alarm.state.in_(service.OPEN_STATES))
+    elif state is not None:
+        stmt = stmt.where(Alarm.state == state)
+    for col, value in ((Alarm.cell_id, cell_id), (Alarm.robot_id, robot_id), (Alarm.kind, kind)):
+        if value is not None:
+            stmt = stmt.where(col == value)
+    out = paginate(db, stmt, page.limit, page.offset)
+    out["items"] = [alarm_out(db, a) for a in out["items"]]
+    return out
+
+
+@router.get("/alarms/{alarm_id}", response_model=AlarmOut)
+def get_alarm(alarm_id: Id, db: SessionDep, user: CurrentViewer) -> AlarmOut:
+    return alarm_out(db, service.get(db, alarm_id))
+
+
+@router.post("/alarms/{alarm_id}/acknowledge", response_model=AlarmOut)
+def acknowledge(
+    alarm_id: Id,
+    body: AlarmAction,
+    db: SessionDep,
+    user: CurrentOperator,
+    queue: QueueDep,
+    settings: SettingsDep,
+) -> AlarmOut:
+    alarm = service.acknowledge(db, queue, settings, service.get(db, alarm_id), user, body.comment)
+    return alarm_out(db, alarm)
+
+
+@router.post("/alarms/{alarm_id}/clear", response_model=AlarmOut)
+def clear(
+    alarm_id: Id,
+    body: AlarmClear,
+    db: SessionDep,
+    user: CurrentOperator,
+    queue: QueueDep,
+    settings: SettingsDep,
+) -> AlarmOut:
+    """Clear the alarm (releases the stop flag it set). A condition that persists is raised
+    again by the next check."""
+    alarm = service.clear(
+        db, queue, settings, service.get(db, alarm_id), user, body.comment,
+        rebaseline=body.rebaseline,
+    )  # fmt: skip
+    return alarm_out(db, alarm)
+
+
+@router.post("/alarms/{alarm_id}/comments", response_model=AlarmOut, status_code=201)
+def add_comment(alarm_id: Id, body: CommentIn, db: SessionDep, user: CurrentOperator) -> AlarmOut:
+    alarm = service.get(db, alarm_id)
+    service.comment(db, alarm, user, body.text)
+    return alarm_out(db, alarm)
+
+
+@router.get("/alarms/{alarm_id}/notifications", response_model=list[NotificationOut])
+def notifications(alarm_id: Id, db: SessionDep, user: CurrentViewer) -> list[Notification]:
+    service.get(db, alarm_id)
+    return list(
+        db.scalars(
+            select(Notification).where(Notification.alarm_id == alarm_id).order_by(Notification.id)
+        )
+    )

@@ -1,0 +1,64 @@
+"""Alarms on the wire."""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Literal
+
+from pydantic import BaseModel, Field
+
+from app.schemas import ORM, Strict
+
+
+class CommentOut(BaseModel):
+    at: dt.datetime
+    username: str | None
+    text: str
+
+
+class AlarmOut(BaseModel):
+    id: int
+    cell_id: int
+    robot_id: int | None
+    kind: Literal["robot", "device"]
+    level: Literal["warning", "alarm"]
+    state: Literal["raised", "acknowledged", "cleared"]
+    message: str
+    value_mm: float | None
+    sets_stop_flag: bool
+    raised_at: dt.datetime
+    acknowledged_at: dt.datetime | None
+    acknowledged_by: str | None
+    cleared_at: dt.datetime | None
+    cleared_by: str | None
+    condition_cleared_at: dt.datetime | None
+    check_id: int | None
+    last_check_id: int | None
+    comments: list[CommentOut] = Field(default_factory=list)
+
+
+class AlarmAction(Strict):
+    comment: str = Field("", max_length=2000)
+
+
+class AlarmClear(AlarmAction):
+    rebaseline: bool = Field(
+        False,
+        description="the device was re-seated: the next check becomes the new baseline",
+    )
+
+
+class CommentIn(Strict):
+    text: str = Field(min_length=1, max_length=2000)
+
+
+class NotificationOut(ORM):
+    id: int
+    alarm_id: int
+    event: str
+    url: str
+    state: Literal["pending", "sent", "failed"]
+    attempts: int
+    last_error: str | None
+    created_at: dt.datetime
+    sent_at: dt.datetime | None

@@ -1,0 +1,253 @@
+"""Alarm conditions with hysteresis, the alarm lifecycle, the stop flag and notifications.
+
+Two conditions per robot, each a :class:`~app.models.MonitorState` fed by every check through
+:func:`multical.monitoring.alarm.update_alarm`: ``robot`` (the robot's drift, RMS over the
+check targets of the TCP error change with the device's translation removed) and ``device``
+(the common translation of all targets: the device or fixture moved). Rising to a level
+raises an alarm (or escalates the open one); falling back to ok marks the open alarm's
+condition cleared, but the alarm stays until an operator clears it (raised -> acknowledged ->
+cleared, each with who and when). Only a robot alarm at the alarm level sets the cell's stop
+flag (if the robot's ``stop_on_alarm``): a moved device makes the check wrong, not the robot.
+The flag stays until the alarms that set it are cleared. Never commits.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from app import audit
+from app.errors import ProblemError, not_found
+from app.models import (
+    Alarm,
+    AlarmComment,
+    Cell,
+    CheckResult,
+    MonitorState,
+    Notification,
+    Robot,
+    User,
+    utcnow,
+)
+from app.queue import Queue, after_commit
+from app.settings import Settings
+
+RANK = {"ok": 0, "warning": 1, "alarm": 2}
+KINDS = ("robot", "device")
+OPEN_STATES = ("raised", "acknowledged")
+
+
+def monitor_state(db: Session, robot_id: int, kind: str) -> MonitorState:
+    st = db.scalar(
+        select(MonitorState).where(MonitorState.robot_id == robot_id, MonitorState.kind == kind)
+    )
+    if st is None:
+        st = MonitorState(robot_id=robot_id, kind=kind, level="ok", checks_at_level=0)
+        db.add(st)
+        db.flush()
+    return st
+
+
+def open_alarm(db: Session, robot_id: int, kind: str) -> Alarm | None:
+    return db.scalar(
+        select(Alarm)
+        .where(Alarm.robot_id == robot_id, Alarm.kind == kind, Alarm.state.in_(OPEN_STATES))
+        .order_by(Alarm.id.desc())
+        .limit(1)
+    )
+
+
+def apply_check(
+    db: Session, queue: Queue | None, settings: Settings, robot: Robot, result: CheckResult
+) -> list[Alarm]:
+    """Feed a check's values through both conditions; returns the alarms raised or changed."""
+    from multical.monitoring.alarm import AlarmState, update_alarm
+
+    changed: list[Alarm] = []
+    values = {"robot": result.robot_drift_mm, "device": result.device_offset_mm}
+    for kind in KINDS:
+        value = values[kind]
+        if value is None:
+            continue
+        st = monitor_state(db, robot.id, kind)
+        old = st.level
+        new = update_alarm(
+            AlarmState(st.level, False, st.value_mm, st.checks_at_level),  # type: ignore[arg-type]
+            value,
+            robot.warning_level_mm,
+            robot.alarm_level_mm,
+            min(robot.hysteresis_mm, robot.warning_level_mm),
+        )
+        st.level, st.checks_at_level, st.value_mm = new.level, new.checks_at_level, value
+        setattr(result, f"{kind}_level", new.level)
+        alarm = open_alarm(db, robot.id, kind)
+        if RANK[new.level] > RANK[old]:
+            alarm = _raise(db, robot, kind, new.level, value, result, alarm)
+            _notify(db, queue, settings, alarm, "raised" if alarm.level == new.level else "level")
+            changed.append(alarm)
+        elif alarm is not None:
+            alarm.last_check_id, alarm.value_mm = result.id, value
+            if new.level == "ok" and RANK[old] > 0 and alarm.condition_cleared_at is None:
+                alarm.condition_cleared_at = utcnow()
+                _notify(db, queue, settings, alarm, "condition_cleared")
+                changed.append(alarm)
+    refresh_cell(db, robot.cell_id)
+    return changed
+
+
+def _raise(
+    db: Session,
+    robot: Robot,
+    kind: str,
+    level: str,
+    value_mm: float,
+    result: CheckResult,
+    alarm: Alarm | None,
+) -> Alarm:
+    what = "robot drift" if kind == "robot" else "device offset (the device or fixture moved)"
+    limit = robot.alarm_level_mm if level == "alarm" else robot.warning_level_mm
+    message = f"{what} {value_mm:.3f} mm >= {level} level {limit:.3f} mm"
+    stop = kind == "robot" and level == "alarm" and robot.stop_on_alarm
+    if alarm is None:
+        alarm = Alarm(
+            cell_id=robot.cell_id,
+            robot_id=robot.id,
+            kind=kind,
+            level=level,
+            state="raised",
+            message=message,
+            value_mm=value_mm,
+            sets_stop_flag=stop,
+            check_id=result.id,
+            last_check_id=result.id,
+        )
+        db.add(alarm)
+    else:  # escalate the open alarm (it is raised again if it was acknowledged)
+        alarm.level, alarm.message, alarm.value_mm = level, message, value_mm
+        alarm.sets_stop_flag = alarm.sets_stop_flag or stop
+        alarm.state, alarm.last_check_id, alarm.condition_cleared_at = "raised", result.id, None
+    db.flush()
+    return alarm
+
+
+def refresh_cell(db: Session, cell_id: int) -> Cell:
+    """The cell's alarm level and stop flag from its open alarms."""
+    cell = db.get(Cell, cell_id)
+    if cell is None:  # pragma: no cover - alarms cascade with their cell
+        raise not_found(f"cell {cell_id}", "cell_id")
+    alarms = db.scalars(
+        select(Alarm).where(Alarm.cell_id == cell_id, Alarm.state.in_(OPEN_STATES))
+    ).all()
+    levels = [RANK[a.level] for a in alarms]
+    cell.alarm_level = ("ok", "warning", "alarm")[max(levels, default=0)]
+    cell.stop_flag = any(a.sets_stop_flag for a in alarms)
+    return cell
+
+
+def webhook_urls(settings: Settings, cell: Cell) -> list[str]:
+    urls = [u.strip() for u in settings.webhook_urls.split(",") if u.strip()]
+    if cell.webhook_url:
+        urls.append(cell.webhook_url)
+    return list(dict.fromkeys(urls))
+
+
+def alarm_payload(db: Session, alarm: Alarm, event: str) -> dict[str, Any]:
+    cell = db.get(Cell, alarm.cell_id)
+    return {
+        "event": event,
+        "alarm_id": alarm.id,
+        "cell_id": alarm.cell_id,
+        "cell": cell.name if cell else None,
+        "robot_id": alarm.robot_id,
+        "kind": alarm.kind,
+        "level": alarm.level,
+        "state": alarm.state,
+        "message": alarm.message,
+        "value_mm": alarm.value_mm,
+        "stop_flag": bool(cell.stop_flag) if cell else None,
+        "at": utcnow().isoformat(),
+    }
+
+
+def _notify(db: Session, queue: Queue | None, settings: Settings, alarm: Alarm, event: str) -> None:
+    cell = db.get(Cell, alarm.cell_id)
+    if cell is None:  # pragma: no cover
+        return
+    payload = alarm_payload(db, alarm, event)
+    for url in webhook_urls(settings, cell):
+        n = Notification(alarm_id=alarm.id, event=event, url=url, payload=payload)
+        db.add(n)
+        db.flush()
+        n.payload = {**payload, "notification_id": n.id}  # receivers can drop repeats by it
+        after_commit(db, queue, "alarms.deliver", n.id)
+
+
+def get(db: Session, alarm_id: int) -> Alarm:
+    alarm = db.get(Alarm, alarm_id)
+    if alarm is None:
+        raise not_found(f"alarm {alarm_id}", "path.alarm_id")
+    return alarm
+
+
+def comment(db: Session, alarm: Alarm, user: User | None, text: str) -> AlarmComment:
+    c = AlarmComment(alarm_id=alarm.id, user_id=user.id if user else None, text=text)
+    db.add(c)
+    db.flush()
+    return c
+
+
+def acknowledge(
+    db: Session, queue: Queue | None, settings: Settings, alarm: Alarm, user: User, note: str
+) -> Alarm:
+    if alarm.state == "acknowledged":
+        return alarm
+    if alarm.state != "raised":
+        raise ProblemError(409, f"the alarm is {alarm.state}", field="path.alarm_id")
+    alarm.state, alarm.acknowledged_at, alarm.acknowledged_by_id = "acknowledged", utcnow(), user.id
+    if note:
+        comment(db, alarm, user, note)
+    audit.record(db, user, "alarm.acknowledge", "alarm", alarm.id, comment=note or None)
+    _notify(db, queue, settings, alarm, "acknowledged")
+    return alarm
+
+
+def clear(
+    db: Session,
+    queue: Queue | None,
+    settings: Settings,
+    alarm: Alarm,
+    user: User | None,
+    note: str,
+    *,
+    rebaseline: bool = False,
+) -> Alarm:
+    """Clear (releases the stop flag it set). ``rebaseline``: the device was re-seated, the next
+    check becomes the new baseline (device alarms)."""
+    if alarm.state == "cleared":
+        return alarm
+    alarm.state, alarm.cleared_at = "cleared", utcnow()
+    alarm.cleared_by_id = user.id if user else None
+    if note:
+        comment(db, alarm, user, note)
+    if alarm.robot_id is not None:  # a condition that persists is raised again by the next check
+        st = monitor_state(db, alarm.robot_id, alarm.kind)
+        st.level, st.checks_at_level = "ok", 0
+    if rebaseline and alarm.robot_id is not None:
+        from app.monitoring.service import current_check_set
+
+        cs = current_check_set(db, alarm.robot_id)
+        if cs is not None:
+            cs.baseline, cs.baseline_job_id = None, None
+    audit.record(db, user, "alarm.clear", "alarm", alarm.id, comment=note or None)
+    refresh_cell(db, alarm.cell_id)
+    _notify(db, queue, settings, alarm, "cleared")
+    return alarm
+
+
+def reset_robot_conditions(db: Session, robot_id: int) -> None:
+    """After a new calibration: both conditions start from ok against the new baseline."""
+    for kind in KINDS:
+        st = monitor_state(db, robot_id, kind)
+        st.level, st.checks_at_level, st.value_mm = "ok", 0, None

@@ -1,0 +1,230 @@
+"""The page routes. Each reads (never writes) and renders; without a live login session a
+page redirects to /login. Writes happen in the browser, through the REST API (static/app.js).
+
+The pages are mounted (see :mod:`app.dashboard.mount`), not included as API routes: they
+answer browsers with HTML and redirects, not problem+json, and stay out of the OpenAPI.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any
+from urllib.parse import quote
+
+from fastapi import APIRouter, Depends, Query, Request
+from fastapi.responses import HTMLResponse, RedirectResponse, Response
+from fastapi.templating import Jinja2Templates
+from sqlalchemy.orm import Session
+
+from app.dashboard import queries, svg
+from app.dashboard.auth import SESSION_COOKIE, cookie_user
+from app.dashboard.steps import current_position, next_step, progress
+from app.deps import SessionDep
+from app.models import Cell, MeasurementSession, Recalibration, Robot, User
+
+router = APIRouter()
+templates = Jinja2Templates(directory=str(Path(__file__).parent / "templates"))
+templates.env.globals.update(sparkline=svg.sparkline, quote=quote)
+DASH = "\u2013"  # shown for a missing value
+templates.env.filters["mm"] = lambda v, d=3: DASH if v is None else f"{v:.{d}f} mm"
+templates.env.filters["ts"] = lambda t: DASH if t is None else t.strftime("%Y-%m-%d %H:%M UTC")
+
+
+def page_user(request: Request, db: SessionDep) -> User | None:
+    return cookie_user(db, request.cookies.get(SESSION_COOKIE))
+
+
+PageUser = Annotated[User | None, Depends(page_user)]
+
+
+def _login(request: Request) -> RedirectResponse:
+    target = request.url.path + (f"?{request.url.query}" if request.url.query else "")
+    return RedirectResponse(f"/login?next={quote(target)}", status_code=303)
+
+
+def _render(request: Request, name: str, user: User, **context: Any) -> HTMLResponse:
+    return templates.TemplateResponse(
+        request, name, {"user": user, "can_operate": user.role != "viewer", **context}
+    )
+
+
+def _not_found(request: Request, user: User, what: str) -> HTMLResponse:
+    response = _render(request, "notfound.html", user, what=what)
+    response.status_code = 404
+    return response
+
+
+@router.get("/login", response_class=HTMLResponse)
+def login_page(request: Request, user: PageUser, next: str = "/") -> Response:
+    safe_next = next if next.startswith("/") and not next.startswith("//") else "/"
+    if user is not None:
+        return RedirectResponse(safe_next, status_code=303)
+    return templates.TemplateResponse(request, "login.html", {"user": None, "next": safe_next})
+
+
+@router.get("/", response_class=HTMLResponse)
+def fleet_page(request: Request, db: SessionDep, user: PageUser) -> Response:
+    if user is None:
+        return _login(request)
+    rows = queries.fleet(db)
+    counts = {s: sum(1 for r in rows if r.status == s) for s in ("ok", "warning", "alarm")}
+    return _render(request, "fleet.html", user, rows=rows, counts=counts)
+
+
+@router.get("/robots/{robot_id}", response_class=HTMLResponse)
+def robot_page(request: Request, robot_id: int, db: SessionDep, user: PageUser) -> Response:
+    if user is None:
+        return _login(request)
+    robot = db.get(Robot, robot_id)
+    if robot is None:
+        return _not_found(request, user, f"robot {robot_id}")
+    from app.monitoring.service import trend
+
+    t = trend(db, robot)
+    forecast = t.get("forecast")
+    chart = svg.trend(
+        t["times"],
+        t["robot_drift_mm"],
+        warning_mm=robot.warning_level_mm,
+        alarm_mm=robot.alarm_level_mm,
+        forecast_slope_mm_per_day=forecast["slope_mm_per_day"] if forecast else None,
+    )
+    versions = queries.versions(db, robot_id)
+    active = next((v for v in versions if v.status == "active"), None)
+    return _render(
+        request,
+        "robot.html",
+        user,
+        robot=robot,
+        cell=db.get(Cell, robot.cell_id),
+        chart=chart,
+        forecast=forecast,
+        checks=queries.checks(db, robot_id),
+        versions=versions,
+        active=active,
+        std_errors=queries.std_errors(active),
+        schedules=queries.schedules(db, robot_id),
+        alarms=queries.alarms(db, "open", robot_id=robot_id),
+        recalibrations=queries.recalibrations(db, robot_id, limit=10),
+    )
+
+
+@router.get("/alarms", response_class=HTMLResponse)
+def alarms_page(
+    request: Request,
+    db: SessionDep,
+    user: PageUser,
+    state: Annotated[str, Query(pattern="^(open|raised|acknowledged|cleared|all)$")] = "open",
+) -> Response:
+    if user is None:
+        return _login(request)
+    alarms = queries.alarms(db, None if state == "all" else state)
+    return _render(
+        request,
+        "alarms.html",
+        user,
+        alarms=alarms,
+        state=state,
+        comments=queries.comments(db, [a.id for a in alarms]),
+        names=queries.usernames(db),
+        cells={c.id: c.name for c in queries.cells(db)},
+    )
+
+
+def _robot_names(db: Session) -> dict[int, str]:
+    from sqlalchemy import select
+
+    return {r.id: r.name for r in db.scalars(select(Robot))}
+
+
+@router.get("/jobs", response_class=HTMLResponse)
+def jobs_page(request: Request, db: SessionDep, user: PageUser) -> Response:
+    if user is None:
+        return _login(request)
+    from sqlalchemy import select
+
+    from app.models import Job
+
+    recs = queries.recalibrations(db)
+    jobs = list(db.scalars(select(Job).order_by(Job.id.desc()).limit(100)))
+    return _render(
+        request,
+        "jobs.html",
+        user,
+        recalibrations=[(r, progress(r)) for r in recs],
+        jobs=jobs,
+        robots=_robot_names(db),
+    )
+
+
+@router.get("/jobs/{recalibration_id}", response_class=HTMLResponse)
+def job_page(request: Request, recalibration_id: int, db: SessionDep, user: PageUser) -> Response:
+    if user is None:
+        return _login(request)
+    rec = db.get(Recalibration, recalibration_id)
+    if rec is None:
+        return _not_found(request, user, f"recalibration job {recalibration_id}")
+    validation = rec.validation or None
+    errors_after = list((validation or {}).get("errors_after_mm") or [])
+    return _render(
+        request,
+        "job.html",
+        user,
+        rec=rec,
+        robot=db.get(Robot, rec.robot_id),
+        position=current_position(rec),
+        step_text=next_step(rec),
+        progress=progress(rec),
+        validation=validation,
+        histogram=svg.histogram(errors_after),
+    )
+
+
+@router.get("/sessions", response_class=HTMLResponse)
+def sessions_page(request: Request, db: SessionDep, user: PageUser) -> Response:
+    if user is None:
+        return _login(request)
+    return _render(
+        request, "sessions.html", user, sessions=queries.sessions(db), robots=_robot_names(db)
+    )
+
+
+@router.get("/sessions/{session_id}", response_class=HTMLResponse)
+def session_page(request: Request, session_id: int, db: SessionDep, user: PageUser) -> Response:
+    if user is None:
+        return _login(request)
+    ms = db.get(MeasurementSession, session_id)
+    if ms is None:
+        return _not_found(request, user, f"session {session_id}")
+    return _render(
+        request,
+        "session.html",
+        user,
+        ms=ms,
+        robot=db.get(Robot, ms.robot_id),
+        readings=queries.readings(db, session_id),
+    )
+
+
+@router.get("/admin/users", response_class=HTMLResponse)
+def users_page(request: Request, db: SessionDep, user: PageUser) -> Response:
+    if user is None:
+        return _login(request)
+    if user.role != "admin":
+        return _render(request, "forbidden.html", user)
+    return _render(request, "users.html", user, users=queries.users(db))
+
+
+@router.get("/admin/tokens", response_class=HTMLResponse)
+def tokens_page(request: Request, db: SessionDep, user: PageUser) -> Response:
+    if user is None:
+        return _login(request)
+    if user.role != "admin":
+        return _render(request, "forbidden.html", user)
+    return _render(
+        request,
+        "tokens.html",
+        user,
+        tokens=queries.gateway_tokens(db),
+        cells=queries.cells(db),
+    )

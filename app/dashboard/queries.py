@@ -1,0 +1,226 @@
+"""Read-only data for the pages (the pages never write; actions go through the REST API).
+
+The fleet overview is a fixed handful of queries whatever the fleet size: cells with their
+robots, the last ``SPARK_N`` checks of every robot in one windowed query (the
+``ix_check_results_robot_id_evaluated_at`` index), and open alarms counted per cell.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session, aliased
+
+from app.models import (
+    Alarm,
+    AlarmComment,
+    Cell,
+    CheckResult,
+    GatewayToken,
+    MeasurementSession,
+    ParameterVersion,
+    Reading,
+    Recalibration,
+    Robot,
+    Schedule,
+    User,
+)
+
+SPARK_N = 30
+OPEN_STATES = ("raised", "acknowledged")
+
+
+@dataclass
+class FleetRow:
+    cell: Cell
+    robot: Robot | None
+    last_check: CheckResult | None = None
+    drift_mm: list[float] = field(default_factory=list)
+    open_alarms: int = 0
+    worst_open: str | None = None
+
+    @property
+    def status(self) -> str:
+        """ok | warning | alarm: the cell's level, raised by any open alarm's level."""
+        levels = ["ok", "warning", "alarm"]
+        worst = max(levels.index(self.cell.alarm_level), levels.index(self.worst_open or "ok"))
+        return levels[worst]
+
+
+def fleet(db: Session) -> list[FleetRow]:
+    cells = db.execute(
+        select(Cell, Robot).outerjoin(Robot, Robot.cell_id == Cell.id).order_by(Cell.name)
+    ).all()
+    rows = {c.id: FleetRow(c, r) for c, r in cells}
+    ranked = (
+        select(
+            CheckResult,
+            func.row_number()
+            .over(partition_by=CheckResult.robot_id, order_by=CheckResult.evaluated_at.desc())
+            .label("rank"),
+        )
+        .where(CheckResult.is_baseline.is_(False))
+        .subquery()
+    )
+    recent = aliased(CheckResult, ranked)
+    by_cell: dict[int, list[CheckResult]] = {}
+    for check in db.scalars(
+        select(recent).where(ranked.c.rank <= SPARK_N).order_by(recent.evaluated_at)
+    ):
+        by_cell.setdefault(check.cell_id, []).append(check)
+    for cell_id, checks in by_cell.items():
+        if cell_id in rows:
+            rows[cell_id].last_check = checks[-1]
+            rows[cell_id].drift_mm = [c.robot_drift_mm or 0.0 for c in checks]
+    for cell_id, level, n in db.execute(
+        select(Alarm.cell_id, Alarm.level, func.count())
+        .where(Alarm.state.in_(OPEN_STATES))
+        .group_by(Alarm.cell_id, Alarm.level)
+    ):
+        row = rows.get(cell_id)
+        if row is not None:
+            row.open_alarms += int(n)
+            if row.worst_open != "alarm":
+                row.worst_open = level
+    return list(rows.values())
+
+
+def fleet_naive(db: Session) -> list[FleetRow]:
+    """The same page data the obvious way, a few queries per cell (the benchmark baseline)."""
+    out = []
+    for cell in db.scalars(select(Cell).order_by(Cell.name)):
+        robot = db.scalar(select(Robot).where(Robot.cell_id == cell.id))
+        row = FleetRow(cell, robot)
+        if robot is not None:
+            checks = list(
+                db.scalars(
+                    select(CheckResult)
+                    .where(CheckResult.robot_id == robot.id, CheckResult.is_baseline.is_(False))
+                    .order_by(CheckResult.evaluated_at.desc())
+                    .limit(SPARK_N)
+                )
+            )[::-1]
+            row.last_check = checks[-1] if checks else None
+            row.drift_mm = [c.robot_drift_mm or 0.0 for c in checks]
+        alarms = list(
+            db.scalars(select(Alarm).where(Alarm.cell_id == cell.id, Alarm.state.in_(OPEN_STATES)))
+        )
+        row.open_alarms = len(alarms)
+        levels = {a.level for a in alarms}
+        row.worst_open = "alarm" if "alarm" in levels else ("warning" if levels else None)
+        out.append(row)
+    return out
+
+
+def checks(db: Session, robot_id: int, limit: int = 50) -> list[CheckResult]:
+    return list(
+        db.scalars(
+            select(CheckResult)
+            .where(CheckResult.robot_id == robot_id)
+            .order_by(CheckResult.evaluated_at.desc())
+            .limit(limit)
+        )
+    )
+
+
+def versions(db: Session, robot_id: int) -> list[ParameterVersion]:
+    return list(
+        db.scalars(
+            select(ParameterVersion)
+            .where(ParameterVersion.robot_id == robot_id)
+            .order_by(ParameterVersion.version.desc())
+        )
+    )
+
+
+def std_errors(version: ParameterVersion | None) -> list[dict[str, Any]]:
+    """The identified errors with their standard errors (units as stored: mm or deg)."""
+    if version is None:
+        return []
+    return [e for e in version.result.get("errors", []) if isinstance(e, dict)]
+
+
+def schedules(db: Session, robot_id: int) -> list[Schedule]:
+    return list(db.scalars(select(Schedule).where(Schedule.robot_id == robot_id)))
+
+
+def alarms(
+    db: Session, state: str | None = "open", robot_id: int | None = None, limit: int = 200
+) -> list[Alarm]:
+    stmt = select(Alarm).order_by(Alarm.raised_at.desc()).limit(limit)
+    if state == "open":
+        stmt = stmt.where(Alarm.state.in_(OPEN_STATES))
+    elif state:
+        stmt = stmt.where(Alarm.state == state)
+    if robot_id is not None:
+        stmt = stmt.where(Alarm.robot_id == robot_id)
+    return list(db.scalars(stmt))
+
+
+def comments(db: Session, alarm_ids: list[int]) -> dict[int, list[tuple[AlarmComment, str]]]:
+    out: dict[int, list[tuple[AlarmComment, str]]] = {}
+    if not alarm_ids:
+        return out
+    rows = db.execute(
+        select(AlarmComment, User.username)
+        .outerjoin(User, User.id == AlarmComment.user_id)
+        .where(AlarmComment.alarm_id.in_(alarm_ids))
+        .order_by(AlarmComment.at)
+    )
+    for c, name in rows:
+        out.setdefault(c.alarm_id, []).append((c, name or "?"))
+    return out
+
+
+def usernames(db: Session) -> dict[int, str]:
+    return {u.id: u.username for u in db.scalars(select(User))}
+
+
+def recalibrations(db: Session, robot_id: int | None = None, limit: int = 100) -> list[Any]:
+    stmt = select(Recalibration).order_by(Recalibration.id.desc()).limit(limit)
+    if robot_id is not None:
+        stmt = stmt.where(Recalibration.robot_id == robot_id)
+    return list(db.scalars(stmt))
+
+
+def sessions(db: Session, limit: int = 200) -> list[tuple[MeasurementSession, int]]:
+    counts = (
+        select(Reading.session_id, func.count().label("n")).group_by(Reading.session_id).subquery()
+    )
+    rows = db.execute(
+        select(MeasurementSession, func.coalesce(counts.c.n, 0))
+        .outerjoin(counts, counts.c.session_id == MeasurementSession.id)
+        .order_by(MeasurementSession.id.desc())
+        .limit(limit)
+    )
+    return [(s, int(n)) for s, n in rows]
+
+
+def readings(db: Session, session_id: int, limit: int = 1000) -> list[Reading]:
+    return list(
+        db.scalars(
+            select(Reading)
+            .where(Reading.session_id == session_id)
+            .order_by(Reading.id)
+            .limit(limit)
+        )
+    )
+
+
+def users(db: Session) -> list[User]:
+    return list(db.scalars(select(User).order_by(User.id)))
+
+
+def gateway_tokens(db: Session) -> list[tuple[GatewayToken, str]]:
+    rows = db.execute(
+        select(GatewayToken, Cell.name)
+        .join(Cell, Cell.id == GatewayToken.cell_id)
+        .order_by(GatewayToken.id)
+    )
+    return [(t, n) for t, n in rows]
+
+
+def cells(db: Session) -> list[Cell]:
+    return list(db.scalars(select(Cell).order_by(Cell.name)))

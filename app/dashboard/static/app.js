@@ -1,0 +1,168 @@
+// MultiCal dashboard: every action is a call to the public REST API with the session's CSRF
+// token (X-CSRF-Token, from the readable multical_csrf cookie); live parts poll JSON.
+(() => {
+  "use strict";
+  const csrf = () => {
+    const c = document.cookie.split("; ").find((x) => x.startsWith("multical_csrf="));
+    return c ? decodeURIComponent(c.slice("multical_csrf=".length)) : "";
+  };
+
+  async function api(method, url, body) {
+    const opts = { method, credentials: "same-origin",
+      headers: { Accept: "application/json", "X-CSRF-Token": csrf() } };
+    if (body !== undefined) {
+      opts.headers["Content-Type"] = "application/json";
+      opts.body = JSON.stringify(body);
+    }
+    const r = await fetch(url, opts);
+    const text = await r.text();
+    let data = null;
+    try { data = text ? JSON.parse(text) : null; } catch (e) { data = text; }
+    if (!r.ok) {
+      const detail = data && data.detail ? data.detail : `HTTP ${r.status}`;
+      const err = new Error(data && data.field ? `${detail} (${data.field})` : detail);
+      err.status = r.status;
+      throw err;
+    }
+    return data;
+  }
+
+  function flash(message, kind = "error") {
+    const box = document.getElementById("flash");
+    if (!box) return;
+    box.className = kind;
+    box.textContent = message;
+  }
+
+  function formBody(form) {
+    const body = {};
+    for (const el of form.elements) {
+      if (!el.name || el.type === "submit" || el.type === "button") continue;
+      if (el.type === "checkbox") body[el.name] = el.checked;
+      else if (el.value === "") continue;
+      else if (el.type === "number" || el.dataset.type === "int") body[el.name] = Number(el.value);
+      else body[el.name] = el.value;
+    }
+    return body;
+  }
+
+  async function run(el, body) {
+    const spec = el.dataset.api;
+    const cut = spec.indexOf(" ");
+    const method = spec.slice(0, cut);
+    const url = spec.slice(cut + 1).replace(/\{(\w+)\}/g, (_, k) => {
+      const v = body[k];
+      delete body[k];
+      return encodeURIComponent(v);
+    });
+    if (el.dataset.confirm && !window.confirm(el.dataset.confirm)) return;
+    el.setAttribute("aria-busy", "true");
+    try {
+      const out = await api(method, url, method === "DELETE" ? undefined : body);
+      if (el.dataset.redirect) location.href = el.dataset.redirect.replace("{id}", out.id);
+      else if (el.hasAttribute("data-show-token")) {
+        document.getElementById("token-secret").textContent =
+          `Token for the gateway (copy it now, it is shown only once): ${out.token}`;
+      } else if (el.hasAttribute("data-reload")) location.reload();
+      else flash("Done.", "ok");
+    } catch (e) {
+      flash(e.message);
+    } finally {
+      el.removeAttribute("aria-busy");
+    }
+  }
+
+  document.addEventListener("submit", async (ev) => {
+    const form = ev.target;
+    if (form.id === "login-form") {
+      ev.preventDefault();
+      try {
+        await api("POST", "/api/v1/auth/login", formBody(form));
+        location.href = form.dataset.next || "/";
+      } catch (e) { flash(e.message); }
+      return;
+    }
+    if (!form.dataset.api) return;
+    ev.preventDefault();
+    run(form, formBody(form));
+  });
+
+  document.addEventListener("click", async (ev) => {
+    const button = ev.target.closest("button");
+    if (!button) return;
+    if (button.hasAttribute("data-logout")) {
+      try { await api("POST", "/api/v1/auth/logout"); } catch (e) { /* gone already */ }
+      location.href = "/login";
+    } else if (button.dataset.diff) {
+      showDiff(button.dataset.diff, button.dataset.against);
+    } else if (button.dataset.api && button.type === "button") {
+      ev.preventDefault();
+      const body = button.dataset.body ? JSON.parse(button.dataset.body) : {};
+      const withInput = button.dataset.with && document.querySelector(button.dataset.with);
+      if (withInput && withInput.value) body.comment = withInput.value;
+      run(button, body);
+    }
+  });
+
+  async function showDiff(versionId, against) {
+    const box = document.getElementById("diff");
+    try {
+      const d = await api("GET", `/api/v1/parameter-versions/${versionId}/diff?against=${against}`);
+      const cols = ["theta_deg", "d_mm", "a_mm", "alpha_deg", "beta_deg"];
+      const head = ["joint", ...cols].map((c) => `<th scope="col">${c.replace("_", " (")}${c === "joint" ? "" : ")"}</th>`).join("");
+      const rows = d.rows.map((r) => `<tr><td>${r.joint}</td>${cols.map((c) => `<td class="num">${r[c].toFixed(4)}</td>`).join("")}</tr>`).join("");
+      box.innerHTML = `<h3>${d.other} minus ${d.base}</h3><p class="small">largest length change ${d.max_abs_length_mm.toFixed(4)} mm, largest angle change ${d.max_abs_angle_deg.toFixed(4)} deg</p><div class="table-wrap"><table class="compact"><thead><tr>${head}</tr></thead><tbody>${rows}</tbody></table></div>`;
+    } catch (e) { flash(e.message); }
+  }
+
+  // --- live updates -------------------------------------------------------------------
+  function every(seconds, fn) {
+    let stopped = false;
+    const tick = async () => {
+      if (stopped) return;
+      try { if ((await fn()) === false) { stopped = true; return; } } catch (e) {
+        if (e.status === 404 || e.status === 401) { stopped = true; return; }
+      }
+      setTimeout(tick, seconds * 1000);
+    };
+    tick();
+  }
+  const typing = () => {
+    const a = document.activeElement;
+    return a && (a.tagName === "INPUT" || a.tagName === "TEXTAREA") && a.value;
+  };
+
+  const badge = document.querySelector("[data-poll-alarms]");
+  if (badge) {
+    every(5, async () => {
+      const page = await api("GET", badge.dataset.pollAlarms);
+      badge.textContent = page.total ? String(page.total) : "";
+      badge.title = `${page.total} open alarms`;
+    });
+  }
+
+  const list = document.querySelector("[data-poll-reload]");
+  if (list && list.dataset.total !== "") {
+    every(5, async () => {
+      const page = await api("GET", list.dataset.pollReload);
+      if (String(page.total) !== list.dataset.total && !typing()) location.reload();
+    });
+  }
+
+  const job = document.querySelector("[data-poll-job]");
+  if (job) {
+    every(3, async () => {
+      const r = await api("GET", job.dataset.pollJob);
+      if (r.next_action) document.getElementById("next-action").textContent = r.next_action;
+      const p = r.progress || {};
+      if (p.readings_expected) {
+        document.getElementById("job-readings").textContent =
+          `· ${p.readings} of ${p.readings_expected} readings`;
+      }
+      const moved = r.state !== job.dataset.state
+        || String(p.positions_done) !== job.dataset.positionsDone;
+      if (moved && !typing()) location.reload();
+      return !["active", "rejected", "failed", "cancelled"].includes(r.state);
+    });
+  }
+})();

@@ -1,0 +1,1 @@
+"""Checks: targets, baselines, due checks, evaluation and the accuracy trend."""

@@ -1,0 +1,94 @@
+"""/api/v1/robots/{robot_id}/checks, /trend, /monitoring; /api/v1/checks/{id}."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter
+from sqlalchemy import select
+
+from app.alarms.service import monitor_state
+from app.deps import CurrentOperator, CurrentViewer, PageDep, SessionDep, SettingsDep
+from app.errors import ProblemError, not_found
+from app.models import CheckResult, CheckSet, Schedule, utcnow
+from app.monitoring import service
+from app.monitoring.schemas import CheckDetail, CheckOut, CheckSetOut, MonitorStatus, TrendOut
+from app.pagination import Page, paginate
+from app.robots.service import get_robot
+from app.schemas import Id
+
+router = APIRouter(prefix="/api/v1", tags=["monitoring"])
+
+
+def _set_out(cs: CheckSet | None) -> CheckSetOut | None:
+    if cs is None:
+        return None
+    return CheckSetOut(
+        id=cs.id,
+        robot_id=cs.robot_id,
+        parameter_version_id=cs.parameter_version_id,
+        position=cs.position,
+        targets_deg=cs.targets_deg,
+        has_baseline=cs.baseline is not None,
+        o3_mm=cs.o3_mm,
+        created_at=cs.created_at,
+    )
+
+
+@router.get("/robots/{robot_id}/checks", response_model=Page[CheckOut])
+def list_checks(robot_id: Id, db: SessionDep, user: CurrentViewer, page: PageDep) -> dict[str, Any]:
+    get_robot(db, robot_id)
+    stmt = (
+        select(CheckResult)
+        .where(CheckResult.robot_id == robot_id)
+        .order_by(CheckResult.evaluated_at.desc(), CheckResult.id.desc())
+    )
+    return paginate(db, stmt, page.limit, page.offset)
+
+
+@router.get("/checks/{check_id}", response_model=CheckDetail)
+def get_check(check_id: Id, db: SessionDep, user: CurrentViewer) -> CheckResult:
+    result = db.get(CheckResult, check_id)
+    if result is None:
+        raise not_found(f"check {check_id}", "path.check_id")
+    return result
+
+
+@router.get("/robots/{robot_id}/trend", response_model=TrendOut)
+def trend(robot_id: Id, db: SessionDep, user: CurrentViewer) -> dict[str, Any]:
+    """Robot drift (mm) over time and the forecast of the warning and alarm crossings."""
+    return service.trend(db, get_robot(db, robot_id))
+
+
+@router.get("/robots/{robot_id}/monitoring", response_model=MonitorStatus)
+def monitoring(
+    robot_id: Id, db: SessionDep, user: CurrentViewer, settings: SettingsDep
+) -> MonitorStatus:
+    robot = get_robot(db, robot_id)
+    schedule = db.scalar(
+        select(Schedule).where(Schedule.robot_id == robot.id, Schedule.enabled).limit(1)
+    )
+    return MonitorStatus(
+        robot_id=robot.id,
+        robot_level=monitor_state(db, robot.id, "robot").level,
+        device_level=monitor_state(db, robot.id, "device").level,
+        check_set=_set_out(service.current_check_set(db, robot.id)),
+        next_due_at=schedule.next_due_at if schedule else None,
+        overdue=bool(schedule and service.is_overdue(schedule, settings.check_overdue_grace_s)),
+    )
+
+
+@router.post("/robots/{robot_id}/checks/run-now", response_model=MonitorStatus)
+def run_now(
+    robot_id: Id, db: SessionDep, user: CurrentOperator, settings: SettingsDep
+) -> MonitorStatus:
+    """Make the robot's check due now (the gateway gets it at the next idle poll)."""
+    robot = get_robot(db, robot_id)
+    schedule = db.scalar(select(Schedule).where(Schedule.robot_id == robot.id).limit(1))
+    if schedule is None:
+        raise ProblemError(
+            409, "the robot has no check schedule; create one first", field="path.robot_id"
+        )
+    schedule.enabled, schedule.next_due_at = True, utcnow()
+    db.flush()
+    return monitoring(robot_id, db, user, settings)

@@ -1,0 +1,313 @@
+"""Checks: their targets and baselines, when they are due, and what each one says.
+
+The maths is :mod:`multical.monitoring`; this module stores and sequences it. Never commits.
+
+A robot's current :class:`CheckSet` holds k targets at the home position chosen for the active
+parameter version (orientations sensitive to the drifting parameters, from the planning pool)
+and its baseline: the readings taken right after that calibration (a recalibration's
+validation readings; or, after a plain activation, the first check). A due check becomes a
+gateway job when the robot reports idle (:func:`due_check`, called from ``next-job``).
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Any
+
+import numpy as np
+from sqlalchemy import select, update
+from sqlalchemy.orm import Session
+
+from app.models import (
+    Cell,
+    CheckResult,
+    CheckSet,
+    Job,
+    JobTarget,
+    MeasurementSession,
+    ParameterVersion,
+    Reading,
+    Recalibration,
+    Robot,
+    Schedule,
+    utcnow,
+)
+from app.models.jobs import RECALIBRATION_FINAL
+from app.robots import kinematics
+from app.robots import service as robots
+from app.sessions.service import setup_of_cell
+from app.settings import Settings
+
+
+def current_check_set(db: Session, robot_id: int) -> CheckSet | None:
+    return db.scalar(select(CheckSet).where(CheckSet.robot_id == robot_id, CheckSet.is_current))
+
+
+def check_targets_deg(db: Session, robot: Robot, version: ParameterVersion) -> tuple[Any, float]:
+    """k check targets (deg) at the home position for a version's model, and their O3 (mm)."""
+    from multical.monitoring.targets import select_check_targets
+    from multical.planning.pool import generate_pool
+
+    rod = robots.current_rod(db, robot.cell_id)
+    fixture = robots.current_fixture(db, robot.cell_id)
+    if rod is None or fixture is None:
+        raise ValueError(f"cell {robot.cell_id} needs a current rod and fixture for checks")
+    cell = kinematics.planning_cell(fixture, kinematics.version_T_base_W(version))
+    pool = generate_pool(
+        kinematics.library_robot(robot, version.mdh),
+        kinematics.library_rod(rod),
+        cell,
+        positions=[fixture.home_position - 1],
+    )
+    k = min(robot.check_targets_k, len(pool))
+    if k < 2:
+        raise ValueError(f"only {len(pool)} feasible check orientations at the home position")
+    chosen = select_check_targets(kinematics.check_model(version), np.rad2deg(pool.q_rad), k)
+    return chosen.joints_deg.round(9).tolist(), float(chosen.o3_mm)
+
+
+def install_check_set(
+    db: Session,
+    robot: Robot,
+    version: ParameterVersion,
+    targets_deg: list[list[float]],
+    *,
+    position: int,
+    o3_mm: float | None,
+    baseline: dict[str, Any] | None = None,
+    baseline_job_id: int | None = None,
+) -> CheckSet:
+    """Make this the robot's current check set (the previous one stays for history)."""
+    db.execute(
+        update(CheckSet)
+        .where(CheckSet.robot_id == robot.id, CheckSet.is_current)
+        .values(is_current=False)
+    )
+    db.flush()
+    cs = CheckSet(
+        robot_id=robot.id,
+        parameter_version_id=version.id,
+        position=position,
+        targets_deg=targets_deg,
+        baseline=baseline,
+        baseline_job_id=baseline_job_id,
+        o3_mm=o3_mm,
+    )
+    db.add(cs)
+    db.flush()
+    return cs
+
+
+def next_due(schedule: Schedule, after: dt.datetime) -> dt.datetime:
+    if schedule.interval_s is not None:
+        return after + dt.timedelta(seconds=schedule.interval_s)
+    from croniter import croniter
+
+    nxt: dt.datetime = croniter(schedule.cron, after).get_next(dt.datetime)
+    return nxt if nxt.tzinfo else nxt.replace(tzinfo=dt.UTC)
+
+
+def is_overdue(schedule: Schedule, grace_s: float, now: dt.datetime | None = None) -> bool:
+    now = now or utcnow()
+    due = schedule.next_due_at
+    return bool(schedule.enabled and due is not None and (now - due).total_seconds() > grace_s)
+
+
+def recalibration_in_progress(db: Session, robot_id: int) -> Recalibration | None:
+    return db.scalar(
+        select(Recalibration).where(
+            Recalibration.robot_id == robot_id, Recalibration.state.not_in(RECALIBRATION_FINAL)
+        )
+    )
+
+
+def make_check_job(
+    db: Session, cell: Cell, robot: Robot, cs: CheckSet, purpose: str, **extra: Any
+) -> Job:
+    """A gateway job of kind ``check`` over the check set's targets (its own session)."""
+    setup, robot_id, rod_id, fixture_id = setup_of_cell(db, cell)
+    ms = MeasurementSession(
+        cell_id=cell.id,
+        robot_id=robot_id,
+        rod_id=rod_id,
+        fixture_id=fixture_id,
+        kind="validation" if purpose == "validation" else "check",
+        source="gateway",
+        setup=setup,
+    )
+    db.add(ms)
+    db.flush()
+    job = Job(
+        cell_id=cell.id,
+        robot_id=robot.id,
+        kind="check",
+        purpose=purpose,
+        state="pending",
+        position=cs.position,
+        session_id=ms.id,
+        check_set_id=cs.id,
+        **extra,
+    )
+    db.add(job)
+    db.flush()
+    db.add_all(
+        JobTarget(job_id=job.id, seq=i, position=cs.position, joints_deg=list(q))
+        for i, q in enumerate(cs.targets_deg)
+    )
+    db.flush()
+    return job
+
+
+def due_check(db: Session, cell: Cell, now: dt.datetime | None = None) -> Job | None:
+    """Create the check job of a due schedule, if the robot can take one now.
+
+    Not while a check is already open, nor while a recalibration has the device, nor before
+    the robot has a check set (an active parameter version)."""
+    now = now or utcnow()
+    robot = robots.robot_of_cell(db, cell.id)
+    if robot is None:
+        return None
+    schedule = db.scalar(
+        select(Schedule)
+        .where(Schedule.robot_id == robot.id, Schedule.enabled, Schedule.kind == "check")
+        .where((Schedule.next_due_at.is_(None)) | (Schedule.next_due_at <= now))
+        .order_by(Schedule.id)
+        .limit(1)
+    )
+    if schedule is None:
+        return None
+    open_job = db.scalar(
+        select(Job.id).where(
+            Job.robot_id == robot.id, Job.kind == "check", Job.state.in_(("pending", "running"))
+        )
+    )
+    cs = current_check_set(db, robot.id)
+    if open_job is not None or cs is None or recalibration_in_progress(db, robot.id):
+        return None
+    job = make_check_job(db, cell, robot, cs, "check" if cs.baseline else "baseline")
+    schedule.last_run_at = now
+    schedule.next_due_at = next_due(schedule, now)
+    return job
+
+
+def job_readings(db: Session, job: Job) -> tuple[np.ndarray, np.ndarray]:
+    """(k, N) joints_deg and (k, 3) displacement_mm of a check job, in target order."""
+    rows = db.execute(
+        select(Reading.joints_deg, Reading.displacement_mm)
+        .join(JobTarget, JobTarget.id == Reading.target_id)
+        .where(Reading.job_id == job.id)
+        .order_by(JobTarget.seq)
+    ).all()
+    q = np.array([r[0] for r in rows], dtype=float)
+    d = np.array([r[1] for r in rows], dtype=float)
+    return q, d
+
+
+def evaluate_job(db: Session, job: Job, settings: Settings) -> CheckResult | None:
+    """Evaluate a completed check job (``check`` or ``baseline``); None if already done."""
+    from multical.monitoring.check import CheckReadings, evaluate_check
+
+    if db.scalar(select(CheckResult.id).where(CheckResult.job_id == job.id)) is not None:
+        return None
+    cs = db.get(CheckSet, job.check_set_id) if job.check_set_id else None
+    robot = db.get(Robot, job.robot_id)
+    if cs is None or robot is None:
+        return None
+    q, d = job_readings(db, job)
+    if len(q) != len(cs.targets_deg):
+        raise ValueError(f"job {job.id} has {len(q)} readings for {len(cs.targets_deg)} targets")
+    result = CheckResult(robot_id=robot.id, cell_id=job.cell_id, job_id=job.id, check_set_id=cs.id)
+    if job.purpose == "baseline" or cs.baseline is None:
+        cs.baseline = {"joints_deg": q.tolist(), "displacement_mm": d.tolist()}
+        cs.baseline_job_id = job.id
+        result.is_baseline = True
+        result.evaluation = {"baseline": True}
+        db.add(result)
+        db.flush()
+        return result
+    version = db.get(ParameterVersion, cs.parameter_version_id)
+    fixture = robots.current_fixture(db, robot.cell_id)
+    model = kinematics.check_model(version) if version is not None else None
+    home = (
+        np.asarray(fixture.positions_mm[cs.position - 1], float)
+        if fixture and model is not None
+        else None
+    )
+    ev = evaluate_check(
+        CheckReadings.of(cs.baseline["joints_deg"], cs.baseline["displacement_mm"], "baseline"),
+        CheckReadings.of(q, d, "readings"),
+        device_threshold_mm=robot.warning_level_mm,
+        robot_threshold_mm=robot.warning_level_mm,
+        sensor_sigma_mm=settings.check_sensor_sigma_mm,
+        false_alarm_rate=settings.check_false_alarm_rate,
+        model=model,
+        home_W_mm=home,
+    )
+    result.robot_drift_mm = ev.robot_drift_mm
+    result.device_offset_mm = ev.device_offset_mm
+    result.tcp_error_max_mm = ev.tcp_error_max_mm
+    result.spread_mm = ev.spread_mm
+    result.cause = ev.cause
+    result.evaluation = _plain(ev.as_dict())
+    db.add(result)
+    db.flush()
+    return result
+
+
+def _plain(d: dict[str, Any]) -> dict[str, Any]:
+    """JSON-safe (infinite floors become None)."""
+
+    def fix(v: Any) -> Any:
+        if isinstance(v, float) and not np.isfinite(v):
+            return None
+        if isinstance(v, list):
+            return [fix(x) for x in v]
+        if isinstance(v, dict):
+            return {k: fix(x) for k, x in v.items()}
+        if isinstance(v, np.bool_ | bool):
+            return bool(v)
+        return v
+
+    return {k: fix(v) for k, v in d.items()}
+
+
+def trend(db: Session, robot: Robot, limit: int = 500) -> dict[str, Any]:
+    """Robot drift over time and the forecast of when warning/alarm levels are crossed."""
+    from multical.measurement.errors import InputError
+    from multical.monitoring.alarm import trend_forecast
+
+    rows = db.execute(
+        select(CheckResult.evaluated_at, CheckResult.robot_drift_mm, CheckResult.device_offset_mm)
+        .where(CheckResult.robot_id == robot.id, CheckResult.robot_drift_mm.is_not(None))
+        .order_by(CheckResult.evaluated_at.desc())
+        .limit(limit)
+    ).all()[::-1]
+    out: dict[str, Any] = {
+        "times": [r[0] for r in rows],
+        "robot_drift_mm": [r[1] for r in rows],
+        "device_offset_mm": [r[2] for r in rows],
+        "warning_mm": robot.warning_level_mm,
+        "alarm_mm": robot.alarm_level_mm,
+        "forecast": None,
+    }
+    if len(rows) >= 3:
+        t0 = rows[0][0]
+        ts = np.array([(r[0] - t0).total_seconds() for r in rows])
+        ys = np.array([r[1] for r in rows])
+        try:
+            fw = trend_forecast(ts, ys, robot.warning_level_mm)
+            fa = trend_forecast(ts, ys, robot.alarm_level_mm)
+        except InputError:
+            return out
+
+        def at(f: Any) -> dt.datetime | None:
+            return None if f.crossing_s is None else t0 + dt.timedelta(seconds=f.crossing_s)
+
+        out["forecast"] = {
+            "slope_mm_per_day": fw.slope_mm_per_s * 86400.0,
+            "slope_sd_mm_per_day": fw.slope_sd_mm_per_s * 86400.0,
+            "warning_at": at(fw),
+            "alarm_at": at(fa),
+            "n": fw.n,
+        }
+    return out

@@ -1,0 +1,79 @@
+"""The library's objects for a cell's stored rows: robot, rod, planning cell, check model.
+
+Rows keep the interchange units (mm, degrees); the library works in mm and radians.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from app.errors import ProblemError
+from app.models import Fixture, ParameterVersion, Robot, Rod
+
+if TYPE_CHECKING:
+    from multical.monitoring.check import CheckModel
+    from multical.planning.collision import Cell as PlanningCell
+    from multical.robots.model import Robot as LibraryRobot
+    from multical.robots.rod import Rod as LibraryRod
+
+Array = NDArray[np.float64]
+
+
+def library_robot(robot: Robot, mdh_rows: list[dict[str, Any]] | None = None) -> LibraryRobot:
+    """The robot's flange model (nominal, or ``mdh_rows`` e.g. a calibrated version's)."""
+    from multical.robots.model import Robot as LibraryRobot
+
+    return LibraryRobot.from_rows(
+        robot.model, mdh_rows or robot.nominal_mdh, np.asarray(robot.joint_limits_deg, float)
+    )
+
+
+def library_rod(rod: Rod) -> LibraryRod:
+    from multical.robots.rod import Rod as LibraryRod
+
+    return LibraryRod(rod.l1_mm, rod.l2_mm, rod.gamma_deg)
+
+
+def version_T_base_W(version: ParameterVersion) -> Array:
+    return np.asarray(version.result["T_base_W"], dtype=float).reshape(4, 4)
+
+
+def fixture_T_base_W(fixture: Fixture) -> Array | None:
+    """The installed pose (``base_origin_mm``, ``base_yaw_deg``), if the operator gave it."""
+    if fixture.base_origin_mm is None:
+        return None
+    from multical.planning.plan import fixture_pose
+
+    return fixture_pose(np.asarray(fixture.base_origin_mm, float), float(fixture.base_yaw_deg or 0))
+
+
+def best_T_base_W(fixture: Fixture, active: ParameterVersion | None) -> Array:
+    """The identified pose of the active version, else the installed pose of the fixture."""
+    if active is not None:
+        return version_T_base_W(active)
+    T = fixture_T_base_W(fixture)
+    if T is None:
+        raise ProblemError(
+            409,
+            f"fixture {fixture.id}: the device pose in the robot base is unknown (no active "
+            "parameter version); set the fixture's base_origin_mm and base_yaw_deg",
+            field="fixture.base_origin_mm",
+        )
+    return T
+
+
+def planning_cell(fixture: Fixture, T_base_W: Array) -> PlanningCell:
+    from multical.planning.collision import Cell as PlanningCell
+
+    return PlanningCell(T_base_W, np.asarray(fixture.positions_mm, dtype=float))
+
+
+def check_model(version: ParameterVersion) -> CheckModel:
+    """The calibrated TCP model and device pose of a version (drift parameters: defaults)."""
+    from multical.identify.result import load_result
+    from multical.monitoring.check import CheckModel
+
+    return CheckModel.from_result(load_result(version.result))

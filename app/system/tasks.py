@@ -1,0 +1,72 @@
+"""The recovery sweep: re-enqueue whatever a killed process left half done.
+
+Runs at consumer start and every minute (``system.tick``, under a huey lock). Every task it
+enqueues is idempotent, so enqueueing one that is in fact still running costs only time.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import logging
+
+from sqlalchemy import select
+
+from app.db import unit_of_work
+from app.models import CheckResult, Job, Notification, Recalibration, utcnow
+from app.queue import TaskContext, task
+
+log = logging.getLogger("multical.recover")
+
+WAITING = {
+    "planning": "jobs.plan_recalibration",
+    "solving": "jobs.solve_recalibration",
+}
+
+
+@task("system.recover", retries=0)
+def recover(ctx: TaskContext, min_age_s: float = 0.0) -> dict[str, int]:
+    cutoff = utcnow() - dt.timedelta(seconds=min_age_s)
+    todo: list[tuple[str, int]] = []
+    with unit_of_work(ctx.database) as db:
+        for state, name in WAITING.items():
+            ids = db.scalars(
+                select(Recalibration.id).where(
+                    Recalibration.state == state, Recalibration.updated_at <= cutoff
+                )
+            ).all()
+            todo += [(name, i) for i in ids]
+        validating = db.scalars(
+            select(Recalibration.id)
+            .join(Job, Job.recalibration_id == Recalibration.id)
+            .where(
+                Recalibration.state == "validating",
+                Job.purpose == "validation",
+                Job.state == "completed",
+            )
+        ).all()
+        todo += [("jobs.validate_recalibration", i) for i in validating]
+        unevaluated = db.scalars(
+            select(Job.id)
+            .outerjoin(CheckResult, CheckResult.job_id == Job.id)
+            .where(
+                Job.kind == "check",
+                Job.purpose.in_(("check", "baseline")),
+                Job.state == "completed",
+                CheckResult.id.is_(None),
+            )
+        ).all()
+        todo += [("monitoring.evaluate_check", i) for i in unevaluated]
+        pending = db.scalars(
+            select(Notification.id).where(
+                Notification.state == "pending", Notification.created_at <= cutoff
+            )
+        ).all()
+        todo += [("alarms.deliver", i) for i in pending]
+    for name, arg in todo:
+        ctx.queue.enqueue(name, arg)
+    if todo:
+        log.info("recovery: re-enqueued %d task(s)", len(todo))
+    counts: dict[str, int] = {}
+    for name, _ in todo:
+        counts[name] = counts.get(name, 0) + 1
+    return counts

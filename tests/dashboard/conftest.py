@@ -1,0 +1,55 @@
+"""A real ``multical serve`` on a fresh SQLite file, a real headless chromium (Debian's, via
+Playwright), and a small fleet arranged through the public API (the helper's ``Fleet``)."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "app"))
+
+from dashhelp import CHROMIUM, Fleet, arrange  # noqa: E402
+from liveserver import LiveServer  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
+    data_dir = tmp_path_factory.mktemp("dashboard")
+    server = LiveServer(f"sqlite:///{data_dir / 'multical.sqlite3'}", data_dir)
+    yield server
+    server.stop()
+
+
+@pytest.fixture(scope="session")
+def fleet(live: LiveServer) -> Fleet:
+    return arrange(live)
+
+
+@pytest.fixture(scope="session")
+def browser() -> Iterator[object]:
+    if not Path(CHROMIUM).exists():
+        pytest.skip(f"no chromium at {CHROMIUM}")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(
+            executable_path=CHROMIUM,
+            args=["--no-sandbox", "--disable-gpu", "--disable-background-networking"],
+        )
+        yield b
+        b.close()
+
+
+@pytest.fixture
+def page(browser: object, live: LiveServer) -> Iterator[object]:
+    """A fresh, logged-out browser context at 1280x800."""
+    context = browser.new_context(  # type: ignore[attr-defined]
+        viewport={"width": 1280, "height": 800}, base_url=live.url
+    )
+    pg = context.new_page()
+    pg.on("dialog", lambda d: d.accept())
+    yield pg
+    context.close()

@@ -1,0 +1,94 @@
+"""A recalibration stepped through its operator actions in the browser, with the virtual cell
+playing the PLC gateway: mount at each position as the page asks, then approve the new
+parameters beside their before/after statistics."""
+
+from __future__ import annotations
+
+import re
+import threading
+import time
+from typing import Any
+
+import pytest
+from dashhelp import Fleet, login, shot
+from liveserver import LiveServer
+
+pytestmark = pytest.mark.browser
+
+
+class Gateway(threading.Thread):
+    """Polls next-job for the cell and runs every job it is offered on the virtual cell."""
+
+    def __init__(self, url: str, token: str) -> None:
+        super().__init__(daemon=True)
+        from multical.cell import CellConfig, GatewayClient, VirtualCell
+
+        self.cell = VirtualCell(CellConfig(seed=3, time_scale=1e6), GatewayClient(url, token))
+        self.stop_event = threading.Event()
+        self.jobs = 0
+
+    def run(self) -> None:
+        client = self.cell.client
+        assert client is not None
+        while not self.stop_event.is_set():
+            job = client.next_job()
+            if job is None:
+                time.sleep(0.3)
+                continue
+            self.cell.run_job(job)
+            self.jobs += 1
+
+
+def test_recalibration_from_mount_to_approval(page: Any, live: LiveServer, fleet: Fleet) -> None:
+    rid, cid = fleet.robots["cell-1"], fleet.cells["cell-1"]
+    with fleet.client() as c:
+        if c.get("/openapi.json").json()["paths"].get("/api/v1/recalibrations") is None:
+            pytest.skip("POST /api/v1/recalibrations is not there yet (lead's API)")
+        token = c.post(f"/api/v1/cells/{cid}/gateway-tokens", json={"name": "virtual"}).json()
+    gateway = Gateway(live.url, token["token"])
+    gateway.start()
+    try:
+        login(page, next_path=f"/robots/{rid}")
+        page.get_by_label("Configurations").fill("20")
+        page.get_by_role("button", name="Start recalibration").click()
+        page.wait_for_url(re.compile(r"/jobs/\d+$"))
+        seen_positions: list[int] = []
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline:
+            state = page.locator("#job").get_attribute("data-state")
+            if state == "awaiting_mount":
+                step = page.locator("#next-action").inner_text()
+                m = re.search(r"Mount the device at position (\d)", step)
+                assert m, step
+                seen_positions.append(int(m.group(1)))
+                if len(seen_positions) == 1:
+                    shot(page, "job")
+                page.get_by_role("button", name=re.compile("Continue")).click()
+                page.wait_for_function(
+                    "document.querySelector('#job').dataset.state !== 'awaiting_mount'"
+                    " || document.querySelector('#next-action').innerText.indexOf("
+                    f"'position {m.group(1)},') < 0",
+                    timeout=30_000,
+                )
+            elif state == "awaiting_approval":
+                break
+            elif state in ("failed", "rejected", "cancelled"):
+                pytest.fail(f"recalibration {state}: {page.locator('#next-action').inner_text()}")
+            else:
+                page.wait_for_timeout(1000)  # the page polls and reloads on a state change
+        assert page.locator("#job").get_attribute("data-state") == "awaiting_approval"
+        assert sorted(seen_positions) == [1, 2, 3, 4, 5]
+        assert page.locator("svg.hist rect.bar").count() > 0
+        assert "mm" in page.locator("table.compact").inner_text()
+        shot(page, "job-approval")
+        page.get_by_role("button", name="Approve and activate").click()
+        page.wait_for_selector("#job[data-state='active']", timeout=30_000)
+        with fleet.client() as c:
+            versions = c.get(f"/api/v1/robots/{rid}/parameter-versions").json()["items"]
+        active = [v for v in versions if v["status"] == "active"]
+        assert len(active) == 1 and active[0]["id"] != fleet.versions["cell-1"]
+    finally:
+        print("URL", page.url, "jobs run by the gateway", gateway.jobs)
+        print(page.locator("main").inner_text()[:1500])
+        gateway.stop_event.set()
+        gateway.join(timeout=10)
