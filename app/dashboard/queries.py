@@ -1,17 +1,19 @@
 """Read-only data for the pages (the pages never write; actions go through the REST API).
 
-The fleet overview is a fixed handful of queries whatever the fleet size: cells with their
-robots, the last ``SPARK_N`` checks of every robot in one windowed query (the
-``ix_check_results_robot_id_evaluated_at`` index), and open alarms counted per cell.
+The fleet overview is a fixed handful of statements whatever the fleet size: cells with their
+robots, the last ``SPARK_N`` checks of every robot in one statement (a LIMIT subquery per
+robot on the ``ix_check_results_robot_id_evaluated_at`` index, three columns only), and open
+alarms counted per cell and level.
 """
 
 from __future__ import annotations
 
+import datetime as dt
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
-from sqlalchemy import func, select
-from sqlalchemy.orm import Session, aliased
+from sqlalchemy import func, select, union_all
+from sqlalchemy.orm import Session
 
 from app.models import (
     Alarm,
@@ -32,11 +34,16 @@ SPARK_N = 30
 OPEN_STATES = ("raised", "acknowledged")
 
 
+class LastCheck(NamedTuple):
+    evaluated_at: dt.datetime
+    robot_drift_mm: float | None
+
+
 @dataclass
 class FleetRow:
     cell: Cell
     robot: Robot | None
-    last_check: CheckResult | None = None
+    last_check: LastCheck | CheckResult | None = None
     drift_mm: list[float] = field(default_factory=list)
     open_alarms: int = 0
     worst_open: str | None = None
@@ -54,26 +61,27 @@ def fleet(db: Session) -> list[FleetRow]:
         select(Cell, Robot).outerjoin(Robot, Robot.cell_id == Cell.id).order_by(Cell.name)
     ).all()
     rows = {c.id: FleetRow(c, r) for c, r in cells}
-    ranked = (
-        select(
-            CheckResult,
-            func.row_number()
-            .over(partition_by=CheckResult.robot_id, order_by=CheckResult.evaluated_at.desc())
-            .label("rank"),
-        )
-        .where(CheckResult.is_baseline.is_(False))
-        .subquery()
-    )
-    recent = aliased(CheckResult, ranked)
-    by_cell: dict[int, list[CheckResult]] = {}
-    for check in db.scalars(
-        select(recent).where(ranked.c.rank <= SPARK_N).order_by(recent.evaluated_at)
-    ):
-        by_cell.setdefault(check.cell_id, []).append(check)
+    # the last SPARK_N checks of each robot: one statement of index-driven LIMIT subqueries
+    # (a window function over all checks would rank the whole year first)
+    robot_ids = [r.id for _, r in cells if r is not None]
+    by_cell: dict[int, list[LastCheck]] = {}
+    for chunk in range(0, len(robot_ids), 400):  # SQLite: at most 500 terms in a compound
+        parts = [
+            select(CheckResult.cell_id, CheckResult.evaluated_at, CheckResult.robot_drift_mm)
+            .where(CheckResult.robot_id == rid, CheckResult.is_baseline.is_(False))
+            .order_by(CheckResult.evaluated_at.desc())
+            .limit(SPARK_N)
+            .subquery()
+            .select()
+            for rid in robot_ids[chunk : chunk + 400]
+        ]
+        stmt = union_all(*parts) if len(parts) > 1 else parts[0]
+        for cell_id, at, drift in db.execute(stmt):
+            by_cell.setdefault(cell_id, []).append(LastCheck(at, drift))
     for cell_id, checks in by_cell.items():
-        if cell_id in rows:
-            rows[cell_id].last_check = checks[-1]
-            rows[cell_id].drift_mm = [c.robot_drift_mm or 0.0 for c in checks]
+        checks.sort(key=lambda c: c.evaluated_at)
+        rows[cell_id].last_check = checks[-1]
+        rows[cell_id].drift_mm = [c.robot_drift_mm or 0.0 for c in checks]
     for cell_id, level, n in db.execute(
         select(Alarm.cell_id, Alarm.level, func.count())
         .where(Alarm.state.in_(OPEN_STATES))

@@ -51,6 +51,9 @@ class Viewer:
                     host=self._host, port=self._wanted_port, label="MultiCal", verbose=False
                 )
                 server.scene.set_up_direction("+z")
+                # a TX90 cell spans about 1.5 m: look at the workspace from front-right
+                server.initial_camera.position = (1.6, -1.5, 1.2)
+                server.initial_camera.look_at = (0.35, 0.0, 0.35)
                 self._server = server
                 self._build_gui()
                 self.select(None, None)

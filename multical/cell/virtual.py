@@ -320,6 +320,8 @@ class VirtualCell:
         in which every job offered is run."""
         cfg = self.config
         produced = False
+        if not self.status:
+            self.status = self._client().status()  # a stopped cell never reports busy
         if not self.status.get("stop_flag", False):
             self._heartbeat("busy", force=True)
             if not self.status.get("stop_flag", False) and cfg.production_s > 0:
@@ -332,6 +334,8 @@ class VirtualCell:
             job = self._client().next_job()
             if job is not None:
                 jobs.append(self.run_job(job))
+                if jobs[-1].state != "completed":  # refused or failed: never hammer the server
+                    self._pass(cfg.poll_s, "idle")
                 continue
             if not self._pass(min(cfg.poll_s, end - self.t_s), "idle"):
                 break
@@ -400,6 +404,11 @@ class VirtualCell:
                 )
             out = self._client().complete(job_id)
         except GatewayError as exc:
+            if exc.status == 422:  # the service refused a batch: say why on the job, go on
+                reason = f"the service refused the readings: {exc.detail} ({exc.field})"
+                out = self._client().fail(job_id, reason[:1000])
+                return self._finish(job_id, kind, position, "failed", measured, posted,
+                                    replayed, reason, out.get("n_readings"))  # fmt: skip
             if exc.status not in (404, 409):
                 raise
             return self._finish(

@@ -115,7 +115,7 @@ def cmd_cell(args: argparse.Namespace) -> int:
     except GatewayError as exc:
         if exc.status in (401, 403):
             raise InputError("--token", f"refused by the service: {exc.detail}") from None
-        raise
+        raise RuntimeError(str(exc)) from None
     out.print(
         f"stopped at t={c.sim_time_s / 3600:.3f} h: {c.checks_run} checks, "
         f"{c.calibration_jobs_run} calibration jobs, {c.readings_posted} readings posted, "

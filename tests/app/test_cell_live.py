@@ -231,3 +231,17 @@ def test_a_cell_killed_mid_job_resumes_from_its_journal(
     assert before < k and detail["n_readings"] == k
     assert counts == Counter({t["id"]: 1 for t in detail["targets"]})  # none lost, none twice
     assert "stopped at t=" in log.read_text()
+
+
+def test_a_stopped_cell_does_not_produce_but_runs_jobs(live: dict[str, Any]) -> None:
+    op: httpx.Client = live["op"]
+    assert op.patch(f"/api/v1/cells/{live['cell_id']}", json={"stop_flag": True}).is_success
+    try:
+        cell = _cell(live, seed=7, time_scale=1e5, production_s=600, intermission_s=60,
+                     poll_s=30)  # fmt: skip
+        job = _job(live, 3, seed=4)
+        report = cell.step()
+        assert report.stop_flag and not report.produced
+        assert [(j.job_id, j.state, j.posted) for j in report.jobs] == [(job["id"], "completed", 3)]
+    finally:
+        op.patch(f"/api/v1/cells/{live['cell_id']}", json={"stop_flag": False})

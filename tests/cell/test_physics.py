@@ -97,3 +97,24 @@ def test_drift_names_and_units_are_checked() -> None:
         drift_rates_per_s(6, {}, {"a2": 0.1}, field_deg="--drift-deg-per-h")
     with pytest.raises(InputError, match="not an MDH parameter"):
         drift_rates_per_s(6, {"a9": 0.1}, {})
+
+
+def test_calibrating_on_the_cells_aligned_readings_restores_accuracy() -> None:
+    """What the recalibration workflow does with a drifted cell: 8 aligned readings per
+    position, identified by the library: back under the 0.3 mm warning level."""
+    from multical.identify.calibrate import calibrate
+    from multical.measurement.session import Session
+
+    cell = VirtualCell(CellConfig(seed=11, drift_deg_per_h={"theta2": 0.01, "theta3": 0.005}))
+    cell.t_s = 36000.0  # 10 h of drift since the (perfect) calibration at t = 0
+    p = cell.physics
+    assert cell.accuracy_mm(cell.truth_at(0.0).rows).rms_mm > 0.5
+    pos, q, d = [], [], []
+    for j in range(5):
+        for m in cell.measure_targets(_targets_deg(cell, j + 1, 8, seed=j), j + 1, align=True):
+            pos.append(j)
+            q.append(np.deg2rad(m.joints_deg))
+            d.append(m.displacement_mm)
+    session = Session(p.robot, p.rod, p.fixture_W_mm, np.array(pos), np.array(q), np.array(d))
+    result = calibrate(session)
+    assert cell.accuracy_mm(result.robot.mdh_rows()).rms_mm < 0.3

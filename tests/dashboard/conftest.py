@@ -11,8 +11,8 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "app"))
 
-from dashhelp import CHROMIUM, Fleet, arrange  # noqa: E402
-from liveserver import LiveServer  # noqa: E402
+from dashhelp import CHROMIUM, Fleet, arrange
+from liveserver import LiveServer
 
 
 @pytest.fixture(scope="session")

@@ -56,15 +56,24 @@ def simulated(tmp: Path, seed: int, per_position: int) -> tuple[dict[str, Any], 
     cli = [sys.executable, "-m", "multical.cli"]
     subprocess.run(
         [*cli, "simulate", "-o", str(s), "--seed", str(seed), "--per-position", str(per_position)],
-        check=True, capture_output=True,
-    )  # fmt: skip
+        check=True,
+        capture_output=True,
+    )
     subprocess.run([*cli, "calibrate", str(s), "-o", str(r)], check=True, capture_output=True)
     return json.loads(s.read_text()), json.loads(r.read_text())
 
 
 def arrange(live: LiveServer) -> Fleet:
-    multical(live.env, "admin", "create-user", ADMIN, "--role", "admin", "--password-stdin",
-             stdin=PASSWORD + "\n")  # fmt: skip
+    multical(
+        live.env,
+        "admin",
+        "create-user",
+        ADMIN,
+        "--role",
+        "admin",
+        "--password-stdin",
+        stdin=PASSWORD + "\n",
+    )
     token = multical(live.env, "admin", "create-token", "--user", ADMIN).split()[-1]
     fleet = Fleet(live.url, token)
     tmp = live.log.parent
@@ -80,19 +89,39 @@ def arrange(live: LiveServer) -> Fleet:
                     json={"cell_id": cell["id"], "l1_mm": 125, "l2_mm": 500, "gamma_deg": 90},
                 )
             )
-            _ok(c.post("/api/v1/fixtures", json={"cell_id": cell["id"], "positions_mm": FIXTURE_MM, "home_position": 1}))  # fmt: skip
+            _ok(
+                c.post(
+                    "/api/v1/fixtures",
+                    json={"cell_id": cell["id"], "positions_mm": FIXTURE_MM, "home_position": 1},
+                )
+            )
             fleet.cells[name], fleet.robots[name] = cell["id"], robot["id"]
         session, result = simulated(tmp, seed=3, per_position=8)
-        ms = _ok(c.post("/api/v1/sessions", json={"cell_id": fleet.cells["cell-1"], "kind": "calibration", "session": session}))  # fmt: skip
+        ms = _ok(
+            c.post(
+                "/api/v1/sessions",
+                json={"cell_id": fleet.cells["cell-1"], "kind": "calibration", "session": session},
+            )
+        )
         fleet.sessions["calibration"], fleet.n_readings["calibration"] = (
             ms["id"],
             len(session["measurements"]),
         )
-        version = _ok(c.post(f"/api/v1/robots/{fleet.robots['cell-1']}/parameter-versions", json={"result": result, "session_id": ms["id"]}))  # fmt: skip
+        version = _ok(
+            c.post(
+                f"/api/v1/robots/{fleet.robots['cell-1']}/parameter-versions",
+                json={"result": result, "session_id": ms["id"]},
+            )
+        )
         _ok(c.post(f"/api/v1/parameter-versions/{version['id']}/activate"))
         fleet.versions["cell-1"] = version["id"]
-        check_doc, _ = simulated(tmp, seed=4, per_position=2)
-        ck = _ok(c.post("/api/v1/sessions", json={"cell_id": fleet.cells["cell-1"], "kind": "check", "session": check_doc}))  # fmt: skip
+        check_doc, _ = simulated(tmp, seed=3, per_position=2)  # the same robot
+        ck = _ok(
+            c.post(
+                "/api/v1/sessions",
+                json={"cell_id": fleet.cells["cell-1"], "kind": "check", "session": check_doc},
+            )
+        )
         fleet.sessions["check"], fleet.n_readings["check"] = (
             ck["id"],
             len(check_doc["measurements"]),

@@ -142,4 +142,3 @@ def test_thresholds_are_edited_through_the_api(page: Any, fleet: Fleet) -> None:
     with fleet.client() as c:
         robot = c.get(f"/api/v1/robots/{rid}").json()
     assert (robot["warning_level_mm"], robot["alarm_level_mm"]) == (0.25, 0.45)
-

@@ -13,7 +13,7 @@ import pytest
 from dashhelp import Fleet, login, shot
 from liveserver import LiveServer
 
-pytestmark = pytest.mark.browser
+pytestmark = [pytest.mark.browser, pytest.mark.slow]  # about 100 s on two cores
 
 
 class Gateway(threading.Thread):
@@ -89,6 +89,7 @@ def test_recalibration_from_mount_to_approval(page: Any, live: LiveServer, fleet
         assert len(active) == 1 and active[0]["id"] != fleet.versions["cell-1"]
     finally:
         print("URL", page.url, "jobs run by the gateway", gateway.jobs)
-        print(page.locator("main").inner_text()[:1500])
+        print(page.content()[:3000])
+        print(live.log.read_text()[-3000:])
         gateway.stop_event.set()
         gateway.join(timeout=10)

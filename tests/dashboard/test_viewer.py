@@ -4,6 +4,7 @@ summary), and nothing of it without a login (page, data, WebSocket)."""
 from __future__ import annotations
 
 import asyncio
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import httpx
@@ -13,6 +14,12 @@ from dashhelp import Fleet, login, shot
 from liveserver import LiveServer
 
 pytestmark = pytest.mark.browser
+
+
+def _run(coro: Any) -> Any:
+    """asyncio.run in its own thread (Playwright's sync API holds this thread's loop)."""
+    with ThreadPoolExecutor(1) as pool:
+        return pool.submit(asyncio.run, coro).result()
 
 
 def _nodes(fleet: Fleet) -> dict[str, dict[str, Any]]:
@@ -52,8 +59,16 @@ def test_the_3d_view_draws_the_scene(page: Any, fleet: Fleet) -> None:
     n = fleet.n_readings["calibration"]
     for cloud in ("/clouds/measured", "/clouds/nominal", "/clouds/calibrated"):
         assert nodes[cloud]["points"] == n, cloud
-    assert nodes["/errors/points"]["points"] == fleet.n_readings["check"]
-    assert nodes["/errors/vectors"]["points"] == fleet.n_readings["check"]
+    # the error map: every reading of the robot's check and validation sessions
+    with fleet.client() as c:
+        n_check = sum(
+            s["n_readings"]
+            for kind in ("check", "validation")
+            for s in c.get(f"/api/v1/sessions?robot_id={rid}&kind={kind}&limit=500").json()["items"]
+        )
+    assert n_check >= fleet.n_readings["check"]
+    assert nodes["/errors/points"]["points"] == n_check
+    assert nodes["/errors/vectors"]["points"] == n_check
     assert {f"/fixture/position_{j}/label" for j in range(1, 6)} <= set(nodes)
     assert {"/fixture/plate", "/fixture/device", "/robot/ball"} <= set(nodes)
     assert sum(1 for name in nodes if name.startswith("/robot/link_")) >= 4
@@ -98,7 +113,7 @@ def test_no_page_no_data_no_scene_without_login(page: Any, live: LiveServer) -> 
             return f"refused {exc.response.status_code}"
         return "accepted"
 
-    assert asyncio.run(bare()) == "refused 403"
+    assert _run(bare()) == "refused 403"
 
 
 def test_a_logged_in_websocket_gets_the_scene(page: Any, fleet: Fleet, live: LiveServer) -> None:
@@ -122,4 +137,4 @@ def test_a_logged_in_websocket_gets_the_scene(page: Any, fleet: Fleet, live: Liv
             first = await asyncio.wait_for(ws.recv(), timeout=20)
             return len(first)
 
-    assert asyncio.run(talk()) > 100
+    assert _run(talk()) > 100

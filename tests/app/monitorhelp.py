@@ -1,0 +1,202 @@
+"""A plant for the monitoring end-to-end tests: the server (and, for the plant topology, worker
+processes on a Redis queue) as real subprocesses, virtual cells from ``multical.cell`` and a
+virtual operator driving the recalibration workflow over the REST API."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+from liveserver import free_port, multical, service_env
+
+from multical.cell.client import GatewayClient
+from multical.cell.virtual import CellConfig, VirtualCell
+from multical.kinematics.mdh import fk_tcp
+
+
+class Plant:
+    """``multical serve`` on a fixed port, plus ``n_workers`` ``multical worker`` processes
+    when the queue is external (Redis). kill() is SIGKILL for all; start() brings them back."""
+
+    def __init__(
+        self, database_url: str, data_dir: Path, queue_url: str = "", n_workers: int = 0
+    ) -> None:
+        self.env = service_env(database_url, data_dir)
+        if queue_url:
+            self.env.update(MULTICAL_QUEUE_URL=queue_url, MULTICAL_WORKER="external")
+        self.data_dir, self.n_workers = data_dir, n_workers
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.procs: list[subprocess.Popen[bytes]] = []
+        self.starts = 0
+        multical(self.env, "admin", "migrate")
+
+    def _spawn(self, *args: str) -> subprocess.Popen[bytes]:
+        log = open(self.data_dir / f"{args[0]}-{self.starts}-{len(self.procs)}.log", "wb")  # noqa: SIM115
+        return subprocess.Popen(
+            [sys.executable, "-m", "multical.cli", *args],
+            env=self.env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
+
+    def start(self) -> None:
+        self.starts += 1
+        self.procs = [
+            self._spawn(
+                "serve", "--port", str(self.port), "--no-migrate", "--log-level", "warning"
+            )
+        ]
+        self.procs += [self._spawn("worker", "--threads", "2") for _ in range(self.n_workers)]
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            if self.procs[0].poll() is not None:
+                raise RuntimeError(f"server exited: {self.logs()[-3000:]}")
+            try:
+                if httpx.get(self.url + "/healthz", timeout=1).status_code == 200:
+                    return
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.1)
+        raise RuntimeError("server did not come up: " + self.logs()[-3000:])
+
+    def kill(self) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                os.kill(p.pid, signal.SIGKILL)
+                p.wait()
+
+    def stop(self) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                p.terminate()
+        for p in self.procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+    def logs(self) -> str:
+        return "\n".join(f.read_text(errors="replace") for f in sorted(self.data_dir.glob("*.log")))
+
+
+@dataclass
+class Handle:
+    """One virtual cell and its server-side ids; ``jobs`` maps job id -> simulated time."""
+
+    name: str
+    cell_id: int
+    robot_id: int
+    gateway_token: str
+    vc: VirtualCell
+    jobs: dict[int, float] = field(default_factory=dict)
+    thread: threading.Thread | None = None
+    stop: threading.Event = field(default_factory=threading.Event)
+
+    def start(self) -> None:
+        self.stop.clear()
+        self.thread = threading.Thread(target=self.vc.run, kwargs={"stop_event": self.stop})
+        self.thread.start()
+
+    def halt(self) -> None:
+        self.stop.set()
+        if self.thread is not None:
+            self.thread.join(timeout=120)
+
+
+def api(plant: Plant) -> httpx.Client:
+    multical(
+        plant.env, "admin", "create-user", "boss", "--role", "admin", "--password-stdin",
+        stdin="boss-password-1\n",
+    )  # fmt: skip
+    token = multical(plant.env, "admin", "create-token", "--user", "boss").split()[-1]
+    return httpx.Client(
+        base_url=plant.url, headers={"Authorization": f"Bearer {token}"}, timeout=60
+    )
+
+
+def ok(r: httpx.Response) -> Any:
+    assert r.is_success, (r.status_code, r.text)
+    return r.json()
+
+
+def arrange_cell(
+    plant: Plant, op: httpx.Client, name: str, config: CellConfig, interval_s: int = 1
+) -> Handle:
+    """Cell, robot (nominal TX90), rod, fixture (installed pose known to a few mm), gateway
+    token and a check schedule; the virtual cell is built but not started."""
+    cell = ok(op.post("/api/v1/cells", json={"name": name}))
+    robot = ok(op.post("/api/v1/robots", json={"cell_id": cell["id"], "name": f"{name}-tx90"}))
+    rod = config.rod
+    ok(op.post("/api/v1/rods", json={
+        "cell_id": cell["id"], "l1_mm": rod.l1_mm, "l2_mm": rod.l2_mm, "gamma_deg": rod.gamma_deg,
+    }))  # fmt: skip
+    T = np.asarray(config.T_base_W)
+    ok(op.post("/api/v1/fixtures", json={
+        "cell_id": cell["id"],
+        "positions_mm": np.asarray(config.fixture_W_mm).tolist(),
+        "home_position": 1,
+        "base_origin_mm": (T[:3, 3] + [2.0, -1.5, 1.0]).tolist(),
+        "base_yaw_deg": float(np.rad2deg(np.arctan2(T[1, 0], T[0, 0]))) + 0.3,
+    }))  # fmt: skip
+    token = ok(op.post(f"/api/v1/cells/{cell['id']}/gateway-tokens", json={"name": "gw"}))
+    secret = token.get("token") or token.get("secret")
+    ok(op.post("/api/v1/schedules", json={"robot_id": robot["id"], "interval_s": interval_s}))
+    handle = Handle(name, cell["id"], robot["id"], secret, None)  # type: ignore[arg-type]
+
+    def log(line: str) -> None:
+        m = re.search(r"job (\d+)", line)
+        if m:
+            handle.jobs.setdefault(int(m.group(1)), handle.vc.t_s)
+
+    client = GatewayClient(plant.url, secret)
+    handle.vc = VirtualCell(config, client, log=log)
+    return handle
+
+
+def operate(op: httpx.Client, recal_id: int, timeout_s: float = 300.0) -> dict[str, Any]:
+    """The virtual operator: mount where asked, approve what validates; returns the end state."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        r = ok(op.get(f"/api/v1/recalibrations/{recal_id}"))
+        if r["state"] == "awaiting_mount":
+            ok(op.post(
+                f"/api/v1/recalibrations/{recal_id}/confirm-mount",
+                json={"position": r["current_position"]},
+            ))  # fmt: skip
+        elif r["state"] == "awaiting_approval":
+            return dict(ok(op.post(f"/api/v1/recalibrations/{recal_id}/approve")))
+        elif r["state"] in ("active", "rejected", "failed", "cancelled"):
+            return dict(r)
+        time.sleep(0.2)
+    raise AssertionError(f"recalibration {recal_id} stuck: {r}")
+
+
+def wait_for(predicate: Any, timeout_s: float = 120.0, every_s: float = 0.25) -> Any:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(every_s)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {predicate}")
+
+
+def true_drift_mm(vc: VirtualCell, targets_deg: Any, t_baseline_s: float, t_s: float) -> float:
+    """RMS over the check targets of the true ball displacement (same joints) between the
+    baseline and t_s: what the check should report as the robot's drift, mm."""
+    q = np.deg2rad(np.asarray(targets_deg, dtype=float))
+    a = fk_tcp(vc.truth_at(t_baseline_s).tcp_mdh, q)
+    b = fk_tcp(vc.truth_at(t_s).tcp_mdh, q)
+    return float(np.sqrt(np.mean(np.sum((b - a) ** 2, axis=1))))

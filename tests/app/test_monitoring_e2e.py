@@ -1,0 +1,186 @@
+"""The monitoring loop end to end, over real HTTP: a running server (its task consumer inside,
+or two worker processes on Redis), virtual cells from ``multical.cell`` speaking the gateway
+contract, and a virtual operator on the REST API.
+
+1. Commissioning: a recalibration through all five positions (plan, mount, measure, solve,
+   validate, approve) gives the first active parameters and the check baseline.
+2. A drifting robot: checks at intermission report its drift as the truth has it; a warning
+   and then an alarm are raised at the checks where the true drift crosses the levels; the
+   alarm sets the stop flag and proposes a recalibration; the operator takes it through the
+   five positions; approval switches the active parameters, and the checks after it are back
+   under the warning level (the new parameters' true accuracy too).
+3. A bumped device (pure translation): a device alarm, no robot alarm, no stop flag.
+"""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from appdbs import drop_database, new_database, postgres_available
+from monitorhelp import Handle, Plant, api, arrange_cell, ok, operate, true_drift_mm, wait_for
+
+from multical.cell.virtual import CellConfig
+
+WARNING_MM, ALARM_MM = 0.3, 0.5
+FAST = {"time_scale": 1200.0, "production_s": 600.0, "intermission_s": 240.0, "poll_s": 20.0}
+
+
+def _redis_url() -> str | None:
+    try:
+        import redis
+
+        r = redis.Redis.from_url("redis://127.0.0.1:6379/0", socket_timeout=1)
+        r.ping()
+        return "redis://127.0.0.1:6379/0"
+    except Exception:
+        return None
+
+
+@pytest.fixture(params=["embedded", "plant"])
+def plant(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Plant]:
+    """embedded: SQLite, the consumer inside `multical serve`; plant: PostgreSQL, Redis and
+    two `multical worker` processes."""
+    if request.param == "embedded":
+        url = new_database("sqlite", tmp_path)
+        p = Plant(url, tmp_path)
+    else:
+        if not postgres_available():
+            pytest.skip("PostgreSQL is not running on 127.0.0.1:5432")
+        redis_url = _redis_url()
+        if redis_url is None:
+            pytest.skip("Redis is not running on 127.0.0.1:6379")
+        url = new_database("postgresql", tmp_path)
+        # a queue of its own: the huey name is fixed, so give the run its own Redis database
+        db_no = 1 + uuid.uuid4().int % 14
+        import redis
+
+        redis.Redis.from_url(f"redis://127.0.0.1:6379/{db_no}").flushdb()
+        p = Plant(url, tmp_path, queue_url=f"redis://127.0.0.1:6379/{db_no}", n_workers=2)
+    p.start()
+    try:
+        yield p
+    finally:
+        p.stop()
+        if request.param == "plant":
+            drop_database(url)
+
+
+def _commission(op: Any, h: Handle) -> dict[str, Any]:
+    recal = ok(op.post("/api/v1/recalibrations", json={"robot_id": h.robot_id}))
+    end = operate(op, recal["id"])
+    assert end["state"] == "active", end
+    assert sorted(end["position_order"]) == [1, 2, 3, 4, 5] and end["position_order"][-1] == 1
+    return dict(end)
+
+
+def _checks(op: Any, robot_id: int) -> list[dict[str, Any]]:
+    items = ok(op.get(f"/api/v1/robots/{robot_id}/checks", params={"limit": 500}))["items"]
+    return sorted(items, key=lambda c: c["id"])
+
+
+def _alarms(op: Any, robot_id: int) -> list[dict[str, Any]]:
+    return list(ok(op.get("/api/v1/alarms", params={"robot_id": robot_id}))["items"])
+
+
+def test_drift_alarm_recalibration_and_bump(plant: Plant) -> None:
+    op = api(plant)
+    drift = arrange_cell(plant, op, "drift", CellConfig(
+        seed=11, drift_deg_per_h={"theta2": 0.02, "theta3": -0.016}, **FAST,
+    ))  # fmt: skip
+    bump = arrange_cell(plant, op, "bump", CellConfig(
+        seed=12, bump_at_s=4 * 3600.0, bump_mm=(0.45, -0.4, 0.2), **FAST,
+    ))  # fmt: skip
+    for h in (drift, bump):
+        h.start()
+    try:
+        first = {h.name: _commission(op, h) for h in (drift, bump)}
+        for name, end in first.items():
+            v = end["validation"]
+            assert v["after_max_mm"] < WARNING_MM, (name, v)
+        # the commissioned parameters are accurate against the truth of their time (the
+        # drifting robot drifts while it is measured: its tolerance is wider)
+        for h, tol_mm in ((drift, 0.15), (bump, 0.05)):
+            active = ok(op.get(f"/api/v1/robots/{h.robot_id}/parameter-versions"))["items"]
+            rows = next(x for x in active if x["status"] == "active")["mdh"]
+            t_val = h.jobs[first[h.name]["validation"]["job_id"]]
+            assert h.vc.accuracy_mm(rows, t_s=t_val).max_mm < tol_mm
+
+        # -- the drifting robot: warning, then alarm, at the checks the truth says -----------
+        alarm = wait_for(
+            lambda: next(
+                (a for a in _alarms(op, drift.robot_id) if a["level"] == "alarm"), None
+            ),
+            timeout_s=240,
+        )
+        assert alarm["kind"] == "robot" and alarm["sets_stop_flag"]
+        gw = ok(op.get(f"/api/v1/cells/{drift.cell_id}"))
+        assert gw["stop_flag"] is True and gw["alarm_level"] == "alarm"
+        checks = [c for c in _checks(op, drift.robot_id) if c["id"] <= alarm["last_check_id"]]
+        cs = ok(op.get(f"/api/v1/robots/{drift.robot_id}/monitoring"))["check_set"]
+        t_b = drift.jobs[first["drift"]["validation"]["job_id"]]
+        evaluated = [c for c in checks if not c["is_baseline"]]
+        truth = [
+            true_drift_mm(drift.vc, cs["targets_deg"], t_b, drift.jobs[c["job_id"]])
+            for c in evaluated
+        ]
+        measured = [c["robot_drift_mm"] for c in evaluated]
+        # each check reports the true drift (sensor noise 3 um per axis, two readings)
+        np.testing.assert_allclose(measured, truth, atol=0.02)
+        expected_warning = next(i for i, t in enumerate(truth) if t >= WARNING_MM)
+        expected_alarm = next(i for i, t in enumerate(truth) if t >= ALARM_MM)
+        got_warning = next(i for i, c in enumerate(evaluated) if c["robot_level"] != "ok")
+        got_alarm = next(i for i, c in enumerate(evaluated) if c["robot_level"] == "alarm")
+        assert abs(got_warning - expected_warning) <= 1, (measured, truth)
+        assert abs(got_alarm - expected_alarm) <= 1, (measured, truth)
+        assert got_warning < got_alarm, "a warning comes before the alarm"
+        assert all(c["device_level"] == "ok" for c in evaluated), "drift is not a device alarm"
+
+        # -- the alarm proposed a recalibration: through the five positions, approve --------
+        recals = ok(op.get("/api/v1/recalibrations", params={"robot_id": drift.robot_id}))
+        proposed = next(r for r in recals["items"] if r["alarm_id"] == alarm["id"])
+        end = operate(op, proposed["id"])
+        assert end["state"] == "active", end
+        assert end["progress"]["positions_done"] == 5
+        v = end["validation"]
+        assert v["after_max_mm"] < WARNING_MM < v["before_max_mm"], v
+        versions = ok(op.get(f"/api/v1/robots/{drift.robot_id}/parameter-versions"))["items"]
+        status = {x["id"]: x["status"] for x in versions}
+        assert status[end["candidate_version_id"]] == "active"
+        assert status[end["previous_version_id"]] == "superseded"
+        new_rows = next(x for x in versions if x["status"] == "active")["mdh"]
+        t_val = drift.jobs[v["job_id"]]
+        assert drift.vc.accuracy_mm(new_rows, t_s=t_val).max_mm < WARNING_MM
+        # the robot alarm is cleared by the approval, the stop flag released
+        assert ok(op.get(f"/api/v1/alarms/{alarm['id']}"))["state"] == "cleared"
+        assert ok(op.get(f"/api/v1/cells/{drift.cell_id}"))["stop_flag"] is False
+        # the checks after it are back under the warning level
+        n_before = len(_checks(op, drift.robot_id))
+        after = wait_for(
+            lambda: [c for c in _checks(op, drift.robot_id)[n_before:] if not c["is_baseline"]],
+            timeout_s=120,
+        )
+        assert after[0]["robot_drift_mm"] < WARNING_MM and after[0]["robot_level"] == "ok"
+
+        # -- the bumped device: a device alarm, not a robot alarm ----------------------------
+        dev = wait_for(
+            lambda: next(
+                (a for a in _alarms(op, bump.robot_id) if a["kind"] == "device"), None
+            ),
+            timeout_s=240,
+        )
+        assert not dev["sets_stop_flag"]
+        assert all(a["kind"] == "device" for a in _alarms(op, bump.robot_id))
+        bumped = [c for c in _checks(op, bump.robot_id) if c["device_level"] != "ok"]
+        assert bumped and all(c["robot_level"] == "ok" for c in bumped)
+        assert bumped[0]["device_offset_mm"] == pytest.approx(
+            float(np.linalg.norm([0.45, -0.4, 0.2])), abs=0.03
+        )
+        assert ok(op.get(f"/api/v1/cells/{bump.cell_id}"))["stop_flag"] is False
+    finally:
+        for h in (drift, bump):
+            h.halt()
