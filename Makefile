@@ -3,7 +3,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test test-fast test-all lint bench setup serve bench-ingest
+.PHONY: demo test test-fast test-all lint bench setup serve bench-ingest fuzz
 
 $(BIN)/multical: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -46,3 +46,7 @@ serve: setup
 ## bench-ingest: gateway ingest through a running uvicorn, SQLite and PostgreSQL (docs/benchmarks.md)
 bench-ingest: setup
 	$(BIN)/python bench/ingest.py
+
+## fuzz: schemathesis against a live server, SQLite and PostgreSQL, every operation and caller (>= 10 000 cases; docs/reliability.md)
+fuzz: setup
+	$(BIN)/python bench/fuzz.py

@@ -63,6 +63,10 @@ def register(sub: Any) -> None:
     )
     r.set_defaults(func=cmd_db_restore)
 
+    from app.demo import register as register_demo  # `multical demo`: the live demo plant
+
+    register_demo(sub)
+
 
 def _settings() -> Any:
     from pydantic import ValidationError

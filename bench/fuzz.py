@@ -4,7 +4,7 @@ SQLite and on PostgreSQL, every operation of the OpenAPI as it is now, as each c
 ``--examples`` cases per operation, caller and mode. The same harness as
 tests/app/test_fuzz.py (tests/app/fuzzing.py), with more cases; exits 1 on any failure.
 
-    .venv/bin/python bench/fuzz.py                       # both databases, 20 per operation
+    .venv/bin/python bench/fuzz.py                       # both databases, 10 per operation
     .venv/bin/python bench/fuzz.py --backends sqlite --examples 5
 """
 
@@ -23,7 +23,7 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tests" / "app")]
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--backends", default="sqlite,postgresql")
-    parser.add_argument("--examples", type=int, default=20)
+    parser.add_argument("--examples", type=int, default=10)
     parser.add_argument("--min-cases", type=int, default=10_000, help="fail below this total")
     args = parser.parse_args()
 

@@ -1,4 +1,4 @@
-"""``multical demo``: simulated TX90 cells, calibrated and validated, before/after in a table."""
+"""``multical simulate-demo``: simulated TX90 cells calibrated and validated offline; a table."""
 
 from __future__ import annotations
 

@@ -162,8 +162,10 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     report_cli.register(sub)
     cell_cli.register(sub)
 
+    # `multical demo` (the live demo plant) comes with the service, app/demo
     d = sub.add_parser(
-        "demo", help="simulate, calibrate and validate TX90 cells; print before/after"
+        "simulate-demo",
+        help="simulate, calibrate and validate TX90 cells offline; print before/after",
     )
     d.add_argument("--seeds", type=int, default=20)
     d.add_argument("--per-position", type=int, default=8)

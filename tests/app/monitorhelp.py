@@ -168,17 +168,21 @@ def arrange_cell(
 def operate(op: httpx.Client, recal_id: int, timeout_s: float = 300.0) -> dict[str, Any]:
     """The virtual operator: mount where asked, approve what validates; returns the end state."""
     deadline = time.monotonic() + timeout_s
+    r: dict[str, Any] = {}
     while time.monotonic() < deadline:
-        r = ok(op.get(f"/api/v1/recalibrations/{recal_id}"))
-        if r["state"] == "awaiting_mount":
-            ok(op.post(
-                f"/api/v1/recalibrations/{recal_id}/confirm-mount",
-                json={"position": r["current_position"]},
-            ))  # fmt: skip
-        elif r["state"] == "awaiting_approval":
-            return dict(ok(op.post(f"/api/v1/recalibrations/{recal_id}/approve")))
-        elif r["state"] in ("active", "rejected", "failed", "cancelled"):
-            return dict(r)
+        try:  # the server may be down for a while (the restart tests): try again
+            r = ok(op.get(f"/api/v1/recalibrations/{recal_id}"))
+            if r["state"] == "awaiting_mount":
+                ok(op.post(
+                    f"/api/v1/recalibrations/{recal_id}/confirm-mount",
+                    json={"position": r["current_position"]},
+                ))  # fmt: skip
+            elif r["state"] == "awaiting_approval":
+                return dict(ok(op.post(f"/api/v1/recalibrations/{recal_id}/approve")))
+            elif r["state"] in ("active", "rejected", "failed", "cancelled"):
+                return dict(r)
+        except httpx.HTTPError:
+            pass
         time.sleep(0.2)
     raise AssertionError(f"recalibration {recal_id} stuck: {r}")
 

@@ -115,6 +115,10 @@ def test_backup_under_ingest_restores_every_acknowledged_reading(tmp_path: Path)
             assert job.status_code == 200
         assert httpx.get(again.url + "/api/v1/auth/me", headers=world.auth("admin")).is_success
     ids = _ids(fresh_url)
+    print(
+        f"backup took {finished - started:.2f} s under ingest; acknowledged before: {len(before)}, "
+        f"in all: {len(every)}, restored: {len(ids)}"
+    )
     assert len(ids) == len(set(ids))  # nothing twice
     assert before <= set(ids)  # everything acknowledged before the backup started
     assert set(ids) <= set(every)  # and nothing that was never acknowledged

@@ -184,3 +184,60 @@ def test_drift_alarm_recalibration_and_bump(plant: Plant) -> None:
     finally:
         for h in (drift, bump):
             h.halt()
+
+
+def test_killed_mid_job_resumes_without_losing_or_repeating_a_reading(plant: Plant) -> None:
+    """SIGKILL every process (server, and the workers of the plant topology) twice during a
+    recalibration: while a position's readings are half posted, and while it is solving.
+    After each restart the job resumes where it was; in the end every target of every
+    position has exactly one reading and the recalibration completes."""
+    import threading
+
+    op = api(plant)
+    h = arrange_cell(plant, op, "crash", CellConfig(seed=21, batch_size=2, **FAST))
+    h.start()
+    recal = ok(op.post("/api/v1/recalibrations", json={"robot_id": h.robot_id}))
+    result: dict[str, Any] = {}
+    t = threading.Thread(target=lambda: result.update(operate(op, recal["id"], 400)))
+    t.start()
+    try:
+
+        def half_posted() -> bool:
+            r = ok(op.get(f"/api/v1/recalibrations/{recal['id']}"))
+            if r["state"] != "measuring" or r["step"] < 1:
+                return False
+            jobs = ok(op.get("/api/v1/jobs", params={"cell_id": h.cell_id, "state": "running"}))
+            for j in jobs["items"]:
+                d = ok(op.get(f"/api/v1/jobs/{j['id']}"))
+                if d["kind"] == "calibration" and 0 < d["n_readings"] < len(d["targets"]):
+                    return True
+            return False
+
+        wait_for(half_posted, timeout_s=240, every_s=0.05)
+        plant.kill()
+        plant.start()
+        wait_for(
+            lambda: ok(op.get(f"/api/v1/recalibrations/{recal['id']}"))["state"] == "solving",
+            timeout_s=300,
+            every_s=0.05,
+        )
+        plant.kill()
+        plant.start()
+        t.join(timeout=400)
+        assert result.get("state") == "active", result
+        jobs = ok(op.get("/api/v1/jobs", params={"cell_id": h.cell_id, "limit": 500}))["items"]
+        positions = [
+            ok(op.get(f"/api/v1/jobs/{j['id']}"))
+            for j in jobs
+            if j["kind"] == "calibration" and j["state"] == "completed"
+        ]
+        assert sorted(p["position"] for p in positions) == [1, 2, 3, 4, 5]
+        for p in positions:
+            assert p["n_readings"] == len(p["targets"]), p
+        expected = result["progress"]["readings_expected"]
+        assert result["progress"]["readings"] == expected
+        session = ok(op.get(f"/api/v1/sessions/{result['session_id']}/export"))
+        assert len(session["measurements"]) == expected
+    finally:
+        h.halt()
+        t.join(timeout=5)

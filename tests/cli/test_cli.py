@@ -146,7 +146,7 @@ def test_score_result_and_nominal(pipeline: dict[str, Any]) -> None:
 
 
 def test_demo_prints_before_and_after(tmp_path: Path) -> None:
-    out = run("demo", "--seeds", "2", cwd=tmp_path)
+    out = run("simulate-demo", "--seeds", "2", cwd=tmp_path)
     assert out.returncode == 0, out.stderr
     assert "Traceback" not in out.stdout + out.stderr
     before = table_row(out.stdout, "before (nominal)")
