@@ -56,16 +56,17 @@ def _calibrated() -> tuple[dict[str, Any], Any]:
 def _check_inputs(result_doc: dict[str, Any]) -> dict[str, Any]:
     from multical.identify.result import load_result
     from multical.monitoring.check import CheckModel, CheckReadings
+    from multical.monitoring.targets import select_check_targets
     from multical.planning.collision import Cell
     from multical.planning.pool import generate_pool
-    from multical.monitoring.targets import select_check_targets
     from multical.robots.rod import Rod
     from multical.simulate.session import PAPER_FIXTURE_W_MM
 
     res = load_result(result_doc)
     model = CheckModel.from_result(res)
-    pool = generate_pool(res.robot, Rod(125, 500, 90), Cell(res.T_base_W, PAPER_FIXTURE_W_MM),
-                         positions=[0])  # fmt: skip
+    pool = generate_pool(
+        res.robot, Rod(125, 500, 90), Cell(res.T_base_W, PAPER_FIXTURE_W_MM), positions=[0]
+    )
     q = select_check_targets(model, np.rad2deg(pool.q_rad), K).joints_deg
     rng = np.random.default_rng(0)
     base = CheckReadings.of(q, rng.normal(0, 0.003, (K, 3)), "baseline")
@@ -128,22 +129,40 @@ def _task_contender(doc: dict[str, Any], inp: dict[str, Any], n_jobs: int) -> An
             id = None
 
         v = robots.create_parameter_version(
-            db, robot, ParameterVersionCreate(result=doc), _Actor()  # type: ignore[arg-type]
+            db,
+            robot,
+            ParameterVersionCreate(result=doc),
+            _Actor(),  # type: ignore[arg-type]
         )
         v.status = "active"
         cs = install_check_set(
-            db, robot, v, inp["q"].tolist(), position=1, o3_mm=None,
-            baseline={"joints_deg": inp["baseline"].joints_deg.tolist(),
-                      "displacement_mm": inp["baseline"].displacement_mm.tolist()},
-        )  # fmt: skip
+            db,
+            robot,
+            v,
+            inp["q"].tolist(),
+            position=1,
+            o3_mm=None,
+            baseline={
+                "joints_deg": inp["baseline"].joints_deg.tolist(),
+                "displacement_mm": inp["baseline"].displacement_mm.tolist(),
+            },
+        )
         jobs = []
         for _ in range(n_jobs):
             job = make_check_job(db, cell, robot, cs, "check")
             job.state, job.finished_at = "completed", utcnow()
             targets = db.query(JobTarget).filter(JobTarget.job_id == job.id).all()
             for t, d in zip(targets, inp["readings"].displacement_mm, strict=True):
-                db.add(Reading(session_id=job.session_id, job_id=job.id, target_id=t.id,
-                               position=1, joints_deg=t.joints_deg, displacement_mm=d.tolist()))  # fmt: skip
+                db.add(
+                    Reading(
+                        session_id=job.session_id,
+                        job_id=job.id,
+                        target_id=t.id,
+                        position=1,
+                        joints_deg=t.joints_deg,
+                        displacement_mm=d.tolist(),
+                    )
+                )
             jobs.append(job.id)
         del Job, Robot
     ids = iter(jobs)
@@ -164,19 +183,28 @@ def throughput(n_clients: int, jobs_per_client: int) -> dict[str, Any]:
 
 
 def _throughput(server: Any, n_clients: int, jobs_per_client: int) -> dict[str, Any]:
+    from liveserver import multical
+    from monitorhelp import ok
+
     from app.db import Database, make_engine, unit_of_work
     from app.models import Cell, Schedule
     from app.monitoring.service import install_check_set
     from app.robots import service as robots
     from app.robots.schemas import ParameterVersionCreate
-    from liveserver import multical
-    from monitorhelp import ok
 
     doc, _ = _calibrated()
     inp = _check_inputs(doc)
     env = server.env
-    multical(env, "admin", "create-user", "bench", "--role", "admin", "--password-stdin",
-             stdin="bench-password\n")  # fmt: skip
+    multical(
+        env,
+        "admin",
+        "create-user",
+        "bench",
+        "--role",
+        "admin",
+        "--password-stdin",
+        stdin="bench-password\n",
+    )
     token = multical(env, "admin", "create-token", "--user", "bench").split()[-1]
     op = httpx.Client(base_url=server.url, headers={"Authorization": f"Bearer {token}"})
     gateways: list[str] = []
@@ -186,10 +214,18 @@ def _throughput(server: Any, n_clients: int, jobs_per_client: int) -> dict[str, 
     for i in range(n_clients):
         cell = ok(op.post("/api/v1/cells", json={"name": f"c{i}"}))
         robot = ok(op.post("/api/v1/robots", json={"cell_id": cell["id"], "name": f"r{i}"}))
-        ok(op.post("/api/v1/rods", json={"cell_id": cell["id"], "l1_mm": 125, "l2_mm": 500,
-                                          "gamma_deg": 90}))  # fmt: skip
-        ok(op.post("/api/v1/fixtures", json={"cell_id": cell["id"],
-                                              "positions_mm": PAPER_FIXTURE_W_MM.tolist()}))  # fmt: skip
+        ok(
+            op.post(
+                "/api/v1/rods",
+                json={"cell_id": cell["id"], "l1_mm": 125, "l2_mm": 500, "gamma_deg": 90},
+            )
+        )
+        ok(
+            op.post(
+                "/api/v1/fixtures",
+                json={"cell_id": cell["id"], "positions_mm": PAPER_FIXTURE_W_MM.tolist()},
+            )
+        )
         gw = ok(op.post(f"/api/v1/cells/{cell['id']}/gateway-tokens", json={"name": "gw"}))
         gateways.append(gw["token"])
         robot_ids.append(robot["id"])
@@ -202,38 +238,64 @@ def _throughput(server: Any, n_clients: int, jobs_per_client: int) -> dict[str, 
         for rid in robot_ids:
             robot = robots.get_robot(db, rid)
             v = robots.create_parameter_version(
-                db, robot, ParameterVersionCreate(result=doc), _Actor()  # type: ignore[arg-type]
+                db,
+                robot,
+                ParameterVersionCreate(result=doc),
+                _Actor(),  # type: ignore[arg-type]
             )
             v.status = "active"
             install_check_set(
-                db, robot, v, inp["q"].tolist(), position=1, o3_mm=None,
-                baseline={"joints_deg": inp["baseline"].joints_deg.tolist(),
-                          "displacement_mm": inp["baseline"].displacement_mm.tolist()},
-            )  # fmt: skip
+                db,
+                robot,
+                v,
+                inp["q"].tolist(),
+                position=1,
+                o3_mm=None,
+                baseline={
+                    "joints_deg": inp["baseline"].joints_deg.tolist(),
+                    "displacement_mm": inp["baseline"].displacement_mm.tolist(),
+                },
+            )
             db.add(Schedule(robot_id=rid, interval_s=1, enabled=False))
         del Cell
     readings = inp["readings"]
 
     def run(kind: str) -> float:
         def client(i: int) -> None:
-            gw = httpx.Client(base_url=server.url, timeout=60,
-                              headers={"Authorization": f"Bearer {gateways[i]}"})  # fmt: skip
+            gw = httpx.Client(
+                base_url=server.url, timeout=60, headers={"Authorization": f"Bearer {gateways[i]}"}
+            )
             gw.post("/api/v1/gateway/heartbeat", json={"state": "idle"})
             for n in range(jobs_per_client):
                 if kind == "check":
                     ok(op.post(f"/api/v1/robots/{robot_ids[i]}/checks/run-now"))
                 else:
                     cid = ok(op.get(f"/api/v1/robots/{robot_ids[i]}"))["cell_id"]
-                    ok(op.post("/api/v1/jobs", json={"cell_id": cid, "kind": "calibration",
-                        "targets": [{"joints_deg": list(q)} for q in inp["q"].tolist()]}))  # fmt: skip
+                    ok(
+                        op.post(
+                            "/api/v1/jobs",
+                            json={
+                                "cell_id": cid,
+                                "kind": "calibration",
+                                "targets": [{"joints_deg": list(q)} for q in inp["q"].tolist()],
+                            },
+                        )
+                    )
                 offer = gw.get("/api/v1/gateway/next-job").json()
                 body = [
-                    {"target_id": t["target_id"], "joints_deg": t["joints_deg"],
-                     "displacement_mm": d.tolist(), "measured_at": "2026-12-12T08:00:00Z"}
+                    {
+                        "target_id": t["target_id"],
+                        "joints_deg": t["joints_deg"],
+                        "displacement_mm": d.tolist(),
+                        "measured_at": "2026-12-12T08:00:00Z",
+                    }
                     for t, d in zip(offer["targets"], readings.displacement_mm, strict=True)
-                ]  # fmt: skip
-                r = gw.post(f"/api/v1/gateway/jobs/{offer['job_id']}/readings", json=body,
-                            headers={"Idempotency-Key": f"{kind}-{i}-{n}-{time.time_ns()}"})  # fmt: skip
+                ]
+                r = gw.post(
+                    f"/api/v1/gateway/jobs/{offer['job_id']}/readings",
+                    json=body,
+                    headers={"Idempotency-Key": f"{kind}-{i}-{n}-{time.time_ns()}"},
+                )
                 assert r.status_code == 201, r.text
                 ok(gw.post(f"/api/v1/gateway/jobs/{offer['job_id']}/complete"))
             if kind == "check":  # done = evaluated: every result stored
@@ -253,7 +315,7 @@ def _throughput(server: Any, n_clients: int, jobs_per_client: int) -> dict[str, 
         return n_clients * jobs_per_client / (time.perf_counter() - t0)
 
     out: dict[str, Any] = {"clients": n_clients, "jobs": n_clients * jobs_per_client}
-    for rep in range(2):  # alternate so drift in machine load hits both
+    for _rep in range(2):  # alternate so drift in machine load hits both
         for kind in ("ingest-only", "check"):
             out.setdefault(kind, []).append(run(kind))
     out["ingest-only jobs/s"] = float(np.median(out.pop("ingest-only")))

@@ -53,9 +53,7 @@ class Plant:
     def start(self) -> None:
         self.starts += 1
         self.procs = [
-            self._spawn(
-                "serve", "--port", str(self.port), "--no-migrate", "--log-level", "warning"
-            )
+            self._spawn("serve", "--port", str(self.port), "--no-migrate", "--log-level", "warning")
         ]
         self.procs += [self._spawn("worker", "--threads", "2") for _ in range(self.n_workers)]
         deadline = time.monotonic() + 60

@@ -112,9 +112,7 @@ def test_drift_alarm_recalibration_and_bump(plant: Plant) -> None:
 
         # -- the drifting robot: warning, then alarm, at the checks the truth says -----------
         alarm = wait_for(
-            lambda: next(
-                (a for a in _alarms(op, drift.robot_id) if a["level"] == "alarm"), None
-            ),
+            lambda: next((a for a in _alarms(op, drift.robot_id) if a["level"] == "alarm"), None),
             timeout_s=240,
         )
         assert alarm["kind"] == "robot" and alarm["sets_stop_flag"]
@@ -168,9 +166,7 @@ def test_drift_alarm_recalibration_and_bump(plant: Plant) -> None:
 
         # -- the bumped device: a device alarm, not a robot alarm ----------------------------
         dev = wait_for(
-            lambda: next(
-                (a for a in _alarms(op, bump.robot_id) if a["kind"] == "device"), None
-            ),
+            lambda: next((a for a in _alarms(op, bump.robot_id) if a["kind"] == "device"), None),
             timeout_s=240,
         )
         assert not dev["sets_stop_flag"]

@@ -167,3 +167,33 @@ def test_detmax_plans_identify_simulated_robots_better_than_random_plans() -> No
     plan_mm, rand_mm = np.array(errs["plan"]), np.array(errs["random"])
     assert np.median(plan_mm) < np.median(rand_mm)
     assert (plan_mm < rand_mm).sum() >= 10, (plan_mm, rand_mm)
+
+
+@cache
+def _pool_with_positions() -> tuple[np.ndarray, np.ndarray]:
+    robot, rod = staubli_tx90(), Rod(125, 500, 90)
+    cell = Cell(default_T_base_W(), PAPER_FIXTURE_W_MM)
+    pool = generate_pool(robot, rod, cell)
+    G = design_rows(rod.tcp_mdh(robot.mdh), pool.q_rad, cell.T_base_W)
+    return G, pool.position_index
+
+
+def test_cover_positions_gives_every_position_its_share_at_a_small_cost() -> None:
+    from multical.measurement.errors import InputError
+    from multical.planning.detmax import cover_positions
+
+    G, pos = _pool_with_positions()
+    sel = detmax(G, 30, rng=np.random.default_rng(1))
+    before = np.bincount(pos[sel.index], minlength=5)
+    covered = cover_positions(G, sel, pos, 5, 3)
+    after = np.bincount(pos[covered.index], minlength=5)
+    assert len(covered.index) == 30 and len(set(covered.index.tolist())) == 30
+    assert after.min() >= 3, (before, after)
+    # the exchange keeps what DETMAX chose where it can: the O1 given up is small
+    o1 = observability_of(G[sel.index]).as_dict()["O1"]
+    o1_cov = covered.observability.as_dict()["O1"]
+    assert o1_cov > 0.95 * o1
+    if before.min() >= 3:  # already covered: nothing changes
+        assert np.array_equal(covered.index, sel.index)
+    with pytest.raises(InputError, match="min_per_position"):
+        cover_positions(G, sel, pos, 5, 7)
