@@ -3,7 +3,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test test-fast test-all lint bench setup serve bench-ingest fuzz
+.PHONY: demo test test-slow test-fast test-all lint bench setup serve bench-ingest fuzz
 
 $(BIN)/multical: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -13,9 +13,10 @@ $(BIN)/multical: pyproject.toml
 
 setup: $(BIN)/multical
 
-## demo: simulate a TX90 session, calibrate it, print before/after accuracy
+## demo: a live demo plant: the service on :8000, three virtual cells, alarms and recalibrations (ARGS="--duration 60")
+ARGS ?=
 demo: setup
-	$(BIN)/multical demo
+	$(BIN)/multical demo --auto-operator $(ARGS)
 
 ## lint: ruff (lint + format check) and mypy on the packages (library and service)
 lint: setup
@@ -24,16 +25,20 @@ lint: setup
 	$(BIN)/mypy
 	$(BIN)/mypy -p app
 
-## test: lint, then every test (the slow statistical ones included; CI runs this: .ci/run)
+## test: lint, then every test but the `slow` ones (CI runs this, then test-slow: .ci/run)
 test: lint
-	$(BIN)/pytest -q
+	$(BIN)/pytest -q -m "not slow"
+
+## test-slow: the `slow` tests (statistics, the PostgreSQL+Redis plant, the demo, crash runs)
+test-slow: setup
+	$(BIN)/pytest -q -m slow
 
 ## test-fast: lint, then the tests without the `slow` marker
 test-fast: lint
 	$(BIN)/pytest -m "not slow" -q
 
-## test-all: the same as test (kept for habit)
-test-all: test
+## test-all: test, then test-slow
+test-all: test test-slow
 
 ## bench: benchmarks against their side-by-side baselines (prints; `bench/run.py --write` updates docs/benchmarks.md)
 bench: setup

@@ -15,6 +15,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel
+from sqlalchemy.exc import DataError
 from sqlalchemy.exc import TimeoutError as PoolTimeout
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
@@ -176,6 +177,17 @@ def install(app: FastAPI) -> None:
             field,
             headers=getattr(exc, "headers", None),
             instance=request.url.path,
+        )
+
+    @app.exception_handler(DataError)
+    async def _refused_by_database(request: Request, exc: DataError) -> JSONResponse:
+        """A value the schema let through but the database refuses (PostgreSQL: a NUL
+        character in text, a number out of its range): the input's fault, so a 422."""
+        reason = str(exc.orig).strip().splitlines()[0] if exc.orig else "invalid value"
+        nul = (k for k, v in request.query_params.multi_items() if "\x00" in v or "\x00" in k)
+        field = next((f"query.{k}" for k in nul), "body")
+        return problem_response(
+            422, f"the database refuses a value: {reason}", field, instance=request.url.path
         )
 
     @app.exception_handler(PoolTimeout)

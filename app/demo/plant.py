@@ -535,5 +535,16 @@ def _run(opts: DemoOptions) -> int:
         server.stop()
         for s, handler in previous.items():
             signal.signal(s, handler)
-    print(json.dumps(doc, indent=1))
+    print(json.dumps(_rounded(doc), indent=1))
     return 0
+
+
+def _rounded(x: Any) -> Any:
+    """Floats to 4 decimals (0.1 um) for a readable summary."""
+    if isinstance(x, float):
+        return round(x, 4)
+    if isinstance(x, dict):
+        return {k: _rounded(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_rounded(v) for v in x]
+    return x

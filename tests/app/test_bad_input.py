@@ -211,3 +211,20 @@ def test_parameter_version_refuses_bad_input(
     refused(json.dumps(body)[:-3], 422, "body")
     assert _counts(db) == before
     assert _raw(small, url, json.dumps(body), op).status_code == 201  # the good one is stored
+
+
+def test_nul_characters_are_refused_where_the_database_cannot_store_them(
+    backend: str, client: TestClient, world: World, db: Session
+) -> None:
+    """PostgreSQL text cannot hold NUL: a 422 naming where it was, not a 500 (found by
+    fuzzing); SQLite stores it."""
+    op = world.auth("operator")
+    r = client.post("/api/v1/tokens", json={"name": "ci\u0000x"}, headers=op)
+    q = client.get("/api/v1/jobs", params={"state": "run\u0000ning"}, headers=op)
+    login = client.post("/api/v1/auth/login", json={"username": "a\u0000", "password": "x"})
+    if backend == "postgresql":
+        assert "NUL" in assert_problem(r, 422, "body")["detail"]
+        assert_problem(q, 422, "query.state")
+        assert_problem(login, 422, "body")
+    else:
+        assert (r.status_code, q.status_code, login.status_code) == (201, 200, 401)

@@ -41,7 +41,7 @@ def _redis_url() -> str | None:
         return None
 
 
-@pytest.fixture(params=["embedded", "plant"])
+@pytest.fixture(params=["embedded", pytest.param("plant", marks=pytest.mark.slow)])
 def plant(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Plant]:
     """embedded: SQLite, the consumer inside `multical serve`; plant: PostgreSQL, Redis and
     two `multical worker` processes."""
