@@ -245,32 +245,41 @@ def api_client(url: str, password: str) -> httpx.Client:
 
 
 # -- the cells ---------------------------------------------------------------------------------
-def arrange_cell(op: httpx.Client, url: str, spec: CellSpec) -> Cell:
-    """Cell, robot (nominal TX90), rod, fixture (its installed pose known to a few mm), gateway
-    token and a check schedule (every intermission); the virtual cell is built, not started."""
-    config = CellConfig(**spec.config, **TIMING)  # type: ignore[arg-type]
-    cell = ok(op.post("/api/v1/cells", json={"name": spec.name}))
-    robot = ok(op.post("/api/v1/robots", json={"cell_id": cell["id"], "name": f"{spec.name}-tx90"}))
+def provision_cell(
+    op: httpx.Client, name: str, config: CellConfig, interval_s: int = 1
+) -> tuple[dict[str, Any], dict[str, Any], str]:
+    """Over the operator API: cell, robot (nominal TX90), rod, fixture (its installed pose
+    known to a few mm, as an installer measures it), a gateway token and a check schedule.
+    Returns the cell and robot documents and the gateway token's secret."""
+    cell = ok(op.post("/api/v1/cells", json={"name": name}))
+    robot = ok(op.post("/api/v1/robots", json={"cell_id": cell["id"], "name": f"{name}-tx90"}))
     rod = config.rod
     ok(op.post("/api/v1/rods", json={
         "cell_id": cell["id"], "l1_mm": rod.l1_mm, "l2_mm": rod.l2_mm, "gamma_deg": rod.gamma_deg,
     }))  # fmt: skip
-    T = np.asarray(config.T_base_W)
+    T_base_W = np.asarray(config.T_base_W)
     ok(op.post("/api/v1/fixtures", json={
         "cell_id": cell["id"],
         "positions_mm": np.asarray(config.fixture_W_mm).tolist(),
         "home_position": 1,
-        "base_origin_mm": (T[:3, 3] + [2.0, -1.5, 1.0]).tolist(),
-        "base_yaw_deg": float(np.rad2deg(np.arctan2(T[1, 0], T[0, 0]))) + 0.3,
+        "base_origin_mm": (T_base_W[:3, 3] + [2.0, -1.5, 1.0]).tolist(),
+        "base_yaw_deg": float(np.rad2deg(np.arctan2(T_base_W[1, 0], T_base_W[0, 0]))) + 0.3,
     }))  # fmt: skip
     token = ok(op.post(f"/api/v1/cells/{cell['id']}/gateway-tokens", json={"name": "gateway"}))
-    ok(op.post("/api/v1/schedules", json={"robot_id": robot["id"], "interval_s": 1}))
+    ok(op.post("/api/v1/schedules", json={"robot_id": robot["id"], "interval_s": interval_s}))
+    return cell, robot, str(token["token"])
+
+
+def arrange_cell(op: httpx.Client, url: str, spec: CellSpec) -> Cell:
+    """A demo cell provisioned on the server; the virtual cell is built, not started."""
+    config = CellConfig(**spec.config, **TIMING)  # type: ignore[arg-type]
+    cell, robot, secret = provision_cell(op, spec.name, config)
 
     def log(line: str) -> None:
         if "stop flag" in line or "unreachable" in line:
             say(f"{spec.name}: {line.strip()}")
 
-    vc = VirtualCell(config, GatewayClient(url, token.get("token") or token["secret"]), log=log)
+    vc = VirtualCell(config, GatewayClient(url, secret), log=log)
     return Cell(spec, cell["id"], robot["id"], vc, float(robot["warning_level_mm"]))
 
 

@@ -19,6 +19,7 @@ import httpx
 import numpy as np
 from liveserver import free_port, multical, service_env
 
+from app.demo.plant import provision_cell
 from multical.cell.client import GatewayClient
 from multical.cell.virtual import CellConfig, VirtualCell
 from multical.kinematics.mdh import fk_tcp
@@ -132,25 +133,9 @@ def ok(r: httpx.Response) -> Any:
 def arrange_cell(
     plant: Plant, op: httpx.Client, name: str, config: CellConfig, interval_s: int = 1
 ) -> Handle:
-    """Cell, robot (nominal TX90), rod, fixture (installed pose known to a few mm), gateway
-    token and a check schedule; the virtual cell is built but not started."""
-    cell = ok(op.post("/api/v1/cells", json={"name": name}))
-    robot = ok(op.post("/api/v1/robots", json={"cell_id": cell["id"], "name": f"{name}-tx90"}))
-    rod = config.rod
-    ok(op.post("/api/v1/rods", json={
-        "cell_id": cell["id"], "l1_mm": rod.l1_mm, "l2_mm": rod.l2_mm, "gamma_deg": rod.gamma_deg,
-    }))  # fmt: skip
-    T = np.asarray(config.T_base_W)
-    ok(op.post("/api/v1/fixtures", json={
-        "cell_id": cell["id"],
-        "positions_mm": np.asarray(config.fixture_W_mm).tolist(),
-        "home_position": 1,
-        "base_origin_mm": (T[:3, 3] + [2.0, -1.5, 1.0]).tolist(),
-        "base_yaw_deg": float(np.rad2deg(np.arctan2(T[1, 0], T[0, 0]))) + 0.3,
-    }))  # fmt: skip
-    token = ok(op.post(f"/api/v1/cells/{cell['id']}/gateway-tokens", json={"name": "gw"}))
-    secret = token.get("token") or token.get("secret")
-    ok(op.post("/api/v1/schedules", json={"robot_id": robot["id"], "interval_s": interval_s}))
+    """A cell provisioned as the demo does (``app.demo.plant.provision_cell``); the virtual
+    cell is built but not started."""
+    cell, robot, secret = provision_cell(op, name, config, interval_s)
     handle = Handle(name, cell["id"], robot["id"], secret, None)  # type: ignore[arg-type]
 
     def log(line: str) -> None:

@@ -8,8 +8,10 @@ session so the error map has check points) and ``cell-2`` with a TX90 never cali
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,7 +20,13 @@ import httpx
 from liveserver import LiveServer, multical
 
 CHROMIUM = "/usr/bin/chromium"
-IMG_DIR = Path(__file__).resolve().parents[2] / "docs" / "img"
+# the README's screenshots are rewritten only on request (MULTICAL_UPDATE_SCREENSHOTS=1), so a
+# test run leaves the checkout clean; otherwise they go to a temporary folder
+IMG_DIR = (
+    Path(__file__).resolve().parents[2] / "docs" / "img"
+    if os.environ.get("MULTICAL_UPDATE_SCREENSHOTS") == "1"
+    else Path(tempfile.gettempdir()) / "multical-screenshots"
+)
 ADMIN, PASSWORD = "alice", "alice-password-1"
 FIXTURE_MM = [
     [0.0, 0.0, 0.0],
