@@ -1,0 +1,262 @@
+"""docker/: the image and the plant. No Docker engine runs on this machine, so the image is
+not built here; what can be checked without one is: the compose file is a coherent plant
+(services, start order, health checks, settings that exist), the Dockerfile runs as non-root
+with a health check and its build context holds everything the service reads at run time,
+and the compose services' own commands, environment and health checks,
+started as processes against this machine's PostgreSQL and Redis, make a working plant that
+two virtual cells drive through commissioning and checks, with the tasks run by the workers."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+from appdbs import drop_database, new_database, postgres_available
+from composeplant import (
+    INFRASTRUCTURE,
+    ROOT,
+    InterpolationError,
+    Topology,
+    dockerfile_instructions,
+    final_stage,
+    ignored,
+    image_env,
+    interpolate,
+    load_compose,
+)
+from liveserver import free_port
+
+from app.demo.plant import provision_cell
+from app.settings import Settings
+from multical.cell.client import GatewayClient
+from multical.cell.virtual import CellConfig, VirtualCell
+
+SERVICE = "multical:latest"
+
+
+def test_the_plant_has_its_services_in_start_order() -> None:
+    compose = load_compose()
+    services = compose["services"]
+    assert set(services) == {"postgres", "redis", "migrate", "api", "worker"}
+    for name in ("migrate", "api", "worker"):
+        assert services[name]["image"] == SERVICE
+        assert services[name]["build"] == {"context": "..", "dockerfile": "docker/Dockerfile"}
+    for name in INFRASTRUCTURE:  # a pinned major version, a health check, data on a volume
+        image = services[name]["image"]
+        assert ":" in image and image.split(":")[1][0].isdigit(), image
+        assert services[name]["healthcheck"]["test"][0] == "CMD"
+        assert services[name]["volumes"]
+    assert services["migrate"]["depends_on"] == {"postgres": {"condition": "service_healthy"}}
+    assert services["migrate"]["restart"] == "no"
+    for name in ("api", "worker"):
+        assert services[name]["depends_on"] == {
+            "migrate": {"condition": "service_completed_successfully"},
+            "redis": {"condition": "service_healthy"},
+        }
+        assert services[name]["environment"]["MULTICAL_WORKER"] == "external"
+    assert services["worker"]["deploy"]["replicas"] == 2
+    assert Topology("", "", 0, Path(), "").order() == ["migrate", "api", "worker"]
+    # only the API is published; the viewer listens on 127.0.0.1 inside the API container
+    assert services["api"]["ports"] == ["${MULTICAL_PUBLISH:-8000}:8000"]
+    assert all("ports" not in s for n, s in services.items() if n != "api")
+
+
+def test_every_multical_variable_is_a_setting() -> None:
+    names = set(image_env())
+    for service in load_compose()["services"].values():
+        names |= set(service.get("environment", {}))
+    multical = {n for n in names if n.startswith("MULTICAL_")}
+    assert {"MULTICAL_DATABASE_URL", "MULTICAL_QUEUE_URL", "MULTICAL_SECRET_KEY"} <= multical
+    fields = set(Settings.model_fields)
+    unknown = sorted(n for n in multical if n.removeprefix("MULTICAL_").lower() not in fields)
+    assert not unknown, f"not settings (typos?): {unknown}"
+
+
+def test_the_secret_must_be_given() -> None:
+    secret = load_compose()["services"]["api"]["environment"]["MULTICAL_SECRET_KEY"]
+    with pytest.raises(InterpolationError, match="MULTICAL_SECRET_KEY: set MULTICAL_SECRET_KEY"):
+        interpolate(secret, {})
+    assert interpolate(secret, {"MULTICAL_SECRET_KEY": "s" * 32}) == "s" * 32
+    url = load_compose()["services"]["api"]["environment"]["MULTICAL_DATABASE_URL"]
+    assert interpolate(url, {}) == "postgresql+psycopg://multical:multical@postgres:5432/multical"
+
+
+def test_the_image_is_slim_non_root_and_health_checked() -> None:
+    stage = final_stage()
+    assert stage[0][0] == "FROM" and stage[0][1].endswith("-slim")
+    users = [rest for word, rest in stage if word == "USER"]
+    assert users and users[-1].split(":")[0] not in ("root", "0")
+    health = [rest for word, rest in stage if word == "HEALTHCHECK"]
+    assert len(health) == 1 and '"app.system.healthcheck", "api"' in health[0]
+    assert [rest for word, rest in stage if word == "EXPOSE"] == ["8000"]
+    env = image_env()
+    assert env["MULTICAL_ENVIRONMENT"] == "production" and env["MULTICAL_PORT"] == "8000"
+
+
+def test_the_build_context_holds_what_the_service_reads() -> None:
+    tracked = subprocess.run(
+        ["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True
+    ).stdout.split()
+    needed = [
+        p
+        for p in tracked
+        if p.split("/")[0] in ("multical", "app", "migrations")
+        or p in ("pyproject.toml", "README.md", "alembic.ini")
+    ]
+    assert any(p.startswith("app/dashboard/templates/") for p in needed)
+    assert any(p.startswith("migrations/versions/") for p in needed)
+    assert [p for p in needed if ignored(p)] == []
+    for p in ("tests/app/test_api.py", "bench/run.py", ".venv/bin/python", "data/x.sqlite3"):
+        assert ignored(p), p
+    for word, rest in dockerfile_instructions():
+        if word == "COPY" and not rest.startswith("--from"):
+            for source in rest.split()[:-1]:
+                inside = [p for p in tracked if p == source or p.startswith(source + "/")]
+                assert inside and not [p for p in inside if ignored(p)], source
+
+
+@pytest.mark.parametrize("name", ["migrate", "api", "worker"])
+def test_the_compose_commands_are_real_commands(name: str) -> None:
+    argv = Topology("", "", 8000, Path(), "").argv(load_compose()["services"][name]["command"])
+    out = subprocess.run([*argv, "--help"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+
+
+def test_the_healthcheck_names_what_is_down(tmp_path: Path) -> None:
+    def check(*args: str, **env: str) -> subprocess.CompletedProcess[str]:
+        base = {"MULTICAL_DATA_DIR": str(tmp_path), "PATH": "/usr/bin:/bin"}
+        return subprocess.run(
+            [sys.executable, "-m", "app.system.healthcheck", *args],
+            env={**base, **env},
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+
+    api = check("api", MULTICAL_PORT=str(free_port()))
+    assert api.returncode == 1 and "/healthz" in api.stderr
+    worker = check("worker", MULTICAL_QUEUE_URL=f"redis://127.0.0.1:{free_port()}/0")
+    assert worker.returncode == 1 and "queue (redis://" in worker.stderr
+    assert check("worker").returncode == 0  # SQLite database and queue in the data folder
+    assert check().returncode == 2 and "usage" in check().stderr
+
+
+def _redis_db() -> str:
+    import redis
+
+    try:
+        redis.Redis.from_url("redis://127.0.0.1:6379/0", socket_timeout=1).ping()
+    except Exception:
+        pytest.skip("Redis is not running on 127.0.0.1:6379")
+    url = f"redis://127.0.0.1:6379/{1 + uuid.uuid4().int % 14}"
+    redis.Redis.from_url(url).flushdb()
+    return url
+
+
+def _ok(r: httpx.Response) -> Any:
+    assert r.is_success, (r.status_code, r.text)
+    return r.json()
+
+
+def _wait(predicate: Any, timeout_s: float, what: str) -> Any:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.5)
+    raise AssertionError(f"timed out after {timeout_s} s: {what}")
+
+
+def _commission(op: httpx.Client, robot_id: int) -> dict[str, Any]:
+    recal = _ok(
+        op.post("/api/v1/recalibrations", json={"robot_id": robot_id, "n_configurations": 20})
+    )
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline:
+        r = _ok(op.get(f"/api/v1/recalibrations/{recal['id']}"))
+        if r["state"] == "awaiting_mount":
+            _ok(op.post(f"/api/v1/recalibrations/{recal['id']}/confirm-mount",
+                        json={"position": r["current_position"]}))  # fmt: skip
+        elif r["state"] == "awaiting_approval":
+            return dict(_ok(op.post(f"/api/v1/recalibrations/{recal['id']}/approve")))
+        elif r["state"] in ("active", "rejected", "failed", "cancelled"):
+            return dict(r)
+        time.sleep(0.3)
+    raise AssertionError(f"recalibration {recal['id']} stuck")
+
+
+def test_the_compose_plant_runs_as_processes(tmp_path: Path) -> None:
+    if not postgres_available():
+        pytest.skip("PostgreSQL is not running on 127.0.0.1:5432")
+    url = new_database("postgresql", tmp_path)
+    plant = Topology(url, _redis_db(), free_port(), tmp_path, "compose-test-secret-0123456789")
+    stops: list[threading.Event] = []
+    threads: list[threading.Thread] = []
+    try:
+        one_shot = {
+            dep
+            for s in plant.compose["services"].values()
+            for dep, how in s.get("depends_on", {}).items()
+            if how["condition"] == "service_completed_successfully"
+        }
+        for name in plant.order():
+            if name in one_shot:
+                done = plant.run_once(name)
+                assert done.returncode == 0, (name, done.stdout, done.stderr)
+                continue
+            plant.start(name)
+            for k in range(plant.replicas(name)):
+                _wait(lambda n=name, k=k: plant.healthy(n, k).returncode == 0, 60, f"{name} {k}")
+        env = plant.env("api")  # `docker compose exec api multical admin ...`
+        admin = [sys.executable, "-m", "multical.cli", "admin"]
+        subprocess.run([*admin, "create-user", "boss", "--role", "admin", "--password-stdin"],
+                       env=env, input="boss-password-1\n", text=True, check=True)  # fmt: skip
+        token = subprocess.run([*admin, "create-token", "--user", "boss"], env=env, text=True,
+                               capture_output=True, check=True).stdout.split()[-1]  # fmt: skip
+        base = f"http://127.0.0.1:{plant.port}"
+        op = httpx.Client(base_url=base, headers={"Authorization": f"Bearer {token}"}, timeout=60)
+        timing = {"time_scale": 1200.0, "production_s": 600.0, "intermission_s": 240.0}
+        robots = []
+        for k, name in enumerate(("cell-a", "cell-b")):
+            config = CellConfig(seed=40 + k, poll_s=20.0, **timing)
+            _cell, robot, secret = provision_cell(op, name, config)
+            stop = threading.Event()
+            vc = VirtualCell(config, GatewayClient(base, secret))
+            threads.append(threading.Thread(target=vc.run, kwargs={"stop_event": stop}))
+            stops.append(stop)
+            robots.append(robot["id"])
+        for t in threads:
+            t.start()
+        for robot_id in robots:  # plan, solve, validate: worker tasks
+            assert _commission(op, robot_id)["state"] == "active"
+
+        def evaluated(robot_id: int) -> list[dict[str, Any]]:
+            items = _ok(op.get(f"/api/v1/robots/{robot_id}/checks"))["items"]
+            return [c for c in items if not c["is_baseline"] and c["robot_drift_mm"] is not None]
+
+        for robot_id in robots:  # checks evaluated by the workers
+            checks = _wait(
+                lambda r=robot_id: len(evaluated(r)) >= 2 and evaluated(r), 180, "checks"
+            )
+            assert all(c["robot_level"] == "ok" for c in checks), checks
+        logs = [plant.log("worker", k) for k in range(plant.replicas("worker"))]
+        for task in ("jobs.plan", "jobs.solve", "monitoring.evaluate_check"):
+            assert any(task in log for log in logs), task
+        assert "monitoring.evaluate_check" not in plant.log("api")  # the API runs no tasks
+        for k in range(plant.replicas("worker")):
+            assert plant.healthy("worker", k).returncode == 0
+    finally:
+        for s in stops:
+            s.set()
+        for t in threads:
+            t.join(60)
+        plant.stop()
+        drop_database(url)
