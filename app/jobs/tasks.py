@@ -111,8 +111,6 @@ def solve_recalibration(ctx: TaskContext, recal_id: int) -> None:
             return
         robot = db.get(Robot, recal.robot_id)
         assert robot is not None
-        from app.models import User
-
         version = robots.create_parameter_version(
             db,
             robot,
@@ -121,7 +119,7 @@ def solve_recalibration(ctx: TaskContext, recal_id: int) -> None:
                 session_id=recal.session_id,
                 note=f"recalibration {recal.id}",
             ),
-            User(id=recal.created_by_id) if recal.created_by_id else _system_user(),
+            recal.created_by_id,
         )
         try:
             targets, o3 = check_targets_deg(db, robot, version)
@@ -163,14 +161,6 @@ def solve_recalibration(ctx: TaskContext, recal_id: int) -> None:
             candidate_version_id=version.id,
             validation=validation,
         )
-
-
-class _SystemUser:
-    id = None
-
-
-def _system_user() -> Any:
-    return _SystemUser()
 
 
 @task("jobs.validate_recalibration", retries=1, retry_delay_s=2.0)

@@ -186,7 +186,7 @@ def create_version(
     robot_id: Id, body: schemas.ParameterVersionCreate, db: SessionDep, user: CurrentOperator
 ) -> ParameterVersion:
     """Record a calibration result (multical.result/1) as a candidate version."""
-    return service.create_parameter_version(db, service.get_robot(db, robot_id), body, user)
+    return service.create_parameter_version(db, service.get_robot(db, robot_id), body, user.id)
 
 
 @router.get(

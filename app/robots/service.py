@@ -127,8 +127,9 @@ def add_fixture(db: Session, body: schemas.FixtureCreate) -> Fixture:
 
 
 def create_parameter_version(
-    db: Session, robot: Robot, body: schemas.ParameterVersionCreate, actor: User
+    db: Session, robot: Robot, body: schemas.ParameterVersionCreate, actor_id: int | None
 ) -> ParameterVersion:
+    """A new (proposed) version; ``actor_id`` None when the system made it (a task)."""
     from app.models import MeasurementSession
     from multical.identify.result import load_result
     from multical.measurement.errors import InputError
@@ -167,7 +168,7 @@ def create_parameter_version(
         session_id=body.session_id,
         solver_options=dict((body.result.get("solver") or {}).get("options") or {}),
         note=body.note,
-        created_by_id=actor.id,
+        created_by_id=actor_id,
     )
     db.add(version)
     flush_unique(db, "path.robot_id", "this version number")
