@@ -205,3 +205,25 @@ class Topology:
 
     def log(self, name: str, replica: int = 0) -> str:
         return (self.work / f"{name}-{replica}.log").read_text(errors="replace")
+
+
+def instruction_json(word: str) -> list[str]:
+    """The exec-form arguments of the final stage's CMD, or of HEALTHCHECK's CMD."""
+    import json
+
+    rest = next(r for w, r in reversed(final_stage()) if w == word)
+    return list(json.loads(rest[rest.index("[") :]))
+
+
+def copy_build_context(dest: Path) -> list[str]:
+    """The tracked files the build context keeps (Dockerfile.dockerignore), copied to dest."""
+    import shutil
+
+    tracked = subprocess.run(
+        ["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True
+    ).stdout.split()
+    kept = [p for p in tracked if not ignored(p)]
+    for p in kept:
+        (dest / p).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(ROOT / p, dest / p)
+    return kept

@@ -8,6 +8,7 @@ two virtual cells drive through commissioning and checks, with the tasks run by 
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import threading
@@ -24,10 +25,12 @@ from composeplant import (
     ROOT,
     InterpolationError,
     Topology,
+    copy_build_context,
     dockerfile_instructions,
     final_stage,
     ignored,
     image_env,
+    instruction_json,
     interpolate,
     load_compose,
 )
@@ -260,3 +263,54 @@ def test_the_compose_plant_runs_as_processes(tmp_path: Path) -> None:
             t.join(60)
         plant.stop()
         drop_database(url)
+
+
+@pytest.mark.slow
+def test_the_image_install_serves_from_its_build_context_alone(tmp_path: Path) -> None:
+    """The Dockerfile's steps minus the base image: only the build context, a fresh venv with
+    the ``service`` extra (no dev packages), the image's ENV, WORKDIR, CMD and HEALTHCHECK."""
+    src, venv, data = tmp_path / "opt-multical", tmp_path / "opt-venv", tmp_path / "var-lib"
+    kept = copy_build_context(src)
+    assert "alembic.ini" in kept and not any(p.startswith("tests/") for p in kept)
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
+    pip = subprocess.run(
+        [str(venv / "bin" / "pip"), "install", "-q", "-e", f"{src}[service]"],
+        capture_output=True, text=True, timeout=900,
+    )  # fmt: skip
+    assert pip.returncode == 0, pip.stderr[-3000:]
+    data.mkdir()
+    port = free_port()
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("MULTICAL_", "VIRTUAL_ENV"))}
+    env.update(image_env())
+    env.update(
+        PATH=f"{venv / 'bin'}:/usr/bin:/bin",
+        MULTICAL_DATA_DIR=str(data),
+        MULTICAL_PORT=str(port),
+        MULTICAL_HOST="127.0.0.1",
+        MULTICAL_SECRET_KEY="image-test-secret-0123456789",
+        MPLCONFIGDIR=str(tmp_path / "mpl"),
+    )
+    cmd, health = instruction_json("CMD"), instruction_json("HEALTHCHECK")
+    assert cmd[0] == "multical" and health[0] == "python"
+    log = open(tmp_path / "serve.log", "wb")  # noqa: SIM115
+    server = subprocess.Popen(cmd, cwd=data, env=env, stdout=log, stderr=subprocess.STDOUT)
+    try:
+        _wait(
+            lambda: subprocess.run(health, cwd=data, env=env, capture_output=True).returncode == 0,
+            90,
+            "the image's HEALTHCHECK",
+        )  # the CMD migrated the SQLite database in the data volume and serves
+        assert (data / "multical.sqlite3").exists()
+        base = f"http://127.0.0.1:{port}"
+        login = httpx.get(base + "/login", timeout=10)
+        assert login.status_code == 200 and "/static/app.css" in login.text
+        assert httpx.get(base + "/static/app.css", timeout=10).status_code == 200
+        worker = subprocess.run(
+            ["python", "-m", "app.system.healthcheck", "worker"], cwd=data, env=env,
+            capture_output=True, text=True,
+        )  # fmt: skip
+        assert worker.returncode == 0, worker.stderr
+    finally:
+        server.terminate()
+        server.wait(30)
+        log.close()
