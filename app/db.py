@@ -8,6 +8,15 @@ the busy timeout says. Within one process, writers also queue on a lock before t
 connection: SQLite's busy handler polls with growing sleeps and lets some waiters starve past
 any timeout under many concurrent writers, while the lock hands the database over at once, in
 arrival order. It is an asyncio lock, so waiting requests hold no worker thread.
+
+On either database a request also takes one of as many session slots as the pool has
+connections (``pool_size`` + ``max_overflow``) before it opens its session, and keeps it until
+the session is closed. A request's session keeps its connection across the several worker
+threads FastAPI runs it on (dependencies, the endpoint, the commit), handing each thread back
+in between; without the slots, more concurrent requests than connections could leave every
+worker thread blocked on the pool while the connections' holders wait for a thread to finish
+in: nothing moved until the pool timeout (then 503). With them, extra requests wait in the
+event loop, holding neither a thread nor a connection.
 """
 
 from __future__ import annotations
@@ -21,6 +30,7 @@ from typing import Any
 from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy.pool import QueuePool
 
 WRITE_LOCK_OPTION = "multical_sqlite_begin"
 
@@ -70,15 +80,49 @@ def writer_engine(engine: Engine) -> Engine:
     return engine.execution_options(**{WRITE_LOCK_OPTION: "IMMEDIATE"})
 
 
-class Database:
-    """The app's engine and two session factories: readers, and writers (SQLite: IMMEDIATE)."""
+def pool_capacity(engine: Engine) -> int | None:
+    """The most connections the engine's pool hands out at once (None: no such limit)."""
+    pool = engine.pool
+    if not isinstance(pool, QueuePool):
+        return None
+    overflow = int(pool._max_overflow)
+    return None if overflow < 0 else pool.size() + overflow
 
-    def __init__(self, engine: Engine) -> None:
+
+class Database:
+    """The app's engine and two session factories: readers, and writers (SQLite: IMMEDIATE).
+
+    ``max_sessions``: request sessions open at once (default: the pool's capacity)."""
+
+    def __init__(self, engine: Engine, max_sessions: int | None = None) -> None:
         self.engine = engine
         self.read_sessions = sessionmaker(bind=engine, expire_on_commit=False)
         self.write_sessions = sessionmaker(bind=writer_engine(engine), expire_on_commit=False)
         self._serialise_writers = engine.dialect.name == "sqlite"
         self._write_lock: asyncio.Lock | None = None
+        self.max_sessions = max_sessions if max_sessions is not None else pool_capacity(engine)
+        self._slots: asyncio.Semaphore | None = None
+
+    @asynccontextmanager
+    async def turn(self, *, write: bool) -> AsyncIterator[None]:
+        """Hold while a request's session is open: the write turn for writers, then a session
+        slot (see the module docstring)."""
+        if write:
+            async with self.write_turn(), self._slot():
+                yield
+            return
+        async with self._slot():
+            yield
+
+    @asynccontextmanager
+    async def _slot(self) -> AsyncIterator[None]:
+        if self.max_sessions is None:
+            yield
+            return
+        if self._slots is None:
+            self._slots = asyncio.Semaphore(self.max_sessions)  # bound to the serving loop
+        async with self._slots:
+            yield
 
     @asynccontextmanager
     async def write_turn(self) -> AsyncIterator[None]:

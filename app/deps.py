@@ -33,12 +33,10 @@ def writes(request: Request) -> bool:
 
 
 async def write_turn(request: Request) -> AsyncIterator[None]:
-    """Writers queue here before taking a connection (SQLite; see app.db)."""
-    if not writes(request):
-        yield
-        return
+    """Requests queue here before taking a connection: SQLite writers for the write lock, and
+    every request for a session slot (no more sessions than pooled connections; see app.db)."""
     database: Database = request.app.state.database
-    async with database.write_turn():
+    async with database.turn(write=writes(request)):
         yield
 
 

@@ -30,6 +30,9 @@ from app.settings import Settings
 
 log = logging.getLogger("multical.queue")
 
+TICK_LOCK = "system.tick"
+"""The huey lock under which the periodic recovery sweep runs (one worker at a time)."""
+
 TASK_MODULES = ("app.monitoring.tasks", "app.alarms.tasks", "app.jobs.tasks", "app.system.tasks")
 
 
@@ -123,7 +126,7 @@ class Queue:
         from huey.exceptions import TaskLockedException
 
         try:
-            with self.huey.lock_task("system.tick"):
+            with self.huey.lock_task(TICK_LOCK):
                 REGISTRY["system.recover"].fn(self.context, 120.0)
         except TaskLockedException:
             log.info("system.tick: another worker holds the lock; skipped")
@@ -143,7 +146,12 @@ class Queue:
                 pass
 
         cls = _Embedded if embedded else Consumer
-        return cls(self.huey, workers=workers, worker_type="thread", periodic=True)
+        # a process killed inside system.tick's locked section leaves the lock behind, and
+        # every tick after it would be skipped for good: clear it at start (the sweep is
+        # idempotent, so at worst two run at once while another worker is mid-tick)
+        return cls(
+            self.huey, workers=workers, worker_type="thread", periodic=True, extra_locks=TICK_LOCK
+        )
 
 
 _PENDING = "multical.after_commit"

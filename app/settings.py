@@ -22,6 +22,10 @@ class Settings(BaseSettings):
     database_url: str = ""
     secret_key: str = DEVELOPMENT_SECRET
     sqlite_busy_timeout_s: float = Field(default=30.0, gt=0)
+    # the server's pool: db_pool_size connections kept, as many again twice over on demand;
+    # requests beyond that many (pool_size * 3) wait for a session slot (app.db), holding no
+    # thread. PostgreSQL: keep server + workers (each pool max(2, threads + 1) * 3) under its
+    # max_connections (100 by default; 30 + 2 workers * 9 = 48 at the defaults)
     db_pool_size: int = Field(default=10, ge=1)
     session_lifetime_s: int = Field(default=12 * 3600, gt=0)
     session_cookie_secure: bool = False

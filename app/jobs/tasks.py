@@ -106,7 +106,10 @@ def solve_recalibration(ctx: TaskContext, recal_id: int) -> None:
                 workflow.fail(db, recal, "solving", f"identification failed: {_reason(exc)}")
         return
     with unit_of_work(ctx.database) as db:
-        recal = db.get(Recalibration, recal_id)
+        # locked: a duplicate solve (re-enqueued by the recovery sweep while this one ran) that
+        # read the row first would otherwise add a second candidate and validation job before
+        # its compare-and-set fails (PostgreSQL; SQLite's BEGIN IMMEDIATE serialises anyway)
+        recal = db.get(Recalibration, recal_id, with_for_update=True)
         if recal is None or recal.attempt != attempt or recal.state != "solving":
             return
         robot = db.get(Robot, recal.robot_id)

@@ -64,9 +64,9 @@ def recover(ctx: TaskContext, min_age_s: float = 0.0) -> dict[str, int]:
         todo += [("alarms.deliver", i) for i in pending]
     for name, arg in todo:
         ctx.queue.enqueue(name, arg)
-    if todo:
-        log.info("recovery: re-enqueued %d task(s)", len(todo))
     counts: dict[str, int] = {}
     for name, _ in todo:
         counts[name] = counts.get(name, 0) + 1
+    if todo:
+        log.info("recovery: re-enqueued %d task(s): %s", len(todo), counts)
     return counts

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 from pathlib import Path
 
 import pytest
@@ -11,7 +12,7 @@ from appdbs import BACKENDS, drop_database, new_database
 from pydantic import ValidationError
 from sqlalchemy import inspect, text
 
-from app.db import make_engine
+from app.db import Database, make_engine, pool_capacity
 from app.migrate import downgrade, upgrade
 from app.models import Base
 from app.settings import DEVELOPMENT_SECRET, Settings
@@ -128,3 +129,62 @@ def test_no_default_secret_outside_development() -> None:
     with pytest.raises(ValidationError, match="MULTICAL_SECRET_KEY"):
         Settings(environment="production")
     Settings(environment="production", secret_key="a-real-secret-of-some-length")
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_request_sessions_never_outnumber_the_pooled_connections(
+    backend: str, tmp_path: Path
+) -> None:
+    """Requests wait (in the event loop) for a session slot: no more sessions open at once
+    than the pool has connections, so a request's worker thread never blocks on the pool
+    (app.db); SQLite writers one at a time besides."""
+    url = new_database(backend, tmp_path)
+    engine = make_engine(url, pool_size=2)
+    try:
+        database = Database(engine)
+        assert pool_capacity(engine) == database.max_sessions == 2 + 2 * 2
+        inside, peak = {"all": 0, "write": 0}, {"all": 0, "write": 0}
+
+        async def request(write: bool) -> None:
+            async with database.turn(write=write):
+                inside["all"] += 1
+                inside["write"] += write
+                peak["all"], peak["write"] = (
+                    max(peak["all"], inside["all"]),
+                    max(peak["write"], inside["write"]),
+                )
+                await asyncio.sleep(0.01)
+                inside["all"] -= 1
+                inside["write"] -= write
+
+        async def burst() -> None:
+            await asyncio.gather(*(request(i % 3 == 0) for i in range(30)))
+
+        asyncio.run(burst())
+        assert peak["all"] == 6
+        if backend == "sqlite":
+            assert peak["write"] == 1
+        else:  # PostgreSQL writers run side by side
+            assert peak["write"] > 1
+    finally:
+        engine.dispose()
+        drop_database(url)
+
+
+def test_the_apps_request_sessions_are_bounded_by_its_pool(tmp_path: Path) -> None:
+    from app.main import create_app
+
+    settings = Settings(
+        environment="test",
+        secret_key="test-secret-0123456789abcdef",
+        data_dir=tmp_path,
+        database_url=f"sqlite:///{tmp_path / 'm.sqlite3'}",
+        worker="external",
+        db_pool_size=7,
+    )
+    app = create_app(settings)
+    database = app.state.database
+    try:
+        assert database.max_sessions == pool_capacity(database.engine) == 7 + 2 * 7
+    finally:
+        database.engine.dispose()
