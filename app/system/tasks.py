@@ -9,10 +9,21 @@ from __future__ import annotations
 import datetime as dt
 import logging
 
-from sqlalchemy import select
+from sqlalchemy import exists, select
 
 from app.db import unit_of_work
-from app.models import CheckResult, Job, Notification, Recalibration, utcnow
+from app.models import (
+    CheckResult,
+    CheckSet,
+    Fixture,
+    Job,
+    Notification,
+    ParameterVersion,
+    Recalibration,
+    Robot,
+    Rod,
+    utcnow,
+)
 from app.queue import TaskContext, task
 
 log = logging.getLogger("multical.recover")
@@ -56,6 +67,21 @@ def recover(ctx: TaskContext, min_age_s: float = 0.0) -> dict[str, int]:
             )
         ).all()
         todo += [("monitoring.evaluate_check", i) for i in unevaluated]
+        # an active version without any check set: its make_check_set died with a worker
+        # (a recalibration's candidate gets its check set before approval, so it never shows
+        # here); only where the cell has what the targets need, a current rod and fixture
+        without_checks = db.scalars(
+            select(ParameterVersion.id)
+            .join(Robot, Robot.id == ParameterVersion.robot_id)
+            .where(
+                ParameterVersion.status == "active",
+                ParameterVersion.activated_at <= cutoff,
+                ~exists().where(CheckSet.parameter_version_id == ParameterVersion.id),
+                exists().where(Rod.cell_id == Robot.cell_id, Rod.is_current),
+                exists().where(Fixture.cell_id == Robot.cell_id, Fixture.is_current),
+            )
+        ).all()
+        todo += [("monitoring.make_check_set", i) for i in without_checks]
         pending = db.scalars(
             select(Notification.id).where(
                 Notification.state == "pending", Notification.created_at <= cutoff

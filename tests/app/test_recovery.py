@@ -1,0 +1,70 @@
+"""The recovery sweep (``system.recover``) re-enqueues what a killed process left, on the
+real queue (an SQLite huey file) and both databases; here: the check set of an active
+version whose ``monitoring.make_check_set`` died with a worker."""
+
+from __future__ import annotations
+
+import datetime as dt
+from pathlib import Path
+
+from conftest import World, test_settings
+from sqlalchemy import Connection, Engine
+from sqlalchemy.orm import Session, sessionmaker
+
+from app.db import Database
+from app.models import CheckSet, Fixture, ParameterVersion, utcnow
+from app.queue import Queue, TaskContext
+from app.system.tasks import recover
+
+
+def _pending(queue: Queue) -> list[tuple[str, tuple[object, ...]]]:
+    return [(t.name, tuple(t.args)) for t in queue.huey.pending()]
+
+
+def _active_version(db: Session, world: World, cell: str, age_s: float) -> ParameterVersion:
+    robot = world.robots[cell]
+    version = ParameterVersion(
+        robot_id=robot.id,
+        version=1,
+        status="active",
+        mdh=robot.nominal_mdh,
+        result={},
+        activated_at=utcnow() - dt.timedelta(seconds=age_s),
+    )
+    db.add(version)
+    db.flush()
+    return version
+
+
+def test_an_active_version_without_a_check_set_gets_one_again(
+    db: Session, world: World, connection: Connection, engine: Engine, database_url: str,
+    tmp_path: Path,
+) -> None:  # fmt: skip
+    database = Database(engine)
+    bound = sessionmaker(bind=connection, join_transaction_mode="create_savepoint")
+    database.read_sessions = database.write_sessions = bound
+    settings = test_settings(database_url, data_dir=tmp_path)
+    queue = Queue(settings, database)
+    ctx = TaskContext(settings, database, queue)
+
+    lost = _active_version(db, world, "A", age_s=600)
+    fresh = _active_version(db, world, "B", age_s=5)  # its task may still be running
+    db.commit()
+    assert recover(ctx, 120.0) == {"monitoring.make_check_set": 1}
+    assert _pending(queue) == [("monitoring.make_check_set", (lost.id,))]
+    queue.huey.flush()
+
+    # with a check set (made, or made by the recalibration that proposed it): nothing to do
+    db.add(CheckSet(robot_id=world.robots["A"].id, parameter_version_id=lost.id, position=1,
+                    targets_deg=[], is_current=True))  # fmt: skip
+    fresh.activated_at = utcnow() - dt.timedelta(seconds=600)
+    db.commit()
+    assert recover(ctx, 120.0) == {"monitoring.make_check_set": 1}
+    assert _pending(queue) == [("monitoring.make_check_set", (fresh.id,))]
+    queue.huey.flush()
+
+    # a cell without a current fixture cannot have check targets: not re-enqueued every minute
+    for f in db.query(Fixture).filter(Fixture.cell_id == world.cells["B"].id):
+        f.is_current = False
+    db.commit()
+    assert recover(ctx, 120.0) == {}
