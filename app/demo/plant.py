@@ -18,7 +18,6 @@ import secrets
 import shutil
 import signal
 import socket
-import subprocess
 import sys
 import threading
 import time
@@ -31,6 +30,7 @@ from typing import Any
 import httpx
 import numpy as np
 
+from app.system.process import ProcessError, ServeProcess, run_multical
 from multical.cell.client import GatewayClient
 from multical.cell.virtual import CellConfig, VirtualCell
 
@@ -174,61 +174,26 @@ def service_env(data_dir: Path) -> dict[str, str]:
 
 
 def _multical(env: dict[str, str], *args: str, stdin: str = "") -> str:
-    out = subprocess.run(
-        [sys.executable, "-m", "multical.cli", *args],
-        env=env,
-        input=stdin,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    if out.returncode != 0:
-        raise DemoError(f"multical {args[0]} {args[1] if len(args) > 1 else ''}: {out.stderr}")
-    return out.stdout.strip()
+    try:
+        return run_multical(env, *args, stdin=stdin)
+    except ProcessError as exc:
+        raise DemoError(str(exc)) from None
 
 
-class Server:
+class Server(ServeProcess):
     """``multical serve`` in its own session (Ctrl-C reaches the demo, which stops it)."""
 
     def __init__(self, env: dict[str, str], data_dir: Path, port: int) -> None:
-        self.url = f"http://127.0.0.1:{port}"
-        self.log_path = data_dir / "server.log"
-        with open(self.log_path, "wb") as log:
-            self.proc = subprocess.Popen(
-                [
-                    sys.executable, "-m", "multical.cli", "serve", "--host", "127.0.0.1",
-                    "--port", str(port), "--no-migrate", "--log-level", "warning",
-                ],
-                env=env,
-                stdout=log,
-                stderr=subprocess.STDOUT,
-                start_new_session=True,
-            )  # fmt: skip
+        super().__init__(
+            env, data_dir / "server.log", port, "--no-migrate", "--log-level", "warning",
+            new_session=True,
+        )  # fmt: skip
 
     def wait_healthy(self, timeout_s: float = 90.0) -> None:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise DemoError(f"the server exited: {self.tail()}")
-            try:
-                if httpx.get(self.url + "/healthz", timeout=1).status_code == 200:
-                    return
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.2)
-        raise DemoError(f"the server did not answer /healthz in {timeout_s:g} s: {self.tail()}")
-
-    def tail(self) -> str:
-        return self.log_path.read_text(errors="replace")[-2000:]
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        try:
+            super().wait_healthy(timeout_s)
+        except ProcessError as exc:
+            raise DemoError(str(exc)) from None
 
 
 def api_client(url: str, password: str) -> httpx.Client:
