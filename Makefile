@@ -3,7 +3,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test test-slow test-fast test-all lint bench setup serve bench-ingest fuzz
+.PHONY: demo test test-slow test-fast test-all lint bench setup serve bench-ingest bench-fleet fuzz
 
 $(BIN)/multical: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -51,6 +51,10 @@ serve: setup
 ## bench-ingest: gateway ingest through a running uvicorn, SQLite and PostgreSQL (docs/benchmarks.md)
 bench-ingest: setup
 	$(BIN)/python bench/ingest.py
+
+## bench-fleet: 50 and 200 virtual cells, SQLite vs PostgreSQL + Redis + 2 workers (docs/benchmarks.md; `bench/fleet.py --quick`: 90 s smoke run)
+bench-fleet: setup
+	$(BIN)/python bench/fleet.py
 
 ## fuzz: schemathesis against a live server, SQLite and PostgreSQL, every operation and caller (>= 10 000 cases; docs/reliability.md)
 fuzz: setup

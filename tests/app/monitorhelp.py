@@ -42,8 +42,8 @@ class Plant:
         self.starts = 0
         multical(self.env, "admin", "migrate")
 
-    def _spawn(self, *args: str) -> subprocess.Popen[bytes]:
-        log = open(self.data_dir / f"{args[0]}-{self.starts}-{len(self.procs)}.log", "wb")  # noqa: SIM115
+    def _spawn(self, i: int, *args: str) -> subprocess.Popen[bytes]:
+        log = open(self.data_dir / f"{args[0]}-{self.starts}-{i}.log", "wb")  # noqa: SIM115
         return subprocess.Popen(
             [sys.executable, "-m", "multical.cli", *args],
             env=self.env,
@@ -54,9 +54,11 @@ class Plant:
     def start(self) -> None:
         self.starts += 1
         self.procs = [
-            self._spawn("serve", "--port", str(self.port), "--no-migrate", "--log-level", "warning")
+            self._spawn(
+                0, "serve", "--port", str(self.port), "--no-migrate", "--log-level", "warning"
+            )
         ]
-        self.procs += [self._spawn("worker", "--threads", "2") for _ in range(self.n_workers)]
+        self.procs += [self._spawn(i, "worker", "--threads", "2") for i in range(self.n_workers)]
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
             if self.procs[0].poll() is not None:
