@@ -229,6 +229,14 @@ def test_open_routes(client: TestClient) -> None:
     assert "HTTPValidationError" not in str(spec)  # 4xx are documented as problem+json
     readings = spec["paths"]["/api/v1/gateway/jobs/{job_id}/readings"]["post"]["responses"]
     assert "application/problem+json" in readings["4XX"]["content"]
-    metrics = client.get("/metrics")
-    assert "multical_http_requests_total" in metrics.text
-    assert 'route="/healthz"' in metrics.text
+    assert client.post("/api/v1/gateway/heartbeat", json={"state": "idle"}).status_code == 401
+    assert client.get("/no/such/page").status_code == 404
+    metrics = client.get("/metrics").text
+    # counted by route template, method and the status actually sent
+    assert 'multical_http_requests_total{method="GET",route="/healthz",status="200"} 1.0' in metrics
+    assert (
+        'multical_http_requests_total{method="POST",route="/api/v1/gateway/heartbeat",'
+        'status="401"} 1.0'
+    ) in metrics
+    assert 'route="unmatched",status="404"} 1.0' in metrics
+    assert 'multical_http_request_duration_seconds_count{route="/healthz"} 1.0' in metrics
