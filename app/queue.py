@@ -127,7 +127,7 @@ class Queue:
 
         try:
             with self.huey.lock_task(TICK_LOCK):
-                REGISTRY["system.recover"].fn(self.context, 120.0)
+                REGISTRY["system.recover"].fn(self.context, self.settings.recover_after_s)
         except TaskLockedException:
             log.info("system.tick: another worker holds the lock; skipped")
 

@@ -41,6 +41,10 @@ class Settings(BaseSettings):
     # embedded: `multical serve` runs the consumer in its process; external: `multical worker`
     worker: Literal["embedded", "external"] = "embedded"
     worker_threads: int = Field(default=2, ge=1, le=64)
+    # the periodic recovery sweep (every minute) re-enqueues a planning/solving recalibration,
+    # an active version's missing check set or a pending webhook once it has waited this long
+    # (s); a consumer's start re-enqueues at once
+    recover_after_s: float = Field(default=120.0, gt=0)
     # alarm webhooks (comma-separated URLs) besides each cell's own; POST JSON, retried
     webhook_urls: str = ""
     webhook_timeout_s: float = Field(default=5.0, gt=0)
