@@ -367,6 +367,28 @@ class Watcher:
             f"{before.max_mm:.3f} -> {after.max_mm:.3f} mm max")  # fmt: skip
 
 
+def drain_checks(w: Watcher, timeout_s: float = 30.0) -> None:
+    """Until every completed check job of the demo's cells is evaluated: the evaluation is a
+    task that runs after the job completes, so the last one may still be queued."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        waiting = 0
+        for c in w.cells:
+            done = _all(w.op, "/api/v1/jobs", cell_id=c.cell_id, state="completed")
+            want = {
+                j["id"]
+                for j in done
+                if j["kind"] == "check"
+                and j["check_set_id"] is not None
+                and j["purpose"] in ("check", "baseline")
+            }
+            have = {x["job_id"] for x in _all(w.op, f"/api/v1/robots/{c.robot_id}/checks")}
+            waiting += len(want - have)
+        if waiting == 0 or time.monotonic() > deadline:
+            return
+        time.sleep(0.3)
+
+
 def summary(w: Watcher, wall_s: float, url: str, password: str, data_dir: Path) -> dict[str, Any]:
     alarms = _all(w.op, "/api/v1/alarms")
     recals = _all(w.op, "/api/v1/recalibrations")
@@ -500,6 +522,7 @@ def _run(opts: DemoOptions) -> int:
         for c in cells:
             c.halt()
         watcher.poll()
+        drain_checks(watcher)
         doc = summary(watcher, wall_s, server.url, password, data_dir)
     finally:
         operator_stop.set()

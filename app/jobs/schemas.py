@@ -39,6 +39,12 @@ class JobOut(ORM):
     cell_id: int
     robot_id: int
     kind: JobKind
+    # check jobs: "check" (against the check set's baseline), "baseline" (the check set's
+    # first) or "validation" (of a recalibration's candidate); a recalibration's position
+    # measurements: "calibration". Only check jobs with a check set are evaluated.
+    purpose: str
+    check_set_id: int | None
+    recalibration_id: int | None
     state: str
     position: int | None
     session_id: int | None

@@ -62,6 +62,7 @@ def recover(ctx: TaskContext, min_age_s: float = 0.0) -> dict[str, int]:
             .where(
                 Job.kind == "check",
                 Job.purpose.in_(("check", "baseline")),
+                Job.check_set_id.is_not(None),  # an operator's ad hoc check job has none
                 Job.state == "completed",
                 CheckResult.id.is_(None),
             )

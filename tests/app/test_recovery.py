@@ -12,7 +12,7 @@ from sqlalchemy import Connection, Engine
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.db import Database
-from app.models import CheckSet, Fixture, ParameterVersion, utcnow
+from app.models import CheckSet, Fixture, Job, ParameterVersion, utcnow
 from app.queue import Queue, TaskContext
 from app.system.tasks import recover
 
@@ -68,3 +68,39 @@ def test_an_active_version_without_a_check_set_gets_one_again(
         f.is_current = False
     db.commit()
     assert recover(ctx, 120.0) == {}
+
+
+def test_only_check_jobs_with_a_check_set_wait_for_an_evaluation(
+    db: Session, world: World, connection: Connection, engine: Engine, database_url: str,
+    tmp_path: Path,
+) -> None:  # fmt: skip
+    """A completed check job is re-enqueued for evaluation only if it has a check set: an
+    operator's ad hoc check job (POST /api/v1/jobs) has none and is never evaluated, so the
+    sweep must not send it to evaluation every minute."""
+    database = Database(engine)
+    bound = sessionmaker(bind=connection, join_transaction_mode="create_savepoint")
+    database.read_sessions = database.write_sessions = bound
+    settings = test_settings(database_url, data_dir=tmp_path)
+    queue = Queue(settings, database)
+    ctx = TaskContext(settings, database, queue)
+    robot = world.robots["A"]
+    version = _active_version(db, world, "A", age_s=600)
+    cs = CheckSet(robot_id=robot.id, parameter_version_id=version.id, position=1,
+                  targets_deg=[], is_current=True)  # fmt: skip
+    db.add(cs)
+    db.flush()
+    scheduled, ad_hoc = (
+        Job(
+            cell_id=robot.cell_id,
+            robot_id=robot.id,
+            kind="check",
+            state="completed",
+            purpose="check",
+            check_set_id=check_set,
+        )
+        for check_set in (cs.id, None)
+    )
+    db.add_all([scheduled, ad_hoc])
+    db.commit()
+    assert recover(ctx, 120.0) == {"monitoring.evaluate_check": 1}
+    assert _pending(queue) == [("monitoring.evaluate_check", (scheduled.id,))]
