@@ -11,16 +11,17 @@ from sqlalchemy.orm import Session
 
 from app.errors import ProblemError, not_found
 from app.jobs.schemas import JobCreate, JobDetail, TargetOut
-from app.models import Job, JobTarget, MeasurementSession, Reading, User, utcnow
+from app.models import Job, JobTarget, Reading, User, utcnow
 from app.models.jobs import FINAL_STATES
 from app.robots import service as robots
-from app.sessions.service import setup_of_cell
+from app.sessions.service import new_gateway_session
 
 
 def create(db: Session, body: JobCreate, actor: User | None) -> Job:
     cell = robots.get_cell(db, body.cell_id, "body.cell_id")
-    setup, robot_id, rod_id, fixture_id = setup_of_cell(db, cell)
-    robot = robots.get_robot(db, robot_id, "body.cell_id")
+    # 409 without a robot; a 422 below rolls the session back with the request
+    ms = new_gateway_session(db, cell, body.kind, actor.id if actor else None)
+    robot = robots.get_robot(db, ms.robot_id, "body.cell_id")
     n_joints = len(robot.nominal_mdh)
     for i, t in enumerate(body.targets):
         if len(t.joints_deg) != n_joints:
@@ -33,21 +34,9 @@ def create(db: Session, body: JobCreate, actor: User | None) -> Job:
     if position is None:
         fixture = robots.current_fixture(db, cell.id)
         position = fixture.home_position if fixture else 1
-    ms = MeasurementSession(
-        cell_id=cell.id,
-        robot_id=robot_id,
-        rod_id=rod_id,
-        fixture_id=fixture_id,
-        kind=body.kind,
-        source="gateway",
-        setup=setup,
-        created_by_id=actor.id if actor else None,
-    )
-    db.add(ms)
-    db.flush()
     job = Job(
         cell_id=cell.id,
-        robot_id=robot_id,
+        robot_id=robot.id,
         kind=body.kind,
         state="pending",
         position=position,

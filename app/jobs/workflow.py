@@ -29,7 +29,6 @@ from app.models import (
     Cell,
     Job,
     JobTarget,
-    MeasurementSession,
     ParameterVersion,
     Recalibration,
     Robot,
@@ -39,7 +38,7 @@ from app.models import (
 from app.models.jobs import RECALIBRATION_FINAL
 from app.queue import Queue, after_commit
 from app.robots import service as robots
-from app.sessions.service import setup_of_cell
+from app.sessions.service import new_gateway_session
 
 
 def get(db: Session, recal_id: int) -> Recalibration:
@@ -83,19 +82,7 @@ def create(
     from app.robots.kinematics import best_T_base_W
 
     best_T_base_W(fixture, robots.active_version(db, robot.id))  # 409 if unknown
-    setup, robot_id, rod_id, fixture_id = setup_of_cell(db, cell)
-    ms = MeasurementSession(
-        cell_id=cell.id,
-        robot_id=robot_id,
-        rod_id=rod_id,
-        fixture_id=fixture_id,
-        kind="calibration",
-        source="gateway",
-        setup=setup,
-        created_by_id=actor.id if actor else None,
-    )
-    db.add(ms)
-    db.flush()
+    ms = new_gateway_session(db, cell, "calibration", actor.id if actor else None)
     active = robots.active_version(db, robot.id)
     recal = Recalibration(
         cell_id=cell.id,

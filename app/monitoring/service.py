@@ -24,7 +24,6 @@ from app.models import (
     CheckSet,
     Job,
     JobTarget,
-    MeasurementSession,
     ParameterVersion,
     Reading,
     Recalibration,
@@ -35,7 +34,7 @@ from app.models import (
 from app.models.jobs import RECALIBRATION_FINAL
 from app.robots import kinematics
 from app.robots import service as robots
-from app.sessions.service import setup_of_cell
+from app.sessions.service import new_gateway_session
 from app.settings import Settings
 
 
@@ -125,18 +124,7 @@ def make_check_job(
     db: Session, cell: Cell, robot: Robot, cs: CheckSet, purpose: str, **extra: Any
 ) -> Job:
     """A gateway job of kind ``check`` over the check set's targets (its own session)."""
-    setup, robot_id, rod_id, fixture_id = setup_of_cell(db, cell)
-    ms = MeasurementSession(
-        cell_id=cell.id,
-        robot_id=robot_id,
-        rod_id=rod_id,
-        fixture_id=fixture_id,
-        kind="validation" if purpose == "validation" else "check",
-        source="gateway",
-        setup=setup,
-    )
-    db.add(ms)
-    db.flush()
+    ms = new_gateway_session(db, cell, "validation" if purpose == "validation" else "check")
     job = Job(
         cell_id=cell.id,
         robot_id=robot.id,

@@ -42,6 +42,26 @@ def setup_of_cell(db: Session, cell: Cell) -> tuple[dict[str, Any], int, int | N
     return setup, robot.id, rod.id if rod else None, fixture.id if fixture else None
 
 
+def new_gateway_session(
+    db: Session, cell: Cell, kind: str, created_by_id: int | None = None
+) -> MeasurementSession:
+    """The session a gateway job's readings go into, with the cell's setup as it is now."""
+    setup, robot_id, rod_id, fixture_id = setup_of_cell(db, cell)
+    ms = MeasurementSession(
+        cell_id=cell.id,
+        robot_id=robot_id,
+        rod_id=rod_id,
+        fixture_id=fixture_id,
+        kind=kind,
+        source="gateway",
+        setup=setup,
+        created_by_id=created_by_id,
+    )
+    db.add(ms)
+    db.flush()
+    return ms
+
+
 def upload(db: Session, body: SessionUpload, actor: User) -> MeasurementSession:
     from multical.measurement.errors import InputError
     from multical.measurement.session import session_from_dict

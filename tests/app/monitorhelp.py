@@ -20,6 +20,7 @@ import numpy as np
 from liveserver import free_port, multical, service_env
 
 from app.demo.plant import provision_cell
+from app.system.process import ServeProcess
 from multical.cell.client import GatewayClient
 from multical.cell.virtual import CellConfig, VirtualCell
 from multical.kinematics.mdh import fk_tcp
@@ -53,23 +54,13 @@ class Plant:
 
     def start(self) -> None:
         self.starts += 1
-        self.procs = [
-            self._spawn(
-                0, "serve", "--port", str(self.port), "--no-migrate", "--log-level", "warning"
-            )
-        ]
+        server = ServeProcess(
+            self.env, self.data_dir / f"serve-{self.starts}-0.log", self.port,
+            "--no-migrate", "--log-level", "warning",
+        )  # fmt: skip
+        self.procs = [server.proc]
         self.procs += [self._spawn(i, "worker", "--threads", "2") for i in range(self.n_workers)]
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            if self.procs[0].poll() is not None:
-                raise RuntimeError(f"server exited: {self.logs()[-3000:]}")
-            try:
-                if httpx.get(self.url + "/healthz", timeout=1).status_code == 200:
-                    return
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.1)
-        raise RuntimeError("server did not come up: " + self.logs()[-3000:])
+        server.wait_healthy(60.0)
 
     def kill(self) -> None:
         for p in self.procs:
