@@ -74,6 +74,24 @@ def _check_inputs(result_doc: dict[str, Any]) -> dict[str, Any]:
     return {"model": model, "baseline": base, "readings": now, "q": q}
 
 
+def _active_check_set(db: Any, robot: Any, doc: dict[str, Any], inp: dict[str, Any]) -> Any:
+    """An active version of ``doc`` (made by nobody: actor None) and its current check set
+    with the baseline already measured, at position 1."""
+    from app.monitoring.service import install_check_set
+    from app.robots import service as robots
+    from app.robots.schemas import ParameterVersionCreate
+
+    v = robots.create_parameter_version(db, robot, ParameterVersionCreate(result=doc), None)
+    v.status = "active"
+    baseline = {
+        "joints_deg": inp["baseline"].joints_deg.tolist(),
+        "displacement_mm": inp["baseline"].displacement_mm.tolist(),
+    }
+    return install_check_set(
+        db, robot, v, inp["q"].tolist(), position=1, o3_mm=None, baseline=baseline
+    )
+
+
 def latency(rounds: int) -> dict[str, Any]:
     from multical.monitoring.check import evaluate_check
 
@@ -102,10 +120,10 @@ def _task_contender(doc: dict[str, Any], inp: dict[str, Any], n_jobs: int) -> An
     from app.db import Database, make_engine, unit_of_work
     from app.migrate import upgrade
     from app.models import Cell, Fixture, Job, JobTarget, Reading, Robot, Rod, utcnow
-    from app.monitoring.service import install_check_set, make_check_job
+    from app.monitoring.service import make_check_job
     from app.queue import REGISTRY, Queue
     from app.robots import service as robots
-    from app.robots.schemas import ParameterVersionCreate, RobotCreate
+    from app.robots.schemas import RobotCreate
     from app.settings import Settings
     from multical.simulate.session import PAPER_FIXTURE_W_MM
 
@@ -125,28 +143,7 @@ def _task_contender(doc: dict[str, Any], inp: dict[str, Any], n_jobs: int) -> An
         db.add(Fixture(cell_id=cell.id, name="f", positions_mm=PAPER_FIXTURE_W_MM.tolist()))
         db.flush()
 
-        class _Actor:
-            id = None
-
-        v = robots.create_parameter_version(
-            db,
-            robot,
-            ParameterVersionCreate(result=doc),
-            _Actor(),  # type: ignore[arg-type]
-        )
-        v.status = "active"
-        cs = install_check_set(
-            db,
-            robot,
-            v,
-            inp["q"].tolist(),
-            position=1,
-            o3_mm=None,
-            baseline={
-                "joints_deg": inp["baseline"].joints_deg.tolist(),
-                "displacement_mm": inp["baseline"].displacement_mm.tolist(),
-            },
-        )
+        cs = _active_check_set(db, robot, doc, inp)
         jobs = []
         for _ in range(n_jobs):
             job = make_check_job(db, cell, robot, cs, "check")
@@ -188,9 +185,7 @@ def _throughput(server: Any, n_clients: int, jobs_per_client: int) -> dict[str, 
 
     from app.db import Database, make_engine, unit_of_work
     from app.models import Cell, Schedule
-    from app.monitoring.service import install_check_set
     from app.robots import service as robots
-    from app.robots.schemas import ParameterVersionCreate
 
     doc, _ = _calibrated()
     inp = _check_inputs(doc)
@@ -231,31 +226,8 @@ def _throughput(server: Any, n_clients: int, jobs_per_client: int) -> dict[str, 
         robot_ids.append(robot["id"])
     database = Database(make_engine(env["MULTICAL_DATABASE_URL"], pool_size=1))
     with unit_of_work(database) as db:
-
-        class _Actor:
-            id = None
-
         for rid in robot_ids:
-            robot = robots.get_robot(db, rid)
-            v = robots.create_parameter_version(
-                db,
-                robot,
-                ParameterVersionCreate(result=doc),
-                _Actor(),  # type: ignore[arg-type]
-            )
-            v.status = "active"
-            install_check_set(
-                db,
-                robot,
-                v,
-                inp["q"].tolist(),
-                position=1,
-                o3_mm=None,
-                baseline={
-                    "joints_deg": inp["baseline"].joints_deg.tolist(),
-                    "displacement_mm": inp["baseline"].displacement_mm.tolist(),
-                },
-            )
+            _active_check_set(db, robots.get_robot(db, rid), doc, inp)
             db.add(Schedule(robot_id=rid, interval_s=1, enabled=False))
         del Cell
     readings = inp["readings"]
