@@ -114,11 +114,13 @@ def cmd_worker(args: argparse.Namespace) -> int:
     (finish running tasks) or SIGTERM (stop now)."""
     import logging
 
+    from app import clock
     from app.queue import Queue
     from app.system.tasks import recover
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     settings = _settings()
+    clock.install(clock.from_file(settings.clock_file))
     queue = Queue(settings)
     threads = args.threads or settings.worker_threads
     if threads < 1:

@@ -7,6 +7,7 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 
+from app import clock as clock_mod
 from app import errors
 from app.alarms.endpoints import router as alarms_router
 from app.auth.endpoints import router as auth_router
@@ -59,8 +60,14 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
             consumer.stop(graceful=True)
 
 
-def create_app(settings: Settings | None = None, database: Database | None = None) -> FastAPI:
+def create_app(
+    settings: Settings | None = None,
+    database: Database | None = None,
+    clock: clock_mod.Clock | None = None,
+) -> FastAPI:
     settings = settings or Settings()
+    clock = clock or clock_mod.from_file(settings.clock_file)
+    clock_mod.install(clock)  # the plant's time for this process (app.clock)
     app = FastAPI(
         lifespan=lifespan,
         title="MultiCal monitoring service",
@@ -70,6 +77,7 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
         responses=errors.PROBLEM_RESPONSES,
     )
     app.state.settings = settings
+    app.state.clock = clock
     app.state.database = database or Database(
         make_engine(
             settings.resolved_database_url,

@@ -54,6 +54,9 @@ class Settings(BaseSettings):
     check_false_alarm_rate: float = Field(default=1e-3, gt=0, lt=1)
     # a check is overdue once this long past due (s)
     check_overdue_grace_s: float = Field(default=3600.0, ge=0)
+    # the plant's clock (app.clock): empty = the system clock; else a multical.clock/1 file
+    # shared with other processes (the demo's simulated time)
+    clock_file: str = ""
     host: str = "127.0.0.1"
     port: int = Field(default=8000, ge=0, le=65535)
     # the viser 3D view, proxied at /viser/: its local port (0 = any free port)  # viewer

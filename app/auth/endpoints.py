@@ -23,9 +23,10 @@ from app.auth.schemas import (
     UserOut,
     UserUpdate,
 )
+from app.clock import wall_now as utcnow  # sessions and tokens expire in real seconds
 from app.deps import CurrentAdmin, CurrentViewer, PageDep, SessionDep, SettingsDep
 from app.errors import not_found
-from app.models import ApiToken, Cell, GatewayToken, User, utcnow
+from app.models import ApiToken, Cell, GatewayToken, User
 from app.pagination import Page, paginate
 from app.schemas import Id
 

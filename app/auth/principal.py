@@ -15,8 +15,9 @@ from sqlalchemy.orm import Session
 
 from app.auth import repository
 from app.auth.security import API_PREFIX, GATEWAY_PREFIX, same, token_hash
+from app.clock import wall_now as utcnow  # sessions and tokens expire in real seconds
 from app.errors import ProblemError
-from app.models import Cell, User, utcnow
+from app.models import Cell, User
 
 SESSION_COOKIE = "multical_session"
 CSRF_COOKIE = "multical_csrf"

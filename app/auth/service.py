@@ -19,8 +19,9 @@ from app.auth.security import (
     token_hash,
     verify_password,
 )
+from app.clock import wall_now as utcnow  # sessions and tokens expire in real seconds
 from app.errors import ProblemError, not_found
-from app.models import ApiToken, Cell, GatewayToken, User, UserSession, utcnow
+from app.models import ApiToken, Cell, GatewayToken, User, UserSession
 
 
 def create_user(db: Session, username: str, password: str, role: str, actor: User | None) -> User:

@@ -8,7 +8,8 @@ from sqlalchemy.orm import Session
 from app.auth import repository
 from app.auth.principal import SESSION_COOKIE
 from app.auth.security import token_hash
-from app.models import User, utcnow
+from app.clock import wall_now
+from app.models import User
 
 
 def cookie_user(db: Session, cookie: str | None) -> User | None:
@@ -19,7 +20,7 @@ def cookie_user(db: Session, cookie: str | None) -> User | None:
     if found is None:
         return None
     user_session, user = found
-    now = utcnow()
+    now = wall_now()  # login sessions expire in real seconds (app.clock)
     if user_session.revoked_at is not None or user_session.expires_at <= now:
         return None
     return user if user.is_active else None

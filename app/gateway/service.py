@@ -17,6 +17,7 @@ from sqlalchemy import insert
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from app.clock import measured_at_problem, wall_now
 from app.errors import ProblemError, not_found
 from app.gateway import repository
 from app.gateway.schemas import IngestOut, JobOffer, ReadingIn, Target
@@ -28,7 +29,7 @@ from app.queue import Queue, after_commit
 def robot_state(cell: Cell, heartbeat_timeout_s: float) -> str:
     """The last reported state, or ``unknown`` once the heartbeat is older than the timeout."""
     last = cell.last_heartbeat_at
-    if last is None or (utcnow() - last).total_seconds() > heartbeat_timeout_s:
+    if last is None or (wall_now() - last).total_seconds() > heartbeat_timeout_s:
         return "unknown"
     return cell.robot_state
 
@@ -107,7 +108,11 @@ def ingest(db: Session, cell: Cell, job_id: int, key: str, readings: list[Readin
     targets = {t.id: t for t in job_targets(db, job.id)}
     done = repository.read_target_ids(db, job.id)
     in_batch: set[int] = set()
+    now = utcnow()
     for i, r in enumerate(readings):
+        late = measured_at_problem(r.measured_at, now)
+        if late is not None:
+            raise ProblemError(422, late, field=f"body[{i}].measured_at")
         if r.target_id not in targets:
             raise ProblemError(
                 422, f"{r.target_id} is not a target of job {job.id}", field=f"body[{i}].target_id"
@@ -238,4 +243,5 @@ def fail(db: Session, cell: Cell, job_id: int, reason: str) -> Job:
 
 
 def heartbeat(db: Session, cell: Cell, state: str) -> None:
-    cell.robot_state, cell.last_heartbeat_at = state, utcnow()
+    # liveness in real seconds (app.clock): a heartbeat's age is about the connection
+    cell.robot_state, cell.last_heartbeat_at = state, wall_now()

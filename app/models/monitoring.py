@@ -132,7 +132,10 @@ class CheckResult(Base):
     led to. A baseline check stores its readings as the baseline and evaluates nothing."""
 
     __tablename__ = "check_results"
-    __table_args__ = (Index("ix_check_results_robot_id_evaluated_at", "robot_id", "evaluated_at"),)
+    __table_args__ = (
+        Index("ix_check_results_robot_id_evaluated_at", "robot_id", "evaluated_at"),
+        Index("ix_check_results_robot_id_measured_at", "robot_id", "measured_at"),
+    )
 
     id: Mapped[int] = mapped_column(primary_key=True)
     robot_id: Mapped[int] = mapped_column(ForeignKey("robots.id", ondelete="CASCADE"))
@@ -149,6 +152,8 @@ class CheckResult(Base):
     device_level: Mapped[str] = mapped_column(String(16), default="ok")
     evaluation: Mapped[dict[str, Any]] = mapped_column(default=dict)
     evaluated_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+    # when the cell measured it (its last reading's measured_at): the check's time in trends
+    measured_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
 
 
 class MonitorState(Base):

@@ -41,7 +41,7 @@ def list_checks(robot_id: Id, db: SessionDep, user: CurrentViewer, page: PageDep
     stmt = (
         select(CheckResult)
         .where(CheckResult.robot_id == robot_id)
-        .order_by(CheckResult.evaluated_at.desc(), CheckResult.id.desc())
+        .order_by(CheckResult.measured_at.desc(), CheckResult.id.desc())
     )
     return paginate(db, stmt, page.limit, page.offset)
 

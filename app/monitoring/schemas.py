@@ -16,6 +16,7 @@ class CheckOut(ORM):
     robot_id: int
     check_set_id: int
     evaluated_at: dt.datetime
+    measured_at: dt.datetime  # when the cell measured it (its last reading)
     is_baseline: bool
     robot_drift_mm: float | None
     device_offset_mm: float | None

@@ -15,7 +15,7 @@ import datetime as dt
 from typing import Any
 
 import numpy as np
-from sqlalchemy import select, update
+from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session
 
 from app.models import (
@@ -205,6 +205,8 @@ def evaluate_job(db: Session, job: Job, settings: Settings) -> CheckResult | Non
     if len(q) != len(cs.targets_deg):
         raise ValueError(f"job {job.id} has {len(q)} readings for {len(cs.targets_deg)} targets")
     result = CheckResult(robot_id=robot.id, cell_id=job.cell_id, job_id=job.id, check_set_id=cs.id)
+    last_read = select(func.max(Reading.measured_at)).where(Reading.job_id == job.id)
+    result.measured_at = db.scalar(last_read) or utcnow()  # when the cell measured it
     if job.purpose == "baseline" or cs.baseline is None:
         cs.baseline = {"joints_deg": q.tolist(), "displacement_mm": d.tolist()}
         cs.baseline_job_id = job.id
@@ -265,9 +267,9 @@ def trend(db: Session, robot: Robot, limit: int = 500) -> dict[str, Any]:
     from multical.monitoring.alarm import trend_forecast
 
     rows = db.execute(
-        select(CheckResult.evaluated_at, CheckResult.robot_drift_mm, CheckResult.device_offset_mm)
+        select(CheckResult.measured_at, CheckResult.robot_drift_mm, CheckResult.device_offset_mm)
         .where(CheckResult.robot_id == robot.id, CheckResult.robot_drift_mm.is_not(None))
-        .order_by(CheckResult.evaluated_at.desc())
+        .order_by(CheckResult.measured_at.desc(), CheckResult.id.desc())
         .limit(limit)
     ).all()[::-1]
     out: dict[str, Any] = {

@@ -204,7 +204,8 @@ class VirtualCell:
 
     config : the cell; client : a :class:`~multical.cell.client.GatewayClient` (None: only the
     physics, :meth:`measure_targets`, :meth:`truth_at` and :meth:`accuracy_mm`, work); log : one
-    line per job and per event (default: silent); sleep : the wall wait (``time.sleep``).
+    line per job and per event (default: silent); sleep : the wall wait (``time.sleep``);
+    now : the time stamped on readings (default: the system clock; the demo's shared clock).
     """
 
     def __init__(
@@ -213,6 +214,7 @@ class VirtualCell:
         client: GatewayClient | None = None,
         log: Callable[[str], None] | None = None,
         sleep: Callable[[float], None] = time.sleep,
+        now: Callable[[], dt.datetime] | None = None,
     ) -> None:
         self.config = cfg = config or CellConfig()
         robot = preset(cfg.robot)
@@ -236,6 +238,7 @@ class VirtualCell:
         self.status: dict[str, Any] = {}
         self._log = log or (lambda line: None)
         self._sleep = sleep
+        self._now = now or (lambda: dt.datetime.now(dt.UTC))  # a reading's measured_at
         self._stop: StopEvent | None = None
         self._deadline_s: float | None = None
         self._last_heartbeat_wall = -float("inf")
@@ -437,7 +440,7 @@ class VirtualCell:
             "target_id": target_id,
             "joints_deg": [float(v) for v in m.joints_deg],
             "displacement_mm": [float(v) for v in m.displacement_mm],
-            "measured_at": dt.datetime.now(dt.UTC).isoformat(),
+            "measured_at": self._now().isoformat(),
         }
 
     def _post(self, job_id: int, body: list[dict[str, Any]]) -> tuple[int, int]:
