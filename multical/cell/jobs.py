@@ -1,0 +1,240 @@
+"""Running one job of the gateway contract, whatever measures its targets.
+
+:class:`JobRunner` is the part of a gateway that is the same for every cell: replay the
+journal's unanswered batches of the job, measure each target without an answered reading
+(an :class:`Instrument`: the simulator, or a PLC over OPC UA), post the readings in batches
+under deterministic Idempotency-Keys recorded in the :class:`~multical.cell.journal.BatchJournal`
+before their first attempt, then complete. A target that cannot be measured
+(:class:`TargetFailed`: out of the sensors' range, a handshake timeout) fails the job with the
+reason, and the readings not posted yet are dropped: nothing of a failed job is posted after
+its failure. A 404/409 abandons the job (cancelled or finished elsewhere); a 422 on a batch
+fails it with the service's reason.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from typing import Any, Protocol
+
+from multical.cell.client import GatewayClient, GatewayError, batch_key
+from multical.cell.journal import BatchJournal, BatchRecord
+
+
+@dataclass(frozen=True)
+class Reading:
+    """One target as measured: joints_deg as reached, the three sensors' displacement_mm
+    (W), measured_at (aware UTC, the cell's clock)."""
+
+    target_id: int
+    joints_deg: list[float]
+    displacement_mm: list[float]
+    measured_at: dt.datetime
+
+    def body(self) -> dict[str, Any]:
+        """The reading as the gateway contract posts it."""
+        return {
+            "target_id": int(self.target_id),
+            "joints_deg": [float(v) for v in self.joints_deg],
+            "displacement_mm": [float(v) for v in self.displacement_mm],
+            "measured_at": self.measured_at.isoformat(),
+        }
+
+
+class TargetFailed(Exception):
+    """A target that cannot be measured; ``reason`` fails the job (shown to the operator)."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+
+class Instrument(Protocol):
+    """What measures a job's targets: moves the robot to ``joints_deg`` with the device at
+    ``position`` and reads the sensors, or raises :class:`TargetFailed`."""
+
+    def reading(self, target_id: int, joints_deg: Any, position: int, kind: str) -> Reading: ...
+
+
+@dataclass
+class CellCounters:
+    """Progress since start (what a cell's ``state_file`` holds)."""
+
+    sim_time_s: float = 0.0
+    cycles: int = 0
+    checks_run: int = 0
+    calibration_jobs_run: int = 0
+    jobs_completed: int = 0
+    jobs_failed: int = 0
+    jobs_abandoned: int = 0
+    readings_measured: int = 0
+    readings_posted: int = 0
+    batches_posted: int = 0
+    batches_replayed: int = 0
+    retries: int = 0
+    gave_up: int = 0
+    bump_applied: bool = False
+    stop_flag: bool = False
+    alarm_level: str = "ok"
+    last_job: dict[str, Any] | None = None
+
+
+@dataclass(frozen=True)
+class JobReport:
+    """One job as run: state ``completed`` | ``failed`` | ``abandoned`` (the server refused
+    it, e.g. cancelled: 404/409) | ``interrupted`` (the stop event came mid-job: what was
+    measured is posted, the job stays running for the next run); measured / posted / replayed
+    readings; reason of a failure; server_n_readings : the server's count after complete or fail."""
+
+    job_id: int
+    kind: str
+    position: int
+    state: str
+    measured: int
+    posted: int
+    replayed: int
+    reason: str = ""
+    server_n_readings: int | None = None
+
+    def line(self) -> str:
+        """``job 7 check @1: completed, 6 measured, 6 posted, 0 replayed, 6 on the server``."""
+        server = (
+            f", {self.server_n_readings} on the server"
+            if self.server_n_readings is not None
+            else ""
+        )
+        extra = f": {self.reason}" if self.reason else ""
+        return (
+            f"job {self.job_id} {self.kind} @{self.position}: {self.state}, {self.measured} "
+            f"measured, {self.posted} posted, {self.replayed} replayed{server}{extra}"
+        )
+
+
+@dataclass
+class _Tally:
+    measured: int = 0
+    posted: int = 0
+    replayed: int = 0
+
+    def add(self, stored_replayed: tuple[int, int]) -> None:
+        self.posted += stored_replayed[0]
+        self.replayed += stored_replayed[1]
+
+
+class JobRunner:
+    """Runs offered jobs through ``client`` with ``journal``, counting into ``counters``.
+
+    batch_size : readings per post (None: one batch per job); should_stop : asked before each
+    target (True: post what was measured, leave the job running); after_target : called after
+    each target is measured (a simulated cell lets its time pass there); log : event lines.
+    """
+
+    def __init__(
+        self,
+        client: GatewayClient,
+        journal: BatchJournal,
+        counters: CellCounters | None = None,
+        *,
+        batch_size: int | None = None,
+        should_stop: Callable[[], bool] = lambda: False,
+        after_target: Callable[[], None] = lambda: None,
+        log: Callable[[str], None] = lambda line: None,
+    ) -> None:
+        self.client, self.journal = client, journal
+        self.counters = counters if counters is not None else CellCounters()
+        self.batch_size = batch_size
+        self._should_stop, self._after_target, self._log = should_stop, after_target, log
+
+    def run(self, job: dict[str, Any], instrument: Instrument) -> JobReport:
+        """Run one offered job (``job_id, kind, position, targets``): replay unanswered
+        batches, measure the targets without an answered reading, post them in batches, then
+        complete (or fail with the reason)."""
+        job_id, kind = int(job["job_id"]), str(job["kind"])
+        position = int(job.get("position") or 1)
+        if kind == "check":
+            self.counters.checks_run += 1
+        else:
+            self.counters.calibration_jobs_run += 1
+        tally = _Tally()
+
+        def finish(state: str, reason: str = "", n_server: Any = None) -> JobReport:
+            return self._finish(JobReport(
+                job_id, kind, position, state, tally.measured, tally.posted, tally.replayed,
+                reason, None if n_server is None else int(n_server),
+            ))  # fmt: skip
+
+        try:
+            for rec in self.journal.pending(job_id):
+                tally.add(self._send(rec))
+            done = self.journal.posted_targets(job_id)
+            todo = [t for t in job["targets"] if int(t["target_id"]) not in done]
+            size = self.batch_size or max(len(todo), 1)
+            batch: list[dict[str, Any]] = []
+            for t in todo:
+                if self._should_stop():
+                    break  # asked to stop: post what was measured, leave the job running
+                try:
+                    r = instrument.reading(int(t["target_id"]), t["joints_deg"], position, kind)
+                except TargetFailed as exc:
+                    out = self.client.fail(job_id, exc.reason[:1000])
+                    return finish("failed", exc.reason, out.get("n_readings"))
+                finally:
+                    tally.measured += 1
+                    self._after_target()
+                batch.append(r.body())
+                if len(batch) >= size:
+                    tally.add(self._post(job_id, batch))
+                    batch = []
+            if batch:
+                tally.add(self._post(job_id, batch))
+            if tally.measured < len(todo):
+                return finish(
+                    "interrupted", "stopped before its last targets; the job stays running"
+                )
+            out = self.client.complete(job_id)
+        except GatewayError as exc:
+            if exc.status == 422:  # the service refused a batch: say why on the job, go on
+                reason = f"the service refused the readings: {exc.detail} ({exc.field})"
+                out = self.client.fail(job_id, reason[:1000])
+                return finish("failed", reason, out.get("n_readings"))
+            if exc.status not in (404, 409):
+                raise
+            return finish("abandoned", exc.detail)
+        return finish("completed", "", out.get("n_readings"))
+
+    def _post(self, job_id: int, body: list[dict[str, Any]]) -> tuple[int, int]:
+        key = batch_key(job_id, [int(r["target_id"]) for r in body])
+        return self._send(self.journal.begin(key, job_id, body))
+
+    def _send(self, rec: BatchRecord) -> tuple[int, int]:
+        """Post a recorded batch (same key, same body). Returns (stored now, replayed)."""
+        try:
+            out = self.client.post_readings(rec.job_id, rec.body, rec.key)
+        except GatewayError as exc:
+            if exc.status == 422 and exc.field == "header.Idempotency-Key":
+                # The key is a function of job and targets: an earlier run of this cell stored
+                # this batch (other values, taken before it restarted). It is stored; go on.
+                self.journal.ack(rec.key, [])
+                self._log(f"job {rec.job_id}: batch {rec.key} was stored by an earlier run")
+                return 0, len(rec.body)
+            raise
+        self.journal.ack(rec.key, list(out.get("reading_ids", [])))
+        self.counters.batches_posted += 1
+        stored = int(out.get("stored", 0))
+        if out.get("replayed"):
+            self.counters.batches_replayed += 1
+            return 0, stored
+        self.counters.readings_posted += stored
+        return stored, 0
+
+    def _finish(self, rep: JobReport) -> JobReport:
+        c = self.counters
+        if rep.state == "completed":
+            c.jobs_completed += 1
+        elif rep.state == "failed":
+            c.jobs_failed += 1
+        elif rep.state == "abandoned":
+            c.jobs_abandoned += 1
+        c.last_job = asdict(rep)
+        return rep

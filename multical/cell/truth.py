@@ -1,0 +1,124 @@
+"""A simulated cell's truth on its simulated clock: what the robot and device really are at
+``t_s``, and the measuring of targets (time advancing by ``target_s`` each).
+
+:class:`SimulatedCell` is the physics apart from any transport: the REST virtual cell
+(:mod:`multical.cell.virtual`) and the OPC UA PLC simulator (:mod:`multical.gateway.simulator`)
+both measure through it, and tests score a model against its truth (:meth:`accuracy_mm`).
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from multical.cell.config import CellConfig, physics_of
+from multical.cell.jobs import Reading, TargetFailed
+from multical.cell.physics import Accuracy, Measured
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class TruthAt:
+    """The truth at simulated time ``t_s``: flange_mdh / tcp_mdh (N, 5) mm / rad, rows : the
+    flange model as MDH rows (mm, deg), T_base_W (4, 4), bumped and the reading offset
+    bump_mm (W, mm) in effect."""
+
+    t_s: float
+    flange_mdh: Array
+    tcp_mdh: Array
+    rows: list[dict[str, float]]
+    T_base_W: Array
+    bumped: bool
+    bump_mm: Array
+
+
+class SimulatedCell:
+    """The true robot and device of ``config`` on a simulated clock ``t_s`` (seconds).
+
+    ``readings_measured`` and ``bump_applied`` count what was measured since construction.
+    """
+
+    def __init__(self, config: CellConfig | None = None) -> None:
+        self.config = config or CellConfig()
+        self.physics = physics_of(self.config)
+        self.t_s = 0.0
+        self.readings_measured = 0
+        self.bump_applied = False
+
+    def truth_at(self, t_s: float | None = None) -> TruthAt:
+        """The true robot and device at simulated time t_s (default: now)."""
+        t = self.t_s if t_s is None else float(t_s)
+        p = self.physics
+        bumped = p.bumped(t)
+        return TruthAt(
+            t,
+            p.truth_flange_mdh(t),
+            p.truth_tcp_mdh(t),
+            p.truth_rows(t),
+            p.T_base_W.copy(),
+            bumped,
+            p.bump_mm.copy() if bumped else np.zeros(3),
+        )
+
+    def accuracy_mm(self, model: Any, t_s: float | None = None) -> Accuracy:
+        """RMS / max / mean TCP position error (base frame, mm) of ``model`` against the truth
+        at t_s (default: now) over 100 fixed, seeded workspace configurations.
+
+        model : flange MDH rows ``[{theta_deg, d_mm, a_mm, alpha_deg, beta_deg}]`` (a
+        parameter version's ``mdh``, or a document holding ``mdh``) or an (N, 5) array, mm/rad.
+        """
+        return self.physics.accuracy_mm(model, self.t_s if t_s is None else float(t_s))
+
+    def nominal_rows(self) -> list[dict[str, float]]:
+        """The preset's nominal flange model as MDH rows (what an uncalibrated service uses)."""
+        return self.physics.robot.mdh_rows()
+
+    def measure_target(self, joints_deg: Any, position: int, align: bool) -> Measured:
+        """Measure one target now (simulated time does not advance)."""
+        m = self.physics.measure(joints_deg, position, self.t_s, align)
+        self.readings_measured += 1
+        if self.physics.bumped(self.t_s):
+            self.bump_applied = True
+        return m
+
+    def measure_targets(
+        self, joints_deg: Any, position: int = 1, align: bool = True
+    ) -> list[Measured]:
+        """Measure (k, N) targets in turn, advancing simulated time by ``target_s`` each."""
+        out = []
+        for q in np.atleast_2d(np.asarray(joints_deg, dtype=float)):
+            out.append(self.measure_target(q, position, align))
+            self.t_s += self.config.target_s
+        return out
+
+    def reading(self, target_id: int, joints_deg: Any, position: int, kind: str) -> Reading:
+        """Measure one target of a job (aligned as ``config.align`` says for ``kind``) as a
+        reading to post; out of the sensors' range raises :class:`TargetFailed`."""
+        m = self.measure_target(joints_deg, position, self.config.aligns(kind))
+        if not m.in_range:
+            raise TargetFailed(out_of_range_reason(
+                target_id, m.open_loop_mm, self.config.sensor_half_range_mm, position
+            ))  # fmt: skip
+        return Reading(
+            target_id,
+            [float(v) for v in m.joints_deg],
+            [float(v) for v in m.displacement_mm],
+            dt.datetime.now(dt.UTC),
+        )
+
+
+def out_of_range_reason(
+    target_id: int, displacement_mm: Any, half_range_mm: float, position: int
+) -> str:
+    """Why a job fails when a reading is beyond the sensors' range (shown to the operator)."""
+    return (
+        f"target {target_id}: the sensors read "
+        f"{np.round(np.asarray(displacement_mm, dtype=float), 3).tolist()} mm, outside "
+        f"+-{half_range_mm:g} mm: the ball missed the device at position {position}; check "
+        f"the device's position and the target"
+    )
