@@ -66,7 +66,7 @@ from sqlalchemy import func, select  # noqa: E402
 from sqlalchemy.orm import Session  # noqa: E402
 
 from app.db import make_engine  # noqa: E402
-from app.demo.plant import provision_cell  # noqa: E402
+from app.demo.cells import provision_cell  # noqa: E402
 from app.models import CheckResult, CheckSet, Job, JobTarget, Reading  # noqa: E402
 from multical.cell.client import GatewayClient, GatewayError, RetryPolicy  # noqa: E402
 from multical.cell.virtual import CellConfig, VirtualCell  # noqa: E402

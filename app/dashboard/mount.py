@@ -8,17 +8,18 @@ request only when one of its own routes does, so it never shadows routes added a
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
 from fastapi import APIRouter, FastAPI
 from fastapi.staticfiles import StaticFiles
 from starlette.routing import Match, Mount
 
+from app.dashboard.admin import router as admin_router
+from app.dashboard.exports import router as exports_router
+from app.dashboard.live import router as live_router
+from app.dashboard.mount_paths import STATIC_DIR
 from app.dashboard.pages import router as pages_router
 from app.viewer.endpoints import page_router as viewer_page_router
-
-STATIC_DIR = Path(__file__).parent / "static"
 
 
 class PageMount(Mount):
@@ -32,7 +33,8 @@ class PageMount(Mount):
 
 def install(app: FastAPI) -> None:
     pages = APIRouter()
-    pages.include_router(pages_router)
+    for router in (pages_router, live_router, exports_router, admin_router):
+        pages.include_router(router)
     pages.include_router(viewer_page_router)
     app.router.routes.append(PageMount("", app=pages))
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")

@@ -7,34 +7,24 @@ answer browsers with HTML and redirects, not problem+json, and stay out of the O
 
 from __future__ import annotations
 
-from pathlib import Path
-from typing import Annotated, Any
+from typing import Any
 from urllib.parse import quote
 
-from fastapi import APIRouter, Depends, Query, Request
+from fastapi import APIRouter, Request
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
-from fastapi.templating import Jinja2Templates
 from sqlalchemy.orm import Session
 
-from app.dashboard import queries, svg
-from app.dashboard.auth import SESSION_COOKIE, cookie_user
+from app import clock
+from app.dashboard import context, lists, queries, svg
+from app.dashboard.context import PageUser
+from app.dashboard.filters import AlarmQuery, JobQuery, SessionQuery
+from app.dashboard.outlook import outlook
+from app.dashboard.render import templates
 from app.dashboard.steps import current_position, next_step, progress
 from app.deps import SessionDep
-from app.models import Cell, MeasurementSession, Recalibration, Robot, User
+from app.models import MeasurementSession, Recalibration, Robot, User
 
 router = APIRouter()
-templates = Jinja2Templates(directory=str(Path(__file__).parent / "templates"))
-templates.env.globals.update(sparkline=svg.sparkline, quote=quote)
-DASH = "\u2013"  # shown for a missing value
-templates.env.filters["mm"] = lambda v, d=3: DASH if v is None else f"{v:.{d}f} mm"
-templates.env.filters["ts"] = lambda t: DASH if t is None else t.strftime("%Y-%m-%d %H:%M UTC")
-
-
-def page_user(request: Request, db: SessionDep) -> User | None:
-    return cookie_user(db, request.cookies.get(SESSION_COOKIE))
-
-
-PageUser = Annotated[User | None, Depends(page_user)]
 
 
 def _login(request: Request) -> RedirectResponse:
@@ -66,9 +56,7 @@ def login_page(request: Request, user: PageUser, next: str = "/") -> Response:
 def fleet_page(request: Request, db: SessionDep, user: PageUser) -> Response:
     if user is None:
         return _login(request)
-    rows = queries.fleet(db)
-    counts = {s: sum(1 for r in rows if r.status == s) for s in ("ok", "warning", "alarm")}
-    return _render(request, "fleet.html", user, rows=rows, counts=counts)
+    return _render(request, "fleet.html", user, **context.fleet(db))
 
 
 @router.get("/robots/{robot_id}", response_class=HTMLResponse)
@@ -81,12 +69,16 @@ def robot_page(request: Request, robot_id: int, db: SessionDep, user: PageUser) 
     from app.monitoring.service import trend
 
     t = trend(db, robot)
+    cq = SessionQuery.parse(request.query_params)  # the check history's page and days
+    now = clock.now()
     forecast = t.get("forecast")
     chart = svg.trend(
         t["times"],
         t["robot_drift_mm"],
+        device_mm=t["device_offset_mm"],
         warning_mm=robot.warning_level_mm,
         alarm_mm=robot.alarm_level_mm,
+        now=now,
         forecast_slope_mm_per_day=forecast["slope_mm_per_day"] if forecast else None,
     )
     versions = queries.versions(db, robot_id)
@@ -95,39 +87,27 @@ def robot_page(request: Request, robot_id: int, db: SessionDep, user: PageUser) 
         request,
         "robot.html",
         user,
-        robot=robot,
-        cell=db.get(Cell, robot.cell_id),
+        **context.robot_status(db, robot),
         chart=chart,
         forecast=forecast,
-        checks=queries.checks(db, robot_id),
+        outlook=outlook(forecast, t["robot_drift_mm"], robot, now),
+        checks=lists.checks(db, robot_id, cq),
+        cq=cq,
         versions=versions,
         active=active,
         std_errors=queries.std_errors(active),
         schedules=queries.schedules(db, robot_id),
-        alarms=queries.alarms(db, "open", robot_id=robot_id),
         recalibrations=queries.recalibrations(db, robot_id, limit=10),
     )
 
 
 @router.get("/alarms", response_class=HTMLResponse)
-def alarms_page(
-    request: Request,
-    db: SessionDep,
-    user: PageUser,
-    state: Annotated[str, Query(pattern="^(open|raised|acknowledged|cleared|all)$")] = "open",
-) -> Response:
+def alarms_page(request: Request, db: SessionDep, user: PageUser) -> Response:
     if user is None:
         return _login(request)
-    alarms = queries.alarms(db, None if state == "all" else state)
+    q = AlarmQuery.parse(request.query_params)
     return _render(
-        request,
-        "alarms.html",
-        user,
-        alarms=alarms,
-        state=state,
-        comments=queries.comments(db, [a.id for a in alarms]),
-        names=queries.usernames(db),
-        cells={c.id: c.name for c in queries.cells(db)},
+        request, "alarms.html", user, cell_list=queries.cells(db), **context.alarms(db, user, q)
     )
 
 
@@ -141,18 +121,17 @@ def _robot_names(db: Session) -> dict[int, str]:
 def jobs_page(request: Request, db: SessionDep, user: PageUser) -> Response:
     if user is None:
         return _login(request)
-    from sqlalchemy import select
-
-    from app.models import Job
-
-    recs = queries.recalibrations(db)
-    jobs = list(db.scalars(select(Job).order_by(Job.id.desc()).limit(100)))
+    q = JobQuery.parse(request.query_params)
+    recs = lists.recalibrations(db, JobQuery(cell_id=q.cell_id))
     return _render(
         request,
         "jobs.html",
         user,
-        recalibrations=[(r, progress(r)) for r in recs],
-        jobs=jobs,
+        recalibrations=[(r, progress(r)) for r in recs.items],
+        jobs=lists.jobs(db, q),
+        routine_total=lists.routine_count(db),
+        q=q,
+        cell_list=queries.cells(db),
         robots=_robot_names(db),
     )
 
@@ -184,8 +163,15 @@ def job_page(request: Request, recalibration_id: int, db: SessionDep, user: Page
 def sessions_page(request: Request, db: SessionDep, user: PageUser) -> Response:
     if user is None:
         return _login(request)
+    q = SessionQuery.parse(request.query_params)
     return _render(
-        request, "sessions.html", user, sessions=queries.sessions(db), robots=_robot_names(db)
+        request,
+        "sessions.html",
+        user,
+        sessions=lists.sessions(db, q),
+        q=q,
+        cell_list=queries.cells(db),
+        robots=_robot_names(db),
     )
 
 

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import datetime as dt
 import html
-from collections.abc import Sequence
+import math
+from collections.abc import Callable, Sequence
 
 from markupsafe import Markup
 
@@ -38,55 +39,136 @@ def sparkline(values: Sequence[float], *, limit_mm: float | None = None, width: 
     )
 
 
-def trend(times: Sequence[dt.datetime], values_mm: Sequence[float], *, warning_mm: float,
-          alarm_mm: float, forecast_slope_mm_per_day: float | None = None,
-          width: int = 760, height: int = 240) -> Markup:  # fmt: skip
-    """Robot drift (mm) over time with warning/alarm lines and the forecast line."""
-    left, right, top, bottom = 56, 12, 12, 30
-    if not values_mm:
+def sig(x: float, digits: int = 3) -> str:
+    """``x`` with ``digits`` significant digits, never in exponent form for plant numbers."""
+    if x == 0 or not math.isfinite(x):
+        return f"{x:g}"
+    decimals = max(digits - 1 - math.floor(math.log10(abs(x))), 0)
+    return f"{x:.{decimals}f}"
+
+
+# time-axis steps (s) and how their ticks are labelled (strftime, on UTC; app.js rewrites them
+# in the browser's zone from data-ts)
+_TIME_STEPS = (
+    (60, "%H:%M"), (300, "%H:%M"), (900, "%H:%M"), (1800, "%H:%M"), (3600, "%H:%M"),
+    (7200, "%H:%M"), (3 * 3600, "%H:%M"), (6 * 3600, "%H:%M"), (12 * 3600, "%d %b %H:%M"),
+    (86400, "%d %b"), (2 * 86400, "%d %b"), (7 * 86400, "%d %b"), (14 * 86400, "%d %b"),
+    (30 * 86400, "%d %b"), (91 * 86400, "%b %Y"), (365 * 86400, "%Y"),
+)  # fmt: skip
+
+
+def time_ticks(t0: float, t1: float, max_ticks: int = 7) -> tuple[list[float], str]:
+    """Tick times (Unix s, on whole steps) inside [t0, t1] and their strftime label format."""
+    span = max(t1 - t0, 1.0)
+    step, fmt = next(((s, f) for s, f in _TIME_STEPS if span / s <= max_ticks), (365 * 86400, "%Y"))
+    first = math.ceil(t0 / step) * step
+    return [first + k * step for k in range(int((t1 - first) // step) + 1)], fmt
+
+
+def value_ticks(hi: float, n: int = 5) -> list[float]:
+    """0 and round steps (1, 2, 2.5, 5 x 10^k) up to at least hi."""
+    raw = max(hi, 1e-9) / (n - 1)
+    mag = 10 ** math.floor(math.log10(raw))
+    step = next(m * mag for m in (1, 2, 2.5, 5, 10) if m * mag >= raw)
+    return [k * step for k in range(math.ceil(hi / step - 1e-9) + 1)]
+
+
+def _utc(t: float) -> dt.datetime:
+    return dt.datetime.fromtimestamp(t, dt.UTC)
+
+
+def _stamp(t: float) -> str:
+    return _utc(t).strftime("%Y-%m-%d %H:%M:%S UTC")
+
+
+def trend(times: Sequence[dt.datetime], drift_mm: Sequence[float | None], *, warning_mm: float,
+          alarm_mm: float, now: dt.datetime, device_mm: Sequence[float | None] = (),
+          forecast_slope_mm_per_day: float | None = None,
+          width: int = 760, height: int = 260) -> Markup:  # fmt: skip
+    """Robot drift and device offset (mm) on a real time axis, with the warning and alarm lines
+    (they hold for both) and the drift forecast from ``now`` forward, never below 0 mm. Each
+    check is a point whose tooltip gives its time and exact values."""
+    left, right, top, bottom = 60, 14, 12, 34
+    if not times:
         return Markup('<p class="muted">No checks yet: the trend starts with the first check.</p>')
-    t0, t1 = times[0].timestamp(), times[-1].timestamp()
-    t_end = t1 + max((t1 - t0) * 0.25, 86400.0) if forecast_slope_mm_per_day else t1
-    hi = max([*values_mm, alarm_mm]) * 1.15
-    gx, ox = _scale(t0, t_end if t_end > t0 else t0 + 1, left, width - right)
+    ts = [t.timestamp() for t in times]
+    t0, t_last, t_now = ts[0], ts[-1], max(now.timestamp(), ts[-1])
+    horizon = max((t_now - t0) * 0.25, 3600.0) if forecast_slope_mm_per_day is not None else 0.0
+    t_end = max(t_now + horizon, t0 + 60.0)
+    values = [v for v in [*drift_mm, *device_mm] if v is not None]
+    yt = value_ticks(max([*values, alarm_mm]) * 1.1)
+    hi = yt[-1]
+    gx, ox = _scale(t0, t_end, left, width - right)
     gy, oy = _scale(0.0, hi, height - bottom, top)
+
+    def x(t: float) -> float:
+        return t * gx + ox
+
+    def y(v: float) -> float:
+        return v * gy + oy
+
     parts = [
         f'<svg class="trend" viewBox="0 0 {width} {height}" role="img" '
-        f'aria-label="robot drift trend, mm"><title>robot drift, mm</title>'
+        f'aria-label="robot drift and device offset, mm, over time">'
+        f"<title>robot drift and device offset, mm</title>"
     ]
-    for k in range(5):  # y grid with mm labels
-        v = hi * k / 4
-        y = v * gy + oy
+    for v in yt:
         parts.append(
-            f'<line x1="{left}" x2="{width - right}" y1="{y:.1f}" y2="{y:.1f}" class="grid"/>'
-            f'<text x="{left - 6}" y="{y + 4:.1f}" class="ax" text-anchor="end">{v:.2f} mm</text>'
+            f'<line x1="{left}" x2="{width - right}" y1="{y(v):.1f}" y2="{y(v):.1f}" class="grid"/>'
+            f'<text x="{left - 6}" y="{y(v) + 4:.1f}" class="ax" text-anchor="end">'
+            f"{round(v, 9):g} mm</text>"
+        )
+    ticks, fmt = time_ticks(t0, t_end)
+    for t in ticks:
+        parts.append(
+            f'<line x1="{x(t):.1f}" x2="{x(t):.1f}" y1="{top}" y2="{height - bottom}" '
+            'class="grid"/>'
+            f'<text x="{x(t):.1f}" y="{height - bottom + 16}" class="ax tick" text-anchor="middle" '
+            f'data-ts="{_utc(t).isoformat()}" data-fmt="{html.escape(fmt)}">'
+            f"{_utc(t).strftime(fmt)}</text>"
         )
     for name, level in (("warning", warning_mm), ("alarm", alarm_mm)):
-        y = level * gy + oy
         parts.append(
-            f'<line x1="{left}" x2="{width - right}" y1="{y:.1f}" y2="{y:.1f}" class="lim-{name}"/>'
-            f'<text x="{width - right - 4}" y="{y - 4:.1f}" class="ax lim-{name}-t" '
-            f'text-anchor="end">{name} {level:.2f} mm</text>'
+            f'<line x1="{left}" x2="{width - right}" y1="{y(level):.1f}" y2="{y(level):.1f}" '
+            f'class="lim-{name}"/><text x="{width - right - 4}" y="{y(level) - 4:.1f}" '
+            f'class="ax lim-{name}-t" text-anchor="end">{name} {level:g} mm</text>'
         )
-    pts = " ".join(
-        f"{t.timestamp() * gx + ox:.1f},{v * gy + oy:.1f}"
-        for t, v in zip(times, values_mm, strict=True)
-    )
-    parts.append(f'<polyline points="{pts}" class="line"/>')
-    if forecast_slope_mm_per_day is not None:
-        v_end = values_mm[-1] + forecast_slope_mm_per_day * (t_end - t1) / 86400.0
+    if t_now > t0:
         parts.append(
-            f'<line x1="{t1 * gx + ox:.1f}" y1="{values_mm[-1] * gy + oy:.1f}" '
-            f'x2="{t_end * gx + ox:.1f}" y2="{v_end * gy + oy:.1f}" class="forecast"/>'
+            f'<line x1="{x(t_now):.1f}" x2="{x(t_now):.1f}" y1="{top}" y2="{height - bottom}" '
+            f'class="now"><title>now: {_stamp(t_now)}</title></line>'
         )
-    for t in (t0, t1):
-        label = dt.datetime.fromtimestamp(t, dt.UTC).strftime("%Y-%m-%d")
-        parts.append(
-            f'<text x="{t * gx + ox:.1f}" y="{height - 8}" class="ax" '
-            f'text-anchor="middle">{label}</text>'
+    for label, series, cls in (("robot drift", drift_mm, "line"),
+                               ("device offset", device_mm, "line-device")):  # fmt: skip
+        pts = [(t, v) for t, v in zip(ts, series, strict=False) if v is not None]
+        if not pts:
+            continue
+        line = " ".join(f"{x(t):.1f},{y(v):.1f}" for t, v in pts)
+        parts.append(f'<polyline points="{line}" class="{cls}"/>')
+        parts.extend(
+            f'<circle cx="{x(t):.1f}" cy="{y(v):.1f}" r="2.6" class="pt {cls}">'
+            f"<title>{_stamp(t)}: {label} {v:.4f} mm</title></circle>"
+            for t, v in pts
         )
+    last = next((v for v in reversed(drift_mm) if v is not None), None)
+    if forecast_slope_mm_per_day is not None and last is not None:
+        parts.append(_forecast(t_last, last, t_now, t_end, forecast_slope_mm_per_day, x, y))
     parts.append("</svg>")
     return Markup("".join(parts))
+
+
+def _forecast(t_last: float, v_last: float, t_now: float, t_end: float, slope_mm_per_day: float,
+              x: Callable[[float], float], y: Callable[[float], float]) -> str:  # fmt: skip
+    """The forecast line from now to t_end, stopped where it would reach 0 mm."""
+    per_s = slope_mm_per_day / 86400.0
+    v_now = max(v_last + per_s * (t_now - t_last), 0.0)
+    if per_s < 0 and v_now > 0:
+        t_end = min(t_end, t_now + v_now / -per_s)
+    v_end = max(v_now + per_s * (t_end - t_now), 0.0) if v_now > 0 or per_s > 0 else 0.0
+    return (
+        f'<line x1="{x(t_now):.1f}" y1="{y(v_now):.1f}" x2="{x(t_end):.1f}" y2="{y(v_end):.1f}" '
+        f'class="forecast"><title>forecast: {sig(slope_mm_per_day, 3)} mm/day</title></line>'
+    )
 
 
 def histogram(errors_mm: Sequence[float], *, bins: int = 12, width: int = 360,

@@ -19,7 +19,8 @@ import httpx
 import numpy as np
 from liveserver import free_port, multical, service_env
 
-from app.demo.plant import provision_cell
+from app.demo import operator as demo_operator
+from app.demo.cells import provision_cell
 from app.system.process import ServeProcess
 from multical.cell.client import GatewayClient
 from multical.cell.virtual import CellConfig, VirtualCell
@@ -126,7 +127,7 @@ def ok(r: httpx.Response) -> Any:
 def arrange_cell(
     plant: Plant, op: httpx.Client, name: str, config: CellConfig, interval_s: int = 1
 ) -> Handle:
-    """A cell provisioned as the demo does (``app.demo.plant.provision_cell``); the virtual
+    """A cell provisioned as the demo does (``app.demo.cells.provision_cell``); the virtual
     cell is built but not started."""
     cell, robot, secret = provision_cell(op, name, config, interval_s)
     handle = Handle(name, cell["id"], robot["id"], secret, None)  # type: ignore[arg-type]
@@ -142,25 +143,10 @@ def arrange_cell(
 
 
 def operate(op: httpx.Client, recal_id: int, timeout_s: float = 300.0) -> dict[str, Any]:
-    """The virtual operator: mount where asked, approve what validates; returns the end state."""
-    deadline = time.monotonic() + timeout_s
-    r: dict[str, Any] = {}
-    while time.monotonic() < deadline:
-        try:  # the server may be down for a while (the restart tests): try again
-            r = ok(op.get(f"/api/v1/recalibrations/{recal_id}"))
-            if r["state"] == "awaiting_mount":
-                ok(op.post(
-                    f"/api/v1/recalibrations/{recal_id}/confirm-mount",
-                    json={"position": r["current_position"]},
-                ))  # fmt: skip
-            elif r["state"] == "awaiting_approval":
-                return dict(ok(op.post(f"/api/v1/recalibrations/{recal_id}/approve")))
-            elif r["state"] in ("active", "rejected", "failed", "cancelled"):
-                return dict(r)
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.2)
-    raise AssertionError(f"recalibration {recal_id} stuck: {r}")
+    """The demo's virtual operator (``app.demo.operator.operate``): mount where asked, approve
+    what validates; returns the end state. The server may be down for a while (the restart
+    tests): it tries again until timeout_s."""
+    return demo_operator.operate(op, recal_id, timeout_s=timeout_s, every_s=0.2)
 
 
 def wait_for(predicate: Any, timeout_s: float = 120.0, every_s: float = 0.25) -> Any:

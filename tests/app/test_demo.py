@@ -4,8 +4,10 @@ demo's data folder, logged in with the credentials the demo printed)."""
 
 from __future__ import annotations
 
+import datetime as dt
 import json
 import signal
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -14,6 +16,8 @@ from typing import Any
 import httpx
 import pytest
 from liveserver import LiveServer, free_port
+
+from app.demo.server import port_free
 
 
 def demo(*args: str, timeout_s: float = 400) -> subprocess.CompletedProcess[str]:
@@ -102,6 +106,10 @@ def test_demo_plant_alarms_and_recalibrates(tmp_path: Path) -> None:
                 assert robot["active_parameter_version_id"] == last["candidate_version_id"]
                 checks = ok(op.get(f"/api/v1/robots/{c['robot_id']}/checks", params={"limit": 500}))
                 assert len([x for x in checks["items"] if not x["is_baseline"]]) == c["checks_run"]
+                # one clock: the checks are spread over simulated days, in the cells' order
+                times = [dt.datetime.fromisoformat(x["measured_at"]) for x in checks["items"]]
+                assert times == sorted(times, reverse=True)
+                assert times[0] - times[-1] > dt.timedelta(days=1), (times[-1], times[0])
     finally:
         server.stop()
 
@@ -147,3 +155,22 @@ def test_demo_refuses_a_folder_that_is_not_a_demo(tmp_path: Path) -> None:
     assert out.returncode == 2
     assert "--data-dir" in out.stderr and "not a demo's" in out.stderr
     assert (tmp_path / "precious.txt").exists()
+
+
+def test_the_free_port_check_reuses_a_port_in_time_wait() -> None:
+    """A demo stopped a moment ago leaves its server's sockets in TIME-WAIT; the next demo on
+    the same port must not be refused for them (uvicorn binds with address reuse too)."""
+    listener = socket.socket()
+    listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    listener.bind(("127.0.0.1", 0))
+    listener.listen()
+    port = listener.getsockname()[1]
+    client = socket.create_connection(("127.0.0.1", port))
+    conn, _ = listener.accept()
+    assert not port_free(port)  # listening: taken
+    conn.close()  # the server closes first: its side of the connection goes to TIME-WAIT
+    client.close()
+    listener.close()
+    with socket.socket() as plain, pytest.raises(OSError):
+        plain.bind(("127.0.0.1", port))  # what the old check did: refused
+    assert port_free(port)

@@ -3,8 +3,11 @@ screenshot for the README), usable at tablet width, and alarm acknowledgement vi
 
 from __future__ import annotations
 
+import datetime as dt
 from typing import Any
+from zoneinfo import ZoneInfo
 
+import httpx
 import pytest
 from dashhelp import ADMIN, Fleet, login, shot
 from liveserver import LiveServer
@@ -106,9 +109,12 @@ def test_acknowledge_an_alarm_with_a_comment(page: Any, live: LiveServer, fleet:
     assert card.locator(".state").inner_text() == "raised"
     assert page.locator("#alarm-count").inner_text() != ""
     shot(page, "alarms")
-    card.get_by_label("Comment (optional)").fill("checked the rod, recalibrating")
+    assert "robot drift when raised: 0.620 mm, alarm level" in card.locator(".value").inner_text()
+    assert card.locator("input").count() == 1  # one comment box
+    card.locator(f"#note-{alarm_id}").fill("checked the rod, recalibrating")
     card.get_by_role("button", name="Acknowledge").click()
-    page.wait_for_selector(f"#alarm-{alarm_id}[data-state='acknowledged']")
+    page.wait_for_selector(f"#alarm-{alarm_id}[data-state='acknowledged']")  # in place
+    assert page.locator("#flash.ok").inner_text() == f"Alarm {alarm_id} acknowledged."
     with fleet.client() as c:
         alarm = c.get(f"/api/v1/alarms/{alarm_id}").json()
     assert alarm["state"] == "acknowledged"
@@ -142,3 +148,85 @@ def test_thresholds_are_edited_through_the_api(page: Any, fleet: Fleet) -> None:
     with fleet.client() as c:
         robot = c.get(f"/api/v1/robots/{rid}").json()
     assert (robot["warning_level_mm"], robot["alarm_level_mm"]) == (0.25, 0.45)
+
+
+def test_clearing_a_condition_still_present_needs_a_reason(
+    page: Any, live: LiveServer, fleet: Fleet
+) -> None:
+    alarm_id = _raise_alarm(live, fleet)
+    login(page, next_path="/alarms")
+    card = page.locator(f"#alarm-{alarm_id}")
+    assert "still present" in card.inner_text()
+    card.get_by_role("button", name="Clear").click()
+    assert "Give a reason to clear" in page.locator("#flash.error").inner_text()
+    with fleet.client() as c:
+        assert c.get(f"/api/v1/alarms/{alarm_id}").json()["state"] == "raised"
+    dialogs: list[str] = []
+    page.on("dialog", lambda d: dialogs.append(d.message))
+    card.locator(f"#note-{alarm_id}").fill("device re-seated, checking next cycle")
+    card.get_by_role("button", name="Clear").click()
+    page.locator("#flash.ok").wait_for()
+    assert dialogs and "still present" in dialogs[0] and "0.620 mm" in dialogs[0]
+    with fleet.client() as c:
+        alarm = c.get(f"/api/v1/alarms/{alarm_id}").json()
+    assert alarm["state"] == "cleared"
+    assert [x["text"] for x in alarm["comments"]] == ["device re-seated, checking next cycle"]
+
+
+def test_a_fleet_row_changes_state_without_a_reload(page: Any, fleet: Fleet) -> None:
+    with fleet.client() as c:
+        secret = c.post(
+            f"/api/v1/cells/{fleet.cells['cell-2']}/gateway-tokens", json={"name": "live-test"}
+        ).json()["token"]
+    login(page, next_path="/")
+    row = page.locator("tr[data-cell='cell-2']")
+    assert "busy" not in row.inner_text()
+    page.evaluate("window.__no_reload = 1")
+    r = httpx.post(f"{fleet.url}/api/v1/gateway/heartbeat", json={"state": "busy"},
+                   headers={"Authorization": f"Bearer {secret}"}, timeout=30)  # fmt: skip
+    assert r.status_code == 200, r.text
+    page.wait_for_function(
+        "document.querySelector(\"tr[data-cell='cell-2']\").innerText.includes('busy')",
+        timeout=30_000,
+    )
+    assert page.evaluate("window.__no_reload") == 1  # the same document: updated in place
+
+
+def test_times_render_in_the_browsers_zone(browser: Any, live: LiveServer, fleet: Fleet) -> None:
+    context = browser.new_context(base_url=live.url, timezone_id="Europe/Berlin")
+    page = context.new_page()
+    try:
+        login(page, next_path="/sessions")
+        t = page.locator("table.sessions time").first
+        iso_utc = dt.datetime.fromisoformat(t.get_attribute("datetime"))
+        berlin = iso_utc.astimezone(ZoneInfo("Europe/Berlin"))
+        assert t.inner_text() == berlin.strftime("%Y-%m-%d %H:%M:%S ") + berlin.tzname()
+        assert t.get_attribute("title") == berlin.isoformat() + " (Europe/Berlin)"
+        # a user may pin another zone: UTC, kept across pages
+        page.get_by_label("Time zone").select_option("UTC")
+        assert t.inner_text() == iso_utc.strftime("%Y-%m-%d %H:%M:%S UTC")
+        page.goto("/sessions")
+        assert page.locator("table.sessions time").first.inner_text().endswith(" UTC")
+    finally:
+        context.close()
+
+
+def test_sessions_beyond_200_are_reached_by_paging(page: Any, fleet: Fleet) -> None:
+    with fleet.client() as c:
+        cell = c.post("/api/v1/cells", json={"name": "paging"}).json()
+        c.post("/api/v1/robots", json={"cell_id": cell["id"], "name": "tx90-paging"})
+        doc = c.get(f"/api/v1/sessions/{fleet.sessions['check']}/export").json()
+        doc["measurements"] = doc["measurements"][:10]
+        ids = [
+            c.post("/api/v1/sessions",
+                   json={"cell_id": cell["id"], "kind": "check", "session": doc}).json()["id"]
+            for _ in range(230)
+        ]  # fmt: skip
+    login(page, next_path=f"/sessions?cell_id={cell['id']}")
+    assert "Sessions 1-50 of 230" in page.locator(".pager").first.inner_text()
+    for _ in range(4):
+        page.locator(".pager").first.get_by_role("link", name="older").click()
+        page.wait_for_load_state("load")
+    assert "Sessions 201-230 of 230" in page.locator(".pager").first.inner_text()
+    shown = page.locator("table.sessions tbody tr td:first-child a").all_inner_texts()
+    assert shown[-1] == f"Session {ids[0]}" and len(shown) == 30  # the oldest, past row 200

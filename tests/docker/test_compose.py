@@ -36,7 +36,7 @@ from composeplant import (
 )
 from liveserver import free_port
 
-from app.demo.plant import provision_cell
+from app.demo.cells import provision_cell
 from app.settings import Settings
 from multical.cell.client import GatewayClient
 from multical.cell.virtual import CellConfig, VirtualCell

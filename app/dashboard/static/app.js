@@ -64,7 +64,12 @@
         document.getElementById("token-secret").textContent =
           `Token for the gateway (copy it now, it is shown only once): ${out.token}`;
       } else if (el.hasAttribute("data-reload")) location.reload();
-      else flash("Done.", "ok");
+      else {
+        flash(el.dataset.done || "Done.", "ok");
+        const input = el.dataset.with && document.querySelector(el.dataset.with);
+        if (input) input.value = "";
+        if (window.multicalLive) window.multicalLive.refresh();
+      }
     } catch (e) {
       flash(e.message);
     } finally {
@@ -99,7 +104,12 @@
       ev.preventDefault();
       const body = button.dataset.body ? JSON.parse(button.dataset.body) : {};
       const withInput = button.dataset.with && document.querySelector(button.dataset.with);
-      if (withInput && withInput.value) body.comment = withInput.value;
+      if (withInput && withInput.value.trim()) body[button.dataset.field || "comment"] = withInput.value.trim();
+      else if (button.dataset.needComment) {
+        flash(button.dataset.needComment);
+        if (withInput) withInput.focus();
+        return;
+      }
       run(button, body);
     }
   });
@@ -138,14 +148,6 @@
       const page = await api("GET", badge.dataset.pollAlarms);
       badge.textContent = page.total ? String(page.total) : "";
       badge.title = `${page.total} open alarms`;
-    });
-  }
-
-  const list = document.querySelector("[data-poll-reload]");
-  if (list && list.dataset.total !== "") {
-    every(5, async () => {
-      const page = await api("GET", list.dataset.pollReload);
-      if (String(page.total) !== list.dataset.total && !typing()) location.reload();
     });
   }
 

@@ -1,0 +1,207 @@
+"""Watching the demo plant: events as they happen, the clock's pace, and the summary."""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+from app.clock import SharedClock
+from app.demo.cells import TIME_SCALE, Cell
+from app.demo.console import fetch_all, say
+from app.demo.operator import TERMINAL, Operator
+from app.demo.server import USERNAME
+
+# the recalibration states in which it waits for a person (the device mounted; the approval)
+PERSON_STEPS = ("awaiting_mount", "awaiting_approval")
+MIN_SCALE = 30.0  # the slowest the clock runs to let the cells keep up (1 wall minute = 30 min)
+
+
+@dataclass
+class Watcher:
+    """Polls the API: one line per alarm and recalibration event; hands recalibrations to the
+    operator; records each approved one's true accuracy before and after (the truth now); sets
+    the plant clock's pace: a person's (real) speed while a recalibration that no virtual
+    operator takes waits for a mount or an approval, else fast (TIME_SCALE)."""
+
+    op: httpx.Client
+    cells: list[Cell]
+    operator: Operator
+    auto_operator: bool
+    clock: SharedClock
+    commissioning: set[int] = field(default_factory=set)
+    alarm_seen: dict[int, tuple[str, str]] = field(default_factory=dict)
+    recal_seen: dict[int, tuple[str, int | None]] = field(default_factory=dict)
+    accuracy: dict[int, dict[str, Any]] = field(default_factory=dict)
+    commissioned: set[int] = field(default_factory=set)  # robot ids
+    _last: tuple[float, float] | None = None  # (clock time, cells' skipped s) at the last pace
+
+    def cell_of(self, robot_id: int | None) -> Cell | None:
+        return next((c for c in self.cells if c.robot_id == robot_id), None)
+
+    def poll(self) -> None:
+        for a in fetch_all(self.op, "/api/v1/alarms"):
+            key = (a["level"], a["state"])
+            if self.alarm_seen.get(a["id"]) != key:
+                c = self.cell_of(a["robot_id"])
+                verb = "raised" if a["id"] not in self.alarm_seen else a["state"]
+                value = f" {a['value_mm']:.3f} mm" if a.get("value_mm") is not None else ""
+                stop = ", stop flag set" if a["sets_stop_flag"] and verb == "raised" else ""
+                say(f"{c.spec.name if c else a['cell_id']}: alarm {a['id']} {a['kind']} "
+                    f"{a['level']} {verb}{value}{stop}")  # fmt: skip
+                self.alarm_seen[a["id"]] = key
+        recals = fetch_all(self.op, "/api/v1/recalibrations")
+        for r in recals:
+            key = (r["state"], r["current_position"])
+            if self.recal_seen.get(r["id"]) != key:
+                c = self.cell_of(r["robot_id"])
+                why = "commissioning" if r["id"] in self.commissioning else (
+                    f"alarm {r['alarm_id']}" if r["alarm_id"] else "requested"
+                )  # fmt: skip
+                at = f" (position {r['current_position']})" if r["current_position"] else ""
+                say(f"{c.spec.name if c else r['cell_id']}: recalibration {r['id']} "
+                    f"[{why}] {r['state']}{at}")  # fmt: skip
+                self.recal_seen[r["id"]] = key
+            if r["state"] == "active" and r["id"] not in self.accuracy and c is not None:
+                self._record(c, r)
+            if self.auto_operator and r["state"] not in TERMINAL:
+                self.operator.take(r["id"])
+        self.pace(recals)
+
+    def pace(self, recals: list[dict[str, Any]]) -> None:
+        """Real speed while a person is waited for; else as fast as the cells can follow, up
+        to TIME_SCALE: a cell that fell behind was moved on to the clock's time, skipping
+        production and intermissions (checks); when the cells skipped more than a quarter of
+        the time since the last look, the clock slows down, and speeds up again once they
+        keep up (a busy machine gets fewer simulated hours, not fewer checks per hour)."""
+        waiting = [
+            r["id"]
+            for r in recals
+            if r["state"] in PERSON_STEPS and r["id"] not in self.operator.handled
+        ]
+        now_s = self.clock.now().timestamp()
+        skipped = max(c.sleep.skipped_s for c in self.cells) if self.cells else 0.0
+        last_s, last_skipped = self._last or (now_s, skipped)
+        lagging = now_s > last_s and (skipped - last_skipped) > 0.25 * (now_s - last_s)
+        self._last = (now_s, skipped)
+        if waiting:
+            scale = 1.0
+        elif lagging:
+            scale = max(self.clock.scale * 0.6, MIN_SCALE)
+        else:
+            scale = min(max(self.clock.scale, MIN_SCALE) * 1.2, TIME_SCALE)
+        person = waiting and self.clock.scale != 1.0
+        back = not waiting and self.clock.scale == 1.0
+        if scale != self.clock.scale:
+            self.clock.set_scale(scale)
+        if person:
+            say(f"clock: real time while recalibration {waiting[0]} waits for you")
+        elif back:
+            say(f"clock: fast again (up to {TIME_SCALE:g}x: 1 wall minute = {TIME_SCALE / 60:g} h)")
+
+    def _record(self, c: Cell, r: dict[str, Any]) -> None:
+        t = c.vc.t_s
+        path = f"/api/v1/robots/{c.robot_id}/parameter-versions"
+        versions = {v["id"]: v for v in fetch_all(self.op, path)}
+        prev = r["previous_version_id"]
+        before = c.vc.accuracy_mm(versions[prev]["mdh"] if prev else c.vc.nominal_rows(), t_s=t)
+        after = c.vc.accuracy_mm(versions[r["candidate_version_id"]]["mdh"], t_s=t)
+        v = r.get("validation") or {}
+        if r["id"] in self.commissioning:
+            self.commissioned.add(c.robot_id)
+        self.accuracy[r["id"]] = {
+            "id": r["id"],
+            "cause": "commissioning" if r["id"] in self.commissioning else "alarm",
+            "alarm_id": r["alarm_id"],
+            "sim_time_h": round(t / 3600, 3),
+            "true_before_mm": {"rms": before.rms_mm, "max": before.max_mm},
+            "true_after_mm": {"rms": after.rms_mm, "max": after.max_mm},
+            "validation_before_max_mm": v.get("before_max_mm"),
+            "validation_after_max_mm": v.get("after_max_mm"),
+        }
+        say(f"{c.spec.name}: recalibration {r['id']} active; true accuracy "
+            f"{before.max_mm:.3f} -> {after.max_mm:.3f} mm max")  # fmt: skip
+
+
+def drain_checks(w: Watcher, timeout_s: float = 30.0) -> None:
+    """Until every completed check job of the demo's cells is evaluated: the evaluation is a
+    task that runs after the job completes, so the last one may still be queued."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        waiting = 0
+        for c in w.cells:
+            done = fetch_all(w.op, "/api/v1/jobs", cell_id=c.cell_id, state="completed")
+            want = {
+                j["id"]
+                for j in done
+                if j["kind"] == "check"
+                and j["check_set_id"] is not None
+                and j["purpose"] in ("check", "baseline")
+            }
+            have = {x["job_id"] for x in fetch_all(w.op, f"/api/v1/robots/{c.robot_id}/checks")}
+            waiting += len(want - have)
+        if waiting == 0 or time.monotonic() > deadline:
+            return
+        time.sleep(0.3)
+
+
+def summary(w: Watcher, wall_s: float, url: str, password: str, data_dir: Path) -> dict[str, Any]:
+    alarms = fetch_all(w.op, "/api/v1/alarms")
+    recals = fetch_all(w.op, "/api/v1/recalibrations")
+    by_kind: dict[str, dict[str, int]] = {"robot": {}, "device": {}}
+    for (kind, level), n in Counter((a["kind"], a["level"]) for a in alarms).items():
+        by_kind.setdefault(kind, {})[level] = n
+    cells = []
+    for c in w.cells:
+        checks = fetch_all(w.op, f"/api/v1/robots/{c.robot_id}/checks")
+        evaluated = [x for x in checks if not x["is_baseline"]]  # newest first
+        last = evaluated[0] if evaluated else None
+        mine = [r for r in recals if r["robot_id"] == c.robot_id]
+        cells.append({
+            "name": c.spec.name,
+            "story": c.spec.story,
+            "cell_id": c.cell_id,
+            "robot_id": c.robot_id,
+            "sim_time_h": round(c.vc.t_s / 3600, 3),
+            "checks_run": len(evaluated),
+            "alarms": [
+                {"id": a["id"], "kind": a["kind"], "level": a["level"], "state": a["state"],
+                 "value_mm": a["value_mm"]}
+                for a in alarms if a["robot_id"] == c.robot_id
+            ],
+            "recalibrations": [
+                w.accuracy.get(r["id"], {"id": r["id"], "state": r["state"],
+                                         "alarm_id": r["alarm_id"]})
+                for r in sorted(mine, key=lambda r: r["id"])
+            ],
+            "last_check": None if last is None else {
+                "robot_drift_mm": last["robot_drift_mm"],
+                "device_offset_mm": last["device_offset_mm"],
+                "robot_level": last["robot_level"],
+                "device_level": last["device_level"],
+                "warning_mm": c.warning_mm,
+                "robot_under_warning": (last["robot_drift_mm"] or 0.0) < c.warning_mm,
+            },
+            "error": c.error,
+        })  # fmt: skip
+    done = [x for x in w.accuracy.values()]
+    return {
+        "format": "multical.demo-summary/1",
+        "url": url + "/",
+        "login": {"username": USERNAME, "password": password},
+        "data_dir": str(data_dir),
+        "wall_s": round(wall_s, 1),
+        "auto_operator": w.auto_operator,
+        "checks_run": sum(c["checks_run"] for c in cells),
+        "alarms": by_kind,
+        "recalibrations_completed": {
+            "commissioning": sum(x["cause"] == "commissioning" for x in done),
+            "after_alarm": sum(x["cause"] == "alarm" for x in done),
+        },
+        "recalibrations_open": sum(r["state"] not in TERMINAL for r in recals),
+        "cells": cells,
+    }  # fmt: skip
