@@ -96,6 +96,7 @@ def robot_page(request: Request, robot_id: int, db: SessionDep, user: PageUser) 
         versions=versions,
         active=active,
         std_errors=queries.std_errors(active),
+        names=queries.usernames(db),
         schedules=queries.schedules(db, robot_id),
         recalibrations=queries.recalibrations(db, robot_id, limit=10),
     )

@@ -85,13 +85,21 @@ class PacedSleep:
     plant's. The cell asks to wait ``wall_s`` at its own nominal scale, i.e. for ``wall_s x
     time_scale`` simulated seconds: this waits until the shared clock reaches the cell's time
     after that step. A cell that ran ahead (measuring moves its time on without waiting) waits
-    for the clock; a cell left behind (a slow server, a busy machine) is moved on to the clock's
-    time, so the physics (drift, the bump) and the readings' measured_at agree. Re-reads the
-    clock at least every ``recheck_s`` wall seconds, so a change of pace (a person's speed <->
-    fast) takes effect mid-step."""
+    for the clock. A cell left behind (slow answers on a busy machine) goes on without waiting
+    and, once more than ``max_lag_s`` behind, is moved on to that lag: its checks are not
+    skipped for a slow answer, and its physics (drift, the bump) stays within a cycle of the
+    readings' measured_at. Re-reads the clock at least every ``recheck_s`` wall seconds, so a
+    change of pace (a person's speed <-> fast) takes effect mid-step."""
 
-    def __init__(self, clock: SharedClock, stop: threading.Event, recheck_s: float = 0.25) -> None:
-        self.clock, self.stop, self.recheck_s = clock, stop, recheck_s
+    def __init__(
+        self,
+        clock: SharedClock,
+        stop: threading.Event,
+        recheck_s: float = 0.25,
+        max_lag_s: float = 900.0,
+    ) -> None:
+        self.clock, self.stop = clock, stop
+        self.recheck_s, self.max_lag_s = recheck_s, max_lag_s
         self.epoch = clock.now()  # the cell's t_s = 0
         self.vc: VirtualCell | None = None
         self.skipped_s = 0.0  # simulated time the cell was moved on, having fallen behind
@@ -104,17 +112,14 @@ class PacedSleep:
         if vc is None:
             raise RuntimeError("PacedSleep.vc: set the virtual cell it paces")
         step_s = wall_s * vc.config.time_scale
-        behind_s = self.elapsed_s() - (vc.t_s + step_s)
-        if behind_s > 0:
-            vc.t_s += behind_s  # the caller adds step_s: the cell is then at the clock's time
-            self.skipped_s += behind_s
-            return
-        while not self.stop.is_set():
-            ahead_s = vc.t_s + step_s - self.elapsed_s()
-            if ahead_s <= 0:
-                return
+        lag_s = self.elapsed_s() - (vc.t_s + step_s)
+        if lag_s > self.max_lag_s:
+            vc.t_s += lag_s - self.max_lag_s  # the caller adds step_s: max_lag_s behind then
+            self.skipped_s += lag_s - self.max_lag_s
+        while lag_s < 0 and not self.stop.is_set():
             scale = self.clock.scale
-            self.stop.wait(min(self.recheck_s, ahead_s / scale) if scale > 0 else self.recheck_s)
+            self.stop.wait(min(self.recheck_s, -lag_s / scale) if scale > 0 else self.recheck_s)
+            lag_s = self.elapsed_s() - (vc.t_s + step_s)
 
 
 @dataclass

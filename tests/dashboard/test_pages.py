@@ -26,17 +26,24 @@ def test_unauthenticated_browser_is_sent_to_login(page: Any, fleet: Fleet) -> No
     page.get_by_label("Password").fill("wrong-password")
     page.get_by_role("button", name="Log in").click()
     page.locator("#flash.error").wait_for()
-    assert "wrong username or password" in page.locator("#flash").inner_text()
+    assert page.locator("#flash").inner_text() == "wrong username or password"  # no field name
     assert "/login" in page.url
 
 
 def test_login_then_fleet_shows_every_cell(page: Any, fleet: Fleet) -> None:
+    errors: list[str] = []
+    page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
     login(page, next_path="/")
     rows = page.locator("table.fleet tbody tr")
     assert rows.count() == len(fleet.cells)
     assert page.locator("tr[data-cell='cell-1'] a").inner_text() == "cell-1"
     assert "never" in page.locator("tr[data-cell='cell-2']").inner_text()  # no check yet
     shot(page, "fleet")
+    assert page.request.get("/favicon.ico").status == 200
+    page.goto("/admin/users")  # its username pattern compiles (Chromium's v-mode)
+    page.get_by_label("User name").fill("bad name!")
+    assert page.evaluate("document.querySelector('#new-username').validity.patternMismatch")
+    assert errors == []
 
 
 PAGES = {
@@ -230,3 +237,9 @@ def test_sessions_beyond_200_are_reached_by_paging(page: Any, fleet: Fleet) -> N
     assert "Sessions 201-230 of 230" in page.locator(".pager").first.inner_text()
     shown = page.locator("table.sessions tbody tr td:first-child a").all_inner_texts()
     assert shown[-1] == f"Session {ids[0]}" and len(shown) == 30  # the oldest, past row 200
+
+
+def test_the_robot_page_says_who_approved_each_version(page: Any, fleet: Fleet) -> None:
+    login(page, next_path=f"/robots/{fleet.robots['cell-1']}")
+    row = page.locator("section.card", has_text="Parameter versions").locator("tbody tr").first
+    assert f"by {ADMIN}" in row.inner_text()

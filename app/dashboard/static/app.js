@@ -22,6 +22,7 @@
       const detail = data && data.detail ? data.detail : `HTTP ${r.status}`;
       const err = new Error(data && data.field ? `${detail} (${data.field})` : detail);
       err.status = r.status;
+      err.detail = detail;
       throw err;
     }
     return data;
@@ -84,7 +85,7 @@
       try {
         await api("POST", "/api/v1/auth/login", formBody(form));
         location.href = form.dataset.next || "/";
-      } catch (e) { flash(e.message); }
+      } catch (e) { flash(e.detail || e.message); }  // a person, not a field name
       return;
     }
     if (!form.dataset.api) return;
