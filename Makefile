@@ -3,7 +3,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test test-slow test-fast test-all lint bench setup serve bench-ingest bench-fleet fuzz
+.PHONY: demo test test-slow test-fast test-all lint bench setup serve bench-ingest bench-fleet fuzz screenshots
 
 $(BIN)/multical: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -36,6 +36,10 @@ test-slow: setup
 ## test-fast: lint, then the tests without the `slow` marker
 test-fast: lint
 	$(BIN)/pytest -m "not slow" -q
+
+## screenshots: rewrite docs/img/ (every dashboard page, the demo's, the 3D view; docs/dashboard.md)
+screenshots: setup
+	MULTICAL_UPDATE_SCREENSHOTS=1 $(BIN)/pytest -q -m browser tests/dashboard
 
 ## test-all: test, then test-slow
 test-all: test test-slow

@@ -38,7 +38,7 @@ def test_login_then_fleet_shows_every_cell(page: Any, fleet: Fleet) -> None:
     assert rows.count() == len(fleet.cells)
     assert page.locator("tr[data-cell='cell-1'] a").inner_text() == "cell-1"
     assert "never" in page.locator("tr[data-cell='cell-2']").inner_text()  # no check yet
-    shot(page, "fleet")
+    shot(page, "fleet-two-cells")  # the demo's fleet is fleet.png (test_demo_pages)
     assert page.request.get("/favicon.ico").status == 200
     page.goto("/admin/users")  # its username pattern compiles (Chromium's v-mode)
     page.get_by_label("User name").fill("bad name!")
@@ -68,7 +68,7 @@ def test_page_renders_and_fits_a_tablet(page: Any, fleet: Fleet, name: str) -> N
     page.reload()
     if name != "robot":  # the robot page's 3D iframe keeps loading; the others settle
         page.wait_for_load_state("networkidle")
-    shot(page, name)
+    shot(page, {"robot": "robot-no-checks", "alarms": "alarms-list"}.get(name, name))
     page.set_viewport_size({"width": 768, "height": 1024})
     overflow = page.evaluate("document.documentElement.scrollWidth - window.innerWidth")
     assert overflow <= 0, f"{name} is {overflow} px wider than a 768 px tablet"
