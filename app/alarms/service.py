@@ -238,8 +238,8 @@ def clear(
         from app.monitoring.service import current_check_set
 
         cs = current_check_set(db, alarm.robot_id)
-        if cs is not None:
-            cs.baseline, cs.baseline_job_id = None, None
+        if cs is not None:  # the old baseline stays until the next check, to measure the move
+            cs.baseline = {**cs.baseline, "rebaseline": True} if cs.baseline else None
     audit.record(db, user, "alarm.clear", "alarm", alarm.id, comment=note or None)
     refresh_cell(db, alarm.cell_id)
     _notify(db, queue, settings, alarm, "cleared")

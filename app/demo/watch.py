@@ -18,7 +18,6 @@ from app.demo.server import USERNAME
 
 # the recalibration states in which it waits for a person (the device mounted; the approval)
 PERSON_STEPS = ("awaiting_mount", "awaiting_approval")
-MIN_SCALE = 30.0  # the slowest the clock runs to let the cells keep up (1 wall minute = 30 min)
 
 
 @dataclass
@@ -38,7 +37,6 @@ class Watcher:
     recal_seen: dict[int, tuple[str, int | None]] = field(default_factory=dict)
     accuracy: dict[int, dict[str, Any]] = field(default_factory=dict)
     commissioned: set[int] = field(default_factory=set)  # robot ids
-    _last: tuple[float, float] | None = None  # (clock time, cells' skipped s) at the last pace
 
     def cell_of(self, robot_id: int | None) -> Cell | None:
         return next((c for c in self.cells if c.robot_id == robot_id), None)
@@ -73,35 +71,21 @@ class Watcher:
         self.pace(recals)
 
     def pace(self, recals: list[dict[str, Any]]) -> None:
-        """Real speed while a person is waited for; else as fast as the cells can follow, up
-        to TIME_SCALE: a cell that fell behind was moved on to the clock's time, skipping
-        production and intermissions (checks); when the cells skipped more than a quarter of
-        the time since the last look, the clock slows down, and speeds up again once they
-        keep up (a busy machine gets fewer simulated hours, not fewer checks per hour)."""
+        """The plant clock runs at a person's (real) speed while a recalibration that no
+        virtual operator takes waits for a mount or an approval, else at TIME_SCALE."""
         waiting = [
             r["id"]
             for r in recals
             if r["state"] in PERSON_STEPS and r["id"] not in self.operator.handled
         ]
-        now_s = self.clock.now().timestamp()
-        skipped = max(c.sleep.skipped_s for c in self.cells) if self.cells else 0.0
-        last_s, last_skipped = self._last or (now_s, skipped)
-        lagging = now_s > last_s and (skipped - last_skipped) > 0.25 * (now_s - last_s)
-        self._last = (now_s, skipped)
-        if waiting:
-            scale = 1.0
-        elif lagging:
-            scale = max(self.clock.scale * 0.6, MIN_SCALE)
-        else:
-            scale = min(max(self.clock.scale, MIN_SCALE) * 1.2, TIME_SCALE)
-        person = waiting and self.clock.scale != 1.0
-        back = not waiting and self.clock.scale == 1.0
+        scale = 1.0 if waiting else TIME_SCALE
         if scale != self.clock.scale:
             self.clock.set_scale(scale)
-        if person:
-            say(f"clock: real time while recalibration {waiting[0]} waits for you")
-        elif back:
-            say(f"clock: fast again (up to {TIME_SCALE:g}x: 1 wall minute = {TIME_SCALE / 60:g} h)")
+            say(
+                f"clock: real time while recalibration {waiting[0]} waits for you"
+                if waiting
+                else f"clock: {TIME_SCALE:g}x again (1 wall minute = {TIME_SCALE / 60:g} h)"
+            )
 
     def _record(self, c: Cell, r: dict[str, Any]) -> None:
         t = c.vc.t_s
@@ -167,6 +151,8 @@ def summary(w: Watcher, wall_s: float, url: str, password: str, data_dir: Path) 
             "cell_id": c.cell_id,
             "robot_id": c.robot_id,
             "sim_time_h": round(c.vc.t_s / 3600, 3),
+            # simulated hours the cell skipped, too slow to follow the clock (a busy machine)
+            "sim_skipped_h": round(c.sleep.skipped_s / 3600, 3),
             "checks_run": len(evaluated),
             "alarms": [
                 {"id": a["id"], "kind": a["kind"], "level": a["level"], "state": a["state"],

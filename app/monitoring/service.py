@@ -193,7 +193,6 @@ def job_readings(db: Session, job: Job) -> tuple[np.ndarray, np.ndarray]:
 
 def evaluate_job(db: Session, job: Job, settings: Settings) -> CheckResult | None:
     """Evaluate a completed check job (``check`` or ``baseline``); None if already done."""
-    from multical.monitoring.check import CheckReadings, evaluate_check
 
     if db.scalar(select(CheckResult.id).where(CheckResult.job_id == job.id)) is not None:
         return None
@@ -207,32 +206,17 @@ def evaluate_job(db: Session, job: Job, settings: Settings) -> CheckResult | Non
     result = CheckResult(robot_id=robot.id, cell_id=job.cell_id, job_id=job.id, check_set_id=cs.id)
     last_read = select(func.max(Reading.measured_at)).where(Reading.job_id == job.id)
     result.measured_at = db.scalar(last_read) or utcnow()  # when the cell measured it
-    if job.purpose == "baseline" or cs.baseline is None:
-        cs.baseline = {"joints_deg": q.tolist(), "displacement_mm": d.tolist()}
+    if job.purpose == "baseline" or cs.baseline is None or cs.baseline.get("rebaseline"):
+        shift = _device_shift_W_mm(db, robot, cs, q, d, settings)
+        cs.baseline = {"joints_deg": q.tolist(), "displacement_mm": d.tolist(),
+                       "device_shift_W_mm": shift}  # fmt: skip
         cs.baseline_job_id = job.id
         result.is_baseline = True
-        result.evaluation = {"baseline": True}
+        result.evaluation = {"baseline": True, "device_shift_W_mm": shift}
         db.add(result)
         db.flush()
         return result
-    version = db.get(ParameterVersion, cs.parameter_version_id)
-    fixture = robots.current_fixture(db, robot.cell_id)
-    model = kinematics.check_model(version) if version is not None else None
-    home = (
-        np.asarray(fixture.positions_mm[cs.position - 1], float)
-        if fixture and model is not None
-        else None
-    )
-    ev = evaluate_check(
-        CheckReadings.of(cs.baseline["joints_deg"], cs.baseline["displacement_mm"], "baseline"),
-        CheckReadings.of(q, d, "readings"),
-        device_threshold_mm=robot.warning_level_mm,
-        robot_threshold_mm=robot.warning_level_mm,
-        sensor_sigma_mm=settings.check_sensor_sigma_mm,
-        false_alarm_rate=settings.check_false_alarm_rate,
-        model=model,
-        home_W_mm=home,
-    )
+    ev = _evaluate(db, robot, cs, cs.baseline, q, d, settings)
     result.robot_drift_mm = ev.robot_drift_mm
     result.device_offset_mm = ev.device_offset_mm
     result.tcp_error_max_mm = ev.tcp_error_max_mm
@@ -242,6 +226,50 @@ def evaluate_job(db: Session, job: Job, settings: Settings) -> CheckResult | Non
     db.add(result)
     db.flush()
     return result
+
+
+def _evaluate(
+    db: Session, robot: Robot, cs: CheckSet, baseline: dict[str, Any], q: Any, d: Any,
+    settings: Settings,
+) -> Any:  # fmt: skip
+    """Readings (q, d) against a baseline, with the version's model. The model's device pose is
+    the calibrated one moved by the baseline's ``device_shift_W_mm`` (a device re-seated and
+    re-baselined since: its move is not the robot's error in ``model_error_mm``)."""
+    from multical.monitoring.check import CheckReadings, evaluate_check
+
+    version = db.get(ParameterVersion, cs.parameter_version_id)
+    fixture = robots.current_fixture(db, robot.cell_id)
+    model = kinematics.check_model(version) if version is not None else None
+    shift = np.asarray(baseline.get("device_shift_W_mm") or [0.0, 0.0, 0.0], float)
+    home = (
+        np.asarray(fixture.positions_mm[cs.position - 1], float) - shift
+        if fixture and model is not None
+        else None
+    )
+    return evaluate_check(
+        CheckReadings.of(baseline["joints_deg"], baseline["displacement_mm"], "baseline"),
+        CheckReadings.of(q, d, "readings"),
+        device_threshold_mm=robot.warning_level_mm,
+        robot_threshold_mm=robot.warning_level_mm,
+        sensor_sigma_mm=settings.check_sensor_sigma_mm,
+        false_alarm_rate=settings.check_false_alarm_rate,
+        model=model,
+        home_W_mm=home,
+    )
+
+
+def _device_shift_W_mm(
+    db: Session, robot: Robot, cs: CheckSet, q: Any, d: Any, settings: Settings
+) -> list[float]:
+    """How far the device has moved (W, mm) since the calibration, as a new baseline is taken:
+    0 for the first; after a re-seat (a device alarm cleared with ``rebaseline``), the old
+    shift plus the device's translation from the old baseline to these readings."""
+    old = cs.baseline
+    if not old or not old.get("rebaseline"):
+        return [0.0, 0.0, 0.0]
+    moved = _evaluate(db, robot, cs, old, q, d, settings).device_translation_mm
+    prior = np.asarray(old.get("device_shift_W_mm") or [0.0, 0.0, 0.0], float)
+    return [float(v) for v in prior + np.asarray(moved, float)]
 
 
 def _plain(d: dict[str, Any]) -> dict[str, Any]:
