@@ -136,8 +136,115 @@ def fk_frames(mdh: ArrayLike, q_rad: ArrayLike) -> Array:
 
 
 def fk_tcp(mdh: ArrayLike, q_rad: ArrayLike) -> Array:
-    """TCP (origin of frame N) in the base frame. mdh : (N, 5); q_rad : (n, N) -> (n, 3), mm."""
-    return _propagate(np.asarray(mdh, dtype=float), q_rad, keep_all=False)[0][0, :, :, 3].T
+    """TCP (origin of frame N) in the base frame. mdh : (N, 5); q_rad : (n, N) -> (n, 3), mm.
+
+    Small batches walk the frames (:func:`_propagate`: a few numpy calls per link); from
+    ``_POINT_WALK_MIN`` configurations on, the TCP alone is carried back from link N to the
+    base (:func:`_tcp_point_walk`), which needs a quarter of the arithmetic and no BLAS.
+    """
+    m = np.asarray(mdh, dtype=float)
+    q = _as_joints(m, q_rad)
+    if q.shape[0] >= _POINT_WALK_MIN:
+        return _tcp_point_walk(m, q)
+    return _propagate(m, q, keep_all=False)[0][0, :, :, 3].T
+
+
+_POINT_WALK_MIN = 256
+"""Batch size from which :func:`fk_tcp` carries the point instead of the frames (measured:
+the point walk makes ~6x more numpy calls, so it loses below a few hundred configurations
+and wins ~1.6-2x per configuration above)."""
+_POINT_WALK_BLOCK = 8192
+"""Configurations per block of the point walk: its scratch (~11 rows of this length) stays
+in cache, where numpy's elementwise loops run several times faster than from memory."""
+_TWO_PI = 2.0 * np.pi
+
+
+def _half_angle_cos_sin(angle: Array, cos: Array, sin: Array, scratch: Array) -> None:
+    """cos and sin of ``angle`` (any shape) with one ``tan``: ``t = tan(angle / 2)``,
+    ``cos = 2 / (1 + t^2) - 1``, ``sin = t (2 / (1 + t^2))``. Written into ``cos`` and
+    ``sin``; ``angle`` is overwritten.
+
+    Why: numpy's float64 sin and cos are scalar libm calls on this machine's AVX2 (the SIMD
+    versions need AVX-512), ~10 ns each; they were two thirds of the batch FK's time. One tan
+    and five SIMD ufuncs cost about half of cos + sin, and stay within a few ulp of them (the
+    rational forms are well conditioned everywhere; at exactly +-pi the reduced half angle is
+    the double nearest pi/2, whose tan is finite, giving cos = -1, sin ~ 1e-16 as libm does).
+    The angle is first reduced to [-pi, pi] so that the half angle stays inside (-pi/2, pi/2).
+    """
+    np.multiply(angle, 1.0 / _TWO_PI, out=scratch)
+    np.rint(scratch, out=scratch)
+    scratch *= _TWO_PI
+    np.subtract(angle, scratch, out=angle)
+    angle *= 0.5
+    np.tan(angle, out=angle)  # t
+    np.multiply(angle, angle, out=scratch)
+    scratch += 1.0
+    np.divide(2.0, scratch, out=scratch)  # 2 / (1 + t^2)
+    np.multiply(angle, scratch, out=sin)
+    np.subtract(scratch, 1.0, out=cos)
+
+
+def _tcp_point_walk(mdh: Array, q: Array) -> Array:
+    """(n, 3) TCP from the TCP end: ``p <- Rz(theta_i + q_i) (Tz(d_i) Tx(a_i) Rx(alpha_i)
+    Ry(beta_i) p)`` for i = N..1, starting at p = 0 in frame N.
+
+    Every link is a handful of scalar-times-vector ufuncs on x, y, z rows of one block of
+    configurations (preallocated, in cache): three values per configuration per link against
+    the twelve of a frame walk, and no GEMM, so nothing threads (OpenBLAS's threaded GEMM on
+    a busy 2-core machine was measured up to 40x slower than one thread). ``Ry(beta)`` is
+    skipped where beta is exactly 0 (multiplying by cos 0 = 1 and adding sin 0 * z = 0 would
+    give the same bits).
+    """
+    n, N = q.shape
+    ca, sa = np.cos(mdh[:, ALPHA]).tolist(), np.sin(mdh[:, ALPHA]).tolist()
+    cb, sb = np.cos(mdh[:, BETA]).tolist(), np.sin(mdh[:, BETA]).tolist()
+    beta_zero = (mdh[:, BETA] == 0.0).tolist()
+    a_mm, d_mm = mdh[:, A].tolist(), mdh[:, D].tolist()
+    theta = mdh[:, THETA, None]
+    out = np.empty((3, n))
+    size = min(n, _POINT_WALK_BLOCK)
+    angle, cos, sin, scratch = np.empty((4, N, size))
+    rows = np.empty((6, size))  # x, y, z and three scratch rows, swapped by name below
+    for j0 in range(0, n, size):
+        j1 = min(n, j0 + size)
+        m = j1 - j0
+        ang, c, s = angle[:, :m], cos[:, :m], sin[:, :m]
+        np.add(q[j0:j1].T, theta, out=ang)
+        _half_angle_cos_sin(ang, c, s, scratch[:, :m])
+        x, y, z, u, v, tmp = (row[:m] for row in rows)
+        i = N - 1  # p = 0 in frame N: its link's constants give (a, 0, d)
+        np.multiply(c[i], a_mm[i], out=x)
+        np.multiply(s[i], a_mm[i], out=y)
+        z.fill(d_mm[i])
+        for i in range(N - 2, -1, -1):
+            if not beta_zero[i]:  # Ry(beta): x' = c x + s z, z' = -s x + c z
+                np.multiply(x, cb[i], out=u)
+                np.multiply(z, sb[i], out=tmp)
+                u += tmp
+                np.multiply(z, cb[i], out=v)
+                np.multiply(x, sb[i], out=tmp)
+                v -= tmp
+                x, u, z, v = u, x, v, z
+            # Rx(alpha) then Tx(a), Tz(d): y' = c y - s z, z' = s y + c z + d, x' = x + a
+            np.multiply(y, ca[i], out=u)
+            np.multiply(z, sa[i], out=tmp)
+            u -= tmp
+            np.multiply(y, sa[i], out=v)
+            np.multiply(z, ca[i], out=tmp)
+            v += tmp
+            v += d_mm[i]
+            x += a_mm[i]
+            y, u, z, v = u, y, v, z
+            # Rz(theta + q): x' = c x - s y, y' = s x + c y
+            np.multiply(c[i], x, out=u)
+            np.multiply(s[i], y, out=tmp)
+            u -= tmp
+            np.multiply(s[i], x, out=v)
+            np.multiply(c[i], y, out=tmp)
+            v += tmp
+            x, u, y, v = u, x, v, y
+        out[0, j0:j1], out[1, j0:j1], out[2, j0:j1] = x, y, z
+    return out.T
 
 
 def _cross(a: Array, b: Array) -> Array:

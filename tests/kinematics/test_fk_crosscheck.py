@@ -236,3 +236,18 @@ def test_wrong_number_of_joints_raises_with_expected_shape(fk, shape):
     mdh = tx90_tcp_table()
     with pytest.raises(ValueError, match=r"expected \(n, 6\)"):
         fk(mdh, np.zeros(shape))
+
+
+@pytest.mark.parametrize("n", [1, 255, 256, 257, 8192, 8193, 20_000])
+def test_fk_tcp_point_walk_matches_ets_across_batch_sizes(n):
+    """fk_tcp switches from the frame walk to the point walk at a batch size and works in
+    blocks: every size around those edges matches the ETS, with angles at and beyond +-pi
+    (the half-angle cos/sin) and a nonzero beta (the Ry branch)."""
+    rng = np.random.default_rng(n)
+    mdh = Rod(125.0, 500.0, 90.0).tcp_mdh(staubli_tx90().mdh)
+    mdh = mdh + rng.normal(0.0, 0.01, mdh.shape)
+    q = rng.uniform(-3.0 * np.pi, 3.0 * np.pi, (n, 6))
+    q[: n // 3, 0] = np.pi - mdh[0, 0]
+    q[n // 3 : 2 * (n // 3), 3] = -np.pi - mdh[3, 0]
+    ref = ets_eval(prefix_ets(mdh)[-1], q)[..., :3, 3].reshape(n, 3)
+    assert np.max(np.abs(fk_tcp(mdh, q) - ref)) < TRANSLATION_TOL_MM
