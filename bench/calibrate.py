@@ -17,6 +17,11 @@ whole-workspace configurations must agree to < 1e-6 mm and the parameter vectors
 rotation vector, translation; mm and rad) to ~1e-7; both costs are evaluated with the
 baseline's residual, so if they disagree the lower cost says which one is better.
 
+Also today's code (``bench/baseline.py``: the library at its pinned commit, loaded from the git
+object store) on the same sessions (made by its own simulator from the same seeds, checked
+equal), interleaved in the same rounds: ``calibrate`` and ``solve`` against today's, answers
+identical to 1e-9 mm (device pose and TCP predictions); the goal is ``calibrate`` <= 0.5 ms.
+
 Run: ``.venv/bin/python bench/calibrate.py [--quick]`` (or everything via ``bench/run.py``).
 """
 
@@ -27,6 +32,8 @@ from typing import Any
 
 import numpy as np
 from _harness import console, fmt_ratio, run_rounds
+from baseline import BASELINE_COMMIT
+from baseline import load as load_baseline
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
@@ -46,6 +53,7 @@ PREDICTION_TOL_MM = 1e-6
 PARAMETER_TOL = 1e-7
 TARGET_SPEEDUP = 50.0
 TARGET_OURS_MS = 0.5
+SAME_AS_TODAY_MM = 1e-9
 
 
 def make_sessions(seeds: tuple[int, ...]) -> list[Session]:
@@ -287,10 +295,135 @@ def check_session(seed: int, session: Session, q_check: np.ndarray) -> dict[str,
     return row
 
 
+def baseline_sessions(seeds: tuple[int, ...], sessions: list[Session]) -> list[Any]:
+    """The same sessions as today's library's own objects (its calibrate checks the type)."""
+    sim = load_baseline("simulate")
+    out = [
+        sim.simulate_session(per_position=8, seed=s, noise=sim.SimulationNoise(sensor_mm=0.003))[0]
+        for s in seeds
+    ]
+    for ours, theirs in zip(sessions, out, strict=True):
+        assert np.array_equal(ours.p_W_mm, theirs.p_W_mm), "simulators diverged: not an A/B"
+        assert np.array_equal(ours.joints_rad, theirs.joints_rad), "simulators diverged"
+    return out
+
+
+def baseline_solve_only(base: Any, session: Any) -> object:
+    """Today's identification alone (``identify.solver.solve``), as ``solve_only`` below."""
+    mask = base.parameters.default_error_mask(session.tcp_mdh).ravel()
+    n_joints = session.robot.n_joints
+    names = [n for n, m in zip(base.parameters.error_names(n_joints), mask, strict=True) if m]
+    return base.solver.solve(
+        session.tcp_mdh,
+        mask,
+        session.joints_rad,
+        session.p_W_mm,
+        session.position_index,
+        [*names, *base.parameters.POSE_NAMES],
+    )
+
+
+def same_as_today(
+    sessions: list[Session], base_sessions: list[Any], q_check: np.ndarray
+) -> dict[str, float]:
+    """Largest difference between our and today's calibration (untimed): device pose (mm and
+    rotation entries) and TCP predictions over the check configurations, mm."""
+    base = load_baseline("identify.calibrate")
+    d_pose = d_tcp = 0.0
+    for ours, theirs in zip(sessions, base_sessions, strict=True):
+        a, b = multical.calibrate(ours), base.calibrate(theirs)
+        d_pose = max(d_pose, float(np.max(np.abs(a.T_base_W - b.T_base_W))))
+        d_tcp = max(
+            d_tcp, float(np.max(np.abs(fk_tcp(a.tcp_mdh, q_check) - fk_tcp(b.tcp_mdh, q_check))))
+        )
+    return {"T_base_W": d_pose, "tcp_mm": d_tcp}
+
+
+def our_solve_only(session: Session) -> object:
+    """The identification alone (what least_squares returns), without calibrate()'s report."""
+    from multical.identify.parameters import POSE_NAMES
+    from multical.identify.solver import solve
+
+    mask = default_error_mask(session.tcp_mdh).ravel()
+    names = [n for n, m in zip(error_names(session.robot.n_joints), mask, strict=True) if m]
+    return solve(
+        session.tcp_mdh,
+        mask,
+        session.joints_rad,
+        session.p_W_mm,
+        session.position_index,
+        [*names, *POSE_NAMES],
+    )
+
+
+def today_contenders(base_calibrate: Any, base: Any, solve_only: Any) -> dict[str, Any]:
+    """Ours and today's calibrate and solve; a case is (our session, today's copy of it)."""
+    return {
+        "ours": lambda c: multical.calibrate(c[0]),
+        "ours_solve": lambda c: solve_only(c[0]),
+        "today": lambda c: base_calibrate(c[1]),
+        "today_solve": lambda c: baseline_solve_only(base, c[1]),
+    }
+
+
+def main_today(rounds: int, progress: bool = True) -> dict[str, Any]:
+    """Only ours against today's code (no least_squares baselines): many cheap rounds, which a
+    busy machine needs for a stable ratio of two ~1 ms calls."""
+    sessions = make_sessions(SEEDS)
+    base_sessions = baseline_sessions(SEEDS, sessions)
+
+    class _Base:
+        parameters = load_baseline("identify.parameters")
+        solver = load_baseline("identify.solver")
+
+    contenders = today_contenders(
+        load_baseline("identify.calibrate").calibrate, _Base, our_solve_only
+    )
+    cases = list(zip(sessions, base_sessions, strict=True))
+    timing = run_rounds(contenders, cases, rounds, label="calibrate vs today", progress=progress)
+    q_check = workspace_configurations(sessions[0].robot, 100, np.random.default_rng(7))
+    diff = same_as_today(sessions, base_sessions, q_check)
+    return {
+        "rounds": rounds,
+        "sessions": len(sessions),
+        "ms": {n: timing.median_ms(n) for n in contenders},
+        "over_today": {
+            "calibrate": timing.ratio("today", "ours"),
+            "solve": timing.ratio("today_solve", "ours_solve"),
+        },
+        "baseline_commit": BASELINE_COMMIT,
+        "same_as_today": diff,
+        "same_as_today_ok": max(diff.values()) < SAME_AS_TODAY_MM,
+    }
+
+
+def print_today(res: dict[str, Any]) -> None:
+    print(
+        f"TX90 identification against today's code: {res['sessions']} sessions, "
+        f"{res['rounds']} interleaved rounds"
+    )
+    for name, ms in res["ms"].items():
+        print(f"  {name:12s} {ms:8.3f} ms per call (median over rounds)")
+    for name, r in res["over_today"].items():
+        print(f"  {name} over today's ({res['baseline_commit'][:9]}): {fmt_ratio(r)}")
+    d = res["same_as_today"]
+    print(
+        f"  vs today: max |dT_base_W| {d['T_base_W']:.1e}, max |dTCP| {d['tcp_mm']:.1e} mm "
+        f"(< {SAME_AS_TODAY_MM:g}: {res['same_as_today_ok']})"
+    )
+
+
 def main(quick: bool = False, rounds: int | None = None, progress: bool = True) -> dict[str, Any]:
     seeds = QUICK_SEEDS if quick else SEEDS
     rounds = rounds or (QUICK_ROUNDS if quick else ROUNDS)
     sessions = make_sessions(seeds)
+    base_sessions = baseline_sessions(seeds, sessions)
+    base_calibrate = load_baseline("identify.calibrate").calibrate
+
+    class _Base:  # today's modules, looked up once
+        parameters = load_baseline("identify.parameters")
+        solver = load_baseline("identify.solver")
+
     robot = sessions[0].robot
     q_check = workspace_configurations(robot, 100, np.random.default_rng(7))
 
@@ -312,15 +445,19 @@ def main(quick: bool = False, rounds: int | None = None, progress: bool = True) 
             [*names, *POSE_NAMES],
         )
 
-    contenders = {
-        "ours": multical.calibrate,
-        "ours_solve": solve_only,
-        "plain_lm": plain_lm,
-        "trf": lambda s: solve_baseline(s, "trf"),
-        "lm": lambda s: solve_baseline(s, "lm"),
-        "trf_textbook_fk": lambda s: solve_baseline(s, "trf", Eq10TextbookFK),
-    }
-    timing = run_rounds(contenders, sessions, rounds, label="calibrate", progress=progress)
+    # A case is (our session, today's copy of it); each contender takes its own.
+    contenders = today_contenders(base_calibrate, _Base, solve_only)
+    contenders.update(
+        {
+            "plain_lm": lambda c: plain_lm(c[0]),
+            "trf": lambda c: solve_baseline(c[0], "trf"),
+            "lm": lambda c: solve_baseline(c[0], "lm"),
+            "trf_textbook_fk": lambda c: solve_baseline(c[0], "trf", Eq10TextbookFK),
+        }
+    )
+    cases = list(zip(sessions, base_sessions, strict=True))
+    timing = run_rounds(contenders, cases, rounds, label="calibrate", progress=progress)
+    today_diff = same_as_today(sessions, base_sessions, q_check)
 
     def med(key: str, method: str | None = None) -> float:
         vals = [(c[method][key] if method else c[key]) for c in checks]
@@ -343,6 +480,13 @@ def main(quick: bool = False, rounds: int | None = None, progress: bool = True) 
         "ms_mean": {n: float(timing.times[n].mean() * 1e3) for n in contenders},
         "speedup": {m: timing.ratio(m, "ours") for m in ("trf", "lm", "trf_textbook_fk")},
         "speedup_solve_only": {m: timing.ratio(m, "ours_solve") for m in ("trf", "lm")},
+        "over_today": {
+            "calibrate": timing.ratio("today", "ours"),
+            "solve": timing.ratio("today_solve", "ours_solve"),
+        },
+        "baseline_commit": BASELINE_COMMIT,
+        "same_as_today": today_diff,
+        "same_as_today_ok": max(today_diff.values()) < SAME_AS_TODAY_MM,
         "speedup_plain_lm": {
             m: timing.ratio(m, "plain_lm") for m in ("trf", "lm", "trf_textbook_fk")
         },
@@ -386,11 +530,24 @@ def print_report(res: dict[str, Any]) -> None:
             )
         print(f"    seed {c['seed']}: " + " | ".join(parts) + f" | ours it {c['ours_iterations']}")
     print(f"  all agree: {res['agree']}")
+    for name, r in res["over_today"].items():
+        print(f"  {name} over today's ({res['baseline_commit'][:9]}): {fmt_ratio(r)}")
+    d = res["same_as_today"]
+    print(
+        f"  vs today: max |dT_base_W| {d['T_base_W']:.1e}, max |dTCP| {d['tcp_mm']:.1e} mm "
+        f"(< {SAME_AS_TODAY_MM:g}: {res['same_as_today_ok']})"
+    )
 
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="3 sessions, 3 rounds (smoke run)")
     ap.add_argument("--rounds", type=int, default=None)
+    ap.add_argument(
+        "--today-only", action="store_true", help="only ours vs today's code (200 rounds)"
+    )
     args = ap.parse_args()
-    print_report(main(quick=args.quick, rounds=args.rounds))
+    if args.today_only:
+        print_today(main_today(args.rounds or 200))
+    else:
+        print_report(main(quick=args.quick, rounds=args.rounds))

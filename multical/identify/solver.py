@@ -26,7 +26,6 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg.lapack import dposv
 
-from multical.identify.design import pose_columns
 from multical.identify.identifiability import Identifiability, analyse
 from multical.identify.initial import InitialFrame, initial_frame
 from multical.identify.noise import NoiseModel
@@ -88,6 +87,13 @@ def unobservable_rotation_axes(p_W: Array) -> Array:
     axes is below MIN_LEVER_MM.
     """
     centred = p_W - p_W.mean(axis=0)
+    n = max(len(p_W), 1)
+    # Screen with the (3, 3) scatter's eigenvalues (a few times cheaper than the SVD): no axis
+    # is blind when the second-largest spread clears the limit with a margin far above their
+    # round-off; otherwise decide (and name the axes) from the SVD as always.
+    lam = np.linalg.eigvalsh(centred.T @ centred) if len(p_W) >= 3 else np.zeros(3)
+    if math.sqrt(max(float(lam[1]), 0.0) / n) > 1.01 * MIN_LEVER_MM:
+        return np.zeros((0, 3))
     _, sv, Vt = np.linalg.svd(centred, full_matrices=False)
     rms = np.zeros(3)
     rms[: sv.size] = sv / np.sqrt(max(len(p_W), 1))
@@ -171,9 +177,26 @@ class _Problem:
         n, k = self.n, len(self.cols)
         J = np.empty((n, 3, k + 6))
         J[:, :, :k] = Je_full[self.cols].T  # (k, 3, n) -> (n, 3, k)
-        J[:, :, k:] = pose_columns(self.p_W @ R.T if w_base is None else w_base)
+        _set_pose_columns(J, self.p_W @ R.T if w_base is None else w_base)
         J2 = J.reshape(3 * n, k + 6)
         return self.weigh(J2) if weighted else J2
+
+
+_SKEW = np.zeros((3, 9))
+"""``w @ _SKEW`` is ``[w]_x`` (flattened row-major) for rows w (n, 3): one small GEMM whose
+every output is one of w's entries times +-1 plus zeros, so exactly the matrix that
+:func:`~multical.identify.design.pose_columns` writes entry by entry."""
+_SKEW[2, 1], _SKEW[1, 2], _SKEW[2, 3] = -1.0, 1.0, 1.0
+_SKEW[0, 5], _SKEW[1, 6], _SKEW[0, 7] = -1.0, -1.0, 1.0
+_MINUS_I = -np.eye(3)
+
+
+def _set_pose_columns(J: Array, w_base: Array) -> None:
+    """Write the pose columns (omega, v) into the last 6 columns of J (n, 3, k + 6) for
+    readings at ``w_base`` (n, 3) = R p_W, mm (``design.pose_columns``, in three numpy calls)."""
+    n, _, p = J.shape
+    J[:, :, p - 6 : p - 3] = (w_base @ _SKEW).reshape(n, 3, 3)
+    J[:, :, p - 3 :] = _MINUS_I
 
 
 def _rotation(omega: Array) -> Array:
@@ -199,8 +222,10 @@ def _retract(e: Array, R: Array, t: Array, delta: Array, k: int) -> tuple[Array,
     return e + delta[:k], _rotation(delta[k : k + 3]) @ R, t + delta[k + 3 :]
 
 
-def _spd_solve(A: Array, b: Array) -> Array:
-    """Solve A x = b for symmetric positive definite A (LAPACK dposv: no wrapper overhead)."""
+def spd_solve(A: Array, b: Array) -> Array:
+    """Solve A x = b for symmetric positive definite A (p, p), b (p,) or (p, m): one Cholesky
+    factorisation (LAPACK dposv, called directly: ``scipy.linalg.solve``'s checks cost more
+    than the solve at these sizes). Raises LinAlgError where A is not positive definite."""
     _, x, info = dposv(A, b)
     if info != 0:
         raise np.linalg.LinAlgError(f"normal matrix not positive definite (dposv info {info})")
@@ -211,7 +236,7 @@ def _least_squares_step(Jr: Array, r: Array) -> Array:
     """Gauss-Newton step via the normal equations; minimum-norm where they are singular (a
     pose direction the readings cannot fix is left where it is)."""
     try:
-        return -_spd_solve(Jr.T @ Jr, Jr.T @ r)
+        return -spd_solve(Jr.T @ Jr, Jr.T @ r)
     except np.linalg.LinAlgError:
         return np.asarray(-np.linalg.lstsq(Jr, r, rcond=None)[0], dtype=float)
 
@@ -261,7 +286,11 @@ def solve(
     priority = np.concatenate(
         [np.arange(k, k + 6), np.flatnonzero(preferred), np.flatnonzero(~preferred)]
     )
-    design = prob.jacobian(Jfull0, R, w_base=tcp0 - t, weighted=False)
+    if prob.W is None:  # same error columns as J: copy them rather than gather them again
+        design = J.copy()
+        _set_pose_columns(design.reshape(prob.n, 3, k + 6), tcp0 - t)
+    else:
+        design = prob.jacobian(Jfull0, R, w_base=tcp0 - t, weighted=False)
     blind_axes_W = unobservable_rotation_axes(p_W)
     is_error = np.arange(k + 6) < k
     ident = analyse(design, names, step_scale, priority, droppable=is_error)
@@ -289,7 +318,8 @@ def solve(
         r = prob.weigh(prob.raw_residual(tcp, R, t).ravel())
         J = prob.jacobian(Jfull0, R)
 
-    scale = np.linalg.norm(reduced(J), axis=0)
+    Jr0 = reduced(J)
+    scale = np.sqrt(np.add.reduce(Jr0 * Jr0, axis=0))  # column norms, as np.linalg.norm does
     scale[scale == 0] = 1.0
     cost = 0.5 * float(r @ r)
     lam = 1e-6
@@ -313,7 +343,7 @@ def solve(
         damped = A.copy()
         damped.flat[:: A.shape[0] + 1] += lam * scale**2
         try:
-            z = -_spd_solve(damped, g)
+            z = -spd_solve(damped, g)
         except np.linalg.LinAlgError:
             lam = max(lam * 10, 1e-6)
             continue

@@ -249,7 +249,8 @@ def _tcp_point_walk(mdh: Array, q: Array) -> Array:
 
 def _cross(a: Array, b: Array) -> Array:
     """Cross product over axis -2 of component-major arrays (..., 3, n)."""
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    # np.broadcast_shapes costs a few us of Python: skip it for the usual equal shapes.
+    out = np.empty(a.shape if a.shape == b.shape else np.broadcast_shapes(a.shape, b.shape))
     a0, a1, a2 = a[..., 0, :], a[..., 1, :], a[..., 2, :]
     b0, b1, b2 = b[..., 0, :], b[..., 1, :], b[..., 2, :]
     np.subtract(a1 * b2, a2 * b1, out=out[..., 0, :])

@@ -107,7 +107,8 @@ def make_T(R: ArrayLike, t: ArrayLike) -> Array:
     """Homogeneous transform from rotation (..., 3, 3) and translation (..., 3) -> (..., 4, 4)."""
     R = np.asarray(R, dtype=float)
     t = np.asarray(t, dtype=float)
-    shape = np.broadcast_shapes(R.shape[:-2], t.shape[:-1])
+    # np.broadcast_shapes costs several us of Python; one transform (the common call) skips it.
+    shape = () if R.ndim == 2 and t.ndim == 1 else np.broadcast_shapes(R.shape[:-2], t.shape[:-1])
     T = np.zeros((*shape, 4, 4))
     T[..., :3, :3] = R
     T[..., :3, 3] = t
@@ -143,6 +144,12 @@ def nearest_rotation(M: ArrayLike) -> Array:
     return U @ Vt
 
 
+def _det3(M: Array) -> float:
+    """Determinant of one (3, 3) matrix in Python floats (np.linalg.det's overhead is ~10x)."""
+    (a, b, c), (d, e, f), (g, h, i) = M.tolist()
+    return float(a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g))
+
+
 def kabsch(p_from: ArrayLike, p_to: ArrayLike, weights: ArrayLike | None = None) -> Array:
     """Best rigid transform ``T_to_from`` minimising ``sum w |T p_from - p_to|^2`` (Kabsch/SVD).
 
@@ -165,7 +172,7 @@ def kabsch(p_from: ArrayLike, p_to: ArrayLike, weights: ArrayLike | None = None)
         H = ((a - ca) * w[:, None]).T @ (b - cb)
     U, _, Vt = np.linalg.svd(H)
     R = Vt.T @ U.T
-    if np.linalg.det(R) < 0:  # a reflection fits better: flip the weakest axis
+    if _det3(R) < 0:  # a reflection fits better: flip the weakest axis
         Vt[2] *= -1.0
         R = Vt.T @ U.T
     T = np.eye(4)
