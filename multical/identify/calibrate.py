@@ -1,15 +1,20 @@
-"""``multical.calibrate``: a session in, a :class:`CalibrationResult` out."""
+"""``multical.calibrate``: a session in, a :class:`CalibrationResult` out.
+
+The steps, one function each: the unknowns (``_resolve_mask``, :func:`compliant_model`),
+the identification (``_identify``: the solver, restarts about a free rotation, the compliant
+model's insignificant unknowns held and solved again), the statistics of the solution
+(``_statistics``: covariance, standard errors, correlations), the warnings a reader needs
+(``_warnings``), and the result object (``_result``).
+"""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import replace
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Any, Literal, TypeAlias
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg.lapack import dposv
-from scipy.stats import chi2
 
 from multical.identify.compliance import (
     MIN_T,
@@ -19,12 +24,18 @@ from multical.identify.compliance import (
     standard_errors,
     support_problems,
 )
-from multical.identify.identifiability import coupled_pairs
+from multical.identify.identifiability import Identifiability, coupled_pairs
 from multical.identify.initial import InitialFrame
 from multical.identify.noise import NoiseModel
 from multical.identify.parameters import POSE_NAMES, default_error_mask, error_names
 from multical.identify.result import CalibrationResult
-from multical.identify.solver import MIN_LEVER_MM, SolveOutput, SolverOptions, solve
+from multical.identify.solver import (
+    MIN_LEVER_MM,
+    SolveOutput,
+    SolverOptions,
+    solve,
+    spd_solve,
+)
 from multical.kinematics.transforms import exp_so3, make_T
 from multical.measurement.errors import InputError
 from multical.measurement.session import Session, load_session
@@ -35,13 +46,29 @@ if TYPE_CHECKING:
 
 Array = NDArray[np.float64]
 
+ParameterSelection: TypeAlias = Literal["default", "all"] | Sequence[str] | NDArray[np.bool_] | None
+"""Which MDH errors to identify: ``None``/``"default"`` (the minimal complete set), ``"all"``
+(all 5N), names such as ``"dtheta2"``, or a (5N,) boolean mask."""
+
+Model = Literal["geometric", "compliant"]
+
+
+def _selection_label(parameters: ParameterSelection) -> str:
+    """How the result records the selection: "default", "all" or "custom"."""
+    if parameters is None:
+        return "default"
+    if isinstance(parameters, str) and parameters in ("default", "all"):
+        return parameters
+    return "custom"
+
 
 def _spd_inverse(A: Array) -> Array:
-    """Inverse of a symmetric positive definite matrix: one Cholesky solve against I (dposv)."""
-    _, inv, info = dposv(A, np.eye(A.shape[0]))
-    if info == 0:
-        return np.asarray(inv)
-    return np.asarray(np.linalg.pinv(A), dtype=float)
+    """Inverse of a symmetric positive definite matrix (one Cholesky solve against I); the
+    pseudo-inverse where it is singular."""
+    try:
+        return spd_solve(A, np.eye(A.shape[0]))
+    except np.linalg.LinAlgError:
+        return np.asarray(np.linalg.pinv(A), dtype=float)
 
 
 def _solve_with_restarts(
@@ -81,17 +108,22 @@ def _solve_with_restarts(
     return best
 
 
-def _resolve_mask(session: Session, parameters: Any) -> NDArray[np.bool_]:
+def _resolve_mask(session: Session, parameters: ParameterSelection) -> NDArray[np.bool_]:
+    """(5N,) the errors to identify (see :data:`ParameterSelection`)."""
     N = session.robot.n_joints
-    if parameters is None or parameters == "default":
+    if parameters is None or (isinstance(parameters, str) and parameters == "default"):
         return default_error_mask(session.tcp_mdh).ravel()
-    all_names = error_names(N)
-    if parameters == "all":
+    if isinstance(parameters, str) and parameters == "all":
         return np.ones(5 * N, dtype=bool)
     if isinstance(parameters, np.ndarray) and parameters.dtype == bool:
         if parameters.size != 5 * N:
             raise InputError("parameters", f"mask has {parameters.size} entries; expected {5 * N}")
         return parameters.ravel().copy()
+    if isinstance(parameters, str):
+        raise InputError(
+            "parameters", f"is {parameters!r}; expected 'default', 'all', a list of names or a mask"
+        )
+    all_names = error_names(N)
     mask = np.zeros(5 * N, dtype=bool)
     for name in parameters:
         if name not in all_names:
@@ -124,15 +156,245 @@ def compliant_model(
     return base.with_scale(session.tcp_mdh, session.joints_rad)
 
 
+@dataclass
+class _Identified:
+    """The solver's answer and the unknowns it was for."""
+
+    out: SolveOutput
+    names: list[str]
+    """k + 6: the selected MDH errors, the compliant model's unknowns, the pose."""
+    compliant: CompliantModel | None
+    held: list[str]
+    """Compliant unknowns the data did not show, held at 0 and solved again without."""
+
+    @property
+    def extra(self) -> list[str]:
+        return [] if self.compliant is None else self.compliant.names
+
+
+def _unknown_names(N: int, mask: NDArray[np.bool_], extra: list[str]) -> list[str]:
+    return [n for n, m in zip(error_names(N), mask, strict=True) if m] + extra + list(POSE_NAMES)
+
+
+def _identify(
+    session: Session,
+    mask: NDArray[np.bool_],
+    compliant: CompliantModel | None,
+    options: SolverOptions,
+) -> _Identified:
+    """Solve for the selected errors (and the compliant model, if any) and the device pose.
+
+    With a compliant model: raise InputError when the configurations cannot separate it from
+    the geometry; hold the unknowns that are not significant at 0 and solve again."""
+    N = session.robot.n_joints
+    extra = [] if compliant is None else compliant.names
+    names = _unknown_names(N, mask, extra)
+    out = _solve_with_restarts(session, mask, names, options)
+    if compliant is None:
+        return _Identified(out, names, None, [])
+    problems = support_problems(out.J, names, extra)
+    if problems:
+        raise InputError(
+            "model",
+            f"'compliant' is not supported by this session: {'; '.join(problems)}; "
+            "measure configurations with more varied arm postures or use model='geometric'",
+        )
+    k_mdh = int(mask.sum())
+    cols = k_mdh + np.arange(len(extra))
+    se = standard_errors(out.J, out.r, cols, absolute=options.noise is not None)
+    held = compliant.insignificant(out.errors[k_mdh:], se)
+    if not held:
+        return _Identified(out, names, compliant, [])
+    compliant = compliant.holding(held)  # hold what the data do not show, and solve again
+    names = _unknown_names(N, mask, compliant.names)
+    out = _solve_with_restarts(session, mask, names, replace(options, compliance=compliant))
+    return _Identified(out, names, compliant, held)
+
+
+@dataclass
+class _Statistics:
+    """Second-order statistics of the solution over the k + 6 unknowns."""
+
+    std: Array
+    """(k + 6,) standard errors (mm / rad), NaN where the data do not identify the unknown."""
+    correlation: Array
+    """(k + 6, k + 6); unidentified rows and columns are 0, the diagonal 1."""
+    sigma_mm: float
+    """Residual RMS per coordinate estimate (unweighted), or the weighted fit's RMS, mm."""
+    dof: int
+    rss: float
+    """Residual sum of squares (weighted if a noise model is given)."""
+    chi_square_warning: str | None
+
+
+def _chi_square_range(dof: int) -> tuple[float, float]:
+    """Central 99.9 % of a chi-square with ``dof`` degrees of freedom."""
+    # Imported here, only for a weighted fit: scipy.stats takes ~0.8 s to import, more than
+    # the whole `multical calibrate` command is allowed (docs/benchmarks.md, CLI start-up).
+    from scipy.stats import chi2
+
+    lo, hi = chi2.ppf([0.0005, 0.9995], dof)
+    return float(lo), float(hi)
+
+
+def _statistics(out: SolveOutput, names: list[str], noise: NoiseModel | None) -> _Statistics:
+    """Covariance in the identified subspace, lifted back; unidentified parameters get NaN."""
+    ident = out.identifiability
+    m = out.J.shape[0]
+    if ident.basis is None:
+        cov_unit = _spd_inverse(out.J.T @ out.J)
+    else:
+        Jr = out.J @ ident.basis
+        cov_unit = ident.basis @ _spd_inverse(Jr.T @ Jr) @ ident.basis.T
+    dof = m - ident.rank
+    rss = float(out.r @ out.r)
+    warning = None
+    if noise is None:
+        sigma2 = rss / dof if dof > 0 else float("nan")
+        cov = cov_unit * sigma2
+        sigma_mm = float(np.sqrt(sigma2)) if dof > 0 else float("nan")
+    else:
+        cov = cov_unit  # absolute: the noise model sets the scale
+        sigma_mm = float(np.sqrt(np.mean(out.residual_mm**2)))
+        if dof > 0:
+            lo, hi = _chi_square_range(dof)
+            if not lo <= rss <= hi:
+                warning = (
+                    f"the noise model does not fit the residuals (chi-square {rss:.1f} for {dof} "
+                    f"degrees of freedom, expected {lo:.0f}-{hi:.0f}); "
+                    "standard errors assume it does"
+                )
+    d = np.sqrt(np.clip(np.diag(cov), 0, None))
+    std = d.copy()
+    if ident.unidentifiable or ident.unfixed:
+        unident = set(ident.unidentifiable) | set(ident.unfixed)
+        std[[i for i, name in enumerate(names) if name in unident]] = np.nan
+    inv_d = np.divide(1.0, d, out=np.zeros_like(d), where=d > 0)
+    corr = cov * inv_d[:, None] * inv_d[None, :]  # unidentified rows and columns are 0
+    np.fill_diagonal(corr, 1.0)
+    return _Statistics(std, corr, sigma_mm, dof, rss, warning)
+
+
+def _warnings(
+    session: Session,
+    fit: _Identified,
+    stats: _Statistics,
+    pairs: list[tuple[str, str, float]],
+) -> list[str]:
+    """What a reader of the result must know: held unknowns, a misfitting noise model, a
+    device pose or errors the configurations cannot fix, couplings, non-convergence."""
+    out, ident = fit.out, fit.out.identifiability
+    warnings = [
+        f"{n} is not significant in these data (below {MIN_T:g} standard errors above 0): "
+        "held at 0 (rigid joint / straight rod)"
+        for n in fit.held
+    ]
+    if stats.chi_square_warning:
+        warnings.append(stats.chi_square_warning)
+    if len(out.blind_axes_W):
+        axes = "; ".join(f"({a[0]:+.2f}, {a[1]:+.2f}, {a[2]:+.2f})" for a in out.blind_axes_W)
+        warnings.append(
+            f"the readings do not spread enough (< {MIN_LEVER_MM:g} mm RMS) to fix the device's "
+            f"orientation about {len(out.blind_axes_W)} axis/axes of W: {axes}; measure at "
+            "more mounting positions, at least three not on one line"
+        )
+    n_positions = len(np.unique(session.position_index))
+    if n_positions < 3:
+        warnings.append(
+            f"all readings come from {n_positions} mounting "
+            "position(s): the device pose and the errors are only partly separable, and the "
+            "model may not hold away from the measured points; use at least three positions"
+        )
+    warnings.extend(_rank_warnings(ident))
+    for a, b, rho in pairs[:10]:
+        warnings.append(
+            f"{a} and {b} are coupled (correlation {rho:+.3f}); their split is uncertain"
+        )
+    if stats.dof <= 0:
+        warnings.append("no spare equations: the residual cannot estimate the noise")
+    if not out.success:
+        warnings.append(f"solver did not converge: {out.message}")
+    return warnings
+
+
+def _rank_warnings(ident: Identifiability) -> list[str]:
+    out = []
+    unidentifiable = ", ".join(ident.unidentifiable) or "see combinations"
+    if not ident.full_rank:
+        out.append(
+            f"the configurations identify only {ident.rank} of {ident.n_unknowns} unknowns; not "
+            f"identifiable (left at nominal): {unidentifiable}; "
+            f"unidentified combinations: {'; '.join(ident.null_directions)}"
+        )
+    out.extend(
+        f"weakly identifiable combination (noise amplified): {wd}" for wd in ident.weak_directions
+    )
+    return out
+
+
+def _result(
+    session: Session,
+    mask: NDArray[np.bool_],
+    fit: _Identified,
+    stats: _Statistics,
+    pairs: list[tuple[str, str, float]],
+    warnings: list[str],
+    options: dict[str, Any],
+) -> CalibrationResult:
+    """The calibrated robot (flange table), the device pose and the report's figures."""
+    out, ident = fit.out, fit.out.identifiability
+    N = session.robot.n_joints
+    k_mdh = int(mask.sum())
+    # From the identification Jacobian at the nominal model, scaled by physical_scale (angles
+    # as arc length at ANGLE_SCALE_MM): the figure a configuration plan is judged by.
+    obs = observability_from_singular_values(ident.singular_values, session.n_readings)
+    cal_tcp = session.tcp_mdh.ravel().copy()
+    cal_tcp[mask] += out.errors[:k_mdh]
+    cal_flange = session.rod.flange_mdh(cal_tcp.reshape(N, 5))
+    x = np.concatenate([out.errors[:k_mdh], np.zeros(6)])
+    names, std, corr = fit.names, stats.std, stats.correlation
+    compliance_block = None
+    if fit.compliant is not None:
+        # The result's parameter table stays MDH errors + pose; the compliant model's
+        # unknowns (with their standard errors) go in their own block.
+        n_extra = len(fit.extra)
+        compliance_block = fit.compliant.to_dict(out.errors[k_mdh:], std[k_mdh : k_mdh + n_extra])
+        compliance_block["held"] = fit.held
+        keep = np.r_[0:k_mdh, k_mdh + n_extra : len(names)]
+        names, std, corr = [names[i] for i in keep], std[keep], corr[np.ix_(keep, keep)]
+    return CalibrationResult(
+        robot=session.robot.with_mdh(cal_flange),
+        nominal=session.robot,
+        rod=session.rod,
+        T_base_W=make_T(out.R_base_W, out.t_base_W_mm),
+        names=names,
+        x=x,
+        std_errors=std,
+        correlation=corr,
+        residual_mm=out.residual_mm,
+        observability=obs,
+        rank=ident.rank,
+        sigma_mm=stats.sigma_mm,
+        success=out.success,
+        message=out.message,
+        iterations=out.iterations,
+        cost=0.5 * stats.rss,
+        warnings=warnings,
+        coupled=pairs,
+        compliance=compliance_block,
+        options=options,
+    )
+
+
 def calibrate(
     session: Session | str | dict[str, Any],
     *,
-    parameters: Any = None,
+    parameters: ParameterSelection = None,
     noise: NoiseModel | None = None,
     initial_frame: InitialFrame = "kabsch",
     max_iterations: int = 100,
     linear_step: bool = True,
-    model: str = "geometric",
+    model: Model | str = "geometric",
     identify_rod_sag: bool = False,
     rod_sag_mm_at_1m: float | None = None,
     masses: Sequence[LumpedMass] | None = None,
@@ -153,10 +415,7 @@ def calibrate(
     if not isinstance(session, Session):
         session = load_session(session)
     mask = _resolve_mask(session, parameters)
-    N = session.robot.n_joints
     compliant = compliant_model(session, model, identify_rod_sag, rod_sag_mm_at_1m, masses)
-    extra = [] if compliant is None else compliant.names
-    names = [n for n, m in zip(error_names(N), mask, strict=True) if m] + extra + list(POSE_NAMES)
     options = SolverOptions(
         max_iterations=max_iterations,
         initial_frame=initial_frame,
@@ -164,140 +423,15 @@ def calibrate(
         linear_step=linear_step,
         compliance=compliant,
     )
-    out = _solve_with_restarts(session, mask, names, options)
-    held: list[str] = []
-    if compliant is not None:
-        problems = support_problems(out.J, names, extra)
-        if problems:
-            raise InputError(
-                "model",
-                f"'compliant' is not supported by this session: {'; '.join(problems)}; "
-                "measure configurations with more varied arm postures or use model='geometric'",
-            )
-        k_mdh = int(mask.sum())
-        cols = k_mdh + np.arange(len(extra))
-        se = standard_errors(out.J, out.r, cols, absolute=noise is not None)
-        held = compliant.insignificant(out.errors[k_mdh:], se)
-        if held:  # hold what the data do not show, and solve again without it
-            compliant = compliant.holding(held)
-            extra = compliant.names
-            names = names[:k_mdh] + extra + list(POSE_NAMES)
-            options = replace(options, compliance=compliant)
-            out = _solve_with_restarts(session, mask, names, options)
-    ident = out.identifiability
-    m, p = out.J.shape
-    warnings: list[str] = [
-        f"{n} is not significant in these data (below {MIN_T:g} standard errors above 0): "
-        "held at 0 (rigid joint / straight rod)"
-        for n in held
-    ]
-
-    # Covariance in the identified subspace, lifted back; unidentified parameters get NaN.
-    if ident.basis is None:
-        cov_unit = _spd_inverse(out.J.T @ out.J)
-    else:
-        Jr = out.J @ ident.basis
-        cov_unit = ident.basis @ _spd_inverse(Jr.T @ Jr) @ ident.basis.T
-    dof = m - ident.rank
-    rss = float(out.r @ out.r)
-    if noise is None:
-        sigma2 = rss / dof if dof > 0 else float("nan")
-        cov = cov_unit * sigma2
-        sigma_mm = float(np.sqrt(sigma2)) if dof > 0 else float("nan")
-    else:
-        cov = cov_unit  # absolute: the noise model sets the scale
-        sigma_mm = float(np.sqrt(np.mean(out.residual_mm**2)))
-        if dof > 0:
-            lo, hi = chi2.ppf([0.0005, 0.9995], dof)
-            if not lo <= rss <= hi:
-                warnings.append(
-                    f"the noise model does not fit the residuals (chi-square {rss:.1f} for {dof} "
-                    f"degrees of freedom, expected {lo:.0f}-{hi:.0f}); "
-                    "standard errors assume it does"
-                )
-    d = np.sqrt(np.clip(np.diag(cov), 0, None))
-    std = d.copy()
-    if ident.unidentifiable or ident.unfixed:
-        unident = set(ident.unidentifiable) | set(ident.unfixed)
-        std[[i for i, name in enumerate(names) if name in unident]] = np.nan
-    inv_d = np.divide(1.0, d, out=np.zeros_like(d), where=d > 0)
-    corr = cov * inv_d[:, None] * inv_d[None, :]  # unidentified rows and columns are 0
-    np.fill_diagonal(corr, 1.0)
-
-    if len(out.blind_axes_W):
-        axes = "; ".join(f"({a[0]:+.2f}, {a[1]:+.2f}, {a[2]:+.2f})" for a in out.blind_axes_W)
-        warnings.append(
-            f"the readings do not spread enough (< {MIN_LEVER_MM:g} mm RMS) to fix the device's "
-            f"orientation about {len(out.blind_axes_W)} axis/axes of W: {axes}; measure at "
-            "more mounting positions, at least three not on one line"
-        )
-    if len(np.unique(session.position_index)) < 3:
-        warnings.append(
-            f"all readings come from {len(np.unique(session.position_index))} mounting "
-            "position(s): the device pose and the errors are only partly separable, and the "
-            "model may not hold away from the measured points; use at least three positions"
-        )
-    if not ident.full_rank:
-        warnings.append(
-            f"the configurations identify only {ident.rank} of {p} unknowns; not identifiable "
-            f"(left at nominal): {', '.join(ident.unidentifiable) or 'see combinations'}; "
-            f"unidentified combinations: {'; '.join(ident.null_directions)}"
-        )
-    for wd in ident.weak_directions:
-        warnings.append(f"weakly identifiable combination (noise amplified): {wd}")
-    pairs = coupled_pairs(corr, names)
-    for a, b, rho in pairs[:10]:
-        warnings.append(
-            f"{a} and {b} are coupled (correlation {rho:+.3f}); their split is uncertain"
-        )
-    if dof <= 0:
-        warnings.append("no spare equations: the residual cannot estimate the noise")
-    if not out.success:
-        warnings.append(f"solver did not converge: {out.message}")
-
-    # From the identification Jacobian at the nominal model, scaled by physical_scale (angles
-    # as arc length at ANGLE_SCALE_MM): the figure a configuration plan is judged by.
-    obs = observability_from_singular_values(ident.singular_values, session.n_readings)
-    cal_tcp = session.tcp_mdh.ravel().copy()
-    k_mdh = int(mask.sum())
-    cal_tcp[mask] += out.errors[:k_mdh]
-    cal_flange = session.rod.flange_mdh(cal_tcp.reshape(N, 5))
-    x = np.concatenate([out.errors[:k_mdh], np.zeros(6)])
-    compliance_block = None
-    if compliant is not None:
-        # The result's parameter table stays MDH errors + pose; the compliant model's
-        # unknowns (with their standard errors) go in their own block.
-        compliance_block = compliant.to_dict(out.errors[k_mdh:], std[k_mdh : k_mdh + len(extra)])
-        compliance_block["held"] = held
-        keep = np.r_[0:k_mdh, k_mdh + len(extra) : p]
-        names, std, corr = [names[i] for i in keep], std[keep], corr[np.ix_(keep, keep)]
-    return CalibrationResult(
-        robot=session.robot.with_mdh(cal_flange),
-        nominal=session.robot,
-        rod=session.rod,
-        T_base_W=make_T(out.R_base_W, out.t_base_W_mm),
-        names=names,
-        x=x,
-        std_errors=std,
-        correlation=corr,
-        residual_mm=out.residual_mm,
-        observability=obs,
-        rank=ident.rank,
-        sigma_mm=sigma_mm,
-        success=out.success,
-        message=out.message,
-        iterations=out.iterations,
-        cost=0.5 * rss,
-        warnings=warnings,
-        coupled=pairs,
-        compliance=compliance_block,
-        options={
-            "model": model,
-            "parameters": "custom"
-            if parameters not in (None, "default", "all")
-            else (parameters or "default"),
-            "initial_frame": initial_frame,
-            "weighted": noise is not None,
-            "noise": None if noise is None else vars(noise),
-        },
-    )
+    fit = _identify(session, mask, compliant, options)
+    stats = _statistics(fit.out, fit.names, noise)
+    pairs = coupled_pairs(stats.correlation, fit.names)
+    warnings = _warnings(session, fit, stats, pairs)
+    recorded = {
+        "model": model,
+        "parameters": _selection_label(parameters),
+        "initial_frame": initial_frame,
+        "weighted": noise is not None,
+        "noise": None if noise is None else vars(noise),
+    }
+    return _result(session, mask, fit, stats, pairs, warnings, recorded)
