@@ -59,10 +59,14 @@ def run_rounds(
     label: str,
     seed: int = 20240,
     progress: bool = True,
+    clock: Callable[[], int] = time.perf_counter_ns,
 ) -> Rounds:
     """Time every contender on every case, ``rounds`` times, interleaved and shuffled.
 
     One untimed warm-up round comes first (imports, caches, BLAS thread start-up).
+    ``clock`` (ns): wall time by default; ``time.thread_time_ns`` counts only the CPU time of
+    the calling thread, which a machine busy with other processes disturbs far less (for
+    single-threaded code: hold BLAS to one thread).
     """
     names = list(contenders)
     rng = np.random.default_rng(seed)
@@ -87,9 +91,9 @@ def run_rounds(
                     for k in rng.permutation(len(names)):
                         n = names[k]
                         fn = contenders[n]
-                        t0 = time.perf_counter_ns()
+                        t0 = clock()
                         fn(case)
-                        times[n][i, j] = (time.perf_counter_ns() - t0) * 1e-9
+                        times[n][i, j] = (clock() - t0) * 1e-9
             finally:
                 gc.enable()
             bar.advance(task)

@@ -36,7 +36,7 @@ _IMPORT = re.compile(r"^(\s*)(from|import)(\s+)multical\b", re.MULTILINE)
 _loaded: dict[str, ModuleType] = {}
 
 
-def _archive(commit: str, path: str) -> bytes:
+def archive(commit: str, path: str) -> bytes:
     try:
         return subprocess.run(
             ["git", "-C", str(REPO), "archive", "--format=tar", commit, path],
@@ -55,7 +55,7 @@ def extract(commit: str = BASELINE_COMMIT) -> Path:
     """Directory holding ``multical_baseline/`` (today's ``multical/`` at ``commit``)."""
     root = Path(tempfile.mkdtemp(prefix="multical-baseline-"))
     atexit.register(shutil.rmtree, root, ignore_errors=True)
-    with tarfile.open(fileobj=io.BytesIO(_archive(commit, "multical")), mode="r:") as tar:
+    with tarfile.open(fileobj=io.BytesIO(archive(commit, "multical")), mode="r:") as tar:
         tar.extractall(root, filter="data")
     pkg = root / BASELINE_PACKAGE
     (root / "multical").rename(pkg)

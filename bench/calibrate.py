@@ -28,10 +28,11 @@ Run: ``.venv/bin/python bench/calibrate.py [--quick]`` (or everything via ``benc
 from __future__ import annotations
 
 import argparse
+import time
 from typing import Any
 
 import numpy as np
-from _harness import console, fmt_ratio, run_rounds
+from _harness import console, fmt_ratio, openblas, run_rounds
 from baseline import BASELINE_COMMIT
 from baseline import load as load_baseline
 from scipy.optimize import least_squares
@@ -368,7 +369,9 @@ def today_contenders(base_calibrate: Any, base: Any, solve_only: Any) -> dict[st
 
 def main_today(rounds: int, progress: bool = True) -> dict[str, Any]:
     """Only ours against today's code (no least_squares baselines): many cheap rounds, which a
-    busy machine needs for a stable ratio of two ~1 ms calls."""
+    busy machine needs for a stable ratio of two ~1 ms calls, timed as the thread's CPU time
+    with BLAS on one thread (wall time on a machine loaded ~10x its cores mostly measures the
+    wait for a core)."""
     sessions = make_sessions(SEEDS)
     base_sessions = baseline_sessions(SEEDS, sessions)
 
@@ -380,7 +383,15 @@ def main_today(rounds: int, progress: bool = True) -> dict[str, Any]:
         load_baseline("identify.calibrate").calibrate, _Base, our_solve_only
     )
     cases = list(zip(sessions, base_sessions, strict=True))
-    timing = run_rounds(contenders, cases, rounds, label="calibrate vs today", progress=progress)
+    with openblas.limit(1):  # all single-threaded, so the thread's CPU time is the cost
+        timing = run_rounds(
+            contenders,
+            cases,
+            rounds,
+            label="calibrate vs today",
+            progress=progress,
+            clock=time.thread_time_ns,
+        )
     q_check = workspace_configurations(sessions[0].robot, 100, np.random.default_rng(7))
     diff = same_as_today(sessions, base_sessions, q_check)
     return {
@@ -403,7 +414,7 @@ def print_today(res: dict[str, Any]) -> None:
         f"{res['rounds']} interleaved rounds"
     )
     for name, ms in res["ms"].items():
-        print(f"  {name:12s} {ms:8.3f} ms per call (median over rounds)")
+        print(f"  {name:12s} {ms:8.3f} ms CPU per call (median over rounds)")
     for name, r in res["over_today"].items():
         print(f"  {name} over today's ({res['baseline_commit'][:9]}): {fmt_ratio(r)}")
     d = res["same_as_today"]

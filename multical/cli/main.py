@@ -1,192 +1,101 @@
 """The ``multical`` command line.
 
 Exit codes: 0 success, 2 bad input (one line on stderr naming the problem), 1 a bug.
+
+Start-up: a command's module, and with it numpy, SciPy or the service, is imported only when
+that command runs. ``multical --help`` lists the commands from :data:`COMMANDS` without
+importing their modules (``tests/cli/test_startup.py`` checks that the listing's help is each
+module's own, and that the listing imports no SciPy, matplotlib or ``app``).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import importlib
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 
-import numpy as np
+from multical.cli.errors import UsageError
 
-from multical.cli import cell as cell_cli
-from multical.cli import compensate as compensate_cli
-from multical.cli import export as export_cli
-from multical.cli import plan as plan_cli
-from multical.cli import render, simulate_study
-from multical.cli import report as report_cli
-from multical.identify.calibrate import calibrate
-from multical.identify.noise import NoiseModel
-from multical.identify.result import RESULT_FORMAT, load_result
-from multical.io.csvfiles import (
-    read_joints_csv,
-    read_validation_csv,
-    write_positions_csv,
-)
-from multical.kinematics.mdh import fk_tcp
-from multical.measurement.errors import InputError
-from multical.measurement.session import FORMAT as SESSION_FORMAT
-from multical.measurement.session import load_session
+__all__ = ["COMMANDS", "UsageError", "build_parser", "main"]
 
-
-class UsageError(Exception):
-    """A user error found by the CLI itself."""
-
-
-def _noise_from_args(args: argparse.Namespace) -> NoiseModel | None:
-    if not args.weighted:
-        return None
-    try:
-        return NoiseModel(
-            sensor_mm=args.sensor_sigma_mm,
-            encoder_rad=float(np.deg2rad(args.encoder_sigma_deg)),
-            datum_mm=args.datum_sigma_mm,
-        )
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
-
-
-def cmd_calibrate(args: argparse.Namespace) -> int:
-    session = load_session(args.session)
-    result = calibrate(
-        session,
-        parameters=args.parameters,
-        noise=_noise_from_args(args),
-        initial_frame=args.initial_frame,
-        model=args.model,
-        identify_rod_sag=args.identify_rod_sag,
-    )
-    if args.output:
-        result.save(args.output)
-    render.calibration_summary(result, session, args.output)
-    return 0
-
-
-def cmd_predict(args: argparse.Namespace) -> int:
-    result = load_result(args.result)
-    joints = read_joints_csv(args.joints, result.robot.n_joints)
-    xyz = result.predict(joints)
-    write_positions_csv(args.output, xyz)
-    render.console().print(f"wrote {len(xyz)} TCP positions (base frame, mm) to {args.output}")
-    return 0
-
-
-def _document_format(path: str) -> str | None:
-    """The ``format`` field of a JSON file, or None; read errors surface in the loaders."""
-    try:
-        doc = json.loads(Path(path).read_text())
-    except (OSError, ValueError):
-        return None
-    return doc.get("format") if isinstance(doc, dict) else None
-
-
-def cmd_score(args: argparse.Namespace) -> int:
-    from multical.validation import accuracy
-
-    fmt = _document_format(args.model)
-    if fmt == RESULT_FORMAT:
-        result = load_result(args.model)
-        n_joints, label = result.robot.n_joints, "calibrated"
-        predict = result.model_tcp_mm  # with compliance and sag when they were identified
-    elif fmt == SESSION_FORMAT:
-        session = load_session(args.model)
-        n_joints, label = session.robot.n_joints, "nominal"
-        tcp_mdh = session.tcp_mdh
-
-        def predict(q_rad: np.ndarray) -> np.ndarray:
-            return fk_tcp(tcp_mdh, q_rad)
-    else:
-        raise UsageError(
-            f"{args.model}: expected a {RESULT_FORMAT} result or a {SESSION_FORMAT} session file "
-            "(readable JSON with that format field)"
-        )
-    q, measured = read_validation_csv(args.validation, n_joints)
-    render.accuracy_table({label: accuracy(predict(np.deg2rad(q)), measured)})
-    return 0
-
-
-def cmd_demo(args: argparse.Namespace) -> int:
-    from multical.cli.demo import run_demo
-
-    return run_demo(seeds=args.seeds, per_position=args.per_position)
+COMMANDS: dict[str, tuple[str, str]] = {
+    # command: (the module whose register(sub) adds it, its one-line help for the listing)
+    "calibrate": (
+        "multical.cli.identify",
+        "identify MDH errors and the device pose from a session",
+    ),
+    "predict": ("multical.cli.identify", "TCP positions for joint angles with a calibrated model"),
+    "score": ("multical.cli.identify", "accuracy on a validation set (rigid registration)"),
+    "simulate": (
+        "multical.cli.simulate_study",
+        "a simulated TX90 session (and validation set), or a study: compare/rods/positions",
+    ),
+    "plan": ("multical.cli.plan", "plan measurement configurations (pool, DETMAX, order)"),
+    "study": ("multical.cli.plan", "design studies: rod geometry, fixture placement"),
+    "export": ("multical.cli.export", "write a calibrated model as JSON, YAML or URDF"),
+    "compensate": (
+        "multical.cli.compensate",
+        "joints (and corrected targets) reaching Cartesian targets",
+    ),
+    "report": ("multical.cli.report", "one self-contained HTML accuracy report"),
+    "cell": (
+        "multical.cli.cell",
+        "a virtual robot cell (simulated TX90 + device) on the gateway contract",
+    ),
+    "simulate-demo": (
+        "multical.cli.identify",
+        "simulate, calibrate and validate TX90 cells offline; print before/after",
+    ),
+}
+PLUGIN_GROUP = "multical.cli"
+"""Entry points adding commands (the service adds ``serve``, ``admin``, ...): loaded only for a
+command the library does not know itself."""
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser for ``multical COMMAND ...``: that command's module registers it in full;
+    every other library command is listed by name and help only."""
     p = argparse.ArgumentParser(
-        prog="multical", description=__doc__.splitlines()[0] if __doc__ else None
+        prog="multical",
+        description=__doc__.splitlines()[0] if __doc__ else None,
+        epilog="Installed plugins add more commands (the service: serve, worker, admin, ...); "
+        "`multical COMMAND --help` for one command.",
     )
     sub = p.add_subparsers(dest="command", required=True)
-
-    c = sub.add_parser("calibrate", help="identify MDH errors and the device pose from a session")
-    c.add_argument("session", help="multical.session/1 JSON file")
-    c.add_argument("-o", "--output", help="write the multical.result/1 JSON here")
-    c.add_argument(
-        "--parameters",
-        default="default",
-        choices=["default", "all"],
-        help="error set: the minimal complete one (default) or all 5N for diagnosis",
-    )
-    c.add_argument("--initial-frame", default="kabsch", choices=["kabsch", "eq4"])
-    c.add_argument(
-        "--model",
-        default="geometric",
-        choices=["geometric", "compliant"],
-        help="compliant: also identify joint 2/3 stiffness (docs/models.md)",
-    )
-    c.add_argument("--identify-rod-sag", action="store_true", help="with --model compliant")
-    c.add_argument("--weighted", action="store_true", help="weight by the noise model below")
-    c.add_argument("--sensor-sigma-mm", type=float, default=0.003)
-    c.add_argument("--encoder-sigma-deg", type=float, default=0.0)
-    c.add_argument("--datum-sigma-mm", type=float, default=0.0)
-    c.set_defaults(func=cmd_calibrate)
-
-    pr = sub.add_parser("predict", help="TCP positions for joint angles with a calibrated model")
-    pr.add_argument("result", help="multical.result/1 JSON file")
-    pr.add_argument("joints", help="CSV with header j1_deg,...,jN_deg")
-    pr.add_argument("-o", "--output", required=True, help="CSV with x_mm,y_mm,z_mm (base frame)")
-    pr.set_defaults(func=cmd_predict)
-
-    sc = sub.add_parser("score", help="accuracy on a validation set (rigid registration)")
-    sc.add_argument("model", help="a result file, or a session file to score its nominal model")
-    sc.add_argument("validation", help="CSV with j1_deg..jN_deg,x_mm,y_mm,z_mm")
-    sc.set_defaults(func=cmd_score)
-
-    simulate_study.register(sub)
-    plan_cli.register(sub)
-    export_cli.register(sub)
-    compensate_cli.register(sub)
-    report_cli.register(sub)
-    cell_cli.register(sub)
-
-    # `multical demo` (the live demo plant) comes with the service, app/demo
-    d = sub.add_parser(
-        "simulate-demo",
-        help="simulate, calibrate and validate TX90 cells offline; print before/after",
-    )
-    d.add_argument("--seeds", type=int, default=20)
-    d.add_argument("--per-position", type=int, default=8)
-    d.set_defaults(func=cmd_demo)
-    if command is not None and command not in sub.choices:
+    registered: set[str] = set()
+    if command in COMMANDS:
+        module = COMMANDS[command][0]
+        before = set(sub.choices)
+        importlib.import_module(module).register(sub)
+        registered = set(sub.choices) - before
+    for name, (_, help_text) in COMMANDS.items():
+        if name not in registered:
+            sub.add_parser(name, help=help_text)
+    if command is not None and command not in COMMANDS and not command.startswith("-"):
         _add_plugin_commands(sub)
     return p
 
 
 def _add_plugin_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    """Commands of installed plugins (``multical.cli`` entry points; the service adds
-    ``serve`` and ``admin``). Loaded only for a command the library does not know itself."""
+    """Commands of installed plugins (``multical.cli`` entry points)."""
+    # Imported here: scanning the installed distributions' metadata costs start-up time that
+    # only a plugin command needs.
     from importlib.metadata import entry_points
 
-    for ep in entry_points(group="multical.cli"):
+    for ep in entry_points(group=PLUGIN_GROUP):
         ep.load()(sub)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser(argv[0] if argv else None).parse_args(argv)
+    if not hasattr(args, "func"):  # a listed command whose module was not registered
+        raise AssertionError(f"multical {args.command}: its module did not register it")
+    # Imported here, after parsing: the measurement package pulls in numpy, which `--help`
+    # (argparse exits above) does not need; every command that runs has loaded it already.
+    from multical.measurement.errors import InputError
+
     try:
         code = int(args.func(args))
     except (InputError, UsageError) as exc:

@@ -1,0 +1,86 @@
+"""CLI start-up: `multical --help` lists every command without importing it, and neither the
+listing nor `multical calibrate` pulls in scipy.stats, matplotlib or the service (`app`).
+
+Checked on sys.modules in a fresh interpreter, not on the time (bench/cli.py measures that).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from multical.cli.main import COMMANDS, build_parser
+
+SESSION = Path(__file__).resolve().parents[1] / "data" / "examples" / "tx90-session.json"
+HEAVY = ("scipy.stats", "matplotlib", "app")
+
+
+def modules_after(argv: list[str]) -> tuple[int, list[str]]:
+    """Exit code of ``multical ARGV`` run in a fresh interpreter, and the modules it loaded."""
+    code = (
+        "import json, sys\n"
+        "from multical.cli.main import main\n"
+        "try:\n"
+        f"    rc = main({argv!r})\n"
+        "except SystemExit as exc:\n"
+        "    rc = exc.code\n"
+        "print(json.dumps([rc, sorted(sys.modules)]))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    rc, modules = json.loads(out.stdout.strip().splitlines()[-1])
+    return int(rc or 0), modules
+
+
+def heavy(modules: list[str]) -> list[str]:
+    return [m for m in modules if any(m == h or m.startswith(h + ".") for h in HEAVY)]
+
+
+def test_help_imports_no_scipy_stats_matplotlib_or_app():
+    rc, modules = modules_after(["--help"])
+    assert rc == 0
+    assert heavy(modules) == []
+    # nor the commands' own modules: the listing comes from COMMANDS
+    assert not {module for module, _ in COMMANDS.values()} & set(modules)
+
+
+def test_calibrate_imports_no_scipy_stats_matplotlib_or_app(tmp_path):
+    rc, modules = modules_after(["calibrate", str(SESSION), "-o", str(tmp_path / "r.json")])
+    assert rc == 0
+    assert (tmp_path / "r.json").exists()
+    assert heavy(modules) == []
+
+
+@pytest.mark.parametrize("module", sorted({module for module, _ in COMMANDS.values()}))
+def test_the_listing_says_what_each_module_registers(module):
+    """COMMANDS (what --help lists without importing) agrees with the modules' own parsers:
+    the same command names, the same one-line help."""
+    sub = argparse.ArgumentParser().add_subparsers()
+    importlib.import_module(module).register(sub)
+    registered = {a.dest: a.help for a in sub._choices_actions}
+    listed = {name: help_text for name, (m, help_text) in COMMANDS.items() if m == module}
+    assert registered == listed
+
+
+def test_a_weighted_calibration_does_load_scipy_stats(tmp_path):
+    """The check above is live: the chi-square test of a weighted fit imports scipy.stats."""
+    rc, modules = modules_after(
+        ["calibrate", str(SESSION), "--weighted", "-o", str(tmp_path / "r.json")]
+    )
+    assert rc == 0
+    assert "scipy.stats" in modules
+
+
+def test_a_listed_command_gets_its_modules_full_parser():
+    """build_parser(name) registers that command from its module; the others stay stubs."""
+    for name in COMMANDS:
+        sub = build_parser(name)._subparsers._group_actions[0]  # type: ignore[union-attr]
+        own = sub.choices[name]
+        assert len(own._actions) > 1, f"{name}: only the listing's stub"
+        others = [c for n, c in sub.choices.items() if COMMANDS[n][0] != COMMANDS[name][0]]
+        assert all(len(c._actions) == 1 for c in others)
