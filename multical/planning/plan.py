@@ -29,26 +29,39 @@ import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
+from multical.identify.prediction import PredictedAccuracy, TaskVolume
 from multical.kinematics.mdh import mdh_to_rows
 from multical.kinematics.transforms import make_T, rot_z
 from multical.measurement.errors import InputError
 from multical.observability.indices import Observability
 from multical.planning.collision import Cell, joint_move_free
-from multical.planning.design import design_rows
-from multical.planning.detmax import Criterion, Selection, cover_positions, detmax
+from multical.planning.design import design_rows, observability_of
+from multical.planning.detmax import Selection, cover_positions, detmax
 from multical.planning.ik import BRANCH_FLAGS
 from multical.planning.pool import Pool, generate_pool
+from multical.planning.taskspace import (
+    DeviceNoise,
+    TaskDesign,
+    TaskSelection,
+    build_design,
+    greedy_path,
+    predict_accuracy,
+)
+from multical.planning.taskspace import select as select_task_space
 from multical.planning.timing import Schedule, TimeModel, schedule
 from multical.robots.model import Robot
 from multical.robots.rod import Rod
 
 Array = NDArray[np.float64]
 PLAN_FORMAT = "multical.plan/1"
+PlanCriterion = Literal["O1", "O2", "O3", "O4", "O5", "I"]
+"""O1-O5: the observability indices (DETMAX); I: the predicted mean square TCP error over the
+task volume (:mod:`multical.planning.taskspace`)."""
 
 
 def fixture_pose(origin_mm: Array, yaw_deg: float) -> Array:
@@ -72,6 +85,8 @@ class Plan:
     selection: Selection
     schedule: Schedule
     criterion: str
+    predicted: PredictedAccuracy | None = None
+    task_source: str = "workspace"
 
     @property
     def pool_index(self) -> NDArray[np.int64]:
@@ -138,6 +153,9 @@ class Plan:
                 "rejected": self.pool.rejected,
             },
             "observability": self.observability.as_dict(),
+            "predicted_accuracy": None
+            if self.predicted is None
+            else {"task_volume": self.task_source, **self.predicted.to_dict()},
             "estimated_cell_time_s": round(sc.total_s, 3),
             "estimated_cell_time_min": round(sc.total_s / 60.0, 3),
             "time_breakdown_s": {
@@ -176,13 +194,52 @@ def blocked_moves(
     return out
 
 
+def schedule_rows(
+    robot: Robot,
+    rod: Rod,
+    cell: Cell,
+    pool: Pool,
+    rows: NDArray[np.int64],
+    time_model: TimeModel | None = None,
+) -> Schedule:
+    """The collision-checked, cell-time-optimal order of the pool rows (see
+    :func:`multical.planning.timing.schedule`)."""
+    qa, pos = pool.q_retreat_rad[rows], pool.position_index[rows]
+    blocked = blocked_moves(robot, rod, cell, qa, pos)
+    home = np.broadcast_to(np.asarray((time_model or TimeModel()).home_q_rad), qa.shape)
+    home_free = joint_move_free(rod.tcp_mdh(robot.mdh), rod, qa, home, pos, cell)
+    return schedule(qa, pos, time_model, blocked=blocked, home_free=home_free)
+
+
+def task_design(
+    robot: Robot,
+    rod: Rod,
+    cell: Cell,
+    pool: Pool,
+    task: TaskVolume | None = None,
+    noise: DeviceNoise | None = None,
+) -> TaskDesign:
+    """The task-space design of a pool (default task: the whole workspace)."""
+    mdh = rod.tcp_mdh(robot.mdh)
+    task = task or TaskVolume.workspace(robot.joint_limits_rad, mdh)
+    return build_design(
+        mdh,
+        pool.q_rad,
+        pool.position_index,
+        cell.T_base_W,
+        task,
+        noise,
+        n_positions=len(cell.fixture_W_mm),
+    )
+
+
 def make_plan(
     robot: Robot,
     rod: Rod,
     cell: Cell,
-    n: int,
+    n: int | None,
     *,
-    criterion: Criterion = "O1",
+    criterion: PlanCriterion = "O1",
     restarts: int = 3,
     polish: bool = True,
     seed: int = 0,
@@ -190,19 +247,31 @@ def make_plan(
     pool: Pool | None = None,
     progress: Callable[[str], None] | None = None,
     min_per_position: int = 0,
+    task: TaskVolume | None = None,
+    noise: DeviceNoise | None = None,
+    target_mean_mm: float | None = None,
+    n_max: int = 60,
 ) -> Plan:
-    """Pool, DETMAX selection of n configurations, collision-checked order and cell time.
+    """Pool, selection of n configurations, collision-checked order and cell time, and the
+    predicted accuracy over the task volume.
 
-    restarts, polish : DETMAX starts and the final Fedorov exchange (O1 only), see
+    criterion : O1-O5 (DETMAX) or I (task-space, :mod:`multical.planning.taskspace`; it
+    starts from the DETMAX-O1 set as well as its own greedy path); restarts, polish : DETMAX
+    starts and the final Fedorov exchange (O1 only), see
     :func:`multical.planning.detmax.detmax`; min_per_position : configurations every
-    mounting position must get (:func:`multical.planning.detmax.cover_positions`; 0: as
-    DETMAX chose).
+    mounting position must get (:func:`multical.planning.detmax.cover_positions`; 0: as the
+    criterion chose); task : where the accuracy matters (default: the whole workspace);
+    noise : the device's noise (default: the paper's hardware); target_mean_mm : with
+    criterion I and n None, as few configurations (at most n_max) as bring the predicted mean
+    TCP error down to this, mm.
     """
     say = progress or (lambda _msg: None)
+    if n is None and (criterion != "I" or target_mean_mm is None):
+        raise InputError("n", "give a configuration count, or criterion I with a target")
     if pool is None:
         say("pool")
         pool = generate_pool(robot, rod, cell)
-    if len(pool) < n:
+    if n is not None and len(pool) < n:
         raise InputError(
             "n",
             f"the pool has only {len(pool)} feasible configurations for n = {n}; "
@@ -210,23 +279,46 @@ def make_plan(
         )
     say("selection")
     G = design_rows(rod.tcp_mdh(robot.mdh), pool.q_rad, cell.T_base_W)
-    sel = detmax(
-        G,
-        n,
-        criterion=criterion,
-        restarts=restarts,
-        polish=polish,
-        rng=np.random.default_rng(seed),
-    )
+    design = task_design(robot, rod, cell, pool, task, noise)
+    if criterion == "I":
+        starts: tuple[NDArray[np.int64], ...] = ()
+        if n is not None:
+            o1 = detmax(G, n, restarts=restarts, polish=polish, rng=np.random.default_rng(seed))
+            starts = (o1.index,)
+        if n is None:
+            assert target_mean_mm is not None
+            ts = _select_to_target(design, target_mean_mm, n_max, polish)
+        else:
+            ts = select_task_space(design, n, starts=starts, polish=polish)
+        sel = Selection(ts.index, observability_of(G[ts.index]), ts.exchanges, ts.method)
+    else:
+        assert n is not None
+        sel = detmax(
+            G,
+            n,
+            criterion=criterion,
+            restarts=restarts,
+            polish=polish,
+            rng=np.random.default_rng(seed),
+        )
     if min_per_position:
         sel = cover_positions(G, sel, pool.position_index, len(cell.fixture_W_mm), min_per_position)
     say("order")
-    qa, pos = pool.q_retreat_rad[sel.index], pool.position_index[sel.index]
-    blocked = blocked_moves(robot, rod, cell, qa, pos)
-    home = np.broadcast_to(np.asarray((time_model or TimeModel()).home_q_rad), qa.shape)
-    home_free = joint_move_free(rod.tcp_mdh(robot.mdh), rod, qa, home, pos, cell)
-    sc = schedule(qa, pos, time_model, blocked=blocked, home_free=home_free)
-    return Plan(robot, rod, cell, pool, sel, sc, criterion)
+    sc = schedule_rows(robot, rod, cell, pool, sel.index, time_model)
+    predicted = predict_accuracy(design, sel.index)
+    source = "workspace" if task is None else task.source
+    return Plan(robot, rod, cell, pool, sel, sc, criterion, predicted, source)
+
+
+def _select_to_target(
+    design: TaskDesign, target_mean_mm: float, n_max: int, polish: bool
+) -> TaskSelection:
+    """As many configurations as the greedy path needs to meet the target mean (at most
+    n_max), exchanged at that count."""
+    order, _ = greedy_path(design, n_max, target_mean_mm=target_mean_mm)
+    if not len(order):
+        raise InputError("target_mean_mm", "the pool has no configuration to add")
+    return select_task_space(design, len(order), polish=polish)
 
 
 def load_plan(path: str | Path) -> dict[str, Any]:
