@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from rich.progress import Progress
@@ -14,6 +15,9 @@ from multical.planning.collision import Cell
 from multical.robots.model import Robot
 from multical.robots.presets import PRESETS, preset
 from multical.robots.rod import Rod
+
+if TYPE_CHECKING:
+    from multical.identify.prediction import TaskVolume
 
 ROBOT_ALIASES = {"tx90": "staubli_tx90"}
 
@@ -75,6 +79,27 @@ def _progress() -> Progress:
     return progress(transient=True)
 
 
+def _task(args: argparse.Namespace, robot: Robot, rod: Rod) -> TaskVolume | None:
+    """The task volume of --task-volume / --task-targets (None: the whole workspace)."""
+    from multical.identify.prediction import TaskVolume
+    from multical.io.csvfiles import read_joints_csv
+
+    if args.task_volume and args.task_targets:
+        raise InputError("--task-volume", "give --task-volume or --task-targets, not both")
+    mdh = rod.tcp_mdh(robot.mdh)
+    try:
+        if args.task_volume:
+            v = _numbers(args.task_volume, 6, "--task-volume", "300,-400,0,800,400,600")
+            return TaskVolume.box(robot.joint_limits_rad, mdh, np.array(v[:3]), np.array(v[3:]))
+        if args.task_targets:
+            q = np.deg2rad(read_joints_csv(args.task_targets, robot.n_joints))
+            return TaskVolume.targets(q)
+    except ValueError as exc:
+        option = "--task-volume" if args.task_volume else "--task-targets"
+        raise InputError(option, str(exc)) from None
+    return None
+
+
 def cmd_plan(args: argparse.Namespace) -> int:
     from multical.cli.render import console
     from multical.planning.plan import make_plan
@@ -82,8 +107,11 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
     if args.n < 9:
         raise InputError("-n", f"{args.n}: at least 9 configurations (27 unknowns, 3 each)")
+    if args.target_mm is not None and (args.criterion != "I" or not args.target_mm > 0):
+        raise InputError("--target-mm", "needs --criterion I and a value > 0 (mm)")
     robot, rod = _robot(args.robot), _rod(args.rod)
     cell = _cell(args.fixture, args.positions_from)
+    task_volume = _task(args, robot, rod)
     steps = ["pool", "selection", "order"]
     with _progress() as bar:
         task = bar.add_task("planning", total=len(steps))
@@ -95,17 +123,20 @@ def cmd_plan(args: argparse.Namespace) -> int:
             robot,
             rod,
             cell,
-            args.n,
+            None if args.target_mm is not None else args.n,
             criterion=args.criterion,
             restarts=args.restarts,
             polish=not args.no_polish,
             seed=args.seed,
             progress=step,
+            task=task_volume,
+            target_mean_mm=args.target_mm,
+            n_max=args.n,
         )
         bar.update(task, completed=len(steps))
     plan.save(args.output)
     d = plan.to_dict()
-    t = Table(title=f"{args.n} configurations")
+    t = Table(title=f"{d['n_configurations']} configurations")
     t.add_column("position")
     t.add_column("targets", justify="right")
     for p in d["positions"]:
@@ -125,6 +156,14 @@ def cmd_plan(args: argparse.Namespace) -> int:
         f"the paper: {PAPER_MINUTES_40} min for 40)"
         + (f"; {sc.blocked_moves} moves blocked by collisions" if sc.blocked_moves else "")
     )
+    if plan.predicted is not None:
+        pa = plan.predicted
+        c.print(
+            f"predicted TCP error after calibration over the task volume ({plan.task_source}, "
+            f"registered): mean {pa.mean_mm:.4f} mm, 95th percentile {pa.p95_mm:.4f} mm "
+            f"(one calibration's mean: {pa.robot_mean_p10_mm:.4f}-{pa.robot_mean_p90_mm:.4f} mm"
+            ", 10-90 %)"
+        )
     c.print(f"wrote {args.output}")
     return 0
 
@@ -219,7 +258,24 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "--positions-from", help="take the mounting positions from this session file (Table 1)"
     )
     p.add_argument("-n", type=int, default=30, help="number of configurations (default 30)")
-    p.add_argument("--criterion", default="O1", choices=["O1", "O2", "O3", "O4", "O5"])
+    p.add_argument(
+        "--criterion",
+        default="O1",
+        choices=["O1", "O2", "O3", "O4", "O5", "I"],
+        help="O1-O5: observability (DETMAX); I: predicted TCP error over the task volume",
+    )
+    p.add_argument(
+        "--task-volume",
+        help="X0,Y0,Z0,X1,Y1,Z1: the base-frame box (mm) where accuracy matters (default: the "
+        "whole workspace)",
+    )
+    p.add_argument("--task-targets", help="a JOINTS.csv (j1_deg..j6_deg) of the program's targets")
+    p.add_argument(
+        "--target-mm",
+        type=float,
+        help="with --criterion I: as few configurations (at most -n) as bring the predicted mean "
+        "TCP error down to this, mm",
+    )
     p.add_argument("--restarts", type=int, default=3, help="DETMAX starts (best kept)")
     p.add_argument(
         "--no-polish", action="store_true", help="skip the final Fedorov pair exchange (faster)"
