@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
+from pathlib import Path
 from typing import Any
 
 from multical.measurement.errors import InputError
@@ -79,11 +81,62 @@ def config_from_args(args: argparse.Namespace) -> Any:
         raise InputError(_option(exc.field), exc.reason) from None
 
 
+def cmd_opcua_server(args: argparse.Namespace) -> int:
+    """The cell as a PLC simulator: an OPC UA server with the cell's physics behind it."""
+    import asyncio
+
+    from multical.cli.render import console
+    from multical.gateway.simulator import PlcSimulator, SimulatorConfig
+
+    if not args.opcua_server.startswith("opc.tcp://"):
+        raise InputError("--opcua-server", f"{args.opcua_server!r}: give opc.tcp://HOST:PORT")
+    user, _sep, password_env = (args.opcua_user or "").partition(":")
+    password = os.environ.get(password_env or "MULTICAL_OPCUA_PASSWORD", "")
+    if not (user and password):
+        raise InputError(
+            "--opcua-user",
+            "give NAME (the password in $MULTICAL_OPCUA_PASSWORD) or NAME:ENV_VARIABLE",
+        )
+    config = config_from_args(args)
+    sim = SimulatorConfig(
+        endpoint=args.opcua_server,
+        cert_dir=Path(args.opcua_certs),
+        users={user: password},
+        allow_none=args.opcua_allow_none,
+        clock_offset_s=args.clock_offset_s,
+    )
+    plc = PlcSimulator(config, sim)
+    if args.opcua_trust:
+        plc.trust(args.opcua_trust)
+    out = console()
+
+    async def serve() -> None:
+        await plc.start()
+        out.print(
+            f"PLC simulator on {args.opcua_server} (seed {config.seed}, x{config.time_scale:g} "
+            f"time); its certificate: {plc.server_certificate}",
+            markup=False,
+        )
+        try:
+            await asyncio.Event().wait()
+        finally:
+            await plc.stop()
+
+    with contextlib.suppress(KeyboardInterrupt):
+        asyncio.run(serve())
+    out.print(f"stopped: {len(plc.latched)} targets measured", markup=False)
+    return 0
+
+
 def cmd_cell(args: argparse.Namespace) -> int:
     from multical.cell.client import GatewayClient, GatewayError, RetryPolicy
     from multical.cell.virtual import VirtualCell
     from multical.cli.render import console
 
+    if args.opcua_server:
+        return cmd_opcua_server(args)
+    if not args.url:
+        raise InputError("--url", "give the service's URL (or --opcua-server to be a PLC)")
     token = args.token or os.environ.get(TOKEN_ENV, "")
     if not token:
         raise InputError(
@@ -130,7 +183,7 @@ def register(sub: Any) -> None:
     p = sub.add_parser(
         "cell", help="a virtual robot cell (simulated TX90 + device) on the gateway contract"
     )
-    p.add_argument("--url", required=True, help="the service, e.g. http://127.0.0.1:8000")
+    p.add_argument("--url", help="the service, e.g. http://127.0.0.1:8000")
     p.add_argument("--token", help=f"the cell's gateway token (default: ${TOKEN_ENV})")
     p.add_argument("--seed", type=int, default=0, help="true errors and noise")
     p.add_argument("--time-scale", type=float, default=60.0, help="simulated s per wall s")
@@ -154,4 +207,23 @@ def register(sub: Any) -> None:
     p.add_argument("--give-up-s", type=float, default=600.0, help="retry a call this long, wall s")
     p.add_argument("--state-file", help="JSON progress written after each job")
     p.add_argument("--journal", help="JSON-lines record of posted batches, kept across restarts")
+    o = p.add_argument_group("as a PLC simulator (an OPC UA server for multical gateway opcua)")
+    o.add_argument("--opcua-server", help="serve the PLC on opc.tcp://HOST:PORT instead of --url")
+    o.add_argument(
+        "--opcua-certs",
+        default="plc-certs",
+        help="the server certificate (made if missing) and trusted/ client certs",
+    )
+    o.add_argument("--opcua-trust", action="append", help="a client certificate to trust")
+    o.add_argument(
+        "--opcua-user",
+        help="NAME[:ENV] the gateway logs in as (password in ENV, "
+        "default $MULTICAL_OPCUA_PASSWORD)",
+    )
+    o.add_argument(
+        "--opcua-allow-none",
+        action="store_true",
+        help="also serve SecurityPolicy None (tests on one host only)",
+    )
+    o.add_argument("--clock-offset-s", type=float, default=0.0, help="the PLC clock's error, s")
     p.set_defaults(func=cmd_cell)

@@ -16,6 +16,7 @@ import numpy as np
 from multical.cli import cell as cell_cli
 from multical.cli import compensate as compensate_cli
 from multical.cli import export as export_cli
+from multical.cli import gateway as gateway_cli
 from multical.cli import plan as plan_cli
 from multical.cli import render, simulate_study
 from multical.cli import report as report_cli
@@ -161,6 +162,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     compensate_cli.register(sub)
     report_cli.register(sub)
     cell_cli.register(sub)
+    gateway_cli.register(sub)
 
     # `multical demo` (the live demo plant) comes with the service, app/demo
     d = sub.add_parser(

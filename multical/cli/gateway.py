@@ -1,0 +1,83 @@
+"""``multical gateway``: the OPC UA bridge between a cell's PLC and the service
+(docs/integration-opcua.md)."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import signal
+from pathlib import Path
+from typing import Any
+
+from multical.measurement.errors import InputError
+
+
+def cmd_opcua(args: argparse.Namespace) -> int:
+    from multical.cell.client import GatewayError
+    from multical.cli.render import console
+    from multical.gateway.bridge import Bridge
+    from multical.gateway.config import load_config
+
+    config = load_config(args.config)
+    out = console()
+    bridge = Bridge(config, log=lambda line: out.print(line, markup=False))
+    out.print(
+        f"OPC UA gateway: PLC {config.plc.endpoint} ({config.plc.security}) <-> {config.url}",
+        markup=False,
+    )
+
+    async def main() -> None:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        await bridge.run(stop)
+
+    try:
+        asyncio.run(main())
+    except GatewayError as exc:
+        if exc.status in (401, 403):
+            raise InputError("service.token", f"refused by the service: {exc.detail}") from None
+        raise RuntimeError(str(exc)) from None
+    c = bridge.counters
+    out.print(
+        f"stopped: {c.checks_run} checks, {c.calibration_jobs_run} calibration jobs, "
+        f"{c.readings_posted} readings posted, {bridge.client.stats.retries} retries",
+        markup=False,
+    )
+    return 0
+
+
+def cmd_make_cert(args: argparse.Namespace) -> int:
+    from multical.gateway.security import make_certificate
+
+    pair = make_certificate(
+        args.folder,
+        args.application_uri,
+        args.common_name,
+        hosts=tuple(args.host or ("localhost", "127.0.0.1")),
+        days=args.days,
+    )
+    print(f"certificate {pair.certificate}\nprivate key {pair.private_key}")
+    print("copy the certificate into the PLC's trusted certificates")
+    return 0
+
+
+def register(sub: Any) -> None:
+    """Add ``gateway`` (``opcua``, ``make-cert``) to the CLI's subparsers."""
+    p = sub.add_parser("gateway", help="the OPC UA bridge between a cell's PLC and the service")
+    gsub = p.add_subparsers(dest="gateway_command", required=True)
+    o = gsub.add_parser("opcua", help="run the gateway contract for a PLC on OPC UA")
+    o.add_argument("--config", required=True, type=Path, help="the cell's TOML config")
+    o.set_defaults(func=cmd_opcua)
+    c = gsub.add_parser("make-cert", help="make the bridge's client certificate and key")
+    c.add_argument("folder", type=Path, help="where client.der and client.key.pem go")
+    c.add_argument(
+        "--application-uri",
+        default="urn:multical:gateway",
+        help="as plc.application_uri in the config",
+    )
+    c.add_argument("--common-name", default="MultiCal gateway")
+    c.add_argument("--host", action="append", help="DNS name / address (repeatable)")
+    c.add_argument("--days", type=int, default=730)
+    c.set_defaults(func=cmd_make_cert)

@@ -1,0 +1,131 @@
+"""The address space the bridge reads and writes: the node map (docs/integration-opcua.md).
+
+Every node is named by a dotted path, which is both its browse path under ``Objects`` and its
+string NodeId in the namespace :data:`NAMESPACE_URI` (``ns=<index of the URI>;s=<path>``), so
+a PLC program can expose it either way. A config entry that starts with ``ns=``, ``nsu=`` or
+``i=`` is taken as a NodeId of its own instead (a PLC with its own names). The robot's part is
+shaped after OPC 40010-1 (Robotics): ``DeviceSet/MotionDeviceSystem/MotionDevices/<robot>/
+Axes/<axis>/ParameterSet/ActualPosition``; the rest is the cell's MultiCal interface.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+from asyncua import ua
+
+from multical.measurement.errors import InputError
+
+NAMESPACE_URI = "urn:multical:cell"
+ROBOT = "DeviceSet.MotionDeviceSystem.MotionDevices.Robot"
+APP = "MultiCal"
+
+
+def _axes(n: int) -> list[str]:
+    return [f"{ROBOT}.Axes.Axis{i}.ParameterSet.ActualPosition" for i in range(1, n + 1)]
+
+
+@dataclass(frozen=True)
+class NodeMap:
+    """Where each signal lives (dotted paths, see the module doc). Direction and type:
+
+    PLC -> bridge: robot_state (String ``producing`` | ``idle`` | ``fault``), actual_position
+    (Double per axis, deg), displacement (3 Double, mm, the sensors along W), measured_at
+    (DateTime, the PLC's clock when it latched the readings), in_position (Boolean),
+    reached_target_id (Int64), move_fault (String, empty when none), plc_clock (DateTime).
+    Bridge -> PLC: target_id (Int64), target_joints_deg (Double array), position (Int32,
+    fixture position 1..5), align (Boolean), request (Boolean), done (Boolean), stop_flag
+    (Boolean), alarm_level (String ``ok`` | ``warning`` | ``alarm``), service_unreachable
+    (Boolean), job_active (Boolean), job_id (Int64), last_contact (DateTime),
+    clock_skew_s (Double), clock_skew_exceeded (Boolean).
+    """
+
+    robot_state: str = f"{APP}.Robot.State"
+    actual_position: tuple[str, ...] = field(default_factory=lambda: tuple(_axes(6)))
+    displacement: tuple[str, ...] = (
+        f"{APP}.Device.Displacement1_mm",
+        f"{APP}.Device.Displacement2_mm",
+        f"{APP}.Device.Displacement3_mm",
+    )
+    measured_at: str = f"{APP}.Device.MeasuredAt"
+    in_position: str = f"{APP}.Move.InPosition"
+    reached_target_id: str = f"{APP}.Move.ReachedTargetId"
+    move_fault: str = f"{APP}.Move.Fault"
+    plc_clock: str = f"{APP}.Clock"
+    target_id: str = f"{APP}.Move.TargetId"
+    target_joints_deg: str = f"{APP}.Move.TargetJoints_deg"
+    position: str = f"{APP}.Move.Position"
+    align: str = f"{APP}.Move.Align"
+    request: str = f"{APP}.Move.Request"
+    done: str = f"{APP}.Move.Done"
+    stop_flag: str = f"{APP}.Service.StopFlag"
+    alarm_level: str = f"{APP}.Service.AlarmLevel"
+    service_unreachable: str = f"{APP}.Service.Unreachable"
+    job_active: str = f"{APP}.Service.JobActive"
+    job_id: str = f"{APP}.Service.JobId"
+    last_contact: str = f"{APP}.Service.LastContact"
+    clock_skew_s: str = f"{APP}.Service.ClockSkew_s"
+    clock_skew_exceeded: str = f"{APP}.Service.ClockSkewExceeded"
+
+    @classmethod
+    def from_table(cls, table: dict[str, Any], n_axes: int = 6) -> NodeMap:
+        """The defaults with ``table``'s entries (the config's ``[nodes]``) put in."""
+        known = {f.name for f in fields(cls)}
+        out = replace(cls(), actual_position=tuple(_axes(n_axes)))
+        for name, value in table.items():
+            if name not in known:
+                raise InputError(f"nodes.{name}", f"unknown signal; use one of {sorted(known)}")
+            if name in ("actual_position", "displacement"):
+                want = n_axes if name == "actual_position" else 3
+                if not (isinstance(value, list) and len(value) == want):
+                    raise InputError(f"nodes.{name}", f"give a list of {want} node paths")
+                value = tuple(str(v) for v in value)
+            elif not isinstance(value, str) or not value:
+                raise InputError(f"nodes.{name}", "give a node path or NodeId as a string")
+            out = replace(out, **{name: value})
+        return out
+
+    def node_id(self, path: str, ns: int) -> ua.NodeId:
+        """The NodeId of ``path`` (a string id in namespace ``ns``, or a NodeId of its own)."""
+        if path.startswith(("ns=", "nsu=", "i=")):
+            return ua.NodeId.from_string(path)
+        return string_id(path, ns)
+
+
+def string_id(path: str, ns: int) -> ua.NodeId:
+    """``ns=<ns>;s=<path>``."""
+    return ua.NodeId(ua.String(path), ua.Int16(ns))
+
+
+# (variant type, initial value) of each signal the simulator serves
+def signal_types(nodes: NodeMap) -> dict[str, tuple[ua.VariantType, Any]]:
+    """Path -> (variant type, initial value) of every node (the simulator's address space)."""
+    epoch = dt.datetime(2000, 1, 1, tzinfo=dt.UTC)
+    V = ua.VariantType
+    out: dict[str, tuple[ua.VariantType, Any]] = {
+        nodes.robot_state: (V.String, "idle"),
+        nodes.measured_at: (V.DateTime, epoch),
+        nodes.in_position: (V.Boolean, False),
+        nodes.reached_target_id: (V.Int64, 0),
+        nodes.move_fault: (V.String, ""),
+        nodes.plc_clock: (V.DateTime, epoch),
+        nodes.target_id: (V.Int64, 0),
+        nodes.target_joints_deg: (V.Double, [0.0] * len(nodes.actual_position)),
+        nodes.position: (V.Int32, 1),
+        nodes.align: (V.Boolean, False),
+        nodes.request: (V.Boolean, False),
+        nodes.done: (V.Boolean, False),
+        nodes.stop_flag: (V.Boolean, False),
+        nodes.alarm_level: (V.String, "ok"),
+        nodes.service_unreachable: (V.Boolean, False),
+        nodes.job_active: (V.Boolean, False),
+        nodes.job_id: (V.Int64, 0),
+        nodes.last_contact: (V.DateTime, epoch),
+        nodes.clock_skew_s: (V.Double, 0.0),
+        nodes.clock_skew_exceeded: (V.Boolean, False),
+    }
+    for p in (*nodes.actual_position, *nodes.displacement):
+        out[p] = (V.Double, 0.0)
+    return out

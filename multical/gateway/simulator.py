@@ -1,0 +1,287 @@
+"""A PLC simulator: an OPC UA server with the node map of :mod:`multical.gateway.nodes` and
+the virtual cell's physics (:class:`~multical.cell.truth.SimulatedCell`) behind it.
+
+It does what a cell's PLC program does (docs/integration-opcua.md, "The PLC program"), in a
+scan cycle of ``scan_wall_s``:
+
+- the robot's state: ``producing`` for ``production_s`` then ``idle`` for ``intermission_s``
+  (simulated seconds, ``time_scale`` of them per wall second); never producing while the
+  service's stop flag is set, and held ``idle`` while the bridge says a job is active;
+- the move handshake: on ``Request`` it moves to ``TargetJoints_deg`` (``target_s``
+  simulated seconds), aligns on the sensors if ``Align``, latches the axes' actual positions,
+  the three displacements and ``MeasuredAt`` (its own clock, ``clock_offset_s`` off the true
+  time), echoes ``ReachedTargetId`` and sets ``InPosition``; ``Done`` or a dropped
+  ``Request`` clears ``InPosition``.
+
+Security as a real PLC is set up: Basic256Sha256 Sign & Encrypt only (``allow_none`` adds the
+None endpoint), client certificates trusted only from ``trusted`` files, user name and password.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import datetime as dt
+import threading
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from asyncua import Server, ua
+from asyncua.crypto.truststore import TrustStore
+from asyncua.crypto.validator import CertificateValidator, CertificateValidatorOptions
+
+from multical.cell.config import CellConfig
+from multical.cell.truth import SimulatedCell
+from multical.gateway.nodes import NAMESPACE_URI, NodeMap, signal_types, string_id
+from multical.gateway.security import PasswordUsers, make_certificate
+
+SIMULATOR_URI = "urn:multical:plc-simulator"
+
+
+@dataclass(frozen=True)
+class SimulatorConfig:
+    """endpoint : ``opc.tcp://HOST:PORT``; cert_dir : the server's certificate (made there when
+    missing) and ``trusted/`` (client certificates, DER or PEM, trusted on start);
+    users : user name -> password; allow_none : also serve SecurityPolicy None (and anonymous);
+    clock_offset_s : the PLC's clock minus the true time; scan_wall_s : the scan cycle."""
+
+    endpoint: str = "opc.tcp://127.0.0.1:4840"
+    cert_dir: Path = Path("plc-certs")
+    users: dict[str, str] = field(default_factory=lambda: {"multical": "multical"})
+    allow_none: bool = False
+    clock_offset_s: float = 0.0
+    scan_wall_s: float = 0.005
+    nodes: NodeMap = field(default_factory=NodeMap)
+
+
+@dataclass
+class Latched:
+    """One move as the PLC latched it (what the bridge should have read)."""
+
+    target_id: int
+    joints_deg: list[float]
+    displacement_mm: list[float]
+    measured_at: dt.datetime
+    t_s: float
+
+
+class PlcSimulator:
+    """The simulated PLC of ``cell`` (its truth: :attr:`sim`, kept across :meth:`stop` /
+    :meth:`start`, as a PLC's robot is across a network cut or a PLC restart)."""
+
+    def __init__(self, cell: CellConfig, config: SimulatorConfig) -> None:
+        self.cell, self.config = cell, config
+        self.sim = SimulatedCell(cell)
+        self.nodes = config.nodes
+        self.latched: list[Latched] = []
+        self.hold_moves = False  # tests: a PLC that stops answering the handshake
+        self.clock_offset_s = config.clock_offset_s
+        self._server: Server | None = None
+        self._scan: asyncio.Task[None] | None = None
+        self._ns = 0
+        self._move: asyncio.Task[None] | None = None
+        self._cycle_t0_s = 0.0
+
+    # -- life ------------------------------------------------------------------------------
+    async def start(self) -> None:
+        """Serve the address space (the truth goes on from where it was)."""
+        cfg = self.config
+        cert_dir = Path(cfg.cert_dir)
+        cert, key = cert_dir / "server.der", cert_dir / "server.key.pem"
+        if not cert.exists():
+            make_certificate(cert_dir, SIMULATOR_URI, "MultiCal PLC simulator", server=True)
+        server = Server(user_manager=PasswordUsers(cfg.users))  # type: ignore[arg-type]
+        await server.init()
+        server.set_endpoint(cfg.endpoint)
+        server.set_server_name("MultiCal PLC simulator")
+        await server.set_application_uri(SIMULATOR_URI)
+        policies = [ua.SecurityPolicyType.Basic256Sha256_SignAndEncrypt]
+        tokens: list[type] = [ua.UserNameIdentityToken]
+        if cfg.allow_none:
+            policies.append(ua.SecurityPolicyType.NoSecurity)
+            tokens.append(ua.AnonymousIdentityToken)
+        server.set_security_policy(policies)
+        server.set_identity_tokens(tokens)
+        await server.load_certificate(str(cert))
+        await server.load_private_key(str(key))
+        trusted = cert_dir / "trusted"
+        trusted.mkdir(parents=True, exist_ok=True)
+        store = TrustStore([trusted], [])
+        await store.load()
+        options = (
+            CertificateValidatorOptions.TRUSTED_VALIDATION | CertificateValidatorOptions.PEER_CLIENT
+        )
+        server.set_certificate_validator(CertificateValidator(options, store))
+        self._ns = await server.register_namespace(NAMESPACE_URI)
+        await self._build(server)
+        await server.start()
+        self._server = server
+        self._scan = asyncio.create_task(self._scan_loop())
+
+    async def stop(self) -> None:
+        """Stop serving (clients see the connection drop); the truth is kept."""
+        for task in (self._scan, self._move):
+            if task is not None:
+                task.cancel()
+        self._scan = self._move = None
+        if self._server is not None:
+            await self._server.stop()
+            self._server = None
+
+    def trust(self, certificates: Iterable[str | Path]) -> None:
+        """Copy client certificates into ``cert_dir/trusted`` (takes effect on :meth:`start`)."""
+        trusted = Path(self.config.cert_dir) / "trusted"
+        trusted.mkdir(parents=True, exist_ok=True)
+        for c in certificates:
+            (trusted / Path(c).name).write_bytes(Path(c).read_bytes())
+
+    @property
+    def server_certificate(self) -> Path:
+        return Path(self.config.cert_dir) / "server.der"
+
+    # -- the address space -----------------------------------------------------------------
+    async def _build(self, server: Server) -> None:
+        made: dict[str, Any] = {"": server.nodes.objects}
+        for path, (vtype, value) in signal_types(self.nodes).items():
+            if path.startswith(("ns=", "nsu=", "i=")):
+                raise ValueError(f"the simulator serves dotted paths only, not {path!r}")
+            parts = path.split(".")
+            for i in range(1, len(parts)):
+                prefix = ".".join(parts[:i])
+                if prefix not in made:
+                    parent = made[".".join(parts[: i - 1])]
+                    made[prefix] = await parent.add_object(
+                        string_id(prefix, self._ns), ua.QualifiedName(parts[i - 1], self._ns)
+                    )
+            parent = made[".".join(parts[:-1])]
+            var = await parent.add_variable(
+                string_id(path, self._ns), ua.QualifiedName(parts[-1], self._ns), value, vtype
+            )
+            await var.set_writable()
+        server.set_attribute_value_callback(
+            string_id(self.nodes.plc_clock, self._ns), self._clock_value
+        )
+
+    def _clock_value(self, nodeid: ua.NodeId, attr: ua.AttributeIds) -> ua.DataValue:
+        return ua.DataValue(ua.Variant(self.plc_now(), ua.VariantType.DateTime))
+
+    def plc_now(self) -> dt.datetime:
+        """The PLC's clock (true time + clock_offset_s)."""
+        return dt.datetime.now(dt.UTC) + dt.timedelta(seconds=self.clock_offset_s)
+
+    def _get(self, path: str) -> Any:
+        assert self._server is not None
+        value = self._server.read_attribute_value(string_id(path, self._ns)).Value
+        return None if value is None else value.Value
+
+    async def _set(self, path: str, value: Any) -> None:
+        assert self._server is not None
+        vtype = signal_types(self.nodes)[path][0]
+        await self._server.write_attribute_value(
+            string_id(path, self._ns), ua.DataValue(ua.Variant(value, vtype))
+        )
+
+    def read(self, signal: str) -> Any:
+        """The current value of a signal by its NodeMap name (``stop_flag`` ...)."""
+        return self._get(getattr(self.nodes, signal))
+
+    # -- the PLC program -------------------------------------------------------------------
+    async def _scan_loop(self) -> None:
+        last = time.monotonic()
+        while True:
+            await asyncio.sleep(self.config.scan_wall_s)
+            now = time.monotonic()
+            self.sim.t_s += (now - last) * self.cell.time_scale
+            last = now
+            await self._scan_once()
+
+    def robot_state(self) -> str:
+        """``producing`` | ``idle`` at the simulated time now (the cycle, the stop flag, an
+        active job)."""
+        n = self.nodes
+        if self._get(n.stop_flag) or self._get(n.job_active) or self.cell.production_s <= 0:
+            self._cycle_t0_s = self.sim.t_s  # production starts afresh when released
+            return "idle"
+        period = self.cell.production_s + self.cell.intermission_s
+        phase = (self.sim.t_s - self._cycle_t0_s) % period
+        return "producing" if phase < self.cell.production_s else "idle"
+
+    async def _scan_once(self) -> None:
+        n = self.nodes
+        state = self.robot_state()
+        if self._get(n.robot_state) != state:
+            await self._set(n.robot_state, state)
+        request, in_position = self._get(n.request), self._get(n.in_position)
+        if not request and self._get(n.move_fault):
+            await self._set(n.move_fault, "")  # a fault is cleared with the request
+        if in_position and (self._get(n.done) or not request):
+            await self._set(n.in_position, False)
+        elif request and not in_position and self._move is None:
+            self._move = asyncio.create_task(self._do_move())
+
+    async def _do_move(self) -> None:
+        n = self.nodes
+        try:
+            target_id = int(self._get(n.target_id))
+            joints = [float(v) for v in self._get(n.target_joints_deg)]
+            position, align = int(self._get(n.position)), bool(self._get(n.align))
+            await asyncio.sleep(self.cell.target_s / self.cell.time_scale)
+            while self.hold_moves:
+                await asyncio.sleep(self.config.scan_wall_s)
+            if not self._get(n.request) or int(self._get(n.target_id)) != target_id:
+                return  # the request was withdrawn while moving
+            try:
+                m = self.sim.measure_target(joints, position, align)
+            except ValueError as exc:  # e.g. a position the fixture does not have
+                await self._set(n.move_fault, f"target {target_id}: {exc}")
+                return
+            now = self.plc_now()
+            for path, v in zip(n.actual_position, m.joints_deg, strict=True):
+                await self._set(path, float(v))
+            for path, v in zip(n.displacement, m.displacement_mm, strict=True):
+                await self._set(path, float(v))
+            await self._set(n.measured_at, now)
+            await self._set(n.move_fault, "")
+            await self._set(n.reached_target_id, target_id)
+            await self._set(n.in_position, True)
+            self.latched.append(
+                Latched(
+                    target_id,
+                    [float(v) for v in m.joints_deg],
+                    [float(v) for v in m.displacement_mm],
+                    now,
+                    self.sim.t_s,
+                )
+            )
+        finally:
+            self._move = None
+
+
+class SimulatorThread:
+    """A :class:`PlcSimulator` on an event loop of its own thread (tests, the demo, the CLI).
+
+    ``call(coro_fn)`` runs a coroutine function on that loop and waits for it; ``start`` /
+    ``stop`` serve and stop serving.
+    """
+
+    def __init__(self, simulator: PlcSimulator) -> None:
+        self.simulator = simulator
+        self.loop = asyncio.new_event_loop()
+        self._thread = threading.Thread(target=self.loop.run_forever, daemon=True)
+        self._thread.start()
+
+    def call(self, fn: Any, timeout_s: float = 60.0) -> Any:
+        return asyncio.run_coroutine_threadsafe(fn(), self.loop).result(timeout_s)
+
+    def start(self) -> None:
+        self.call(self.simulator.start)
+
+    def stop(self) -> None:
+        self.call(self.simulator.stop)
+
+    def close(self) -> None:
+        self.stop()
+        self.loop.call_soon_threadsafe(self.loop.stop)
+        self._thread.join(timeout=30)
