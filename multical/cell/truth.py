@@ -9,6 +9,7 @@ both measure through it, and tests score a model against its truth (:meth:`accur
 from __future__ import annotations
 
 import datetime as dt
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -43,8 +44,11 @@ class SimulatedCell:
     ``readings_measured`` and ``bump_applied`` count what was measured since construction.
     """
 
-    def __init__(self, config: CellConfig | None = None) -> None:
+    def __init__(
+        self, config: CellConfig | None = None, now: Callable[[], dt.datetime] | None = None
+    ) -> None:
         self.config = config or CellConfig()
+        self._now = now or (lambda: dt.datetime.now(dt.UTC))  # a reading's measured_at
         self.physics = physics_of(self.config)
         self.t_s = 0.0
         self.readings_measured = 0
@@ -108,7 +112,7 @@ class SimulatedCell:
             target_id,
             [float(v) for v in m.joints_deg],
             [float(v) for v in m.displacement_mm],
-            dt.datetime.now(dt.UTC),
+            self._now(),
         )
 
 

@@ -71,7 +71,8 @@ class VirtualCell:
 
     config : the cell; client : a :class:`~multical.cell.client.GatewayClient` (None: only the
     truth, :meth:`measure_targets`, :meth:`truth_at` and :meth:`accuracy_mm`, work); log : one
-    line per job and per event (default: silent); sleep : the wall wait (``time.sleep``).
+    line per job and per event (default: silent); sleep : the wall wait (``time.sleep``);
+    now : the time stamped on readings (default: the system clock; the demo's shared clock).
     The truth and the simulated clock are :attr:`sim` (a
     :class:`~multical.cell.truth.SimulatedCell`); the jobs run through a
     :class:`~multical.cell.jobs.JobRunner`.
@@ -83,9 +84,10 @@ class VirtualCell:
         client: GatewayClient | None = None,
         log: Callable[[str], None] | None = None,
         sleep: Callable[[float], None] = time.sleep,
+        now: Callable[[], dt.datetime] | None = None,
     ) -> None:
         self.config = cfg = config or CellConfig()
-        self.sim = SimulatedCell(cfg)
+        self.sim = SimulatedCell(cfg, now)
         self.physics = self.sim.physics
         self.client = client
         self.journal = BatchJournal(cfg.journal_file)
