@@ -10,6 +10,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from multical.identify.parameters import error_names, physical_scale
+from multical.identify.prediction import (
+    PredictedAccuracy,
+    TaskVolume,
+    predict_from_covariance,
+    task_jacobian,
+)
 from multical.kinematics.mdh import fk_tcp, mdh_from_rows, mdh_to_rows
 from multical.measurement.errors import InputError
 from multical.observability.indices import Observability
@@ -160,7 +167,40 @@ class CalibrationResult:
             },
             "warnings": list(self.warnings),
             "compliance": self.compliance,
+            "predicted_accuracy": self._predicted_block(),
         }
+
+    def predicted_accuracy(self, task: TaskVolume | None = None) -> PredictedAccuracy | None:
+        """The TCP error this calibration should leave over the task volume (default: the
+        whole workspace), from the identified errors' covariance (standard errors and
+        correlations; :mod:`multical.identify.prediction`). None when no error has a standard
+        error. Unidentified errors (NaN standard error) contribute nothing: the prediction
+        covers only what was identified."""
+        N = self.nominal.n_joints
+        k = len(self.names) - 6
+        selected = set(self.names[:k])
+        flat = np.array([n in selected for n in error_names(N)])
+        std = np.nan_to_num(self.std_errors[:k], nan=0.0)
+        if not np.any(std > 0):
+            return None
+        cov = self.correlation[:k, :k] * np.outer(std, std)
+        scale = physical_scale(flat, with_pose=False)
+        tcp = self.tcp_mdh
+        task = task or TaskVolume.workspace(self.nominal.joint_limits_rad, tcp)
+        QJ = task_jacobian(tcp, task, flat)
+        return predict_from_covariance(QJ, cov * np.outer(scale, scale))
+
+    def _predicted_block(self) -> dict[str, Any] | None:
+        pa = self.predicted_accuracy()
+        if pa is None:
+            return None
+        basis = (
+            "the noise model (weighted identification)"
+            if self.options.get("weighted")
+            else "the residual scatter as white noise (unweighted identification: per-mounting "
+            "datum errors are not counted, so this is optimistic; calibrate with a noise model)"
+        )
+        return {"task_volume": "workspace", "covariance_from": basis, **pa.to_dict()}
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(json.dumps(self.to_dict(), indent=1, allow_nan=False))

@@ -5,12 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from multical.identify.calibrate import calibrate
 from multical.identify.prediction import (
     TaskVolume,
     predict_from_covariance,
     rigid_motion_basis,
     task_jacobian,
 )
+from multical.identify.result import load_result
 from multical.kinematics.mdh import fk_tcp
 from multical.planning.adaptive import next_batch, target_from_warning
 from multical.planning.collision import Cell
@@ -219,3 +221,31 @@ def test_adaptive_run_stops_at_the_target_and_meets_it_on_the_truth(
     q = workspace_configurations(ROBOT, 100, np.random.default_rng(5), truth.tcp_mdh)
     err = registered_errors(fk_tcp(run.result.tcp_mdh, q), fk_tcp(truth.tcp_mdh, q))
     assert err.mean() <= target
+
+
+def test_a_weighted_result_predicts_what_its_plan_predicted(
+    cell: Cell, pool: Pool, design: TaskDesign
+) -> None:
+    idx = select(design, 20).index
+    rng = np.random.default_rng([3, 21])
+    sess, _ = simulate_session(
+        ROBOT,
+        ROD,
+        errors=random_errors(ROBOT, ROD, rng),
+        fixture_W_mm=PAPER_FIXTURE_W_MM,
+        T_base_W=cell.T_base_W,
+        noise=SimulationNoise.paper(),
+        seed=rng,
+        configurations_rad=pool.q_rad[idx],
+        position_index=pool.position_index[idx],
+    )
+    res = calibrate(sess, noise=DeviceNoise().noise_model())
+    task = TaskVolume.workspace(ROBOT.joint_limits_rad, MDH, 120, seed=3)
+    from_result = res.predicted_accuracy(task)
+    assert from_result is not None
+    # same noise model, linearised at the solution instead of the nominal: a few per cent
+    assert from_result.rms_mm == pytest.approx(design.rms_mm(idx), rel=0.15)
+    doc = res.to_dict()
+    assert doc["predicted_accuracy"]["covariance_from"].startswith("the noise model")
+    assert doc["predicted_accuracy"]["p95_mm"] > doc["predicted_accuracy"]["mean_mm"] > 0
+    assert load_result(doc).predicted_accuracy() is not None
