@@ -140,7 +140,7 @@ def _database() -> Any:
 
 
 def cmd_create_user(args: argparse.Namespace) -> int:
-    from app.auth import service
+    from app.auth import passwords, service
     from app.db import unit_of_work
     from app.errors import ProblemError
 
@@ -148,8 +148,9 @@ def cmd_create_user(args: argparse.Namespace) -> int:
         password = sys.stdin.readline().rstrip("\n")
     else:
         password = getpass.getpass(f"password for {args.username}: ")
-    if len(password) < 8:
-        print("multical: error: password: use at least 8 characters", file=sys.stderr)
+    refused = passwords.problem(password, args.username)
+    if refused:
+        print(f"multical: error: password: {refused}", file=sys.stderr)
         return 2
     database = _database()
     try:

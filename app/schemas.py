@@ -1,12 +1,18 @@
-"""Shared schema pieces: ORM-readable base, finite numbers, the audit entry."""
+"""Shared schema pieces: ORM-readable base, finite numbers, strict ids and timestamps, the
+audit entry."""
 
 from __future__ import annotations
 
 import datetime as dt
+import math
+import re
 from typing import Annotated, Any
 
 from annotated_types import Ge, Le
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, AwareDatetime, BaseModel, BeforeValidator, ConfigDict, Field
+from pydantic import Strict as StrictType
+
+from app.errors import ProblemError
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Name = Annotated[str, Field(min_length=1, max_length=100)]
@@ -14,6 +20,40 @@ Name = Annotated[str, Field(min_length=1, max_length=100)]
 # larger number is a 422 naming the field rather than an overflow in the driver (a 500)
 MAX_ID = 2**31 - 1
 Id = Annotated[int, Ge(1), Le(MAX_ID)]
+# an id in a JSON body: a JSON integer only (not "1", not 1.0)
+BodyId = Annotated[int, StrictType(), Ge(1), Le(MAX_ID)]
+# a joint angle a robot can reach: finite, within ten turns either way (1e308 is no angle)
+JOINT_LIMIT_DEG = 3600.0
+JointDeg = Annotated[float, Field(allow_inf_nan=False, ge=-JOINT_LIMIT_DEG, le=JOINT_LIMIT_DEG)]
+# every timestamp the API takes: an RFC 3339 string with its zone ("Z" or "+02:00"); a naive
+# one, a unix number or one outside these years is a 422 naming the field (the database
+# layer raises on a naive datetime, which was a 500)
+EARLIEST = dt.datetime(2000, 1, 1, tzinfo=dt.UTC)
+LATEST = dt.datetime(2100, 1, 1, tzinfo=dt.UTC)
+
+
+_RFC3339_START = re.compile(r"\d{4}-\d\d-\d\d[Tt ]\d\d:\d\d")  # not "1700000000"
+
+
+def _rfc3339_text(value: Any) -> Any:
+    # FastAPI validates a parsed body in Python mode, where strict=True would refuse strings
+    if isinstance(value, dt.datetime):
+        return value
+    if not isinstance(value, str) or not _RFC3339_START.match(value):
+        raise ValueError("send a string in RFC 3339 with its zone, e.g. 2026-12-12T06:00:00Z")
+    return value
+
+
+def _plausible(value: dt.datetime) -> dt.datetime:
+    if not EARLIEST <= value < LATEST:
+        raise ValueError(
+            f"{value.isoformat()} is outside {EARLIEST.year}..{LATEST.year - 1}; send the "
+            "time of the event in RFC 3339 with its zone, e.g. 2026-12-12T06:00:00Z"
+        )
+    return value
+
+
+Timestamp = Annotated[AwareDatetime, BeforeValidator(_rfc3339_text), AfterValidator(_plausible)]
 
 
 class ORM(BaseModel):
@@ -39,10 +79,6 @@ class AuditOut(ORM):
 def require_finite(value: Any, field: str) -> None:
     """422 naming the first NaN or infinity inside a free-form JSON document (``dict[str,
     Any]`` fields have no schema to refuse them; stored, they would break its export)."""
-    import math
-
-    from app.errors import ProblemError
-
     if isinstance(value, float) and not math.isfinite(value):
         raise ProblemError(422, f"is {value}; every number must be finite", field=field)
     if isinstance(value, dict):

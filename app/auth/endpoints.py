@@ -8,7 +8,7 @@ from typing import Annotated
 from fastapi import APIRouter, Query, Request, Response, status
 from sqlalchemy import select
 
-from app.auth import ratelimit, service
+from app.auth import passwords, ratelimit, service
 from app.auth.principal import CSRF_COOKIE, SESSION_COOKIE
 from app.auth.schemas import (
     ApiTokenCreated,
@@ -74,6 +74,9 @@ def list_users(db: SessionDep, admin: CurrentAdmin, page: PageDep) -> dict[str, 
 
 @router.post("/users", tags=["users"], response_model=UserOut, status_code=201)
 def create_user(body: UserCreate, db: SessionDep, admin: CurrentAdmin) -> User:
+    """The password must not be guessable (app/auth/passwords.py: common passwords, words,
+    the username; 422 naming body.password with a hint)."""
+    passwords.require_strong(body.password, body.username)
     return service.create_user(db, body.username, body.password, body.role, admin)
 
 
@@ -87,9 +90,19 @@ def get_user(user_id: Id, db: SessionDep, admin: CurrentAdmin) -> User:
 
 @router.patch("/users/{user_id}", tags=["users"], response_model=UserOut)
 def update_user(user_id: Id, body: UserUpdate, db: SessionDep, admin: CurrentAdmin) -> User:
+    """A new password ends the user's login sessions; ``revoke_api_tokens`` revokes their
+    API tokens too. The last active admin cannot be demoted or deactivated (409)."""
     user = get_user(user_id, db, admin)
+    if body.password is not None:
+        passwords.require_strong(body.password, user.username)
     return service.update_user(
-        db, user, admin, role=body.role, is_active=body.is_active, password=body.password
+        db,
+        user,
+        admin,
+        role=body.role,
+        is_active=body.is_active,
+        password=body.password,
+        revoke_api_tokens=body.revoke_api_tokens,
     )
 
 

@@ -40,7 +40,12 @@ class UserCreate(Strict):
 class UserUpdate(Strict):
     role: Role | None = None
     is_active: bool | None = None
-    password: str | None = Field(None, min_length=8, max_length=1024)
+    password: str | None = Field(
+        None, min_length=8, max_length=1024, description="ends the user's login sessions"
+    )
+    revoke_api_tokens: bool = Field(
+        False, description="also revoke every API token of the user (a suspected compromise)"
+    )
 
 
 class TokenCreate(Strict):

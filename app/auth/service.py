@@ -45,8 +45,23 @@ def update_user(
     role: str | None,
     is_active: bool | None,
     password: str | None,
+    revoke_api_tokens: bool = False,
 ) -> User:
+    """A password change ends the user's login sessions (the cookie of whoever knew the old
+    password stops working); API tokens stay unless ``revoke_api_tokens`` (they are separate
+    credentials, made for scripts, listed and revocable one by one: docs/operations.md)."""
     changes: dict[str, object] = {}
+    losing_admin = (
+        user.role == "admin"
+        and user.is_active
+        and ((role is not None and role != "admin") or is_active is False)
+    )
+    if losing_admin and not repository.other_active_admins(db, user.id):
+        raise ProblemError(
+            409,
+            f"{user.username} is the last active admin; make another admin first",
+            field="body.role" if role is not None and role != "admin" else "body.is_active",
+        )
     if role is not None and role != user.role:
         changes["role"] = [user.role, role]
         user.role = role
@@ -56,6 +71,9 @@ def update_user(
     if password is not None:
         user.password_hash = hash_password(password)
         changes["password"] = "changed"
+        changes["sessions_ended"] = repository.revoke_sessions(db, user.id)
+    if revoke_api_tokens:
+        changes["api_tokens_revoked"] = repository.revoke_api_tokens(db, user.id)
     if changes:
         audit.record(db, actor, "user.update", "user", user.id, **changes)
     return user

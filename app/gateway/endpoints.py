@@ -64,6 +64,17 @@ def post_readings(
     idempotency_key: IdempotencyKey,
     readings: Annotated[list[ReadingIn], Body()],
 ) -> IngestOut:
+    if not idempotency_key.isascii() or not idempotency_key.isprintable():
+        raise ProblemError(
+            422,
+            "use printable ASCII for the Idempotency-Key (e.g. a UUID); header values are "
+            "bytes and other characters would not come back as sent",
+            field="header.Idempotency-Key",
+        )
+    if not readings:
+        raise ProblemError(
+            422, "post at least one reading (an empty batch would use up its key)", field="body"
+        )
     if len(readings) > settings.max_readings_per_post:
         raise ProblemError(
             413,

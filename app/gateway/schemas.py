@@ -7,7 +7,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field
 
-from app.schemas import Finite, Id, Strict
+from app.schemas import BodyId, Finite, JointDeg, Strict, Timestamp
 
 RobotState = Literal["idle", "busy", "fault"]
 
@@ -25,14 +25,14 @@ class JobOffer(Strict):
 
 
 class ReadingIn(Strict):
-    target_id: Id
-    joints_deg: Annotated[list[Finite], Field(min_length=1, max_length=12)] = Field(
+    target_id: BodyId
+    joints_deg: Annotated[list[JointDeg], Field(min_length=1, max_length=12)] = Field(
         description="as reached"
     )
     displacement_mm: Annotated[list[Finite], Field(min_length=3, max_length=3)] = Field(
         description="the three sensors about their datum, along W"
     )
-    measured_at: dt.datetime
+    measured_at: Timestamp
 
 
 class IngestOut(Strict):

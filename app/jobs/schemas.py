@@ -7,10 +7,10 @@ from typing import Annotated, Any, Literal
 
 from pydantic import Field
 
-from app.schemas import ORM, Finite, Id, Strict
+from app.schemas import ORM, BodyId, JointDeg, Strict
 
 JobKind = Literal["check", "calibration"]
-Joints = Annotated[list[Finite], Field(min_length=1, max_length=12)]
+Joints = Annotated[list[JointDeg], Field(min_length=1, max_length=12)]
 
 
 class TargetIn(Strict):
@@ -19,7 +19,7 @@ class TargetIn(Strict):
 
 
 class JobCreate(Strict):
-    cell_id: Id
+    cell_id: BodyId
     kind: JobKind = "check"
     position: int | None = Field(
         None, ge=1, le=5, description="fixture position; default: the fixture's home position"
@@ -62,7 +62,7 @@ class JobDetail(JobOut):
 
 
 class RecalibrationCreate(Strict):
-    robot_id: Id
+    robot_id: BodyId
     n_configurations: int | None = Field(
         None, ge=10, le=200, description="configurations over the five positions (default: robot's)"
     )

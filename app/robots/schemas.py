@@ -7,7 +7,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import Field, model_validator
 
-from app.schemas import ORM, Finite, Id, Name, Strict
+from app.schemas import ORM, BodyId, Finite, Name, Strict
 
 Vec3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
 
@@ -43,7 +43,7 @@ class MdhRow(Strict):
 
 
 class RobotCreate(Strict):
-    cell_id: Id
+    cell_id: BodyId
     name: Name
     model: Name = "staubli_tx90"
     nominal_mdh: list[MdhRow] | None = Field(
@@ -82,7 +82,7 @@ class RobotOut(ORM):
 
 
 class RodCreate(Strict):
-    cell_id: Id
+    cell_id: BodyId
     name: Name = "rod"
     l1_mm: Finite = Field(gt=0)
     l2_mm: Finite = Field(gt=0)
@@ -101,7 +101,7 @@ class RodOut(ORM):
 
 
 class FixtureCreate(Strict):
-    cell_id: Id
+    cell_id: BodyId
     name: Name = "fixture"
     positions_mm: list[Vec3] = Field(
         min_length=5, max_length=5, description="datum of each mounting position in W, mm"
@@ -129,7 +129,7 @@ class FixtureOut(ORM):
 
 class ParameterVersionCreate(Strict):
     result: dict[str, Any] = Field(description="a multical.result/1 document")
-    session_id: Id | None = None
+    session_id: BodyId | None = None
     note: str = Field("", max_length=1000)
 
 

@@ -7,18 +7,18 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from app.schemas import ORM, Id, Strict
+from app.schemas import ORM, BodyId, Strict, Timestamp
 
 CRON_PATTERN = r"^\S+( \S+){4}$"
 
 
 class ScheduleCreate(Strict):
-    robot_id: Id
+    robot_id: BodyId
     kind: Literal["check"] = "check"
     interval_s: int | None = Field(None, gt=0, le=366 * 86400)
     cron: str | None = Field(None, pattern=CRON_PATTERN, description="5 fields, UTC")
     enabled: bool = True
-    next_due_at: dt.datetime | None = None
+    next_due_at: Timestamp | None = None
 
     @model_validator(mode="after")
     def _one_of(self) -> ScheduleCreate:
@@ -31,7 +31,7 @@ class ScheduleUpdate(Strict):
     interval_s: int | None = Field(None, gt=0, le=366 * 86400)
     cron: str | None = Field(None, pattern=CRON_PATTERN)
     enabled: bool | None = None
-    next_due_at: dt.datetime | None = None
+    next_due_at: Timestamp | None = None
 
 
 class ScheduleOut(ORM):

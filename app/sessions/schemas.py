@@ -7,13 +7,13 @@ from typing import Any, Literal
 
 from pydantic import Field
 
-from app.schemas import ORM, Id, Strict
+from app.schemas import ORM, BodyId, Strict
 
 SessionKind = Literal["check", "calibration", "validation"]
 
 
 class SessionUpload(Strict):
-    cell_id: Id
+    cell_id: BodyId
     kind: SessionKind = "calibration"
     session: dict[str, Any] = Field(description="a multical.session/1 document")
     note: str = Field("", max_length=1000)

@@ -77,7 +77,13 @@ def _ids(client: TestClient, world: World, db: Any) -> dict[str, int]:
     }
 
 
-VALID_GATEWAY_BODIES = {"readings": [], "fail": {"reason": "test"}, "complete": None}
+ONE_READING = {
+    "target_id": 1,
+    "joints_deg": [0.0] * 6,
+    "displacement_mm": [0.0] * 3,
+    "measured_at": "2026-12-12T05:00:00Z",
+}
+VALID_GATEWAY_BODIES = {"readings": [ONE_READING], "fail": {"reason": "test"}, "complete": None}
 
 
 def _call(

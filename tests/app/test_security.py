@@ -140,7 +140,11 @@ def test_token_user_and_rejection_changes_are_audited(
         ("api_token.revoke", world.users["operator"].id, token["id"]),
         ("parameter_version.reject", world.users["operator"].id, version["id"]),
     ]
-    assert entries[-4].details == {"role": ["viewer", "operator"], "password": "changed"}
+    assert entries[-4].details == {
+        "role": ["viewer", "operator"],
+        "password": "changed",
+        "sessions_ended": 0,
+    }
     text = repr([e.details for e in entries])
     for secret in ("s3cret-pass!", "n3w-pass!!", token["token"], *world.tokens.values()):
         assert secret not in text
