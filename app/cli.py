@@ -114,11 +114,13 @@ def cmd_worker(args: argparse.Namespace) -> int:
     (finish running tasks) or SIGTERM (stop now)."""
     import logging
 
+    from app import clock
     from app.queue import Queue
     from app.system.tasks import recover
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     settings = _settings()
+    clock.install(clock.from_file(settings.clock_file))
     queue = Queue(settings)
     threads = args.threads or settings.worker_threads
     if threads < 1:
@@ -140,7 +142,7 @@ def _database() -> Any:
 
 
 def cmd_create_user(args: argparse.Namespace) -> int:
-    from app.auth import service
+    from app.auth import passwords, service
     from app.db import unit_of_work
     from app.errors import ProblemError
 
@@ -148,8 +150,9 @@ def cmd_create_user(args: argparse.Namespace) -> int:
         password = sys.stdin.readline().rstrip("\n")
     else:
         password = getpass.getpass(f"password for {args.username}: ")
-    if len(password) < 8:
-        print("multical: error: password: use at least 8 characters", file=sys.stderr)
+    refused = passwords.problem(password, args.username)
+    if refused:
+        print(f"multical: error: password: {refused}", file=sys.stderr)
         return 2
     database = _database()
     try:

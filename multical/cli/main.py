@@ -43,6 +43,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "multical.cli.cell",
         "a virtual robot cell (simulated TX90 + device) on the gateway contract",
     ),
+    "gateway": (
+        "multical.cli.gateway",
+        "the OPC UA bridge between a cell's PLC and the service",
+    ),
     "simulate-demo": (
         "multical.cli.identify",
         "simulate, calibrate and validate TX90 cells offline; print before/after",
