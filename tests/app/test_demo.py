@@ -10,6 +10,7 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -34,11 +35,50 @@ def ok(r: httpx.Response) -> Any:
     return r.json()
 
 
+def _story_told(url: str, password: str) -> bool:
+    """A robot alarm, a device alarm, and an alarm's recalibration approved."""
+    try:
+        with httpx.Client(base_url=url, timeout=30) as op:
+            if not op.post("/api/v1/auth/login",
+                           json={"username": "demo", "password": password}).is_success:  # fmt: skip
+                return False
+            alarms = op.get("/api/v1/alarms", params={"state": "all", "limit": 500}).json()
+            recals = op.get("/api/v1/recalibrations", params={"limit": 500}).json()
+    except (httpx.HTTPError, ValueError):
+        return False
+    kinds = {(a["kind"], a["level"]) for a in alarms["items"]}
+    approved = [r for r in recals["items"] if r["alarm_id"] is not None and r["state"] == "active"]
+    return ("robot", "alarm") in kinds and ("device", "alarm") in kinds and bool(approved)
+
+
+def demo_until_the_story_is_told(
+    data: Path, timeout_s: float = 900.0
+) -> subprocess.CompletedProcess[str]:
+    """``multical demo --auto-operator`` until the API shows its story (waiting on state, not
+    on a duration a busy machine may not fit it in), then SIGTERM: the summary on stdout."""
+    port, password = free_port(), "demo-password-1"
+    args = [sys.executable, "-m", "multical.cli", "demo", "--auto-operator", "--port", str(port),
+            "--password", password, "--data-dir", str(data)]  # fmt: skip
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + timeout_s
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            if _story_told(f"http://127.0.0.1:{port}", password):
+                break
+            time.sleep(2.0)
+        proc.send_signal(signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return subprocess.CompletedProcess(args, proc.returncode, stdout, stderr)
+
+
 @pytest.mark.slow
 def test_demo_plant_alarms_and_recalibrates(tmp_path: Path) -> None:
     data = tmp_path / "demo"
-    out = demo("--auto-operator", "--duration", "60", "--port", str(free_port()),
-               "--data-dir", str(data))  # fmt: skip
+    out = demo_until_the_story_is_told(data)
     assert out.returncode == 0, out.stderr[-4000:]
     assert "Traceback" not in out.stderr, out.stderr[-4000:]
     s = json.loads(out.stdout)

@@ -42,6 +42,9 @@
       if (el.type === "checkbox") body[el.name] = el.checked;
       else if (el.value === "") continue;
       else if (el.type === "number" || el.dataset.type === "int") body[el.name] = Number(el.value);
+      else if (el.dataset.type === "json") {
+        try { body[el.name] = JSON.parse(el.value); } catch (e) { body[el.name] = el.value; }  // the API names the field
+      }
       else body[el.name] = el.value;
     }
     return body;
