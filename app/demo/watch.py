@@ -18,6 +18,7 @@ from app.demo.server import USERNAME
 
 # the recalibration states in which it waits for a person (the device mounted; the approval)
 PERSON_STEPS = ("awaiting_mount", "awaiting_approval")
+RECAL_SCALE = 60.0  # while a recalibration runs: 1 wall minute = 1 h
 
 
 @dataclass
@@ -71,21 +72,26 @@ class Watcher:
         self.pace(recals)
 
     def pace(self, recals: list[dict[str, Any]]) -> None:
-        """The plant clock runs at a person's (real) speed while a recalibration that no
-        virtual operator takes waits for a mount or an approval, else at TIME_SCALE."""
+        """The plant clock's pace: a person's (real) speed while a recalibration that no
+        virtual operator takes waits for a mount or an approval; RECAL_SCALE while one is
+        planned, measured, solved or validated (the robot is out of production and must not
+        drift for days under a slow solve); else TIME_SCALE."""
+        busy = [r for r in recals if r["state"] not in TERMINAL]
         waiting = [
             r["id"]
-            for r in recals
+            for r in busy
             if r["state"] in PERSON_STEPS and r["id"] not in self.operator.handled
         ]
-        scale = 1.0 if waiting else TIME_SCALE
-        if scale != self.clock.scale:
-            self.clock.set_scale(scale)
-            say(
-                f"clock: real time while recalibration {waiting[0]} waits for you"
-                if waiting
-                else f"clock: {TIME_SCALE:g}x again (1 wall minute = {TIME_SCALE / 60:g} h)"
-            )
+        scale = 1.0 if waiting else RECAL_SCALE if busy else TIME_SCALE
+        if scale == self.clock.scale:
+            return
+        self.clock.set_scale(scale)
+        if waiting:
+            say(f"clock: real time while recalibration {waiting[0]} waits for you")
+        elif not busy:
+            say(f"clock: {TIME_SCALE:g}x (1 wall minute = {TIME_SCALE / 60:g} h)")
+        else:
+            say(f"clock: {RECAL_SCALE:g}x while recalibration {busy[0]['id']} runs")
 
     def _record(self, c: Cell, r: dict[str, Any]) -> None:
         t = c.vc.t_s

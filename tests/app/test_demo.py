@@ -42,8 +42,8 @@ def _story_told(url: str, password: str) -> bool:
             if not op.post("/api/v1/auth/login",
                            json={"username": "demo", "password": password}).is_success:  # fmt: skip
                 return False
-            alarms = op.get("/api/v1/alarms", params={"state": "all", "limit": 500}).json()
-            recals = op.get("/api/v1/recalibrations", params={"limit": 500}).json()
+            alarms = ok(op.get("/api/v1/alarms", params={"limit": 500}))
+            recals = ok(op.get("/api/v1/recalibrations", params={"limit": 500}))
     except (httpx.HTTPError, ValueError):
         return False
     kinds = {(a["kind"], a["level"]) for a in alarms["items"]}

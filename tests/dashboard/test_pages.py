@@ -248,45 +248,36 @@ def test_the_robot_page_says_who_approved_each_version(page: Any, fleet: Fleet) 
 
 def test_an_admin_manages_the_plant_over_the_api(page: Any, fleet: Fleet) -> None:
     login(page, next_path="/admin/plant")
+
+    def card() -> Any:
+        return page.locator("section[data-cell='cell-admin']")
+
+    def submit(button: Any) -> None:  # each form reloads the page once the API has answered
+        with page.expect_navigation():
+            button.click()
+
     page.get_by_label("Cell name").fill("cell-admin")
-    page.get_by_role("button", name="Create cell").click()
-    card = page.locator("section[data-cell='cell-admin']")
-    card.wait_for()
-    card.get_by_label("Robot name").fill("tx90-admin")
-    card.get_by_role("button", name="Add robot").click()
-    card = page.locator("section[data-cell='cell-admin']")
-    card.get_by_role("button", name="Save robot").wait_for()
-    card.get_by_label("Warning level (mm)").fill("0.2")
-    card.get_by_label("Alarm level (mm)").fill("0.4")
-    card.get_by_role("button", name="Save robot").click()
-    page.wait_for_function(
-        "document.querySelector(\"section[data-cell='cell-admin'] input[name=warning_level_mm]\")"
-        ".value === '0.2'"
-    )
-    card = page.locator("section[data-cell='cell-admin']")
-    card.get_by_label("l2 (mm)").fill("350")
-    card.get_by_role("button", name="Add rod").click()
-    page.locator("section[data-cell='cell-admin']").get_by_role(
-        "button", name="Replace rod"
-    ).wait_for()
-    page.locator("section[data-cell='cell-admin']").get_by_role(
-        "button", name="Add fixture"
-    ).click()
-    page.locator("section[data-cell='cell-admin']").get_by_role(
-        "button", name="Replace fixture"
-    ).wait_for()
+    submit(page.get_by_role("button", name="Create cell"))
+    card().get_by_label("Robot name").fill("tx90-admin")
+    submit(card().get_by_role("button", name="Add robot"))
+    card().get_by_label("Warning level (mm)").fill("0.2")
+    card().get_by_label("Alarm level (mm)").fill("0.4")
+    submit(card().get_by_role("button", name="Save robot"))
+    card().get_by_label("l2 (mm)").fill("350")
+    submit(card().get_by_role("button", name="Add rod"))
+    submit(card().get_by_role("button", name="Add fixture"))
+    assert card().get_by_role("button", name="Replace fixture").is_visible()
     with fleet.client() as c:
         cell = next(x for x in c.get("/api/v1/cells").json()["items"] if x["name"] == "cell-admin")
         robot = next(x for x in c.get("/api/v1/robots").json()["items"]
                      if x["cell_id"] == cell["id"])  # fmt: skip
         rods = c.get("/api/v1/rods", params={"cell_id": cell["id"]}).json()["items"]
         fixtures = c.get("/api/v1/fixtures", params={"cell_id": cell["id"]}).json()["items"]
-    assert (robot["warning_level_mm"], robot["alarm_level_mm"]) == (0.2, 0.4)
+    assert (robot["name"], robot["warning_level_mm"], robot["alarm_level_mm"]) == (
+        "tx90-admin", 0.2, 0.4)  # fmt: skip
     assert [r["l2_mm"] for r in rods] == [350.0]
     assert len(fixtures) == 1 and fixtures[0]["positions_mm"][1] == [164.796, -1.234, -0.295]
-    page.locator("section[data-cell='cell-admin']").get_by_role(
-        "button", name="Delete cell"
-    ).click()
-    page.wait_for_function("!document.querySelector(\"section[data-cell='cell-admin']\")")
+    submit(card().get_by_role("button", name="Delete cell"))
+    assert card().count() == 0
     with fleet.client() as c:
         assert c.get(f"/api/v1/cells/{cell['id']}").status_code == 404
