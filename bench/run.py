@@ -187,14 +187,35 @@ def tables(cal: dict[str, Any], fkr: dict[str, Any]) -> str:
             f"{_ms(f_ms[ours])} | {_ms(f_ms[base])} | {_ratio(fkr['speedup'][ours])} | "
             f">= {fkr['targets']['speedup']:g}x | {_yes(diff < fk.AGREE_TOL)} (<= {diff:.0e}) |"
         )
+    if "over_baseline" in fkr:  # today's fk_tcp (bench/baseline.py), same run
+        for key, what in (("fk_tcp", "default BLAS threads"), ("fk_tcp_vs_1t", "1 BLAS thread")):
+            if key in fkr["over_baseline"]:
+                base = "baseline_fk_tcp" + ("_1t" if key.endswith("1t") else "")
+                lines.append(
+                    f"| FK, {fkr['n_configs']:,} configurations (positions): `fk_tcp` vs today's "
+                    f"code ({what}) | {_ms(f_ms['fk_tcp'])} | {_ms(f_ms[base])} | "
+                    f"{_ratio(fkr['over_baseline'][key])} | >= 4 M/s | "
+                    f"{_yes(d['fk_tcp_vs_baseline_mm'] < fk.AGREE_TOL)} |"
+                )
+    if "over_today" in cal:  # today's calibrate / solve (bench/baseline.py), same rounds
+        for key, ours, base in (
+            ("calibrate", "ours", "today"),
+            ("solve", "ours_solve", "today_solve"),
+        ):
+            lines.append(
+                f"| TX90 identification, 40 readings: `{key}` vs today's code | "
+                f"{_ms(c_ms[ours])} | {_ms(c_ms[base])} | {_ratio(cal['over_today'][key])} | "
+                f"ours <= 0.5 ms | {_yes(cal['same_as_today_ok'])} |"
+            )
     lines += [
         "",
         f"Identification: {cal['sessions']} sessions (seeds {cal['seeds'][0]}-{cal['seeds'][-1]}), "
         f"{cal['unknowns']} unknowns, {cal['rounds']} rounds; FK: {fkr['rounds']} rounds. "
         "Times are per solve (identification) or per batch (FK). The FK rows with 1 BLAS thread "
-        "run ours with OpenBLAS limited to one thread (its per-link (4, 4) @ (4, 3n) "
-        "product is a threaded GEMM; roboticstoolbox is single-threaded C): on a loaded 2-core "
-        "machine the threaded default can be several times slower.",
+        "run ours with OpenBLAS limited to one thread (fk_pose's per-link (4, 4) @ (4, 3n) "
+        "product is a threaded GEMM, fk_tcp uses no BLAS from 256 configurations on; "
+        "roboticstoolbox is single-threaded C): on a loaded 2-core machine the threaded "
+        "default can be several times slower. Today's code: bench/baseline.py.",
         "",
         "Work per solve (median over sessions):",
         "",
