@@ -80,20 +80,42 @@ this (RMS, mm) perpendicular to it: aligned readings at one mounting position (u
 not fix it, whatever the nominal TCPs' mm scatter makes the design Jacobian suggest."""
 
 
+def _middle_eigenvalue(S: Array) -> float:
+    """Middle eigenvalue of a symmetric (3, 3) matrix, in closed form (Smith 1961: the
+    eigenvalues of ``q I + p B`` are ``q + 2 p cos(acos(det(B) / 2) / 3 + 2 pi k / 3)``)."""
+    (a, b, c), (_, d, e), (_, _, f) = S.tolist()
+    off = b * b + c * c + e * e
+    q = (a + d + f) / 3.0
+    if off == 0.0:
+        return sorted((a, d, f))[1]
+    p = math.sqrt(((a - q) ** 2 + (d - q) ** 2 + (f - q) ** 2 + 2.0 * off) / 6.0)
+    A, D, F = (a - q) / p, (d - q) / p, (f - q) / p
+    B, C, E = b / p, c / p, e / p
+    r = 0.5 * (A * (D * F - E * E) - B * (B * F - E * C) + C * (B * E - D * C))
+    phi = math.acos(min(1.0, max(-1.0, r))) / 3.0
+    largest = q + 2.0 * p * math.cos(phi)
+    smallest = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
+    return 3.0 * q - largest - smallest
+
+
 def unobservable_rotation_axes(p_W: Array) -> Array:
     """(m, 3) unit axes in W about which the readings p_W (n, 3) cannot fix W's orientation.
 
     Principal axes of the readings' spread; an axis is blind when the spread along both other
     axes is below MIN_LEVER_MM.
     """
-    centred = p_W - p_W.mean(axis=0)
     n = max(len(p_W), 1)
-    # Screen with the (3, 3) scatter's eigenvalues (a few times cheaper than the SVD): no axis
-    # is blind when the second-largest spread clears the limit with a margin far above their
-    # round-off; otherwise decide (and name the axes) from the SVD as always.
-    lam = np.linalg.eigvalsh(centred.T @ centred) if len(p_W) >= 3 else np.zeros(3)
-    if math.sqrt(max(float(lam[1]), 0.0) / n) > 1.01 * MIN_LEVER_MM:
-        return np.zeros((0, 3))
+    centred = p_W - np.add.reduce(p_W, axis=0) / n  # = p_W.mean(axis=0), without its wrapper
+    # Screen with the (3, 3) scatter's middle eigenvalue in closed form (an SVD or eigvalsh
+    # call costs ~10x more here): no axis is blind when the second-largest spread clears the
+    # limit by 10 % plus 1e-6 of the largest eigenvalue (the closed form's error was below
+    # 1e-8 of it on 20,000 random and degenerate matrices); otherwise decide (and name the
+    # axes) from the SVD as always.
+    if len(p_W) >= 3:
+        S = centred.T @ centred
+        margin = n * (1.1 * MIN_LEVER_MM) ** 2 + 1e-6 * float(np.trace(S))
+        if _middle_eigenvalue(S) > margin:
+            return np.zeros((0, 3))
     _, sv, Vt = np.linalg.svd(centred, full_matrices=False)
     rms = np.zeros(3)
     rms[: sv.size] = sv / np.sqrt(max(len(p_W), 1))
@@ -201,7 +223,7 @@ def _set_pose_columns(J: Array, w_base: Array) -> None:
 
 def _rotation(omega: Array) -> Array:
     """Rodrigues for one small rotation vector (the hot path; exp_so3 handles batches)."""
-    x, y, z = (float(v) for v in omega)
+    x, y, z = omega.tolist()
     theta2 = x * x + y * y + z * z
     if theta2 < 1e-16:
         a, b = 1.0 - theta2 / 6.0, 0.5 - theta2 / 24.0
@@ -284,7 +306,7 @@ def solve(
     preferred = default_error_mask(prob.mdh0).ravel()[prob.sel]
     preferred = np.concatenate([preferred, np.ones(k - len(prob.sel), dtype=bool)])
     priority = np.concatenate(
-        [np.arange(k, k + 6), np.flatnonzero(preferred), np.flatnonzero(~preferred)]
+        [np.arange(k, k + 6), np.nonzero(preferred)[0], np.nonzero(~preferred)[0]]
     )
     if prob.W is None:  # same error columns as J: copy them rather than gather them again
         design = J.copy()

@@ -163,7 +163,8 @@ def kabsch(p_from: ArrayLike, p_to: ArrayLike, weights: ArrayLike | None = None)
             f"kabsch needs two (n, 3) arrays of equal shape, got {a.shape} and {b.shape}"
         )
     if weights is None:
-        ca, cb = a.mean(0), b.mean(0)
+        n = len(a)  # the means as ndarray.mean computes them, without its Python wrapper
+        ca, cb = np.add.reduce(a, axis=0) / n, np.add.reduce(b, axis=0) / n
         H = (a - ca).T @ (b - cb)
     else:
         w = np.asarray(weights, dtype=float)
