@@ -132,3 +132,86 @@ def test_a_check_job_through_opcua_sign_and_encrypt(live: dict[str, Any], rig_fa
     wait_until(lambda: rig.plc.read("stop_flag") is False, "stop flag cleared", rig.bridge_dead)
     assert rig.plc.read("service_unreachable") is False
     assert rig.stop_bridge() == 0
+
+
+def _n(op: httpx.Client, job_id: int) -> int:
+    return int(_state(op, job_id)["n_readings"])
+
+
+def test_the_plc_restarting_mid_job_loses_no_reading_and_stores_none_twice(
+    live: dict[str, Any], rig_factory: Any
+) -> None:
+    rig, cell = rig_factory("opc-drop")
+    op: httpx.Client = live["op"]
+    k = 24
+    job = _job(op, cell["cell_id"], k, seed=1)
+    rig.start_bridge()
+    wait_until(lambda: _n(op, job["id"]) >= 3, "first batch", rig.bridge_dead)
+    rig.thread.stop()  # the PLC goes away mid-job (its robot keeps its truth)
+    wait_until(lambda: "reconnecting" in rig.log.read_text(), "bridge notices", rig.bridge_dead)
+    before = _n(op, job["id"])
+    rig.thread.start()
+    wait_until(lambda: _state(op, job["id"])["state"] == "completed", "job done", rig.bridge_dead)
+    assert before < k
+    _exactly_once(op, job)
+    assert rig.log.read_text().count("connected (Basic256Sha256_SignAndEncrypt)") >= 2
+
+
+def test_the_bridge_killed_mid_job_resumes_from_its_journal(
+    live: dict[str, Any], rig_factory: Any
+) -> None:
+    rig, cell = rig_factory("opc-kill")
+    op: httpx.Client = live["op"]
+    k = 24
+    job = _job(op, cell["cell_id"], k, seed=2)
+    rig.start_bridge()
+    wait_until(lambda: _n(op, job["id"]) >= 3, "first batch", rig.bridge_dead)
+    rig.kill_bridge()  # SIGKILL, mid-job: a handshake or a post cut where it was
+    before = _n(op, job["id"])
+    rig.start_bridge()
+    wait_until(lambda: _state(op, job["id"])["state"] == "completed", "job done", rig.bridge_dead)
+    assert before < k
+    _exactly_once(op, job)
+    journal = [line for line in rig.journal.read_text().splitlines() if '"ack"' in line]
+    assert len(journal) == k // 3  # one answered batch per 3 targets, across both runs
+
+
+def test_a_reading_out_of_range_fails_the_job_and_posts_nothing_half_measured(
+    live: dict[str, Any], rig_factory: Any
+) -> None:
+    rig, cell = rig_factory("opc-range")
+    op: httpx.Client = live["op"]
+    targets = _targets_deg(6, seed=3)
+    targets[4][0] += 5.0  # the fifth target misses the device by centimetres
+    body = {
+        "cell_id": cell["cell_id"],
+        "kind": "check",
+        "targets": [{"joints_deg": q} for q in targets],
+    }
+    job = op.post("/api/v1/jobs", json=body).json()
+    rig.start_bridge()
+    wait_until(lambda: _state(op, job["id"])["state"] == "failed", "job failed", rig.bridge_dead)
+    detail = _state(op, job["id"])
+    assert (
+        "outside +-15 mm" in detail["failure_reason"]
+        and "the ball missed" in detail["failure_reason"]
+    )
+    assert detail["n_readings"] == 3  # the first batch; the fourth target is not posted
+    assert len(rig.plc.latched) == 5
+
+
+def test_a_handshake_timeout_fails_the_job_with_that_reason(
+    live: dict[str, Any], rig_factory: Any
+) -> None:
+    rig, cell = rig_factory("opc-stuck", timing={"move_timeout_s": 1.0})
+    op: httpx.Client = live["op"]
+    rig.plc.hold_moves = True  # the PLC never reports InPosition
+    job = _job(op, cell["cell_id"], 3, seed=4)
+    rig.start_bridge()
+    wait_until(lambda: _state(op, job["id"])["state"] == "failed", "job failed", rig.bridge_dead)
+    detail = _state(op, job["id"])
+    assert (
+        "handshake timeout" in detail["failure_reason"] and "InPosition" in detail["failure_reason"]
+    )
+    assert detail["n_readings"] == 0
+    wait_until(lambda: rig.plc.read("request") is False, "request withdrawn", rig.bridge_dead)
