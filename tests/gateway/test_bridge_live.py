@@ -215,3 +215,59 @@ def test_a_handshake_timeout_fails_the_job_with_that_reason(
     )
     assert detail["n_readings"] == 0
     wait_until(lambda: rig.plc.read("request") is False, "request withdrawn", rig.bridge_dead)
+
+
+def test_the_service_down_mid_job_the_plc_keeps_the_stop_flag_and_sees_unreachable(
+    live: dict[str, Any], rig_factory: Any
+) -> None:
+    rig, cell = rig_factory("opc-down")
+    op: httpx.Client = live["op"]
+    assert op.patch(f"/api/v1/cells/{cell['cell_id']}", json={"stop_flag": True}).is_success
+    k = 24
+    job = _job(op, cell["cell_id"], k, seed=5)
+    rig.start_bridge()
+    wait_until(lambda: rig.plc.read("stop_flag") is True, "stop flag on the PLC", rig.bridge_dead)
+    wait_until(lambda: _n(op, job["id"]) >= 3, "first batch", rig.bridge_dead)
+    server: LiveServer = live["server"]
+    server.proc.kill()  # SIGKILL: the service is gone, mid-job
+    server.proc.wait()
+    wait_until(lambda: rig.plc.read("service_unreachable") is True, "unreachable on the PLC",
+               rig.bridge_dead)  # fmt: skip
+    assert rig.plc.read("stop_flag") is True  # the last known value, not a guess
+    wait_until(lambda: len(rig.plc.latched) >= 6, "the PLC still measures", rig.bridge_dead)
+    live["server"] = LiveServer(live["url"], live["folder"], port=server.port)
+    try:
+        wait_until(lambda: _state(op, job["id"])["state"] == "completed", "job done",
+                   rig.bridge_dead)  # fmt: skip
+        wait_until(lambda: rig.plc.read("service_unreachable") is False, "reachable again",
+                   rig.bridge_dead)  # fmt: skip
+        _exactly_once(op, job)
+        assert "service unreachable" in rig.log.read_text()
+    finally:
+        op.patch(f"/api/v1/cells/{cell['cell_id']}", json={"stop_flag": False})
+
+
+@pytest.mark.parametrize(("offset_s", "exceeded"), [(0.8, False), (-0.8, False), (3600.0, True)])
+def test_clock_skew_within_the_tolerance_is_kept_beyond_it_is_corrected(
+    live: dict[str, Any], rig_factory: Any, offset_s: float, exceeded: bool
+) -> None:
+    """Tolerance 2 s (timing.clock_tolerance_s, docs/gateway.md "Time"): within it the PLC's
+    MeasuredAt is posted as it is; beyond it, moved onto the service's clock (the service
+    would refuse an hour ahead) and ClockSkewExceeded is set on the PLC."""
+    rig, cell = rig_factory(f"opc-skew{int(offset_s * 10)}", clock_offset_s=offset_s)
+    op: httpx.Client = live["op"]
+    rig.start_bridge()
+    wait_until(lambda: rig.plc.read("clock_skew_s") != 0.0, "skew measured", rig.bridge_dead)
+    job = _job(op, cell["cell_id"], 3, seed=6)
+    wait_until(lambda: _state(op, job["id"])["state"] == "completed", "job done", rig.bridge_dead)
+    assert rig.plc.read("clock_skew_exceeded") is exceeded
+    skew = rig.plc.read("clock_skew_s")
+    assert skew == pytest.approx(offset_s, abs=2.0)  # the tolerance is the measure's bound too
+    latched = {x.target_id: x.measured_at for x in rig.plc.latched}
+    for r in _exactly_once(op, job):
+        posted = dt.datetime.fromisoformat(r["measured_at"])
+        plc = latched[r["target_id"]]
+        if exceeded:
+            assert abs((posted - (plc - dt.timedelta(seconds=offset_s))).total_seconds()) < 2.0
+        else:
+            assert posted == plc
