@@ -7,6 +7,9 @@ scan cycle of ``scan_wall_s``:
 - the robot's state: ``producing`` for ``production_s`` then ``idle`` for ``intermission_s``
   (simulated seconds, ``time_scale`` of them per wall second); never producing while the
   service's stop flag is set, and held ``idle`` while the bridge says a job is active;
+- simulated time: ``time_scale`` per wall second, except while a job is active, when it
+  advances by ``target_s`` per target (as the REST virtual cell's does), so the truth a job
+  measures does not depend on how fast this machine runs the handshake;
 - the move handshake: on ``Request`` it moves to ``TargetJoints_deg`` (``target_s``
   simulated seconds), aligns on the sensors if ``Align``, latches the axes' actual positions,
   the three displacements and ``MeasuredAt`` (its own clock, ``clock_offset_s`` off the true
@@ -77,6 +80,7 @@ class PlcSimulator:
         self.nodes = config.nodes
         self.latched: list[Latched] = []
         self.hold_moves = False  # tests: a PLC that stops answering the handshake
+        self.job_times: dict[int, float] = {}  # job id -> simulated time it started, s
         self.clock_offset_s = config.clock_offset_s
         self._server: Server | None = None
         self._scan: asyncio.Task[None] | None = None
@@ -193,7 +197,8 @@ class PlcSimulator:
         while True:
             await asyncio.sleep(self.config.scan_wall_s)
             now = time.monotonic()
-            self.sim.t_s += (now - last) * self.cell.time_scale
+            if not self._get(self.nodes.job_active):  # a job's time is target_s per target
+                self.sim.t_s += (now - last) * self.cell.time_scale
             last = now
             await self._scan_once()
 
@@ -210,6 +215,8 @@ class PlcSimulator:
 
     async def _scan_once(self) -> None:
         n = self.nodes
+        if self._get(n.job_active):
+            self.job_times.setdefault(int(self._get(n.job_id)), self.sim.t_s)
         state = self.robot_state()
         if self._get(n.robot_state) != state:
             await self._set(n.robot_state, state)
@@ -237,6 +244,7 @@ class PlcSimulator:
             except ValueError as exc:  # e.g. a position the fixture does not have
                 await self._set(n.move_fault, f"target {target_id}: {exc}")
                 return
+            self.sim.t_s += self.cell.target_s
             now = self.plc_now()
             for path, v in zip(n.actual_position, m.joints_deg, strict=True):
                 await self._set(path, float(v))
