@@ -185,7 +185,7 @@ def main() -> None:
         w1, c1, s1 = time.perf_counter(), time.process_time(), sproc.cpu_times()
         assert rep.state == "completed", rep
         stored = op.get(
-            f"/api/v1/sessions/{job['session_id']}/readings", params={"limit": 1000}
+            f"/api/v1/sessions/{job['session_id']}/readings", params={"limit": 500}
         ).json()["items"]
         ids = sorted(r["target_id"] for r in stored)
         assert ids == sorted({r["target_id"] for r in stored}) and len(ids) == args.targets

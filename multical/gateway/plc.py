@@ -8,7 +8,8 @@ notifications, ``publish_ms``), never by polling; the readings are read in one R
 
 The handshake of one target (:meth:`PlcLink.move_and_read`), docs/integration-opcua.md:
 
-1. reset: ``Request`` and ``Done`` false; wait until ``InPosition`` is false;
+1. reset (on a new session, or after a handshake that did not end): ``Request`` and
+   ``Done`` false; wait until ``InPosition`` is false;
 2. write ``TargetId``, ``TargetJoints_deg``, ``Position``, ``Align``; then ``Request`` true;
 3. wait for ``InPosition`` true with ``ReachedTargetId`` = ``TargetId`` (``move_timeout_s``),
    or a ``Fault`` text: read the axes, the displacements and ``MeasuredAt``;
@@ -81,6 +82,7 @@ class PlcLink:
         self.connected = asyncio.Event()
         self.values: dict[str, Any] = {}
         self.connects = 0
+        self._clean_on = -1
         self._cond = asyncio.Condition()
         self._lost = asyncio.Event()
         self._client: Client | None = None
@@ -265,7 +267,9 @@ class PlcLink:
         self, target_id: int, joints_deg: list[float], position: int, align: bool
     ) -> Latch:
         t, n = self.timing, self.nodes
-        await self.reset()
+        if self._clean_on != self.connects or self.values.get("in_position"):
+            await self.reset()  # a new session, or a handshake that did not end: start clean
+        self._clean_on = -1
         await self.write(
             target_id=int(target_id),
             target_joints_deg=[float(v) for v in joints_deg],
@@ -310,6 +314,7 @@ class PlcLink:
                 f"{t.handshake_timeout_s:g} s after Done (timing.handshake_timeout_s)"
             )
         await self.write(done=False)
+        self._clean_on = self.connects  # ended cleanly on this session: no reset next time
         return latch
 
 

@@ -82,6 +82,9 @@ class PlcSimulator:
         self.hold_moves = False  # tests: a PLC that stops answering the handshake
         self.job_times: dict[int, float] = {}  # job id -> simulated time it started, s
         self.clock_offset_s = config.clock_offset_s
+        self.clock_rate = cell.time_scale
+        """Simulated seconds per wall second outside jobs; a test sets 0 to hold the clock
+        (then only targets advance it, and the cell stays in its intermission)."""
         self._server: Server | None = None
         self._scan: asyncio.Task[None] | None = None
         self._ns = 0
@@ -198,7 +201,7 @@ class PlcSimulator:
             await asyncio.sleep(self.config.scan_wall_s)
             now = time.monotonic()
             if not self._get(self.nodes.job_active):  # a job's time is target_s per target
-                self.sim.t_s += (now - last) * self.cell.time_scale
+                self.sim.t_s += (now - last) * self.clock_rate
             last = now
             await self._scan_once()
 
@@ -206,7 +209,8 @@ class PlcSimulator:
         """``producing`` | ``idle`` at the simulated time now (the cycle, the stop flag, an
         active job)."""
         n = self.nodes
-        if self._get(n.stop_flag) or self._get(n.job_active) or self.cell.production_s <= 0:
+        held = self.clock_rate <= 0 or self.cell.production_s <= 0
+        if held or self._get(n.stop_flag) or self._get(n.job_active):
             self._cycle_t0_s = self.sim.t_s  # production starts afresh when released
             return "idle"
         period = self.cell.production_s + self.cell.intermission_s

@@ -217,6 +217,7 @@ def test_a_handshake_timeout_fails_the_job_with_that_reason(
     wait_until(lambda: rig.plc.read("request") is False, "request withdrawn", rig.bridge_dead)
 
 
+@pytest.mark.slow
 def test_the_service_down_mid_job_the_plc_keeps_the_stop_flag_and_sees_unreachable(
     live: dict[str, Any], rig_factory: Any
 ) -> None:
@@ -247,6 +248,7 @@ def test_the_service_down_mid_job_the_plc_keeps_the_stop_flag_and_sees_unreachab
         op.patch(f"/api/v1/cells/{cell['cell_id']}", json={"stop_flag": False})
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("offset_s", "exceeded"), [(0.8, False), (-0.8, False), (3600.0, True)])
 def test_clock_skew_within_the_tolerance_is_kept_beyond_it_is_corrected(
     live: dict[str, Any], rig_factory: Any, offset_s: float, exceeded: bool

@@ -60,6 +60,9 @@ def test_commissioning_drift_alarm_and_recalibration_through_opcua(
     op = api(plant)
     _cell, robot, secret = provision_cell(op, "opc-drift", DRIFT)
     rig = Rig(tmp_path / "rig", DRIFT, plant.url, secret, batch_size=10)
+    # the test drives the simulated clock: held while the operator works (only the targets
+    # advance it, as a cell's measuring does), running at x1200 while the cell produces
+    rig.plc.clock_rate = 0.0
     rig.start_bridge()
     try:
         # -- commissioning: a recalibration through the five positions ----------------------
@@ -74,6 +77,7 @@ def test_commissioning_drift_alarm_and_recalibration_through_opcua(
         assert rig.plc.sim.accuracy_mm(rows, t_s=t_val).max_mm < 0.15  # against the truth
 
         # -- checks at intermission until the drift raises the alarm ------------------------
+        rig.plc.clock_rate = DRIFT.time_scale
         alarm = wait_for(lambda: _alarm(op, robot["id"]), timeout_s=400)
         assert alarm["kind"] == "robot" and alarm["sets_stop_flag"]
         checks = ok(op.get(f"/api/v1/robots/{robot['id']}/checks", params={"limit": 500}))
@@ -85,6 +89,7 @@ def test_commissioning_drift_alarm_and_recalibration_through_opcua(
         assert rig.plc.robot_state() == "idle"  # a stopped cell does not produce
 
         # -- the proposed recalibration, through the five positions, approved ---------------
+        rig.plc.clock_rate = 0.0
         recals = ok(op.get("/api/v1/recalibrations", params={"robot_id": robot["id"]}))
         proposed = next(r for r in recals["items"] if r["alarm_id"] == alarm["id"])
         end = operate(op, proposed["id"])
