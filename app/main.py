@@ -14,9 +14,9 @@ from app.dashboard.mount import install as install_dashboard  # dashboard
 from app.db import Database, make_engine
 from app.gateway.endpoints import router as gateway_router
 from app.jobs.endpoints import router as jobs_router
-from app.jobs.recalibrations import router as recalibrations_router
 from app.monitoring.endpoints import router as monitoring_router
 from app.queue import Queue
+from app.recalibration.endpoints import router as recalibrations_router
 from app.robots.endpoints import router as robots_router
 from app.schedules.endpoints import router as schedules_router
 from app.sessions.endpoints import router as sessions_router

@@ -33,7 +33,13 @@ log = logging.getLogger("multical.queue")
 TICK_LOCK = "system.tick"
 """The huey lock under which the periodic recovery sweep runs (one worker at a time)."""
 
-TASK_MODULES = ("app.monitoring.tasks", "app.alarms.tasks", "app.jobs.tasks", "app.system.tasks")
+TASK_MODULES = (
+    "app.monitoring.tasks",
+    "app.alarms.tasks",
+    "app.recalibration.tasks",
+    "app.reactions",
+    "app.system.tasks",
+)
 
 
 @dataclass(frozen=True)

@@ -77,19 +77,18 @@ def _check_inputs(result_doc: dict[str, Any]) -> dict[str, Any]:
 def _active_check_set(db: Any, robot: Any, doc: dict[str, Any], inp: dict[str, Any]) -> Any:
     """An active version of ``doc`` (made by nobody: actor None) and its current check set
     with the baseline already measured, at position 1."""
-    from app.monitoring.service import install_check_set
+    from app.monitoring.service import new_check_set
     from app.robots import service as robots
     from app.robots.schemas import ParameterVersionCreate
 
     v = robots.create_parameter_version(db, robot, ParameterVersionCreate(result=doc), None)
     v.status = "active"
-    baseline = {
+    cs = new_check_set(db, robot, v, current=True, targets_deg=inp["q"].tolist())
+    cs.baseline = {
         "joints_deg": inp["baseline"].joints_deg.tolist(),
         "displacement_mm": inp["baseline"].displacement_mm.tolist(),
     }
-    return install_check_set(
-        db, robot, v, inp["q"].tolist(), position=1, o3_mm=None, baseline=baseline
-    )
+    return cs
 
 
 def latency(rounds: int) -> dict[str, Any]:

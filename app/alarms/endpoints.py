@@ -43,9 +43,9 @@ def alarm_out(db: Session, alarm: Alarm) -> AlarmOut:
         id=alarm.id,
         cell_id=alarm.cell_id,
         robot_id=alarm.robot_id,
-        kind=alarm.kind,  # type: ignore[arg-type]
-        level=alarm.level,  # type: ignore[arg-type]
-        state=alarm.state,  # type: ignore[arg-type]
+        kind=alarm.kind,
+        level=alarm.level,
+        state=alarm.state,
         message=alarm.message,
         value_mm=alarm.value_mm,
         sets_stop_flag=alarm.sets_stop_flag,

@@ -7,6 +7,7 @@ from typing import Literal
 
 from pydantic import BaseModel, Field
 
+from app.models.monitoring import AlarmKind, AlarmLevel, AlarmState
 from app.schemas import ORM, Strict
 
 
@@ -20,9 +21,9 @@ class AlarmOut(BaseModel):
     id: int
     cell_id: int
     robot_id: int | None
-    kind: Literal["robot", "device"]
-    level: Literal["warning", "alarm"]
-    state: Literal["raised", "acknowledged", "cleared"]
+    kind: AlarmKind
+    level: AlarmLevel
+    state: AlarmState
     message: str
     value_mm: float | None
     sets_stop_flag: bool

@@ -31,26 +31,35 @@ from app.models import (
     User,
     utcnow,
 )
+from app.models.monitoring import ALARM_OPEN_STATES, AlarmKind, AlarmLevel, AlarmState, Level
+from app.monitoring.service import current_check_set
 from app.queue import Queue, after_commit
 from app.settings import Settings
+from multical.monitoring import alarm as condition
 
-RANK = {"ok": 0, "warning": 1, "alarm": 2}
-KINDS = ("robot", "device")
-OPEN_STATES = ("raised", "acknowledged")
+RANK = {Level.OK: 0, Level.WARNING: 1, Level.ALARM: 2}
+KINDS = tuple(AlarmKind)
+OPEN_STATES = ALARM_OPEN_STATES
+# the library's condition levels are literals; ours are the same values as an enum
+LIB_LEVEL: dict[Level, condition.Level] = {
+    Level.OK: "ok",
+    Level.WARNING: "warning",
+    Level.ALARM: "alarm",
+}
 
 
-def monitor_state(db: Session, robot_id: int, kind: str) -> MonitorState:
+def monitor_state(db: Session, robot_id: int, kind: AlarmKind) -> MonitorState:
     st = db.scalar(
         select(MonitorState).where(MonitorState.robot_id == robot_id, MonitorState.kind == kind)
     )
     if st is None:
-        st = MonitorState(robot_id=robot_id, kind=kind, level="ok", checks_at_level=0)
+        st = MonitorState(robot_id=robot_id, kind=kind, level=Level.OK, checks_at_level=0)
         db.add(st)
         db.flush()
     return st
 
 
-def open_alarm(db: Session, robot_id: int, kind: str) -> Alarm | None:
+def open_alarm(db: Session, robot_id: int, kind: AlarmKind) -> Alarm | None:
     return db.scalar(
         select(Alarm)
         .where(Alarm.robot_id == robot_id, Alarm.kind == kind, Alarm.state.in_(OPEN_STATES))
@@ -63,33 +72,32 @@ def apply_check(
     db: Session, queue: Queue | None, settings: Settings, robot: Robot, result: CheckResult
 ) -> list[Alarm]:
     """Feed a check's values through both conditions; returns the alarms raised or changed."""
-    from multical.monitoring.alarm import AlarmState, update_alarm
-
     changed: list[Alarm] = []
-    values = {"robot": result.robot_drift_mm, "device": result.device_offset_mm}
+    values = {AlarmKind.ROBOT: result.robot_drift_mm, AlarmKind.DEVICE: result.device_offset_mm}
     for kind in KINDS:
         value = values[kind]
         if value is None:
             continue
         st = monitor_state(db, robot.id, kind)
         old = st.level
-        new = update_alarm(
-            AlarmState(st.level, False, st.value_mm, st.checks_at_level),  # type: ignore[arg-type]
+        new = condition.update_alarm(
+            condition.AlarmState(LIB_LEVEL[st.level], False, st.value_mm, st.checks_at_level),
             value,
             robot.warning_level_mm,
             robot.alarm_level_mm,
             min(robot.hysteresis_mm, robot.warning_level_mm),
         )
-        st.level, st.checks_at_level, st.value_mm = new.level, new.checks_at_level, value
-        setattr(result, f"{kind}_level", new.level)
+        level = Level(new.level)
+        st.level, st.checks_at_level, st.value_mm = level, new.checks_at_level, value
+        setattr(result, f"{kind}_level", level.value)
         alarm = open_alarm(db, robot.id, kind)
-        if RANK[new.level] > RANK[old]:
-            alarm = _raise(db, robot, kind, new.level, value, result, alarm)
-            _notify(db, queue, settings, alarm, "raised" if alarm.level == new.level else "level")
+        if RANK[level] > RANK[old]:
+            alarm = _raise(db, robot, kind, AlarmLevel(level), value, result, alarm)
+            _notify(db, queue, settings, alarm, "raised" if alarm.level == level else "level")
             changed.append(alarm)
         elif alarm is not None:
             alarm.last_check_id, alarm.value_mm = result.id, value
-            if new.level == "ok" and RANK[old] > 0 and alarm.condition_cleared_at is None:
+            if level == Level.OK and RANK[old] > 0 and alarm.condition_cleared_at is None:
                 alarm.condition_cleared_at = utcnow()
                 _notify(db, queue, settings, alarm, "condition_cleared")
                 changed.append(alarm)
@@ -100,23 +108,24 @@ def apply_check(
 def _raise(
     db: Session,
     robot: Robot,
-    kind: str,
-    level: str,
+    kind: AlarmKind,
+    level: AlarmLevel,
     value_mm: float,
     result: CheckResult,
     alarm: Alarm | None,
 ) -> Alarm:
-    what = "robot drift" if kind == "robot" else "device offset (the device or fixture moved)"
-    limit = robot.alarm_level_mm if level == "alarm" else robot.warning_level_mm
+    robot_alarm = kind == AlarmKind.ROBOT
+    what = "robot drift" if robot_alarm else "device offset (the device or fixture moved)"
+    limit = robot.alarm_level_mm if level == AlarmLevel.ALARM else robot.warning_level_mm
     message = f"{what} {value_mm:.3f} mm >= {level} level {limit:.3f} mm"
-    stop = kind == "robot" and level == "alarm" and robot.stop_on_alarm
+    stop = robot_alarm and level == AlarmLevel.ALARM and robot.stop_on_alarm
     if alarm is None:
         alarm = Alarm(
             cell_id=robot.cell_id,
             robot_id=robot.id,
             kind=kind,
             level=level,
-            state="raised",
+            state=AlarmState.RAISED,
             message=message,
             value_mm=value_mm,
             sets_stop_flag=stop,
@@ -127,7 +136,8 @@ def _raise(
     else:  # escalate the open alarm (it is raised again if it was acknowledged)
         alarm.level, alarm.message, alarm.value_mm = level, message, value_mm
         alarm.sets_stop_flag = alarm.sets_stop_flag or stop
-        alarm.state, alarm.last_check_id, alarm.condition_cleared_at = "raised", result.id, None
+        alarm.state, alarm.last_check_id = AlarmState.RAISED, result.id
+        alarm.condition_cleared_at = None
     db.flush()
     return alarm
 
@@ -140,8 +150,8 @@ def refresh_cell(db: Session, cell_id: int) -> Cell:
     alarms = db.scalars(
         select(Alarm).where(Alarm.cell_id == cell_id, Alarm.state.in_(OPEN_STATES))
     ).all()
-    levels = [RANK[a.level] for a in alarms]
-    cell.alarm_level = ("ok", "warning", "alarm")[max(levels, default=0)]
+    levels = [RANK[Level(a.level)] for a in alarms]
+    cell.alarm_level = (Level.OK, Level.WARNING, Level.ALARM)[max(levels, default=0)]
     cell.stop_flag = any(a.sets_stop_flag for a in alarms)
     return cell
 
@@ -201,11 +211,12 @@ def comment(db: Session, alarm: Alarm, user: User | None, text: str) -> AlarmCom
 def acknowledge(
     db: Session, queue: Queue | None, settings: Settings, alarm: Alarm, user: User, note: str
 ) -> Alarm:
-    if alarm.state == "acknowledged":
+    if alarm.state == AlarmState.ACKNOWLEDGED:
         return alarm
-    if alarm.state != "raised":
+    if alarm.state != AlarmState.RAISED:
         raise ProblemError(409, f"the alarm is {alarm.state}", field="path.alarm_id")
-    alarm.state, alarm.acknowledged_at, alarm.acknowledged_by_id = "acknowledged", utcnow(), user.id
+    alarm.state, alarm.acknowledged_at = AlarmState.ACKNOWLEDGED, utcnow()
+    alarm.acknowledged_by_id = user.id
     if note:
         comment(db, alarm, user, note)
     audit.record(db, user, "alarm.acknowledge", "alarm", alarm.id, comment=note or None)
@@ -225,18 +236,16 @@ def clear(
 ) -> Alarm:
     """Clear (releases the stop flag it set). ``rebaseline``: the device was re-seated, the next
     check becomes the new baseline (device alarms)."""
-    if alarm.state == "cleared":
+    if alarm.state == AlarmState.CLEARED:
         return alarm
-    alarm.state, alarm.cleared_at = "cleared", utcnow()
+    alarm.state, alarm.cleared_at = AlarmState.CLEARED, utcnow()
     alarm.cleared_by_id = user.id if user else None
     if note:
         comment(db, alarm, user, note)
     if alarm.robot_id is not None:  # a condition that persists is raised again by the next check
         st = monitor_state(db, alarm.robot_id, alarm.kind)
-        st.level, st.checks_at_level = "ok", 0
+        st.level, st.checks_at_level = Level.OK, 0
     if rebaseline and alarm.robot_id is not None:
-        from app.monitoring.service import current_check_set
-
         cs = current_check_set(db, alarm.robot_id)
         if cs is not None:
             cs.baseline, cs.baseline_job_id = None, None
@@ -250,4 +259,27 @@ def reset_robot_conditions(db: Session, robot_id: int) -> None:
     """After a new calibration: both conditions start from ok against the new baseline."""
     for kind in KINDS:
         st = monitor_state(db, robot_id, kind)
-        st.level, st.checks_at_level, st.value_mm = "ok", 0, None
+        st.level, st.checks_at_level, st.value_mm = Level.OK, 0, None
+
+
+def clear_robot_alarms(db: Session, robot_id: int, actor: User, why: str) -> list[Alarm]:
+    """A new calibration answers the robot's open drift alarms: both conditions restart from
+    ok, the alarms are cleared by ``actor`` with ``why`` as their comment, the cell's level
+    and stop flag follow."""
+    reset_robot_conditions(db, robot_id)
+    alarms = list(
+        db.scalars(
+            select(Alarm).where(
+                Alarm.robot_id == robot_id,
+                Alarm.kind == AlarmKind.ROBOT,
+                Alarm.state.in_(OPEN_STATES),
+            )
+        )
+    )
+    for alarm in alarms:
+        alarm.state, alarm.cleared_at, alarm.cleared_by_id = AlarmState.CLEARED, utcnow(), actor.id
+        comment(db, alarm, actor, why)
+    robot = db.get(Robot, robot_id)
+    if robot is not None:
+        refresh_cell(db, robot.cell_id)
+    return alarms

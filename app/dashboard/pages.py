@@ -18,9 +18,9 @@ from sqlalchemy.orm import Session
 
 from app.dashboard import queries, svg
 from app.dashboard.auth import SESSION_COOKIE, cookie_user
-from app.dashboard.steps import current_position, next_step, progress
 from app.deps import SessionDep
 from app.models import Cell, MeasurementSession, Recalibration, Robot, User
+from app.recalibration import service as recalibration
 
 router = APIRouter()
 templates = Jinja2Templates(directory=str(Path(__file__).parent / "templates"))
@@ -151,7 +151,7 @@ def jobs_page(request: Request, db: SessionDep, user: PageUser) -> Response:
         request,
         "jobs.html",
         user,
-        recalibrations=[(r, progress(r)) for r in recs],
+        recalibrations=[(r, recalibration.positions_progress(r)) for r in recs],
         jobs=jobs,
         robots=_robot_names(db),
     )
@@ -164,6 +164,7 @@ def job_page(request: Request, recalibration_id: int, db: SessionDep, user: Page
     rec = db.get(Recalibration, recalibration_id)
     if rec is None:
         return _not_found(request, user, f"recalibration job {recalibration_id}")
+    out = recalibration.describe(db, rec)
     validation = rec.validation or None
     errors_after = list((validation or {}).get("errors_after_mm") or [])
     return _render(
@@ -171,10 +172,11 @@ def job_page(request: Request, recalibration_id: int, db: SessionDep, user: Page
         "job.html",
         user,
         rec=rec,
+        out=out,
         robot=db.get(Robot, rec.robot_id),
-        position=current_position(rec),
-        step_text=next_step(rec),
-        progress=progress(rec),
+        position=out.current_position,
+        step_text=out.next_action,
+        progress=out.progress,
         validation=validation,
         histogram=svg.histogram(errors_after),
     )

@@ -6,6 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Body, Header, Request, Response, status
 
+from app import reactions
 from app.deps import GatewayCell, QueueDep, SessionDep, SettingsDep
 from app.errors import ProblemError
 from app.gateway import repository, service
@@ -82,13 +83,15 @@ def post_readings(
 def complete(job_id: Id, db: SessionDep, cell: GatewayCell, queue: QueueDep) -> JobState:
     """Every target needs its reading first. A check is then evaluated on the task queue; a
     recalibration's position advances its workflow."""
-    job = service.complete(db, cell, job_id, queue)
+    job = service.complete(db, cell, job_id)
+    reactions.job_completed(db, queue, job)  # idempotent: a retried complete reacts again
     return JobState(job_id=job.id, state=job.state, n_readings=repository.n_readings(db, job.id))
 
 
 @router.post("/jobs/{job_id}/fail", response_model=JobState)
 def fail(job_id: Id, body: FailIn, db: SessionDep, cell: GatewayCell) -> JobState:
     job = service.fail(db, cell, job_id, body.reason)
+    reactions.job_failed(db, job, body.reason)
     return JobState(job_id=job.id, state=job.state, n_readings=repository.n_readings(db, job.id))
 
 
@@ -99,8 +102,8 @@ def cell_status(db: SessionDep, cell: GatewayCell, settings: SettingsDep) -> Cel
     return CellStatus(
         cell_id=cell.id,
         stop_flag=cell.stop_flag,
-        alarm_level=cell.alarm_level,  # type: ignore[arg-type]
-        robot_state=service.robot_state(cell, settings.heartbeat_timeout_s),  # type: ignore[arg-type]
+        alarm_level=cell.alarm_level,
+        robot_state=service.robot_state(cell, settings.heartbeat_timeout_s),
         job_pending=repository.has_work(db, cell.id),
         server_time=utcnow(),
     )

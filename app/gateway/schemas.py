@@ -7,6 +7,9 @@ from typing import Annotated, Literal
 
 from pydantic import Field
 
+from app.models.jobs import JobKind
+from app.models.monitoring import Level
+from app.models.robots import RobotState as CellRobotState
 from app.schemas import Finite, Id, Strict
 
 RobotState = Literal["idle", "busy", "fault"]
@@ -19,7 +22,7 @@ class Target(Strict):
 
 class JobOffer(Strict):
     job_id: int
-    kind: Literal["check", "calibration"]
+    kind: JobKind
     position: int | None = Field(description="fixture position (1-based) the device is at")
     targets: list[Target]
 
@@ -63,7 +66,7 @@ class HeartbeatIn(Strict):
 class CellStatus(Strict):
     cell_id: int
     stop_flag: bool
-    alarm_level: Literal["ok", "warning", "alarm"]
-    robot_state: Literal["unknown", "idle", "busy", "fault"]
+    alarm_level: Level
+    robot_state: CellRobotState
     job_pending: bool
     server_time: dt.datetime

@@ -22,14 +22,16 @@ from app.gateway import repository
 from app.gateway.schemas import IngestOut, JobOffer, ReadingIn, Target
 from app.jobs.service import targets as job_targets
 from app.models import Cell, IngestBatch, Job, Reading, Robot, utcnow
-from app.queue import Queue, after_commit
+from app.models.jobs import GATEWAY_STATES, JobState
+from app.models.robots import RobotState
+from app.monitoring.service import due_check
 
 
-def robot_state(cell: Cell, heartbeat_timeout_s: float) -> str:
+def robot_state(cell: Cell, heartbeat_timeout_s: float) -> RobotState:
     """The last reported state, or ``unknown`` once the heartbeat is older than the timeout."""
     last = cell.last_heartbeat_at
     if last is None or (utcnow() - last).total_seconds() > heartbeat_timeout_s:
-        return "unknown"
+        return RobotState.UNKNOWN
     return cell.robot_state
 
 
@@ -37,15 +39,13 @@ def offer(db: Session, cell: Cell, heartbeat_timeout_s: float) -> JobOffer | Non
     """The job to run now: one already handed out, else the oldest pending, else a due check
     (made now: checks are handed out only while the robot is idle). Lists only the targets
     that have no reading yet, so a gateway that restarted mid-job resumes where it was."""
-    from app.monitoring.service import due_check
-
-    if robot_state(cell, heartbeat_timeout_s) in ("busy", "fault"):
+    if robot_state(cell, heartbeat_timeout_s) in (RobotState.BUSY, RobotState.FAULT):
         return None  # never hand work to a robot that is producing or faulted
     job = repository.next_job(db, cell.id) or due_check(db, cell)
     if job is None:
         return None
-    if job.state == "pending":
-        job.state, job.dispatched_at = "running", utcnow()
+    if job.state == JobState.PENDING:
+        job.state, job.dispatched_at = JobState.RUNNING, utcnow()
     done = repository.read_target_ids(db, job.id)
     targets = [
         t
@@ -54,7 +54,7 @@ def offer(db: Session, cell: Cell, heartbeat_timeout_s: float) -> JobOffer | Non
     ]
     return JobOffer(
         job_id=job.id,
-        kind=job.kind,  # type: ignore[arg-type]
+        kind=job.kind,
         position=job.position,
         targets=[Target(target_id=t.id, joints_deg=t.joints_deg) for t in targets],
     )
@@ -197,15 +197,13 @@ def ingest(db: Session, cell: Cell, job_id: int, key: str, readings: list[Readin
     return out
 
 
-def complete(db: Session, cell: Cell, job_id: int, queue: Queue | None = None) -> Job:
-    """Every target must have its reading. A check is then evaluated on the task queue; a
-    recalibration's job advances its workflow."""
-    from app.jobs import workflow
-
+def complete(db: Session, cell: Cell, job_id: int) -> Job:
+    """Every target must have its reading. What follows (a check's evaluation, a
+    recalibration's next step) is app.reactions.job_completed, called by the route."""
     job = own_job(db, cell, job_id)
-    if job.state == "completed":
+    if job.state == JobState.COMPLETED:
         return job  # a retried complete
-    if job.state != "running":
+    if job.state != JobState.RUNNING:
         raise ProblemError(409, f"the job is {job.state}, not running", field="path.job_id")
     missing = len(job_targets(db, job.id)) - len(repository.read_target_ids(db, job.id))
     if missing > 0:
@@ -214,28 +212,22 @@ def complete(db: Session, cell: Cell, job_id: int, queue: Queue | None = None) -
             f"{missing} target(s) have no reading yet; post them, or fail the job with a reason",
             field="path.job_id",
         )
-    job.state, job.finished_at = "completed", utcnow()
+    job.state, job.finished_at = JobState.COMPLETED, utcnow()
     db.flush()
-    if job.recalibration_id is not None:
-        workflow.on_job_completed(db, queue, job)
-    elif job.kind == "check":
-        after_commit(db, queue, "monitoring.evaluate_check", job.id)
     return job
 
 
 def fail(db: Session, cell: Cell, job_id: int, reason: str) -> Job:
-    from app.jobs import workflow
-
+    """The gateway gave up on the job (app.reactions.job_failed follows, from the route)."""
     job = own_job(db, cell, job_id)
-    if job.state == "failed":
+    if job.state == JobState.FAILED:
         return job
-    if job.state not in ("running", "pending"):
+    if job.state not in GATEWAY_STATES:
         raise ProblemError(409, f"the job is {job.state} already", field="path.job_id")
-    job.state, job.finished_at, job.failure_reason = "failed", utcnow(), reason
+    job.state, job.finished_at, job.failure_reason = JobState.FAILED, utcnow(), reason
     db.flush()
-    workflow.on_job_failed(db, job, reason)
     return job
 
 
 def heartbeat(db: Session, cell: Cell, state: str) -> None:
-    cell.robot_state, cell.last_heartbeat_at = state, utcnow()
+    cell.robot_state, cell.last_heartbeat_at = RobotState(state), utcnow()

@@ -11,6 +11,7 @@ from app.deps import CurrentOperator, CurrentViewer, PageDep, SessionDep
 from app.jobs import service
 from app.jobs.schemas import JobCreate, JobDetail, JobOut
 from app.models import Job
+from app.models.jobs import JobState
 from app.pagination import Page, paginate
 from app.schemas import Id
 
@@ -23,7 +24,7 @@ def list_jobs(
     user: CurrentViewer,
     page: PageDep,
     cell_id: Annotated[Id | None, Query()] = None,
-    state: Annotated[str | None, Query(max_length=32)] = None,
+    state: Annotated[JobState | None, Query()] = None,
 ) -> dict[str, Any]:
     stmt = select(Job).order_by(Job.id.desc())
     if cell_id is not None:

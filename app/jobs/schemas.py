@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import datetime as dt
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any
 
 from pydantic import Field
 
+from app.models.jobs import JobKind, JobPurpose, JobState
 from app.schemas import ORM, Finite, Id, Strict
 
-JobKind = Literal["check", "calibration"]
 Joints = Annotated[list[Finite], Field(min_length=1, max_length=12)]
 
 
@@ -20,7 +20,7 @@ class TargetIn(Strict):
 
 class JobCreate(Strict):
     cell_id: Id
-    kind: JobKind = "check"
+    kind: JobKind = JobKind.CHECK
     position: int | None = Field(
         None, ge=1, le=5, description="fixture position; default: the fixture's home position"
     )
@@ -39,13 +39,10 @@ class JobOut(ORM):
     cell_id: int
     robot_id: int
     kind: JobKind
-    # check jobs: "check" (against the check set's baseline), "baseline" (the check set's
-    # first) or "validation" (of a recalibration's candidate); a recalibration's position
-    # measurements: "calibration". Only check jobs with a check set are evaluated.
-    purpose: str
+    purpose: JobPurpose  # only check jobs with a check set are evaluated
     check_set_id: int | None
     recalibration_id: int | None
-    state: str
+    state: JobState
     position: int | None
     session_id: int | None
     plan: dict[str, Any]
@@ -59,49 +56,3 @@ class JobOut(ORM):
 class JobDetail(JobOut):
     targets: list[TargetOut] = Field(default_factory=list)
     n_readings: int = 0
-
-
-class RecalibrationCreate(Strict):
-    robot_id: Id
-    n_configurations: int | None = Field(
-        None, ge=10, le=200, description="configurations over the five positions (default: robot's)"
-    )
-
-
-class MountIn(Strict):
-    position: int = Field(ge=1, le=5, description="the fixture position the device is now at")
-
-
-class ReasonIn(Strict):
-    reason: str = Field(min_length=1, max_length=1000)
-
-
-class RecalibrationProgress(ORM):
-    positions_done: int
-    positions_total: int
-    readings: int
-    readings_expected: int
-
-
-class RecalibrationOut(ORM):
-    id: int
-    cell_id: int
-    robot_id: int
-    state: str
-    n_configurations: int
-    position_order: list[int]
-    step: int
-    current_position: int | None
-    next_action: str
-    progress: RecalibrationProgress
-    session_id: int | None
-    candidate_version_id: int | None
-    previous_version_id: int | None
-    validation: dict[str, Any] | None
-    estimated_cell_time_min: float | None
-    alarm_id: int | None
-    reason: str | None
-    failure_reason: str | None
-    created_at: dt.datetime
-    updated_at: dt.datetime
-    finished_at: dt.datetime | None

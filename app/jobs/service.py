@@ -1,7 +1,7 @@
 """Creating and cancelling jobs. Never commits.
 
 A job owns a measurement session (its readings' home) and its targets. The gateway sees
-``pending`` and ``running`` jobs; the recalibration workflow adds states in between.
+``pending`` and ``running`` jobs (a recalibration's jobs are made by app.recalibration).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from sqlalchemy.orm import Session
 from app.errors import ProblemError, not_found
 from app.jobs.schemas import JobCreate, JobDetail, TargetOut
 from app.models import Job, JobTarget, Reading, User, utcnow
-from app.models.jobs import FINAL_STATES
+from app.models.jobs import FINAL_STATES, JobState
 from app.robots import service as robots
 from app.sessions.service import new_gateway_session
 
@@ -38,7 +38,7 @@ def create(db: Session, body: JobCreate, actor: User | None) -> Job:
         cell_id=cell.id,
         robot_id=robot.id,
         kind=body.kind,
-        state="pending",
+        state=JobState.PENDING,
         position=position,
         session_id=ms.id,
         created_by_id=actor.id if actor else None,
@@ -76,5 +76,5 @@ def detail(db: Session, job: Job) -> JobDetail:
 def cancel(db: Session, job: Job) -> Job:
     if job.state in FINAL_STATES:
         raise ProblemError(409, f"the job is {job.state} already", field="path.job_id")
-    job.state, job.finished_at = "cancelled", utcnow()
+    job.state, job.finished_at = JobState.CANCELLED, utcnow()
     return job

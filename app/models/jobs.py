@@ -1,23 +1,51 @@
-"""Work for a cell's gateway: jobs with their targets, and the idempotent ingest record.
+"""Work for a cell's gateway: jobs with their targets, the recalibration workflow's row, and
+the idempotent ingest record.
 
-``state`` and ``plan`` are deliberately open: the recalibration workflow (planned, awaiting
-mount, measuring, solving, ...) adds states without a schema change.
+States are ``StrEnum``s stored as their plain string values (VARCHAR with a CHECK
+constraint): the values are what the API, the database and older rows already say.
 """
 
 from __future__ import annotations
 
 import datetime as dt
+from enum import StrEnum
 from typing import Any
 
 from sqlalchemy import CheckConstraint, ForeignKey, Index, String, UniqueConstraint
 from sqlalchemy.orm import Mapped, mapped_column
 
-from app.models.base import Base, utcnow
+from app.models.base import Base, str_enum, utcnow
 
-JOB_KINDS = ("check", "calibration")
-# states the gateway sees; the recalibration workflow adds its own between them
-GATEWAY_STATES = ("pending", "running")
-FINAL_STATES = ("completed", "failed", "cancelled")
+
+class JobKind(StrEnum):
+    CHECK = "check"
+    CALIBRATION = "calibration"
+
+
+class JobState(StrEnum):
+    """pending -> running (handed to the gateway) -> completed | failed; or cancelled."""
+
+    PENDING = "pending"
+    RUNNING = "running"
+    COMPLETED = "completed"
+    FAILED = "failed"
+    CANCELLED = "cancelled"
+
+
+class JobPurpose(StrEnum):
+    """Why a job exists. Check jobs: ``check`` (against the check set's baseline),
+    ``baseline`` (a check set's first) or ``validation`` (of a recalibration's candidate); a
+    recalibration's position measurements: ``calibration``."""
+
+    CHECK = "check"
+    BASELINE = "baseline"
+    VALIDATION = "validation"
+    CALIBRATION = "calibration"
+
+
+JOB_KINDS = tuple(JobKind)
+GATEWAY_STATES = (JobState.PENDING, JobState.RUNNING)  # the states the gateway sees
+FINAL_STATES = (JobState.COMPLETED, JobState.FAILED, JobState.CANCELLED)
 
 
 class Job(Base):
@@ -30,8 +58,8 @@ class Job(Base):
     id: Mapped[int] = mapped_column(primary_key=True)
     cell_id: Mapped[int] = mapped_column(ForeignKey("cells.id", ondelete="CASCADE"))
     robot_id: Mapped[int] = mapped_column(ForeignKey("robots.id", ondelete="CASCADE"), index=True)
-    kind: Mapped[str] = mapped_column(String(16))
-    state: Mapped[str] = mapped_column(String(32), default="pending")
+    kind: Mapped[JobKind] = mapped_column(str_enum(JobKind, 16))
+    state: Mapped[JobState] = mapped_column(str_enum(JobState, 32), default=JobState.PENDING)
     position: Mapped[int | None]
     session_id: Mapped[int | None] = mapped_column(
         ForeignKey("measurement_sessions.id", ondelete="SET NULL")
@@ -43,8 +71,7 @@ class Job(Base):
     dispatched_at: Mapped[dt.datetime | None]
     finished_at: Mapped[dt.datetime | None]
     created_by_id: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"))
-    # check jobs: "check" (against the baseline), "baseline" or "validation" (of a recalibration)
-    purpose: Mapped[str] = mapped_column(String(16), default="check")
+    purpose: Mapped[JobPurpose] = mapped_column(str_enum(JobPurpose, 16), default=JobPurpose.CHECK)
     recalibration_id: Mapped[int | None] = mapped_column(
         ForeignKey("recalibrations.id", ondelete="CASCADE"), index=True
     )
@@ -53,27 +80,39 @@ class Job(Base):
     )
 
 
-RECALIBRATION_STATES = (
-    "planning",
-    "awaiting_mount",
-    "measuring",
-    "solving",
-    "validating",
-    "awaiting_approval",
-    "active",
-    "rejected",
-    "failed",
-    "cancelled",
+class RecalibrationState(StrEnum):
+    """The states of app/recalibration/service.py's state machine (its docstring draws it)."""
+
+    PLANNING = "planning"
+    AWAITING_MOUNT = "awaiting_mount"
+    MEASURING = "measuring"
+    SOLVING = "solving"
+    VALIDATING = "validating"
+    AWAITING_APPROVAL = "awaiting_approval"
+    ACTIVE = "active"
+    SUPERSEDED = "superseded"  # was active; a later version of the robot was activated
+    REJECTED = "rejected"
+    FAILED = "failed"
+    CANCELLED = "cancelled"
+
+
+RECALIBRATION_STATES = tuple(RecalibrationState)
+RECALIBRATION_FINAL = (
+    RecalibrationState.ACTIVE,
+    RecalibrationState.SUPERSEDED,
+    RecalibrationState.REJECTED,
+    RecalibrationState.FAILED,
+    RecalibrationState.CANCELLED,
 )
-RECALIBRATION_FINAL = ("active", "rejected", "failed", "cancelled")
 
 
 class Recalibration(Base):
-    """The five-position recalibration workflow, persisted (app/jobs/workflow.py):
+    """The five-position recalibration workflow, persisted (app/recalibration/service.py):
 
     planning -> for each position in ``position_order``: awaiting_mount -> measuring ->
-    solving -> validating -> awaiting_approval -> active; or rejected / failed / cancelled at
-    any point with ``reason``. ``step`` counts the positions done."""
+    solving -> validating -> awaiting_approval -> active (-> superseded once a later version
+    is activated); or rejected / failed / cancelled at any point with ``reason``. ``step``
+    counts the positions done."""
 
     __tablename__ = "recalibrations"
     __table_args__ = (
@@ -86,7 +125,9 @@ class Recalibration(Base):
     id: Mapped[int] = mapped_column(primary_key=True)
     cell_id: Mapped[int] = mapped_column(ForeignKey("cells.id", ondelete="CASCADE"))
     robot_id: Mapped[int] = mapped_column(ForeignKey("robots.id", ondelete="CASCADE"))
-    state: Mapped[str] = mapped_column(String(32), default="planning")
+    state: Mapped[RecalibrationState] = mapped_column(
+        str_enum(RecalibrationState, 32), default=RecalibrationState.PLANNING
+    )
     n_configurations: Mapped[int]
     plan: Mapped[dict[str, Any] | None]  # multical.plan/1
     position_order: Mapped[list[Any]] = mapped_column(default=list)
@@ -109,6 +150,8 @@ class Recalibration(Base):
     finished_at: Mapped[dt.datetime | None]
     created_by_id: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"))
     decided_by_id: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"))
+    # an admin's written reason for approving a candidate that failed its validation
+    override_reason: Mapped[str | None] = mapped_column(String(1000))
 
 
 class JobTarget(Base):

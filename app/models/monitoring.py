@@ -3,12 +3,42 @@
 from __future__ import annotations
 
 import datetime as dt
+from enum import StrEnum
 from typing import Any
 
 from sqlalchemy import CheckConstraint, ForeignKey, Index, String, UniqueConstraint, text
 from sqlalchemy.orm import Mapped, mapped_column
 
-from app.models.base import Base, utcnow
+from app.models.base import Base, str_enum, utcnow
+
+
+class Level(StrEnum):
+    """A condition's level (a monitor state, a check's verdict, a cell's alarm level)."""
+
+    OK = "ok"
+    WARNING = "warning"
+    ALARM = "alarm"
+
+
+class AlarmKind(StrEnum):
+    ROBOT = "robot"  # the robot's drift
+    DEVICE = "device"  # the device or fixture moved
+
+
+class AlarmLevel(StrEnum):
+    WARNING = "warning"
+    ALARM = "alarm"
+
+
+class AlarmState(StrEnum):
+    """raised -> acknowledged -> cleared (an escalation raises an acknowledged one again)."""
+
+    RAISED = "raised"
+    ACKNOWLEDGED = "acknowledged"
+    CLEARED = "cleared"
+
+
+ALARM_OPEN_STATES = (AlarmState.RAISED, AlarmState.ACKNOWLEDGED)
 
 
 class Schedule(Base):
@@ -43,9 +73,9 @@ class Alarm(Base):
     id: Mapped[int] = mapped_column(primary_key=True)
     cell_id: Mapped[int] = mapped_column(ForeignKey("cells.id", ondelete="CASCADE"), index=True)
     robot_id: Mapped[int | None] = mapped_column(ForeignKey("robots.id", ondelete="CASCADE"))
-    kind: Mapped[str] = mapped_column(String(16))
-    level: Mapped[str] = mapped_column(String(16))
-    state: Mapped[str] = mapped_column(String(16), default="raised")
+    kind: Mapped[AlarmKind] = mapped_column(str_enum(AlarmKind, 16))
+    level: Mapped[AlarmLevel] = mapped_column(str_enum(AlarmLevel, 16))
+    state: Mapped[AlarmState] = mapped_column(str_enum(AlarmState, 16), default=AlarmState.RAISED)
     message: Mapped[str] = mapped_column(String(1000), default="")
     value_mm: Mapped[float | None]
     sets_stop_flag: Mapped[bool] = mapped_column(default=False)
@@ -162,8 +192,8 @@ class MonitorState(Base):
 
     id: Mapped[int] = mapped_column(primary_key=True)
     robot_id: Mapped[int] = mapped_column(ForeignKey("robots.id", ondelete="CASCADE"))
-    kind: Mapped[str] = mapped_column(String(16))
-    level: Mapped[str] = mapped_column(String(16), default="ok")
+    kind: Mapped[AlarmKind] = mapped_column(str_enum(AlarmKind, 16))
+    level: Mapped[Level] = mapped_column(str_enum(Level, 16), default=Level.OK)
     checks_at_level: Mapped[int] = mapped_column(default=0)
     value_mm: Mapped[float | None]
     updated_at: Mapped[dt.datetime] = mapped_column(default=utcnow, onupdate=utcnow)

@@ -3,15 +3,27 @@
 from __future__ import annotations
 
 import datetime as dt
+from enum import StrEnum
 from typing import Any
 
 from sqlalchemy import CheckConstraint, ForeignKey, Index, String, UniqueConstraint, text
 from sqlalchemy.orm import Mapped, mapped_column
 
-from app.models.base import Base, utcnow
+from app.models.base import Base, str_enum, utcnow
+from app.models.monitoring import Level
 
-ALARM_LEVELS = ("ok", "warning", "alarm")
-ROBOT_STATES = ("unknown", "idle", "busy", "fault")
+
+class RobotState(StrEnum):
+    """The robot's state as its gateway's last heartbeat said (``unknown`` before one)."""
+
+    UNKNOWN = "unknown"
+    IDLE = "idle"
+    BUSY = "busy"
+    FAULT = "fault"
+
+
+ALARM_LEVELS = tuple(Level)
+ROBOT_STATES = tuple(RobotState)
 
 
 class Cell(Base):
@@ -27,8 +39,10 @@ class Cell(Base):
     name: Mapped[str] = mapped_column(String(100), unique=True)
     description: Mapped[str] = mapped_column(String(1000), default="")
     stop_flag: Mapped[bool] = mapped_column(default=False)
-    alarm_level: Mapped[str] = mapped_column(String(16), default="ok")
-    robot_state: Mapped[str] = mapped_column(String(16), default="unknown")
+    alarm_level: Mapped[Level] = mapped_column(str_enum(Level, 16), default=Level.OK)
+    robot_state: Mapped[RobotState] = mapped_column(
+        str_enum(RobotState, 16), default=RobotState.UNKNOWN
+    )
     last_heartbeat_at: Mapped[dt.datetime | None]
     # alarm notifications are POSTed here (JSON) besides MULTICAL_WEBHOOK_URLS
     webhook_url: Mapped[str | None] = mapped_column(String(500))

@@ -11,6 +11,7 @@ from app.alarms.service import monitor_state
 from app.deps import CurrentOperator, CurrentViewer, PageDep, SessionDep, SettingsDep
 from app.errors import ProblemError, not_found
 from app.models import CheckResult, CheckSet, Schedule, utcnow
+from app.models.monitoring import AlarmKind
 from app.monitoring import service
 from app.monitoring.schemas import CheckDetail, CheckOut, CheckSetOut, MonitorStatus, TrendOut
 from app.pagination import Page, paginate
@@ -70,8 +71,8 @@ def monitoring(
     )
     return MonitorStatus(
         robot_id=robot.id,
-        robot_level=monitor_state(db, robot.id, "robot").level,
-        device_level=monitor_state(db, robot.id, "device").level,
+        robot_level=monitor_state(db, robot.id, AlarmKind.ROBOT).level,
+        device_level=monitor_state(db, robot.id, AlarmKind.DEVICE).level,
         check_set=_set_out(service.current_check_set(db, robot.id)),
         next_due_at=schedule.next_due_at if schedule else None,
         overdue=bool(schedule and service.is_overdue(schedule, settings.check_overdue_grace_s)),

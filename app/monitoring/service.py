@@ -15,6 +15,7 @@ import datetime as dt
 from typing import Any
 
 import numpy as np
+from croniter import croniter
 from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
@@ -31,11 +32,16 @@ from app.models import (
     Schedule,
     utcnow,
 )
-from app.models.jobs import RECALIBRATION_FINAL
+from app.models.jobs import GATEWAY_STATES, RECALIBRATION_FINAL, JobKind, JobPurpose, JobState
 from app.robots import kinematics
 from app.robots import service as robots
 from app.sessions.service import new_gateway_session
 from app.settings import Settings
+from multical.measurement.errors import InputError
+from multical.monitoring.alarm import trend_forecast
+from multical.monitoring.check import CheckReadings, evaluate_check
+from multical.monitoring.targets import select_check_targets
+from multical.planning.pool import generate_pool
 
 
 def current_check_set(db: Session, robot_id: int) -> CheckSet | None:
@@ -44,8 +50,6 @@ def current_check_set(db: Session, robot_id: int) -> CheckSet | None:
 
 def check_targets_deg(db: Session, robot: Robot, version: ParameterVersion) -> tuple[Any, float]:
     """k check targets (deg) at the home position for a version's model, and their O3 (mm)."""
-    from multical.monitoring.targets import select_check_targets
-    from multical.planning.pool import generate_pool
 
     rod = robots.current_rod(db, robot.cell_id)
     fixture = robots.current_fixture(db, robot.cell_id)
@@ -65,43 +69,75 @@ def check_targets_deg(db: Session, robot: Robot, version: ParameterVersion) -> t
     return chosen.joints_deg.round(9).tolist(), float(chosen.o3_mm)
 
 
-def install_check_set(
+def new_check_set(
     db: Session,
     robot: Robot,
     version: ParameterVersion,
-    targets_deg: list[list[float]],
     *,
-    position: int,
-    o3_mm: float | None,
-    baseline: dict[str, Any] | None = None,
-    baseline_job_id: int | None = None,
+    current: bool,
+    targets_deg: list[list[float]] | None = None,
+    o3_mm: float | None = None,
 ) -> CheckSet:
-    """Make this the robot's current check set (the previous one stays for history)."""
-    db.execute(
-        update(CheckSet)
-        .where(CheckSet.robot_id == robot.id, CheckSet.is_current)
-        .values(is_current=False)
-    )
-    db.flush()
+    """The one place check sets are made: k targets at the home position for ``version``
+    (chosen by :func:`check_targets_deg` unless given). ``current``: it becomes the robot's
+    check set now, and its first check the baseline (an activation outside a recalibration);
+    otherwise it waits as a recalibration's validation set until :func:`make_current`."""
+    fixture = robots.current_fixture(db, robot.cell_id)
+    if fixture is None:
+        raise ValueError(f"cell {robot.cell_id} needs a current fixture for checks")
+    if targets_deg is None:
+        targets_deg, o3_mm = check_targets_deg(db, robot, version)
     cs = CheckSet(
         robot_id=robot.id,
         parameter_version_id=version.id,
-        position=position,
+        position=fixture.home_position,
         targets_deg=targets_deg,
-        baseline=baseline,
-        baseline_job_id=baseline_job_id,
         o3_mm=o3_mm,
+        is_current=False,
     )
     db.add(cs)
     db.flush()
+    if current:
+        make_current(db, cs)
     return cs
+
+
+def make_current(db: Session, cs: CheckSet, baseline_job: Job | None = None) -> CheckSet:
+    """Make ``cs`` the robot's current check set (the previous one stays for history);
+    ``baseline_job``: a completed check job over its targets whose readings become the
+    baseline (a recalibration's validation), else its next check takes it."""
+    db.execute(
+        update(CheckSet)
+        .where(CheckSet.robot_id == cs.robot_id, CheckSet.is_current, CheckSet.id != cs.id)
+        .values(is_current=False)
+        .execution_options(synchronize_session=False)
+    )
+    db.flush()
+    if baseline_job is not None:
+        q, d = job_readings(db, baseline_job)
+        cs.baseline = {"joints_deg": q.tolist(), "displacement_mm": d.tolist()}
+        cs.baseline_job_id = baseline_job.id
+    cs.is_current = True
+    db.flush()
+    return cs
+
+
+def ensure_check_set(db: Session, version_id: int) -> CheckSet | None:
+    """A current check set for an active version activated outside a recalibration
+    (rollback, upload); None when it has one already or is no longer active (idempotent)."""
+    version = db.get(ParameterVersion, version_id)
+    if version is None or version.status != "active":
+        return None
+    cs = current_check_set(db, version.robot_id)
+    if cs is not None and cs.parameter_version_id == version.id:
+        return None
+    robot = robots.get_robot(db, version.robot_id)
+    return new_check_set(db, robot, version, current=True)
 
 
 def next_due(schedule: Schedule, after: dt.datetime) -> dt.datetime:
     if schedule.interval_s is not None:
         return after + dt.timedelta(seconds=schedule.interval_s)
-    from croniter import croniter
-
     nxt: dt.datetime = croniter(schedule.cron, after).get_next(dt.datetime)
     return nxt if nxt.tzinfo else nxt.replace(tzinfo=dt.UTC)
 
@@ -121,16 +157,17 @@ def recalibration_in_progress(db: Session, robot_id: int) -> Recalibration | Non
 
 
 def make_check_job(
-    db: Session, cell: Cell, robot: Robot, cs: CheckSet, purpose: str, **extra: Any
+    db: Session, cell: Cell, robot: Robot, cs: CheckSet, purpose: JobPurpose, **extra: Any
 ) -> Job:
     """A gateway job of kind ``check`` over the check set's targets (its own session)."""
-    ms = new_gateway_session(db, cell, "validation" if purpose == "validation" else "check")
+    validation = purpose == JobPurpose.VALIDATION
+    ms = new_gateway_session(db, cell, "validation" if validation else "check")
     job = Job(
         cell_id=cell.id,
         robot_id=robot.id,
-        kind="check",
+        kind=JobKind.CHECK,
         purpose=purpose,
-        state="pending",
+        state=JobState.PENDING,
         position=cs.position,
         session_id=ms.id,
         check_set_id=cs.id,
@@ -166,13 +203,14 @@ def due_check(db: Session, cell: Cell, now: dt.datetime | None = None) -> Job | 
         return None
     open_job = db.scalar(
         select(Job.id).where(
-            Job.robot_id == robot.id, Job.kind == "check", Job.state.in_(("pending", "running"))
+            Job.robot_id == robot.id, Job.kind == JobKind.CHECK, Job.state.in_(GATEWAY_STATES)
         )
     )
     cs = current_check_set(db, robot.id)
     if open_job is not None or cs is None or recalibration_in_progress(db, robot.id):
         return None
-    job = make_check_job(db, cell, robot, cs, "check" if cs.baseline else "baseline")
+    purpose = JobPurpose.CHECK if cs.baseline else JobPurpose.BASELINE
+    job = make_check_job(db, cell, robot, cs, purpose)
     schedule.last_run_at = now
     schedule.next_due_at = next_due(schedule, now)
     return job
@@ -191,10 +229,22 @@ def job_readings(db: Session, job: Job) -> tuple[np.ndarray, np.ndarray]:
     return q, d
 
 
+EVALUATED_PURPOSES = (JobPurpose.CHECK, JobPurpose.BASELINE)
+
+
+def evaluate_completed(db: Session, job_id: int, settings: Settings) -> CheckResult | None:
+    """The evaluation of a completed routine check job (``check`` or ``baseline``), made
+    once; None for any other job or when it is evaluated already (idempotent)."""
+    job = db.get(Job, job_id)
+    if job is None or job.kind != JobKind.CHECK or job.state != JobState.COMPLETED:
+        return None
+    if job.purpose not in EVALUATED_PURPOSES:
+        return None
+    return evaluate_job(db, job, settings)
+
+
 def evaluate_job(db: Session, job: Job, settings: Settings) -> CheckResult | None:
     """Evaluate a completed check job (``check`` or ``baseline``); None if already done."""
-    from multical.monitoring.check import CheckReadings, evaluate_check
-
     if db.scalar(select(CheckResult.id).where(CheckResult.job_id == job.id)) is not None:
         return None
     cs = db.get(CheckSet, job.check_set_id) if job.check_set_id else None
@@ -205,7 +255,7 @@ def evaluate_job(db: Session, job: Job, settings: Settings) -> CheckResult | Non
     if len(q) != len(cs.targets_deg):
         raise ValueError(f"job {job.id} has {len(q)} readings for {len(cs.targets_deg)} targets")
     result = CheckResult(robot_id=robot.id, cell_id=job.cell_id, job_id=job.id, check_set_id=cs.id)
-    if job.purpose == "baseline" or cs.baseline is None:
+    if job.purpose == JobPurpose.BASELINE or cs.baseline is None:
         cs.baseline = {"joints_deg": q.tolist(), "displacement_mm": d.tolist()}
         cs.baseline_job_id = job.id
         result.is_baseline = True
@@ -261,9 +311,6 @@ def _plain(d: dict[str, Any]) -> dict[str, Any]:
 
 def trend(db: Session, robot: Robot, limit: int = 500) -> dict[str, Any]:
     """Robot drift over time and the forecast of when warning/alarm levels are crossed."""
-    from multical.measurement.errors import InputError
-    from multical.monitoring.alarm import trend_forecast
-
     rows = db.execute(
         select(CheckResult.evaluated_at, CheckResult.robot_drift_mm, CheckResult.device_offset_mm)
         .where(CheckResult.robot_id == robot.id, CheckResult.robot_drift_mm.is_not(None))

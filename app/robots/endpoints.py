@@ -8,12 +8,12 @@ from fastapi import APIRouter, Query, status
 from fastapi.responses import JSONResponse
 from sqlalchemy import select
 
+from app import reactions
 from app.deps import CurrentAdmin, CurrentOperator, CurrentViewer, PageDep, QueueDep, SessionDep
 from app.errors import ProblemError, not_found
 from app.models import Cell, Fixture, ParameterVersion, Robot, Rod
 from app.pagination import Page, paginate
-from app.queue import after_commit
-from app.robots import schemas, service
+from app.robots import gate, schemas, service
 from app.robots.service import flush_unique
 from app.schemas import MAX_ID, Id
 
@@ -254,17 +254,32 @@ def diff_version(
     response_model=schemas.ParameterVersionOut,
 )
 def activate_version(
-    version_id: Id, db: SessionDep, user: CurrentOperator, queue: QueueDep
+    version_id: Id,
+    db: SessionDep,
+    user: CurrentOperator,
+    queue: QueueDep,
+    body: schemas.ActivateIn | None = None,
 ) -> ParameterVersion:
-    """Approve and activate (audited); the previous active version becomes superseded (this
-    is also the rollback). New check targets are chosen for it on the task queue and its first
-    check becomes the baseline."""
-    version = service.get_version(db, version_id)
-    was_active = version.status == "active"
-    service.activate(db, version, user)
-    if not was_active:
-        after_commit(db, queue, "monitoring.make_check_set", version.id)
-    return version
+    """Approve and activate through the approval gate (``GET .../verdict``): a version that
+    fails it is refused (409) unless an admin sends ``override: true`` with a ``reason``
+    (audited). The previous active version becomes superseded (this is also the rollback).
+    New check targets are chosen for it on the task queue and its first check becomes the
+    baseline; a recalibration's candidate is approved as its recalibration."""
+    override = gate.Override(body.reason or "") if body is not None and body.override else None
+    return reactions.activate_version(
+        db, queue, service.get_version(db, version_id), user, override
+    )
+
+
+@router.get(
+    "/parameter-versions/{version_id}/verdict",
+    tags=["parameter versions"],
+    response_model=schemas.VerdictOut,
+)
+def version_verdict(version_id: Id, db: SessionDep, user: CurrentViewer) -> schemas.VerdictOut:
+    """The version against the robot's lines, as the approval gate judges it."""
+    verdict = gate.verdict(db, service.get_version(db, version_id))
+    return schemas.VerdictOut(**verdict.as_dict())
 
 
 @router.post(

@@ -164,3 +164,30 @@ class ParameterDiff(Strict):
     rows: list[MdhDiffRow] = Field(description="other - base, per joint")
     max_abs_length_mm: float
     max_abs_angle_deg: float
+
+
+class ActivateIn(Strict):
+    """No body activates a version that passes the approval gate (app/robots/gate.py). One
+    that fails needs an admin, ``override: true`` and a written ``reason`` (audited)."""
+
+    override: bool = False
+    reason: str | None = Field(None, max_length=1000)
+
+
+class VerdictOut(ORM):
+    """The candidate against the robot's lines (app/robots/gate.py): absolute, on the largest
+    error at the validation targets, against the warning level."""
+
+    passed: bool
+    basis: str
+    summary: str
+    warning_mm: float
+    alarm_mm: float
+    limit_mm: float
+    after_rms_mm: float | None
+    after_max_mm: float | None
+    before_rms_mm: float | None
+    before_max_mm: float | None
+    errors_after_mm: list[float]
+    errors_before_mm: list[float]
+    reasons: list[str]

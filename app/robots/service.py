@@ -10,7 +10,7 @@ from sqlalchemy.orm import Session
 from app import audit
 from app.errors import ProblemError, not_found
 from app.models import Cell, Fixture, ParameterVersion, Robot, Rod, User, utcnow
-from app.robots import schemas
+from app.robots import gate, schemas
 from app.schemas import require_finite
 
 MDH_KEYS = ("theta_deg", "d_mm", "a_mm", "alpha_deg", "beta_deg")
@@ -182,12 +182,24 @@ def get_version(db: Session, version_id: int, field: str = "path.version_id") ->
     return version
 
 
-def activate(db: Session, version: ParameterVersion, actor: User) -> ParameterVersion:
-    """Approve and activate: the previous active version becomes superseded (audited)."""
+def activate(
+    db: Session,
+    version: ParameterVersion,
+    actor: User,
+    override: gate.Override | None = None,
+    *,
+    field: str = "body",
+) -> ParameterVersion:
+    """Approve and activate through the approval gate (:mod:`app.robots.gate`): a version
+    that fails it needs an admin's override with a reason. The previous active version
+    becomes superseded. Audited with the verdict's numbers. ``field``: where the gate's
+    errors point (the route's body)."""
     if version.status == "active":
         return version
     if version.status == "rejected":
         raise ProblemError(409, "a rejected version cannot be activated", field="path.version_id")
+    verdict = gate.verdict(db, version)
+    gate.require(verdict, actor, override, field)
     previous = active_version(db, version.robot_id)
     now = utcnow()
     if previous is not None:
@@ -196,6 +208,18 @@ def activate(db: Session, version: ParameterVersion, actor: User) -> ParameterVe
     if version.approved_at is None:
         version.approved_at, version.approved_by_id = now, actor.id
         audit.record(db, actor, "parameter_version.approve", "parameter_version", version.id)
+    if override is not None and not verdict.passed:
+        audit.record(
+            db,
+            actor,
+            "parameter_version.override",
+            "parameter_version",
+            version.id,
+            reason=override.reason,
+            verdict=verdict.summary,
+            after_max_mm=verdict.after_max_mm,
+            limit_mm=verdict.limit_mm,
+        )
     version.status, version.activated_at = "active", now
     audit.record(
         db,
@@ -205,6 +229,8 @@ def activate(db: Session, version: ParameterVersion, actor: User) -> ParameterVe
         version.id,
         robot_id=version.robot_id,
         previous_id=previous.id if previous else None,
+        passed=verdict.passed,
+        verdict=verdict.summary,
     )
     return version
 

@@ -222,9 +222,9 @@ def test_nul_characters_are_refused_where_the_database_cannot_store_them(
     r = client.post("/api/v1/tokens", json={"name": "ci\u0000x"}, headers=op)
     q = client.get("/api/v1/jobs", params={"state": "run\u0000ning"}, headers=op)
     login = client.post("/api/v1/auth/login", json={"username": "a\u0000", "password": "x"})
+    assert_problem(q, 422, "query.state")  # a job state is one of JobState's, NUL or not
     if backend == "postgresql":
         assert "NUL" in assert_problem(r, 422, "body")["detail"]
-        assert_problem(q, 422, "query.state")
         assert_problem(login, 422, "body")
     else:
-        assert (r.status_code, q.status_code, login.status_code) == (201, 200, 401)
+        assert (r.status_code, login.status_code) == (201, 401)

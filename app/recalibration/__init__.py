@@ -1,0 +1,1 @@
+"""The recalibration domain: the five-position workflow from proposal to active parameters."""

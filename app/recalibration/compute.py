@@ -1,0 +1,265 @@
+"""The task side of the workflow: planning, identification, validation. Never commits.
+
+Planning and identification take seconds, so each runs in three steps, each its own
+function for the task in :mod:`app.recalibration.tasks` to call: read what it needs in one
+transaction (``*_inputs``; None when there is nothing to do), compute outside any
+transaction (pure: no session), and store the outcome in a second transaction with a
+compare-and-set on the attempt read in the first (``store_*``), so a duplicate run is
+harmless. A failure becomes the recalibration's ``failed`` state with the reason, not a
+retry: an infeasible cell or a singular identification does not improve by repeating.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from sqlalchemy.orm import Session
+
+from app.models import Job, MeasurementSession, ParameterVersion
+from app.models.jobs import JobPurpose, JobState, RecalibrationState
+from app.monitoring import service as monitoring
+from app.recalibration import repository
+from app.recalibration.service import fail
+from app.robots import gate, kinematics
+from app.robots import service as robots
+from app.robots.schemas import ParameterVersionCreate
+from app.sessions.service import export
+from multical.identify.calibrate import calibrate
+from multical.kinematics.mdh import fk_tcp
+from multical.measurement.errors import InputError
+from multical.planning.plan import make_plan
+
+S = RecalibrationState
+Array = NDArray[np.float64]
+
+MIN_PER_POSITION = 2
+"""Every mounting position gets at least this many configurations (the workflow mounts the
+device at all five; DETMAX alone may leave one out)."""
+
+
+@dataclass(frozen=True)
+class Failed:
+    """A computation's failure, with the reason the operator reads."""
+
+    reason: str
+
+
+def reason_of(exc: Exception) -> str:
+    if isinstance(exc, InputError):
+        return f"{exc.field}: {exc.reason}" if exc.field else exc.reason
+    return f"{type(exc).__name__}: {exc}"
+
+
+def plan_order(plan: dict[str, Any], home: int) -> list[int]:
+    """The plan's mounting order with the home position last (the device stays for checks)."""
+    order = [int(p["position"]) for p in plan["positions"]]
+    return [p for p in order if p != home] + ([home] if home in order else [])
+
+
+# -- planning -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PlanInputs:
+    recal_id: int
+    attempt: int
+    robot: Any  # multical.robots.model.Robot
+    rod: Any  # multical.robots.rod.Rod
+    cell: Any  # multical.planning.collision.Cell
+    home: int
+    n: int
+
+
+def plan_inputs(db: Session, recal_id: int) -> PlanInputs | None:
+    recal = repository.find(db, recal_id)
+    if recal is None or recal.state != S.PLANNING:
+        return None
+    robot = robots.get_robot(db, recal.robot_id)
+    rod = robots.current_rod(db, robot.cell_id)
+    fixture = robots.current_fixture(db, robot.cell_id)
+    active = robots.active_version(db, robot.id)
+    try:
+        if rod is None or fixture is None:
+            raise ValueError("the cell needs a current rod and fixture")
+        return PlanInputs(
+            recal.id,
+            recal.attempt,
+            kinematics.library_robot(robot, active.mdh if active else None),
+            kinematics.library_rod(rod),
+            kinematics.planning_cell(fixture, kinematics.best_T_base_W(fixture, active)),
+            fixture.home_position,
+            recal.n_configurations,
+        )
+    except Exception as exc:
+        fail(db, recal, S.PLANNING, f"cannot plan: {reason_of(exc)}")
+        return None
+
+
+def plan(inputs: PlanInputs) -> dict[str, Any] | Failed:
+    """DETMAX over the pool (multical.plan/1), or why not."""
+    try:
+        return make_plan(
+            inputs.robot,
+            inputs.rod,
+            inputs.cell,
+            inputs.n,
+            seed=inputs.recal_id,
+            min_per_position=MIN_PER_POSITION,
+        ).to_dict()
+    except Exception as exc:  # an infeasible cell: fail with the reason, don't retry
+        return Failed(f"planning failed: {reason_of(exc)}")
+
+
+def store_plan(db: Session, inputs: PlanInputs, outcome: dict[str, Any] | Failed) -> None:
+    recal = repository.find(db, inputs.recal_id)
+    if recal is None or recal.attempt != inputs.attempt:
+        return
+    if isinstance(outcome, Failed):
+        fail(db, recal, S.PLANNING, outcome.reason)
+        return
+    repository.compare_and_set(
+        db,
+        recal,
+        S.PLANNING,
+        state=S.AWAITING_MOUNT,
+        plan=outcome,
+        position_order=plan_order(outcome, inputs.home),
+        step=0,
+    )
+
+
+# -- identification -------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SolveInputs:
+    recal_id: int
+    attempt: int
+    session: dict[str, Any]  # multical.session/1
+
+
+@dataclass(frozen=True)
+class Solved:
+    result: dict[str, Any]  # multical.result/1
+    residual_rms_mm: float
+    n_readings: int
+
+
+def solve_inputs(db: Session, recal_id: int) -> SolveInputs | None:
+    recal = repository.find(db, recal_id)
+    if recal is None or recal.state != S.SOLVING or recal.session_id is None:
+        return None
+    ms = db.get(MeasurementSession, recal.session_id)
+    assert ms is not None
+    return SolveInputs(recal.id, recal.attempt, export(db, ms))
+
+
+def solve(inputs: SolveInputs) -> Solved | Failed:
+    """Identify from all positions' readings."""
+    try:
+        result = calibrate(inputs.session)
+        doc = result.to_dict()
+    except Exception as exc:
+        return Failed(f"identification failed: {reason_of(exc)}")
+    r = np.asarray(result.residual_mm, float)
+    return Solved(doc, float(np.sqrt(np.mean(np.sum(r**2, axis=1)))), len(r))
+
+
+def store_solution(db: Session, inputs: SolveInputs, outcome: Solved | Failed) -> None:
+    """The candidate version, its check set (not current: it becomes current on approval)
+    and the validation check that measures it; then ``validating``."""
+    # locked: a duplicate solve (re-enqueued by the recovery sweep while this one ran) that
+    # read the row first would otherwise add a second candidate and validation job before
+    # its compare-and-set fails (PostgreSQL; SQLite's BEGIN IMMEDIATE serialises anyway)
+    recal = repository.find(db, inputs.recal_id, for_update=True)
+    if recal is None or recal.attempt != inputs.attempt or recal.state != S.SOLVING:
+        return
+    if isinstance(outcome, Failed):
+        fail(db, recal, S.SOLVING, outcome.reason)
+        return
+    robot = robots.get_robot(db, recal.robot_id)
+    version = robots.create_parameter_version(
+        db,
+        robot,
+        ParameterVersionCreate(
+            result=outcome.result, session_id=recal.session_id, note=f"recalibration {recal.id}"
+        ),
+        recal.created_by_id,
+    )
+    try:
+        cs = monitoring.new_check_set(db, robot, version, current=False)
+    except Exception as exc:
+        fail(db, recal, S.SOLVING, f"no validation targets: {reason_of(exc)}")
+        return
+    cell = robots.get_cell(db, recal.cell_id)
+    job = monitoring.make_check_job(
+        db, cell, robot, cs, JobPurpose.VALIDATION, recalibration_id=recal.id
+    )
+    validation: dict[str, Any] = {
+        "job_id": job.id,
+        "check_set_id": cs.id,
+        "targets_deg": cs.targets_deg,
+        "o3_mm": cs.o3_mm,
+        "residual_rms_mm": outcome.residual_rms_mm,
+        "n_readings": outcome.n_readings,
+    }
+    repository.compare_and_set(
+        db,
+        recal,
+        S.SOLVING,
+        state=S.VALIDATING,
+        candidate_version_id=version.id,
+        validation=validation,
+    )
+
+
+# -- validation -----------------------------------------------------------------------------
+
+
+def model_errors_mm(
+    version: ParameterVersion, home_W_mm: Array, q_deg: Array, d_mm: Array
+) -> Array:
+    """|T_W_base f(q_i) - (P_home + d_i)| per reading: the version's absolute TCP error at
+    the validation targets (mm), in the version's own identified device frame."""
+    model = kinematics.check_model(version)
+    T = np.asarray(model.T_base_W)
+    tcp_W = (fk_tcp(np.asarray(model.tcp_mdh), np.deg2rad(q_deg)) - T[:3, 3]) @ T[:3, :3]
+    return np.asarray(np.linalg.norm(tcp_W - (home_W_mm + d_mm), axis=1))
+
+
+def _stats(prefix: str, errors: Array | None) -> dict[str, Any]:
+    if errors is None:
+        return {f"{prefix}_rms_mm": None, f"{prefix}_max_mm": None, f"errors_{prefix}_mm": None}
+    return {
+        f"{prefix}_rms_mm": float(np.sqrt(np.mean(errors**2))),
+        f"{prefix}_max_mm": float(errors.max()),
+        f"errors_{prefix}_mm": errors.round(6).tolist(),
+    }
+
+
+def validate(db: Session, recal_id: int) -> None:
+    """The candidate's and the previous version's absolute TCP error at the validation
+    targets, judged by the approval gate; then ``awaiting_approval`` (pass or fail: the
+    operator decides, the gate holds the approval)."""
+    recal = repository.find(db, recal_id)
+    if recal is None or recal.state != S.VALIDATING or recal.validation is None:
+        return
+    job = db.get(Job, recal.validation["job_id"])
+    if job is None or job.state != JobState.COMPLETED:
+        return
+    robot = robots.get_robot(db, recal.robot_id)
+    fixture = robots.current_fixture(db, recal.cell_id)
+    new = db.get(ParameterVersion, recal.candidate_version_id)
+    assert fixture is not None and new is not None
+    old = db.get(ParameterVersion, recal.previous_version_id) if recal.previous_version_id else None
+    q, d = monitoring.job_readings(db, job)
+    home = np.asarray(fixture.positions_mm[int(job.position or 1) - 1], float)
+    v = dict(recal.validation)
+    v.update(_stats("after", model_errors_mm(new, home, q, d)))
+    v.update(_stats("before", model_errors_mm(old, home, q, d) if old is not None else None))
+    verdict = gate.judge_validation(robot, v)
+    v.update(warning_mm=verdict.warning_mm, alarm_mm=verdict.alarm_mm, passed=verdict.passed)
+    repository.compare_and_set(db, recal, S.VALIDATING, state=S.AWAITING_APPROVAL, validation=v)

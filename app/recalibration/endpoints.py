@@ -1,0 +1,93 @@
+"""/api/v1/recalibrations: the operator's side of the recalibration workflow."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Query
+
+from app import reactions
+from app.deps import CurrentOperator, CurrentViewer, PageDep, QueueDep, SessionDep
+from app.models.jobs import RecalibrationState
+from app.pagination import Page, paginate
+from app.recalibration import repository, service
+from app.recalibration.schemas import (
+    ApproveIn,
+    MountIn,
+    ReasonIn,
+    RecalibrationCreate,
+    RecalibrationOut,
+)
+from app.robots import gate
+from app.robots.service import get_robot
+from app.schemas import Id
+
+router = APIRouter(prefix="/api/v1", tags=["recalibrations"])
+
+
+@router.post("/recalibrations", response_model=RecalibrationOut, status_code=201)
+def create(
+    body: RecalibrationCreate, db: SessionDep, user: CurrentOperator, queue: QueueDep
+) -> RecalibrationOut:
+    """Plan a recalibration (DETMAX over the pool, on the task queue); it then waits for the
+    operator to mount the device at each position in turn."""
+    robot = get_robot(db, body.robot_id, "body.robot_id")
+    return service.describe(db, service.propose(db, queue, robot, body.n_configurations, user))
+
+
+@router.get("/recalibrations", response_model=Page[RecalibrationOut])
+def list_recalibrations(
+    db: SessionDep,
+    user: CurrentViewer,
+    page: PageDep,
+    robot_id: Annotated[Id | None, Query()] = None,
+    state: Annotated[RecalibrationState | None, Query()] = None,
+) -> dict[str, Any]:
+    out = paginate(db, repository.listing(robot_id, state), page.limit, page.offset)
+    out["items"] = [service.describe(db, r) for r in out["items"]]
+    return out
+
+
+@router.get("/recalibrations/{recalibration_id}", response_model=RecalibrationOut)
+def get(recalibration_id: Id, db: SessionDep, user: CurrentViewer) -> RecalibrationOut:
+    return service.describe(db, repository.get(db, recalibration_id))
+
+
+@router.post("/recalibrations/{recalibration_id}/confirm-mount", response_model=RecalibrationOut)
+def confirm_mount(
+    recalibration_id: Id, body: MountIn, db: SessionDep, user: CurrentOperator
+) -> RecalibrationOut:
+    """The device is mounted at ``position``: its configurations go to the gateway."""
+    recal = repository.get(db, recalibration_id)
+    service.confirm_mount(db, recal, body.position, user)
+    return service.describe(db, recal)
+
+
+@router.post("/recalibrations/{recalibration_id}/approve", response_model=RecalibrationOut)
+def approve(
+    recalibration_id: Id, db: SessionDep, user: CurrentOperator, body: ApproveIn | None = None
+) -> RecalibrationOut:
+    """Activate the new parameters through the approval gate (``verdict``): a candidate that
+    failed its validation is refused (409) unless an admin sends ``override: true`` with a
+    ``reason`` (audited). The validation readings become the check baseline."""
+    override = gate.Override(body.reason or "") if body is not None and body.override else None
+    recal = reactions.approve_recalibration(
+        db, repository.get(db, recalibration_id), user, override
+    )
+    return service.describe(db, recal)
+
+
+@router.post("/recalibrations/{recalibration_id}/reject", response_model=RecalibrationOut)
+def reject(
+    recalibration_id: Id, body: ReasonIn, db: SessionDep, user: CurrentOperator
+) -> RecalibrationOut:
+    recal = service.reject(db, repository.get(db, recalibration_id), user, body.reason)
+    return service.describe(db, recal)
+
+
+@router.post("/recalibrations/{recalibration_id}/cancel", response_model=RecalibrationOut)
+def cancel(
+    recalibration_id: Id, body: ReasonIn, db: SessionDep, user: CurrentOperator
+) -> RecalibrationOut:
+    recal = service.cancel(db, repository.get(db, recalibration_id), user, body.reason)
+    return service.describe(db, recal)

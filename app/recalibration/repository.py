@@ -1,0 +1,141 @@
+"""Reads and compare-and-set writes of the ``recalibrations`` rows. Never commits."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sqlalchemy import Select, func, select, update
+from sqlalchemy.engine import CursorResult
+from sqlalchemy.orm import Session
+
+from app.errors import not_found
+from app.models import Job, Reading, Recalibration, User, utcnow
+from app.models.jobs import (
+    GATEWAY_STATES,
+    RECALIBRATION_FINAL,
+    JobPurpose,
+    JobState,
+    RecalibrationState,
+)
+
+
+def get(db: Session, recal_id: int, *, for_update: bool = False) -> Recalibration:
+    recal = db.get(Recalibration, recal_id, with_for_update=for_update)
+    if recal is None:
+        raise not_found(f"recalibration {recal_id}", "path.recalibration_id")
+    return recal
+
+
+def find(db: Session, recal_id: int, *, for_update: bool = False) -> Recalibration | None:
+    return db.get(Recalibration, recal_id, with_for_update=for_update)
+
+
+def open_for_robot(db: Session, robot_id: int) -> Recalibration | None:
+    return db.scalar(
+        select(Recalibration).where(
+            Recalibration.robot_id == robot_id, Recalibration.state.not_in(RECALIBRATION_FINAL)
+        )
+    )
+
+
+def listing(robot_id: int | None, state: RecalibrationState | None) -> Select[Any]:
+    stmt = select(Recalibration).order_by(Recalibration.id.desc())
+    if robot_id is not None:
+        stmt = stmt.where(Recalibration.robot_id == robot_id)
+    if state is not None:
+        stmt = stmt.where(Recalibration.state == state)
+    return stmt
+
+
+def compare_and_set(
+    db: Session, recal: Recalibration, expect: RecalibrationState, **values: Any
+) -> bool:
+    """Move ``recal`` from ``expect`` (at its current attempt) to ``values``; False when
+    another transaction moved it first (a duplicate task, a second click)."""
+    res = db.execute(
+        update(Recalibration)
+        .where(
+            Recalibration.id == recal.id,
+            Recalibration.state == expect,
+            Recalibration.attempt == recal.attempt,
+        )
+        .values(attempt=recal.attempt + 1, updated_at=utcnow(), **values)
+        .execution_options(synchronize_session=False)
+    )
+    db.expire(recal)
+    assert isinstance(res, CursorResult)
+    return bool(res.rowcount)
+
+
+def cancel_open_jobs(db: Session, recal_id: int) -> None:
+    db.execute(
+        update(Job)
+        .where(Job.recalibration_id == recal_id, Job.state.in_(GATEWAY_STATES))
+        .values(state=JobState.CANCELLED, finished_at=utcnow())
+        .execution_options(synchronize_session=False)
+    )
+
+
+def calibration_readings(db: Session, recal_id: int) -> int:
+    n = db.scalar(
+        select(func.count())
+        .select_from(Reading)
+        .join(Job, Job.id == Reading.job_id)
+        .where(Job.recalibration_id == recal_id, Job.purpose == JobPurpose.CALIBRATION)
+    )
+    return int(n or 0)
+
+
+def supersede_active(db: Session, robot_id: int, keep_version_id: int) -> list[int]:
+    """Active recalibrations of the robot whose version is not ``keep_version_id`` become
+    superseded; returns their ids."""
+    ids = list(
+        db.scalars(
+            select(Recalibration.id).where(
+                Recalibration.robot_id == robot_id,
+                Recalibration.state == RecalibrationState.ACTIVE,
+                (Recalibration.candidate_version_id.is_(None))
+                | (Recalibration.candidate_version_id != keep_version_id),
+            )
+        )
+    )
+    if ids:
+        db.execute(
+            update(Recalibration)
+            .where(Recalibration.id.in_(ids))
+            .values(
+                state=RecalibrationState.SUPERSEDED,
+                attempt=Recalibration.attempt + 1,
+                updated_at=utcnow(),
+            )
+            .execution_options(synchronize_session=False)
+        )
+    return ids
+
+
+def of_candidate(db: Session, version_id: int) -> Recalibration | None:
+    return db.scalar(
+        select(Recalibration)
+        .where(Recalibration.candidate_version_id == version_id)
+        .order_by(Recalibration.id.desc())
+        .limit(1)
+    )
+
+
+def proposed_by_alarms(db: Session, alarm_ids: list[int]) -> dict[int, int]:
+    """alarm id -> the id of the recalibration it proposed (the newest)."""
+    if not alarm_ids:
+        return {}
+    rows = db.execute(
+        select(Recalibration.alarm_id, func.max(Recalibration.id))
+        .where(Recalibration.alarm_id.in_(alarm_ids))
+        .group_by(Recalibration.alarm_id)
+    ).all()
+    return {int(a): int(r) for a, r in rows if a is not None}
+
+
+def username(db: Session, user_id: int | None) -> str | None:
+    if user_id is None:
+        return None
+    user = db.get(User, user_id)
+    return user.username if user else None

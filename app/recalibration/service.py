@@ -1,0 +1,378 @@
+"""The five-position recalibration workflow, a persisted state machine. Never commits.
+
+    planning ──(plan task)──> awaiting_mount(p) ──(operator: confirm_mount p)──> measuring(p)
+      ──(gateway completes p's job: position_done)──> awaiting_mount(next p) ... ──(last p)──>
+      solving ──(solve task: identification, candidate version, validation check)──>
+      validating ──(gateway completes the validation check)──(validate task)──>
+      awaiting_approval ──(operator: approve, through the approval gate)──> active
+      ──(a later version of the robot is activated)──> superseded
+    (reject -> rejected; cancel -> cancelled; a task's or the gateway's failure -> failed)
+
+The plan comes from the planner (DETMAX over the pool, ordered for cell time) with the home
+position moved last, so the device ends where the checks run: the validation check measures
+the candidate's check targets there, and its readings become the check baseline on approval.
+Every state lives in the ``recalibrations`` row; every transition below is a compare-and-set
+on (state, attempt) (:func:`app.recalibration.repository.compare_and_set`), so a task that
+runs twice after a crash changes nothing the second time, and the recovery sweep can simply
+re-enqueue whatever a state is waiting for. The task-side transitions (planned, solved,
+validated) are in :mod:`app.recalibration.compute`.
+
+What the operator reads (the next step, the progress) is written here once, for the API and
+the dashboard's first render alike (:func:`describe`).
+"""
+
+from __future__ import annotations
+
+import logging
+
+from sqlalchemy.orm import Session
+
+from app import audit
+from app.errors import ProblemError
+from app.models import (
+    CheckSet,
+    Job,
+    JobTarget,
+    ParameterVersion,
+    Recalibration,
+    Robot,
+    User,
+    utcnow,
+)
+from app.models.jobs import (
+    RECALIBRATION_FINAL,
+    JobKind,
+    JobPurpose,
+    JobState,
+    RecalibrationState,
+)
+from app.monitoring import service as monitoring
+from app.queue import Queue, after_commit
+from app.recalibration import repository
+from app.recalibration.schemas import RecalibrationOut, RecalibrationProgress, VerdictOut
+from app.robots import gate, kinematics
+from app.robots import service as robots
+from app.sessions.service import new_gateway_session
+
+log = logging.getLogger("multical.recalibration")
+
+S = RecalibrationState
+PLAN_TASK = "jobs.plan_recalibration"
+SOLVE_TASK = "jobs.solve_recalibration"
+VALIDATE_TASK = "jobs.validate_recalibration"
+"""Task names (stable: the recovery sweep and running queues know them by these)."""
+
+BUSY = (S.PLANNING, S.SOLVING, S.VALIDATING)
+
+
+def _conflict() -> ProblemError:
+    return ProblemError(409, "the recalibration changed meanwhile; reload", field="path")
+
+
+# -- proposal -------------------------------------------------------------------------------
+
+
+def propose(
+    db: Session,
+    queue: Queue | None,
+    robot: Robot,
+    n_configurations: int | None,
+    actor: User | None,
+    *,
+    alarm_id: int | None = None,
+) -> Recalibration:
+    """A new recalibration of ``robot``, planned on the task queue."""
+    running = repository.open_for_robot(db, robot.id)
+    if running is not None:
+        raise ProblemError(
+            409,
+            f"recalibration {running.id} of this robot is {running.state}; "
+            "finish or cancel it first",
+            field="body.robot_id",
+        )
+    cell = robots.get_cell(db, robot.cell_id, "body.robot_id")
+    if robots.current_rod(db, cell.id) is None:
+        raise ProblemError(409, "the cell has no current rod", field="body.robot_id")
+    fixture = robots.current_fixture(db, cell.id)
+    if fixture is None:
+        raise ProblemError(409, "the cell has no current fixture", field="body.robot_id")
+    active = robots.active_version(db, robot.id)
+    kinematics.best_T_base_W(fixture, active)  # 409 if the device frame is unknown
+    ms = new_gateway_session(db, cell, "calibration", actor.id if actor else None)
+    recal = Recalibration(
+        cell_id=cell.id,
+        robot_id=robot.id,
+        state=S.PLANNING,
+        n_configurations=n_configurations or robot.recalibration_n,
+        session_id=ms.id,
+        previous_version_id=active.id if active else None,
+        alarm_id=alarm_id,
+        created_by_id=actor.id if actor else None,
+    )
+    db.add(recal)
+    db.flush()
+    after_commit(db, queue, PLAN_TASK, recal.id)
+    return recal
+
+
+def propose_for_alarm(
+    db: Session, queue: Queue | None, robot: Robot, alarm_id: int
+) -> Recalibration | None:
+    """An alarm proposes a recalibration (it waits for the operator's mount), unless one is
+    open already or the cell cannot have one (logged; the alarm stands either way)."""
+    if repository.open_for_robot(db, robot.id) is not None:
+        return None
+    try:
+        with db.begin_nested():
+            return propose(db, queue, robot, None, None, alarm_id=alarm_id)
+    except ProblemError as exc:
+        log.warning("robot %s: no recalibration proposed: %s", robot.id, exc.detail)
+        return None
+
+
+# -- the operator's and the gateway's transitions -------------------------------------------
+
+
+def current_position(recal: Recalibration) -> int | None:
+    """The position to mount (or being measured), while positions remain."""
+    order = list(recal.position_order or [])
+    if recal.state in (S.AWAITING_MOUNT, S.MEASURING) and recal.step < len(order):
+        return int(order[recal.step])
+    return None
+
+
+def confirm_mount(db: Session, recal: Recalibration, position: int, actor: User | None) -> Job:
+    """The operator mounted the device at ``position``: hand its targets to the gateway."""
+    if recal.state != S.AWAITING_MOUNT:
+        raise ProblemError(
+            409, f"the recalibration is {recal.state}, not awaiting a mount", field="path"
+        )
+    expected = current_position(recal)
+    if position != expected:
+        raise ProblemError(
+            409,
+            f"mount the device at position {expected} (step {recal.step + 1} of "
+            f"{len(recal.position_order)}), not {position}",
+            field="body.position",
+        )
+    assert recal.plan is not None
+    targets = next(p["targets"] for p in recal.plan["positions"] if p["position"] == position)
+    job = Job(
+        cell_id=recal.cell_id,
+        robot_id=recal.robot_id,
+        kind=JobKind.CALIBRATION,
+        purpose=JobPurpose.CALIBRATION,
+        state=JobState.PENDING,
+        position=position,
+        session_id=recal.session_id,
+        recalibration_id=recal.id,
+        created_by_id=actor.id if actor else None,
+    )
+    db.add(job)
+    db.flush()
+    db.add_all(
+        JobTarget(job_id=job.id, seq=i, position=position, joints_deg=t["joints_deg"])
+        for i, t in enumerate(targets)
+    )
+    if not repository.compare_and_set(db, recal, S.AWAITING_MOUNT, state=S.MEASURING):
+        raise _conflict()
+    return job
+
+
+def job_completed(db: Session, queue: Queue | None, job: Job) -> None:
+    """The gateway completed a job of a recalibration: the next mount, the solve, or (the
+    validation check) the validation."""
+    assert job.recalibration_id is not None
+    recal = repository.get(db, job.recalibration_id)
+    if job.purpose == JobPurpose.VALIDATION:
+        if recal.state == S.VALIDATING:
+            after_commit(db, queue, VALIDATE_TASK, recal.id)
+        return
+    if recal.state != S.MEASURING or current_position(recal) != job.position:
+        return
+    step = recal.step + 1
+    if step < len(recal.position_order):
+        repository.compare_and_set(db, recal, S.MEASURING, state=S.AWAITING_MOUNT, step=step)
+    elif repository.compare_and_set(db, recal, S.MEASURING, state=S.SOLVING, step=step):
+        after_commit(db, queue, SOLVE_TASK, recal.id)
+
+
+def job_failed(db: Session, job: Job, reason: str) -> None:
+    """A position's job failed at the gateway: ask for that mount again (the reason kept); a
+    failed validation check fails the recalibration."""
+    assert job.recalibration_id is not None
+    recal = repository.get(db, job.recalibration_id)
+    if recal.state == S.MEASURING:
+        repository.compare_and_set(
+            db, recal, S.MEASURING, state=S.AWAITING_MOUNT, reason=f"position failed: {reason}"
+        )
+    elif recal.state == S.VALIDATING:
+        fail(db, recal, S.VALIDATING, f"the validation check failed at the gateway: {reason}")
+
+
+def fail(db: Session, recal: Recalibration, expect: RecalibrationState, reason: str) -> bool:
+    return repository.compare_and_set(
+        db, recal, expect, state=S.FAILED, reason=reason, finished_at=utcnow()
+    )
+
+
+def cancel(db: Session, recal: Recalibration, actor: User | None, reason: str) -> Recalibration:
+    if recal.state in RECALIBRATION_FINAL:
+        raise ProblemError(409, f"the recalibration is {recal.state} already", field="path")
+    repository.cancel_open_jobs(db, recal.id)
+    if recal.candidate_version_id:
+        v = db.get(ParameterVersion, recal.candidate_version_id)
+        if v is not None and v.status == "candidate":
+            v.status = "rejected"
+    if not repository.compare_and_set(
+        db, recal, recal.state, state=S.CANCELLED, reason=reason, finished_at=utcnow()
+    ):
+        raise _conflict()
+    if actor is not None:
+        audit.record(db, actor, "recalibration.cancel", "recalibration", recal.id, reason=reason)
+    return recal
+
+
+def reject(db: Session, recal: Recalibration, actor: User, reason: str) -> Recalibration:
+    if recal.state != S.AWAITING_APPROVAL:
+        raise ProblemError(409, f"the recalibration is {recal.state}", field="path")
+    if recal.candidate_version_id:
+        robots.reject(db, robots.get_version(db, recal.candidate_version_id), actor)
+    if not repository.compare_and_set(
+        db,
+        recal,
+        S.AWAITING_APPROVAL,
+        state=S.REJECTED,
+        reason=reason,
+        decided_by_id=actor.id,
+        finished_at=utcnow(),
+    ):
+        raise _conflict()
+    return recal
+
+
+def approve(
+    db: Session, recal: Recalibration, actor: User, override: gate.Override | None = None
+) -> ParameterVersion:
+    """Activate the candidate through the approval gate (a failed one only by an admin's
+    override with a reason); its validation check set becomes the robot's current one, with
+    the validation readings as baseline; earlier active recalibrations become superseded.
+    The robot's alarms this answers are cleared by :mod:`app.reactions`."""
+    if recal.state != S.AWAITING_APPROVAL:
+        raise ProblemError(409, f"the recalibration is {recal.state}", field="path")
+    assert recal.candidate_version_id is not None and recal.validation is not None
+    version = robots.get_version(db, recal.candidate_version_id)
+    verdict = gate.verdict(db, version)
+    robots.activate(db, version, actor, override)
+    cs = db.get(CheckSet, recal.validation["check_set_id"])
+    job = db.get(Job, recal.validation["job_id"])
+    assert cs is not None and job is not None
+    monitoring.make_current(db, cs, baseline_job=job)
+    overridden = override.reason if override is not None and not verdict.passed else None
+    if not repository.compare_and_set(
+        db,
+        recal,
+        S.AWAITING_APPROVAL,
+        state=S.ACTIVE,
+        decided_by_id=actor.id,
+        override_reason=overridden,
+        finished_at=utcnow(),
+    ):
+        raise _conflict()
+    supersede_others(db, version)
+    audit.record(
+        db,
+        actor,
+        "recalibration.approve",
+        "recalibration",
+        recal.id,
+        version_id=version.id,
+        passed=verdict.passed,
+        verdict=verdict.summary,
+        override_reason=overridden,
+    )
+    return version
+
+
+def supersede_others(db: Session, version: ParameterVersion) -> list[int]:
+    """``version`` is the robot's active one now: its other active recalibrations are not."""
+    return repository.supersede_active(db, version.robot_id, version.id)
+
+
+# -- what the operator reads ----------------------------------------------------------------
+
+
+def next_action(recal: Recalibration) -> str:
+    """The operator's next step, in plain words (the API's ``next_action`` and the page)."""
+    s, pos = recal.state, current_position(recal)
+    text = {
+        S.PLANNING: "Planning the measurement configurations; nothing to do yet.",
+        S.AWAITING_MOUNT: f"Mount the device at position {pos}, then press Continue.",
+        S.MEASURING: f"The robot is measuring at position {pos}; keep the cell clear "
+        "(the robot must be idle).",
+        S.SOLVING: "Identifying the new parameters; nothing to do yet.",
+        S.VALIDATING: "Leave the device at the home position: the robot runs the validation check.",
+        S.AWAITING_APPROVAL: "Review the verdict and the before/after accuracy, then approve "
+        "or reject the new parameters.",
+        S.ACTIVE: "Done: the new parameters are active.",
+        S.SUPERSEDED: "Done: these parameters were active; a later version replaced them.",
+        S.REJECTED: f"Rejected ({recal.reason or 'no reason given'}): the previous "
+        "parameters stay active.",
+    }.get(s)
+    return text or f"Ended ({s}): {recal.reason or 'no reason given'}."
+
+
+def positions_progress(recal: Recalibration) -> dict[str, int]:
+    """Positions done of positions planned (no query: for lists)."""
+    order = list(recal.position_order or [])
+    return {"positions_done": min(recal.step, len(order)), "positions_total": len(order)}
+
+
+def progress(db: Session, recal: Recalibration) -> RecalibrationProgress:
+    plan = recal.plan or {}
+    expected = sum(len(p["targets"]) for p in plan.get("positions", []))
+    return RecalibrationProgress(
+        **positions_progress(recal),
+        readings=repository.calibration_readings(db, recal.id),
+        readings_expected=expected,
+    )
+
+
+def verdict_of(db: Session, recal: Recalibration) -> gate.Verdict | None:
+    """The candidate's verdict once its validation ran (None before)."""
+    if recal.validation is None or recal.validation.get("after_max_mm") is None:
+        return None
+    robot = robots.get_robot(db, recal.robot_id)
+    return gate.judge_validation(robot, recal.validation)
+
+
+def describe(db: Session, recal: Recalibration) -> RecalibrationOut:
+    """The recalibration as the API and the job page show it."""
+    v = verdict_of(db, recal)
+    return RecalibrationOut(
+        id=recal.id,
+        cell_id=recal.cell_id,
+        robot_id=recal.robot_id,
+        state=recal.state,
+        n_configurations=recal.n_configurations,
+        position_order=list(recal.position_order),
+        step=recal.step,
+        current_position=current_position(recal),
+        next_action=next_action(recal),
+        busy=recal.state in BUSY,
+        progress=progress(db, recal),
+        session_id=recal.session_id,
+        candidate_version_id=recal.candidate_version_id,
+        previous_version_id=recal.previous_version_id,
+        validation=recal.validation,
+        verdict=VerdictOut(**v.as_dict()) if v is not None else None,
+        estimated_cell_time_min=(recal.plan or {}).get("estimated_cell_time_min"),
+        alarm_id=recal.alarm_id,
+        reason=recal.reason,
+        failure_reason=recal.reason if recal.state == S.FAILED else None,
+        decided_by=repository.username(db, recal.decided_by_id),
+        override_reason=recal.override_reason,
+        created_at=recal.created_at,
+        updated_at=recal.updated_at,
+        finished_at=recal.finished_at,
+    )
