@@ -1,0 +1,211 @@
+"""The approval gate (app/robots/gate.py), in process, on both databases: a candidate whose
+validation fails cannot be approved or activated by any route without an admin's override
+with a written reason, which lands in the audit log; approving supersedes the recalibration
+that was active before.
+
+A recalibration is arranged at its validation: the candidate is the example TX90 session
+calibrated by the library; the validation check's targets are that session's position-1
+configurations, run through the real gateway routes; its readings are the session's own
+(the candidate fits them: it passes) or the same with the device 1.5 mm off (it fails, by
+what the validation computes, not by a number written here).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+from apphelp import assert_problem
+from conftest import World
+from fastapi.testclient import TestClient
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from app.models import AuditEntry, ParameterVersion, Recalibration
+from app.models.jobs import JobPurpose, RecalibrationState
+from app.monitoring import service as monitoring
+from app.recalibration import compute
+from app.robots import service as robots
+from app.robots.schemas import ParameterVersionCreate
+from app.sessions.service import new_gateway_session
+from multical.identify.calibrate import calibrate
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "data" / "examples" / "tx90-session.json"
+OFF_MM = 1.5  # the device's offset in a failing validation (warning level: 0.3 mm)
+
+
+@pytest.fixture(scope="module")
+def example() -> tuple[dict[str, Any], dict[str, Any]]:
+    session = json.loads(EXAMPLE.read_text())
+    return session, calibrate(session).to_dict()
+
+
+def _at_validation(
+    db: Session, client: TestClient, world: World, example: Any, off_mm: float
+) -> Recalibration:
+    """A recalibration of robot A whose validation check ran through the gateway."""
+    session, result = example
+    robot, cell = world.robots["A"], world.cells["A"]
+    home = [m for m in session["measurements"] if m["position"] == 1]
+    ms = new_gateway_session(db, cell, "calibration", None)
+    recal = Recalibration(
+        cell_id=cell.id,
+        robot_id=robot.id,
+        state=RecalibrationState.VALIDATING,
+        n_configurations=len(session["measurements"]),
+        position_order=[2, 3, 4, 5, 1],
+        step=5,
+        session_id=ms.id,
+        previous_version_id=(v.id if (v := robots.active_version(db, robot.id)) else None),
+    )
+    db.add(recal)
+    db.flush()
+    version = robots.create_parameter_version(
+        db, robot, ParameterVersionCreate(result=result, note="candidate"), None
+    )
+    cs = monitoring.new_check_set(
+        db, robot, version, current=False, targets_deg=[m["joints_deg"] for m in home]
+    )
+    job = monitoring.make_check_job(
+        db, cell, robot, cs, JobPurpose.VALIDATION, recalibration_id=recal.id
+    )
+    recal.candidate_version_id = version.id
+    recal.validation = {"job_id": job.id, "check_set_id": cs.id, "targets_deg": cs.targets_deg}
+    db.commit()
+    gw = world.auth("A")
+    offer = client.get("/api/v1/gateway/next-job", headers=gw).json()
+    assert offer["job_id"] == job.id
+    readings = [
+        {
+            "target_id": t["target_id"],
+            "joints_deg": t["joints_deg"],
+            "displacement_mm": [m["displacement_mm"][0] + off_mm, *m["displacement_mm"][1:]],
+            "measured_at": "2026-12-16T20:00:00Z",
+        }
+        for t, m in zip(offer["targets"], home, strict=True)
+    ]
+    headers = gw | {"Idempotency-Key": f"validation-{job.id}"}
+    r = client.post(f"/api/v1/gateway/jobs/{job.id}/readings", json=readings, headers=headers)
+    assert r.status_code == 201, r.text
+    assert client.post(f"/api/v1/gateway/jobs/{job.id}/complete", headers=gw).status_code == 200
+    db.expire_all()  # the gateway's requests changed the job in their own sessions
+    compute.validate(db, recal.id)  # the validate task's body
+    db.commit()
+    db.refresh(recal)
+    assert recal.state == RecalibrationState.AWAITING_APPROVAL
+    return recal
+
+
+def _audit(db: Session, action: str) -> list[AuditEntry]:
+    return list(db.scalars(select(AuditEntry).where(AuditEntry.action == action)))
+
+
+def test_a_failed_candidate_is_refused_unless_an_admin_overrides_with_a_reason(
+    client: TestClient, world: World, db: Session, example: Any
+) -> None:
+    recal = _at_validation(db, client, world, example, OFF_MM)
+    url = f"/api/v1/recalibrations/{recal.id}"
+    shown = client.get(url, headers=world.auth("viewer")).json()
+    verdict = shown["verdict"]
+    assert verdict["passed"] is False and verdict["basis"] == "validation"
+    assert verdict["after_max_mm"] >= verdict["warning_mm"] == world.robots["A"].warning_level_mm
+    assert len(verdict["errors_after_mm"]) == len(recal.validation["targets_deg"])
+    # the normal approval, by an operator or an admin without the override: 409 with numbers
+    for who in ("operator", "admin"):
+        refused = assert_problem(client.post(f"{url}/approve", headers=world.auth(who)), 409)
+        assert f"{verdict['after_max_mm']:.3f} mm" in refused["detail"]
+        assert "warning" in refused["detail"] and "Measure again" in refused["detail"]
+    # the version's own route holds the same gate
+    version_url = f"/api/v1/parameter-versions/{recal.candidate_version_id}"
+    assert_problem(client.post(f"{version_url}/activate", headers=world.auth("admin")), 409)
+    # an operator cannot override; an admin must write a reason
+    body = {"override": True, "reason": "the customer accepts 1.5 mm until Monday's service"}
+    assert_problem(
+        client.post(f"{url}/approve", json=body, headers=world.auth("operator")),
+        403,
+        "body.override",
+    )
+    assert_problem(
+        client.post(f"{url}/approve", json={"override": True}, headers=world.auth("admin")),
+        422,
+        "body.reason",
+    )
+    db.expire_all()
+    assert db.get(ParameterVersion, recal.candidate_version_id).status == "candidate"
+    assert db.get(Recalibration, recal.id).state == RecalibrationState.AWAITING_APPROVAL
+    assert not _audit(db, "parameter_version.override")
+    # the admin's override lands, with the reason and the numbers in the audit log
+    r = client.post(f"{url}/approve", json=body, headers=world.auth("admin"))
+    assert r.status_code == 200, r.text
+    out = r.json()
+    assert out["state"] == "active" and out["decided_by"] == "admin"
+    assert out["override_reason"] == body["reason"]
+    db.expire_all()
+    assert db.get(ParameterVersion, recal.candidate_version_id).status == "active"
+    (entry,) = _audit(db, "parameter_version.override")
+    assert entry.actor_user_id == world.users["admin"].id
+    assert entry.entity_id == recal.candidate_version_id
+    assert entry.details["reason"] == body["reason"]
+    assert "FAILED" in entry.details["verdict"]
+    assert entry.details["after_max_mm"] == pytest.approx(verdict["after_max_mm"])
+
+
+def test_a_passing_candidate_is_approved_and_supersedes_the_active_recalibration(
+    client: TestClient, world: World, db: Session, example: Any
+) -> None:
+    first = _at_validation(db, client, world, example, 0.0)
+    assert client.get(f"/api/v1/recalibrations/{first.id}").status_code == 401
+    verdict = client.get(
+        f"/api/v1/recalibrations/{first.id}", headers=world.auth("viewer")
+    ).json()["verdict"]
+    assert verdict["passed"] is True, verdict
+    r = client.post(f"/api/v1/recalibrations/{first.id}/approve", headers=world.auth("operator"))
+    assert r.status_code == 200 and r.json()["state"] == "active", r.text
+    assert r.json()["decided_by"] == "operator" and r.json()["override_reason"] is None
+    cs = monitoring.current_check_set(db, world.robots["A"].id)
+    assert cs is not None and cs.id == first.validation["check_set_id"] and cs.baseline
+    second = _at_validation(db, client, world, example, 0.0)
+    r = client.post(f"/api/v1/recalibrations/{second.id}/approve", headers=world.auth("operator"))
+    assert r.status_code == 200, r.text
+    states = {
+        r["id"]: r["state"]
+        for r in client.get(
+            "/api/v1/recalibrations",
+            params={"robot_id": world.robots["A"].id},
+            headers=world.auth("viewer"),
+        ).json()["items"]
+    }
+    assert states == {first.id: "superseded", second.id: "active"}
+
+
+def test_the_activate_route_judges_an_uploaded_version_by_its_residuals(
+    client: TestClient, world: World, db: Session, example: Any
+) -> None:
+    """A version no recalibration validated carries its identification residuals; a poor
+    one (residuals past the warning level) needs the override on the activate route too."""
+    _, result = example
+    robot = world.robots["A"]
+    poor = json.loads(json.dumps(result))
+    poor["residuals"]["max_mm"] = robot.warning_level_mm + 0.7  # an upload that fits badly
+    versions = f"/api/v1/robots/{robot.id}/parameter-versions"
+    good_v = client.post(versions, json={"result": result}, headers=world.auth("operator")).json()
+    poor_v = client.post(versions, json={"result": poor}, headers=world.auth("operator")).json()
+    v = client.get(
+        f"/api/v1/parameter-versions/{poor_v['id']}/verdict", headers=world.auth("viewer")
+    ).json()
+    assert v["passed"] is False and v["basis"] == "identification residuals"
+    activate = f"/api/v1/parameter-versions/{poor_v['id']}/activate"
+    refused = assert_problem(client.post(activate, headers=world.auth("admin")), 409, "body")
+    assert "not below the warning level" in refused["detail"]
+    body = {"override": True, "reason": "restoring the plant's version from the backup"}
+    assert_problem(client.post(activate, json=body, headers=world.auth("operator")), 403)
+    r = client.post(activate, json=body, headers=world.auth("admin"))
+    assert r.status_code == 200 and r.json()["status"] == "active", r.text
+    assert [e.details["reason"] for e in _audit(db, "parameter_version.override")] == [
+        body["reason"]
+    ]
+    good = f"/api/v1/parameter-versions/{good_v['id']}/activate"
+    r = client.post(good, headers=world.auth("operator"))
+    assert r.status_code == 200 and r.json()["status"] == "active", r.text
