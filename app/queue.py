@@ -22,6 +22,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from huey import RedisHuey, SqliteHuey, crontab
+from huey.consumer import Consumer
+from huey.exceptions import TaskLockedException
 from sqlalchemy import event
 from sqlalchemy.orm import Session
 
@@ -73,8 +76,6 @@ class TaskContext:
 
 
 def make_huey(settings: Settings) -> Any:
-    from huey import RedisHuey, SqliteHuey
-
     url = settings.queue_url
     if url.startswith(("redis://", "rediss://", "unix://")):
         return RedisHuey("multical", url=url)
@@ -105,8 +106,6 @@ class Queue:
             self.wrappers[spec.name] = self.huey.task(
                 name=spec.name, retries=spec.retries, retry_delay=spec.retry_delay_s
             )(self._bind(spec))
-        from huey import crontab
-
         self.huey.periodic_task(crontab(minute="*"), name="system.tick")(self._tick)
 
     @property
@@ -129,8 +128,6 @@ class Queue:
         return run
 
     def _tick(self) -> None:
-        from huey.exceptions import TaskLockedException
-
         try:
             with self.huey.lock_task(TICK_LOCK):
                 REGISTRY["system.recover"].fn(self.context, self.settings.recover_after_s)
@@ -143,8 +140,6 @@ class Queue:
         self.wrappers[name](*args)
 
     def consumer(self, workers: int, *, embedded: bool) -> Any:
-        from huey.consumer import Consumer
-
         class _Embedded(Consumer):
             """In a server thread: signals belong to uvicorn."""
 

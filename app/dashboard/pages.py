@@ -14,12 +14,13 @@ from urllib.parse import quote
 from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from fastapi.templating import Jinja2Templates
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.dashboard import queries, svg
 from app.dashboard.auth import SESSION_COOKIE, cookie_user
 from app.deps import SessionDep
-from app.models import Cell, MeasurementSession, Recalibration, Robot, User
+from app.models import Cell, Job, MeasurementSession, Recalibration, Robot, User
 from app.recalibration import service as recalibration
 
 router = APIRouter()
@@ -132,8 +133,6 @@ def alarms_page(
 
 
 def _robot_names(db: Session) -> dict[int, str]:
-    from sqlalchemy import select
-
     return {r.id: r.name for r in db.scalars(select(Robot))}
 
 
@@ -141,10 +140,6 @@ def _robot_names(db: Session) -> dict[int, str]:
 def jobs_page(request: Request, db: SessionDep, user: PageUser) -> Response:
     if user is None:
         return _login(request)
-    from sqlalchemy import select
-
-    from app.models import Job
-
     recs = queries.recalibrations(db)
     jobs = list(db.scalars(select(Job).order_by(Job.id.desc()).limit(100)))
     return _render(

@@ -9,9 +9,21 @@ from sqlalchemy.orm import Session
 
 from app import audit
 from app.errors import ProblemError, not_found
-from app.models import Cell, Fixture, ParameterVersion, Robot, Rod, User, utcnow
+from app.models import (
+    Cell,
+    Fixture,
+    MeasurementSession,
+    ParameterVersion,
+    Robot,
+    Rod,
+    User,
+    utcnow,
+)
 from app.robots import gate, schemas
 from app.schemas import require_finite
+from multical.identify.result import load_result
+from multical.measurement.errors import InputError
+from multical.robots import PRESETS, preset
 
 MDH_KEYS = ("theta_deg", "d_mm", "a_mm", "alpha_deg", "beta_deg")
 
@@ -67,8 +79,6 @@ def robot_out(db: Session, robot: Robot) -> schemas.RobotOut:
 
 
 def create_robot(db: Session, body: schemas.RobotCreate) -> Robot:
-    from multical.robots import PRESETS, preset
-
     get_cell(db, body.cell_id, "body.cell_id")
     if body.nominal_mdh is None:
         if body.model not in PRESETS:
@@ -130,10 +140,6 @@ def create_parameter_version(
     db: Session, robot: Robot, body: schemas.ParameterVersionCreate, actor_id: int | None
 ) -> ParameterVersion:
     """A new (proposed) version; ``actor_id`` None when the system made it (a task)."""
-    from app.models import MeasurementSession
-    from multical.identify.result import load_result
-    from multical.measurement.errors import InputError
-
     require_finite(body.result, "body.result")
     try:
         load_result(body.result)

@@ -157,9 +157,9 @@ def test_a_passing_candidate_is_approved_and_supersedes_the_active_recalibration
 ) -> None:
     first = _at_validation(db, client, world, example, 0.0)
     assert client.get(f"/api/v1/recalibrations/{first.id}").status_code == 401
-    verdict = client.get(
-        f"/api/v1/recalibrations/{first.id}", headers=world.auth("viewer")
-    ).json()["verdict"]
+    verdict = client.get(f"/api/v1/recalibrations/{first.id}", headers=world.auth("viewer")).json()[
+        "verdict"
+    ]
     assert verdict["passed"] is True, verdict
     r = client.post(f"/api/v1/recalibrations/{first.id}/approve", headers=world.auth("operator"))
     assert r.status_code == 200 and r.json()["state"] == "active", r.text
