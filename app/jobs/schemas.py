@@ -8,9 +8,9 @@ from typing import Annotated, Any
 from pydantic import Field
 
 from app.models.jobs import JobKind, JobPurpose, JobState
-from app.schemas import ORM, Finite, Id, Strict
+from app.schemas import ORM, BodyId, JointDeg, Strict
 
-Joints = Annotated[list[Finite], Field(min_length=1, max_length=12)]
+Joints = Annotated[list[JointDeg], Field(min_length=1, max_length=12)]
 
 
 class TargetIn(Strict):
@@ -19,7 +19,7 @@ class TargetIn(Strict):
 
 
 class JobCreate(Strict):
-    cell_id: Id
+    cell_id: BodyId
     kind: JobKind = JobKind.CHECK
     position: int | None = Field(
         None, ge=1, le=5, description="fixture position; default: the fixture's home position"

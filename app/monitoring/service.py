@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 from croniter import croniter
-from sqlalchemy import select, update
+from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session
 
 from app.models import (
@@ -255,6 +255,8 @@ def evaluate_job(db: Session, job: Job, settings: Settings) -> CheckResult | Non
     if len(q) != len(cs.targets_deg):
         raise ValueError(f"job {job.id} has {len(q)} readings for {len(cs.targets_deg)} targets")
     result = CheckResult(robot_id=robot.id, cell_id=job.cell_id, job_id=job.id, check_set_id=cs.id)
+    last_read = select(func.max(Reading.measured_at)).where(Reading.job_id == job.id)
+    result.measured_at = db.scalar(last_read) or utcnow()  # when the cell measured it
     if job.purpose == JobPurpose.BASELINE or cs.baseline is None:
         cs.baseline = {"joints_deg": q.tolist(), "displacement_mm": d.tolist()}
         cs.baseline_job_id = job.id
@@ -312,9 +314,9 @@ def _plain(d: dict[str, Any]) -> dict[str, Any]:
 def trend(db: Session, robot: Robot, limit: int = 500) -> dict[str, Any]:
     """Robot drift over time and the forecast of when warning/alarm levels are crossed."""
     rows = db.execute(
-        select(CheckResult.evaluated_at, CheckResult.robot_drift_mm, CheckResult.device_offset_mm)
+        select(CheckResult.measured_at, CheckResult.robot_drift_mm, CheckResult.device_offset_mm)
         .where(CheckResult.robot_id == robot.id, CheckResult.robot_drift_mm.is_not(None))
-        .order_by(CheckResult.evaluated_at.desc())
+        .order_by(CheckResult.measured_at.desc(), CheckResult.id.desc())
         .limit(limit)
     ).all()[::-1]
     out: dict[str, Any] = {

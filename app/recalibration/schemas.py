@@ -9,11 +9,11 @@ from pydantic import Field
 
 from app.models.jobs import RecalibrationState
 from app.robots.schemas import VerdictOut
-from app.schemas import ORM, Id, Strict
+from app.schemas import ORM, BodyId, Strict
 
 
 class RecalibrationCreate(Strict):
-    robot_id: Id
+    robot_id: BodyId
     n_configurations: int | None = Field(
         None, ge=10, le=200, description="configurations over the five positions (default: robot's)"
     )
