@@ -24,13 +24,14 @@ from app.models import (
     Rod,
     utcnow,
 )
+from app.models.jobs import JobKind, JobPurpose, JobState, RecalibrationState
 from app.queue import TaskContext, task
 
 log = logging.getLogger("multical.recover")
 
 WAITING = {
-    "planning": "jobs.plan_recalibration",
-    "solving": "jobs.solve_recalibration",
+    RecalibrationState.PLANNING: "jobs.plan_recalibration",
+    RecalibrationState.SOLVING: "jobs.solve_recalibration",
 }
 
 
@@ -50,9 +51,9 @@ def recover(ctx: TaskContext, min_age_s: float = 0.0) -> dict[str, int]:
             select(Recalibration.id)
             .join(Job, Job.recalibration_id == Recalibration.id)
             .where(
-                Recalibration.state == "validating",
-                Job.purpose == "validation",
-                Job.state == "completed",
+                Recalibration.state == RecalibrationState.VALIDATING,
+                Job.purpose == JobPurpose.VALIDATION,
+                Job.state == JobState.COMPLETED,
             )
         ).all()
         todo += [("jobs.validate_recalibration", i) for i in validating]
@@ -60,10 +61,10 @@ def recover(ctx: TaskContext, min_age_s: float = 0.0) -> dict[str, int]:
             select(Job.id)
             .outerjoin(CheckResult, CheckResult.job_id == Job.id)
             .where(
-                Job.kind == "check",
-                Job.purpose.in_(("check", "baseline")),
+                Job.kind == JobKind.CHECK,
+                Job.purpose.in_((JobPurpose.CHECK, JobPurpose.BASELINE)),
                 Job.check_set_id.is_not(None),  # an operator's ad hoc check job has none
-                Job.state == "completed",
+                Job.state == JobState.COMPLETED,
                 CheckResult.id.is_(None),
             )
         ).all()
