@@ -159,7 +159,7 @@ def job_page(request: Request, recalibration_id: int, db: SessionDep, user: Page
     rec = db.get(Recalibration, recalibration_id)
     if rec is None:
         return _not_found(request, user, f"recalibration job {recalibration_id}")
-    out = recalibration.describe(db, rec)
+    out = recalibration.describe(db, rec)  # the same words and verdict as the API
     validation = rec.validation or None
     errors_after = list((validation or {}).get("errors_after_mm") or [])
     return _render(
@@ -168,10 +168,8 @@ def job_page(request: Request, recalibration_id: int, db: SessionDep, user: Page
         user,
         rec=rec,
         out=out,
+        is_admin=user.role == "admin",
         robot=db.get(Robot, rec.robot_id),
-        position=out.current_position,
-        step_text=out.next_action,
-        progress=out.progress,
         validation=validation,
         histogram=svg.histogram(errors_after),
     )

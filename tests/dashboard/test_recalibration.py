@@ -5,38 +5,15 @@ parameters beside their before/after statistics."""
 from __future__ import annotations
 
 import re
-import threading
 import time
 from typing import Any
 
 import pytest
 from dashhelp import Fleet, login, shot
+from gatewayhelp import Gateway
 from liveserver import LiveServer
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]  # about 100 s on two cores
-
-
-class Gateway(threading.Thread):
-    """Polls next-job for the cell and runs every job it is offered on the virtual cell."""
-
-    def __init__(self, url: str, token: str) -> None:
-        super().__init__(daemon=True)
-        from multical.cell import CellConfig, GatewayClient, VirtualCell
-
-        self.cell = VirtualCell(CellConfig(seed=3, time_scale=1e6), GatewayClient(url, token))
-        self.stop_event = threading.Event()
-        self.jobs = 0
-
-    def run(self) -> None:
-        client = self.cell.client
-        assert client is not None
-        while not self.stop_event.is_set():
-            job = client.next_job()
-            if job is None:
-                time.sleep(0.3)
-                continue
-            self.cell.run_job(job)
-            self.jobs += 1
 
 
 def test_recalibration_from_mount_to_approval(page: Any, live: LiveServer, fleet: Fleet) -> None:
@@ -75,14 +52,16 @@ def test_recalibration_from_mount_to_approval(page: Any, live: LiveServer, fleet
             elif state in ("failed", "rejected", "cancelled"):
                 pytest.fail(f"recalibration {state}: {page.locator('#next-action').inner_text()}")
             else:
-                page.wait_for_timeout(1000)  # the page polls and reloads on a state change
+                page.wait_for_timeout(1000)  # the page polls and updates #job in place
         assert page.locator("#job").get_attribute("data-state") == "awaiting_approval"
         assert sorted(seen_positions) == [1, 2, 3, 4, 5]
         assert page.locator("svg.hist rect.bar").count() > 0
-        assert "mm" in page.locator("table.compact").inner_text()
+        assert "mm" in page.locator("#verdict-table").inner_text()
+        assert page.locator("#verdict-result").inner_text() == "PASSED"
         shot(page, "job-approval")
         page.get_by_role("button", name="Approve and activate").click()
         page.wait_for_selector("#job[data-state='active']", timeout=30_000)
+        assert "Approved by" in page.locator("#job-approved").inner_text()
         with fleet.client() as c:
             versions = c.get(f"/api/v1/robots/{rid}/parameter-versions").json()["items"]
         active = [v for v in versions if v["status"] == "active"]
@@ -91,5 +70,4 @@ def test_recalibration_from_mount_to_approval(page: Any, live: LiveServer, fleet
         print("URL", page.url, "jobs run by the gateway", gateway.jobs)
         print(page.content()[:3000])
         print(live.log.read_text()[-3000:])
-        gateway.stop_event.set()
-        gateway.join(timeout=10)
+        gateway.halt()
