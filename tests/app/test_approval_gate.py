@@ -209,3 +209,39 @@ def test_the_activate_route_judges_an_uploaded_version_by_its_residuals(
     good = f"/api/v1/parameter-versions/{good_v['id']}/activate"
     r = client.post(good, headers=world.auth("operator"))
     assert r.status_code == 200 and r.json()["status"] == "active", r.text
+
+
+def _page(client: TestClient, who: str, path: str) -> str:
+    client.cookies.clear()
+    r = client.post("/api/v1/auth/login", json={"username": who, "password": "password-" + who})
+    assert r.status_code == 200, r.text
+    page = client.get(path)
+    assert page.status_code == 200, page.text
+    return page.text
+
+
+def test_the_job_page_states_the_verdict_and_offers_no_approval_of_a_failure(
+    client: TestClient, world: World, db: Session, example: Any
+) -> None:
+    """The first render (the browser tests in tests/dashboard drive the same page live)."""
+    failed = _at_validation(db, client, world, example, OFF_MM)
+    after_max = client.get(
+        f"/api/v1/recalibrations/{failed.id}", headers=world.auth("viewer")
+    ).json()["verdict"]["after_max_mm"]
+    html = _page(client, "operator", f"/jobs/{failed.id}")
+    assert 'id="verdict-result">FAILED<' in html and f"{after_max:.3f} mm" in html
+    assert "Approve and activate" not in html and 'id="override"' not in html
+    assert "Measure again" in html and "cannot be approved" in html
+    html = _page(client, "admin", f"/jobs/{failed.id}")
+    assert 'id="override"' in html and "Approve and activate" not in html
+    assert f"FAILED validation and activate candidate version {failed.candidate_version_id}" in html
+    r = client.post(
+        f"/api/v1/recalibrations/{failed.id}/reject",
+        json={"reason": "measuring again"},
+        headers=world.auth("operator"),
+    )
+    assert r.status_code == 200, r.text
+    passed = _at_validation(db, client, world, example, 0.0)
+    html = _page(client, "operator", f"/jobs/{passed.id}")
+    assert 'id="verdict-result">PASSED<' in html and "Approve and activate" in html
+    assert "Validation PASSED (after: RMS" in html and "warning 0.300 mm" in html
