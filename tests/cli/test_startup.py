@@ -84,3 +84,13 @@ def test_a_listed_command_gets_its_modules_full_parser():
         assert len(own._actions) > 1, f"{name}: only the listing's stub"
         others = [c for n, c in sub.choices.items() if COMMANDS[n][0] != COMMANDS[name][0]]
         assert all(len(c._actions) == 1 for c in others)
+
+
+def test_every_cli_module_with_commands_is_in_the_table():
+    """A new multical/cli module with a register() must be listed in COMMANDS (otherwise its
+    commands cannot be reached: build_parser imports only listed modules)."""
+    folder = Path(__file__).resolve().parents[2] / "multical" / "cli"
+    with_register = {
+        f"multical.cli.{p.stem}" for p in folder.glob("*.py") if "\ndef register(" in p.read_text()
+    }
+    assert with_register == {module for module, _ in COMMANDS.values()}
