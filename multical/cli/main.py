@@ -19,6 +19,7 @@ from multical.cli import export as export_cli
 from multical.cli import plan as plan_cli
 from multical.cli import render, simulate_study
 from multical.cli import report as report_cli
+from multical.cli import robot as robot_cli
 from multical.identify.calibrate import calibrate
 from multical.identify.noise import NoiseModel
 from multical.identify.result import RESULT_FORMAT, load_result
@@ -161,6 +162,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     compensate_cli.register(sub)
     report_cli.register(sub)
     cell_cli.register(sub)
+    robot_cli.register(sub)
 
     # `multical demo` (the live demo plant) comes with the service, app/demo
     d = sub.add_parser(

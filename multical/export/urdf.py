@@ -66,13 +66,19 @@ def urdf_string(
     joint_limits_rad: Array | None = None,
     name: str = "robot",
     effort_Nm: float = 1000.0,
-    velocity_rad_s: float = 10.0,
+    velocity_rad_s: float | Array = 10.0,
+    T_base_frame0: Array | None = None,
+    T_frameN_flange: Array | None = None,
 ) -> str:
     """URDF text of a serial robot.
 
     flange_mdh : (N, 5) flange table (theta_rad, d_mm, a_mm, alpha_rad, beta_rad);
     tcp_mdh : (N, 5) TCP table (the rod folded into the last row), adds the fixed link
         ``tcp``; joint_limits_rad : (N, 2) in the MDH joint coordinate q (default +-2 pi).
+    velocity_rad_s : one speed or (N,) joint speeds, rad/s; T_base_frame0, T_frameN_flange :
+        the robot's fixed base and flange frames (``Robot``), mm, None for the identity: the
+        first joint's origin starts at ``T_base_frame0``, ``flange`` is frame N times
+        ``T_frameN_flange`` (the ``tcp`` stays on frame N, where the rod is described).
     Links: ``base_link``, ``link_1`` ... ``link_N``, ``flange``, ``tcp``; joints ``joint_1``...
     """
     m = np.asarray(flange_mdh, dtype=float)
@@ -87,7 +93,8 @@ def urdf_string(
     if lim.shape != (N, 2):
         raise ValueError(f"joint_limits_rad has shape {lim.shape}; expected ({N}, 2), rad")
     out = ['<?xml version="1.0"?>', f"<robot name={quoteattr(name)}>", '  <link name="base_link"/>']
-    C_prev = np.eye(4)
+    C_prev = np.eye(4) if T_base_frame0 is None else np.asarray(T_base_frame0, dtype=float)
+    speeds = np.broadcast_to(np.asarray(velocity_rad_s, dtype=float), (N,))
     parent = "base_link"
     for i in range(N):
         origin = C_prev @ make_T(rot_z(m[i, THETA]), np.zeros(3))
@@ -100,18 +107,19 @@ def urdf_string(
             f"    {_origin(origin)}",
             '    <axis xyz="0 0 1"/>',
             f'    <limit lower="{_fmt(lim[i, 0])}" upper="{_fmt(lim[i, 1])}" '
-            f'effort="{_fmt(effort_Nm)}" velocity="{_fmt(velocity_rad_s)}"/>',
+            f'effort="{_fmt(effort_Nm)}" velocity="{_fmt(speeds[i])}"/>',
             "  </joint>",
         ]
         C_prev = link_constant(m[i])
         parent = child
-    out += _fixed("flange", parent, C_prev)
+    T_tool = np.eye(4) if T_frameN_flange is None else np.asarray(T_frameN_flange, dtype=float)
+    out += _fixed("flange", parent, C_prev @ T_tool)
     if tcp_mdh is not None:
         t = np.asarray(tcp_mdh, dtype=float)
         if t.shape != m.shape:
             raise ValueError(f"tcp_mdh has shape {t.shape}; expected {m.shape} like flange_mdh")
         # Only the last row differs (the rod fold): tcp in the flange frame.
-        out += _fixed("tcp", "flange", inv_T(C_prev) @ link_constant(t[-1]))
+        out += _fixed("tcp", "flange", inv_T(C_prev @ T_tool) @ link_constant(t[-1]))
     out.append("</robot>")
     return "\n".join(out) + "\n"
 

@@ -17,7 +17,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from multical.measurement.errors import SessionError
+from multical.measurement.errors import InputError, SessionError
+from multical.robots.files import load_robot
 from multical.robots.model import Robot
 from multical.robots.presets import PRESETS, preset
 from multical.robots.rod import Rod
@@ -146,8 +147,16 @@ def _require(obj: dict[str, Any], key: str, field: str) -> Any:
     return obj[key]
 
 
-def _parse_robot(doc: dict[str, Any]) -> Robot:
+def _parse_robot(doc: dict[str, Any], base_dir: Path | None = None) -> Robot:
     robot = _object(_require(doc, "robot", ""), "robot")
+    if "file" in robot and "mdh" not in robot:
+        # a robot description file or preset name instead of inline rows (docs/formats.md)
+        if not isinstance(robot["file"], str) or not robot["file"]:
+            raise SessionError("robot.file", "expected a robot file path or a preset name")
+        try:
+            return load_robot(robot["file"], base_dir)
+        except InputError as exc:
+            raise SessionError("robot.file", str(exc)) from None
     model = robot.get("model", "custom")
     if not isinstance(model, str) or not model:
         raise SessionError("robot.model", "expected a non-empty string")
@@ -221,17 +230,20 @@ def _parse_fixture(doc: dict[str, Any]) -> Array:
     )
 
 
-def session_from_dict(doc: Any, *, min_readings: int | None = None) -> Session:
+def session_from_dict(
+    doc: Any, *, min_readings: int | None = None, base_dir: Path | None = None
+) -> Session:
     """Validate a ``multical.session/1`` document and build a :class:`Session`.
 
     Raises :class:`SessionError` naming the first offending field. ``min_readings`` defaults to
     the number the default identification needs (unknowns / 3, plus one for spare equations).
+    ``base_dir``: where a relative ``robot.file`` is (the session file's folder).
     """
     doc = _object(doc, "session")
     fmt = doc.get("format")
     if fmt != FORMAT:
         raise SessionError("format", f"is {fmt!r}; expected {FORMAT!r}")
-    robot = _parse_robot(doc)
+    robot = _parse_robot(doc, base_dir)
     rod = _parse_rod(doc)
     positions = _parse_fixture(doc)
     meas = _require(doc, "measurements", "")
@@ -320,4 +332,4 @@ def load_session(source: str | Path | dict[str, Any]) -> Session:
         raise SessionError(
             "", f"{path} is not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})"
         ) from None
-    return session_from_dict(doc)
+    return session_from_dict(doc, base_dir=path.parent)

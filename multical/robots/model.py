@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
-from multical.kinematics.mdh import mdh_from_rows, mdh_to_rows
+from multical.kinematics.mdh import fk_pose, mdh_from_rows, mdh_to_rows
 
 Array = NDArray[np.float64]
 
@@ -19,13 +19,27 @@ class Robot:
     mdh : (N, 5) flange model (theta_rad, d_mm, a_mm, alpha_rad, beta_rad), the TCP of this
         table is the flange centre;
     joint_limits_rad : (N, 2) lower and upper limit of each joint in the MDH joint coordinate q;
-    model : a preset name such as ``"staubli_tx90"`` or a free label.
+    model : a preset name such as ``"staubli_tx90"`` or a free label;
+    link_lengths_mm : the main link lengths (collision capsules, study defaults);
+    speed_limits_rad_s : (N,) maximum joint speeds, rad/s, where known (cell-time model);
+    reach_mm : nominal reach (datasheet), mm, where known;
+    T_base_frame0 : (4, 4) fixed base frame: MDH frame 0 (z = axis 1) in the robot's base
+        frame, mm; None is the identity (axis 1 is the base z axis through its origin). The
+        calibration never needs it (``T_base_W`` absorbs it); FK and URDF export use it;
+    T_frameN_flange : (4, 4) the robot's flange in MDH frame N, mm; None is the identity.
+        The rod is always described in frame N (z along the last joint axis);
+    source : where the model comes from (datasheet, URDF file, DH table).
     """
 
     model: str
     mdh: Array
     joint_limits_rad: Array
     link_lengths_mm: tuple[float, ...] = field(default=())
+    speed_limits_rad_s: Array | None = None
+    reach_mm: float | None = None
+    T_base_frame0: Array | None = None
+    T_frameN_flange: Array | None = None
+    source: str = ""
 
     def __post_init__(self) -> None:
         mdh = np.asarray(self.mdh, dtype=float)
@@ -40,6 +54,21 @@ class Robot:
             raise ValueError("joint_limits_rad: every lower limit must be below its upper limit")
         object.__setattr__(self, "mdh", mdh)
         object.__setattr__(self, "joint_limits_rad", lim)
+        if self.speed_limits_rad_s is not None:
+            v = np.asarray(self.speed_limits_rad_s, dtype=float)
+            if v.shape != (mdh.shape[0],) or np.any(v <= 0):
+                raise ValueError(
+                    f"speed_limits_rad_s has shape {v.shape}; expected ({mdh.shape[0]},) "
+                    "positive joint speeds in rad/s"
+                )
+            object.__setattr__(self, "speed_limits_rad_s", v)
+        for name in ("T_base_frame0", "T_frameN_flange"):
+            T = getattr(self, name)
+            if T is not None:
+                T = np.asarray(T, dtype=float)
+                if T.shape != (4, 4) or not np.allclose(T[3], [0, 0, 0, 1]):
+                    raise ValueError(f"{name} must be a (4, 4) homogeneous transform, mm")
+                object.__setattr__(self, name, None if np.array_equal(T, np.eye(4)) else T)
 
     @property
     def n_joints(self) -> int:
@@ -47,7 +76,17 @@ class Robot:
 
     def with_mdh(self, mdh: Array) -> Robot:
         """The same robot with another (for example calibrated) flange table."""
-        return Robot(self.model, mdh, self.joint_limits_rad, self.link_lengths_mm)
+        return replace(self, mdh=np.asarray(mdh, dtype=float))
+
+    def fk_flange(self, q_rad: ArrayLike) -> Array:
+        """``T_base_flange`` (n, 4, 4), mm, of joints q_rad (n, N), rad: the fixed base
+        frame, the MDH chain, then the flange in frame N."""
+        T = fk_pose(self.mdh, q_rad)
+        if self.T_base_frame0 is not None:
+            T = self.T_base_frame0 @ T
+        if self.T_frameN_flange is not None:
+            T = T @ self.T_frameN_flange
+        return T
 
     def within_limits(self, q_rad: Array) -> NDArray[np.bool_]:
         """(n,) True where every joint of q_rad (n, N) is inside its limits."""

@@ -1,0 +1,266 @@
+"""Import a serial robot from a URDF into the Hayati MDH model (:mod:`multical.robots.axes`).
+
+The chain runs from ``base`` (default: the root link) to ``flange`` (default: a link called
+``tool0`` or ``flange``, else the one leaf with the most revolute joints above it). Fixed joints
+on it are folded, joint origins may have any rpy, the joint axis any direction (its sign is
+kept, so the MDH joint value is the URDF's). A base that is not an ancestor of the flange (a
+ROS-Industrial ``base`` beside ``base_link``) is reached through fixed joints upwards.
+
+Refused with one line naming the joint: prismatic, planar or floating joints on the chain,
+mimic joints on it, movable joints branching off it (a gripper finger: choose ``--flange``
+or remove them), a link that is the child of two joints (a closed chain), and joint origins
+or axes that are not numbers. Parsed with the standard library (the URDF kinematics are a few
+tags; the tests check the result against yourdfpy, an independent reader).
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from multical.kinematics.transforms import make_T, rot_x, rot_y, rot_z
+from multical.measurement.errors import InputError
+from multical.robots.axes import AxisChain, mdh_from_axes
+from multical.robots.axes import snap_identity as _snap
+from multical.robots.model import Robot
+
+Array = NDArray[np.float64]
+
+MOVABLE = {"revolute", "continuous", "prismatic", "planar", "floating"}
+FLANGE_NAMES = ("tool0", "flange")
+
+
+class URDFError(InputError):
+    """A URDF MultiCal cannot represent; the message names the joint or link and the fix."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__("", message)
+
+
+@dataclass(frozen=True)
+class Joint:
+    name: str
+    type: str
+    parent: str
+    child: str
+    T_parent_joint: Array  # (4, 4) origin, mm
+    axis: Array  # (3,) in the joint frame
+    limits_rad: tuple[float, float] | None
+    velocity_rad_s: float | None
+    mimic: bool
+
+
+def _floats(text: str | None, default: str, what: str) -> Array:
+    try:
+        v = np.array([float(s) for s in (text or default).split()])
+    except ValueError:
+        raise URDFError(f"{what}: {text!r} is not three numbers") from None
+    if v.shape != (3,):
+        raise URDFError(f"{what}: {text!r} is not three numbers")
+    return v
+
+
+def _origin(el: ET.Element | None, name: str) -> Array:
+    if el is None:
+        return np.eye(4)
+    xyz = _floats(el.get("xyz"), "0 0 0", f"joint {name!r} origin xyz")
+    r, p, y = _floats(el.get("rpy"), "0 0 0", f"joint {name!r} origin rpy")
+    return make_T(rot_z(y) @ rot_y(p) @ rot_x(r), xyz * 1000.0)
+
+
+def _joint(el: ET.Element) -> Joint:
+    name = el.get("name", "?")
+    kind = el.get("type", "")
+    parent, child = el.find("parent"), el.find("child")
+    if parent is None or child is None:
+        raise URDFError(f"joint {name!r} needs a <parent link=...> and a <child link=...>")
+    axis_el = el.find("axis")
+    axis = _floats(None if axis_el is None else axis_el.get("xyz"), "1 0 0", f"joint {name!r} axis")
+    lim_el = el.find("limit")
+    limits = velocity = None
+    if lim_el is not None:
+        if kind == "revolute" and lim_el.get("lower") is not None:
+            limits = (float(lim_el.get("lower", 0)), float(lim_el.get("upper", 0)))
+        v = lim_el.get("velocity")
+        velocity = float(v) if v is not None and float(v) > 0 else None
+    return Joint(
+        name,
+        kind,
+        parent.get("link", ""),
+        child.get("link", ""),
+        _origin(el.find("origin"), name),
+        axis,
+        limits,
+        velocity,
+        el.find("mimic") is not None,
+    )
+
+
+def parse(text: str) -> tuple[str, list[str], list[Joint]]:
+    """Robot name, link names and joints of a URDF document."""
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError as exc:
+        raise URDFError(f"not a URDF: {exc}") from None
+    if root.tag != "robot":
+        raise URDFError(f"not a URDF: the root element is <{root.tag}>, expected <robot>")
+    links = [el.get("name", "") for el in root.findall("link")]
+    joints = [_joint(el) for el in root.findall("joint")]
+    return root.get("name", "robot"), links, joints
+
+
+def _parents(links: list[str], joints: list[Joint]) -> dict[str, Joint]:
+    by_child: dict[str, Joint] = {}
+    for j in joints:
+        if j.child in by_child:
+            raise URDFError(
+                f"joint {j.name!r}: link {j.child!r} already has parent joint "
+                f"{by_child[j.child].name!r}; closed chains cannot be modelled"
+            )
+        for link in (j.parent, j.child):
+            if link not in links:
+                raise URDFError(f"joint {j.name!r} names link {link!r}, which is not defined")
+        by_child[j.child] = j
+    return by_child
+
+
+def _up(link: str, by_child: dict[str, Joint]) -> list[Joint]:
+    """Joints from ``link`` up to the root, nearest first."""
+    path: list[Joint] = []
+    seen = {link}
+    while link in by_child:
+        j = by_child[link]
+        path.append(j)
+        link = j.parent
+        if link in seen:
+            raise URDFError(f"joint {j.name!r} closes a loop through link {link!r}")
+        seen.add(link)
+    return path
+
+
+def _default_flange(links: list[str], joints: list[Joint], by_child: dict[str, Joint]) -> str:
+    for name in FLANGE_NAMES:
+        if name in links:
+            return name
+    parents = {j.parent for j in joints}
+    leaves = [link for link in links if link not in parents]
+    depth = {leaf: sum(j.type in MOVABLE for j in _up(leaf, by_child)) for leaf in leaves}
+    best = max(depth.values(), default=0)
+    tips = [leaf for leaf, d in depth.items() if d == best]
+    if len(tips) != 1:
+        raise URDFError(
+            f"several links could be the flange ({', '.join(tips)}); choose one with --flange"
+        )
+    return tips[0]
+
+
+def _chain_joints(
+    links: list[str], joints: list[Joint], base: str, flange: str
+) -> tuple[Array, list[Joint]]:
+    """T_base_top (fixed joints from base up to the common ancestor) and the joints down."""
+    by_child = _parents(links, joints)
+    for link, opt in ((base, "--base"), (flange, "--flange")):
+        if link not in links:
+            raise URDFError(f"{opt} {link!r} is not a link of this URDF")
+    up_base = _up(base, by_child)
+    above_base = {base} | {j.parent for j in up_base}
+    down: list[Joint] = []
+    if flange not in above_base:
+        for j in _up(flange, by_child):
+            down.append(j)
+            if j.parent in above_base:
+                break
+    if not down or down[-1].parent not in above_base:
+        raise URDFError(f"no chain of joints from --base {base!r} to --flange {flange!r}")
+    top = down[-1].parent
+    T_base_top = np.eye(4)
+    for j in up_base:
+        if base == top:
+            break
+        if j.type != "fixed":
+            raise URDFError(
+                f"joint {j.name!r} ({j.type}) lies between --base {base!r} and the chain; "
+                "choose a base link above it"
+            )
+        T_base_top = T_base_top @ np.linalg.inv(j.T_parent_joint)
+        if j.parent == top:
+            break
+    down.reverse()
+    _refuse_branches(joints, down, top)
+    return T_base_top, down
+
+
+def _refuse_branches(joints: list[Joint], path: list[Joint], top: str) -> None:
+    on_path = {j.name for j in path}
+    below = {top} | {j.child for j in path}
+    children: dict[str, list[Joint]] = {}
+    for j in joints:
+        children.setdefault(j.parent, []).append(j)
+    stack = [j for link in below for j in children.get(link, []) if j.name not in on_path]
+    while stack:
+        j = stack.pop()
+        if j.type in MOVABLE:
+            raise URDFError(
+                f"joint {j.name!r} ({j.type}) branches off the chain at link {j.parent!r}; "
+                "MultiCal models one serial chain: choose --flange or remove the branch"
+            )
+        stack.extend(children.get(j.child, []))
+    for j in path:
+        if j.type in ("prismatic", "planar", "floating"):
+            raise URDFError(f"joint {j.name!r} is {j.type}; only revolute joints can be modelled")
+        if j.mimic:
+            raise URDFError(
+                f"joint {j.name!r} mimics another joint; MultiCal needs independent joints"
+            )
+        if j.type not in ("revolute", "continuous", "fixed"):
+            raise URDFError(f"joint {j.name!r} has unknown type {j.type!r}")
+
+
+def robot_from_urdf(
+    text: str, base: str | None = None, flange: str | None = None, source: str = ""
+) -> Robot:
+    """The Robot of a URDF (module doc): MDH rows, limits, speeds, base and flange frames."""
+    name, links, joints = parse(text)
+    if not links:
+        raise URDFError("the URDF has no links")
+    by_child = _parents(links, joints)
+    roots = [link for link in links if link not in by_child]
+    base = base or roots[0]
+    flange = flange or _default_flange(links, joints, by_child)
+    T, path = _chain_joints(links, joints, base, flange)
+    points, dirs, limits, speeds = [], [], [], []
+    for j in path:
+        T = T @ j.T_parent_joint
+        if j.type == "fixed":
+            continue
+        if not np.linalg.norm(j.axis) > 0:
+            raise URDFError(f"joint {j.name!r} has a zero axis")
+        points.append(T[:3, 3].copy())
+        dirs.append(T[:3, :3] @ (j.axis / np.linalg.norm(j.axis)))
+        lo, hi = j.limits_rad if j.limits_rad else (-2 * np.pi, 2 * np.pi)
+        if lo >= hi:
+            raise URDFError(f"joint {j.name!r}: limit lower {lo} is not below upper {hi}")
+        limits.append((lo, hi))
+        speeds.append(j.velocity_rad_s)
+    if not points:
+        raise URDFError(f"no revolute joint between {base!r} and {flange!r}")
+    model = mdh_from_axes(AxisChain(np.array(points), np.array(dirs), T))
+    known = all(v is not None for v in speeds)
+    return Robot(
+        name,
+        model.mdh,
+        np.array(limits),
+        speed_limits_rad_s=np.array(speeds, dtype=float) if known else None,
+        T_base_frame0=_snap(model.T_base_frame0),
+        T_frameN_flange=_snap(model.T_frameN_flange),
+        source=source or f"URDF {name!r}, base {base!r}, flange {flange!r}",
+    )
+
+
+def load_urdf(path: str | Path, base: str | None = None, flange: str | None = None) -> Robot:
+    p = Path(path)
+    return robot_from_urdf(p.read_text(), base, flange, source=f"URDF {p.name}")
