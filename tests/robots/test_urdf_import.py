@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, Phase, given, note, settings
 from hypothesis import strategies as st
 
 from multical.cli.main import main
@@ -68,12 +68,16 @@ def _assert_round_trip(first, tmp_path: Path) -> None:  # type: ignore[no-untype
     out = tmp_path / "x.urdf"
     out.write_text(robot_urdf(first))
     again = robot_from_urdf(out.read_text())
-    # exact to round-off (URDF text has 17 digits; rpy and metres convert): the same rows to
-    # 1e-9 mm / 1e-10 rad and the same FK to 1e-9 mm
+    # exact to round-off (URDF text has 17 digits; rpy and metres convert): the same lengths
+    # to 1e-9 mm and the same FK to 1e-9 mm / 1e-12; angles to 1e-8 rad only, as a theta on a
+    # radius of a micrometre is fixed by round-off to no better (its FK effect is 1e-14 mm)
     assert np.abs(again.mdh[:, 1:3] - first.mdh[:, 1:3]).max() < 1e-9
-    assert np.abs(again.mdh[:, [0, 3, 4]] - first.mdh[:, [0, 3, 4]]).max() < 1e-10
+    d_angle = again.mdh[:, [0, 3, 4]] - first.mdh[:, [0, 3, 4]]
+    assert np.abs(np.angle(np.exp(1j * d_angle))).max() < 1e-8
     q = np.random.default_rng(0).uniform(-3.0, 3.0, (200, first.n_joints))
-    assert np.abs(again.fk_flange(q)[:, :3, 3] - first.fk_flange(q)[:, :3, 3]).max() < 1e-9
+    T_a, T_b = again.fk_flange(q), first.fk_flange(q)
+    assert np.abs(T_a[:, :3, 3] - T_b[:, :3, 3]).max() < 1e-9
+    assert np.abs(T_a[:, :3, :3] - T_b[:, :3, :3]).max() < 1e-12
     np.testing.assert_array_equal(again.joint_limits_rad, first.joint_limits_rad)
     for key in ("T_base_frame0", "T_frameN_flange"):
         a, b = getattr(first, key), getattr(again, key)
@@ -143,12 +147,18 @@ def chains(draw: st.DrawFn) -> str:
     return "\n".join(parts)
 
 
-@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(
+    max_examples=30,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow],
+    phases=[Phase.explicit, Phase.reuse, Phase.generate],  # shrinking reloads yourdfpy: minutes
+)
 @given(text=chains(), seed=st.integers(0, 2**31))
 def test_fk_equals_yourdfpy_on_generated_chains(text: str, seed: int, tmp_path_factory) -> None:  # type: ignore[no-untyped-def]
     tmp = tmp_path_factory.mktemp("gen")
     path = tmp / "gen.urdf"
     path.write_text(text)
+    note(text)
     robot = robot_from_urdf(text)
     q = np.random.default_rng(seed).uniform(-3.0, 3.1, (250, robot.n_joints))
     dp, dR = max_fk_difference(robot, yourdfpy_fk(path, "tool0", q, base="l0"), q)
