@@ -14,13 +14,14 @@ from urllib.parse import quote
 from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from fastapi.templating import Jinja2Templates
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.dashboard import queries, svg
 from app.dashboard.auth import SESSION_COOKIE, cookie_user
-from app.dashboard.steps import current_position, next_step, progress
 from app.deps import SessionDep
-from app.models import Cell, MeasurementSession, Recalibration, Robot, User
+from app.models import Cell, Job, MeasurementSession, Recalibration, Robot, User
+from app.recalibration import service as recalibration
 
 router = APIRouter()
 templates = Jinja2Templates(directory=str(Path(__file__).parent / "templates"))
@@ -132,8 +133,6 @@ def alarms_page(
 
 
 def _robot_names(db: Session) -> dict[int, str]:
-    from sqlalchemy import select
-
     return {r.id: r.name for r in db.scalars(select(Robot))}
 
 
@@ -141,17 +140,13 @@ def _robot_names(db: Session) -> dict[int, str]:
 def jobs_page(request: Request, db: SessionDep, user: PageUser) -> Response:
     if user is None:
         return _login(request)
-    from sqlalchemy import select
-
-    from app.models import Job
-
     recs = queries.recalibrations(db)
     jobs = list(db.scalars(select(Job).order_by(Job.id.desc()).limit(100)))
     return _render(
         request,
         "jobs.html",
         user,
-        recalibrations=[(r, progress(r)) for r in recs],
+        recalibrations=[(r, recalibration.positions_progress(r)) for r in recs],
         jobs=jobs,
         robots=_robot_names(db),
     )
@@ -164,6 +159,7 @@ def job_page(request: Request, recalibration_id: int, db: SessionDep, user: Page
     rec = db.get(Recalibration, recalibration_id)
     if rec is None:
         return _not_found(request, user, f"recalibration job {recalibration_id}")
+    out = recalibration.describe(db, rec)  # the same words and verdict as the API
     validation = rec.validation or None
     errors_after = list((validation or {}).get("errors_after_mm") or [])
     return _render(
@@ -171,10 +167,9 @@ def job_page(request: Request, recalibration_id: int, db: SessionDep, user: Page
         "job.html",
         user,
         rec=rec,
+        out=out,
+        is_admin=user.role == "admin",
         robot=db.get(Robot, rec.robot_id),
-        position=current_position(rec),
-        step_text=next_step(rec),
-        progress=progress(rec),
         validation=validation,
         histogram=svg.histogram(errors_after),
     )
