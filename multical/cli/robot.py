@@ -79,7 +79,9 @@ def cmd_show(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    r = sub.add_parser("robot", help="import, export and show robot description files")
+    r = sub.add_parser(
+        "robot", help="robot description files: import a URDF or DH table, export URDF, show"
+    )
     rs = r.add_subparsers(dest="robot_command", required=True)
     i = rs.add_parser("import", help="a URDF or a DH table -> multical.robot/1 JSON")
     i.add_argument("urdf", nargs="?", help="URDF file")
