@@ -32,7 +32,7 @@ def _username(db: Session, user_id: int | None) -> str | None:
     return user.username if user else None
 
 
-def alarm_out(db: Session, alarm: Alarm) -> AlarmOut:
+def alarm_out(db: Session, alarm: Alarm, recalibration_id: int | None = None) -> AlarmOut:
     comments = db.execute(
         select(AlarmComment, User.username)
         .outerjoin(User, User.id == AlarmComment.user_id)
@@ -58,6 +58,7 @@ def alarm_out(db: Session, alarm: Alarm) -> AlarmOut:
         check_id=alarm.check_id,
         last_check_id=alarm.last_check_id,
         comments=[CommentOut(at=c.at, username=name, text=c.text) for c, name in comments],
+        recalibration_id=recalibration_id,
     )
 
 
@@ -83,13 +84,15 @@ def list_alarms(
         if value is not None:
             stmt = stmt.where(col == value)
     out = paginate(db, stmt, page.limit, page.offset)
-    out["items"] = [alarm_out(db, a) for a in out["items"]]
+    proposed = service.proposed_recalibrations(db, [a.id for a in out["items"]])
+    out["items"] = [alarm_out(db, a, proposed.get(a.id)) for a in out["items"]]
     return out
 
 
 @router.get("/alarms/{alarm_id}", response_model=AlarmOut)
 def get_alarm(alarm_id: Id, db: SessionDep, user: CurrentViewer) -> AlarmOut:
-    return alarm_out(db, service.get(db, alarm_id))
+    alarm = service.get(db, alarm_id)
+    return alarm_out(db, alarm, service.proposed_recalibrations(db, [alarm.id]).get(alarm.id))
 
 
 @router.post("/alarms/{alarm_id}/acknowledge", response_model=AlarmOut)

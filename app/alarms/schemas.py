@@ -36,6 +36,9 @@ class AlarmOut(BaseModel):
     check_id: int | None
     last_check_id: int | None
     comments: list[CommentOut] = Field(default_factory=list)
+    recalibration_id: int | None = Field(
+        None, description="the recalibration this alarm proposed (dashboard: /jobs/{id})"
+    )
 
 
 class AlarmAction(Strict):

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from sqlalchemy import select
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from app import audit
@@ -27,6 +27,7 @@ from app.models import (
     CheckResult,
     MonitorState,
     Notification,
+    Recalibration,
     Robot,
     User,
     utcnow,
@@ -199,6 +200,18 @@ def get(db: Session, alarm_id: int) -> Alarm:
     if alarm is None:
         raise not_found(f"alarm {alarm_id}", "path.alarm_id")
     return alarm
+
+
+def proposed_recalibrations(db: Session, alarm_ids: list[int]) -> dict[int, int]:
+    """alarm id -> the recalibration it proposed (the newest), in one query for a page."""
+    if not alarm_ids:
+        return {}
+    rows = db.execute(
+        select(Recalibration.alarm_id, func.max(Recalibration.id))
+        .where(Recalibration.alarm_id.in_(alarm_ids))
+        .group_by(Recalibration.alarm_id)
+    ).all()
+    return {int(a): int(r) for a, r in rows if a is not None}
 
 
 def comment(db: Session, alarm: Alarm, user: User | None, text: str) -> AlarmComment:

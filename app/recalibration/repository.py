@@ -122,18 +122,6 @@ def of_candidate(db: Session, version_id: int) -> Recalibration | None:
     )
 
 
-def proposed_by_alarms(db: Session, alarm_ids: list[int]) -> dict[int, int]:
-    """alarm id -> the id of the recalibration it proposed (the newest)."""
-    if not alarm_ids:
-        return {}
-    rows = db.execute(
-        select(Recalibration.alarm_id, func.max(Recalibration.id))
-        .where(Recalibration.alarm_id.in_(alarm_ids))
-        .group_by(Recalibration.alarm_id)
-    ).all()
-    return {int(a): int(r) for a, r in rows if a is not None}
-
-
 def username(db: Session, user_id: int | None) -> str | None:
     if user_id is None:
         return None

@@ -23,10 +23,12 @@ from fastapi.testclient import TestClient
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from app.models import AuditEntry, ParameterVersion, Recalibration
+from app.models import Alarm, AuditEntry, ParameterVersion, Recalibration
 from app.models.jobs import JobPurpose, RecalibrationState
+from app.models.monitoring import AlarmKind, AlarmLevel
 from app.monitoring import service as monitoring
 from app.recalibration import compute
+from app.recalibration import service as recalibration
 from app.robots import service as robots
 from app.robots.schemas import ParameterVersionCreate
 from app.sessions.service import new_gateway_session
@@ -245,3 +247,36 @@ def test_the_job_page_states_the_verdict_and_offers_no_approval_of_a_failure(
     html = _page(client, "operator", f"/jobs/{passed.id}")
     assert 'id="verdict-result">PASSED<' in html and "Approve and activate" in html
     assert "Validation PASSED (after: RMS" in html and "warning 0.300 mm" in html
+
+
+def test_an_alarm_links_the_recalibration_it_proposed(
+    client: TestClient, world: World, db: Session
+) -> None:
+    robot, cell = world.robots["A"], world.cells["A"]
+    fixture = robots.current_fixture(db, cell.id)
+    assert fixture is not None
+    fixture.base_origin_mm, fixture.base_yaw_deg = [600.0, -100.0, -200.0], 0.0
+    alarm = Alarm(cell_id=cell.id, robot_id=robot.id, kind=AlarmKind.ROBOT, level=AlarmLevel.ALARM)
+    other = Alarm(
+        cell_id=cell.id, robot_id=robot.id, kind=AlarmKind.DEVICE, level=AlarmLevel.WARNING
+    )
+    db.add_all([alarm, other])
+    db.flush()
+    recal = recalibration.propose_for_alarm(db, None, robot, alarm.id)
+    assert recal is not None and recal.alarm_id == alarm.id
+    # a second alarm-level alarm proposes nothing while one is open
+    assert recalibration.propose_for_alarm(db, None, robot, other.id) is None
+    db.commit()
+    viewer = world.auth("viewer")
+    assert client.get(f"/api/v1/alarms/{alarm.id}", headers=viewer).json()["recalibration_id"] == (
+        recal.id
+    )
+    listed = {
+        a["id"]: a["recalibration_id"]
+        for a in client.get("/api/v1/alarms", headers=viewer).json()["items"]
+    }
+    assert listed == {alarm.id: recal.id, other.id: None}
+    shown = client.get(f"/api/v1/recalibrations/{recal.id}", headers=viewer).json()
+    assert shown["alarm_id"] == alarm.id and shown["state"] == "planning"
+    html = _page(client, "viewer", f"/jobs/{recal.id}")
+    assert f'href="/alarms?state=all#alarm-{alarm.id}"' in html
