@@ -47,6 +47,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "multical.cli.gateway",
         "the OPC UA bridge between a cell's PLC and the service",
     ),
+    "robot": (
+        "multical.cli.robot",
+        "robot description files: import a URDF or DH table, export URDF, show",
+    ),
     "simulate-demo": (
         "multical.cli.identify",
         "simulate, calibrate and validate TX90 cells offline; print before/after",
