@@ -20,9 +20,9 @@ from app.dashboard.context import PageUser
 from app.dashboard.filters import AlarmQuery, JobQuery, SessionQuery
 from app.dashboard.outlook import outlook
 from app.dashboard.render import templates
-from app.dashboard.steps import current_position, next_step, progress
 from app.deps import SessionDep
 from app.models import MeasurementSession, Recalibration, Robot, User
+from app.recalibration import service as recalibration
 
 router = APIRouter()
 
@@ -113,8 +113,6 @@ def alarms_page(request: Request, db: SessionDep, user: PageUser) -> Response:
 
 
 def _robot_names(db: Session) -> dict[int, str]:
-    from sqlalchemy import select
-
     return {r.id: r.name for r in db.scalars(select(Robot))}
 
 
@@ -128,7 +126,7 @@ def jobs_page(request: Request, db: SessionDep, user: PageUser) -> Response:
         request,
         "jobs.html",
         user,
-        recalibrations=[(r, progress(r)) for r in recs.items],
+        recalibrations=[(r, recalibration.positions_progress(r)) for r in recs.items],
         jobs=lists.jobs(db, q),
         routine_total=lists.routine_count(db),
         q=q,
@@ -144,6 +142,7 @@ def job_page(request: Request, recalibration_id: int, db: SessionDep, user: Page
     rec = db.get(Recalibration, recalibration_id)
     if rec is None:
         return _not_found(request, user, f"recalibration job {recalibration_id}")
+    out = recalibration.describe(db, rec)  # the same words and verdict as the API
     validation = rec.validation or None
     errors_after = list((validation or {}).get("errors_after_mm") or [])
     return _render(
@@ -151,10 +150,9 @@ def job_page(request: Request, recalibration_id: int, db: SessionDep, user: Page
         "job.html",
         user,
         rec=rec,
+        out=out,
+        is_admin=user.role == "admin",
         robot=db.get(Robot, rec.robot_id),
-        position=current_position(rec),
-        step_text=next_step(rec),
-        progress=progress(rec),
         validation=validation,
         histogram=svg.histogram(errors_after),
     )
