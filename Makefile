@@ -3,7 +3,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test test-slow test-fast test-all lint bench setup serve bench-ingest bench-fleet fuzz
+.PHONY: demo test test-slow test-fast test-under-load test-all lint bench setup serve bench-ingest bench-fleet fuzz
 
 $(BIN)/multical: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -33,9 +33,14 @@ test: lint
 test-slow: setup
 	$(BIN)/pytest -q -m slow
 
-## test-fast: lint, then the tests without the `slow` marker
-test-fast: lint
-	$(BIN)/pytest -m "not slow" -q
+## test-fast: the library's tests alone (multical/: no service, no browser, no lint)
+SERVICE_TESTS := --ignore=tests/app --ignore=tests/dashboard --ignore=tests/docker
+test-fast: setup
+	$(BIN)/pytest -q -m "not slow" $(SERVICE_TESTS)
+
+## test-under-load: test's tests with a CPU hog on every core (stress-ng if installed, else busy loops)
+test-under-load: setup
+	$(BIN)/python tests/underload.py -- $(BIN)/pytest -q -m "not slow"
 
 ## test-all: test, then test-slow
 test-all: test test-slow

@@ -85,7 +85,10 @@ class Plant:
 
 @dataclass
 class Handle:
-    """One virtual cell and its server-side ids; ``jobs`` maps job id -> simulated time."""
+    """One virtual cell and its server-side ids; ``jobs`` maps job id -> simulated time.
+
+    :meth:`bump_after_next_job` moves the device (``config.bump_mm``) at a state point: when
+    the cell has finished its next job, between two jobs, whatever the machine's speed."""
 
     name: str
     cell_id: int
@@ -95,6 +98,16 @@ class Handle:
     jobs: dict[int, float] = field(default_factory=dict)
     thread: threading.Thread | None = None
     stop: threading.Event = field(default_factory=threading.Event)
+    bump_armed: threading.Event = field(default_factory=threading.Event)
+
+    def bump_after_next_job(self) -> None:
+        self.bump_armed.set()
+
+    def job_finished(self, job_id: int) -> None:
+        """Called in the cell's thread as each job ends (before the cell asks for the next)."""
+        self.jobs.setdefault(job_id, self.vc.t_s)
+        if self.bump_armed.is_set() and self.vc.physics.bump_at_s is None:
+            self.vc.physics.bump_at_s = self.vc.t_s  # every reading from now on is bumped
 
     def start(self) -> None:
         self.stop.clear()
@@ -132,9 +145,9 @@ def arrange_cell(
     handle = Handle(name, cell["id"], robot["id"], secret, None)  # type: ignore[arg-type]
 
     def log(line: str) -> None:
-        m = re.search(r"job (\d+)", line)
+        m = re.search(r"job (\d+) \w+ @\d+: ", line)  # the line VirtualCell logs as a job ends
         if m:
-            handle.jobs.setdefault(int(m.group(1)), handle.vc.t_s)
+            handle.job_finished(int(m.group(1)))
 
     client = GatewayClient(plant.url, secret)
     handle.vc = VirtualCell(config, client, log=log)

@@ -6,14 +6,13 @@ IntegrityError path; SQLite: it blocks at BEGIN IMMEDIATE and finds the batch)."
 from __future__ import annotations
 
 import threading
-import time
 from pathlib import Path
 from typing import Any
 
 import pytest
 from appdbs import BACKENDS, drop_database, new_database
 from conftest import FIXTURE_MM
-from sqlalchemy import func, select
+from sqlalchemy import event, func, select
 
 from app.db import Database, make_engine, unit_of_work
 from app.gateway.schemas import IngestOut, ReadingIn
@@ -62,8 +61,22 @@ def test_second_post_waits_and_stores_nothing(backend: str, tmp_path: Path) -> N
             for t in targets
         ]
         stored_uncommitted, release = threading.Event(), threading.Event()
+        second_waits = threading.Event()
         results: dict[str, IngestOut] = {}
         errors: list[BaseException] = []
+        committed: list[str] = []
+
+        @event.listens_for(database.engine, "before_cursor_execute")
+        def _second_sends(conn: Any, cursor: Any, statement: str, *args: Any) -> None:
+            # the statement the second post waits in: SQLite's write lock at BEGIN, the unique
+            # index of the batch row on PostgreSQL
+            waits_in = ("BEGIN IMMEDIATE", "INSERT INTO ingest_batches")
+            if threading.current_thread().name == "second" and statement.startswith(waits_in):
+                second_waits.set()
+
+        @event.listens_for(database.engine, "commit")
+        def _commits(conn: Any) -> None:
+            committed.append(threading.current_thread().name)
 
         def post(name: str, hold: bool) -> None:
             try:
@@ -78,17 +91,17 @@ def test_second_post_waits_and_stores_nothing(backend: str, tmp_path: Path) -> N
                 errors.append(exc)
                 stored_uncommitted.set()
 
-        first = threading.Thread(target=post, args=("first", True))
+        first = threading.Thread(target=post, args=("first", True), name="first")
         first.start()
         assert stored_uncommitted.wait(30)
-        second = threading.Thread(target=post, args=("second", False))
+        second = threading.Thread(target=post, args=("second", False), name="second")
         second.start()
-        time.sleep(0.5)
-        assert second.is_alive(), "the second post did not wait for the first"
+        assert second_waits.wait(30), "the second post never reached the database"
         release.set()
         first.join(30)
         second.join(30)
         assert not errors, errors
+        assert committed == ["first", "second"], "the second post did not wait for the first"
         a, b = results["first"], results["second"]
         assert (a.replayed, b.replayed) == (False, True)
         assert a.reading_ids == b.reading_ids and a.stored == b.stored == 5

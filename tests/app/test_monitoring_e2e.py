@@ -92,13 +92,18 @@ def test_drift_alarm_recalibration_and_bump(plant: Plant) -> None:
     drift = arrange_cell(plant, op, "drift", CellConfig(
         seed=11, drift_deg_per_h={"theta2": 0.02, "theta3": -0.016}, **FAST,
     ))  # fmt: skip
+    # the bump comes at a state point (below), not at a simulated time that a slow machine
+    # could reach inside the commissioning
     bump = arrange_cell(plant, op, "bump", CellConfig(
-        seed=12, bump_at_s=4 * 3600.0, bump_mm=(0.45, -0.4, 0.2), **FAST,
+        seed=12, bump_mm=(0.45, -0.4, 0.2), **FAST,
     ))  # fmt: skip
     for h in (drift, bump):
         h.start()
     try:
         first = {h.name: _commission(op, h) for h in (drift, bump)}
+        # the device is bumped after its check baseline (the commissioning's validation
+        # readings) is taken: when the cell ends its next job
+        bump.bump_after_next_job()
         for name, end in first.items():
             v = end["validation"]
             assert v["after_max_mm"] < WARNING_MM, (name, v)

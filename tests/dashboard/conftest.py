@@ -49,6 +49,9 @@ def page(browser: object, live: LiveServer) -> Iterator[object]:
     context = browser.new_context(  # type: ignore[attr-defined]
         viewport={"width": 1280, "height": 800}, base_url=live.url
     )
+    # a generous deadline (Playwright's default is 30 s) that only ends a hung test: the tests
+    # wait for states, and a busy machine (make test-under-load) may take long to reach them
+    context.set_default_timeout(120_000)
     pg = context.new_page()
     pg.on("dialog", lambda d: d.accept())
     yield pg

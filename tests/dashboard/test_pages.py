@@ -134,11 +134,16 @@ def test_thresholds_are_edited_through_the_api(page: Any, fleet: Fleet) -> None:
     login(page, next_path=f"/robots/{rid}")
     page.get_by_label("Warning level (mm)").fill("0.25")
     page.get_by_label("Alarm level (mm)").fill("0.45")
-    page.get_by_role("button", name="Save thresholds").click()
-    page.wait_for_load_state("load")
-    page.wait_for_function(
-        "document.querySelector('#warning_level_mm').value === '0.25'", timeout=10_000
-    )
+    # wait for the save's answer and the reload it triggers (data-reload), not for the field
+    # the test itself just filled in
+    saved = f"/api/v1/robots/{rid}"
+    with (
+        page.expect_response(lambda r: r.request.method == "PATCH" and r.url.endswith(saved)) as r,
+        page.expect_navigation(),
+    ):
+        page.get_by_role("button", name="Save thresholds").click()
+    assert r.value.ok, r.value.status
+    assert page.get_by_label("Warning level (mm)").input_value() == "0.25"  # as reloaded
     with fleet.client() as c:
         robot = c.get(f"/api/v1/robots/{rid}").json()
     assert (robot["warning_level_mm"], robot["alarm_level_mm"]) == (0.25, 0.45)
