@@ -8,7 +8,7 @@ and a year of daily checks (73 000 check jobs and results), and 20 open alarms, 
 bulk inserts. Then, in process through the ASGI app (Starlette's TestClient, a logged-in
 cookie): the fleet page, a robot page and the trend endpoint, each timed as the median of
 several requests; side by side with the fleet data gathered the obvious way (a few queries per
-cell, ``queries.fleet_naive``) against the one statement the page uses (``queries.fleet``),
+cell, ``fleet_naive`` here) against the one statement the page uses (``queries.fleet``),
 and a static file through the same app as the floor.
 """
 
@@ -22,6 +22,7 @@ import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from sqlalchemy import insert, select
 
@@ -105,6 +106,36 @@ def median_ms(fn: Callable[[], object], rounds: int) -> float:
     return statistics.median(times)
 
 
+def fleet_naive(db: Any) -> list[Any]:
+    """The fleet page's data the obvious way, a few queries per cell (the baseline)."""
+    from app.dashboard.queries import OPEN_STATES, SPARK_N, FleetRow
+    from app.models import Alarm, Cell, CheckResult, Robot
+
+    out = []
+    for cell in db.scalars(select(Cell).order_by(Cell.name)):
+        robot = db.scalar(select(Robot).where(Robot.cell_id == cell.id))
+        row = FleetRow(cell, robot)
+        if robot is not None:
+            checks = list(
+                db.scalars(
+                    select(CheckResult)
+                    .where(CheckResult.robot_id == robot.id, CheckResult.is_baseline.is_(False))
+                    .order_by(CheckResult.evaluated_at.desc())
+                    .limit(SPARK_N)
+                )
+            )[::-1]
+            row.last_check = checks[-1] if checks else None
+            row.drift_mm = [c.robot_drift_mm or 0.0 for c in checks]
+        alarms = list(
+            db.scalars(select(Alarm).where(Alarm.cell_id == cell.id, Alarm.state.in_(OPEN_STATES)))
+        )
+        row.open_alarms = len(alarms)
+        levels = {a.level for a in alarms}
+        row.worst_open = "alarm" if "alarm" in levels else ("warning" if levels else None)
+        out.append(row)
+    return out
+
+
 def run(rounds: int) -> list[tuple[str, float, str]]:
     from fastapi.testclient import TestClient
 
@@ -125,10 +156,8 @@ def run(rounds: int) -> list[tuple[str, float, str]]:
     out: list[tuple[str, float, str]] = []
     with database.read_sessions() as db:
         fast = median_ms(lambda: queries.fleet(db), rounds)
-        slow = median_ms(lambda: queries.fleet_naive(db), rounds)
-        assert [r.drift_mm for r in queries.fleet(db)] == [
-            r.drift_mm for r in queries.fleet_naive(db)
-        ]
+        slow = median_ms(lambda: fleet_naive(db), rounds)
+        assert [r.drift_mm for r in queries.fleet(db)] == [r.drift_mm for r in fleet_naive(db)]
     out.append(("fleet data, one statement of per-robot LIMITs (the page's)", fast, ""))
     out.append(("fleet data, per-cell queries (baseline)", slow, f"{slow / fast:.1f}x slower"))
     with TestClient(create_app(settings, database)) as client:

@@ -6,7 +6,7 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Query
 from sqlalchemy import select
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import joinedload, selectinload
 
 from app.alarms import service
 from app.alarms.schemas import (
@@ -18,27 +18,22 @@ from app.alarms.schemas import (
     NotificationOut,
 )
 from app.deps import CurrentOperator, CurrentViewer, PageDep, QueueDep, SessionDep, SettingsDep
-from app.models import Alarm, AlarmComment, Notification, User
+from app.models import Alarm, AlarmComment, Notification
 from app.pagination import Page, paginate
 from app.schemas import Id
 
 router = APIRouter(prefix="/api/v1", tags=["alarms"])
 
 
-def _username(db: Session, user_id: int | None) -> str | None:
-    if user_id is None:
-        return None
-    user = db.get(User, user_id)
-    return user.username if user else None
+# what alarm_out reads, loaded with the page: three statements for any number of alarms
+LIST_OPTIONS = (
+    joinedload(Alarm.acknowledged_by),
+    joinedload(Alarm.cleared_by),
+    selectinload(Alarm.comments).joinedload(AlarmComment.user),
+)
 
 
-def alarm_out(db: Session, alarm: Alarm) -> AlarmOut:
-    comments = db.execute(
-        select(AlarmComment, User.username)
-        .outerjoin(User, User.id == AlarmComment.user_id)
-        .where(AlarmComment.alarm_id == alarm.id)
-        .order_by(AlarmComment.id)
-    ).all()
+def alarm_out(alarm: Alarm) -> AlarmOut:
     return AlarmOut(
         id=alarm.id,
         cell_id=alarm.cell_id,
@@ -51,13 +46,16 @@ def alarm_out(db: Session, alarm: Alarm) -> AlarmOut:
         sets_stop_flag=alarm.sets_stop_flag,
         raised_at=alarm.raised_at,
         acknowledged_at=alarm.acknowledged_at,
-        acknowledged_by=_username(db, alarm.acknowledged_by_id),
+        acknowledged_by=alarm.acknowledged_by.username if alarm.acknowledged_by else None,
         cleared_at=alarm.cleared_at,
-        cleared_by=_username(db, alarm.cleared_by_id),
+        cleared_by=alarm.cleared_by.username if alarm.cleared_by else None,
         condition_cleared_at=alarm.condition_cleared_at,
         check_id=alarm.check_id,
         last_check_id=alarm.last_check_id,
-        comments=[CommentOut(at=c.at, username=name, text=c.text) for c, name in comments],
+        comments=[
+            CommentOut(at=c.at, username=c.user.username if c.user else None, text=c.text)
+            for c in alarm.comments
+        ],
     )
 
 
@@ -74,7 +72,7 @@ def list_alarms(
     robot_id: Annotated[Id | None, Query()] = None,
     kind: Annotated[Literal["robot", "device"] | None, Query()] = None,
 ) -> dict[str, Any]:
-    stmt = select(Alarm).order_by(Alarm.id.desc())
+    stmt = select(Alarm).options(*LIST_OPTIONS).order_by(Alarm.id.desc())
     if state == "open":
         stmt = stmt.where(Alarm.state.in_(service.OPEN_STATES))
     elif state is not None:
@@ -83,13 +81,13 @@ def list_alarms(
         if value is not None:
             stmt = stmt.where(col == value)
     out = paginate(db, stmt, page.limit, page.offset)
-    out["items"] = [alarm_out(db, a) for a in out["items"]]
+    out["items"] = [alarm_out(a) for a in out["items"]]
     return out
 
 
 @router.get("/alarms/{alarm_id}", response_model=AlarmOut)
 def get_alarm(alarm_id: Id, db: SessionDep, user: CurrentViewer) -> AlarmOut:
-    return alarm_out(db, service.get(db, alarm_id))
+    return alarm_out(service.get(db, alarm_id))
 
 
 @router.post("/alarms/{alarm_id}/acknowledge", response_model=AlarmOut)
@@ -102,7 +100,7 @@ def acknowledge(
     settings: SettingsDep,
 ) -> AlarmOut:
     alarm = service.acknowledge(db, queue, settings, service.get(db, alarm_id), user, body.comment)
-    return alarm_out(db, alarm)
+    return alarm_out(alarm)
 
 
 @router.post("/alarms/{alarm_id}/clear", response_model=AlarmOut)
@@ -120,14 +118,14 @@ def clear(
         db, queue, settings, service.get(db, alarm_id), user, body.comment,
         rebaseline=body.rebaseline,
     )  # fmt: skip
-    return alarm_out(db, alarm)
+    return alarm_out(alarm)
 
 
 @router.post("/alarms/{alarm_id}/comments", response_model=AlarmOut, status_code=201)
 def add_comment(alarm_id: Id, body: CommentIn, db: SessionDep, user: CurrentOperator) -> AlarmOut:
     alarm = service.get(db, alarm_id)
     service.comment(db, alarm, user, body.text)
-    return alarm_out(db, alarm)
+    return alarm_out(alarm)
 
 
 @router.get("/alarms/{alarm_id}/notifications", response_model=list[NotificationOut])

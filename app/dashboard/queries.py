@@ -95,33 +95,6 @@ def fleet(db: Session) -> list[FleetRow]:
     return list(rows.values())
 
 
-def fleet_naive(db: Session) -> list[FleetRow]:
-    """The same page data the obvious way, a few queries per cell (the benchmark baseline)."""
-    out = []
-    for cell in db.scalars(select(Cell).order_by(Cell.name)):
-        robot = db.scalar(select(Robot).where(Robot.cell_id == cell.id))
-        row = FleetRow(cell, robot)
-        if robot is not None:
-            checks = list(
-                db.scalars(
-                    select(CheckResult)
-                    .where(CheckResult.robot_id == robot.id, CheckResult.is_baseline.is_(False))
-                    .order_by(CheckResult.evaluated_at.desc())
-                    .limit(SPARK_N)
-                )
-            )[::-1]
-            row.last_check = checks[-1] if checks else None
-            row.drift_mm = [c.robot_drift_mm or 0.0 for c in checks]
-        alarms = list(
-            db.scalars(select(Alarm).where(Alarm.cell_id == cell.id, Alarm.state.in_(OPEN_STATES)))
-        )
-        row.open_alarms = len(alarms)
-        levels = {a.level for a in alarms}
-        row.worst_open = "alarm" if "alarm" in levels else ("warning" if levels else None)
-        out.append(row)
-    return out
-
-
 def checks(db: Session, robot_id: int, limit: int = 50) -> list[CheckResult]:
     return list(
         db.scalars(

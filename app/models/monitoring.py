@@ -6,8 +6,9 @@ import datetime as dt
 from typing import Any
 
 from sqlalchemy import CheckConstraint, ForeignKey, Index, String, UniqueConstraint, text
-from sqlalchemy.orm import Mapped, mapped_column
+from sqlalchemy.orm import Mapped, mapped_column, relationship
 
+from app.models.auth import User
 from app.models.base import Base, utcnow
 
 
@@ -65,6 +66,16 @@ class Alarm(Base):
     )
     condition_cleared_at: Mapped[dt.datetime | None]
 
+    # read paths (viewonly: the *_id columns are what the services write); a list loads them
+    # with its page (app.alarms.endpoints.LIST_OPTIONS), not one query per alarm
+    acknowledged_by: Mapped[User | None] = relationship(
+        foreign_keys=[acknowledged_by_id], viewonly=True
+    )
+    cleared_by: Mapped[User | None] = relationship(foreign_keys=[cleared_by_id], viewonly=True)
+    comments: Mapped[list[AlarmComment]] = relationship(
+        order_by="AlarmComment.id", viewonly=True
+    )
+
 
 class AlarmComment(Base):
     __tablename__ = "alarm_comments"
@@ -74,6 +85,8 @@ class AlarmComment(Base):
     user_id: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"))
     text: Mapped[str] = mapped_column(String(2000))
     at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+
+    user: Mapped[User | None] = relationship(viewonly=True)
 
 
 class Notification(Base):

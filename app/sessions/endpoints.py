@@ -18,9 +18,9 @@ from app.sessions.schemas import ReadingOut, SessionKind, SessionOut, SessionUpl
 router = APIRouter(prefix="/api/v1", tags=["sessions"])
 
 
-def _out(db: Any, ms: MeasurementSession) -> SessionOut:
+def _out(db: Any, ms: MeasurementSession, n_readings: int | None = None) -> SessionOut:
     out = SessionOut.model_validate(ms)
-    out.n_readings = service.n_readings(db, ms.id)
+    out.n_readings = service.n_readings(db, ms.id) if n_readings is None else n_readings
     return out
 
 
@@ -41,7 +41,8 @@ def list_sessions(
     if kind is not None:
         stmt = stmt.where(MeasurementSession.kind == kind)
     out = paginate(db, stmt, page.limit, page.offset)
-    out["items"] = [_out(db, ms) for ms in out["items"]]
+    counts = service.n_readings_of(db, [ms.id for ms in out["items"]])
+    out["items"] = [_out(db, ms, counts[ms.id]) for ms in out["items"]]
     return out
 
 

@@ -113,6 +113,16 @@ def n_readings(db: Session, session_id: int) -> int:
     return db.scalar(select(func.count()).where(Reading.session_id == session_id)) or 0
 
 
+def n_readings_of(db: Session, session_ids: list[int]) -> dict[int, int]:
+    """Readings per session for a page of sessions, in one statement (0 for none)."""
+    counts = db.execute(
+        select(Reading.session_id, func.count())
+        .where(Reading.session_id.in_(session_ids))
+        .group_by(Reading.session_id)
+    )
+    return {**dict.fromkeys(session_ids, 0), **{sid: int(n) for sid, n in counts}}
+
+
 def export(db: Session, ms: MeasurementSession) -> dict[str, Any]:
     """The session as multical.session/1 (readings in the order received)."""
     readings = db.scalars(

@@ -46,7 +46,7 @@ class Server:
         self.proc: subprocess.Popen[bytes] | None = None
         self.starts = 0
 
-    def start(self, timeout_s: float = 60.0) -> Server:
+    def start(self, timeout_s: float = 300.0) -> Server:
         args = [sys.executable, "-m", "multical.cli", "serve", "--port", str(self.port)]
         args += ["--log-level", self.log_level] + ([] if self.migrate else ["--no-migrate"])
         with open(self.log, "a") as log:

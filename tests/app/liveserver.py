@@ -9,6 +9,9 @@ from pathlib import Path
 from app.system.process import ProcessError, ServeProcess, run_multical
 
 SECRET = "live-test-secret-0123456789"
+# Deadlines for a server to come up and for an admin command: generous, they only end a hung
+# test (with every core busy, make test-under-load, a start can take over a minute)
+START_S = 300.0
 
 
 def free_port() -> int:
@@ -29,7 +32,7 @@ def service_env(database_url: str, data_dir: Path) -> dict[str, str]:
 
 
 def multical(env: dict[str, str], *args: str, stdin: str = "") -> str:
-    return run_multical(env, *args, stdin=stdin, timeout_s=60)
+    return run_multical(env, *args, stdin=stdin, timeout_s=START_S)
 
 
 class LiveServer(ServeProcess):
@@ -46,7 +49,7 @@ class LiveServer(ServeProcess):
         )  # fmt: skip
         self.log = self.log_path
         try:
-            self.wait_healthy(60.0)
+            self.wait_healthy(START_S)
         except ProcessError:
             self.stop()
             raise

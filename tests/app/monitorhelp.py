@@ -17,7 +17,7 @@ from typing import Any
 
 import httpx
 import numpy as np
-from liveserver import free_port, multical, service_env
+from liveserver import START_S, free_port, multical, service_env
 
 from app.demo.plant import provision_cell
 from app.system.process import ServeProcess
@@ -60,7 +60,7 @@ class Plant:
         )  # fmt: skip
         self.procs = [server.proc]
         self.procs += [self._spawn(i, "worker", "--threads", "2") for i in range(self.n_workers)]
-        server.wait_healthy(60.0)
+        server.wait_healthy(START_S)
 
     def kill(self) -> None:
         for p in self.procs:
