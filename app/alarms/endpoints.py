@@ -33,14 +33,14 @@ LIST_OPTIONS = (
 )
 
 
-def alarm_out(alarm: Alarm) -> AlarmOut:
+def alarm_out(alarm: Alarm, recalibration_id: int | None = None) -> AlarmOut:
     return AlarmOut(
         id=alarm.id,
         cell_id=alarm.cell_id,
         robot_id=alarm.robot_id,
-        kind=alarm.kind,  # type: ignore[arg-type]
-        level=alarm.level,  # type: ignore[arg-type]
-        state=alarm.state,  # type: ignore[arg-type]
+        kind=alarm.kind,
+        level=alarm.level,
+        state=alarm.state,
         message=alarm.message,
         value_mm=alarm.value_mm,
         sets_stop_flag=alarm.sets_stop_flag,
@@ -56,6 +56,7 @@ def alarm_out(alarm: Alarm) -> AlarmOut:
             CommentOut(at=c.at, username=c.user.username if c.user else None, text=c.text)
             for c in alarm.comments
         ],
+        recalibration_id=recalibration_id,
     )
 
 
@@ -81,13 +82,15 @@ def list_alarms(
         if value is not None:
             stmt = stmt.where(col == value)
     out = paginate(db, stmt, page.limit, page.offset)
-    out["items"] = [alarm_out(a) for a in out["items"]]
+    proposed = service.proposed_recalibrations(db, [a.id for a in out["items"]])
+    out["items"] = [alarm_out(a, proposed.get(a.id)) for a in out["items"]]
     return out
 
 
 @router.get("/alarms/{alarm_id}", response_model=AlarmOut)
 def get_alarm(alarm_id: Id, db: SessionDep, user: CurrentViewer) -> AlarmOut:
-    return alarm_out(service.get(db, alarm_id))
+    alarm = service.get(db, alarm_id)
+    return alarm_out(alarm, service.proposed_recalibrations(db, [alarm.id]).get(alarm.id))
 
 
 @router.post("/alarms/{alarm_id}/acknowledge", response_model=AlarmOut)

@@ -26,7 +26,6 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg.lapack import dposv
 
-from multical.identify.design import pose_columns
 from multical.identify.identifiability import Identifiability, analyse
 from multical.identify.initial import InitialFrame, initial_frame
 from multical.identify.noise import NoiseModel
@@ -81,13 +80,42 @@ this (RMS, mm) perpendicular to it: aligned readings at one mounting position (u
 not fix it, whatever the nominal TCPs' mm scatter makes the design Jacobian suggest."""
 
 
+def _middle_eigenvalue(S: Array) -> float:
+    """Middle eigenvalue of a symmetric (3, 3) matrix, in closed form (Smith 1961: the
+    eigenvalues of ``q I + p B`` are ``q + 2 p cos(acos(det(B) / 2) / 3 + 2 pi k / 3)``)."""
+    (a, b, c), (_, d, e), (_, _, f) = S.tolist()
+    off = b * b + c * c + e * e
+    q = (a + d + f) / 3.0
+    if off == 0.0:
+        return sorted((a, d, f))[1]
+    p = math.sqrt(((a - q) ** 2 + (d - q) ** 2 + (f - q) ** 2 + 2.0 * off) / 6.0)
+    A, D, F = (a - q) / p, (d - q) / p, (f - q) / p
+    B, C, E = b / p, c / p, e / p
+    r = 0.5 * (A * (D * F - E * E) - B * (B * F - E * C) + C * (B * E - D * C))
+    phi = math.acos(min(1.0, max(-1.0, r))) / 3.0
+    largest = q + 2.0 * p * math.cos(phi)
+    smallest = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
+    return 3.0 * q - largest - smallest
+
+
 def unobservable_rotation_axes(p_W: Array) -> Array:
     """(m, 3) unit axes in W about which the readings p_W (n, 3) cannot fix W's orientation.
 
     Principal axes of the readings' spread; an axis is blind when the spread along both other
     axes is below MIN_LEVER_MM.
     """
-    centred = p_W - p_W.mean(axis=0)
+    n = max(len(p_W), 1)
+    centred = p_W - np.add.reduce(p_W, axis=0) / n  # = p_W.mean(axis=0), without its wrapper
+    # Screen with the (3, 3) scatter's middle eigenvalue in closed form (an SVD or eigvalsh
+    # call costs ~10x more here): no axis is blind when the second-largest spread clears the
+    # limit by 10 % plus 1e-6 of the largest eigenvalue (the closed form's error was below
+    # 1e-8 of it on 20,000 random and degenerate matrices); otherwise decide (and name the
+    # axes) from the SVD as always.
+    if len(p_W) >= 3:
+        S = centred.T @ centred
+        margin = n * (1.1 * MIN_LEVER_MM) ** 2 + 1e-6 * float(np.trace(S))
+        if _middle_eigenvalue(S) > margin:
+            return np.zeros((0, 3))
     _, sv, Vt = np.linalg.svd(centred, full_matrices=False)
     rms = np.zeros(3)
     rms[: sv.size] = sv / np.sqrt(max(len(p_W), 1))
@@ -171,14 +199,31 @@ class _Problem:
         n, k = self.n, len(self.cols)
         J = np.empty((n, 3, k + 6))
         J[:, :, :k] = Je_full[self.cols].T  # (k, 3, n) -> (n, 3, k)
-        J[:, :, k:] = pose_columns(self.p_W @ R.T if w_base is None else w_base)
+        _set_pose_columns(J, self.p_W @ R.T if w_base is None else w_base)
         J2 = J.reshape(3 * n, k + 6)
         return self.weigh(J2) if weighted else J2
 
 
+_SKEW = np.zeros((3, 9))
+"""``w @ _SKEW`` is ``[w]_x`` (flattened row-major) for rows w (n, 3): one small GEMM whose
+every output is one of w's entries times +-1 plus zeros, so exactly the matrix that
+:func:`~multical.identify.design.pose_columns` writes entry by entry."""
+_SKEW[2, 1], _SKEW[1, 2], _SKEW[2, 3] = -1.0, 1.0, 1.0
+_SKEW[0, 5], _SKEW[1, 6], _SKEW[0, 7] = -1.0, -1.0, 1.0
+_MINUS_I = -np.eye(3)
+
+
+def _set_pose_columns(J: Array, w_base: Array) -> None:
+    """Write the pose columns (omega, v) into the last 6 columns of J (n, 3, k + 6) for
+    readings at ``w_base`` (n, 3) = R p_W, mm (``design.pose_columns``, in three numpy calls)."""
+    n, _, p = J.shape
+    J[:, :, p - 6 : p - 3] = (w_base @ _SKEW).reshape(n, 3, 3)
+    J[:, :, p - 3 :] = _MINUS_I
+
+
 def _rotation(omega: Array) -> Array:
     """Rodrigues for one small rotation vector (the hot path; exp_so3 handles batches)."""
-    x, y, z = (float(v) for v in omega)
+    x, y, z = omega.tolist()
     theta2 = x * x + y * y + z * z
     if theta2 < 1e-16:
         a, b = 1.0 - theta2 / 6.0, 0.5 - theta2 / 24.0
@@ -199,8 +244,10 @@ def _retract(e: Array, R: Array, t: Array, delta: Array, k: int) -> tuple[Array,
     return e + delta[:k], _rotation(delta[k : k + 3]) @ R, t + delta[k + 3 :]
 
 
-def _spd_solve(A: Array, b: Array) -> Array:
-    """Solve A x = b for symmetric positive definite A (LAPACK dposv: no wrapper overhead)."""
+def spd_solve(A: Array, b: Array) -> Array:
+    """Solve A x = b for symmetric positive definite A (p, p), b (p,) or (p, m): one Cholesky
+    factorisation (LAPACK dposv, called directly: ``scipy.linalg.solve``'s checks cost more
+    than the solve at these sizes). Raises LinAlgError where A is not positive definite."""
     _, x, info = dposv(A, b)
     if info != 0:
         raise np.linalg.LinAlgError(f"normal matrix not positive definite (dposv info {info})")
@@ -211,7 +258,7 @@ def _least_squares_step(Jr: Array, r: Array) -> Array:
     """Gauss-Newton step via the normal equations; minimum-norm where they are singular (a
     pose direction the readings cannot fix is left where it is)."""
     try:
-        return -_spd_solve(Jr.T @ Jr, Jr.T @ r)
+        return -spd_solve(Jr.T @ Jr, Jr.T @ r)
     except np.linalg.LinAlgError:
         return np.asarray(-np.linalg.lstsq(Jr, r, rcond=None)[0], dtype=float)
 
@@ -259,9 +306,13 @@ def solve(
     preferred = default_error_mask(prob.mdh0).ravel()[prob.sel]
     preferred = np.concatenate([preferred, np.ones(k - len(prob.sel), dtype=bool)])
     priority = np.concatenate(
-        [np.arange(k, k + 6), np.flatnonzero(preferred), np.flatnonzero(~preferred)]
+        [np.arange(k, k + 6), np.nonzero(preferred)[0], np.nonzero(~preferred)[0]]
     )
-    design = prob.jacobian(Jfull0, R, w_base=tcp0 - t, weighted=False)
+    if prob.W is None:  # same error columns as J: copy them rather than gather them again
+        design = J.copy()
+        _set_pose_columns(design.reshape(prob.n, 3, k + 6), tcp0 - t)
+    else:
+        design = prob.jacobian(Jfull0, R, w_base=tcp0 - t, weighted=False)
     blind_axes_W = unobservable_rotation_axes(p_W)
     is_error = np.arange(k + 6) < k
     ident = analyse(design, names, step_scale, priority, droppable=is_error)
@@ -289,7 +340,8 @@ def solve(
         r = prob.weigh(prob.raw_residual(tcp, R, t).ravel())
         J = prob.jacobian(Jfull0, R)
 
-    scale = np.linalg.norm(reduced(J), axis=0)
+    Jr0 = reduced(J)
+    scale = np.sqrt(np.add.reduce(Jr0 * Jr0, axis=0))  # column norms, as np.linalg.norm does
     scale[scale == 0] = 1.0
     cost = 0.5 * float(r @ r)
     lam = 1e-6
@@ -313,7 +365,7 @@ def solve(
         damped = A.copy()
         damped.flat[:: A.shape[0] + 1] += lam * scale**2
         try:
-            z = -_spd_solve(damped, g)
+            z = -spd_solve(damped, g)
         except np.linalg.LinAlgError:
             lam = max(lam * 10, 1e-6)
             continue
