@@ -12,9 +12,11 @@ from enum import StrEnum
 from typing import Any
 
 from sqlalchemy import CheckConstraint, ForeignKey, Index, String, UniqueConstraint
-from sqlalchemy.orm import Mapped, mapped_column
+from sqlalchemy.orm import Mapped, mapped_column, relationship
 
+from app.models.auth import User
 from app.models.base import Base, str_enum, utcnow
+from app.models.robots import Robot
 
 
 class JobKind(StrEnum):
@@ -152,6 +154,10 @@ class Recalibration(Base):
     decided_by_id: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"))
     # an admin's written reason for approving a candidate that failed its validation
     override_reason: Mapped[str | None] = mapped_column(String(1000))
+
+    # read paths (viewonly); the list loads them with its page (recalibration.repository)
+    robot: Mapped[Robot] = relationship(viewonly=True)
+    decided_by: Mapped[User | None] = relationship(foreign_keys=[decided_by_id], viewonly=True)
 
 
 class JobTarget(Base):

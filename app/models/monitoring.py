@@ -102,9 +102,7 @@ class Alarm(Base):
         foreign_keys=[acknowledged_by_id], viewonly=True
     )
     cleared_by: Mapped[User | None] = relationship(foreign_keys=[cleared_by_id], viewonly=True)
-    comments: Mapped[list[AlarmComment]] = relationship(
-        order_by="AlarmComment.id", viewonly=True
-    )
+    comments: Mapped[list[AlarmComment]] = relationship(order_by="AlarmComment.id", viewonly=True)
 
 
 class AlarmComment(Base):

@@ -44,7 +44,8 @@ def list_recalibrations(
     state: Annotated[RecalibrationState | None, Query()] = None,
 ) -> dict[str, Any]:
     out = paginate(db, repository.listing(robot_id, state), page.limit, page.offset)
-    out["items"] = [service.describe(db, r) for r in out["items"]]
+    readings = repository.calibration_readings_of(db, [r.id for r in out["items"]])
+    out["items"] = [service.describe(db, r, readings[r.id]) for r in out["items"]]
     return out
 
 

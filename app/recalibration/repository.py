@@ -6,7 +6,7 @@ from typing import Any
 
 from sqlalchemy import Select, func, select, update
 from sqlalchemy.engine import CursorResult
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, joinedload
 
 from app.errors import not_found
 from app.models import Job, Reading, Recalibration, User, utcnow
@@ -39,7 +39,12 @@ def open_for_robot(db: Session, robot_id: int) -> Recalibration | None:
 
 
 def listing(robot_id: int | None, state: RecalibrationState | None) -> Select[Any]:
-    stmt = select(Recalibration).order_by(Recalibration.id.desc())
+    # describe() reads the robot (its verdict) and who decided: loaded with the page
+    stmt = (
+        select(Recalibration)
+        .options(joinedload(Recalibration.robot), joinedload(Recalibration.decided_by))
+        .order_by(Recalibration.id.desc())
+    )
     if robot_id is not None:
         stmt = stmt.where(Recalibration.robot_id == robot_id)
     if state is not None:
@@ -77,13 +82,19 @@ def cancel_open_jobs(db: Session, recal_id: int) -> None:
 
 
 def calibration_readings(db: Session, recal_id: int) -> int:
-    n = db.scalar(
-        select(func.count())
+    return calibration_readings_of(db, [recal_id])[recal_id]
+
+
+def calibration_readings_of(db: Session, recal_ids: list[int]) -> dict[int, int]:
+    """The position measurements' readings of each recalibration, in one statement."""
+    counts = db.execute(
+        select(Job.recalibration_id, func.count())
         .select_from(Reading)
         .join(Job, Job.id == Reading.job_id)
-        .where(Job.recalibration_id == recal_id, Job.purpose == JobPurpose.CALIBRATION)
+        .where(Job.recalibration_id.in_(recal_ids), Job.purpose == JobPurpose.CALIBRATION)
+        .group_by(Job.recalibration_id)
     )
-    return int(n or 0)
+    return {**dict.fromkeys(recal_ids, 0), **{rid: int(n) for rid, n in counts if rid}}
 
 
 def supersede_active(db: Session, robot_id: int, keep_version_id: int) -> list[int]:

@@ -328,12 +328,15 @@ def positions_progress(recal: Recalibration) -> dict[str, int]:
     return {"positions_done": min(recal.step, len(order)), "positions_total": len(order)}
 
 
-def progress(db: Session, recal: Recalibration) -> RecalibrationProgress:
+def progress(
+    db: Session, recal: Recalibration, readings: int | None = None
+) -> RecalibrationProgress:
+    """readings: the count when the caller has it (a list counts its page at once)."""
     plan = recal.plan or {}
     expected = sum(len(p["targets"]) for p in plan.get("positions", []))
     return RecalibrationProgress(
         **positions_progress(recal),
-        readings=repository.calibration_readings(db, recal.id),
+        readings=repository.calibration_readings(db, recal.id) if readings is None else readings,
         readings_expected=expected,
     )
 
@@ -346,7 +349,7 @@ def verdict_of(db: Session, recal: Recalibration) -> gate.Verdict | None:
     return gate.judge_validation(robot, recal.validation)
 
 
-def describe(db: Session, recal: Recalibration) -> RecalibrationOut:
+def describe(db: Session, recal: Recalibration, readings: int | None = None) -> RecalibrationOut:
     """The recalibration as the API and the job page show it."""
     v = verdict_of(db, recal)
     return RecalibrationOut(
@@ -360,7 +363,7 @@ def describe(db: Session, recal: Recalibration) -> RecalibrationOut:
         current_position=current_position(recal),
         next_action=next_action(recal),
         busy=recal.state in BUSY,
-        progress=progress(db, recal),
+        progress=progress(db, recal, readings),
         session_id=recal.session_id,
         candidate_version_id=recal.candidate_version_id,
         previous_version_id=recal.previous_version_id,

@@ -27,6 +27,9 @@ from monitorhelp import Handle, Plant, api, arrange_cell, ok, operate, true_drif
 from multical.cell.virtual import CellConfig
 
 WARNING_MM, ALARM_MM = 0.3, 0.5
+# how long to wait for a state before calling the test hung: generous, since with every core
+# busy (make test-under-load) a simulated cycle costs many wall seconds of HTTP
+DEADLINE_S = 900.0
 FAST = {"time_scale": 1200.0, "production_s": 600.0, "intermission_s": 240.0, "poll_s": 20.0}
 
 
@@ -72,7 +75,7 @@ def plant(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Plant]:
 
 def _commission(op: Any, h: Handle) -> dict[str, Any]:
     recal = ok(op.post("/api/v1/recalibrations", json={"robot_id": h.robot_id}))
-    end = operate(op, recal["id"])
+    end = operate(op, recal["id"], DEADLINE_S)
     assert end["state"] == "active", end
     assert sorted(end["position_order"]) == [1, 2, 3, 4, 5] and end["position_order"][-1] == 1
     return dict(end)
@@ -118,7 +121,7 @@ def test_drift_alarm_recalibration_and_bump(plant: Plant) -> None:
         # -- the drifting robot: warning, then alarm, at the checks the truth says -----------
         alarm = wait_for(
             lambda: next((a for a in _alarms(op, drift.robot_id) if a["level"] == "alarm"), None),
-            timeout_s=240,
+            timeout_s=DEADLINE_S,
         )
         assert alarm["kind"] == "robot" and alarm["sets_stop_flag"]
         gw = ok(op.get(f"/api/v1/cells/{drift.cell_id}"))
@@ -146,7 +149,7 @@ def test_drift_alarm_recalibration_and_bump(plant: Plant) -> None:
         # -- the alarm proposed a recalibration: through the five positions, approve --------
         recals = ok(op.get("/api/v1/recalibrations", params={"robot_id": drift.robot_id}))
         proposed = next(r for r in recals["items"] if r["alarm_id"] == alarm["id"])
-        end = operate(op, proposed["id"])
+        end = operate(op, proposed["id"], DEADLINE_S)
         assert end["state"] == "active", end
         assert end["progress"]["positions_done"] == 5
         v = end["validation"]
@@ -165,14 +168,14 @@ def test_drift_alarm_recalibration_and_bump(plant: Plant) -> None:
         n_before = len(_checks(op, drift.robot_id))
         after = wait_for(
             lambda: [c for c in _checks(op, drift.robot_id)[n_before:] if not c["is_baseline"]],
-            timeout_s=120,
+            timeout_s=DEADLINE_S,
         )
         assert after[0]["robot_drift_mm"] < WARNING_MM and after[0]["robot_level"] == "ok"
 
         # -- the bumped device: a device alarm, not a robot alarm ----------------------------
         dev = wait_for(
             lambda: next((a for a in _alarms(op, bump.robot_id) if a["kind"] == "device"), None),
-            timeout_s=240,
+            timeout_s=DEADLINE_S,
         )
         assert not dev["sets_stop_flag"]
         assert all(a["kind"] == "device" for a in _alarms(op, bump.robot_id))
@@ -199,7 +202,7 @@ def test_killed_mid_job_resumes_without_losing_or_repeating_a_reading(plant: Pla
     h.start()
     recal = ok(op.post("/api/v1/recalibrations", json={"robot_id": h.robot_id}))
     result: dict[str, Any] = {}
-    t = threading.Thread(target=lambda: result.update(operate(op, recal["id"], 400)))
+    t = threading.Thread(target=lambda: result.update(operate(op, recal["id"], DEADLINE_S)))
     t.start()
     try:
 
@@ -214,17 +217,17 @@ def test_killed_mid_job_resumes_without_losing_or_repeating_a_reading(plant: Pla
                     return True
             return False
 
-        wait_for(half_posted, timeout_s=240, every_s=0.05)
+        wait_for(half_posted, timeout_s=DEADLINE_S, every_s=0.05)
         plant.kill()
         plant.start()
         wait_for(
             lambda: ok(op.get(f"/api/v1/recalibrations/{recal['id']}"))["state"] == "solving",
-            timeout_s=300,
+            timeout_s=DEADLINE_S,
             every_s=0.05,
         )
         plant.kill()
         plant.start()
-        t.join(timeout=400)
+        t.join(timeout=DEADLINE_S)
         assert result.get("state") == "active", result
         jobs = ok(op.get("/api/v1/jobs", params={"cell_id": h.cell_id, "limit": 500}))["items"]
         positions = [

@@ -146,22 +146,43 @@ def test_jobs_list(client: TestClient, engine: Engine, db: Session, world: World
     constant(client, engine, db, add, "/api/v1/jobs", items, headers=op, limit=100)
 
 
-@pytest.mark.xfail(
-    strict=True, reason="one readings count per recalibration; fixed with app/recalibration"
-)
 def test_recalibrations_list(
     client: TestClient, engine: Engine, db: Session, world: World, op: Any
 ):
-    cell, robot = world.cells["A"], world.robots["A"]
+    """Each on a robot of its own, decided by one of three users, validated (so its verdict
+    reads the robot's lines), with calibration readings counted in its progress."""
+    users = list(world.users.values())
 
     def add(k: int) -> None:
         for _ in range(k):
+            cell = Cell(name=f"recal-{db.query(Cell).count()}")
+            db.add(cell)
+            db.flush()
+            robot = robots.create_robot(db, RobotCreate(cell_id=cell.id, name="tx90"))
             recal = Recalibration(cell_id=cell.id, robot_id=robot.id, n_configurations=20,
                                   state="rejected", position_order=[2, 3, 4, 5, 1], step=1,
-                                  decided_by_id=world.users["operator"].id)  # fmt: skip
+                                  validation={"after_max_mm": 0.2, "before_max_mm": 0.9},
+                                  decided_by_id=users[cell.id % 3].id)  # fmt: skip
             db.add(recal)
+            db.flush()
+            ms = MeasurementSession(cell_id=cell.id, robot_id=robot.id, kind="calibration",
+                                    setup={})  # fmt: skip
+            db.add(ms)
+            db.flush()
+            job = Job(cell_id=cell.id, robot_id=robot.id, kind="calibration", purpose="calibration",
+                      recalibration_id=recal.id, session_id=ms.id, state="completed")  # fmt: skip
+            db.add(job)
+            db.flush()
+            q, d = TX90_LIMITS_OK_JOINTS, [0.0, 0.0, 0.0]
+            db.add(Reading(session_id=ms.id, job_id=job.id, position=2, joints_deg=q,
+                           displacement_mm=d))  # fmt: skip
 
-    constant(client, engine, db, add, "/api/v1/recalibrations", items, headers=op, limit=100)
+    path = "/api/v1/recalibrations"
+    constant(client, engine, db, add, path, items, headers=op, limit=100)
+    _, body = statements(client, engine, path, headers=op, limit=100)
+    assert {r["progress"]["readings"] for r in body["items"]} == {1}
+    assert {r["decided_by"] for r in body["items"]} == {"viewer", "operator", "admin"}
+    assert all(r["verdict"] is not None for r in body["items"])
 
 
 def test_check_history(client: TestClient, engine: Engine, db: Session, world: World, op: Any):
