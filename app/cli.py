@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import getpass
+import os
 import sys
 from typing import Any
 
@@ -19,6 +20,16 @@ def register(sub: Any) -> None:
     s.add_argument("--workers", type=int, default=1, help="uvicorn worker processes")
     s.add_argument("--log-level", default="info")
     s.set_defaults(func=cmd_serve)
+
+    v = sub.add_parser(
+        "viewer",
+        help="run the 3D viewer (viser) for the API's /viser/ proxy (MULTICAL_VIEWER_URL)",
+    )
+    v.add_argument("--host", help="default MULTICAL_VIEWER_HOST or 127.0.0.1")
+    v.add_argument("--port", type=int, help="default MULTICAL_VIEWER_PORT (0: any free port)")
+    v.add_argument("--port-file", help="write the port listened on to this file")
+    v.add_argument("--parent-pid", type=int, help="exit when this parent process is gone")
+    v.set_defaults(func=cmd_viewer)
 
     w = sub.add_parser(
         "worker",
@@ -92,21 +103,45 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     from app.migrate import upgrade
 
+    from app.viewer.child import ViewerChild
+
     settings = _settings()
-    if not args.no_migrate:
-        upgrade(settings.resolved_database_url)
-    host = args.host or settings.host
-    port = settings.port if args.port is None else args.port
-    print(f"multical: serving on http://{host}:{port} (docs at /docs)", file=sys.stderr)
-    uvicorn.run(
-        "app.main:factory",
-        factory=True,
-        host=host,
-        port=port,
-        workers=args.workers,
-        log_level=args.log_level,
-    )
+    # the embedded default: one viewer child for the server, however many workers it forks
+    child = ViewerChild() if settings.viewer_enabled and not settings.viewer_url else None
+    try:
+        if not args.no_migrate:
+            upgrade(settings.resolved_database_url)
+        if child is not None:
+            child.wait_ready()
+            os.environ.update(child.env())  # the app factory's Settings() reads them
+        host = args.host or settings.host
+        port = settings.port if args.port is None else args.port
+        print(f"multical: serving on http://{host}:{port} (docs at /docs)", file=sys.stderr)
+        uvicorn.run(
+            "app.main:factory",
+            factory=True,
+            host=host,
+            port=port,
+            workers=args.workers,
+            log_level=args.log_level,
+        )
+    finally:
+        if child is not None:
+            child.stop()
     return 0
+
+
+def cmd_viewer(args: argparse.Namespace) -> int:
+    """The viser server behind the API's proxy (app.viewer.process) until SIGTERM."""
+    from pathlib import Path
+
+    from app.viewer.process import run
+
+    settings = _settings()
+    host = args.host or settings.viewer_host
+    port = settings.viewer_port if args.port is None else args.port
+    port_file = Path(args.port_file) if args.port_file else None
+    return run(settings, host, port, port_file, args.parent_pid)
 
 
 def cmd_worker(args: argparse.Namespace) -> int:

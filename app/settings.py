@@ -56,9 +56,18 @@ class Settings(BaseSettings):
     check_overdue_grace_s: float = Field(default=3600.0, ge=0)
     host: str = "127.0.0.1"
     port: int = Field(default=8000, ge=0, le=65535)
-    # the viser 3D view, proxied at /viser/: its local port (0 = any free port)  # viewer
+    # the viser 3D view, proxied at /viser/ (app.viewer, docs/operations.md)  # viewer
+    # viewer_url empty: `multical serve` runs `multical viewer` as its child; else the viewer
+    # process's address (http://viewer:8010 in docker/compose.yaml). viewer_host/port: where
+    # `multical viewer` listens (port 0 = any free port). viewer_secret: the key the proxy sends
+    # and the viewer checks (empty: derived from secret_key; the child gets a fresh random one).
+    # viewer_recheck_s: how often the viewer re-checks its clients' logins and data.
     viewer_enabled: bool = True
+    viewer_url: str = ""
+    viewer_host: str = "127.0.0.1"
     viewer_port: int = Field(default=0, ge=0, le=65535)
+    viewer_secret: str = ""
+    viewer_recheck_s: float = Field(default=1.0, gt=0)
 
     @model_validator(mode="after")
     def _no_default_secret_outside_development(self) -> Settings:

@@ -3,7 +3,8 @@
 Frames: ``base`` (robot base) and ``W`` (device frame). Everything in :class:`SceneData` is in
 the base frame, mm, except ``fixture_W_mm``; ``T_base_W`` maps W to base (from the active
 parameter version's result, else a rigid fit of the session's measured points onto the
-nominal TCPs, so a never-calibrated robot still shows something sensible).
+nominal TCPs, so a never-calibrated robot still shows something sensible). The error map is
+:mod:`app.viewer.errors`'s.
 """
 
 from __future__ import annotations
@@ -12,15 +13,27 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from sqlalchemy import select
+from sqlalchemy import exists, func, select
 from sqlalchemy.orm import Session
 
-from app.models import Fixture, MeasurementSession, ParameterVersion, Reading, Robot
+from app.models import (
+    CheckResult,
+    Fixture,
+    MeasurementSession,
+    ParameterVersion,
+    Reading,
+    Recalibration,
+    Robot,
+)
+from app.models.jobs import RECALIBRATION_FINAL
+from app.viewer.errors import ErrorMap, check_map, validation_map
+from multical.identify import load_result
+from multical.kinematics.mdh import fk_tcp, mdh_from_rows
+from multical.kinematics.transforms import apply_T, kabsch
+from multical.robots.rod import Rod
 
 F32 = NDArray[np.float32]
 F64 = NDArray[np.float64]
-MAX_ERROR_POINTS = 5000
-ERROR_SESSION_KINDS = ("check", "validation")
 
 
 @dataclass(frozen=True)
@@ -35,9 +48,9 @@ class SceneData:
     home_position : 1-based position holding the device; T_base_W : (4, 4), mm;
     tcp_mdh : (N, 5) the drawn model (calibrated if there is an active version), mm/rad;
     joints_rad : (n, N) the session's configurations; measured/nominal/calibrated : (n, 3)
-    TCPs in base, mm; error_points : (m, 3) measured check/validation points in base, mm;
-    error_vectors : (m, 3) calibrated prediction minus measured, mm; error_source : what the
-    error map shows."""
+    TCPs in base, mm; errors : the error map; recalibration_id, next_position : the robot's
+    recalibration in progress (or the one whose session is shown) and the 1-based fixture
+    position it asks to mount next (None: none asked)."""
 
     robot_id: int
     session_id: int | None
@@ -50,14 +63,9 @@ class SceneData:
     measured_mm: F32
     nominal_mm: F32
     calibrated_mm: F32
-    error_points_mm: F32
-    error_vectors_mm: F32
-    error_source: str
-    alarm_level_mm: float
-
-    @property
-    def error_mm(self) -> F32:
-        return np.linalg.norm(self.error_vectors_mm, axis=1).astype(np.float32)
+    errors: ErrorMap
+    recalibration_id: int | None
+    next_position: int | None
 
 
 def robot_choices(db: Session) -> list[Choice]:
@@ -75,17 +83,55 @@ def session_choices(db: Session, robot_id: int) -> list[Choice]:
 
 
 def default_session(db: Session, robot_id: int) -> int | None:
-    """The latest calibration session, else the latest session of any kind."""
-    for kinds in (("calibration",), ("calibration", "check", "validation")):
-        found = db.scalar(
-            select(MeasurementSession.id)
-            .where(MeasurementSession.robot_id == robot_id, MeasurementSession.kind.in_(kinds))
-            .order_by(MeasurementSession.id.desc())
-            .limit(1)
+    """The robot's newest session that has readings (None: none has)."""
+    has_readings = exists(select(Reading.id).where(Reading.session_id == MeasurementSession.id))
+    found = db.scalar(
+        select(MeasurementSession.id)
+        .where(MeasurementSession.robot_id == robot_id, has_readings)
+        .order_by(MeasurementSession.id.desc())
+        .limit(1)
+    )
+    return int(found) if found is not None else None
+
+
+def recalibration_for(db: Session, robot_id: int, session_id: int | None) -> Recalibration | None:
+    """The recalibration whose session is shown, else the robot's newest one in progress."""
+    if session_id is not None:
+        shown = db.scalar(select(Recalibration).where(Recalibration.session_id == session_id))
+        if shown is not None and shown.robot_id == robot_id:
+            return shown
+    return db.scalar(
+        select(Recalibration)
+        .where(Recalibration.robot_id == robot_id, Recalibration.state.not_in(RECALIBRATION_FINAL))
+        .order_by(Recalibration.id.desc())
+        .limit(1)
+    )
+
+
+def next_position(recal: Recalibration | None) -> int | None:
+    """The position a recalibration waits to have mounted or is measuring (1-based)."""
+    if recal is None or recal.state not in ("awaiting_mount", "measuring"):
+        return None
+    if recal.step >= len(recal.position_order):
+        return None
+    return int(recal.position_order[recal.step])
+
+
+def stamp(db: Session, robot_id: int, session_id: int | None) -> tuple[object, ...]:
+    """Changes whenever what :func:`load` would draw may have changed: new readings, a new
+    active version, a new check, a recalibration's step."""
+    readings = db.execute(
+        select(func.count(Reading.id), func.max(Reading.id)).where(Reading.session_id == session_id)
+    ).one()
+    active = db.scalar(
+        select(ParameterVersion.id).where(
+            ParameterVersion.robot_id == robot_id, ParameterVersion.status == "active"
         )
-        if found is not None:
-            return int(found)
-    return None
+    )
+    check = db.scalar(select(func.max(CheckResult.id)).where(CheckResult.robot_id == robot_id))
+    recal = recalibration_for(db, robot_id, session_id)
+    recal_state = (recal.id, recal.state, recal.step) if recal is not None else None
+    return (tuple(readings), active, check, recal_state, default_session(db, robot_id))
 
 
 def _readings(db: Session, session_ids: list[int], limit: int | None = None) -> list[Reading]:
@@ -109,11 +155,6 @@ def _arrays(readings: list[Reading]) -> tuple[F64, F64, NDArray[np.int64]]:
 
 def load(db: Session, robot_id: int, session_id: int | None) -> SceneData:
     """The scene for a robot and one of its sessions (None: no session; fixture and robot)."""
-    from multical.identify import load_result
-    from multical.kinematics.mdh import fk_tcp, mdh_from_rows
-    from multical.kinematics.transforms import apply_T, kabsch
-    from multical.robots.rod import Rod
-
     robot = db.get(Robot, robot_id)
     if robot is None:
         raise LookupError(f"robot {robot_id}")
@@ -156,24 +197,10 @@ def load(db: Session, robot_id: int, session_id: int | None) -> SceneData:
         drawn_mdh = nominal_mdh
     measured = apply_T(T_base_W, p_W) if len(q) else np.zeros((0, 3))
 
-    check_ids = [
-        int(i)
-        for i in db.scalars(
-            select(MeasurementSession.id).where(
-                MeasurementSession.robot_id == robot_id,
-                MeasurementSession.kind.in_(ERROR_SESSION_KINDS),
-            )
-        )
-    ]
-    source = "check and validation readings"
-    eq, ed, ej = _arrays(_readings(db, check_ids, MAX_ERROR_POINTS))
-    if len(eq) == 0:
-        eq, ed, ej, source = q, d, j, "this session's readings (no checks yet)"
-    e_meas = apply_T(T_base_W, fixture_W[np.clip(ej, 0, len(fixture_W) - 1)] + ed)
-    if len(eq) == 0:
-        e_pred = np.zeros((0, 3))
-    else:
-        e_pred = result.model_tcp_mm(eq) if result is not None else fk_tcp(nominal_mdh, eq)
+    recal = recalibration_for(db, robot_id, ms.id if ms is not None else None)
+    errors = validation_map(db, robot, recal, fixture_W) if recal is not None else None
+    if errors is None:
+        errors = check_map(db, robot, T_base_W, fixture_W)
     return SceneData(
         robot_id=robot_id,
         session_id=ms.id if ms is not None else None,
@@ -186,8 +213,7 @@ def load(db: Session, robot_id: int, session_id: int | None) -> SceneData:
         measured_mm=np.asarray(measured, dtype=np.float32).reshape(-1, 3),
         nominal_mm=np.asarray(nominal_tcp, dtype=np.float32).reshape(-1, 3),
         calibrated_mm=np.asarray(calibrated_tcp, dtype=np.float32).reshape(-1, 3),
-        error_points_mm=np.asarray(e_meas, dtype=np.float32).reshape(-1, 3),
-        error_vectors_mm=np.asarray(e_pred - e_meas, dtype=np.float32).reshape(-1, 3),
-        error_source=source,
-        alarm_level_mm=float(robot.alarm_level_mm),
+        errors=errors,
+        recalibration_id=recal.id if recal is not None else None,
+        next_position=next_position(recal),
     )

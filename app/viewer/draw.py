@@ -2,7 +2,12 @@
 suits metres), base frame; W-frame things hang under ``/fixture`` posed by ``T_base_W``.
 
 Every node added here is recorded in a :class:`Registry` (name, kind, point count): the
-``/api/v1/viewer/scene`` endpoint reports it, since the viser server lives in the app process.
+``/api/v1/viewer/scene`` endpoint reports it per browser (the viser server runs in the viewer
+process). ``scene`` is one browser's client-scoped scene (``ClientHandle.scene``).
+
+Labels: one short label per mounting position ("P1".."P5", the device's home and the position
+to mount next added to it), each raised by its own height so that no two share a screen row
+at the default camera (tests/dashboard/test_viewer.py projects them).
 """
 
 from __future__ import annotations
@@ -12,8 +17,10 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from viser import transforms as vtf
 
 from app.viewer.data import SceneData
+from multical.kinematics.mdh import fk_frames
 
 M_PER_MM = 1e-3
 COLOR_MEASURED = (30, 110, 230)
@@ -23,6 +30,10 @@ COLOR_LINK = (230, 140, 30)
 COLOR_JOINT = (60, 60, 70)
 COLOR_PLATE = (170, 175, 185)
 COLOR_DEVICE = (200, 40, 60)
+COLOR_POSITION = (90, 95, 110)
+COLOR_NEXT = (250, 200, 0)
+GREEN, AMBER, RED = (40, 170, 60), (240, 170, 20), (210, 40, 40)
+LABEL_BASE_M, LABEL_STEP_M = 0.05, 0.045  # label j sits LABEL_BASE_M + j * LABEL_STEP_M up
 
 
 @dataclass
@@ -31,8 +42,8 @@ class Registry:
 
     nodes: dict[str, dict[str, Any]] = field(default_factory=dict)
 
-    def add(self, name: str, kind: str, points: int = 0) -> None:
-        self.nodes[name] = {"name": name, "kind": kind, "points": int(points)}
+    def add(self, name: str, kind: str, points: int = 0, **extra: Any) -> None:
+        self.nodes[name] = {"name": name, "kind": kind, "points": int(points), **extra}
 
     def drop_prefix(self, prefix: str) -> None:
         for name in [n for n in self.nodes if n.startswith(prefix)]:
@@ -41,8 +52,6 @@ class Registry:
 
 def wxyz_from_R(R: NDArray[np.float64]) -> NDArray[np.float64]:
     """Unit quaternion (w, x, y, z) of a rotation matrix (3, 3)."""
-    from viser import transforms as vtf
-
     return np.asarray(vtf.SO3.from_matrix(R).wxyz, dtype=float)
 
 
@@ -58,13 +67,31 @@ def _z_to(direction: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.concatenate([[np.cos(half)], np.sin(half) * axis / s])
 
 
-def error_colors(error_mm: NDArray[np.float32], top_mm: float) -> NDArray[np.uint8]:
-    """(m, 3) green (0) -> yellow (top/2) -> red (>= top) for errors (m,) in mm."""
-    t = np.clip(error_mm / max(top_mm, 1e-9), 0.0, 1.0)[:, None]
-    green, yellow, red = np.array([40, 170, 60]), np.array([240, 200, 30]), np.array([210, 40, 40])
-    low = green + (yellow - green) * np.clip(2 * t, 0, 1)
-    high = yellow + (red - yellow) * np.clip(2 * t - 1, 0, 1)
-    return np.where(t < 0.5, low, high).astype(np.uint8)
+def error_colors(
+    error_mm: NDArray[np.float64], warning_mm: float, alarm_mm: float
+) -> NDArray[np.uint8]:
+    """(m, 3) colours of errors (m,) in mm: green below the warning level, amber up to the
+    alarm level, red at or above it (the levels the pages draw)."""
+    out = np.empty((len(error_mm), 3), dtype=np.uint8)
+    out[:] = GREEN
+    out[error_mm >= warning_mm] = AMBER
+    out[error_mm >= alarm_mm] = RED
+    return out
+
+
+def position_labels(data: SceneData) -> list[tuple[int, str, NDArray[np.float64]]]:
+    """(position, text, anchor in W, m) for each mounting position's label."""
+    p = data.fixture_W_mm.astype(float) * M_PER_MM
+    out = []
+    for j, datum in enumerate(p, start=1):
+        text = f"P{j}"
+        if j == data.home_position:
+            text += " device (home)"
+        if j == data.next_position:
+            text += " mount next"
+        raise_m = np.array([0.0, 0.0, LABEL_BASE_M + j * LABEL_STEP_M])
+        out.append((j, text, datum + raise_m))
+    return out
 
 
 def fixture(scene: Any, reg: Registry, data: SceneData) -> None:
@@ -91,27 +118,26 @@ def fixture(scene: Any, reg: Registry, data: SceneData) -> None:
     reg.add("/fixture/plate", "box")
     for j, datum in enumerate(p, start=1):
         name = f"/fixture/position_{j}"
+        is_next = j == data.next_position
         scene.add_cylinder(
-            name, radius=0.018, height=0.03, color=(90, 95, 110), position=datum - [0, 0, 0.03]
-        )
-        scene.add_label(name + "/label", f"position {j}", position=(0.0, 0.0, 0.06))
-        reg.add(name, "cylinder")
-        reg.add(name + "/label", "label")
+            name, radius=0.03 if is_next else 0.018, height=0.03,
+            color=COLOR_NEXT if is_next else COLOR_POSITION, position=datum - [0, 0, 0.03],
+        )  # fmt: skip
+        reg.add(name, "cylinder", highlighted=is_next)
+    for j, text, anchor in position_labels(data):
+        name = f"/fixture/label_{j}"
+        scene.add_label(name, text, position=anchor, anchor="bottom-center")
+        world_m = T[:3, :3] @ anchor + T[:3, 3] * M_PER_MM
+        reg.add(name, "label", text=text, anchor="bottom-center", position_m=world_m.tolist())
     home = p[min(max(data.home_position, 1), len(p)) - 1]
     scene.add_box(
         "/fixture/device", dimensions=(0.07, 0.07, 0.05), color=COLOR_DEVICE, position=home
     )
-    scene.add_label(
-        "/fixture/device/label", f"device (home, position {data.home_position})",
-        position=(0.0, 0.0, 0.1),
-    )  # fmt: skip
     reg.add("/fixture/device", "box")
 
 
 def robot(scene: Any, reg: Registry, data: SceneData, index: int) -> None:
     """The robot at configuration ``index`` of the session: cylinders between link frames."""
-    from multical.kinematics.mdh import fk_frames
-
     reg.drop_prefix("/robot")
     q = data.joints_rad[index] if len(data.joints_rad) else np.zeros(data.tcp_mdh.shape[0])
     frames = fk_frames(data.tcp_mdh, q[None, :])[0]  # (N, 4, 4) T_base_i
@@ -158,26 +184,22 @@ def clouds(scene: Any, reg: Registry, data: SceneData) -> None:
         reg.add(name, "point_cloud", len(pts))
 
 
-def error_map(scene: Any, reg: Registry, data: SceneData, scale: float) -> float:
-    """Error points coloured by magnitude and error vectors scaled by ``scale``; returns the
-    colour scale's top (mm)."""
-    err = data.error_mm
-    top_mm = max(float(data.alarm_level_mm), float(err.max()) if len(err) else 0.0)
-    pts = (data.error_points_mm * np.float32(M_PER_MM)).astype(np.float32)
+def error_map(scene: Any, reg: Registry, data: SceneData, scale: float) -> None:
+    """Error points coloured on the robot's levels, error vectors drawn ``scale`` times their
+    length."""
+    e = data.errors
+    pts = (e.points_mm * M_PER_MM).astype(np.float32)
     scene.add_point_cloud(
         "/errors/points",
         points=pts,
-        colors=error_colors(err, top_mm),
+        colors=error_colors(e.error_mm, e.warning_mm, e.alarm_mm),
         point_size=0.016,
         point_shape="circle",
         precision="float32",
     )
     reg.add("/errors/points", "point_cloud", len(pts))
-    tips = pts + (data.error_vectors_mm * np.float32(M_PER_MM * scale)).astype(np.float32)
+    tips = pts + (e.vectors_mm * M_PER_MM * scale).astype(np.float32)
     segments = np.stack([pts, tips], axis=1).astype(np.float32)  # (m, 2, 3)
     if len(segments):
-        scene.add_line_segments(
-            "/errors/vectors", points=segments, colors=(210, 40, 40), thickness=0.002
-        )
+        scene.add_line_segments("/errors/vectors", points=segments, colors=RED, thickness=0.002)
         reg.add("/errors/vectors", "line_segments", len(segments))
-    return top_mm

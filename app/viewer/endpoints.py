@@ -1,19 +1,21 @@
-"""``/viser/`` (the viser client page and its WebSocket, proxied to the local viser server)
-and ``GET /api/v1/viewer/scene``, all behind the login.
+"""``/viser/`` (the viser client page and its WebSocket, proxied to the viewer process) and
+``GET /api/v1/viewer/scene``, all behind the login. The viewer process (``multical viewer``,
+:mod:`app.viewer.process`) is at ``MULTICAL_VIEWER_URL``: a child of ``multical serve`` in the
+embedded default, a service of its own in a plant. This module imports no viser.
 
-The viser client derives its WebSocket URL from the page's URL (``location.href`` with
-``http`` -> ``ws``, the query and a trailing slash dropped), so the page at ``/viser/`` opens
-``ws://<host>/viser``: that path (and ``/viser/``) take the WebSocket. Without a live login
-session the upgrade is refused before it is accepted (HTTP 403 to the browser), and the page
-answers 401 (a browser asking for HTML is sent to /login).
+The embedding contract of the pages: ``/viser/?robot_id=R&session_id=S`` (both optional;
+``embed=1|0``, default: embedded when the browser loads it in an iframe). It answers with a
+redirect to ``/viser/view/R/S/embed|full/`` (:mod:`app.viewer.access` says why), whose
+WebSocket is ``/viser/view/R/S/MODE``. Without a live login session the page answers 401
+(a browser asking for HTML is sent to /login) and the WebSocket upgrade is refused before it
+is accepted (HTTP 403 to the browser). The viewer process closes an open WebSocket when its
+login session ends; the proxy passes the close on.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-from collections.abc import AsyncIterator
-from contextlib import asynccontextmanager
 from typing import Annotated, Any
 
 import httpx
@@ -21,13 +23,15 @@ from fastapi import APIRouter, FastAPI, Query, Request, WebSocket
 from fastapi.responses import JSONResponse, RedirectResponse, Response
 from starlette.concurrency import run_in_threadpool
 from starlette.websockets import WebSocketDisconnect
+from websockets.asyncio.client import connect
+from websockets.exceptions import ConnectionClosed
 
 from app.dashboard.auth import SESSION_COOKIE, cookie_user
 from app.db import Database
 from app.deps import CurrentViewer
 from app.errors import ProblemError
 from app.settings import Settings
-from app.viewer.server import Viewer
+from app.viewer.access import KEY_HEADER, ViewPath, parse_view, viewer_key
 
 router = APIRouter()  # API and WebSocket routes (on the app)
 page_router = APIRouter()  # the client page (mounted with the dashboard pages)
@@ -35,11 +39,28 @@ WS_UNAUTHORIZED = 4401
 _HOP_HEADERS = {"content-encoding", "content-length", "transfer-encoding", "connection"}
 
 
-def _viewer(app: Any) -> Viewer:
-    viewer: Viewer | None = getattr(app.state, "viewer", None)
-    if viewer is None:
-        raise ProblemError(503, "the 3D viewer is disabled (MULTICAL_VIEWER_ENABLED)", field="")
-    return viewer
+class Upstream:
+    """Where the viewer process is, and the key it wants."""
+
+    def __init__(self, settings: Settings) -> None:
+        self.url = settings.viewer_url.rstrip("/")
+        self.key = viewer_key(settings)
+
+    @property
+    def ws_url(self) -> str:
+        return self.url.replace("http://", "ws://", 1).replace("https://", "wss://", 1)
+
+
+def _upstream(app: Any) -> Upstream:
+    upstream: Upstream | None = getattr(app.state, "viewer", None)
+    if upstream is None:
+        raise ProblemError(
+            503,
+            "the 3D viewer is not running: set MULTICAL_VIEWER_URL, or let `multical serve` "
+            "start it (MULTICAL_VIEWER_ENABLED)",
+            field="",
+        )
+    return upstream
 
 
 def _logged_in(conn: Request | WebSocket) -> bool:
@@ -56,6 +77,16 @@ def _same_origin(ws: WebSocket) -> bool:
     return origin.split("://", 1)[-1].rstrip("/") == ws.headers.get("host", "")
 
 
+def _not_logged_in(request: Request) -> Response:
+    if "text/html" in request.headers.get("accept", ""):
+        return RedirectResponse("/login?next=/viser/", status_code=303)
+    return JSONResponse(
+        {"title": "Not authenticated", "status": 401, "detail": "log in first"},
+        status_code=401,
+        media_type="application/problem+json",
+    )
+
+
 @page_router.get("/viser", include_in_schema=False)
 def viser_root() -> RedirectResponse:
     return RedirectResponse("/viser/", status_code=307)
@@ -67,28 +98,26 @@ async def viser_page(
     request: Request,
     robot_id: Annotated[int | None, Query()] = None,
     session_id: Annotated[int | None, Query()] = None,
+    embed: Annotated[bool | None, Query()] = None,
 ) -> Response:
-    """The viser client (one self-contained page). ``?robot_id=&session_id=`` select what the
-    shared scene shows (the robot and job pages embed it so)."""
+    """The viser client (one self-contained page) for one browser's own view."""
     if not await run_in_threadpool(_logged_in, request):
-        if "text/html" in request.headers.get("accept", ""):
-            return RedirectResponse("/login?next=/viser/", status_code=303)
-        return JSONResponse(
-            {"title": "Not authenticated", "status": 401, "detail": "log in first"},
-            status_code=401,
-            media_type="application/problem+json",
-        )
-    viewer = _viewer(request.app)
-    port = await run_in_threadpool(viewer.ensure_started)
-    if robot_id is not None:
-        await run_in_threadpool(viewer.select, robot_id, session_id)
+        return _not_logged_in(request)
+    parsed = parse_view(path)
+    if parsed is None:
+        if embed is None:
+            embed = request.headers.get("sec-fetch-dest") == "iframe"
+        view = ViewPath(robot_id, session_id, embed)
+        return RedirectResponse(f"/viser/{view.path()}/", status_code=307)
+    upstream = _upstream(request.app)
     async with httpx.AsyncClient(timeout=30.0) as client:
-        upstream = await client.get(
-            f"http://127.0.0.1:{port}/{path}", headers={"Accept-Encoding": "identity"}
+        got = await client.get(
+            f"{upstream.url}/{parsed[1]}",
+            headers={"Accept-Encoding": "identity", KEY_HEADER: upstream.key},
         )
-    headers = {k: v for k, v in upstream.headers.items() if k.lower() not in _HOP_HEADERS}
+    headers = {k: v for k, v in got.headers.items() if k.lower() not in _HOP_HEADERS}
     headers["Cache-Control"] = "no-store"
-    return Response(upstream.content, status_code=upstream.status_code, headers=headers)
+    return Response(got.content, status_code=got.status_code, headers=headers)
 
 
 async def _pump_client_to_upstream(ws: WebSocket, upstream: Any) -> None:
@@ -103,30 +132,27 @@ async def _pump_client_to_upstream(ws: WebSocket, upstream: Any) -> None:
 
 
 async def _pump_upstream_to_client(ws: WebSocket, upstream: Any) -> None:
-    async for message in upstream:
-        if isinstance(message, bytes):
-            await ws.send_bytes(message)
-        else:
-            await ws.send_text(message)
+    with contextlib.suppress(ConnectionClosed):
+        async for message in upstream:
+            if isinstance(message, bytes):
+                await ws.send_bytes(message)
+            else:
+                await ws.send_text(message)
 
 
-@router.websocket("/viser")
-@router.websocket("/viser/")
-async def viser_socket(ws: WebSocket) -> None:
-    """Proxy the viser WebSocket; refused (before accepting) without a live login session."""
+async def _proxy(ws: WebSocket, view: ViewPath) -> None:
     if not _same_origin(ws) or not await run_in_threadpool(_logged_in, ws):
         await ws.close(code=WS_UNAUTHORIZED)
         return
-    from websockets.asyncio.client import connect
-
-    viewer = _viewer(ws.app)
-    port = await run_in_threadpool(viewer.ensure_started)
+    target = _upstream(ws.app)
     protocols = [
         p.strip() for p in ws.headers.get("sec-websocket-protocol", "").split(",") if p.strip()
     ]
+    cookie = ws.cookies.get(SESSION_COOKIE, "")
     async with connect(
-        f"ws://127.0.0.1:{port}/",
+        f"{target.ws_url}/{view.path()}",
         subprotocols=protocols or None,  # type: ignore[arg-type]
+        additional_headers={KEY_HEADER: target.key, "Cookie": f"{SESSION_COOKIE}={cookie}"},
         max_size=None,
         compression=None,
         open_timeout=10,
@@ -144,44 +170,47 @@ async def viser_socket(ws: WebSocket) -> None:
             for task in tasks:
                 with contextlib.suppress(asyncio.CancelledError, WebSocketDisconnect, Exception):
                     await task
+    code = upstream.close_code if upstream.close_code not in (None, 1005, 1006) else 1000
     with contextlib.suppress(Exception):
-        await ws.close()
+        await ws.close(code=code, reason=upstream.close_reason or "")
+
+
+@router.websocket("/viser/view/{robot}/{session}/{mode}")
+async def viser_view_socket(ws: WebSocket, robot: str, session: str, mode: str) -> None:
+    """The WebSocket of a view page; refused (before accepting) without a live login."""
+    parsed = parse_view(f"view/{robot}/{session}/{mode}")
+    if parsed is None:
+        await ws.close(code=1008)
+        return
+    await _proxy(ws, parsed[0])
+
+
+@router.websocket("/viser")
+@router.websocket("/viser/")
+async def viser_socket(ws: WebSocket) -> None:
+    """The WebSocket of the bare page: the first robot's newest session."""
+    await _proxy(ws, ViewPath(None, None, False))
 
 
 @router.get("/api/v1/viewer/scene", tags=["viewer"])
-async def viewer_scene(request: Request, user: CurrentViewer) -> dict[str, Any]:
-    """What the 3D view's scene holds now: the robot and session shown, and every node with
-    its kind and point count (the viser server runs inside the app process)."""
-    viewer = _viewer(request.app)
-    await run_in_threadpool(viewer.ensure_started)
-    return viewer.summary()
-
-
-@router.post("/api/v1/viewer/refresh", tags=["viewer"])
-async def viewer_refresh(request: Request, user: CurrentViewer) -> dict[str, Any]:
-    """Re-read the shown robot and session from the database (after new data)."""
-    viewer = _viewer(request.app)
-    await run_in_threadpool(viewer.ensure_started)
-    await run_in_threadpool(viewer.refresh)
-    return viewer.summary()
+async def viewer_scene(request: Request, user: CurrentViewer) -> Any:
+    """What your browsers' 3D views show now, one entry per open view: the robot and session,
+    the error map's quantity and scale, and every node with its kind and point count."""
+    upstream = _upstream(request.app)
+    async with httpx.AsyncClient(timeout=30.0) as client:
+        got = await client.get(
+            f"{upstream.url}/_multical/scene",
+            params={"user_id": user.id},
+            headers={KEY_HEADER: upstream.key},
+        )
+    if got.status_code != 200:
+        raise ProblemError(502, f"the viewer answered {got.status_code}", field="")
+    return got.json()
 
 
 def install(app: FastAPI, settings: Settings) -> None:
-    """The viewer object (started on first use: most processes, and tests, never need it),
-    its routes, and its stop at shutdown (wrapping whatever lifespan the app has)."""
+    """The proxy's target (None: no viewer; its routes answer 503) and the routes."""
     app.state.viewer = (
-        Viewer(app.state.database, port=settings.viewer_port) if settings.viewer_enabled else None
+        Upstream(settings) if settings.viewer_enabled and settings.viewer_url else None
     )
     app.include_router(router)
-    inner = app.router.lifespan_context
-
-    @asynccontextmanager
-    async def lifespan(a: Any) -> AsyncIterator[Any]:
-        try:
-            async with inner(a) as state:
-                yield state
-        finally:
-            if app.state.viewer is not None:
-                await run_in_threadpool(app.state.viewer.stop)
-
-    app.router.lifespan_context = lifespan

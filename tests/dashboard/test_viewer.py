@@ -1,19 +1,34 @@
-"""The 3D view through the app's proxy: drawn (pixels), the right scene (the app's JSON scene
-summary), and nothing of it without a login (page, data, WebSocket)."""
+"""The 3D view through the app's proxy: drawn (pixels), the right scene per browser (the
+viewer's JSON scene summary), nothing of it without a login (page, data, WebSocket), nothing
+from the viewer process's own port without the proxy's key, and an open view closed when its
+login ends."""
 
 from __future__ import annotations
 
 import asyncio
+import io
+import re
+import subprocess
+import sys
+from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 from typing import Any
 
 import httpx
 import numpy as np
 import pytest
-from dashhelp import Fleet, login, shot
-from liveserver import LiveServer
+import viser
+from dashhelp import ADMIN, PASSWORD, Fleet, login, shot
+from liveserver import LiveServer, free_port
+from PIL import Image
+from websockets.asyncio.client import ClientConnection, connect
+from websockets.exceptions import ConnectionClosed, InvalidStatus
+
+from app.viewer.access import KEY_HEADER
 
 pytestmark = pytest.mark.browser
+SUBPROTOCOL = f"viser-v{viser.__version__}"
 
 
 def _run(coro: Any) -> Any:
@@ -22,119 +37,397 @@ def _run(coro: Any) -> Any:
         return pool.submit(asyncio.run, coro).result()
 
 
-def _nodes(fleet: Fleet) -> dict[str, dict[str, Any]]:
+def _wait(what: str, probe: Callable[[], Any], timeout_s: float = 60.0) -> Any:
+    """Poll ``probe`` until it returns something truthy (state, not time: the timeout only
+    bounds a failure)."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        got = probe()
+        if got:
+            return got
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.2)
+
+
+def _clients(fleet: Fleet) -> list[dict[str, Any]]:
     with fleet.client() as c:
-        scene = c.get("/api/v1/viewer/scene").json()
-    return {n["name"]: n for n in scene["nodes"]} | {"_scene": scene}
+        scene = c.get("/api/v1/viewer/scene")
+    assert scene.status_code == 200, scene.text
+    return list(scene.json()["clients"])
+
+
+def _view_of(fleet: Fleet, robot_id: int, **match: Any) -> dict[str, Any]:
+    """The one open view of ``robot_id`` (matching ``match``), once the viewer has it."""
+
+    def probe() -> dict[str, Any] | None:
+        found = [
+            v
+            for v in _clients(fleet)
+            if v["robot_id"] == robot_id and all(v[k] == x for k, x in match.items())
+        ]
+        return found[0] if len(found) == 1 else None
+
+    return dict(_wait(f"the view of robot {robot_id} {match}", probe))
+
+
+def _nodes(view: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    return {n["name"]: n for n in view["nodes"]}
 
 
 def _drawn_fraction(png: bytes) -> tuple[float, float]:
     """(fraction of pixels away from the background colour, grey-level std) of a screenshot."""
-    import io
-
-    from PIL import Image
-
     img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=float)
     background = np.median(img.reshape(-1, 3), axis=0)
     away = np.abs(img - background).sum(axis=2) > 40
     return float(away.mean()), float(img.mean(axis=2).std())
 
 
+def _robot_field(page: Any) -> Any:
+    return page.get_by_label("Robot", exact=True)
+
+
+def _pick_robot(page: Any, label: str) -> None:
+    _robot_field(page).click()
+    page.get_by_role("option", name=label).click()
+
+
 def test_the_3d_view_draws_the_scene(page: Any, fleet: Fleet) -> None:
     rid, sid = fleet.robots["cell-1"], fleet.sessions["calibration"]
     login(page, next_path="/")
     page.goto(f"/viser/?robot_id={rid}&session_id={sid}")
+    assert re.search(rf"/viser/view/{rid}/{sid}/full/$", page.url), page.url
     page.locator("canvas").first.wait_for(timeout=30_000)
     # the scene arrives over the proxied WebSocket; the GUI shows our legend once connected
     page.get_by_text("Error map").first.wait_for(timeout=30_000)
-    page.wait_for_timeout(1500)  # let a few frames render
+    page.wait_for_timeout(1500)  # let a few frames render (the pixels, not a synchronisation)
     png = page.locator("canvas").first.screenshot()
     away, std = _drawn_fraction(png)
     assert away > 0.02 and std > 5.0, (away, std)
     shot(page, "viewer")
 
-    nodes = _nodes(fleet)
-    scene = nodes.pop("_scene")
-    assert (scene["robot_id"], scene["session_id"], scene["calibrated"]) == (rid, sid, True)
+    view = _view_of(fleet, rid, session_id=sid)
+    nodes = _nodes(view)
+    assert (view["calibrated"], view["embedded"]) == (True, False)
     n = fleet.n_readings["calibration"]
     for cloud in ("/clouds/measured", "/clouds/nominal", "/clouds/calibrated"):
         assert nodes[cloud]["points"] == n, cloud
-    # the error map: every reading of the robot's check and validation sessions
-    with fleet.client() as c:
-        n_check = sum(
-            s["n_readings"]
-            for kind in ("check", "validation")
-            for s in c.get(f"/api/v1/sessions?robot_id={rid}&kind={kind}&limit=500").json()["items"]
-        )
-    assert n_check >= fleet.n_readings["check"]
-    assert nodes["/errors/points"]["points"] == n_check
-    assert nodes["/errors/vectors"]["points"] == n_check
-    assert {f"/fixture/position_{j}/label" for j in range(1, 6)} <= set(nodes)
+    assert {f"/fixture/label_{j}" for j in range(1, 6)} <= set(nodes)
+    assert nodes["/fixture/label_1"]["text"] == "P1 device (home)"
     assert {"/fixture/plate", "/fixture/device", "/robot/ball"} <= set(nodes)
     assert sum(1 for name in nodes if name.startswith("/robot/link_")) >= 4
+    # the fleet's robots have no evaluated check: the map says so, on the robot's levels
+    assert "no check evaluated yet" in view["error_quantity"]
+    assert nodes["/errors/points"]["points"] == 0
+    with fleet.client() as c:
+        robot = c.get(f"/api/v1/robots/{rid}").json()
+    assert (view["error_warning_mm"], view["error_alarm_mm"]) == (
+        robot["warning_level_mm"],
+        robot["alarm_level_mm"],
+    )
 
 
-def test_the_robot_page_embeds_the_view(page: Any, fleet: Fleet) -> None:
+def _project(points_m: np.ndarray, width: float, height: float) -> np.ndarray:
+    """Screen pixels (n, 2) of world points (n, 3) at the viewer's default camera (its
+    initial position and look-at, +z up, viser's 75 degree vertical field of view)."""
+    eye, target, up = np.array([1.6, -1.5, 1.2]), np.array([0.35, 0.0, 0.35]), np.eye(3)[2]
+    forward = (target - eye) / np.linalg.norm(target - eye)
+    right = np.cross(forward, up) / np.linalg.norm(np.cross(forward, up))
+    true_up = np.cross(right, forward)
+    rel = points_m - eye
+    x, y, z = rel @ right, rel @ true_up, rel @ forward
+    f = 1.0 / np.tan(np.deg2rad(75.0) / 2)
+    ndc = np.stack([f * x / z / (width / height), f * y / z], axis=1)
+    return np.stack([(ndc[:, 0] + 1) / 2 * width, (1 - ndc[:, 1]) / 2 * height], axis=1)
+
+
+def _label_boxes(view: dict[str, Any], width: float, height: float) -> dict[str, np.ndarray]:
+    """Each label's screen box (x0, y0, x1, y1) in CSS px: viser draws screen-mode labels
+    with a 12 px em; a box of 0.62 em per character plus 0.5 em padding, 1.6 em tall,
+    anchored at its bottom centre, is larger than the text drawn."""
+    labels = [n for n in view["nodes"] if n["kind"] == "label"]
+    centres = _project(np.array([n["position_m"] for n in labels]), width, height)
+    boxes = {}
+    for n, (x, y) in zip(labels, centres, strict=True):
+        w, h = 12 * (0.62 * len(n["text"]) + 0.5), 12 * 1.6
+        boxes[n["text"]] = np.array([x - w / 2, y - h, x + w / 2, y])
+    return boxes
+
+
+def _overlaps(boxes: dict[str, np.ndarray]) -> list[tuple[str, str]]:
+    names = sorted(boxes)
+    return [
+        (a, b)
+        for i, a in enumerate(names)
+        for b in names[i + 1 :]
+        if boxes[a][0] < boxes[b][2]
+        and boxes[b][0] < boxes[a][2]
+        and boxes[a][1] < boxes[b][3]
+        and boxes[b][1] < boxes[a][3]
+    ]
+
+
+def test_labels_do_not_overlap_at_the_default_camera(page: Any, fleet: Fleet) -> None:
+    rid = fleet.robots["cell-1"]
+    login(page, next_path=f"/robots/{rid}")
+    frame = page.frame_locator("iframe.viewer")
+    frame.locator("canvas").first.wait_for(timeout=30_000)
+    embedded = page.locator("iframe.viewer").bounding_box()
+    view = _view_of(fleet, rid, embedded=True)
+    page.goto(f"/viser/?robot_id={rid}")
+    alone = page.locator("canvas").first
+    alone.wait_for(timeout=30_000)
+    full = alone.bounding_box()
+    for size in (embedded, full):
+        boxes = _label_boxes(view, size["width"], size["height"])
+        assert len(boxes) == 5 and not _overlaps(boxes), (size, boxes)
+    # the check itself finds the overlap the issue saw: the old layout, a long device label
+    # 0.1 m above position 1 and the position labels 0.06 m above theirs
+    old = dict(view, nodes=[dict(n) for n in view["nodes"]])
+    for n in old["nodes"]:
+        if n["kind"] == "label":
+            j = int(n["name"].rsplit("_", 1)[1])
+            n["text"] = "device (home, position 1)" if j == 1 else f"position {j}"
+            base = np.array(n["position_m"]) - [0, 0, 0.05 + j * 0.045]
+            n["position_m"] = (base + [0, 0, 0.1 if j == 1 else 0.06]).tolist()
+    assert _overlaps(_label_boxes(old, embedded["width"], embedded["height"]))
+
+
+def test_the_robot_page_embeds_the_view_with_its_panel_collapsed(page: Any, fleet: Fleet) -> None:
     rid = fleet.robots["cell-2"]
     login(page, next_path=f"/robots/{rid}")
     frame = page.frame_locator("iframe.viewer")
     frame.locator("canvas").first.wait_for(timeout=30_000)
-    frame.get_by_text("Error map").first.wait_for(timeout=30_000)
-    scene = _nodes(fleet).pop("_scene")
-    assert scene["robot_id"] == rid and scene["calibrated"] is False
+    view = _view_of(fleet, rid, embedded=True)
+    assert view["calibrated"] is False and view["session_id"] is None
+    # collapsed: the panel's controls are not shown until it is opened
+    assert not frame.get_by_label("Robot", exact=True).is_visible()
+    page.goto(f"/viser/?robot_id={rid}")  # alone: the panel is open
+    _robot_field(page).wait_for(timeout=30_000)
+    assert _robot_field(page).is_visible()
+
+
+def test_two_browsers_each_keep_their_own_robot(
+    browser: Any, live: LiveServer, fleet: Fleet
+) -> None:
+    r1, r2 = fleet.robots["cell-1"], fleet.robots["cell-2"]
+    label1, label2 = f"{r1}: tx90-cell-1", f"{r2}: tx90-cell-2"
+    contexts = [
+        browser.new_context(viewport={"width": 1280, "height": 800}, base_url=live.url)
+        for _ in range(2)
+    ]
+    try:
+        a, b = (ctx.new_page() for ctx in contexts)
+        for pg, rid in ((a, r1), (b, r2)):
+            login(pg, next_path="/")
+            pg.goto(f"/viser/?robot_id={rid}")
+        for pg, label in ((a, label1), (b, label2)):
+            _wait(
+                f"{label} shown", lambda pg=pg, label=label: _robot_field(pg).input_value() == label
+            )
+        # B opening robot 2 left A on robot 1 (one shared scene switched both)
+        assert _robot_field(a).input_value() == label1
+        # each changes its own: A to robot 2, then B to robot 1
+        _pick_robot(a, label2)
+        _wait("A on robot 2", lambda: _robot_field(a).input_value() == label2)
+        _pick_robot(b, label1)
+        _wait("B on robot 1", lambda: _robot_field(b).input_value() == label1)
+        assert _robot_field(a).input_value() == label2
+        views = {v["client_id"]: v["robot_id"] for v in _clients(fleet)}
+        assert sorted(views.values()).count(r1) >= 1 and sorted(views.values()).count(r2) >= 1
+    finally:
+        for ctx in contexts:
+            ctx.close()
 
 
 def test_no_page_no_data_no_scene_without_login(page: Any, live: LiveServer) -> None:
     r = httpx.get(live.url + "/viser/", timeout=10)
     assert r.status_code == 401 and b"<canvas" not in r.content and len(r.content) < 1000
+    assert httpx.get(live.url + "/viser/view/any/latest/full/", timeout=10).status_code == 401
     assert httpx.get(live.url + "/api/v1/viewer/scene", timeout=10).status_code == 401
     page.goto("/viser/")
     assert "/login" in page.url
     # the WebSocket upgrade is refused, from the browser and from a bare client
     opened = page.evaluate(
-        """() => new Promise((resolve) => {
-             const ws = new WebSocket(location.origin.replace('http', 'ws') + '/viser',
-                                      ['viser-v1.1.1']);
+        """(protocol) => new Promise((resolve) => {
+             const ws = new WebSocket(location.origin.replace('http', 'ws') +
+                                      '/viser/view/any/latest/full', [protocol]);
              ws.onopen = () => resolve('open');
              ws.onclose = (e) => resolve('closed ' + e.code);
              ws.onerror = () => {};
-           })"""
+           })""",
+        SUBPROTOCOL,
     )
     assert opened.startswith("closed"), opened
 
-    async def bare() -> str:
-        from websockets.asyncio.client import connect
-        from websockets.exceptions import InvalidStatus
-
+    async def bare(path: str) -> str:
         try:
-            async with connect(live.url.replace("http", "ws") + "/viser") as ws:
+            async with connect(live.url.replace("http", "ws") + path) as ws:
                 await ws.recv()
         except InvalidStatus as exc:
             return f"refused {exc.response.status_code}"
         return "accepted"
 
-    assert _run(bare()) == "refused 403"
+    for path in ("/viser", "/viser/view/any/latest/full"):
+        assert _run(bare(path)) == "refused 403", path
 
 
-def test_a_logged_in_websocket_gets_the_scene(page: Any, fleet: Fleet, live: LiveServer) -> None:
-    """The same bare client with a login cookie is proxied through to viser."""
-    with httpx.Client(base_url=live.url) as c:
-        from dashhelp import ADMIN, PASSWORD
+def _login(live: LiveServer, username: str = ADMIN, password: str = PASSWORD) -> httpx.Client:
+    c = httpx.Client(base_url=live.url, timeout=30)
+    r = c.post("/api/v1/auth/login", json={"username": username, "password": password})
+    assert r.status_code == 200, r.text
+    c.headers["X-CSRF-Token"] = r.json()["csrf_token"]
+    return c
 
-        c.post("/api/v1/auth/login", json={"username": ADMIN, "password": PASSWORD})
-        cookie = "; ".join(f"{k}={v}" for k, v in c.cookies.items())
+
+def _cookie(c: httpx.Client) -> str:
+    return "; ".join(f"{k}={v}" for k, v in c.cookies.items())
+
+
+async def _open(url: str, cookie: str, **headers: str) -> ClientConnection:
+    return await connect(
+        url,
+        subprotocols=[SUBPROTOCOL],  # type: ignore[list-item]
+        additional_headers={"Cookie": cookie, **headers},
+        max_size=None,
+    )
+
+
+async def _closed_code(ws: ClientConnection) -> int | None:
+    """Read until the server closes; its close code (the timeout only bounds a failure)."""
+    try:
+        while True:
+            await asyncio.wait_for(ws.recv(), timeout=60)
+    except ConnectionClosed as closed:
+        return closed.rcvd.code if closed.rcvd is not None else None
+
+
+def _ends_the_view(live: LiveServer, c: httpx.Client, end: Callable[[], httpx.Response]) -> int:
+    """Open a view with c's login, check it streams, ``end`` the login, return the close code."""
+
+    async def scenario() -> int | None:
+        ws = await _open(live.url.replace("http", "ws") + "/viser/view/any/latest/full", _cookie(c))
+        first = await asyncio.wait_for(ws.recv(), timeout=30)
+        assert len(first) > 100
+        r = await asyncio.to_thread(end)
+        assert r.is_success, r.text
+        return await _closed_code(ws)
+
+    return int(_run(scenario()) or 0)
+
+
+def test_logging_out_closes_the_open_view(live: LiveServer, fleet: Fleet) -> None:
+    c = _login(live)
+    assert _ends_the_view(live, c, lambda: c.post("/api/v1/auth/logout")) == 4401
+
+
+def test_deactivating_the_user_closes_the_open_view(live: LiveServer, fleet: Fleet) -> None:
+    name, password = "victor-viewer", "a-long-viewer-password-7"
+    with fleet.client() as admin:
+        r = admin.post(
+            "/api/v1/users", json={"username": name, "password": password, "role": "viewer"}
+        )
+        assert r.status_code == 201, r.text
+        user_id = r.json()["id"]
+        c = _login(live, name, password)
+        code = _ends_the_view(
+            live, c, lambda: admin.patch(f"/api/v1/users/{user_id}", json={"is_active": False})
+        )
+    assert code == 4401
+
+
+def _viewer_url(live: LiveServer) -> str:
+    found = re.findall(r"multical: viewer on (http://127\.0\.0\.1:\d+)", live.log.read_text())
+    assert found, live.tail()
+    return found[-1]
+
+
+def test_the_viewer_port_serves_nothing_without_the_proxy(live: LiveServer, fleet: Fleet) -> None:
+    """The back door: the viewer child's own port, from another process on this host."""
+    base = _viewer_url(live)
+    page = httpx.get(base + "/", timeout=10)
+    assert page.status_code == 403 and b"<canvas" not in page.content and len(page.content) < 200
+    assert httpx.get(base + "/_multical/scene", timeout=10).status_code == 403
+    assert httpx.get(base + "/_multical/healthz", timeout=10).text == "ok\n"  # no data
+    cookie = _cookie(_login(live))  # a live login is not enough without the proxy's key
+
+    async def direct() -> str:
+        try:
+            ws = await _open(base.replace("http", "ws") + "/view/any/latest/full", cookie)
+        except InvalidStatus as exc:
+            return f"refused {exc.response.status_code}"
+        await ws.close()
+        return "accepted"
+
+    assert _run(direct()) == "refused 403"
+
+
+@pytest.fixture
+def viewer_process(live: LiveServer, tmp_path: Path) -> Iterator[tuple[str, str]]:
+    """``multical viewer`` on its own (a plant's viewer service) on the live server's
+    database, with a key of the test's: (its URL, the key)."""
+    key, port = "a-viewer-key-of-this-test-0123456789", free_port()
+    env = dict(live.env, MULTICAL_VIEWER_SECRET=key)
+    log = open(tmp_path / "viewer.log", "wb")  # noqa: SIM115
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "multical.cli", "viewer", "--port", str(port)],
+        env=env, stdout=log, stderr=subprocess.STDOUT,
+    )  # fmt: skip
+    url = f"http://127.0.0.1:{port}"
+
+    def up() -> bool:
+        assert proc.poll() is None, (tmp_path / "viewer.log").read_text()
+        try:
+            return httpx.get(url + "/_multical/healthz", timeout=2).status_code == 200
+        except httpx.HTTPError:
+            return False
+
+    try:
+        _wait("multical viewer to listen", up, 120)
+        yield url, key
+    finally:
+        proc.terminate()
+        proc.wait(30)
+        log.close()
+
+
+def test_the_viewer_process_refuses_an_unauthenticated_websocket(
+    live: LiveServer, fleet: Fleet, viewer_process: tuple[str, str]
+) -> None:
+    url, key = viewer_process
+    ws_url = url.replace("http", "ws") + "/view/any/latest/full"
+    good = _cookie(_login(live))
+    ended = _login(live)
+    stale = _cookie(ended)
+    assert ended.post("/api/v1/auth/logout").status_code == 204
+
+    async def attempt(cookie: str, **headers: str) -> str:
+        try:
+            ws = await _open(ws_url, cookie, **headers)
+        except InvalidStatus as exc:
+            return f"refused {exc.response.status_code}"
+        first = await asyncio.wait_for(ws.recv(), timeout=30)
+        await ws.close()
+        return f"accepted {len(first) > 100}"
+
+    assert _run(attempt(good)) == "refused 403"  # no key
+    assert _run(attempt(good, **{KEY_HEADER: "not-the-key"})) == "refused 403"
+    assert _run(attempt("", **{KEY_HEADER: key})) == "refused 401"  # no login
+    assert _run(attempt("multical_session=mcs_forged", **{KEY_HEADER: key})) == "refused 401"
+    assert _run(attempt(stale, **{KEY_HEADER: key})) == "refused 401"  # logged out
+    assert _run(attempt(good, **{KEY_HEADER: key})) == "accepted True"
+
+
+def test_a_logged_in_websocket_gets_the_scene(live: LiveServer, fleet: Fleet) -> None:
+    """The same bare client with a login cookie is proxied through to the viewer."""
+    cookie = _cookie(_login(live))
 
     async def talk() -> int:
-        import viser
-        from websockets.asyncio.client import connect
-
-        async with connect(
-            live.url.replace("http", "ws") + "/viser",
-            subprotocols=[f"viser-v{viser.__version__}"],  # type: ignore[list-item]
-            additional_headers={"Cookie": cookie},
-            max_size=None,
-        ) as ws:
-            first = await asyncio.wait_for(ws.recv(), timeout=20)
-            return len(first)
+        ws = await _open(live.url.replace("http", "ws") + "/viser", cookie)
+        first = await asyncio.wait_for(ws.recv(), timeout=20)
+        await ws.close()
+        return len(first)
 
     assert _run(talk()) > 100

@@ -1,13 +1,15 @@
-"""The viewer: one viser server per app process, started on first use, stopped at shutdown.
+"""One browser's 3D view: its own robot, session, configuration and vector scale, drawn on its
+own client-scoped scene and GUI (viser's ``ClientHandle.scene`` / ``.gui``), so what one
+browser picks never changes what another sees.
 
-The scene is shared by every connected browser (viser's server-level scene): the GUI's robot
-and session pickers, the configuration slider and the error-vector scale change it for all.
-Scene updates hold one lock (viser callbacks run on its thread pool, requests on ours).
+GUI callbacks run on viser's thread pool and refreshes on the viewer's watcher thread: every
+scene and GUI update of one view holds that view's lock.
 """
 
 from __future__ import annotations
 
 import threading
+from dataclasses import dataclass
 from typing import Any
 
 from app.db import Database
@@ -16,62 +18,46 @@ from app.viewer import data, draw
 NONE = "(none)"
 
 
+@dataclass(frozen=True)
+class Viewer:
+    """Who is looking: the login user, the login-session cookie (re-checked while the view is
+    open) and what the page asked to show."""
+
+    user_id: int
+    cookie: str
+    robot_id: int | None
+    session_id: int | None
+    embedded: bool
+
+
 def _id_of(option: str) -> int | None:
     head = option.split(":", 1)[0]
     return int(head) if head.isdigit() else None
 
 
-class Viewer:
-    def __init__(self, database: Database, *, port: int, host: str = "127.0.0.1") -> None:
-        self._database, self._host, self._wanted_port = database, host, port
-        self._server: Any = None
-        self._start_lock = threading.Lock()
-        self._lock = threading.RLock()  # every scene and GUI update
+class ClientView:
+    def __init__(self, client: Any, database: Database, who: Viewer) -> None:
+        self.client, self.who, self._database = client, who, database
+        self._lock = threading.RLock()
         self._syncing = False  # set while we assign GUI values ourselves
         self.registry = draw.Registry()
         self.robot_id: int | None = None
         self.session_id: int | None = None
+        self.pinned_session = who.session_id is not None  # else follow the newest
         self.config_index = 0
         self.vector_scale = 100.0
-        self.error_top_mm = 0.0
+        self.stamp: tuple[object, ...] | None = None
         self._data: data.SceneData | None = None
         self._gui: dict[str, Any] = {}
-
-    @property
-    def port(self) -> int | None:
-        return int(self._server.get_port()) if self._server is not None else None
-
-    def ensure_started(self) -> int:
-        """Start the viser server (once) and draw the default scene; return its port."""
-        with self._start_lock:
-            if self._server is None:
-                import viser
-
-                server = viser.ViserServer(
-                    host=self._host, port=self._wanted_port, label="MultiCal", verbose=False
-                )
-                server.scene.set_up_direction("+z")
-                # a TX90 cell spans about 1.5 m: look at the workspace from front-right
-                server.initial_camera.position = (1.6, -1.5, 1.2)
-                server.initial_camera.look_at = (0.35, 0.0, 0.35)
-                self._server = server
-                self._build_gui()
-                self.select(None, None)
-        port = self.port
-        assert port is not None
-        return port
-
-    def stop(self) -> None:
-        with self._start_lock:
-            if self._server is not None:
-                self._server.stop()
-                self._server = None
+        self._build_gui()
+        if who.embedded:  # the page around it has the room; the panel opens on a click
+            client.gui.main_panel.minimize()
+        self.select(who.robot_id, who.session_id)
 
     # --- GUI ---------------------------------------------------------------------------
 
     def _build_gui(self) -> None:
-        gui = self._server.gui
-        g = self._gui
+        gui, g = self.client.gui, self._gui
         g["robot"] = gui.add_dropdown("Robot", (NONE,), hint="the robot shown")
         g["session"] = gui.add_dropdown("Session", (NONE,), hint="its measurement session")
         g["config"] = gui.add_slider(
@@ -84,25 +70,16 @@ class Viewer:
         )  # fmt: skip
         g["legend"] = gui.add_markdown("")
 
-        @g["robot"].on_update
-        def _(_: Any) -> None:
-            if not self._syncing:
-                self.select(_id_of(g["robot"].value), None)
+        def on(name: str, action: Any) -> None:
+            @g[name].on_update
+            def _(_: Any) -> None:
+                if not self._syncing:
+                    action(g[name].value)
 
-        @g["session"].on_update
-        def _(_: Any) -> None:
-            if not self._syncing:
-                self.select(self.robot_id, _id_of(g["session"].value))
-
-        @g["config"].on_update
-        def _(_: Any) -> None:
-            if not self._syncing:
-                self.show_configuration(int(g["config"].value))
-
-        @g["scale"].on_update
-        def _(_: Any) -> None:
-            if not self._syncing:
-                self.set_vector_scale(float(g["scale"].value))
+        on("robot", lambda v: self.select(_id_of(v), None))
+        on("session", lambda v: self.pick_session(_id_of(v)))
+        on("config", lambda v: self.show_configuration(int(v)))
+        on("scale", lambda v: self.set_vector_scale(float(v)))
 
     def _sync_gui(self, robots: list[data.Choice], sessions: list[data.Choice]) -> None:
         g = self._gui
@@ -119,36 +96,36 @@ class Viewer:
             n = len(self._data.joints_rad) if self._data is not None else 0
             g["config"].max = max(n - 1, 1)
             g["config"].value = min(self.config_index, max(n - 1, 0))
-            g["legend"].content = self._legend()
+            g["legend"].content = self.legend()
         finally:
             self._syncing = False
 
-    def _legend(self) -> str:
+    def legend(self) -> str:
         d = self._data
         if d is None:
             return "No robot yet."
-        top = self.error_top_mm
+        e = d.errors
         model = "calibrated (active version)" if d.calibrated else "nominal (no active version)"
+        mount = f" **Mount next: position {d.next_position}** (yellow)." if d.next_position else ""
         return (
             "**Point clouds** (TCP, base frame): "
             "<span style='color:#1e6ee6'>measured</span> (W mapped by T_base_W), "
             "<span style='color:#969696'>nominal</span>, "
             "<span style='color:#28aa5a'>calibrated</span>; "
-            f"robot drawn with the {model} model.\n\n"
-            f"**Error map** ({d.error_source}, {len(d.error_points_mm)} points): "
-            f"<span style='color:#28aa3c'>0 mm</span> → "
-            f"<span style='color:#f0c81e'>{top / 2:.3f} mm</span> → "
-            f"<span style='color:#d22828'>≥ {top:.3f} mm</span>; "
-            f"vectors x{self.vector_scale:g}. Scene units: metres."
+            f"robot drawn with the {model} model. P1-P5: the fixture's mounting positions."
+            f"{mount}\n\n"
+            f"**Error map**: {e.quantity}; {len(e.error_mm)} points, in mm: "
+            f"<span style='color:#28aa3c'>green</span> below the warning level "
+            f"{e.warning_mm:.3f} mm, <span style='color:#f0aa14'>amber</span> up to the alarm "
+            f"level {e.alarm_mm:.3f} mm, <span style='color:#d22828'>red</span> at or above; "
+            f"vectors drawn x{self.vector_scale:g}. Scene units: metres."
         )
 
     # --- scene -------------------------------------------------------------------------
 
     def select(self, robot_id: int | None, session_id: int | None) -> None:
-        """Show a robot and one of its sessions (None: the current robot, or the first; the
-        latest calibration session)."""
-        if self._server is None:
-            return
+        """Show a robot and one of its sessions (None: the current robot, or the first; its
+        newest session with readings)."""
         with self._lock, self._database.session(write=False) as db:
             robots = data.robot_choices(db)
             ids = [c.id for c in robots]
@@ -157,20 +134,34 @@ class Viewer:
             sessions = data.session_choices(db, robot_id) if robot_id is not None else []
             if session_id not in [c.id for c in sessions]:
                 session_id = data.default_session(db, robot_id) if robot_id is not None else None
-            changed = (robot_id, session_id) != (self.robot_id, self.session_id)
-            scene = data.load(db, robot_id, session_id) if robot_id is not None else None
-            self.robot_id, self.session_id, self._data = robot_id, session_id, scene
-            if changed:
+            if (robot_id, session_id) != (self.robot_id, self.session_id):
                 self.config_index = 0
+            scene = data.load(db, robot_id, session_id) if robot_id is not None else None
+            self.stamp = data.stamp(db, robot_id, session_id) if robot_id is not None else None
+            self.robot_id, self.session_id, self._data = robot_id, session_id, scene
             self._redraw()
             self._sync_gui(robots, sessions)
 
-    def refresh(self) -> None:
-        """Re-read the current selection (new sessions, a newly activated version)."""
-        self.select(self.robot_id, self.session_id)
+    def pick_session(self, session_id: int | None) -> None:
+        self.pinned_session = session_id is not None
+        self.select(self.robot_id, session_id)
+
+    def refresh_if_changed(self) -> bool:
+        """Redraw when the data behind the view changed (readings arrived, a version was
+        activated, a recalibration moved on); follow the newest session unless one was picked.
+        True if it redrew."""
+        if self.robot_id is None:
+            return False
+        with self._lock:
+            with self._database.session(write=False) as db:
+                now = data.stamp(db, self.robot_id, self.session_id)
+            if now == self.stamp:
+                return False
+            self.select(self.robot_id, self.session_id if self.pinned_session else None)
+            return True
 
     def _redraw(self) -> None:
-        scene = self._server.scene
+        scene = self.client.scene
         scene.reset()
         self.registry = draw.Registry()
         scene.add_grid("/grid", width=2.0, height=2.0, cell_size=0.1, position=(0.0, 0.0, 0.0))
@@ -181,7 +172,7 @@ class Viewer:
         draw.fixture(scene, self.registry, d)
         draw.robot(scene, self.registry, d, self._index())
         draw.clouds(scene, self.registry, d)
-        self.error_top_mm = draw.error_map(scene, self.registry, d, self.vector_scale)
+        draw.error_map(scene, self.registry, d, self.vector_scale)
 
     def _index(self) -> int:
         n = len(self._data.joints_rad) if self._data is not None else 0
@@ -190,31 +181,39 @@ class Viewer:
     def show_configuration(self, index: int) -> None:
         with self._lock:
             self.config_index = index
-            if self._data is not None and self._server is not None:
-                draw.robot(self._server.scene, self.registry, self._data, self._index())
+            if self._data is not None:
+                draw.robot(self.client.scene, self.registry, self._data, self._index())
 
     def set_vector_scale(self, scale: float) -> None:
         with self._lock:
             self.vector_scale = scale
-            if self._data is not None and self._server is not None:
-                self.error_top_mm = draw.error_map(
-                    self._server.scene, self.registry, self._data, scale
-                )
-                self._gui["legend"].content = self._legend()
+            if self._data is not None:
+                draw.error_map(self.client.scene, self.registry, self._data, scale)
+                self._gui["legend"].content = self.legend()
 
     def summary(self) -> dict[str, Any]:
-        """What the scene holds: for GET /api/v1/viewer/scene."""
+        """What this browser's scene holds (GET /api/v1/viewer/scene)."""
         with self._lock:
             d = self._data
+            e = d.errors if d is not None else None
             return {
-                "running": self._server is not None,
+                "client_id": int(self.client.client_id),
+                "user_id": self.who.user_id,
+                "embedded": self.who.embedded,
                 "robot_id": self.robot_id,
                 "session_id": self.session_id,
                 "calibrated": bool(d.calibrated) if d is not None else False,
                 "configuration_index": self._index(),
                 "n_configurations": len(d.joints_rad) if d is not None else 0,
                 "error_vector_scale": self.vector_scale,
-                "error_scale_top_mm": self.error_top_mm,
-                "error_source": d.error_source if d is not None else None,
+                "error_quantity": e.quantity if e is not None else None,
+                "error_warning_mm": e.warning_mm if e is not None else None,
+                "error_alarm_mm": e.alarm_mm if e is not None else None,
+                "error_max_mm": float(e.error_mm.max())
+                if e is not None and len(e.error_mm)
+                else None,
+                "recalibration_id": d.recalibration_id if d is not None else None,
+                "next_position": d.next_position if d is not None else None,
+                "legend": self.legend(),
                 "nodes": sorted(self.registry.nodes.values(), key=lambda n: n["name"]),
             }

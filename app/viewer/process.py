@@ -1,0 +1,224 @@
+"""``multical viewer``: the viser server in a process of its own, reachable only through the
+API's authenticated proxy.
+
+- Every HTTP request and WebSocket handshake must carry the key (:mod:`app.viewer.access`);
+  the WebSocket also a live login session (the browser's cookie, forwarded by the proxy).
+  viser offers no hook into its handshake, so the ``websockets`` server it starts is given a
+  ``process_request`` of ours in front of viser's own (:func:`_guarded_serve`; viser 1.1.1).
+- Each connection keeps who opened it; every ``viewer_recheck_s`` the watcher re-checks each
+  open connection's login session (logged out, revoked, expired, user deactivated or
+  changed: closed with code 4401) and redraws a view whose data changed.
+- Each browser gets its own view (:class:`app.viewer.view.ClientView`).
+- ``/_multical/healthz`` answers without the key (no data); ``/_multical/scene`` lists the
+  views (the API's GET /api/v1/viewer/scene).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import os
+import signal
+import sys
+import threading
+from collections.abc import Callable, Iterator
+from http import HTTPStatus
+from pathlib import Path
+from typing import Any
+from urllib.parse import parse_qs, urlsplit
+
+import viser
+import websockets.asyncio.server
+from websockets.datastructures import Headers
+from websockets.http11 import Request, Response
+
+from app.dashboard.auth import SESSION_COOKIE, cookie_user
+from app.db import Database, make_engine
+from app.settings import Settings
+from app.viewer.access import KEY_HEADER, cookie_value, key_ok, parse_view, viewer_key
+from app.viewer.view import ClientView, Viewer
+
+log = logging.getLogger("multical.viewer")
+WS_LOGIN_ENDED = 4401
+ProcessRequest = Callable[[Any, Request], Any]
+
+
+@contextlib.contextmanager
+def _guarded_serve(guard: Callable[[ProcessRequest | None], ProcessRequest]) -> Iterator[None]:
+    """While viser starts its server: ``websockets.asyncio.server.serve`` wrapped so that
+    ``guard(viser's process_request)`` answers every request first. Used in the viewer
+    process only, where that server is the only one."""
+    original = websockets.asyncio.server.serve
+
+    def serve(handler: Any, *args: Any, process_request: Any = None, **kwargs: Any) -> Any:
+        return original(handler, *args, process_request=guard(process_request), **kwargs)
+
+    websockets.asyncio.server.serve = serve  # type: ignore[assignment,misc]
+    try:
+        yield
+    finally:
+        websockets.asyncio.server.serve = original  # type: ignore[misc]
+
+
+def _json(status: HTTPStatus, body: Any) -> Response:
+    payload = json.dumps(body).encode()
+    headers = Headers({"Content-Type": "application/json", "Content-Length": str(len(payload))})
+    return Response(status.value, status.phrase, headers, payload)
+
+
+def _text(status: HTTPStatus, text: str) -> Response:
+    payload = text.encode()
+    headers = Headers({"Content-Type": "text/plain", "Content-Length": str(len(payload))})
+    return Response(status.value, status.phrase, headers, payload)
+
+
+class ViewerProcess:
+    def __init__(self, settings: Settings, database: Database, *, host: str, port: int) -> None:
+        self._database, self._key = database, viewer_key(settings)
+        self._recheck_s = settings.viewer_recheck_s
+        self._views: dict[int, ClientView] = {}
+        self._views_lock = threading.Lock()
+        with _guarded_serve(self._guard):
+            self.server = viser.ViserServer(host=host, port=port, label="MultiCal", verbose=False)
+        self.server.scene.set_up_direction("+z")
+        # a TX90 cell spans about 1.5 m: look at the workspace from front-right
+        self.server.initial_camera.position = (1.6, -1.5, 1.2)
+        self.server.initial_camera.look_at = (0.35, 0.0, 0.35)
+        self.server.on_client_connect(self._connect)
+        self.server.on_client_disconnect(self._disconnect)
+        self._stop = threading.Event()
+        self._watcher = threading.Thread(target=self._watch, name="viewer-watch", daemon=True)
+        self._watcher.start()
+
+    @property
+    def port(self) -> int:
+        return int(self.server.get_port())
+
+    # --- the handshake -----------------------------------------------------------------
+
+    def _guard(self, viser_request: ProcessRequest | None) -> ProcessRequest:
+        def check(connection: Any, request: Request) -> Any:
+            url = urlsplit(request.path)
+            if url.path == "/_multical/healthz":
+                return _text(HTTPStatus.OK, "ok\n")
+            if not key_ok(request.headers.get(KEY_HEADER), self._key):
+                return _text(HTTPStatus.FORBIDDEN, f"only through the proxy ({KEY_HEADER})\n")
+            if url.path == "/_multical/scene":
+                user = parse_qs(url.query).get("user_id", [""])[0]
+                return _json(HTTPStatus.OK, self.summaries(int(user) if user.isdigit() else None))
+            if request.headers.get("Upgrade", "").lower() == "websocket":
+                return self._admit(connection, request, url.path)
+            return viser_request(connection, request) if viser_request is not None else None
+
+        return check
+
+    def _admit(self, connection: Any, request: Request, path: str) -> Response | None:
+        """Accept the WebSocket (None) for a live login session; remember who it is."""
+        parsed = parse_view(path.lstrip("/"))
+        if parsed is None:
+            return _text(HTTPStatus.NOT_FOUND, "open /view/ROBOT/SESSION/MODE\n")
+        cookie = cookie_value(request.headers.get("Cookie"), SESSION_COOKIE)
+        with self._database.session(write=False) as db:
+            user = cookie_user(db, cookie)
+            user_id = user.id if user is not None else None
+        if user_id is None or cookie is None:
+            return _text(HTTPStatus.UNAUTHORIZED, "log in first\n")
+        view = parsed[0]
+        connection.multical_viewer = Viewer(
+            user_id, cookie, view.robot_id, view.session_id, view.embedded
+        )
+        return None
+
+    # --- clients -----------------------------------------------------------------------
+
+    def _connections(self) -> dict[int, Any]:
+        """client id -> the live websockets connection (viser's own table)."""
+        return dict(self.server._websock_server._live_connections)
+
+    def _connect(self, client: Any) -> None:
+        who = getattr(self._connections().get(client.client_id), "multical_viewer", None)
+        if who is None:  # cannot happen through _admit; refuse rather than show a default
+            self._close(client.client_id, WS_LOGIN_ENDED)
+            return
+        view = ClientView(client, self._database, who)
+        with self._views_lock:
+            self._views[client.client_id] = view
+
+    def _disconnect(self, client: Any) -> None:
+        with self._views_lock:
+            self._views.pop(client.client_id, None)
+
+    def _close(self, client_id: int, code: int) -> None:
+        connection = self._connections().get(client_id)
+        loop = self.server._websock_server._background_event_loop
+        if connection is not None and loop is not None:
+            asyncio.run_coroutine_threadsafe(connection.close(code, "login ended"), loop)
+
+    def sweep(self) -> None:
+        """Close the connections whose login ended; redraw views whose data changed."""
+        for client_id, connection in self._connections().items():
+            who: Viewer | None = getattr(connection, "multical_viewer", None)
+            with self._database.session(write=False) as db:
+                user = cookie_user(db, who.cookie) if who is not None else None
+                live = user is not None and who is not None and user.id == who.user_id
+            if not live:
+                log.info("closing viewer connection %s: its login ended", client_id)
+                self._close(client_id, WS_LOGIN_ENDED)
+        with self._views_lock:
+            views = list(self._views.values())
+        for view in views:
+            try:
+                view.refresh_if_changed()
+            except Exception:  # one view's bad data must not stop the others' refresh
+                log.exception("refreshing the view of client %s", view.client.client_id)
+
+    def _watch(self) -> None:
+        while not self._stop.wait(self._recheck_s):
+            try:
+                self.sweep()
+            except Exception:  # a database hiccup: try again at the next tick
+                log.exception("viewer sweep")
+
+    def summaries(self, user_id: int | None = None) -> dict[str, Any]:
+        with self._views_lock:
+            views = list(self._views.values())
+        clients = [v.summary() for v in views if user_id is None or v.who.user_id == user_id]
+        return {"running": True, "clients": sorted(clients, key=lambda c: c["client_id"])}
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.server.stop()
+
+
+def _watch_parent(parent_pid: int, stop: threading.Event) -> None:
+    """End with the parent (``multical serve``), even when it was killed."""
+    while not stop.wait(1.0):
+        if os.getppid() != parent_pid:
+            stop.set()
+
+
+def run(
+    settings: Settings, host: str, port: int, port_file: Path | None, parent_pid: int | None
+) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    engine = make_engine(
+        settings.resolved_database_url, busy_timeout_s=settings.sqlite_busy_timeout_s, pool_size=2
+    )
+    viewer = ViewerProcess(settings, Database(engine), host=host, port=port)
+    print(f"multical: viewer on http://{host}:{viewer.port} (proxied at /viser/)", file=sys.stderr)
+    if port_file is not None:
+        tmp = port_file.with_suffix(".tmp")
+        tmp.write_text(str(viewer.port))
+        tmp.replace(port_file)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    if parent_pid is not None:
+        threading.Thread(target=_watch_parent, args=(parent_pid, stop), daemon=True).start()
+    while not stop.wait(1.0):
+        pass
+    viewer.stop()
+    engine.dispose()
+    return 0
