@@ -1,5 +1,5 @@
-# A plant: the API (with the 3D viewer inside it), two workers, PostgreSQL, Redis, and the
-# migrations run once before the API and the workers start.
+# A plant: the API, the 3D viewer (its own process, reached only through the API's /viser/
+# proxy), two workers, PostgreSQL, Redis, and the migrations run once before they start.
 #   MULTICAL_SECRET_KEY=$(openssl rand -hex 32) docker compose -f docker/compose.yaml up -d
 #   docker compose -f docker/compose.yaml exec api multical admin create-user boss --role admin
 # The same topology runs without Docker as processes on one machine (docs/operations.md,
@@ -65,6 +65,10 @@ services:
     command: ["multical", "serve", "--no-migrate", "--host", "0.0.0.0", "--port", "8000"]
     ports:
       - "${MULTICAL_PUBLISH:-8000}:8000"
+    environment:
+      <<: *multical-environment
+      # the viewer service below; its key is derived from MULTICAL_SECRET_KEY on both sides
+      MULTICAL_VIEWER_URL: http://viewer:8010
     volumes:
       - api-data:/var/lib/multical
     healthcheck:
@@ -78,6 +82,26 @@ services:
         condition: service_completed_successfully
       redis:
         condition: service_healthy
+
+  # one viewer for every API replica (viser keeps each browser's view in this process);
+  # not published: it answers only requests with the API proxy's key
+  viewer:
+    <<: *multical
+    command: ["multical", "viewer", "--host", "0.0.0.0"]
+    environment:
+      <<: *multical-environment
+      MULTICAL_VIEWER_PORT: "8010"
+    expose:
+      - "8010"
+    healthcheck:
+      test: ["CMD", "python", "-m", "app.viewer.healthcheck"]
+      interval: 15s
+      timeout: 5s
+      start_period: 40s
+      retries: 3
+    depends_on:
+      migrate:
+        condition: service_completed_successfully
 
   worker:
     <<: *multical

@@ -109,6 +109,7 @@ class Topology:
     secret: str
     compose: dict[str, Any] = field(default_factory=load_compose)
     procs: dict[str, list[subprocess.Popen[bytes]]] = field(default_factory=dict)
+    viewer_port: int = 0  # the viewer service's 8010 on this machine
 
     def service(self, name: str) -> dict[str, Any]:
         return dict(self.compose["services"][name])
@@ -128,6 +129,10 @@ class Topology:
             MULTICAL_QUEUE_URL=self.queue_url,
             MPLCONFIGDIR=str(self.work / "mpl"),
         )
+        if "MULTICAL_VIEWER_PORT" in env:
+            env["MULTICAL_VIEWER_PORT"] = str(self.viewer_port)
+        if "MULTICAL_VIEWER_URL" in env:
+            env["MULTICAL_VIEWER_URL"] = f"http://127.0.0.1:{self.viewer_port}"
         return env
 
     def argv(self, command: list[str]) -> list[str]:

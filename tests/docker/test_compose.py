@@ -47,8 +47,8 @@ SERVICE = "multical:latest"
 def test_the_plant_has_its_services_in_start_order() -> None:
     compose = load_compose()
     services = compose["services"]
-    assert set(services) == {"postgres", "redis", "migrate", "api", "worker"}
-    for name in ("migrate", "api", "worker"):
+    assert set(services) == {"postgres", "redis", "migrate", "api", "viewer", "worker"}
+    for name in ("migrate", "api", "viewer", "worker"):
         assert services[name]["image"] == SERVICE
         assert services[name]["build"] == {"context": "..", "dockerfile": "docker/Dockerfile"}
     for name in INFRASTRUCTURE:  # a pinned major version, a health check, data on a volume
@@ -65,10 +65,21 @@ def test_the_plant_has_its_services_in_start_order() -> None:
         }
         assert services[name]["environment"]["MULTICAL_WORKER"] == "external"
     assert services["worker"]["deploy"]["replicas"] == 2
-    assert Topology("", "", 0, Path(), "").order() == ["migrate", "api", "worker"]
-    # only the API is published; the viewer listens on 127.0.0.1 inside the API container
+    assert Topology("", "", 0, Path(), "").order() == ["migrate", "api", "viewer", "worker"]
+    # only the API is published; the API proxies the viewer, one for all API replicas
     assert services["api"]["ports"] == ["${MULTICAL_PUBLISH:-8000}:8000"]
     assert all("ports" not in s for n, s in services.items() if n != "api")
+    assert services["viewer"]["depends_on"] == {
+        "migrate": {"condition": "service_completed_successfully"}
+    }
+    assert services["viewer"].get("deploy", {}).get("replicas", 1) == 1
+    viewer_port = services["viewer"]["environment"]["MULTICAL_VIEWER_PORT"]
+    assert services["viewer"]["expose"] == [viewer_port]
+    assert services["api"]["environment"]["MULTICAL_VIEWER_URL"] == f"http://viewer:{viewer_port}"
+    # neither side names the proxy's key: both derive it from the shared MULTICAL_SECRET_KEY
+    for name in ("api", "viewer"):
+        assert "MULTICAL_VIEWER_SECRET" not in services[name]["environment"]
+        assert "MULTICAL_SECRET_KEY" in services[name]["environment"]
 
 
 def test_every_multical_variable_is_a_setting() -> None:
@@ -125,7 +136,7 @@ def test_the_build_context_holds_what_the_service_reads() -> None:
                 assert inside and not [p for p in inside if ignored(p)], source
 
 
-@pytest.mark.parametrize("name", ["migrate", "api", "worker"])
+@pytest.mark.parametrize("name", ["migrate", "api", "viewer", "worker"])
 def test_the_compose_commands_are_real_commands(name: str) -> None:
     argv = Topology("", "", 8000, Path(), "").argv(load_compose()["services"][name]["command"])
     out = subprocess.run([*argv, "--help"], capture_output=True, text=True, timeout=60)
@@ -201,6 +212,7 @@ def test_the_compose_plant_runs_as_processes(tmp_path: Path) -> None:
         pytest.skip("PostgreSQL is not running on 127.0.0.1:5432")
     url = new_database("postgresql", tmp_path)
     plant = Topology(url, _redis_db(), free_port(), tmp_path, "compose-test-secret-0123456789")
+    plant.viewer_port = free_port()
     stops: list[threading.Event] = []
     threads: list[threading.Thread] = []
     try:
@@ -256,6 +268,7 @@ def test_the_compose_plant_runs_as_processes(tmp_path: Path) -> None:
         assert "monitoring.evaluate_check" not in plant.log("api")  # the API runs no tasks
         for k in range(plant.replicas("worker")):
             assert plant.healthy("worker", k).returncode == 0
+        _the_viewer_is_behind_the_api(plant, robots[0])
     finally:
         for s in stops:
             s.set()
@@ -263,6 +276,22 @@ def test_the_compose_plant_runs_as_processes(tmp_path: Path) -> None:
             t.join(60)
         plant.stop()
         drop_database(url)
+
+
+def _the_viewer_is_behind_the_api(plant: Topology, robot_id: int) -> None:
+    """The viewer service answers through the API's proxy with a login, and not directly."""
+    base = f"http://127.0.0.1:{plant.port}"
+    with httpx.Client(base_url=base, timeout=60, follow_redirects=True) as browser:
+        login = browser.post(
+            "/api/v1/auth/login", json={"username": "boss", "password": "boss-password-1"}
+        )
+        assert login.status_code == 200, login.text
+        page = browser.get(f"/viser/?robot_id={robot_id}")
+        assert page.status_code == 200 and "<html" in page.text, page.status_code
+        assert str(page.url).endswith(f"/viser/view/{robot_id}/latest/full/")
+    direct = httpx.get(f"http://127.0.0.1:{plant.viewer_port}/", timeout=10)
+    assert direct.status_code == 403
+    assert "multical: viewer on" in plant.log("viewer")
 
 
 @pytest.mark.slow
