@@ -27,7 +27,6 @@ def register(sub: Any) -> None:
     )
     v.add_argument("--host", help="default MULTICAL_VIEWER_HOST or 127.0.0.1")
     v.add_argument("--port", type=int, help="default MULTICAL_VIEWER_PORT (0: any free port)")
-    v.add_argument("--port-file", help="write the port listened on to this file")
     v.add_argument("--parent-pid", type=int, help="exit when this parent process is gone")
     v.set_defaults(func=cmd_viewer)
 
@@ -102,18 +101,16 @@ def cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     from app.migrate import upgrade
-
     from app.viewer.child import ViewerChild
 
     settings = _settings()
     # the embedded default: one viewer child for the server, however many workers it forks
     child = ViewerChild() if settings.viewer_enabled and not settings.viewer_url else None
+    if child is not None:
+        os.environ.update(child.env())  # the app factory's Settings() reads them
     try:
         if not args.no_migrate:
             upgrade(settings.resolved_database_url)
-        if child is not None:
-            child.wait_ready()
-            os.environ.update(child.env())  # the app factory's Settings() reads them
         host = args.host or settings.host
         port = settings.port if args.port is None else args.port
         print(f"multical: serving on http://{host}:{port} (docs at /docs)", file=sys.stderr)
@@ -133,15 +130,12 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 def cmd_viewer(args: argparse.Namespace) -> int:
     """The viser server behind the API's proxy (app.viewer.process) until SIGTERM."""
-    from pathlib import Path
-
     from app.viewer.process import run
 
     settings = _settings()
     host = args.host or settings.viewer_host
     port = settings.viewer_port if args.port is None else args.port
-    port_file = Path(args.port_file) if args.port_file else None
-    return run(settings, host, port, port_file, args.parent_pid)
+    return run(settings, host, port, args.parent_pid)
 
 
 def cmd_worker(args: argparse.Namespace) -> int:

@@ -1,50 +1,39 @@
 """The embedded default: ``multical serve`` runs ``multical viewer`` as its child, one per
 server however many uvicorn workers it forks, with a fresh random key that only the two of
-them know (the workers inherit it in MULTICAL_VIEWER_URL / MULTICAL_VIEWER_SECRET)."""
+them know (the workers inherit both in MULTICAL_VIEWER_URL / MULTICAL_VIEWER_SECRET).
+
+The server does not wait for the child: the port is chosen here (a free one, bound and
+released; the child refuses to run on any other), and the proxy retries its first connection
+while the child starts (app.viewer.endpoints)."""
 
 from __future__ import annotations
 
 import os
 import secrets
+import socket
 import subprocess
 import sys
-import tempfile
-import time
-from pathlib import Path
 
 
-class ViewerChildError(RuntimeError):
-    pass
+def free_port(host: str) -> int:
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
 
 
 class ViewerChild:
     def __init__(self, host: str = "127.0.0.1") -> None:
         self.key = secrets.token_hex(32)
-        self._dir = tempfile.TemporaryDirectory(prefix="multical-viewer-")
-        self._port_file = Path(self._dir.name) / "port"
+        port = free_port(host)
+        self.url = f"http://{host}:{port}"
         env = {**os.environ, "MULTICAL_VIEWER_SECRET": self.key, "MULTICAL_VIEWER_URL": ""}
         self.proc = subprocess.Popen(
             [
-                sys.executable, "-m", "multical.cli", "viewer", "--host", host, "--port", "0",
-                "--port-file", str(self._port_file), "--parent-pid", str(os.getpid()),
+                sys.executable, "-m", "multical.cli", "viewer", "--host", host,
+                "--port", str(port), "--parent-pid", str(os.getpid()),
             ],
             env=env,
         )  # fmt: skip
-        self.host = host
-        self.url = ""
-
-    def wait_ready(self, timeout_s: float = 120.0) -> str:
-        """The child's URL once it listens (it writes its port); ViewerChildError if it exits
-        or takes longer."""
-        deadline = time.monotonic() + timeout_s
-        while not self._port_file.exists():
-            if self.proc.poll() is not None:
-                raise ViewerChildError(f"multical viewer exited with {self.proc.returncode}")
-            if time.monotonic() > deadline:
-                raise ViewerChildError(f"multical viewer did not listen in {timeout_s:g} s")
-            time.sleep(0.05)
-        self.url = f"http://{self.host}:{int(self._port_file.read_text())}"
-        return self.url
 
     def env(self) -> dict[str, str]:
         return {"MULTICAL_VIEWER_URL": self.url, "MULTICAL_VIEWER_SECRET": self.key}
@@ -57,4 +46,3 @@ class ViewerChild:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
-        self._dir.cleanup()

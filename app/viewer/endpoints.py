@@ -23,7 +23,7 @@ from fastapi import APIRouter, FastAPI, Query, Request, WebSocket
 from fastapi.responses import JSONResponse, RedirectResponse, Response
 from starlette.concurrency import run_in_threadpool
 from starlette.websockets import WebSocketDisconnect
-from websockets.asyncio.client import connect
+from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed
 
 from app.dashboard.auth import SESSION_COOKIE, cookie_user
@@ -37,6 +37,7 @@ router = APIRouter()  # API and WebSocket routes (on the app)
 page_router = APIRouter()  # the client page (mounted with the dashboard pages)
 WS_UNAUTHORIZED = 4401
 _HOP_HEADERS = {"content-encoding", "content-length", "transfer-encoding", "connection"}
+STARTING_WAIT_S = 60.0  # a refused connection is retried this long: the viewer may be starting
 
 
 class Upstream:
@@ -49,6 +50,52 @@ class Upstream:
     @property
     def ws_url(self) -> str:
         return self.url.replace("http://", "ws://", 1).replace("https://", "wss://", 1)
+
+
+def _not_answering(upstream: Upstream) -> ProblemError:
+    return ProblemError(
+        503, f"the 3D viewer does not answer at {upstream.url} (MULTICAL_VIEWER_URL)", field=""
+    )
+
+
+async def _get(upstream: Upstream, path: str, **params: Any) -> httpx.Response:
+    """GET from the viewer with the key, retrying refused connections while it starts."""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + STARTING_WAIT_S
+    headers = {"Accept-Encoding": "identity", KEY_HEADER: upstream.key}
+    async with httpx.AsyncClient(timeout=30.0) as client:
+        while True:
+            try:
+                return await client.get(f"{upstream.url}/{path}", headers=headers, params=params)
+            except httpx.ConnectError:
+                if loop.time() > deadline:
+                    raise _not_answering(upstream) from None
+                await asyncio.sleep(0.2)
+
+
+async def _open_upstream(target: Upstream, path: str, ws: WebSocket) -> ClientConnection:
+    """The viewer's WebSocket for ``path`` with the key and the browser's cookie and
+    subprotocol, retrying refused connections while the viewer starts."""
+    protocols = [
+        p.strip() for p in ws.headers.get("sec-websocket-protocol", "").split(",") if p.strip()
+    ]
+    cookie = ws.cookies.get(SESSION_COOKIE, "")
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + STARTING_WAIT_S
+    while True:
+        try:
+            return await connect(
+                f"{target.ws_url}/{path}",
+                subprotocols=protocols or None,  # type: ignore[arg-type]
+                additional_headers={KEY_HEADER: target.key, "Cookie": f"{SESSION_COOKIE}={cookie}"},
+                max_size=None,
+                compression=None,
+                open_timeout=10,
+            )
+        except OSError:
+            if loop.time() > deadline:
+                raise _not_answering(target) from None
+            await asyncio.sleep(0.2)
 
 
 def _upstream(app: Any) -> Upstream:
@@ -109,12 +156,7 @@ async def viser_page(
             embed = request.headers.get("sec-fetch-dest") == "iframe"
         view = ViewPath(robot_id, session_id, embed)
         return RedirectResponse(f"/viser/{view.path()}/", status_code=307)
-    upstream = _upstream(request.app)
-    async with httpx.AsyncClient(timeout=30.0) as client:
-        got = await client.get(
-            f"{upstream.url}/{parsed[1]}",
-            headers={"Accept-Encoding": "identity", KEY_HEADER: upstream.key},
-        )
+    got = await _get(_upstream(request.app), parsed[1])
     headers = {k: v for k, v in got.headers.items() if k.lower() not in _HOP_HEADERS}
     headers["Cache-Control"] = "no-store"
     return Response(got.content, status_code=got.status_code, headers=headers)
@@ -144,19 +186,12 @@ async def _proxy(ws: WebSocket, view: ViewPath) -> None:
     if not _same_origin(ws) or not await run_in_threadpool(_logged_in, ws):
         await ws.close(code=WS_UNAUTHORIZED)
         return
-    target = _upstream(ws.app)
-    protocols = [
-        p.strip() for p in ws.headers.get("sec-websocket-protocol", "").split(",") if p.strip()
-    ]
-    cookie = ws.cookies.get(SESSION_COOKIE, "")
-    async with connect(
-        f"{target.ws_url}/{view.path()}",
-        subprotocols=protocols or None,  # type: ignore[arg-type]
-        additional_headers={KEY_HEADER: target.key, "Cookie": f"{SESSION_COOKIE}={cookie}"},
-        max_size=None,
-        compression=None,
-        open_timeout=10,
-    ) as upstream:
+    try:
+        upstream = await _open_upstream(_upstream(ws.app), view.path(), ws)
+    except ProblemError:
+        await ws.close(code=1013)  # try again later
+        return
+    async with upstream:
         await ws.accept(subprotocol=upstream.subprotocol)
         tasks = [
             asyncio.create_task(_pump_client_to_upstream(ws, upstream)),
@@ -196,13 +231,7 @@ async def viser_socket(ws: WebSocket) -> None:
 async def viewer_scene(request: Request, user: CurrentViewer) -> Any:
     """What your browsers' 3D views show now, one entry per open view: the robot and session,
     the error map's quantity and scale, and every node with its kind and point count."""
-    upstream = _upstream(request.app)
-    async with httpx.AsyncClient(timeout=30.0) as client:
-        got = await client.get(
-            f"{upstream.url}/_multical/scene",
-            params={"user_id": user.id},
-            headers={KEY_HEADER: upstream.key},
-        )
+    got = await _get(_upstream(request.app), "_multical/scene", user_id=user.id)
     if got.status_code != 200:
         raise ProblemError(502, f"the viewer answered {got.status_code}", field="")
     return got.json()

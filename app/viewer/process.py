@@ -25,7 +25,6 @@ import sys
 import threading
 from collections.abc import Callable, Iterator
 from http import HTTPStatus
-from pathlib import Path
 from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
@@ -199,19 +198,19 @@ def _watch_parent(parent_pid: int, stop: threading.Event) -> None:
             stop.set()
 
 
-def run(
-    settings: Settings, host: str, port: int, port_file: Path | None, parent_pid: int | None
-) -> int:
+def run(settings: Settings, host: str, port: int, parent_pid: int | None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     engine = make_engine(
         settings.resolved_database_url, busy_timeout_s=settings.sqlite_busy_timeout_s, pool_size=2
     )
     viewer = ViewerProcess(settings, Database(engine), host=host, port=port)
+    if port and viewer.port != port:  # viser moves on when the port is taken: refuse instead
+        print(
+            f"multical: error: viewer port {port} is taken (MULTICAL_VIEWER_PORT)", file=sys.stderr
+        )
+        viewer.stop()
+        return 1
     print(f"multical: viewer on http://{host}:{viewer.port} (proxied at /viser/)", file=sys.stderr)
-    if port_file is not None:
-        tmp = port_file.with_suffix(".tmp")
-        tmp.write_text(str(viewer.port))
-        tmp.replace(port_file)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())

@@ -85,6 +85,11 @@ def _drawn_fraction(png: bytes) -> tuple[float, float]:
     return float(away.mean()), float(img.mean(axis=2).std())
 
 
+def _open_view(page: Any, url: str) -> None:
+    """Navigate to a view page (its HTML is large: do not wait for every subresource)."""
+    page.goto(url, wait_until="domcontentloaded", timeout=120_000)
+
+
 def _robot_field(page: Any) -> Any:
     return page.get_by_label("Robot", exact=True)
 
@@ -97,13 +102,13 @@ def _pick_robot(page: Any, label: str) -> None:
 def test_the_3d_view_draws_the_scene(page: Any, fleet: Fleet) -> None:
     rid, sid = fleet.robots["cell-1"], fleet.sessions["calibration"]
     login(page, next_path="/")
-    page.goto(f"/viser/?robot_id={rid}&session_id={sid}")
+    _open_view(page, f"/viser/?robot_id={rid}&session_id={sid}")
     assert re.search(rf"/viser/view/{rid}/{sid}/full/$", page.url), page.url
     page.locator("canvas").first.wait_for(timeout=30_000)
     # the scene arrives over the proxied WebSocket; the GUI shows our legend once connected
     page.get_by_text("Error map").first.wait_for(timeout=30_000)
     page.wait_for_timeout(1500)  # let a few frames render (the pixels, not a synchronisation)
-    png = page.locator("canvas").first.screenshot()
+    png = page.locator("canvas").first.screenshot(timeout=120_000)  # software GL: slow
     away, std = _drawn_fraction(png)
     assert away > 0.02 and std > 5.0, (away, std)
     shot(page, "viewer")
@@ -176,7 +181,7 @@ def test_labels_do_not_overlap_at_the_default_camera(page: Any, fleet: Fleet) ->
     frame.locator("canvas").first.wait_for(timeout=30_000)
     embedded = page.locator("iframe.viewer").bounding_box()
     view = _view_of(fleet, rid, embedded=True)
-    page.goto(f"/viser/?robot_id={rid}")
+    _open_view(page, f"/viser/?robot_id={rid}")
     alone = page.locator("canvas").first
     alone.wait_for(timeout=30_000)
     full = alone.bounding_box()
@@ -190,8 +195,8 @@ def test_labels_do_not_overlap_at_the_default_camera(page: Any, fleet: Fleet) ->
         if n["kind"] == "label":
             j = int(n["name"].rsplit("_", 1)[1])
             n["text"] = "device (home, position 1)" if j == 1 else f"position {j}"
-            base = np.array(n["position_m"]) - [0, 0, 0.05 + j * 0.045]
-            n["position_m"] = (base + [0, 0, 0.1 if j == 1 else 0.06]).tolist()
+            lift = (0.1 if j == 1 else 0.06) - (0.05 + j * 0.045)
+            n["position_m"] = (np.array(n["position_m"]) + np.array([0, 0, lift])).tolist()
     assert _overlaps(_label_boxes(old, embedded["width"], embedded["height"]))
 
 
@@ -204,7 +209,7 @@ def test_the_robot_page_embeds_the_view_with_its_panel_collapsed(page: Any, flee
     assert view["calibrated"] is False and view["session_id"] is None
     # collapsed: the panel's controls are not shown until it is opened
     assert not frame.get_by_label("Robot", exact=True).is_visible()
-    page.goto(f"/viser/?robot_id={rid}")  # alone: the panel is open
+    _open_view(page, f"/viser/?robot_id={rid}")  # alone: the panel is open
     _robot_field(page).wait_for(timeout=30_000)
     assert _robot_field(page).is_visible()
 
@@ -222,7 +227,7 @@ def test_two_browsers_each_keep_their_own_robot(
         a, b = (ctx.new_page() for ctx in contexts)
         for pg, rid in ((a, r1), (b, r2)):
             login(pg, next_path="/")
-            pg.goto(f"/viser/?robot_id={rid}")
+            _open_view(pg, f"/viser/?robot_id={rid}")
         for pg, label in ((a, label1), (b, label2)):
             _wait(
                 f"{label} shown", lambda pg=pg, label=label: _robot_field(pg).input_value() == label
