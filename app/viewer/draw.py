@@ -5,9 +5,9 @@ Every node added here is recorded in a :class:`Registry` (name, kind, point coun
 ``/api/v1/viewer/scene`` endpoint reports it per browser (the viser server runs in the viewer
 process). ``scene`` is one browser's client-scoped scene (``ClientHandle.scene``).
 
-Labels: one short label per mounting position ("P1".."P5", the device's home and the position
-to mount next added to it), each raised by its own height so that no two share a screen row
-at the default camera (tests/dashboard/test_viewer.py projects them).
+Labels: one short label per mounting position ("P1".."P5", "home" and "next" added where the
+device stays and where to mount next), lifted apart so that none overlaps another at the
+default camera (app/viewer/labels.py; tests/dashboard/test_viewer.py projects them).
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 from viser import transforms as vtf
 
+from app.viewer import labels
 from app.viewer.data import SceneData
 from multical.kinematics.mdh import fk_frames
 
@@ -33,7 +34,6 @@ COLOR_DEVICE = (200, 40, 60)
 COLOR_POSITION = (90, 95, 110)
 COLOR_NEXT = (250, 200, 0)
 GREEN, AMBER, RED = (40, 170, 60), (240, 170, 20), (210, 40, 40)
-LABEL_BASE_M, LABEL_STEP_M = 0.05, 0.045  # label j sits LABEL_BASE_M + j * LABEL_STEP_M up
 
 
 @dataclass
@@ -80,18 +80,24 @@ def error_colors(
 
 
 def position_labels(data: SceneData) -> list[tuple[int, str, NDArray[np.float64]]]:
-    """(position, text, anchor in W, m) for each mounting position's label."""
+    """(position, text, anchor in W, m) for each mounting position's label, lifted apart so
+    that none overlaps another at the default camera (:mod:`app.viewer.labels`)."""
     p = data.fixture_W_mm.astype(float) * M_PER_MM
-    out = []
-    for j, datum in enumerate(p, start=1):
+    texts = []
+    for j in range(1, len(p) + 1):
         text = f"P{j}"
         if j == data.home_position:
-            text += " device (home)"
+            text += " home"
         if j == data.next_position:
-            text += " mount next"
-        raise_m = np.array([0.0, 0.0, LABEL_BASE_M + j * LABEL_STEP_M])
-        out.append((j, text, datum + raise_m))
-    return out
+            text += " next"
+        texts.append(text)
+    T = data.T_base_W
+    datums_base = p @ T[:3, :3].T + T[:3, 3] * M_PER_MM
+    offsets_W = labels.layout(texts, datums_base, T[:3, 2]) @ T[:3, :3]  # R^T per row
+    return [
+        (j, text, datum + offset)
+        for j, (text, datum, offset) in enumerate(zip(texts, p, offsets_W, strict=True), start=1)
+    ]
 
 
 def fixture(scene: Any, reg: Registry, data: SceneData) -> None:
@@ -124,11 +130,21 @@ def fixture(scene: Any, reg: Registry, data: SceneData) -> None:
             color=COLOR_NEXT if is_next else COLOR_POSITION, position=datum - [0, 0, 0.03],
         )  # fmt: skip
         reg.add(name, "cylinder", highlighted=is_next)
-    for j, text, anchor in position_labels(data):
+    placed = position_labels(data)
+    leaders = np.array([[p[j - 1], anchor] for j, _, anchor in placed], dtype=np.float32)
+    scene.add_line_segments(
+        "/fixture/leaders", points=leaders, colors=COLOR_POSITION, thickness=1.0
+    )
+    reg.add("/fixture/leaders", "line_segments", len(leaders))
+    for j, text, anchor in placed:
         name = f"/fixture/label_{j}"
         scene.add_label(name, text, position=anchor, anchor="bottom-center")
         world_m = T[:3, :3] @ anchor + T[:3, 3] * M_PER_MM
-        reg.add(name, "label", text=text, anchor="bottom-center", position_m=world_m.tolist())
+        datum_m = T[:3, :3] @ p[j - 1] + T[:3, 3] * M_PER_MM
+        reg.add(
+            name, "label", text=text, anchor="bottom-center",
+            position_m=world_m.tolist(), datum_m=datum_m.tolist(),
+        )  # fmt: skip
     home = p[min(max(data.home_position, 1), len(p)) - 1]
     scene.add_box(
         "/fixture/device", dimensions=(0.07, 0.07, 0.05), color=COLOR_DEVICE, position=home

@@ -36,6 +36,7 @@ from websockets.http11 import Request, Response
 from app.dashboard.auth import SESSION_COOKIE, cookie_user
 from app.db import Database, make_engine
 from app.settings import Settings
+from app.viewer import labels
 from app.viewer.access import KEY_HEADER, cookie_value, key_ok, parse_view, viewer_key
 from app.viewer.view import ClientView, Viewer
 
@@ -82,9 +83,10 @@ class ViewerProcess:
         with _guarded_serve(self._guard):
             self.server = viser.ViserServer(host=host, port=port, label="MultiCal", verbose=False)
         self.server.scene.set_up_direction("+z")
-        # a TX90 cell spans about 1.5 m: look at the workspace from front-right
-        self.server.initial_camera.position = (1.6, -1.5, 1.2)
-        self.server.initial_camera.look_at = (0.35, 0.0, 0.35)
+        # a TX90 cell spans about 1.5 m: look at the workspace from front-right (the labels'
+        # layout assumes this camera)
+        self.server.initial_camera.position = labels.CAMERA_POSITION_M
+        self.server.initial_camera.look_at = labels.CAMERA_LOOK_AT_M
         self.server.on_client_connect(self._connect)
         self.server.on_client_disconnect(self._disconnect)
         self._stop = threading.Event()

@@ -29,6 +29,15 @@ from app.viewer.access import KEY_HEADER
 
 pytestmark = pytest.mark.browser
 SUBPROTOCOL = f"viser-v{viser.__version__}"
+# the browser's own waits: software WebGL on a loaded two-core machine renders a frame in
+# seconds, not milliseconds (a bound on a failure, not a synchronisation)
+SLOW_MS = 180_000
+
+
+@pytest.fixture
+def page(page: Any) -> Any:
+    page.set_default_timeout(SLOW_MS)
+    return page
 
 
 def _run(coro: Any) -> Any:
@@ -87,7 +96,7 @@ def _drawn_fraction(png: bytes) -> tuple[float, float]:
 
 def _open_view(page: Any, url: str) -> None:
     """Navigate to a view page (its HTML is large: do not wait for every subresource)."""
-    page.goto(url, wait_until="domcontentloaded", timeout=120_000)
+    page.goto(url, wait_until="domcontentloaded")
 
 
 def _robot_field(page: Any) -> Any:
@@ -103,12 +112,12 @@ def test_the_3d_view_draws_the_scene(page: Any, fleet: Fleet) -> None:
     rid, sid = fleet.robots["cell-1"], fleet.sessions["calibration"]
     login(page, next_path="/")
     _open_view(page, f"/viser/?robot_id={rid}&session_id={sid}")
-    assert re.search(rf"/viser/view/{rid}/{sid}/full/$", page.url), page.url
-    page.locator("canvas").first.wait_for(timeout=30_000)
+    assert re.search(rf"/viser/view/{rid}/{sid}/full/(\?|$)", page.url), page.url
+    page.locator("canvas").first.wait_for()
     # the scene arrives over the proxied WebSocket; the GUI shows our legend once connected
-    page.get_by_text("Error map").first.wait_for(timeout=30_000)
+    page.get_by_text("Error map").first.wait_for()
     page.wait_for_timeout(1500)  # let a few frames render (the pixels, not a synchronisation)
-    png = page.locator("canvas").first.screenshot(timeout=120_000)  # software GL: slow
+    png = page.locator("canvas").first.screenshot()
     away, std = _drawn_fraction(png)
     assert away > 0.02 and std > 5.0, (away, std)
     shot(page, "viewer")
@@ -120,7 +129,9 @@ def test_the_3d_view_draws_the_scene(page: Any, fleet: Fleet) -> None:
     for cloud in ("/clouds/measured", "/clouds/nominal", "/clouds/calibrated"):
         assert nodes[cloud]["points"] == n, cloud
     assert {f"/fixture/label_{j}" for j in range(1, 6)} <= set(nodes)
-    assert nodes["/fixture/label_1"]["text"] == "P1 device (home)"
+    assert [nodes[f"/fixture/label_{j}"]["text"] for j in range(1, 6)] == [
+        "P1 home", "P2", "P3", "P4", "P5"
+    ]  # fmt: skip
     assert {"/fixture/plate", "/fixture/device", "/robot/ball"} <= set(nodes)
     assert sum(1 for name in nodes if name.startswith("/robot/link_")) >= 4
     # the fleet's robots have no evaluated check: the map says so, on the robot's levels
@@ -178,12 +189,12 @@ def test_labels_do_not_overlap_at_the_default_camera(page: Any, fleet: Fleet) ->
     rid = fleet.robots["cell-1"]
     login(page, next_path=f"/robots/{rid}")
     frame = page.frame_locator("iframe.viewer")
-    frame.locator("canvas").first.wait_for(timeout=30_000)
+    frame.locator("canvas").first.wait_for()
     embedded = page.locator("iframe.viewer").bounding_box()
     view = _view_of(fleet, rid, embedded=True)
     _open_view(page, f"/viser/?robot_id={rid}")
     alone = page.locator("canvas").first
-    alone.wait_for(timeout=30_000)
+    alone.wait_for()
     full = alone.bounding_box()
     for size in (embedded, full):
         boxes = _label_boxes(view, size["width"], size["height"])
@@ -195,22 +206,25 @@ def test_labels_do_not_overlap_at_the_default_camera(page: Any, fleet: Fleet) ->
         if n["kind"] == "label":
             j = int(n["name"].rsplit("_", 1)[1])
             n["text"] = "device (home, position 1)" if j == 1 else f"position {j}"
-            lift = (0.1 if j == 1 else 0.06) - (0.05 + j * 0.045)
-            n["position_m"] = (np.array(n["position_m"]) + np.array([0, 0, lift])).tolist()
-    assert _overlaps(_label_boxes(old, embedded["width"], embedded["height"]))
+            lift = np.array([0.0, 0.0, 0.1 if j == 1 else 0.06])
+            n["position_m"] = (np.array(n["datum_m"]) + lift).tolist()
+    assert _overlaps(_label_boxes(old, full["width"], full["height"]))
 
 
 def test_the_robot_page_embeds_the_view_with_its_panel_collapsed(page: Any, fleet: Fleet) -> None:
     rid = fleet.robots["cell-2"]
     login(page, next_path=f"/robots/{rid}")
     frame = page.frame_locator("iframe.viewer")
-    frame.locator("canvas").first.wait_for(timeout=30_000)
+    frame.locator("canvas").first.wait_for()
     view = _view_of(fleet, rid, embedded=True)
     assert view["calibrated"] is False and view["session_id"] is None
-    # collapsed: the panel's controls are not shown until it is opened
-    assert not frame.get_by_label("Robot", exact=True).is_visible()
-    _open_view(page, f"/viser/?robot_id={rid}")  # alone: the panel is open
-    _robot_field(page).wait_for(timeout=30_000)
+    # collapsed: the panel shows its title only; its controls appear when it is opened
+    frame.get_by_text("MultiCal").first.wait_for()
+    assert _robot_field(frame).count() == 0
+    frame.get_by_text("MultiCal").first.click()
+    _wait("the panel opened", lambda: _robot_field(frame).input_value() == f"{rid}: tx90-cell-2")
+    _open_view(page, f"/viser/?robot_id={rid}")  # alone: the panel is open from the start
+    _robot_field(page).wait_for()
     assert _robot_field(page).is_visible()
 
 
@@ -226,8 +240,10 @@ def test_two_browsers_each_keep_their_own_robot(
     try:
         a, b = (ctx.new_page() for ctx in contexts)
         for pg, rid in ((a, r1), (b, r2)):
+            pg.set_default_timeout(SLOW_MS)
             login(pg, next_path="/")
             _open_view(pg, f"/viser/?robot_id={rid}")
+            pg.get_by_text("Error map").first.wait_for()
         for pg, label in ((a, label1), (b, label2)):
             _wait(
                 f"{label} shown", lambda pg=pg, label=label: _robot_field(pg).input_value() == label
