@@ -7,7 +7,10 @@ from typing import Annotated, Literal
 
 from pydantic import Field
 
-from app.schemas import Finite, Id, Strict
+from app.models.jobs import JobKind
+from app.models.monitoring import Level
+from app.models.robots import RobotState as CellRobotState
+from app.schemas import BodyId, Finite, JointDeg, Strict, Timestamp
 
 RobotState = Literal["idle", "busy", "fault"]
 
@@ -19,20 +22,20 @@ class Target(Strict):
 
 class JobOffer(Strict):
     job_id: int
-    kind: Literal["check", "calibration"]
+    kind: JobKind
     position: int | None = Field(description="fixture position (1-based) the device is at")
     targets: list[Target]
 
 
 class ReadingIn(Strict):
-    target_id: Id
-    joints_deg: Annotated[list[Finite], Field(min_length=1, max_length=12)] = Field(
+    target_id: BodyId
+    joints_deg: Annotated[list[JointDeg], Field(min_length=1, max_length=12)] = Field(
         description="as reached"
     )
     displacement_mm: Annotated[list[Finite], Field(min_length=3, max_length=3)] = Field(
         description="the three sensors about their datum, along W"
     )
-    measured_at: dt.datetime
+    measured_at: Timestamp
 
 
 class IngestOut(Strict):
@@ -63,7 +66,7 @@ class HeartbeatIn(Strict):
 class CellStatus(Strict):
     cell_id: int
     stop_flag: bool
-    alarm_level: Literal["ok", "warning", "alarm"]
-    robot_state: Literal["unknown", "idle", "busy", "fault"]
+    alarm_level: Level
+    robot_state: CellRobotState
     job_pending: bool
     server_time: dt.datetime

@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import datetime as dt
+from enum import StrEnum
 from typing import Any
 
 from sqlalchemy import JSON, DateTime, MetaData, TypeDecorator
+from sqlalchemy import Enum as SAEnum
 from sqlalchemy.dialects.postgresql import JSONB
 from sqlalchemy.engine import Dialect
 from sqlalchemy.orm import DeclarativeBase
+
+from app import clock
 
 NAMING_CONVENTION = {
     "ix": "ix_%(column_0_label)s",
@@ -43,8 +47,23 @@ class UTCDateTime(TypeDecorator[dt.datetime]):
         return value.astimezone(dt.UTC)
 
 
+def str_enum(enum: type[StrEnum], length: int) -> SAEnum:
+    """A ``StrEnum`` column stored as its values in a VARCHAR(length): rows load as members,
+    an unknown value fails at flush. The CHECK constraint is the table's own (named in its
+    ``__table_args__`` and its migration), so none is generated here."""
+    return SAEnum(
+        enum,
+        native_enum=False,
+        create_constraint=False,
+        length=length,
+        values_callable=lambda e: [m.value for m in e],
+        validate_strings=True,
+    )
+
+
 def utcnow() -> dt.datetime:
-    return dt.datetime.now(dt.UTC)
+    """The plant's time (app.clock: the installed clock; real UTC unless a simulation runs)."""
+    return clock.now()
 
 
 class Base(DeclarativeBase):
