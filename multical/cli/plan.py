@@ -12,14 +12,16 @@ from rich.table import Table
 
 from multical.measurement.errors import InputError
 from multical.planning.collision import Cell
+from multical.robots.errors import RobotError
+from multical.robots.files import load_robot
 from multical.robots.model import Robot
-from multical.robots.presets import PRESETS, preset
+from multical.robots.presets import ALIASES, PRESETS
 from multical.robots.rod import Rod
 
 if TYPE_CHECKING:
     from multical.identify.prediction import TaskVolume
 
-ROBOT_ALIASES = {"tx90": "staubli_tx90"}
+ROBOT_ALIASES = ALIASES  # kept for importers
 
 
 def _numbers(text: str, count: int, option: str, example: str) -> list[float]:
@@ -36,16 +38,22 @@ def _numbers(text: str, count: int, option: str, example: str) -> list[float]:
 
 
 def _robot(name: str) -> Robot:
-    """A preset name (``tx90``, ``staubli_tx90``) or a calibrated multical.result/1 file."""
-    key = ROBOT_ALIASES.get(name, name)
-    if key in PRESETS:
-        return preset(key)
-    if Path(name).is_file():
-        from multical.identify.result import load_result
+    """A preset (``tx90``, ``kr16``, ``ur5e``, ...), a robot file / URDF, or a calibrated
+    multical.result/1 file."""
+    if Path(name).is_file() and Path(name).suffix.lower() == ".json":
+        import json
 
-        return load_result(name).robot
-    known = ", ".join(sorted([*PRESETS, *ROBOT_ALIASES]))
-    raise InputError("--robot", f"{name!r}: give a preset ({known}) or a multical.result/1 file")
+        if json.loads(Path(name).read_text()).get("format") == "multical.result/1":
+            from multical.identify.result import load_result
+
+            return load_result(name).robot
+    try:
+        return load_robot(name)
+    except RobotError as exc:
+        known = ", ".join(sorted([*PRESETS, *ALIASES]))
+        raise InputError(
+            "--robot", f"{exc} (presets: {known}; or a robot file, URDF or result file)"
+        ) from None
 
 
 def _rod(text: str) -> Rod:
@@ -55,11 +63,31 @@ def _rod(text: str) -> Rod:
     return Rod(l1, l2, gamma)
 
 
-def _cell(fixture: str | None, positions_file: str | None) -> Cell:
+def default_fixture(robot: Robot) -> np.ndarray:
+    """The default ``T_base_W`` for a robot: the TX90's placement (400, -190) mm from axis 1,
+    100 mm below its base frame, 2 deg about z) scaled by the robot's reach over the TX90's
+    1000 mm, and at the same height below its shoulder (the z of frame 1) as the TX90's."""
+    from multical.kinematics.mdh import fk_frames
+    from multical.planning.plan import fixture_pose
+    from multical.robots.presets import staubli_tx90
+
+    tx90 = staubli_tx90()
+
+    def shoulder_z(r: Robot) -> float:
+        return float(fk_frames(r.mdh, np.zeros((1, r.n_joints)))[0, 0, 2, 3])
+
+    scale = (robot.reach_mm or 1000.0) / 1000.0
+    z = -100.0 + shoulder_z(robot) - shoulder_z(tx90)
+    return fixture_pose(np.array([400.0 * scale, -190.0 * scale, z]), 2.0)
+
+
+def _cell(fixture: str | None, positions_file: str | None, robot: Robot | None = None) -> Cell:
     from multical.planning.plan import fixture_pose
     from multical.simulate.session import PAPER_FIXTURE_W_MM, default_T_base_W
 
-    if fixture is None:
+    if fixture is None and robot is not None and robot.model != "staubli_tx90":
+        T = default_fixture(robot)
+    elif fixture is None:
         T = default_T_base_W()
         T = fixture_pose(T[:3, 3], float(np.rad2deg(np.arctan2(T[1, 0], T[0, 0]))))
     else:
@@ -110,7 +138,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     if args.target_mm is not None and (args.criterion != "I" or not args.target_mm > 0):
         raise InputError("--target-mm", "needs --criterion I and a value > 0 (mm)")
     robot, rod = _robot(args.robot), _rod(args.rod)
-    cell = _cell(args.fixture, args.positions_from)
+    cell = _cell(args.fixture, args.positions_from, robot)
     task_volume = _task(args, robot, rod)
     steps = ["pool", "selection", "order"]
     with _progress() as bar:
@@ -178,7 +206,7 @@ def cmd_study_rod(args: argparse.Namespace) -> int:
     )
 
     robot = _robot(args.robot)
-    cell = _cell(args.fixture, None)
+    cell = _cell(args.fixture, None, robot)
     rods: list[tuple[float, float, float]] | None = None
     if args.rods:
         rods = []
@@ -247,7 +275,9 @@ def cmd_study_fixture(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``plan`` and ``study {rod,fixture}`` to the ``multical`` subcommands."""
     p = sub.add_parser("plan", help="plan measurement configurations (pool, DETMAX, order)")
-    p.add_argument("--robot", default="tx90", help="preset (tx90) or a multical.result/1 file")
+    p.add_argument(
+        "--robot", default="tx90", help="preset (tx90, kr16, ur5e, ...), robot file, URDF or result"
+    )
     p.add_argument("--rod", default="125,500,90", help="L1_MM,L2_MM,GAMMA_DEG")
     p.add_argument(
         "--fixture",

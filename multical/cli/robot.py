@@ -9,28 +9,38 @@ multical robot show PRESET|robot.json|ROBOT.urdf
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 
 import numpy as np
 
 from multical.cli import render
+from multical.cli.errors import UsageError
 from multical.export.urdf import urdf_string, write_urdf
-from multical.measurement.errors import InputError
 from multical.robots.dh import load_dh
+from multical.robots.errors import RobotError
 from multical.robots.files import load_robot, write_robot
 from multical.robots.model import Robot
 from multical.robots.presets import PRESETS
 from multical.robots.urdf_import import load_urdf
 
 
+def _robot(load: Callable[..., Robot], *args: object) -> Robot:
+    """Run a robot loader; its RobotError (naming the joint, column or field) is bad input."""
+    try:
+        return load(*args)
+    except RobotError as exc:
+        raise UsageError(str(exc)) from None
+
+
 def cmd_import(args: argparse.Namespace) -> int:
     if (args.urdf is None) == (args.dh is None):
-        raise InputError("robot import", "give a URDF file or --dh TABLE.csv, not both")
+        raise UsageError("robot import: give a URDF file or --dh TABLE.csv (one of them)")
     if args.dh is not None:
         if args.base or args.flange:
-            raise InputError("--base/--flange", "apply to a URDF, not to --dh")
-        robot = load_dh(args.dh, args.convention)
+            raise UsageError("--base/--flange apply to a URDF, not to --dh")
+        robot = _robot(load_dh, args.dh, args.convention)
     else:
-        robot = load_urdf(args.urdf, args.base, args.flange)
+        robot = _robot(load_urdf, args.urdf, args.base, args.flange)
     if args.name:
         robot = Robot(**{**robot.__dict__, "model": args.name})
     write_robot(args.output, robot)
@@ -58,14 +68,14 @@ def robot_urdf(robot: Robot) -> str:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    robot = load_robot(args.robot)
+    robot = _robot(load_robot, args.robot)
     write_urdf(args.output, robot_urdf(robot))
     render.console().print(f"wrote {robot.model} as URDF to {args.output}")
     return 0
 
 
 def cmd_show(args: argparse.Namespace) -> int:
-    robot = load_robot(args.robot)
+    robot = _robot(load_robot, args.robot)
     out = render.console()
     out.print(f"{robot.model}: {robot.source}")
     for i, row in enumerate(robot.mdh_rows()):

@@ -17,7 +17,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from multical.measurement.errors import InputError, SessionError
+from multical.measurement.errors import SessionError
+from multical.robots.errors import RobotError
 from multical.robots.files import load_robot
 from multical.robots.model import Robot
 from multical.robots.presets import PRESETS, preset
@@ -155,7 +156,7 @@ def _parse_robot(doc: dict[str, Any], base_dir: Path | None = None) -> Robot:
             raise SessionError("robot.file", "expected a robot file path or a preset name")
         try:
             return load_robot(robot["file"], base_dir)
-        except InputError as exc:
+        except RobotError as exc:
             raise SessionError("robot.file", str(exc)) from None
     model = robot.get("model", "custom")
     if not isinstance(model, str) or not model:

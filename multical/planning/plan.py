@@ -43,6 +43,7 @@ from multical.planning.collision import Cell, joint_move_free
 from multical.planning.design import design_rows, observability_of
 from multical.planning.detmax import Selection, cover_positions, detmax
 from multical.planning.ik import BRANCH_FLAGS
+from multical.planning.ik6r import upright_home_rad
 from multical.planning.pool import Pool, generate_pool
 from multical.planning.taskspace import (
     DeviceNoise,
@@ -266,6 +267,9 @@ def make_plan(
     TCP error down to this, mm.
     """
     say = progress or (lambda _msg: None)
+    if time_model is None and robot.model != "staubli_tx90":  # its speeds and upright pose
+        home = upright_home_rad(rod.tcp_mdh(robot.mdh))
+        time_model = TimeModel.for_robot(robot.speed_limits_rad_s, home)
     if n is None and (criterion != "I" or target_mean_mm is None):
         raise InputError("n", "give a configuration count, or criterion I with a target")
     if pool is None:

@@ -34,7 +34,8 @@ from numpy.typing import NDArray
 
 from multical.identify.parameters import ANGLE_SCALE_MM
 from multical.planning.collision import Cell, collision_free
-from multical.planning.ik import N_BRANCHES, pose_jacobian, refine, solve_ik
+from multical.planning.ik import N_BRANCHES, pose_jacobian, refine
+from multical.planning.ik6r import solve_slots
 from multical.robots.model import Robot
 from multical.robots.rod import Rod
 
@@ -169,7 +170,7 @@ def generate_pool(
     pos = np.repeat(np.asarray(positions, dtype=np.int64), n_t)
     dir_idx = np.tile(np.repeat(np.arange(len(dirs_W)), len(rolls)), len(positions))
     roll_idx = np.tile(np.arange(len(rolls)), len(dirs_W) * len(positions))
-    sol = solve_ik(tcp_mdh, T_all, joint_limits_rad=robot.joint_limits_rad)
+    sol = solve_slots(tcp_mdh, T_all, joint_limits_rad=robot.joint_limits_rad)
     # Flatten (target, branch).
     q = sol.q_rad.reshape(-1, 6)
     tgt = np.repeat(np.arange(len(T_all)), N_BRANCHES)

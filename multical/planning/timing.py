@@ -60,6 +60,15 @@ class TimeModel:
     home_position: int = 0
     home_q_rad: tuple[float, ...] = field(default=(0.0,) * 6)
 
+    @classmethod
+    def for_robot(cls, joint_speed_rad_s: Array | None, home_q_rad: Array) -> TimeModel:
+        """The model with a robot's joint speeds (its preset's; the TX90's when unknown) and
+        home pose (``multical.planning.ik6r.upright_home_rad``)."""
+        speeds: tuple[float, ...] = TX90_JOINT_SPEED_DEG_S
+        if joint_speed_rad_s is not None:
+            speeds = tuple(float(v) for v in np.rad2deg(joint_speed_rad_s))
+        return cls(joint_speed_deg_s=speeds, home_q_rad=tuple(float(v) for v in home_q_rad))
+
     def __post_init__(self) -> None:
         if not 0 < self.speed_override <= 1:
             raise ValueError("speed_override must be in (0, 1] (a fraction of full speed)")

@@ -25,8 +25,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from multical.kinematics.transforms import make_T, rot_x, rot_z
-from multical.measurement.errors import InputError
 from multical.robots.axes import AxisChain, mdh_from_axes, snap_identity
+from multical.robots.errors import DHError
 from multical.robots.model import Robot
 
 Array = NDArray[np.float64]
@@ -35,13 +35,6 @@ COLUMNS = {
     "standard": ("theta_deg", "d_mm", "a_mm", "alpha_deg"),
     "modified": ("alpha_deg", "a_mm", "theta_deg", "d_mm"),
 }
-
-
-class DHError(InputError):
-    """A DH table that cannot be read; the message names the row and column."""
-
-    def __init__(self, message: str) -> None:
-        super().__init__("", message)
 
 
 def _table(text: str, convention: str) -> list[dict[str, float]]:

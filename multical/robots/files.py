@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from multical.kinematics.mdh import mdh_from_rows, mdh_to_rows
-from multical.measurement.errors import InputError
+from multical.robots.errors import RobotFileError
 from multical.robots.model import Robot
 from multical.robots.presets import ALIASES, PRESETS, preset
 from multical.robots.urdf_import import load_urdf
@@ -23,10 +23,6 @@ from multical.robots.urdf_import import load_urdf
 Array = NDArray[np.float64]
 
 FORMAT = "multical.robot/1"
-
-
-class RobotFileError(InputError):
-    """A robot file that does not validate; the message names the field and the fix."""
 
 
 def robot_to_dict(robot: Robot) -> dict[str, Any]:

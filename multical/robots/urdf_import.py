@@ -23,22 +23,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from multical.kinematics.transforms import make_T, rot_x, rot_y, rot_z
-from multical.measurement.errors import InputError
 from multical.robots.axes import AxisChain, mdh_from_axes
 from multical.robots.axes import snap_identity as _snap
+from multical.robots.errors import URDFError
 from multical.robots.model import Robot
 
 Array = NDArray[np.float64]
 
 MOVABLE = {"revolute", "continuous", "prismatic", "planar", "floating"}
 FLANGE_NAMES = ("tool0", "flange")
-
-
-class URDFError(InputError):
-    """A URDF MultiCal cannot represent; the message names the joint or link and the fix."""
-
-    def __init__(self, message: str) -> None:
-        super().__init__("", message)
 
 
 @dataclass(frozen=True)
