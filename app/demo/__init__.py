@@ -38,6 +38,12 @@ def register(sub: Any) -> None:
     d.add_argument(
         "--duration", type=float, help="wall seconds to run once the cells start (default: Ctrl-C)"
     )
+    d.add_argument(
+        "--opcua",
+        action="store_true",
+        help="run the fast-drift cell through the OPC UA path: a PLC simulator (asyncua, Sign & "
+        "Encrypt) and `multical gateway opcua`'s bridge (docs/integration-opcua.md)",
+    )
     d.set_defaults(func=cmd_demo)
 
 
@@ -51,5 +57,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
             password=args.password,
             auto_operator=args.auto_operator,
             duration_s=args.duration,
+            opcua=args.opcua,
         )
     )

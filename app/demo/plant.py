@@ -81,6 +81,7 @@ class DemoOptions:
     password: str | None = None
     auto_operator: bool = False
     duration_s: float | None = None
+    opcua: bool = False  # OPCUA_CELL through a PLC simulator and the OPC UA bridge
 
 
 class DemoError(Exception):
@@ -94,7 +95,7 @@ class Cell:
     spec: CellSpec
     cell_id: int
     robot_id: int
-    vc: VirtualCell
+    vc: Any  # a VirtualCell, or a multical.gateway.cell.OpcuaCell (same interface)
     warning_mm: float
     stop: threading.Event = field(default_factory=threading.Event)
     thread: threading.Thread | None = None
@@ -235,8 +236,13 @@ def provision_cell(
     return cell, robot, str(token["token"])
 
 
-def arrange_cell(op: httpx.Client, url: str, spec: CellSpec) -> Cell:
-    """A demo cell provisioned on the server; the virtual cell is built, not started."""
+OPCUA_CELL = "fast-drift"
+"""The cell ``multical demo --opcua`` runs through the OPC UA path (docs/integration-opcua.md)."""
+
+
+def arrange_cell(op: httpx.Client, url: str, spec: CellSpec, opcua_dir: Path | None = None) -> Cell:
+    """A demo cell provisioned on the server; the virtual cell is built, not started
+    (with ``opcua_dir``: behind a PLC simulator and the OPC UA bridge, files there)."""
     config = CellConfig(**spec.config, **TIMING)  # type: ignore[arg-type]
     cell, robot, secret = provision_cell(op, spec.name, config)
 
@@ -244,7 +250,13 @@ def arrange_cell(op: httpx.Client, url: str, spec: CellSpec) -> Cell:
         if "stop flag" in line or "unreachable" in line:
             say(f"{spec.name}: {line.strip()}")
 
-    vc = VirtualCell(config, GatewayClient(url, secret), log=log)
+    vc: Any = VirtualCell(config, GatewayClient(url, secret), log=log)
+    if opcua_dir is not None:
+        # imported here: asyncua is the optional `gateway` extra, needed only with --opcua
+        from multical.gateway.cell import OpcuaCell
+
+        vc = OpcuaCell(config, url, secret, opcua_dir / spec.name, log=log)
+        say(f"{spec.name}: through OPC UA, PLC simulator on {vc.endpoint} (Sign & Encrypt)")
     return Cell(spec, cell["id"], robot["id"], vc, float(robot["warning_level_mm"]))
 
 
@@ -482,7 +494,8 @@ def _run(opts: DemoOptions) -> int:
     try:
         server.wait_healthy()
         op = api_client(server.url, password)
-        cells = [arrange_cell(op, server.url, spec) for spec in CELLS]
+        opcua = {OPCUA_CELL: data_dir / "opcua"} if opts.opcua else {}
+        cells = [arrange_cell(op, server.url, spec, opcua.get(spec.name)) for spec in CELLS]
         operator = Operator(server.url, dict(op.headers), operator_stop)
         watcher = Watcher(op, cells, operator, opts.auto_operator)
         t_start = time.monotonic()
