@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
 import os
+import signal
 from pathlib import Path
 from typing import Any
 
@@ -117,13 +117,15 @@ def cmd_opcua_server(args: argparse.Namespace) -> int:
             f"time); its certificate: {plc.server_certificate}",
             markup=False,
         )
+        stop = asyncio.Event()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            asyncio.get_running_loop().add_signal_handler(sig, stop.set)
         try:
-            await asyncio.Event().wait()
+            await stop.wait()
         finally:
             await plc.stop()
 
-    with contextlib.suppress(KeyboardInterrupt):
-        asyncio.run(serve())
+    asyncio.run(serve())
     out.print(f"stopped: {len(plc.latched)} targets measured", markup=False)
     return 0
 

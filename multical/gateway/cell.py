@@ -84,8 +84,17 @@ class OpcuaCell:
                 timing=timing or Timing(heartbeat_s=1.0, poll_s=1.0, publish_ms=20.0),
                 batch_size=config.batch_size or 10,
             ),
-            log=log,
+            log=self._log,
         )
+        self._user_log = log or (lambda line: None)
+        # commissioning happens before production starts: the clock is held until the
+        # first check (the baseline) has run, then runs at the cell's time scale
+        self.plc.clock_rate = 0.0
+
+    def _log(self, line: str) -> None:
+        if self.plc.clock_rate == 0.0 and " check @" in line and ": completed" in line:
+            self.plc.clock_rate = self.config.time_scale
+        self._user_log(line)
 
     # -- VirtualCell's interface -----------------------------------------------------------
     @property

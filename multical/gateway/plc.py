@@ -111,6 +111,7 @@ class PlcLink:
             watchdog_intervall=self.timing.watchdog_s,
         )
         client.application_uri = self.plc.application_uri
+        client.session_timeout = 600_000  # ms; what servers commonly grant (asyncua's 1 h is cut)
         client.name = client.description = "MultiCal OPC UA gateway"
         await self._secure(client)
         self._lost.clear()
@@ -122,7 +123,13 @@ class PlcLink:
         await client.connect()
         self._client = client
         self._ns = await client.get_namespace_index(self.plc.namespace_uri)
-        sub = await client.create_subscription(self.timing.publish_ms, _Handler(self))
+        params = ua.CreateSubscriptionParameters()
+        params.RequestedPublishingInterval = self.timing.publish_ms
+        params.RequestedLifetimeCount = 3000  # >= 3 keep-alives, as Part 4 asks
+        params.RequestedMaxKeepAliveCount = max(1, int(10_000 / self.timing.publish_ms))  # ~10 s
+        params.MaxNotificationsPerPublish = 10_000
+        params.PublishingEnabled = True
+        sub = await client.create_subscription(params, _Handler(self))
         nodes = [client.get_node(self._id(n)) for n in self.SUBSCRIBED]
         self._names = {node.nodeid: name for node, name in zip(nodes, self.SUBSCRIBED, strict=True)}
         await sub.subscribe_data_change(nodes)

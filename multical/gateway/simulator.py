@@ -7,9 +7,11 @@ scan cycle of ``scan_wall_s``:
 - the robot's state: ``producing`` for ``production_s`` then ``idle`` for ``intermission_s``
   (simulated seconds, ``time_scale`` of them per wall second); never producing while the
   service's stop flag is set, and held ``idle`` while the bridge says a job is active;
-- simulated time: ``time_scale`` per wall second, except while a job is active, when it
-  advances by ``target_s`` per target (as the REST virtual cell's does), so the truth a job
-  measures does not depend on how fast this machine runs the handshake;
+- simulated time: ``time_scale`` per wall second (``clock_rate``) while the cell runs; while
+  a job is active it advances by ``target_s`` per target (as the REST virtual cell's does), so
+  the truth a job measures does not depend on how fast this machine runs the handshake, and
+  while the stop flag is set it stands still (a stopped cell neither produces nor drifts:
+  the recalibration an alarm asks for measures the robot the alarm saw);
 - the move handshake: on ``Request`` it moves to ``TargetJoints_deg`` (``target_s``
   simulated seconds), aligns on the sensors if ``Align``, latches the axes' actual positions,
   the three displacements and ``MeasuredAt`` (its own clock, ``clock_offset_s`` off the true
@@ -200,7 +202,8 @@ class PlcSimulator:
         while True:
             await asyncio.sleep(self.config.scan_wall_s)
             now = time.monotonic()
-            if not self._get(self.nodes.job_active):  # a job's time is target_s per target
+            n = self.nodes
+            if not (self._get(n.job_active) or self._get(n.stop_flag)):
                 self.sim.t_s += (now - last) * self.clock_rate
             last = now
             await self._scan_once()
