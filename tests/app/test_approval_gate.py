@@ -17,20 +17,23 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from appdbs import BACKENDS, drop_database, new_database
 from apphelp import assert_problem
 from conftest import World
 from fastapi.testclient import TestClient
-from sqlalchemy import select
+from sqlalchemy import select, text
 from sqlalchemy.orm import Session
 
-from app.models import Alarm, AuditEntry, ParameterVersion, Recalibration
+from app.db import make_engine
+from app.migrate import downgrade, upgrade
+from app.models import Alarm, AuditEntry, Cell, ParameterVersion, Recalibration
 from app.models.jobs import JobPurpose, RecalibrationState
 from app.models.monitoring import AlarmKind, AlarmLevel
 from app.monitoring import service as monitoring
 from app.recalibration import compute
 from app.recalibration import service as recalibration
 from app.robots import service as robots
-from app.robots.schemas import ParameterVersionCreate
+from app.robots.schemas import ParameterVersionCreate, RobotCreate
 from app.sessions.service import new_gateway_session
 from multical.identify.calibrate import calibrate
 
@@ -280,3 +283,48 @@ def test_an_alarm_links_the_recalibration_it_proposed(
     assert shown["alarm_id"] == alarm.id and shown["state"] == "planning"
     html = _page(client, "viewer", f"/jobs/{recal.id}")
     assert f'href="/alarms?state=all#alarm-{alarm.id}"' in html
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_migration_0004_supersedes_active_recalibrations_whose_version_is_not(
+    backend: str, tmp_path: Path
+) -> None:
+    """Before 0004 an approved recalibration stayed ``active`` for good; the upgrade marks
+    those whose version is no longer the robot's active one ``superseded`` (a downgrade
+    turns them back), and keeps the one whose version is active."""
+    url = new_database(backend, tmp_path)
+    engine = make_engine(url, pool_size=1)
+    try:
+        upgrade(url)
+        with Session(engine) as db:
+            cell = Cell(name="cell")
+            db.add(cell)
+            db.flush()
+            robot = robots.create_robot(db, RobotCreate(cell_id=cell.id, name="tx90"))
+            old, new = (
+                ParameterVersion(robot_id=robot.id, version=n, status=s, mdh=[], result={})
+                for n, s in ((1, "superseded"), (2, "active"))
+            )
+            db.add_all([old, new])
+            db.flush()
+            recals = [
+                Recalibration(
+                    cell_id=cell.id,
+                    robot_id=robot.id,
+                    state=RecalibrationState.ACTIVE,
+                    n_configurations=20,
+                    candidate_version_id=v.id,
+                )
+                for v in (old, new)
+            ]
+            db.add_all(recals)
+            db.commit()
+            ids = [r.id for r in recals]
+        downgrade(url, "0003")  # the old schema: both say active, as they did
+        upgrade(url)
+        with engine.connect() as conn:
+            states = dict(conn.execute(text("SELECT id, state FROM recalibrations")).all())
+        assert states == {ids[0]: "superseded", ids[1]: "active"}
+    finally:
+        engine.dispose()
+        drop_database(url)
