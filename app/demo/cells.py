@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import httpx
@@ -129,9 +130,9 @@ class Cell:
     spec: CellSpec
     cell_id: int
     robot_id: int
-    vc: VirtualCell
+    vc: Any  # a VirtualCell, or a multical.gateway.cell.OpcuaCell (same interface)
     warning_mm: float
-    sleep: PacedSleep
+    sleep: PacedSleep | None  # None: an OPC UA cell keeps its own pace
     stop: threading.Event = field(default_factory=threading.Event)
     thread: threading.Thread | None = None
     error: str | None = None
@@ -153,9 +154,16 @@ class Cell:
             self.thread.join(timeout=60)
 
 
-def arrange_cell(op: httpx.Client, url: str, spec: CellSpec, clock: SharedClock) -> Cell:
+OPCUA_CELL = "fast-drift"
+"""The cell ``multical demo --opcua`` runs through the OPC UA path (docs/integration-opcua.md)."""
+
+
+def arrange_cell(
+    op: httpx.Client, url: str, spec: CellSpec, clock: SharedClock, opcua_dir: Path | None = None
+) -> Cell:
     """A demo cell provisioned on the server; the virtual cell is built on the shared clock
-    (its readings stamped with it, its waits paced by it), not started."""
+    (its readings stamped with it, its waits paced by it), not started. With ``opcua_dir``:
+    behind a PLC simulator and the OPC UA bridge (files there), on its own pace."""
     config = CellConfig(**spec.config, **TIMING)  # type: ignore[arg-type]
     cell, robot, secret = provision_cell(op, spec.name, config)
 
@@ -164,7 +172,15 @@ def arrange_cell(op: httpx.Client, url: str, spec: CellSpec, clock: SharedClock)
             say(f"{spec.name}: {line.strip()}")
 
     stop = threading.Event()
+    warning_mm = float(robot["warning_level_mm"])
+    if opcua_dir is not None:
+        # imported here: asyncua is the optional `gateway` extra, needed only with --opcua
+        from multical.gateway.cell import OpcuaCell
+
+        vc = OpcuaCell(config, url, secret, opcua_dir / spec.name, log=log)
+        say(f"{spec.name}: through OPC UA, PLC simulator on {vc.endpoint} (Sign & Encrypt)")
+        return Cell(spec, cell["id"], robot["id"], vc, warning_mm, None, stop)
     sleep = PacedSleep(clock, stop)
     vc = VirtualCell(config, GatewayClient(url, secret), log=log, sleep=sleep, now=clock.now)
     sleep.vc = vc
-    return Cell(spec, cell["id"], robot["id"], vc, float(robot["warning_level_mm"]), sleep, stop)
+    return Cell(spec, cell["id"], robot["id"], vc, warning_mm, sleep, stop)

@@ -27,7 +27,15 @@ from types import FrameType
 from typing import Any
 
 from app.clock import SharedClock
-from app.demo.cells import BUMP_AFTER_S, CELLS, TIME_SCALE, Cell, arrange_cell, provision_cell
+from app.demo.cells import (
+    BUMP_AFTER_S,
+    CELLS,
+    OPCUA_CELL,
+    TIME_SCALE,
+    Cell,
+    arrange_cell,
+    provision_cell,
+)
 from app.demo.console import DemoError, ok, say
 from app.demo.operator import Operator
 from app.demo.server import (
@@ -53,6 +61,7 @@ class DemoOptions:
     password: str | None = None
     auto_operator: bool = False
     duration_s: float | None = None
+    opcua: bool = False  # OPCUA_CELL through a PLC simulator and the OPC UA bridge
 
 
 # -- the command -------------------------------------------------------------------------------
@@ -91,7 +100,8 @@ def _run(opts: DemoOptions) -> int:
     try:
         server.wait_healthy()
         op = api_client(server.url, password)
-        cells = [arrange_cell(op, server.url, spec, clock) for spec in CELLS]
+        opcua = {OPCUA_CELL: data_dir / "opcua"} if opts.opcua else {}
+        cells = [arrange_cell(op, server.url, spec, clock, opcua.get(spec.name)) for spec in CELLS]
         operator = Operator(server.url, dict(op.headers), operator_stop, say)
         watcher = Watcher(op, cells, operator, opts.auto_operator, clock)
         t_start = time.monotonic()

@@ -158,7 +158,7 @@ def summary(w: Watcher, wall_s: float, url: str, password: str, data_dir: Path) 
             "robot_id": c.robot_id,
             "sim_time_h": round(c.vc.t_s / 3600, 3),
             # simulated hours the cell skipped, too slow to follow the clock (a busy machine)
-            "sim_skipped_h": round(c.sleep.skipped_s / 3600, 3),
+            "sim_skipped_h": round(c.sleep.skipped_s / 3600, 3) if c.sleep else None,
             "checks_run": len(evaluated),
             "alarms": [
                 {"id": a["id"], "kind": a["kind"], "level": a["level"], "state": a["state"],
