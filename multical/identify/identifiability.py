@@ -149,3 +149,62 @@ def coupled_pairs(
     ii, jj = np.nonzero(np.abs(np.triu(c, 1)) > limit)
     pairs = [(names[i], names[j], float(c[i, j])) for i, j in zip(ii, jj, strict=True)]
     return sorted(pairs, key=lambda t: -abs(t[2]))
+
+
+@dataclass(frozen=True)
+class ErrorSet:
+    """The MDH errors a TCP-position calibration can identify for a table, from its structure.
+
+    mask : (N, 5) identified errors; left_out : {name: why} for every error not in the mask,
+    the why naming the combination (with the W pose) that makes it dependent.
+    """
+
+    mask: NDArray[np.bool_]
+    left_out: dict[str, str]
+
+
+def structural_error_set(
+    tcp_mdh: Array, joint_limits_rad: Array, n_configurations: int = 200, seed: int = 0
+) -> ErrorSet:
+    """The identifiable error set of a TCP model (rod folded in), found from its Jacobian.
+
+    The identification Jacobian of the position residual ``T(x) p_W - f(q, e)`` over all 5N
+    MDH errors and the 6 pose unknowns of W, at ``n_configurations`` random joint vectors
+    within the limits (a generic design: what no design can identify is structural). Columns
+    are dropped, lowest priority first, from inside each null combination (:func:`analyse`);
+    priority follows the table (earlier links first; theta, d, a, alpha, beta), so a parallel
+    pair keeps its beta and loses the later link's d, as Hayati's convention intends.
+    """
+    from multical.identify.parameters import ANGLE_SCALE_MM, error_names
+    from multical.kinematics.mdh import tcp_jacobian
+
+    m = np.asarray(tcp_mdh, dtype=float)
+    N = m.shape[0]
+    lim = np.asarray(joint_limits_rad, dtype=float)
+    q = np.random.default_rng(seed).uniform(lim[:, 0], lim[:, 1], (n_configurations, N))
+    p, J = tcp_jacobian(m, q)  # (n, 3), (n, 3, 5N)
+    n = len(q)
+    skew = np.zeros((n, 3, 3))
+    skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -p[:, 2], p[:, 1], -p[:, 0]
+    skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = p[:, 2], -p[:, 1], p[:, 0]
+    pose = np.concatenate([np.broadcast_to(np.eye(3), (n, 3, 3)), -skew], axis=2)
+    full = np.concatenate([J, pose], axis=2).reshape(3 * n, 5 * N + 6)
+    names = [*error_names(N), "x_W", "y_W", "z_W", "rx_W", "ry_W", "rz_W"]
+    angle = np.tile([True, False, False, True, True], N)
+    scale = np.concatenate([np.where(angle, ANGLE_SCALE_MM, 1.0), [1, 1, 1] + [ANGLE_SCALE_MM] * 3])
+    # the pose first (it is always estimated), then the errors in table order
+    priority = np.concatenate([np.arange(5 * N, 5 * N + 6), np.arange(5 * N)])
+    droppable = np.concatenate([np.ones(5 * N, dtype=bool), np.zeros(6, dtype=bool)])
+    res = analyse(full, names, scale, priority, droppable)
+    kept = set(range(5 * N + 6)) - {names.index(u) for u in res.unidentifiable}
+    mask = np.array([j in kept for j in range(5 * N)]).reshape(N, 5)
+    Jn = full / scale
+    left_out = {}
+    for name in res.unidentifiable:
+        j = names.index(name)
+        cols = sorted(kept)
+        coef, *_ = np.linalg.lstsq(Jn[:, cols], Jn[:, j], rcond=None)
+        top = np.argsort(-np.abs(coef))[:3]
+        combo = " ".join(f"{coef[t]:+.2f} {names[cols[t]]}" for t in top if abs(coef[t]) > 1e-3)
+        left_out[name] = f"equals {combo}" if combo else "does not move the TCP"
+    return ErrorSet(mask, left_out)
