@@ -62,10 +62,22 @@ def calibration_summary(result: CalibrationResult, session: Session, output: str
         f"noise estimate {rs['sigma_mm'] * 1000:.1f} um per axis; solver: {result.message} "
         f"({result.iterations} iterations)"
     )
+    _left_out(result, session)
     for w in result.warnings:
         c.print(f"[yellow]warning:[/] {w}")
     if output:
         c.print(f"wrote {output}")
+
+
+def _left_out(result: CalibrationResult, session: Session) -> None:
+    """The errors not identified and why (from the model's structure, issue 18)."""
+    from multical.identify.identifiability import structural_error_set
+
+    identified = set(result.names)
+    es = structural_error_set(session.tcp_mdh, session.robot.joint_limits_rad)
+    why = [f"{n} ({r})" for n, r in es.left_out.items() if n not in identified]
+    if why:
+        console().print("left out (not identifiable from the structure): " + "; ".join(why))
 
 
 def accuracy_table(rows: dict[str, AccuracyStats], title: str = "TCP position error (mm)") -> None:

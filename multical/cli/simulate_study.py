@@ -42,7 +42,22 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     noise = SimulationNoise(
         args.sensor_sigma_mm, float(np.deg2rad(args.encoder_sigma_deg)), args.datum_sigma_mm
     )
-    if args.realistic:
+    from multical.cli.plan import _robot, default_fixture
+
+    robot = _robot(args.robot)  # a preset, robot file or URDF (issue 18)
+    other = robot.model != "staubli_tx90"
+    if args.realistic and other:
+        raise InputError("--realistic", "models the TX90's compliance; use it with --robot tx90")
+    if other:
+        session, truth = simulate_session(
+            robot,
+            rod,
+            per_position=args.per_position,
+            noise=noise,
+            seed=args.seed,
+            T_base_W=default_fixture(robot),
+        )
+    elif args.realistic:
         rng = np.random.default_rng(args.seed)
         session, truth = simulate_session(
             per_position=args.per_position,
@@ -296,6 +311,9 @@ def register(sub: Any) -> None:
         help="the paper's hardware: compliance, rod sag, mounting/table errors, alignment",
     )
     si.add_argument("--seed", type=int, default=0)
+    si.add_argument(
+        "--robot", default="tx90", help="preset (tx90, kr16, ur5e, ...), robot file or URDF"
+    )
     si.set_defaults(func=cmd_simulate)
     studies = si.add_subparsers(dest="study", metavar="STUDY")
 
