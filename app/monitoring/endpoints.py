@@ -7,7 +7,6 @@ from typing import Any
 from fastapi import APIRouter
 from sqlalchemy import select
 
-from app.alarms.service import monitor_state
 from app.deps import CurrentOperator, CurrentViewer, PageDep, SessionDep, SettingsDep
 from app.errors import ProblemError, not_found
 from app.models import CheckResult, CheckSet, Schedule, utcnow
@@ -69,10 +68,11 @@ def monitoring(
     schedule = db.scalar(
         select(Schedule).where(Schedule.robot_id == robot.id, Schedule.enabled).limit(1)
     )
+    levels = service.condition_levels(db, robot.id)
     return MonitorStatus(
         robot_id=robot.id,
-        robot_level=monitor_state(db, robot.id, AlarmKind.ROBOT).level,
-        device_level=monitor_state(db, robot.id, AlarmKind.DEVICE).level,
+        robot_level=levels[AlarmKind.ROBOT],
+        device_level=levels[AlarmKind.DEVICE],
         check_set=_set_out(service.current_check_set(db, robot.id)),
         next_due_at=schedule.next_due_at if schedule else None,
         overdue=bool(schedule and service.is_overdue(schedule, settings.check_overdue_grace_s)),

@@ -25,6 +25,7 @@ from app.models import (
     CheckSet,
     Job,
     JobTarget,
+    MonitorState,
     ParameterVersion,
     Reading,
     Recalibration,
@@ -33,6 +34,7 @@ from app.models import (
     utcnow,
 )
 from app.models.jobs import GATEWAY_STATES, RECALIBRATION_FINAL, JobKind, JobPurpose, JobState
+from app.models.monitoring import AlarmKind, Level
 from app.robots import kinematics
 from app.robots import service as robots
 from app.sessions.service import new_gateway_session
@@ -133,6 +135,15 @@ def ensure_check_set(db: Session, version_id: int) -> CheckSet | None:
         return None
     robot = robots.get_robot(db, version.robot_id)
     return new_check_set(db, robot, version, current=True)
+
+
+def condition_levels(db: Session, robot_id: int) -> dict[AlarmKind, Level]:
+    """Each alarm condition's level for the robot (ok before its first check); reads only
+    (app.alarms keeps the conditions)."""
+    rows = db.execute(
+        select(MonitorState.kind, MonitorState.level).where(MonitorState.robot_id == robot_id)
+    ).all()
+    return {kind: Level.OK for kind in AlarmKind} | {AlarmKind(k): Level(v) for k, v in rows}
 
 
 def next_due(schedule: Schedule, after: dt.datetime) -> dt.datetime:

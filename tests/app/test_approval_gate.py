@@ -21,14 +21,14 @@ from appdbs import BACKENDS, drop_database, new_database
 from apphelp import assert_problem
 from conftest import World
 from fastapi.testclient import TestClient
-from sqlalchemy import select, text
+from sqlalchemy import func, select, text
 from sqlalchemy.orm import Session
 
 from app.db import make_engine
 from app.migrate import downgrade, upgrade
-from app.models import Alarm, AuditEntry, Cell, ParameterVersion, Recalibration
+from app.models import Alarm, AuditEntry, Cell, MonitorState, ParameterVersion, Recalibration
 from app.models.jobs import JobPurpose, RecalibrationState
-from app.models.monitoring import AlarmKind, AlarmLevel
+from app.models.monitoring import AlarmKind, AlarmLevel, Level
 from app.monitoring import service as monitoring
 from app.recalibration import compute
 from app.recalibration import service as recalibration
@@ -328,3 +328,18 @@ def test_migration_0004_supersedes_active_recalibrations_whose_version_is_not(
     finally:
         engine.dispose()
         drop_database(url)
+
+
+def test_the_monitoring_status_reads_the_conditions_without_writing(
+    client: TestClient, world: World, db: Session
+) -> None:
+    robot = world.robots["A"]
+    url = f"/api/v1/robots/{robot.id}/monitoring"
+    r = client.get(url, headers=world.auth("viewer"))
+    assert r.status_code == 200, r.text
+    assert (r.json()["robot_level"], r.json()["device_level"]) == ("ok", "ok")
+    assert db.scalar(select(func.count()).select_from(MonitorState)) == 0  # a GET wrote none
+    db.add(MonitorState(robot_id=robot.id, kind=AlarmKind.DEVICE, level=Level.WARNING))
+    db.commit()
+    r = client.get(url, headers=world.auth("viewer"))
+    assert (r.json()["robot_level"], r.json()["device_level"]) == ("ok", "warning")
