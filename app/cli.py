@@ -105,6 +105,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         port=port,
         workers=args.workers,
         log_level=args.log_level,
+        proxy_headers=False,  # X-Forwarded-For only from MULTICAL_TRUSTED_PROXIES (app.main)
     )
     return 0
 
@@ -116,8 +117,10 @@ def cmd_worker(args: argparse.Namespace) -> int:
 
     from app import clock
     from app.queue import Queue
+    from app.system import redact
     from app.system.tasks import recover
 
+    redact.install()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     settings = _settings()
     clock.install(clock.from_file(settings.clock_file))

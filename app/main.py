@@ -6,6 +6,7 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
+from uvicorn.middleware.proxy_headers import ProxyHeadersMiddleware
 
 from app import clock as clock_mod
 from app import errors
@@ -22,7 +23,7 @@ from app.robots.endpoints import router as robots_router
 from app.schedules.endpoints import router as schedules_router
 from app.sessions.endpoints import router as sessions_router
 from app.settings import Settings
-from app.system import limits
+from app.system import headers, limits, redact
 from app.system import metrics as metrics_mod
 from app.system.endpoints import router as system_router
 from app.viewer.endpoints import install as install_viewer  # viewer
@@ -66,6 +67,7 @@ def create_app(
     clock: clock_mod.Clock | None = None,
 ) -> FastAPI:
     settings = settings or Settings()
+    redact.install()  # before anything logs: no credential in any log (app.system.redact)
     clock = clock or clock_mod.from_file(settings.clock_file)
     clock_mod.install(clock)  # the plant's time for this process (app.clock)
     app = FastAPI(
@@ -90,6 +92,9 @@ def create_app(
     errors.install(app)
     limits.install(app, settings.max_body_bytes)
     metrics_mod.install(app, app.state.metrics)
+    if settings.trusted_proxies:  # the client address from X-Forwarded-For, theirs only
+        app.add_middleware(ProxyHeadersMiddleware, trusted_hosts=settings.trusted_proxies)
+    app.add_middleware(headers.SecurityHeaders)  # outermost: on every answer, errors too
     for router in (
         system_router,
         auth_router,

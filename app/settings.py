@@ -31,11 +31,18 @@ class Settings(BaseSettings):
     session_cookie_secure: bool = False
     max_readings_per_post: int = Field(default=10_000, ge=1)
     heartbeat_timeout_s: float = Field(default=120.0, gt=0)
-    # request bodies above this get 413 (app.system.limits); login failures per username and
-    # per client address within the window get 429 (app.auth.ratelimit, per process)
+    # request bodies above this get 413 (app.system.limits); login failures of
+    # the pair username + client address within the window get 429 (app.auth.ratelimit)
     max_body_bytes: int = Field(default=16 * 1024 * 1024, ge=1)
     login_max_failures: int = Field(default=10, ge=1)
     login_window_s: float = Field(default=300.0, gt=0)
+    # per address and per username from unknown addresses (app.auth.ratelimit); its store:
+    # this URL, else MULTICAL_QUEUE_URL's Redis, else memory (per process)
+    login_max_failures_shared: int = Field(default=50, ge=1)
+    login_known_for_s: float = Field(default=30 * 86400.0, gt=0)
+    login_limit_url: str = ""
+    # proxies whose X-Forwarded-For gives the client address (comma-separated IPs or CIDRs)
+    trusted_proxies: str = ""
     # the task queue: empty = an SQLite file queue.sqlite3 in data_dir; or redis://HOST:PORT/DB
     queue_url: str = ""
     # embedded: `multical serve` runs the consumer in its process; external: `multical worker`

@@ -16,6 +16,7 @@ from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from fastapi.templating import Jinja2Templates
 from sqlalchemy.orm import Session
 
+from app.auth.redirects import same_origin_path
 from app.dashboard import queries, svg
 from app.dashboard.auth import SESSION_COOKIE, cookie_user
 from app.dashboard.steps import current_position, next_step, progress
@@ -56,7 +57,7 @@ def _not_found(request: Request, user: User, what: str) -> HTMLResponse:
 
 @router.get("/login", response_class=HTMLResponse)
 def login_page(request: Request, user: PageUser, next: str = "/") -> Response:
-    safe_next = next if next.startswith("/") and not next.startswith("//") else "/"
+    safe_next = same_origin_path(next)
     if user is not None:
         return RedirectResponse(safe_next, status_code=303)
     return templates.TemplateResponse(request, "login.html", {"user": None, "next": safe_next})

@@ -36,9 +36,14 @@ class LiveServer(ServeProcess):
     """Migrates on start (no ``--no-migrate``); up and healthy when the constructor returns."""
 
     def __init__(
-        self, database_url: str, data_dir: Path, workers: int = 1, port: int | None = None
+        self,
+        database_url: str,
+        data_dir: Path,
+        workers: int = 1,
+        port: int | None = None,
+        extra_env: dict[str, str] | None = None,
     ) -> None:
-        self.env = service_env(database_url, data_dir)
+        self.env = service_env(database_url, data_dir) | (extra_env or {})
         port = port or free_port()  # the same port again: a server restarted in place
         super().__init__(
             self.env, data_dir / f"server-{port}.log", port,

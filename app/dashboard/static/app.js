@@ -78,7 +78,8 @@
       ev.preventDefault();
       try {
         await api("POST", "/api/v1/auth/login", formBody(form));
-        location.href = form.dataset.next || "/";
+        const next = new URL(form.dataset.next || "/", location.origin);  // as the browser reads it
+        location.href = next.origin === location.origin ? next.pathname + next.search + next.hash : "/";
       } catch (e) { flash(e.message); }
       return;
     }
