@@ -90,7 +90,7 @@ def create_app(
     app.state.metrics = metrics_mod.Metrics()
     app.state.queue = Queue(settings)
     errors.install(app)
-    limits.install(app, settings.max_body_bytes)
+    limits.install(app, settings.max_body_bytes, settings.max_readings_per_post, OPEN_PATHS)
     metrics_mod.install(app, app.state.metrics)
     if settings.trusted_proxies:  # the client address from X-Forwarded-For, theirs only
         app.add_middleware(ProxyHeadersMiddleware, trusted_hosts=settings.trusted_proxies)

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+import json
+from typing import Annotated, Any
 
-from fastapi import APIRouter, Body, Header, Request, Response, status
+from fastapi import APIRouter, Depends, Header, Request, Response, status
+from fastapi.exceptions import RequestValidationError
+from pydantic import TypeAdapter, ValidationError
+from starlette.concurrency import run_in_threadpool
 
 from app.deps import GatewayCell, QueueDep, SessionDep, SettingsDep
 from app.errors import ProblemError
@@ -31,6 +35,55 @@ IdempotencyKey = Annotated[
         description="one per batch; a retry with the same key stores nothing twice",
     ),
 ]
+_READINGS = TypeAdapter(list[ReadingIn])
+_READINGS_BODY = {
+    "required": True,
+    "content": {
+        "application/json": {"schema": {"type": "array", "items": ReadingIn.model_json_schema()}}
+    },
+}
+
+
+def _too_many(n: int | str, most: int) -> ProblemError:
+    return ProblemError(
+        413,
+        f"{n} readings; post at most {most} at a time (MULTICAL_MAX_READINGS_PER_POST)",
+        field="body",
+    )
+
+
+def _parse(raw: bytes) -> Any:
+    try:
+        return json.loads(raw)
+    except UnicodeDecodeError:
+        raise ProblemError(400, "the body is not UTF-8 JSON", field="body") from None
+    except json.JSONDecodeError as exc:
+        raise RequestValidationError(
+            [{"type": "json_invalid", "loc": ("body", exc.pos), "msg": f"JSON: {exc.msg}"}]
+        ) from None
+
+
+def _validate(data: Any) -> list[ReadingIn]:
+    try:
+        return _READINGS.validate_python(data)
+    except ValidationError as exc:
+        errors = [{**e, "loc": ("body", *e["loc"])} for e in exc.errors(include_context=False)]
+        raise RequestValidationError(errors) from None
+
+
+async def readings_body(request: Request, settings: SettingsDep) -> list[ReadingIn]:
+    """The batch, counted before it is parsed and parsed before it is validated, off the
+    event loop: a batch over the limit costs a byte count, not a parse (another cell's
+    heartbeat waited seconds behind one: docs/benchmarks.md). Its size was capped, and for
+    a large one the credentials checked, before it was read (app.system.limits)."""
+    raw = await request.body()
+    most = settings.max_readings_per_post
+    if raw.count(b'"target_id"') > most:  # each reading names its target once
+        raise _too_many("more than " + str(most), most)
+    data = await run_in_threadpool(_parse, raw)
+    if isinstance(data, list) and len(data) > most:
+        raise _too_many(len(data), most)
+    return await run_in_threadpool(_validate, data)
 
 
 @router.get(
@@ -53,16 +106,16 @@ def next_job(db: SessionDep, cell: GatewayCell, settings: SettingsDep) -> JobOff
             "description": "a retry: what the first post with this key stored",
         }
     },
+    openapi_extra={"requestBody": _READINGS_BODY},
 )
 def post_readings(
+    readings: Annotated[list[ReadingIn], Depends(readings_body)],  # first: before the session
     job_id: Id,
     db: SessionDep,
     cell: GatewayCell,
-    settings: SettingsDep,
     request: Request,
     response: Response,
     idempotency_key: IdempotencyKey,
-    readings: Annotated[list[ReadingIn], Body()],
 ) -> IngestOut:
     if not idempotency_key.isascii() or not idempotency_key.isprintable():
         raise ProblemError(
@@ -74,12 +127,6 @@ def post_readings(
     if not readings:
         raise ProblemError(
             422, "post at least one reading (an empty batch would use up its key)", field="body"
-        )
-    if len(readings) > settings.max_readings_per_post:
-        raise ProblemError(
-            413,
-            f"{len(readings)} readings; post at most {settings.max_readings_per_post} at a time",
-            field="body",
         )
     out = service.ingest(db, cell, job_id, idempotency_key, readings)
     if out.replayed:

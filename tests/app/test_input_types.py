@@ -94,7 +94,7 @@ def test_every_datetime_the_api_takes_needs_its_zone(client: TestClient) -> None
         for op in path.values():
             schema = op.get("requestBody", {}).get("content", {}).get("application/json", {})
             ref = repr(schema.get("schema", {}))
-            bodies |= {name for name in schemas if f"/{name}'" in ref}
+            bodies |= {n for n in schemas if f"/{n}'" in ref or f"'title': '{n}'" in ref}
     found = [
         (name, prop)
         for name in bodies
