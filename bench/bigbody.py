@@ -11,7 +11,7 @@ again, and (4) while cell A posts a batch just under the readings route's own by
 request's own answer time, and the ratio of a scenario's p50 to the idle p50.
 
     .venv/bin/python bench/bigbody.py                      # today = --baseline (a commit)
-    .venv/bin/python bench/bigbody.py --heartbeats 60 --baseline 25326de
+    .venv/bin/python bench/bigbody.py --heartbeats 20 --baseline main
 """
 
 from __future__ import annotations
@@ -167,7 +167,7 @@ def run_tree(name: str, tree: Path, args: argparse.Namespace) -> dict[str, Any]:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--baseline", default="25326de", help="today's code: a commit")
+    parser.add_argument("--baseline", default="main", help="today's code: a commit")
     parser.add_argument("--heartbeats", type=int, default=40)
     parser.add_argument("--big-readings", type=int, default=174_762)
     parser.add_argument("--mid-readings", type=int, default=100_000)

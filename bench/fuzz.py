@@ -2,7 +2,9 @@
 SQLite and on PostgreSQL, every operation of the OpenAPI as it is now, as each caller
 (unauthenticated, viewer, gateway, operator, admin), positive and negative data, up to
 ``--examples`` cases per operation, caller and mode. The same harness as
-tests/app/test_fuzz.py (tests/app/fuzzing.py), with more cases; exits 1 on any failure.
+tests/app/test_fuzz.py (tests/app/fuzzing.py), with more cases; every date-time drawn from
+zoned, naive, unix-number and out-of-range timestamps, and first 100 x --examples batches of
+readings with loose types in every field (fuzz_hostile_readings); exits 1 on any failure.
 
     .venv/bin/python bench/fuzz.py                       # both databases, 10 per operation
     .venv/bin/python bench/fuzz.py --backends sqlite --examples 5
@@ -28,8 +30,8 @@ def main() -> int:
     args = parser.parse_args()
 
     from appdbs import drop_database, new_database
-    from fuzzing import FuzzReport, callers, fuzz
-    from livehelp import Server, arrange
+    from fuzzing import FuzzReport, callers, fuzz, fuzz_hostile_readings
+    from livehelp import Server, arrange, running_job
 
     from app.migrate import upgrade
 
@@ -42,7 +44,11 @@ def main() -> int:
             world = arrange(url)
             start = time.perf_counter()
             with Server(url, folder) as server:
-                report = fuzz(server.url, callers(url, world), args.examples)
+                job = running_job(server.url, world, "B", 3)["job_id"]
+                report = fuzz_hostile_readings(
+                    server.url, world.auth("B"), job, 100 * args.examples
+                )
+                report.add(fuzz(server.url, callers(url, world), args.examples))
             seconds = time.perf_counter() - start
         finally:
             drop_database(url)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Header, Request, Response, status
@@ -54,7 +55,7 @@ def _too_many(n: int | str, most: int) -> ProblemError:
 
 def _parse(raw: bytes) -> Any:
     try:
-        return json.loads(raw)
+        return json.loads(raw.decode("utf-8"))  # not json.loads(bytes): it guesses UTF-16
     except UnicodeDecodeError:
         raise ProblemError(400, "the body is not UTF-8 JSON", field="body") from None
     except json.JSONDecodeError as exc:
@@ -71,19 +72,36 @@ def _validate(data: Any) -> list[ReadingIn]:
         raise RequestValidationError(errors) from None
 
 
-async def readings_body(request: Request, settings: SettingsDep) -> list[ReadingIn]:
+@dataclass(frozen=True)
+class Batch:
+    """A batch as parsed, or why it was refused; raised by the route only after the caller
+    is authenticated (a wrong credential is a 401 whatever the body)."""
+
+    readings: list[ReadingIn]
+    refusal: Exception | None = None
+
+    def get(self) -> list[ReadingIn]:
+        if self.refusal is not None:
+            raise self.refusal
+        return self.readings
+
+
+async def readings_body(request: Request, settings: SettingsDep) -> Batch:
     """The batch, counted before it is parsed and parsed before it is validated, off the
     event loop: a batch over the limit costs a byte count, not a parse (another cell's
     heartbeat waited seconds behind one: docs/benchmarks.md). Its size was capped, and for
     a large one the credentials checked, before it was read (app.system.limits)."""
     raw = await request.body()
     most = settings.max_readings_per_post
-    if raw.count(b'"target_id"') > most:  # each reading names its target once
-        raise _too_many("more than " + str(most), most)
-    data = await run_in_threadpool(_parse, raw)
-    if isinstance(data, list) and len(data) > most:
-        raise _too_many(len(data), most)
-    return await run_in_threadpool(_validate, data)
+    try:
+        if raw.count(b'"target_id"') > most:  # each reading names its target once
+            raise _too_many("more than " + str(most), most)
+        data = await run_in_threadpool(_parse, raw)
+        if isinstance(data, list) and len(data) > most:
+            raise _too_many(len(data), most)
+        return Batch(await run_in_threadpool(_validate, data))
+    except (ProblemError, RequestValidationError) as exc:
+        return Batch([], exc)
 
 
 @router.get(
@@ -109,7 +127,7 @@ def next_job(db: SessionDep, cell: GatewayCell, settings: SettingsDep) -> JobOff
     openapi_extra={"requestBody": _READINGS_BODY},
 )
 def post_readings(
-    readings: Annotated[list[ReadingIn], Depends(readings_body)],  # first: before the session
+    batch: Annotated[Batch, Depends(readings_body)],  # first: read before the session opens
     job_id: Id,
     db: SessionDep,
     cell: GatewayCell,
@@ -124,6 +142,7 @@ def post_readings(
             "bytes and other characters would not come back as sent",
             field="header.Idempotency-Key",
         )
+    readings = batch.get()
     if not readings:
         raise ProblemError(
             422, "post at least one reading (an empty batch would use up its key)", field="body"

@@ -47,7 +47,7 @@ class BodyLimit:
         self.max_readings_bytes = min(max_bytes, max_readings * READING_BYTES_MAX)
 
     def limit(self, path: str) -> tuple[int, str]:
-        if READINGS_PATH.fullmatch(path):
+        if READINGS_PATH.fullmatch(path) and self.max_readings_bytes < self.max_bytes:
             return self.max_readings_bytes, (
                 "MULTICAL_MAX_READINGS_PER_POST x 1 KiB per reading, for the readings route"
             )

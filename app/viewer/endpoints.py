@@ -24,7 +24,7 @@ from starlette.websockets import WebSocketDisconnect
 
 from app.dashboard.auth import SESSION_COOKIE, cookie_user
 from app.db import Database
-from app.deps import CurrentViewer
+from app.deps import CurrentOperator, CurrentViewer
 from app.errors import ProblemError
 from app.settings import Settings
 from app.viewer.server import Viewer
@@ -158,8 +158,9 @@ async def viewer_scene(request: Request, user: CurrentViewer) -> dict[str, Any]:
 
 
 @router.post("/api/v1/viewer/refresh", tags=["viewer"])
-async def viewer_refresh(request: Request, user: CurrentViewer) -> dict[str, Any]:
-    """Re-read the shown robot and session from the database (after new data)."""
+async def viewer_refresh(request: Request, user: CurrentOperator) -> dict[str, Any]:
+    """Re-read the shown robot and session from the database (after new data). Operators
+    only: the scene is shared by every user (issue 17 item 9)."""
     viewer = _viewer(request.app)
     await run_in_threadpool(viewer.ensure_started)
     await run_in_threadpool(viewer.refresh)

@@ -3,10 +3,16 @@ each kind of caller, positive and negative data; checks: no 5xx, and status code
 type, headers and body conform to the schema. Shared by tests/app/test_fuzz.py (a few cases
 per operation) and bench/fuzz.py (the full run, ``make fuzz``).
 
-Failures are collected, not raised at the first one, so one run lists every problem."""
+Failures are collected, not raised at the first one, so one run lists every problem.
+
+Every ``date-time`` the schemas declare is drawn from zoned, naive, unix-number and
+out-of-range timestamps (schemathesis alone sends only valid zoned ones; a naive one was a
+500), and ``fuzz_hostile_readings`` posts readings whose every field may be a loose type
+(``"1"`` or ``1.0`` for an id, 1e308 for a joint, unix seconds for a time)."""
 
 from __future__ import annotations
 
+import datetime as dt
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -14,6 +20,7 @@ from dataclasses import dataclass, field
 import httpx
 import schemathesis
 from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import strategies as st
 from hypothesis.errors import HypothesisException
 from livehelp import ROLES, LiveWorld, database
 from schemathesis import GenerationMode
@@ -37,6 +44,29 @@ CHECKS = [
 ]
 MODES = (GenerationMode.POSITIVE, GenerationMode.NEGATIVE)
 Headers = dict[str, str]
+
+ZONED = st.datetimes(
+    min_value=dt.datetime(1900, 1, 1),
+    max_value=dt.datetime(9999, 12, 31),
+    timezones=st.just(dt.UTC),
+).map(lambda t: t.isoformat())
+NAIVE = st.datetimes(min_value=dt.datetime(1900, 1, 1)).map(lambda t: t.isoformat())
+TIMESTAMPS = st.one_of(
+    ZONED,
+    NAIVE,
+    st.integers(0, 2**40).map(str),  # unix seconds as text
+    st.sampled_from(["9999-12-31T23:59:59Z", "0001-01-01T00:00:00+00:00", "2026-12-12"]),
+)
+schemathesis.openapi.format("date-time", TIMESTAMPS)
+LOOSE_ID = st.one_of(
+    st.integers(-5, 2**40), st.integers(1, 9).map(str), st.just(1.0), st.booleans()
+)
+LOOSE_JOINT = st.one_of(
+    st.floats(-400, 400),
+    st.sampled_from([1e308, -1e308, 3600.5, 1e6]),
+    st.integers(-10, 10).map(str),
+)
+LOOSE_TIME = st.one_of(TIMESTAMPS, st.integers(0, 2**40), st.floats(0, 2e9))
 
 
 @dataclass
@@ -161,3 +191,43 @@ def _new_credential(url: str, world: LiveWorld, role: str, n: int) -> str:
             return auth.create_api_token(db, user, "fuzz", None, None)[1]
     finally:
         db_.engine.dispose()
+
+
+def fuzz_hostile_readings(
+    base_url: str, gateway: Headers, job_id: int, examples: int
+) -> FuzzReport:
+    """Readings of a running job with loose types in every field: every answer a 2xx or a
+    4xx problem+json naming a field of the body (never a 5xx)."""
+    report = FuzzReport(operations=1)
+    url = f"{base_url}/api/v1/gateway/jobs/{job_id}/readings"
+    reading = st.fixed_dictionaries(
+        {
+            "target_id": LOOSE_ID,
+            "joints_deg": st.lists(LOOSE_JOINT, min_size=6, max_size=6),
+            "displacement_mm": st.lists(st.floats(-1, 1), min_size=3, max_size=3),
+            "measured_at": LOOSE_TIME,
+        }
+    )
+    key = iter(range(10**9))
+
+    @given(batch=st.lists(reading, min_size=0, max_size=3))
+    @settings(
+        max_examples=examples, deadline=None, database=None, suppress_health_check=list(HealthCheck)
+    )
+    def one(batch: list[dict[str, object]]) -> None:
+        headers = gateway | {"Idempotency-Key": f"hostile-{next(key)}"}
+        r = httpx.post(url, json=batch, headers=headers, timeout=60)
+        report.cases += 1
+        report.by_caller["gateway"] += 1
+        report.by_status[r.status_code] += 1
+        if r.status_code >= 500 or (
+            r.status_code >= 400
+            and (
+                not r.headers.get("content-type", "").startswith("application/problem+json")
+                or not str(r.json().get("field", "")).startswith("body")
+            )
+        ):
+            report.failures.append(f"hostile readings {batch!r}: {r.status_code} {r.text[:500]}")
+
+    one()
+    return report

@@ -95,3 +95,8 @@ def test_the_last_admin_stays(client: TestClient, world: World, change: dict[str
     # now the operator-made-admin is the last one
     r = client.patch(f"/api/v1/users/{other}", json=change, headers=world.auth("operator"))
     assert_problem(r, 409, field)
+
+
+def test_a_viewer_may_not_refresh_the_shared_scene(client: TestClient, world: World) -> None:
+    r = client.post("/api/v1/viewer/refresh", headers=world.auth("viewer"))
+    assert_problem(r, 403, "header.Authorization")

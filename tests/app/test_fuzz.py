@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 from appdbs import BACKENDS, drop_database, new_database
-from fuzzing import callers, fuzz
-from livehelp import Server, arrange
+from fuzzing import callers, fuzz, fuzz_hostile_readings
+from livehelp import Server, arrange, running_job
 
 from app.migrate import upgrade
 
@@ -27,7 +27,12 @@ def test_fuzz_every_operation_as_every_caller(backend: str, tmp_path: Path) -> N
         upgrade(url)
         world = arrange(url)
         with Server(url, tmp_path) as server:
+            job = running_job(server.url, world, "B", 3)["job_id"]
+            hostile = fuzz_hostile_readings(server.url, world.auth("B"), job, 10 * EXAMPLES)
             report = fuzz(server.url, callers(url, world), EXAMPLES)
+        print(hostile.summary())
+        assert not hostile.failures, "\n\n".join(hostile.failures)
+        assert hostile.by_status[422] > 0
         print(report.summary())
         assert not report.failures, "\n\n".join(report.failures)
         # not vacuous: every caller was fuzzed, and got past authentication somewhere

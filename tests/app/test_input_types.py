@@ -89,16 +89,21 @@ def test_every_datetime_the_api_takes_needs_its_zone(client: TestClient) -> None
     """Every date-time field of every request body in the OpenAPI refuses a naive value."""
     spec = client.get("/openapi.json").json()
     schemas = spec["components"]["schemas"]
-    bodies = set()
+    bodies: dict[str, Any] = {}
     for path in spec["paths"].values():
         for op in path.values():
-            schema = op.get("requestBody", {}).get("content", {}).get("application/json", {})
-            ref = repr(schema.get("schema", {}))
-            bodies |= {n for n in schemas if f"/{n}'" in ref or f"'title': '{n}'" in ref}
+            content = op.get("requestBody", {}).get("content", {}).get("application/json", {})
+            schema = content.get("schema", {})
+            schema = schema.get("items", schema)  # a list of them
+            if "$ref" in schema:
+                name = schema["$ref"].rsplit("/", 1)[-1]
+                bodies[name] = schemas[name]
+            elif "title" in schema:  # inline (the readings route documents its own)
+                bodies[schema["title"]] = schema
     found = [
         (name, prop)
-        for name in bodies
-        for prop, s in schemas[name].get("properties", {}).items()
+        for name, schema in bodies.items()
+        for prop, s in schema.get("properties", {}).items()
         if "date-time" in repr(s)
     ]
     assert {("ReadingIn", "measured_at"), ("ScheduleCreate", "next_due_at")} <= set(found)
