@@ -132,3 +132,144 @@ def test_a_check_job_through_opcua_sign_and_encrypt(live: dict[str, Any], rig_fa
     wait_until(lambda: rig.plc.read("stop_flag") is False, "stop flag cleared", rig.bridge_dead)
     assert rig.plc.read("service_unreachable") is False
     assert rig.stop_bridge() == 0
+
+
+def _n(op: httpx.Client, job_id: int) -> int:
+    return int(_state(op, job_id)["n_readings"])
+
+
+def test_the_plc_restarting_mid_job_loses_no_reading_and_stores_none_twice(
+    live: dict[str, Any], rig_factory: Any
+) -> None:
+    rig, cell = rig_factory("opc-drop")
+    op: httpx.Client = live["op"]
+    k = 24
+    job = _job(op, cell["cell_id"], k, seed=1)
+    rig.start_bridge()
+    wait_until(lambda: _n(op, job["id"]) >= 3, "first batch", rig.bridge_dead)
+    rig.thread.stop()  # the PLC goes away mid-job (its robot keeps its truth)
+    wait_until(lambda: "reconnecting" in rig.log.read_text(), "bridge notices", rig.bridge_dead)
+    before = _n(op, job["id"])
+    rig.thread.start()
+    wait_until(lambda: _state(op, job["id"])["state"] == "completed", "job done", rig.bridge_dead)
+    assert before < k
+    _exactly_once(op, job)
+    assert rig.log.read_text().count("connected (Basic256Sha256_SignAndEncrypt)") >= 2
+
+
+def test_the_bridge_killed_mid_job_resumes_from_its_journal(
+    live: dict[str, Any], rig_factory: Any
+) -> None:
+    rig, cell = rig_factory("opc-kill")
+    op: httpx.Client = live["op"]
+    k = 24
+    job = _job(op, cell["cell_id"], k, seed=2)
+    rig.start_bridge()
+    wait_until(lambda: _n(op, job["id"]) >= 3, "first batch", rig.bridge_dead)
+    rig.kill_bridge()  # SIGKILL, mid-job: a handshake or a post cut where it was
+    before = _n(op, job["id"])
+    rig.start_bridge()
+    wait_until(lambda: _state(op, job["id"])["state"] == "completed", "job done", rig.bridge_dead)
+    assert before < k
+    _exactly_once(op, job)
+    journal = [line for line in rig.journal.read_text().splitlines() if '"ack"' in line]
+    assert len(journal) == k // 3  # one answered batch per 3 targets, across both runs
+
+
+def test_a_reading_out_of_range_fails_the_job_and_posts_nothing_half_measured(
+    live: dict[str, Any], rig_factory: Any
+) -> None:
+    rig, cell = rig_factory("opc-range")
+    op: httpx.Client = live["op"]
+    targets = _targets_deg(6, seed=3)
+    targets[4][0] += 5.0  # the fifth target misses the device by centimetres
+    body = {
+        "cell_id": cell["cell_id"],
+        "kind": "check",
+        "targets": [{"joints_deg": q} for q in targets],
+    }
+    job = op.post("/api/v1/jobs", json=body).json()
+    rig.start_bridge()
+    wait_until(lambda: _state(op, job["id"])["state"] == "failed", "job failed", rig.bridge_dead)
+    detail = _state(op, job["id"])
+    assert (
+        "outside +-15 mm" in detail["failure_reason"]
+        and "the ball missed" in detail["failure_reason"]
+    )
+    assert detail["n_readings"] == 3  # the first batch; the fourth target is not posted
+    assert len(rig.plc.latched) == 5
+
+
+def test_a_handshake_timeout_fails_the_job_with_that_reason(
+    live: dict[str, Any], rig_factory: Any
+) -> None:
+    rig, cell = rig_factory("opc-stuck", timing={"move_timeout_s": 1.0})
+    op: httpx.Client = live["op"]
+    rig.plc.hold_moves = True  # the PLC never reports InPosition
+    job = _job(op, cell["cell_id"], 3, seed=4)
+    rig.start_bridge()
+    wait_until(lambda: _state(op, job["id"])["state"] == "failed", "job failed", rig.bridge_dead)
+    detail = _state(op, job["id"])
+    assert (
+        "handshake timeout" in detail["failure_reason"] and "InPosition" in detail["failure_reason"]
+    )
+    assert detail["n_readings"] == 0
+    wait_until(lambda: rig.plc.read("request") is False, "request withdrawn", rig.bridge_dead)
+
+
+@pytest.mark.slow
+def test_the_service_down_mid_job_the_plc_keeps_the_stop_flag_and_sees_unreachable(
+    live: dict[str, Any], rig_factory: Any
+) -> None:
+    rig, cell = rig_factory("opc-down")
+    op: httpx.Client = live["op"]
+    assert op.patch(f"/api/v1/cells/{cell['cell_id']}", json={"stop_flag": True}).is_success
+    k = 24
+    job = _job(op, cell["cell_id"], k, seed=5)
+    rig.start_bridge()
+    wait_until(lambda: rig.plc.read("stop_flag") is True, "stop flag on the PLC", rig.bridge_dead)
+    wait_until(lambda: _n(op, job["id"]) >= 3, "first batch", rig.bridge_dead)
+    server: LiveServer = live["server"]
+    server.proc.kill()  # SIGKILL: the service is gone, mid-job
+    server.proc.wait()
+    wait_until(lambda: rig.plc.read("service_unreachable") is True, "unreachable on the PLC",
+               rig.bridge_dead)  # fmt: skip
+    assert rig.plc.read("stop_flag") is True  # the last known value, not a guess
+    wait_until(lambda: len(rig.plc.latched) >= 6, "the PLC still measures", rig.bridge_dead)
+    live["server"] = LiveServer(live["url"], live["folder"], port=server.port)
+    try:
+        wait_until(lambda: _state(op, job["id"])["state"] == "completed", "job done",
+                   rig.bridge_dead)  # fmt: skip
+        wait_until(lambda: rig.plc.read("service_unreachable") is False, "reachable again",
+                   rig.bridge_dead)  # fmt: skip
+        _exactly_once(op, job)
+        assert "service unreachable" in rig.log.read_text()
+    finally:
+        op.patch(f"/api/v1/cells/{cell['cell_id']}", json={"stop_flag": False})
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("offset_s", "exceeded"), [(0.8, False), (-0.8, False), (3600.0, True)])
+def test_clock_skew_within_the_tolerance_is_kept_beyond_it_is_corrected(
+    live: dict[str, Any], rig_factory: Any, offset_s: float, exceeded: bool
+) -> None:
+    """Tolerance 2 s (timing.clock_tolerance_s, docs/gateway.md "Time"): within it the PLC's
+    MeasuredAt is posted as it is; beyond it, moved onto the service's clock (the service
+    would refuse an hour ahead) and ClockSkewExceeded is set on the PLC."""
+    rig, cell = rig_factory(f"opc-skew{int(offset_s * 10)}", clock_offset_s=offset_s)
+    op: httpx.Client = live["op"]
+    rig.start_bridge()
+    wait_until(lambda: rig.plc.read("clock_skew_s") != 0.0, "skew measured", rig.bridge_dead)
+    job = _job(op, cell["cell_id"], 3, seed=6)
+    wait_until(lambda: _state(op, job["id"])["state"] == "completed", "job done", rig.bridge_dead)
+    assert rig.plc.read("clock_skew_exceeded") is exceeded
+    skew = rig.plc.read("clock_skew_s")
+    assert skew == pytest.approx(offset_s, abs=2.0)  # the tolerance is the measure's bound too
+    latched = {x.target_id: x.measured_at for x in rig.plc.latched}
+    for r in _exactly_once(op, job):
+        posted = dt.datetime.fromisoformat(r["measured_at"])
+        plc = latched[r["target_id"]]
+        if exceeded:
+            assert abs((posted - (plc - dt.timedelta(seconds=offset_s))).total_seconds()) < 2.0
+        else:
+            assert posted == plc
