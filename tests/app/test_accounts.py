@@ -95,4 +95,3 @@ def test_the_last_admin_stays(client: TestClient, world: World, change: dict[str
     # now the operator-made-admin is the last one
     r = client.patch(f"/api/v1/users/{other}", json=change, headers=world.auth("operator"))
     assert_problem(r, 409, field)
-
