@@ -9,7 +9,8 @@ general solver (``solve_general``: damped least squares from 96 seeds, polished,
 solve the same 20 targets (FK of random joints within the limits), interleaved rounds, time
 per target configuration; the ratio is general / closed form. The URs have only the general
 solver. Also the branches found per target (min / median / max) and the largest FK error of
-any solution.
+any solution. ``--pools``: the time to generate each preset's measurement pool (default grid,
+default fixture for its reach) against the TX90's, one run each.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import os
 import platform
 import shlex
 import sys
+import time
 
 import numpy as np
 from _harness import console, fmt_ratio, run_rounds
@@ -42,7 +44,11 @@ def _case(name: str) -> tuple[np.ndarray, np.ndarray]:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--pools", action="store_true", help="only the pool generation times")
     args = ap.parse_args()
+    if args.pools:
+        pool_times()
+        return
     rounds = 2 if args.quick else 5
     out = console
     rows = []
@@ -77,6 +83,40 @@ def main() -> None:
     )
     print("| --- | --- | ---: | ---: | ---: | --- | ---: |")
     print("\n".join(rows))
+
+
+def pool_times() -> None:
+    """Wall time of ``generate_pool`` per preset (default grid: 5 positions x 120 directions
+    and rolls x 8 branches), one run each after the TX90's, whose time is the baseline."""
+    from multical.cli.plan import _cell
+    from multical.planning.pool import generate_pool
+    from multical.robots.rod import Rod
+
+    rod = Rod(125, 500, 90)
+    print("| preset | IK | pool size / candidates | time | vs the TX90's |")
+    print("| --- | --- | ---: | ---: | ---: |")
+    base = None
+    for name in PRESETS:
+        robot = preset(name)
+        cell = _cell(None, None, robot)
+        t0 = time.perf_counter()
+        pool = generate_pool(robot, rod, cell)
+        dt_s = time.perf_counter() - t0
+        base = base or dt_s
+        kind = (
+            "TX90 closed form"
+            if name == "staubli_tx90"
+            else (
+                "closed form"
+                if ik6r.structure(rod.tcp_mdh(robot.mdh)).spherical
+                else "general (32 seeds)"
+            )
+        )
+        print(
+            f"| {name} | {kind} | {len(pool)} / {pool.candidates} | {dt_s:.1f} s "
+            f"| {dt_s / base:.1f}x |",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":
