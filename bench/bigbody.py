@@ -116,7 +116,7 @@ def during(url: str, auth: dict[str, str], n: int, post: Any) -> tuple[list[floa
 
 
 def stats(ms: list[float]) -> dict[str, float]:
-    q = statistics.quantiles(ms, n=100) if len(ms) > 1 else ms * 99
+    q = statistics.quantiles(ms, n=100, method="inclusive") if len(ms) > 1 else ms * 99
     return {"p50": statistics.median(ms), "p99": q[98], "max": max(ms), "n": len(ms)}
 
 
