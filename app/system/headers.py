@@ -8,8 +8,8 @@ cannot be clickjacked); MIME sniffing is off; the Referer leaves only for this o
 
 Two families of pages are not ours and need more:
 - ``/viser/`` (the viser 3D client): one self-contained page that decompresses and injects
-  its own script and styles (WebAssembly), so it needs ``'unsafe-inline'`` and
-  ``'wasm-unsafe-eval'``; it is framed by our robot and job pages, so ``frame-ancestors
+  its own script and styles (WebAssembly) and evaluates strings as code, so it needs
+  ``'unsafe-inline'``, ``'unsafe-eval'`` and ``'wasm-unsafe-eval'``; it is framed by our robot and job pages, so ``frame-ancestors
   'self'`` and ``SAMEORIGIN``. It holds no buttons that change anything.
 - ``/docs`` and ``/redoc`` (FastAPI's Swagger UI and ReDoc): an inline bootstrap script and
   assets from cdn.jsdelivr.net (those two pages need the network; the API does not).
@@ -25,7 +25,7 @@ STRICT = (
     "base-uri 'none'; form-action 'self'; frame-ancestors 'none'"
 )
 VIEWER = (
-    "default-src 'self'; script-src 'self' 'unsafe-inline' 'wasm-unsafe-eval'; "
+    "default-src 'self'; script-src 'self' 'unsafe-inline' 'unsafe-eval' 'wasm-unsafe-eval'; "
     "style-src 'self' 'unsafe-inline'; img-src 'self' data: blob:; font-src 'self' data:; "
     "connect-src 'self' data: blob:; worker-src 'self' blob:; object-src 'none'; "
     "base-uri 'none'; form-action 'self'; frame-ancestors 'self'"

@@ -199,7 +199,9 @@ def test_a_fleet_row_changes_state_without_a_reload(page: Any, fleet: Fleet) -> 
                    headers={"Authorization": f"Bearer {secret}"}, timeout=30)  # fmt: skip
     assert r.status_code == 200, r.text
     page.wait_for_function(
-        "document.querySelector(\"tr[data-cell='cell-2']\").innerText.includes('busy')",
+        # a function, not an expression: an expression is eval()ed in the page, which the CSP
+        # forbids
+        "() => document.querySelector(\"tr[data-cell='cell-2']\").innerText.includes('busy')",
         timeout=30_000,
     )
     assert page.evaluate("window.__no_reload") == 1  # the same document: updated in place

@@ -42,7 +42,7 @@ def test_recalibration_from_mount_to_approval(page: Any, live: LiveServer, fleet
                     shot(page, "job")
                 page.get_by_role("button", name=re.compile("Continue")).click()
                 page.wait_for_function(
-                    "document.querySelector('#job').dataset.state !== 'awaiting_mount'"
+                    "() => document.querySelector('#job').dataset.state !== 'awaiting_mount'"
                     " || document.querySelector('#next-action').innerText.indexOf("
                     f"'position {m.group(1)},') < 0",
                     timeout=30_000,

@@ -170,6 +170,7 @@ def test_pages_work_under_the_policy(page: Any, fleet: Fleet, path: str) -> None
         "console",
         lambda m: violations.append(m.text) if "Content Security Policy" in m.text else None,
     )
+    page.on("pageerror", lambda e: violations.append(str(e)))  # e.g. an eval refused
     _login_to(page, path)
     page.evaluate("() => new Promise(r => setTimeout(r, 0))")  # let deferred handlers run
     assert page.locator("h1").count() == 1
