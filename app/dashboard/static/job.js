@@ -39,10 +39,9 @@
     box.textContent = message;
   }
 
-  const typing = () => {
-    const a = document.activeElement;
-    return a && root().contains(a) && (a.tagName === "INPUT" || a.tagName === "TEXTAREA") && a.value;
-  };
+  // a person is filling in a form of the page (a reason, the override): don't swap it away
+  const editing = () => [...root().querySelectorAll("input, textarea")].some(
+    (el) => (el.type === "checkbox" ? el.checked : el.value !== ""));
 
   // --- in-place refresh -------------------------------------------------------------------
   async function refresh() {
@@ -50,7 +49,10 @@
     if (!r.ok) return;
     const doc = new DOMParser().parseFromString(await r.text(), "text/html");
     const fresh = doc.getElementById("job");
-    if (fresh) root().replaceWith(document.adoptNode(fresh));
+    if (!fresh) return;
+    const open = [...root().querySelectorAll("details[open][id]")].map((d) => d.id);
+    for (const id of open) { const d = fresh.querySelector(`#${id}`); if (d) d.open = true; }
+    root().replaceWith(document.adoptNode(fresh));
     tickElapsed();
   }
 
@@ -70,9 +72,11 @@
       if (readings && r.progress.readings_expected) {
         readings.textContent = `· ${r.progress.readings} of ${r.progress.readings_expected} readings`;
       }
-      const moved = r.state !== el.dataset.state || r.updated_at !== el.dataset.updated
+      // the API writes UTC as "Z", the page as "+00:00": compare the instants
+      const moved = r.state !== el.dataset.state
+        || Date.parse(r.updated_at) !== Date.parse(el.dataset.updated)
         || String(r.progress.positions_done) !== el.dataset.positionsDone;
-      if (moved && !typing()) await refresh();
+      if (moved && !editing()) await refresh();
     } catch (e) {
       if (e.status === 401 || e.status === 404) return; // logged out or gone: stop
     }
