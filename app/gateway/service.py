@@ -22,10 +22,11 @@ from app.errors import ProblemError, not_found
 from app.gateway import repository
 from app.gateway.schemas import IngestOut, JobOffer, ReadingIn, Target
 from app.jobs.service import targets as job_targets
-from app.models import Cell, IngestBatch, Job, Reading, Robot, utcnow
+from app.models import Cell, IngestBatch, Job, JobTarget, Reading, Robot, utcnow
 from app.models.jobs import GATEWAY_STATES, JobState
 from app.models.robots import RobotState
 from app.monitoring.service import due_check
+from multical.measurement.readings import ReadingError, check_reading
 
 
 def robot_state(cell: Cell, heartbeat_timeout_s: float) -> RobotState:
@@ -90,22 +91,53 @@ def _replay(batch: IngestBatch, job_id: int, digest: str) -> IngestOut:
 
 
 def ingest(db: Session, cell: Cell, job_id: int, key: str, readings: list[ReadingIn]) -> IngestOut:
-    from multical.measurement.session import SENSOR_HALF_RANGE_MM
-
+    """Store a batch once (module docstring): a retry or a concurrent twin of the same key and
+    body answers what the first stored; a checked batch claims its key, then stores."""
     job = own_job(db, cell, job_id)
     digest = _digest(readings)
     seen = repository.batch(db, cell.id, key)
     if seen is not None:
         return _replay(seen, job.id, digest)
-    if job.state != "running":
+    if job.state != JobState.RUNNING:
         raise ProblemError(
             409,
             f"the job is {job.state}; readings are taken while it is running (poll next-job first)",
             field="path.job_id",
         )
+    targets = {t.id: t for t in job_targets(db, job.id)}
+    _check_batch(db, job, targets, readings)
+    batch = IngestBatch(
+        cell_id=cell.id,
+        job_id=job.id,
+        idempotency_key=key,
+        request_sha256=digest,
+        n_readings=len(readings),
+        response={},
+    )
+    winner = _claim(db, batch)
+    if winner is not None:
+        return _replay(winner, job.id, digest)
+    ids = _store(db, job, batch, targets, readings)
+    out = IngestOut(
+        job_id=job.id,
+        idempotency_key=key,
+        batch_id=batch.id,
+        stored=len(ids),
+        reading_ids=ids,
+        target_ids=[r.target_id for r in readings],
+        replayed=False,
+    )
+    batch.response = out.model_dump(mode="json")
+    return out
+
+
+def _check_batch(
+    db: Session, job: Job, targets: dict[int, JobTarget], readings: list[ReadingIn]
+) -> None:
+    """Every reading is of a target of the job still without one, once in the batch, and
+    holds what a reading may (multical.measurement.readings: what session files are held to)."""
     robot = db.get(Robot, job.robot_id)
     n_joints = len(robot.nominal_mdh) if robot else 0
-    targets = {t.id: t for t in job_targets(db, job.id)}
     done = repository.read_target_ids(db, job.id)
     in_batch: set[int] = set()
     now = utcnow()
@@ -131,36 +163,35 @@ def ingest(db: Session, cell: Cell, job_id: int, key: str, readings: list[Readin
                 field=f"body[{i}].target_id",
             )
         in_batch.add(r.target_id)
-        if len(r.joints_deg) != n_joints:
-            raise ProblemError(
-                422,
-                f"has {len(r.joints_deg)} values; the robot has {n_joints} joints",
-                field=f"body[{i}].joints_deg",
-            )
-        for axis, v in zip("xyz", r.displacement_mm, strict=True):
-            if abs(v) > SENSOR_HALF_RANGE_MM:
-                raise ProblemError(
-                    422,
-                    f"{axis} = {v} mm is outside the sensors' +-{SENSOR_HALF_RANGE_MM:g} mm",
-                    field=f"body[{i}].displacement_mm",
-                )
-    batch = IngestBatch(
-        cell_id=cell.id,
-        job_id=job.id,
-        idempotency_key=key,
-        request_sha256=digest,
-        n_readings=len(readings),
-        response={},
-    )
+        try:
+            check_reading(r.joints_deg, r.displacement_mm, n_joints, f"body[{i}]")
+        except ReadingError as exc:
+            raise ProblemError(422, exc.reason, field=exc.field) from None
+
+
+def _claim(db: Session, batch: IngestBatch) -> IngestBatch | None:
+    """Insert the batch row in a savepoint; None when it is ours, else the row of the post
+    that holds the key (a concurrent twin that committed first: PostgreSQL's unique index)."""
     try:
         with db.begin_nested():
             db.add(batch)
             db.flush()
     except IntegrityError:
-        winner = repository.batch(db, cell.id, key)
+        winner = repository.batch(db, batch.cell_id, batch.idempotency_key)
         if winner is None:  # pragma: no cover - the unique violation names this row
             raise
-        return _replay(winner, job.id, digest)
+        return winner
+    return None
+
+
+def _store(
+    db: Session,
+    job: Job,
+    batch: IngestBatch,
+    targets: dict[int, JobTarget],
+    readings: list[ReadingIn],
+) -> list[int]:
+    """The readings' rows in one insert (in a savepoint); their ids in the batch's order."""
     rows: list[dict[str, Any]] = [
         {
             "session_id": job.session_id,
@@ -174,32 +205,21 @@ def ingest(db: Session, cell: Cell, job_id: int, key: str, readings: list[Readin
         }
         for r in readings
     ]
-    ids: list[int] = []
-    if rows:
-        try:
-            with db.begin_nested():
-                result = db.execute(
-                    insert(Reading).returning(Reading.id, sort_by_parameter_order=True), rows
-                )
-                ids = [row[0] for row in result]
-        except IntegrityError:  # another batch (another key) stored one of these targets
-            raise ProblemError(
-                409,
-                f"a target of this batch got its reading from another batch of job {job.id} "
-                "meanwhile; poll next-job for the targets still to measure",
-                field="body",
-            ) from None
-    out = IngestOut(
-        job_id=job.id,
-        idempotency_key=key,
-        batch_id=batch.id,
-        stored=len(ids),
-        reading_ids=ids,
-        target_ids=[r.target_id for r in readings],
-        replayed=False,
-    )
-    batch.response = out.model_dump(mode="json")
-    return out
+    if not rows:
+        return []
+    try:
+        with db.begin_nested():
+            result = db.execute(
+                insert(Reading).returning(Reading.id, sort_by_parameter_order=True), rows
+            )
+            return [row[0] for row in result]
+    except IntegrityError:  # another batch (another key) stored one of these targets
+        raise ProblemError(
+            409,
+            f"a target of this batch got its reading from another batch of job {job.id} "
+            "meanwhile; poll next-job for the targets still to measure",
+            field="body",
+        ) from None
 
 
 def complete(db: Session, cell: Cell, job_id: int) -> Job:

@@ -15,6 +15,7 @@ from app.models import Job, JobTarget, Reading, User, utcnow
 from app.models.jobs import FINAL_STATES, JobState
 from app.robots import service as robots
 from app.sessions.service import new_gateway_session
+from multical.measurement.readings import ReadingError, check_joints
 
 
 def create(db: Session, body: JobCreate, actor: User | None) -> Job:
@@ -24,12 +25,10 @@ def create(db: Session, body: JobCreate, actor: User | None) -> Job:
     robot = robots.get_robot(db, ms.robot_id, "body.cell_id")
     n_joints = len(robot.nominal_mdh)
     for i, t in enumerate(body.targets):
-        if len(t.joints_deg) != n_joints:
-            raise ProblemError(
-                422,
-                f"has {len(t.joints_deg)} values; the robot has {n_joints} joints",
-                field=f"body.targets[{i}].joints_deg",
-            )
+        try:  # the joint count a reading of it must have (multical.measurement.readings)
+            check_joints(t.joints_deg, n_joints, f"body.targets[{i}].joints_deg")
+        except ReadingError as exc:
+            raise ProblemError(422, exc.reason, field=exc.field) from None
     position = body.position
     if position is None:
         fixture = robots.current_fixture(db, cell.id)

@@ -18,6 +18,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from multical.measurement.errors import SessionError
+from multical.measurement.readings import SENSOR_HALF_RANGE_MM as SENSOR_HALF_RANGE_MM
+from multical.measurement.readings import ReadingError, check_displacement, check_joints
 from multical.robots.errors import RobotError
 from multical.robots.files import load_robot
 from multical.robots.model import Robot
@@ -27,8 +29,6 @@ from multical.robots.rod import Rod
 Array = NDArray[np.float64]
 
 FORMAT = "multical.session/1"
-SENSOR_HALF_RANGE_MM = 15.0
-"""The sensors' 30 mm range centred on the virtual datum point: readings lie within +-15 mm."""
 MDH_FIELDS = ("theta_deg", "d_mm", "a_mm", "alpha_deg", "beta_deg")
 
 
@@ -270,21 +270,15 @@ def session_from_dict(
                 f"(1..{len(positions)})",
             )
         q_in = _require(m, "joints_deg", f)
-        if isinstance(q_in, list) and len(q_in) != N:
-            raise SessionError(
-                f"{f}.joints_deg", f"has {len(q_in)} values; the robot has {N} joints"
-            )
-        q = _vector(q_in, f"{f}.joints_deg", N, "joint angles in degrees")
-        d = _vector(
-            _require(m, "displacement_mm", f), f"{f}.displacement_mm", 3, "dx, dy, dz in mm"
-        )
-        for axis, v in zip("xyz", d, strict=True):
-            if abs(v) > SENSOR_HALF_RANGE_MM:
-                raise SessionError(
-                    f"{f}.displacement_mm",
-                    f"{axis} = {v} mm is outside the sensors' +-{SENSOR_HALF_RANGE_MM:g} mm "
-                    "about the datum; re-zero the device or drop the reading",
-                )
+        try:  # the checks the gateway makes too (multical.measurement.readings)
+            if isinstance(q_in, list):  # the count first: its message names the fix
+                check_joints(q_in, N, f"{f}.joints_deg")
+            q = _vector(q_in, f"{f}.joints_deg", N, "joint angles in degrees")
+            d_in = _require(m, "displacement_mm", f)
+            d = _vector(d_in, f"{f}.displacement_mm", 3, "dx, dy, dz in mm")
+            check_displacement(d, f"{f}.displacement_mm")
+        except ReadingError as exc:
+            raise SessionError(exc.field, exc.reason) from None
         key = (pos, tuple(q))
         if key in seen:
             raise SessionError(

@@ -5,13 +5,15 @@ from __future__ import annotations
 import datetime as dt
 from typing import Any
 
+import pytest
 from apphelp import assert_problem, make_job, readings_for
-from conftest import World
+from conftest import FIXTURE_MM, World
 from fastapi.testclient import TestClient
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from app.models import Cell, IngestBatch, Reading, utcnow
+from multical.measurement import SessionError, session_from_dict
 
 
 def _poll(client: TestClient, world: World, cell: str = "A") -> dict[str, Any]:
@@ -196,3 +198,35 @@ def test_readings_land_in_the_jobs_session_and_export(client: TestClient, world:
     doc = client.get(f"/api/v1/sessions/{sid}/export", headers=world.auth("viewer")).json()
     assert doc["format"] == "multical.session/1" and len(doc["measurements"]) == 3
     assert doc["rod"] == {"l1_mm": 125.0, "l2_mm": 500.0, "gamma_deg": 90.0}
+
+
+@pytest.mark.parametrize(
+    "joints_deg, displacement_mm, field",
+    [
+        ([0.0, 10.0, 80.0, 0.0, 30.0], [0.0, 0.0, 0.0], "joints_deg"),
+        ([0.0, 10.0, 80.0, 0.0, 30.0, 0.0], [0.0, 16.5, 0.0], "displacement_mm"),
+    ],
+)
+def test_a_bad_reading_is_refused_in_the_session_files_words(
+    client: TestClient, world: World, db: Session, joints_deg: Any, displacement_mm: Any, field: str
+) -> None:
+    """One check of a reading (multical.measurement.readings) for posts and session files."""
+    job = make_job(client, world)
+    offer = _poll(client, world)
+    body = readings_for(offer)
+    body[1] |= {"joints_deg": joints_deg, "displacement_mm": displacement_mm}
+    problem = assert_problem(_post(client, world, job["id"], body, "k1"), 422, f"body[1].{field}")
+    doc = {
+        "format": "multical.session/1",
+        "robot": {"model": "staubli_tx90"},
+        "rod": {"l1_mm": 125, "l2_mm": 500, "gamma_deg": 90},
+        "fixture": {"positions_mm": FIXTURE_MM},
+        "measurements": [
+            {"position": 1, "joints_deg": joints_deg, "displacement_mm": displacement_mm}
+        ],
+    }
+    with pytest.raises(SessionError) as info:
+        session_from_dict(doc, min_readings=1)
+    assert info.value.field == f"measurements[0].{field}"
+    assert problem["detail"] == info.value.reason
+    assert _count(db) == 0
