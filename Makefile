@@ -3,7 +3,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test test-slow test-fast test-under-load test-all lint bench setup serve bench-ingest bench-fleet fuzz
+.PHONY: demo test test-slow test-fast test-under-load test-all lint bench setup serve bench-ingest bench-fleet fuzz screenshots
 
 $(BIN)/multical: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -42,6 +42,10 @@ test-fast: setup
 ## test-under-load: test's tests with a CPU hog on every core (stress-ng if installed, else busy loops)
 test-under-load: setup
 	$(BIN)/python tests/underload.py -- $(BIN)/pytest -q -m "not slow"
+
+## screenshots: rewrite docs/img/ (every dashboard page, the demo's, the 3D view; docs/dashboard.md)
+screenshots: setup
+	MULTICAL_UPDATE_SCREENSHOTS=1 $(BIN)/pytest -q -m browser tests/dashboard
 
 ## test-all: test, then test-slow
 test-all: test test-slow

@@ -22,6 +22,7 @@
       const detail = data && data.detail ? data.detail : `HTTP ${r.status}`;
       const err = new Error(data && data.field ? `${detail} (${data.field})` : detail);
       err.status = r.status;
+      err.detail = detail;
       throw err;
     }
     return data;
@@ -41,6 +42,9 @@
       if (el.type === "checkbox") body[el.name] = el.checked;
       else if (el.value === "") continue;
       else if (el.type === "number" || el.dataset.type === "int") body[el.name] = Number(el.value);
+      else if (el.dataset.type === "json") {
+        try { body[el.name] = JSON.parse(el.value); } catch (e) { body[el.name] = el.value; }  // the API names the field
+      }
       else body[el.name] = el.value;
     }
     return body;
@@ -64,7 +68,12 @@
         document.getElementById("token-secret").textContent =
           `Token for the gateway (copy it now, it is shown only once): ${out.token}`;
       } else if (el.hasAttribute("data-reload")) location.reload();
-      else flash("Done.", "ok");
+      else {
+        flash(el.dataset.done || "Done.", "ok");
+        const input = el.dataset.with && document.querySelector(el.dataset.with);
+        if (input) input.value = "";
+        if (window.multicalLive) window.multicalLive.refresh();
+      }
     } catch (e) {
       flash(e.message);
     } finally {
@@ -79,7 +88,7 @@
       try {
         await api("POST", "/api/v1/auth/login", formBody(form));
         location.href = form.dataset.next || "/";
-      } catch (e) { flash(e.message); }
+      } catch (e) { flash(e.detail || e.message); }  // a person, not a field name
       return;
     }
     if (!form.dataset.api) return;
@@ -99,7 +108,12 @@
       ev.preventDefault();
       const body = button.dataset.body ? JSON.parse(button.dataset.body) : {};
       const withInput = button.dataset.with && document.querySelector(button.dataset.with);
-      if (withInput && withInput.value) body.comment = withInput.value;
+      if (withInput && withInput.value.trim()) body[button.dataset.field || "comment"] = withInput.value.trim();
+      else if (button.dataset.needComment) {
+        flash(button.dataset.needComment);
+        if (withInput) withInput.focus();
+        return;
+      }
       run(button, body);
     }
   });
@@ -138,14 +152,6 @@
       const page = await api("GET", badge.dataset.pollAlarms);
       badge.textContent = page.total ? String(page.total) : "";
       badge.title = `${page.total} open alarms`;
-    });
-  }
-
-  const list = document.querySelector("[data-poll-reload]");
-  if (list && list.dataset.total !== "") {
-    every(5, async () => {
-      const page = await api("GET", list.dataset.pollReload);
-      if (String(page.total) !== list.dataset.total && !typing()) location.reload();
     });
   }
 
