@@ -130,6 +130,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 def cmd_viewer(args: argparse.Namespace) -> int:
     """The viser server behind the API's proxy (app.viewer.process) until SIGTERM."""
+    if args.parent_pid is not None:  # serve's child: let the server start first on a busy host
+        os.nice(5)
     from app.viewer.process import run
 
     settings = _settings()

@@ -197,8 +197,10 @@ def load(db: Session, robot_id: int, session_id: int | None) -> SceneData:
         drawn_mdh = nominal_mdh
     measured = apply_T(T_base_W, p_W) if len(q) else np.zeros((0, 3))
 
+    # the job page shows its recalibration's session: its validation; else the robot's drift
     recal = recalibration_for(db, robot_id, ms.id if ms is not None else None)
-    errors = validation_map(db, robot, recal, fixture_W) if recal is not None else None
+    shown = recal is not None and ms is not None and recal.session_id == ms.id
+    errors = validation_map(db, robot, recal, fixture_W) if shown and recal is not None else None
     if errors is None:
         errors = check_map(db, robot, T_base_W, fixture_W)
     return SceneData(

@@ -1,8 +1,8 @@
 """The 3D view's error map: the same quantity, units and scale as the page around it.
 
-- In a recalibration that has been validated (the job page): each validation target's absolute
-  TCP error under the candidate parameters, ``errors_after_mm`` of the recalibration's
-  validation, the numbers behind the page's "Errors after calibration" histogram.
+- When the session shown is a validated recalibration's (the job page): each validation
+  target's absolute TCP error under the candidate parameters, ``errors_after_mm`` of the
+  recalibration's validation, the numbers behind the page's "Errors after calibration".
 - Otherwise (the robot page): each target's robot drift at the latest evaluated check,
   ``tcp_error_mm`` of its evaluation (the change of the TCP error since the baseline, with the
   device's move removed), the numbers behind the robot page's drift trend and "TCP error max".

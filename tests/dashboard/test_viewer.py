@@ -19,13 +19,15 @@ import httpx
 import numpy as np
 import pytest
 import viser
-from dashhelp import ADMIN, PASSWORD, Fleet, login, shot
+from dashhelp import ADMIN, FIXTURE_MM, PASSWORD, Fleet, login, shot
+from gatewayhelp import Gateway
 from liveserver import LiveServer, free_port
 from PIL import Image
 from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 
 from app.viewer.access import KEY_HEADER
+from multical.simulate.session import default_T_base_W
 
 pytestmark = pytest.mark.browser
 SUBPROTOCOL = f"viser-v{viser.__version__}"
@@ -134,9 +136,10 @@ def test_the_3d_view_draws_the_scene(page: Any, fleet: Fleet) -> None:
     ]  # fmt: skip
     assert {"/fixture/plate", "/fixture/device", "/robot/ball"} <= set(nodes)
     assert sum(1 for name in nodes if name.startswith("/robot/link_")) >= 4
-    # the fleet's robots have no evaluated check: the map says so, on the robot's levels
-    assert "no check evaluated yet" in view["error_quantity"]
-    assert nodes["/errors/points"]["points"] == 0
+    # not a recalibration's session: the robot page's quantity, on the robot's levels
+    assert view["error_quantity"].startswith("robot drift")
+    if "no check evaluated yet" in view["error_quantity"]:
+        assert nodes["/errors/points"]["points"] == 0
     with fleet.client() as c:
         robot = c.get(f"/api/v1/robots/{rid}").json()
     assert (view["error_warning_mm"], view["error_alarm_mm"]) == (
@@ -452,3 +455,84 @@ def test_a_logged_in_websocket_gets_the_scene(live: LiveServer, fleet: Fleet) ->
         return len(first)
 
     assert _run(talk()) > 100
+
+
+def _recal(
+    c: httpx.Client, recal_id: int, done: Callable[[dict[str, Any]], bool]
+) -> dict[str, Any]:
+    def probe() -> dict[str, Any] | None:
+        r = c.get(f"/api/v1/recalibrations/{recal_id}").json()
+        assert r["state"] not in ("failed", "cancelled", "rejected"), r
+        return dict(r) if done(r) else None
+
+    return dict(_wait(f"recalibration {recal_id}", probe, 600))
+
+
+@pytest.mark.slow
+def test_a_recalibration_in_the_job_page(page: Any, live: LiveServer, fleet: Fleet) -> None:
+    """The embedded view of a job page follows it in place: the position to mount next is
+    highlighted at every step, and once validated the error map is the page's own numbers
+    (the candidate's errors after calibration) on the robot's levels."""
+    rid, cid = fleet.robots["cell-2"], fleet.cells["cell-2"]
+    with fleet.client() as c:
+        # a never-calibrated robot: the planner needs the fixture's installed pose
+        T = default_T_base_W()
+        fixture = c.post(
+            "/api/v1/fixtures",
+            json={
+                "cell_id": cid, "positions_mm": FIXTURE_MM, "home_position": 1,
+                "base_origin_mm": T[:3, 3].tolist(),
+                "base_yaw_deg": float(np.degrees(np.arctan2(T[1, 0], T[0, 0]))),
+            },
+        )  # fmt: skip
+        assert fixture.status_code == 201, fixture.text
+        token = c.post(f"/api/v1/cells/{cid}/gateway-tokens", json={"name": "viewer-gate"})
+        gateway = Gateway(live.url, token.json()["token"], seed=5)
+        gateway.start()
+        recal = c.post("/api/v1/recalibrations", json={"robot_id": rid, "n_configurations": 20})
+        assert recal.status_code == 201, recal.text
+        rec_id = recal.json()["id"]
+        try:
+            r = _recal(c, rec_id, lambda r: r["state"] == "awaiting_mount")
+            sid = r["session_id"]
+            login(page, next_path=f"/jobs/{rec_id}")
+            page.frame_locator("iframe.viewer").locator("canvas").first.wait_for()
+            page.evaluate("window.viewerFrame = document.querySelector('iframe.viewer')")
+            # the robot alone: its newest session with readings, not the recalibration's
+            # newer, still empty one
+            alone = page.context.new_page()
+            alone.set_default_timeout(SLOW_MS)
+            _open_view(alone, f"/viser/?robot_id={rid}")
+            assert _view_of(fleet, rid, embedded=False)["session_id"] is None
+            alone.close()
+            for _ in range(5):
+                position = r["current_position"]
+                view = _view_of(fleet, rid, session_id=sid, next_position=position)
+                nodes = _nodes(view)
+                assert nodes[f"/fixture/position_{position}"]["highlighted"] is True
+                assert nodes[f"/fixture/label_{position}"]["text"].endswith(" next")
+                assert f"Mount next: P{position}" in view["legend"]
+                done = r["progress"]["positions_done"]
+                c.post(
+                    f"/api/v1/recalibrations/{rec_id}/confirm-mount", json={"position": position}
+                )
+                r = _recal(
+                    c, rec_id,
+                    lambda r, d=done: r["progress"]["positions_done"] > d
+                    and r["state"] in ("awaiting_mount", "awaiting_approval"),
+                )  # fmt: skip
+            r = _recal(c, rec_id, lambda r: r["state"] == "awaiting_approval")
+            errors = r["validation"]["errors_after_mm"]
+            view = _view_of(fleet, rid, session_id=sid, next_position=None)
+            assert f"validation targets of recalibration {rec_id}" in view["error_quantity"]
+            assert view["error_max_mm"] == pytest.approx(max(errors), abs=1e-9)
+            assert _nodes(view)["/errors/points"]["points"] == len(errors)
+            robot = c.get(f"/api/v1/robots/{rid}").json()
+            assert (view["error_warning_mm"], view["error_alarm_mm"]) == (
+                robot["warning_level_mm"], robot["alarm_level_mm"],
+            )  # fmt: skip
+            # the page updated around it; the embedded view is the element it was
+            assert page.evaluate("document.querySelector('iframe.viewer') === window.viewerFrame")
+        finally:
+            c.post(f"/api/v1/recalibrations/{rec_id}/cancel", json={"reason": "test over"})
+            gateway.halt()
