@@ -523,8 +523,12 @@ def test_a_recalibration_in_the_job_page(page: Any, live: LiveServer, fleet: Fle
                 )  # fmt: skip
             r = _recal(c, rec_id, lambda r: r["state"] == "awaiting_approval")
             errors = r["validation"]["errors_after_mm"]
-            view = _view_of(fleet, rid, session_id=sid, next_position=None)
-            assert f"validation targets of recalibration {rec_id}" in view["error_quantity"]
+            quantity = (
+                f"absolute TCP error of the candidate parameters at the {len(errors)} "
+                f"validation targets of recalibration {rec_id} (the job page's errors after "
+                "calibration)"
+            )  # the view redraws itself once the validation is in
+            view = _view_of(fleet, rid, session_id=sid, next_position=None, error_quantity=quantity)
             assert view["error_max_mm"] == pytest.approx(max(errors), abs=1e-9)
             assert _nodes(view)["/errors/points"]["points"] == len(errors)
             robot = c.get(f"/api/v1/robots/{rid}").json()
