@@ -56,11 +56,18 @@ def test_plan_is_executable(name: str) -> None:
     # avoided for these robots (docs/models.md): not asserted here
 
 
-# the UR5e on its coarse grid does not show it yet (median 0.0233 vs 0.0217 mm over 6 seeds):
-# open, docs/models.md
-@pytest.mark.parametrize("name", ["kuka_kr16"])
+@pytest.mark.parametrize(
+    "name",
+    # the UR5e needs the default grid (its coarse test grid does not show it): slow, ~3 min
+    ["kuka_kr16", pytest.param("ur5e_default_grid", marks=pytest.mark.slow)],
+)
 def test_detmax_beats_random_selection_on_the_simulated_robot(name: str) -> None:
-    robot, cell, pool = _setup(name)
+    if name == "ur5e_default_grid":
+        robot = preset("ur5e")
+        cell = Cell(default_fixture(robot), PAPER_FIXTURE_W_MM)
+        pool = generate_pool(robot, ROD, cell)
+    else:
+        robot, cell, pool = _setup(name)
     G = design_rows(ROD.tcp_mdh(robot.mdh), pool.q_rad, cell.T_base_W)
     planned = detmax(G, 30, restarts=2).index
     errs: dict[str, list[float]] = {"plan": [], "random": []}
