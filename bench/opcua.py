@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import atexit
 import os
 import platform
 import random
@@ -129,6 +130,7 @@ def main() -> None:
     server = ServeProcess(
         env, tmp / "serve.log", _free_port(), "--no-migrate", "--log-level", "warning"
     )
+    atexit.register(server.proc.terminate)  # whatever fails below, the server goes too
     server.wait_healthy(120)
     sproc = psutil.Process(server.proc.pid)
     op = httpx.Client(base_url=server.url, headers={"Authorization": f"Bearer {admin}"}, timeout=60)

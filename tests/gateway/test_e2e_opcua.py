@@ -58,7 +58,7 @@ def test_commissioning_drift_alarm_and_recalibration_through_opcua(
     plant: Plant, tmp_path: Path
 ) -> None:
     op = api(plant)
-    _cell, robot, secret = provision_cell(op, "opc-drift", DRIFT)
+    cell, robot, secret = provision_cell(op, "opc-drift", DRIFT)
     rig = Rig(tmp_path / "rig", DRIFT, plant.url, secret, batch_size=10)
     # the test drives the simulated clock: held while the operator works (only the targets
     # advance it, as a cell's measuring does), running at x1200 while the cell produces
@@ -78,6 +78,12 @@ def test_commissioning_drift_alarm_and_recalibration_through_opcua(
 
         # -- checks at intermission until the drift raises the alarm ------------------------
         rig.plc.clock_rate = DRIFT.time_scale
+        # the PLC produces: the bridge heartbeats busy (work is handed out only at idle)
+        wait_for(lambda: rig.plc.read("robot_state") == "producing", timeout_s=120)
+        wait_for(
+            lambda: ok(op.get(f"/api/v1/cells/{cell['id']}"))["robot_state"] == "busy",
+            timeout_s=120,
+        )
         alarm = wait_for(lambda: _alarm(op, robot["id"]), timeout_s=400)
         assert alarm["kind"] == "robot" and alarm["sets_stop_flag"]
         checks = ok(op.get(f"/api/v1/robots/{robot['id']}/checks", params={"limit": 500}))
@@ -86,7 +92,7 @@ def test_commissioning_drift_alarm_and_recalibration_through_opcua(
         # the alarm's stop flag reaches the PLC's node, with the alarm level
         wait_for(lambda: rig.plc.read("stop_flag") is True, timeout_s=120)
         assert rig.plc.read("alarm_level") == "alarm"
-        assert rig.plc.robot_state() == "idle"  # a stopped cell does not produce
+        wait_for(lambda: rig.plc.read("robot_state") == "idle", timeout_s=120)  # stopped
 
         # -- the proposed recalibration, through the five positions, approved ---------------
         rig.plc.clock_rate = 0.0
