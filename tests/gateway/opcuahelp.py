@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
-from liveserver import free_port
+from liveserver import LiveServer, free_port
 
 from multical.cell.config import CellConfig
 from multical.gateway.security import make_certificate
@@ -33,6 +33,14 @@ FAST_TIMING = {
     "publish_ms": 20,
     "clock_tolerance_s": 2.0,
 }
+
+
+class PatientServer(LiveServer):
+    """A LiveServer whose start waits on /healthz as long as SAFETY_NET_S (a restart on a
+    loaded machine can take longer than LiveServer's 60 s; a dead one still fails at once)."""
+
+    def wait_healthy(self, timeout_s: float = 90.0) -> None:
+        super().wait_healthy(max(timeout_s, SAFETY_NET_S))
 
 
 def wait_until(cond: Callable[[], Any], what: str, alive: Callable[[], str] | None = None) -> Any:

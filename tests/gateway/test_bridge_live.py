@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from appdbs import new_database
 from liveserver import LiveServer, multical
-from opcuahelp import Rig, readings, wait_until
+from opcuahelp import PatientServer, Rig, readings, wait_until
 
 from multical.cell import FIXTURE_W_MM, CellConfig
 from multical.kinematics.transforms import apply_T
@@ -30,7 +30,7 @@ PLC_CELL = {"time_scale": 50.0, "production_s": 0.0, "target_s": 1.0}
 def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
     folder = tmp_path_factory.mktemp("opcua-live")
     url = new_database("sqlite", folder)
-    holder: dict[str, Any] = {"server": LiveServer(url, folder), "url": url, "folder": folder}
+    holder: dict[str, Any] = {"server": PatientServer(url, folder), "url": url, "folder": folder}
     try:
         env = holder["server"].env
         multical(
@@ -236,7 +236,7 @@ def test_the_service_down_mid_job_the_plc_keeps_the_stop_flag_and_sees_unreachab
                rig.bridge_dead)  # fmt: skip
     assert rig.plc.read("stop_flag") is True  # the last known value, not a guess
     wait_until(lambda: len(rig.plc.latched) >= 6, "the PLC still measures", rig.bridge_dead)
-    live["server"] = LiveServer(live["url"], live["folder"], port=server.port)
+    live["server"] = PatientServer(live["url"], live["folder"], port=server.port)
     try:
         wait_until(lambda: _state(op, job["id"])["state"] == "completed", "job done",
                    rig.bridge_dead)  # fmt: skip
