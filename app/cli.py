@@ -121,6 +121,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
             port=port,
             workers=args.workers,
             log_level=args.log_level,
+            proxy_headers=False,  # X-Forwarded-For only from MULTICAL_TRUSTED_PROXIES (app.main)
         )
     finally:
         if child is not None:
@@ -130,6 +131,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 def cmd_viewer(args: argparse.Namespace) -> int:
     """The viser server behind the API's proxy (app.viewer.process) until SIGTERM."""
+    if args.parent_pid is not None:  # serve's child: let the server start first on a busy host
+        os.nice(5)
     from app.viewer.process import run
 
     settings = _settings()
@@ -145,8 +148,10 @@ def cmd_worker(args: argparse.Namespace) -> int:
 
     from app import clock
     from app.queue import Queue
+    from app.system import redact
     from app.system.tasks import recover
 
+    redact.install()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     settings = _settings()
     clock.install(clock.from_file(settings.clock_file))

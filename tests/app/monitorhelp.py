@@ -17,9 +17,10 @@ from typing import Any
 
 import httpx
 import numpy as np
-from liveserver import free_port, multical, service_env
+from liveserver import START_S, free_port, multical, service_env
 
-from app.demo.plant import provision_cell
+from app.demo import operator as demo_operator
+from app.demo.cells import provision_cell
 from app.system.process import ServeProcess
 from multical.cell.client import GatewayClient
 from multical.cell.virtual import CellConfig, VirtualCell
@@ -60,7 +61,7 @@ class Plant:
         )  # fmt: skip
         self.procs = [server.proc]
         self.procs += [self._spawn(i, "worker", "--threads", "2") for i in range(self.n_workers)]
-        server.wait_healthy(60.0)
+        server.wait_healthy(START_S)
 
     def kill(self) -> None:
         for p in self.procs:
@@ -85,7 +86,10 @@ class Plant:
 
 @dataclass
 class Handle:
-    """One virtual cell and its server-side ids; ``jobs`` maps job id -> simulated time."""
+    """One virtual cell and its server-side ids; ``jobs`` maps job id -> simulated time.
+
+    :meth:`bump_after_next_job` moves the device (``config.bump_mm``) at a state point: when
+    the cell has finished its next job, between two jobs, whatever the machine's speed."""
 
     name: str
     cell_id: int
@@ -95,6 +99,16 @@ class Handle:
     jobs: dict[int, float] = field(default_factory=dict)
     thread: threading.Thread | None = None
     stop: threading.Event = field(default_factory=threading.Event)
+    bump_armed: threading.Event = field(default_factory=threading.Event)
+
+    def bump_after_next_job(self) -> None:
+        self.bump_armed.set()
+
+    def job_finished(self, job_id: int) -> None:
+        """Called in the cell's thread as each job ends (before the cell asks for the next)."""
+        self.jobs.setdefault(job_id, self.vc.t_s)
+        if self.bump_armed.is_set() and self.vc.physics.bump_at_s is None:
+            self.vc.physics.bump_at_s = self.vc.t_s  # every reading from now on is bumped
 
     def start(self) -> None:
         self.stop.clear()
@@ -126,15 +140,15 @@ def ok(r: httpx.Response) -> Any:
 def arrange_cell(
     plant: Plant, op: httpx.Client, name: str, config: CellConfig, interval_s: int = 1
 ) -> Handle:
-    """A cell provisioned as the demo does (``app.demo.plant.provision_cell``); the virtual
+    """A cell provisioned as the demo does (``app.demo.cells.provision_cell``); the virtual
     cell is built but not started."""
     cell, robot, secret = provision_cell(op, name, config, interval_s)
     handle = Handle(name, cell["id"], robot["id"], secret, None)  # type: ignore[arg-type]
 
     def log(line: str) -> None:
-        m = re.search(r"job (\d+)", line)
+        m = re.search(r"job (\d+) \w+ @\d+: ", line)  # the line VirtualCell logs as a job ends
         if m:
-            handle.jobs.setdefault(int(m.group(1)), handle.vc.t_s)
+            handle.job_finished(int(m.group(1)))
 
     client = GatewayClient(plant.url, secret)
     handle.vc = VirtualCell(config, client, log=log)
@@ -142,25 +156,10 @@ def arrange_cell(
 
 
 def operate(op: httpx.Client, recal_id: int, timeout_s: float = 300.0) -> dict[str, Any]:
-    """The virtual operator: mount where asked, approve what validates; returns the end state."""
-    deadline = time.monotonic() + timeout_s
-    r: dict[str, Any] = {}
-    while time.monotonic() < deadline:
-        try:  # the server may be down for a while (the restart tests): try again
-            r = ok(op.get(f"/api/v1/recalibrations/{recal_id}"))
-            if r["state"] == "awaiting_mount":
-                ok(op.post(
-                    f"/api/v1/recalibrations/{recal_id}/confirm-mount",
-                    json={"position": r["current_position"]},
-                ))  # fmt: skip
-            elif r["state"] == "awaiting_approval":
-                return dict(ok(op.post(f"/api/v1/recalibrations/{recal_id}/approve")))
-            elif r["state"] in ("active", "rejected", "failed", "cancelled"):
-                return dict(r)
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.2)
-    raise AssertionError(f"recalibration {recal_id} stuck: {r}")
+    """The demo's virtual operator (``app.demo.operator.operate``): mount where asked, approve
+    what validates; returns the end state. The server may be down for a while (the restart
+    tests): it tries again until timeout_s."""
+    return demo_operator.operate(op, recal_id, timeout_s=timeout_s, every_s=0.2)
 
 
 def wait_for(predicate: Any, timeout_s: float = 120.0, every_s: float = 0.25) -> Any:

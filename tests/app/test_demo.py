@@ -4,16 +4,21 @@ demo's data folder, logged in with the credentials the demo printed)."""
 
 from __future__ import annotations
 
+import datetime as dt
 import json
 import signal
+import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
 import httpx
 import pytest
 from liveserver import LiveServer, free_port
+
+from app.demo.server import port_free
 
 
 def demo(*args: str, timeout_s: float = 400) -> subprocess.CompletedProcess[str]:
@@ -30,11 +35,50 @@ def ok(r: httpx.Response) -> Any:
     return r.json()
 
 
+def _story_told(url: str, password: str) -> bool:
+    """A robot alarm, a device alarm, and an alarm's recalibration approved."""
+    try:
+        with httpx.Client(base_url=url, timeout=30) as op:
+            if not op.post("/api/v1/auth/login",
+                           json={"username": "demo", "password": password}).is_success:  # fmt: skip
+                return False
+            alarms = ok(op.get("/api/v1/alarms", params={"limit": 500}))
+            recals = ok(op.get("/api/v1/recalibrations", params={"limit": 500}))
+    except (httpx.HTTPError, ValueError):
+        return False
+    kinds = {(a["kind"], a["level"]) for a in alarms["items"]}
+    approved = [r for r in recals["items"] if r["alarm_id"] is not None and r["state"] == "active"]
+    return ("robot", "alarm") in kinds and ("device", "alarm") in kinds and bool(approved)
+
+
+def demo_until_the_story_is_told(
+    data: Path, timeout_s: float = 900.0
+) -> subprocess.CompletedProcess[str]:
+    """``multical demo --auto-operator`` until the API shows its story (waiting on state, not
+    on a duration a busy machine may not fit it in), then SIGTERM: the summary on stdout."""
+    port, password = free_port(), "demo-password-1"
+    args = [sys.executable, "-m", "multical.cli", "demo", "--auto-operator", "--port", str(port),
+            "--password", password, "--data-dir", str(data)]  # fmt: skip
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + timeout_s
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            if _story_told(f"http://127.0.0.1:{port}", password):
+                break
+            time.sleep(2.0)
+        proc.send_signal(signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return subprocess.CompletedProcess(args, proc.returncode, stdout, stderr)
+
+
 @pytest.mark.slow
 def test_demo_plant_alarms_and_recalibrates(tmp_path: Path) -> None:
     data = tmp_path / "demo"
-    out = demo("--auto-operator", "--duration", "60", "--port", str(free_port()),
-               "--data-dir", str(data))  # fmt: skip
+    out = demo_until_the_story_is_told(data)
     assert out.returncode == 0, out.stderr[-4000:]
     assert "Traceback" not in out.stderr, out.stderr[-4000:]
     s = json.loads(out.stdout)
@@ -102,6 +146,10 @@ def test_demo_plant_alarms_and_recalibrates(tmp_path: Path) -> None:
                 assert robot["active_parameter_version_id"] == last["candidate_version_id"]
                 checks = ok(op.get(f"/api/v1/robots/{c['robot_id']}/checks", params={"limit": 500}))
                 assert len([x for x in checks["items"] if not x["is_baseline"]]) == c["checks_run"]
+                # one clock: the checks are spread over simulated days, in the cells' order
+                times = [dt.datetime.fromisoformat(x["measured_at"]) for x in checks["items"]]
+                assert times == sorted(times, reverse=True)
+                assert times[0] - times[-1] > dt.timedelta(days=1), (times[-1], times[0])
     finally:
         server.stop()
 
@@ -147,3 +195,22 @@ def test_demo_refuses_a_folder_that_is_not_a_demo(tmp_path: Path) -> None:
     assert out.returncode == 2
     assert "--data-dir" in out.stderr and "not a demo's" in out.stderr
     assert (tmp_path / "precious.txt").exists()
+
+
+def test_the_free_port_check_reuses_a_port_in_time_wait() -> None:
+    """A demo stopped a moment ago leaves its server's sockets in TIME-WAIT; the next demo on
+    the same port must not be refused for them (uvicorn binds with address reuse too)."""
+    listener = socket.socket()
+    listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    listener.bind(("127.0.0.1", 0))
+    listener.listen()
+    port = listener.getsockname()[1]
+    client = socket.create_connection(("127.0.0.1", port))
+    conn, _ = listener.accept()
+    assert not port_free(port)  # listening: taken
+    conn.close()  # the server closes first: its side of the connection goes to TIME-WAIT
+    client.close()
+    listener.close()
+    with socket.socket() as plain, pytest.raises(OSError):
+        plain.bind(("127.0.0.1", port))  # what the old check did: refused
+    assert port_free(port)
