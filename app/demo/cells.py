@@ -177,9 +177,9 @@ def arrange_cell(
         # imported here: asyncua is the optional `gateway` extra, needed only with --opcua
         from multical.gateway.cell import OpcuaCell
 
-        vc = OpcuaCell(config, url, secret, opcua_dir / spec.name, log=log)
-        say(f"{spec.name}: through OPC UA, PLC simulator on {vc.endpoint} (Sign & Encrypt)")
-        return Cell(spec, cell["id"], robot["id"], vc, warning_mm, None, stop)
+        ocell = OpcuaCell(config, url, secret, opcua_dir / spec.name, log=log)
+        say(f"{spec.name}: through OPC UA, PLC simulator on {ocell.endpoint} (Sign & Encrypt)")
+        return Cell(spec, cell["id"], robot["id"], ocell, warning_mm, None, stop)
     sleep = PacedSleep(clock, stop)
     vc = VirtualCell(config, GatewayClient(url, secret), log=log, sleep=sleep, now=clock.now)
     sleep.vc = vc
