@@ -9,8 +9,9 @@ cannot be clickjacked); MIME sniffing is off; the Referer leaves only for this o
 Two families of pages are not ours and need more:
 - ``/viser/`` (the viser 3D client): one self-contained page that decompresses and injects
   its own script and styles (WebAssembly) and evaluates strings as code, so it needs
-  ``'unsafe-inline'``, ``'unsafe-eval'`` and ``'wasm-unsafe-eval'``; it is framed by our robot and job pages, so ``frame-ancestors
-  'self'`` and ``SAMEORIGIN``. It holds no buttons that change anything.
+  ``'unsafe-inline'``, ``'unsafe-eval'`` and ``'wasm-unsafe-eval'``; it is framed by our
+  robot and job pages, so ``frame-ancestors 'self'`` and ``SAMEORIGIN``. It holds no
+  buttons that change anything.
 - ``/docs`` and ``/redoc`` (FastAPI's Swagger UI and ReDoc): an inline bootstrap script and
   assets from cdn.jsdelivr.net (those two pages need the network; the API does not).
 """
