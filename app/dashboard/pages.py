@@ -16,6 +16,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app import clock
+from app.auth.redirects import same_origin_path
 from app.dashboard import context, lists, queries, svg
 from app.dashboard.context import PageUser
 from app.dashboard.filters import AlarmQuery, JobQuery, SessionQuery
@@ -47,7 +48,7 @@ def _not_found(request: Request, user: User, what: str) -> HTMLResponse:
 
 @router.get("/login", response_class=HTMLResponse)
 def login_page(request: Request, user: PageUser, next: str = "/") -> Response:
-    safe_next = next if next.startswith("/") and not next.startswith("//") else "/"
+    safe_next = same_origin_path(next)
     if user is not None:
         return RedirectResponse(safe_next, status_code=303)
     return templates.TemplateResponse(request, "login.html", {"user": None, "next": safe_next})
