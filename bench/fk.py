@@ -40,7 +40,7 @@ def build_ets(mdh: np.ndarray) -> Any:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
         from roboticstoolbox import ET, ETS
-    ets = ETS()
+    ets = ETS()  # type: ignore[operator]  # roboticstoolbox's ETS reads as a module to mypy
     for theta, d, a, alpha, beta in mdh:
         ets = ets * ET.Rz(theta) * ET.Rz() * ET.tz(d) * ET.tx(a) * ET.Rx(alpha) * ET.Ry(beta)
     return ets

@@ -44,6 +44,7 @@ from app.jobs.schemas import JobCreate, TargetIn  # noqa: E402
 from app.jobs.service import create as create_job  # noqa: E402
 from app.migrate import upgrade  # noqa: E402
 from app.models import Cell, Fixture, Reading, Rod, utcnow  # noqa: E402
+from app.models.jobs import JobState  # noqa: E402
 from app.robots.schemas import RobotCreate  # noqa: E402
 from app.robots.service import create_robot  # noqa: E402
 
@@ -94,7 +95,7 @@ def populate(url: str, n_cells: int) -> list[dict[str, Any]]:
                 ],
             )
             job = create_job(db, body, None)
-            job.state, job.dispatched_at = "running", utcnow()
+            job.state, job.dispatched_at = JobState.RUNNING, utcnow()
             _, token = auth.create_gateway_token(db, cell, "bench", None)
             db.flush()
             targets = [t.id for t in db.scalars(select_targets(job.id))]

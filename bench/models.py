@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+from typing import Any
 
 import numpy as np
 
@@ -30,7 +31,7 @@ from multical.simulate.session import (
 )
 from multical.validation import registered_errors
 
-MODELS = {
+MODELS: dict[str, dict[str, Any]] = {
     "geometric": {},
     "compliant (sag held at 0.3 mm)": {"model": "compliant"},
     "compliant (sag identified)": {"model": "compliant", "identify_rod_sag": True},

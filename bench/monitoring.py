@@ -96,7 +96,7 @@ def latency(rounds: int) -> dict[str, Any]:
 
     doc, _ = _calibrated()
     inp = _check_inputs(doc)
-    kw = {"device_threshold_mm": 0.3, "robot_threshold_mm": 0.3}
+    kw: dict[str, Any] = {"device_threshold_mm": 0.3, "robot_threshold_mm": 0.3}
     contenders = {
         "maths, model-free": lambda _c: evaluate_check(inp["baseline"], inp["readings"], **kw),
         "maths, with model": lambda _c: evaluate_check(
@@ -119,6 +119,7 @@ def _task_contender(doc: dict[str, Any], inp: dict[str, Any], n_jobs: int) -> An
     from app.db import Database, make_engine, unit_of_work
     from app.migrate import upgrade
     from app.models import Cell, Fixture, Job, JobTarget, Reading, Robot, Rod, utcnow
+    from app.models.jobs import JobPurpose, JobState
     from app.monitoring.service import make_check_job
     from app.queue import REGISTRY, Queue
     from app.robots import service as robots
@@ -145,8 +146,8 @@ def _task_contender(doc: dict[str, Any], inp: dict[str, Any], n_jobs: int) -> An
         cs = _active_check_set(db, robot, doc, inp)
         jobs = []
         for _ in range(n_jobs):
-            job = make_check_job(db, cell, robot, cs, "check")
-            job.state, job.finished_at = "completed", utcnow()
+            job = make_check_job(db, cell, robot, cs, JobPurpose.CHECK)
+            job.state, job.finished_at = JobState.COMPLETED, utcnow()
             targets = db.query(JobTarget).filter(JobTarget.job_id == job.id).all()
             for t, d in zip(targets, inp["readings"].displacement_mm, strict=True):
                 db.add(

@@ -48,9 +48,10 @@ def main() -> None:
             res = calibrate(ss)
             acc = accuracy(fk_tcp(res.tcp_mdh, q), p)
             a.append((acc.mean_mm, acc.max_mm))
-        b = np.median(b, axis=0)
-        a = np.median(a, axis=0)
-        print(f"| {name} | {nf:.1e} | {b[0]:.3f} / {b[1]:.3f} | {a[0]:.3f} / {a[1]:.3f} |")
+        b_mm, a_mm = np.median(b, axis=0), np.median(a, axis=0)
+        print(
+            f"| {name} | {nf:.1e} | {b_mm[0]:.3f} / {b_mm[1]:.3f} | {a_mm[0]:.3f} / {a_mm[1]:.3f} |"
+        )
     print()
     print("| preset | identified (21) | left out: what it equals (with the W pose) |")
     print("|---|---|---|")
