@@ -6,6 +6,7 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
+from fastapi_offline import FastAPIOffline
 from uvicorn.middleware.proxy_headers import ProxyHeadersMiddleware
 
 from app import clock as clock_mod
@@ -70,7 +71,9 @@ def create_app(
     redact.install()  # before anything logs: no credential in any log (app.system.redact)
     clock = clock or clock_mod.from_file(settings.clock_file)
     clock_mod.install(clock)  # the plant's time for this process (app.clock)
-    app = FastAPI(
+    # FastAPIOffline: /docs and /redoc with Swagger UI / ReDoc served by the app itself (the
+    # service works offline; FastAPI's default pages load them from a CDN)
+    app = FastAPIOffline(
         lifespan=lifespan,
         title="MultiCal monitoring service",
         version="0.1.0",

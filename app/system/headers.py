@@ -12,8 +12,8 @@ Two families of pages are not ours and need more:
   ``'unsafe-inline'``, ``'unsafe-eval'`` and ``'wasm-unsafe-eval'``; it is framed by our
   robot and job pages, so ``frame-ancestors 'self'`` and ``SAMEORIGIN``. It holds no
   buttons that change anything.
-- ``/docs`` and ``/redoc`` (FastAPI's Swagger UI and ReDoc): an inline bootstrap script and
-  assets from cdn.jsdelivr.net (those two pages need the network; the API does not).
+- ``/docs`` and ``/redoc`` (Swagger UI and ReDoc, served by the app through
+  ``fastapi-offline`` from ``/static-offline-docs/``): an inline bootstrap script, no network.
 """
 
 from __future__ import annotations
@@ -31,12 +31,10 @@ VIEWER = (
     "connect-src 'self' data: blob:; worker-src 'self' blob:; object-src 'none'; "
     "base-uri 'none'; form-action 'self'; frame-ancestors 'self'"
 )
-CDN = "https://cdn.jsdelivr.net"
 API_DOCS = (
-    f"default-src 'self'; script-src 'self' 'unsafe-inline' {CDN}; "
-    f"style-src 'self' 'unsafe-inline' {CDN}; img-src 'self' data: https://fastapi.tiangolo.com; "
-    f"connect-src 'self'; worker-src 'self' blob:; object-src 'none'; base-uri 'none'; "
-    "frame-ancestors 'none'"
+    "default-src 'self'; script-src 'self' 'unsafe-inline'; style-src 'self' 'unsafe-inline'; "
+    "img-src 'self' data:; connect-src 'self'; worker-src 'self' blob:; object-src 'none'; "
+    "base-uri 'none'; frame-ancestors 'none'"
 )
 COMMON = [
     (b"x-content-type-options", b"nosniff"),

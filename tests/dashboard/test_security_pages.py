@@ -175,3 +175,20 @@ def test_pages_work_under_the_policy(page: Any, fleet: Fleet, path: str) -> None
     page.evaluate("() => new Promise(r => setTimeout(r, 0))")  # let deferred handlers run
     assert page.locator("h1").count() == 1
     assert not violations and not outside, (path, violations, outside)
+
+
+def test_api_docs_are_served_offline(page: Any, fleet: Fleet) -> None:
+    """/docs (Swagger UI) loads and renders the API with every asset from the app."""
+    outside: list[str] = []
+    page.context.route(
+        lambda url: urlsplit(url).hostname != "127.0.0.1",
+        lambda route: (outside.append(route.request.url), route.abort()),
+    )
+    violations: list[str] = []
+    page.on(
+        "console",
+        lambda m: violations.append(m.text) if "Content Security Policy" in m.text else None,
+    )
+    page.goto(fleet.url + "/docs")
+    page.locator(".opblock-tag").first.wait_for(timeout=120_000)  # the API's sections drawn
+    assert not outside and not violations, (outside, violations)
