@@ -81,6 +81,7 @@ def register(sub: Any) -> None:
 def _settings() -> Any:
     from pydantic import ValidationError
 
+    # here, not at the top: a command loads only the part of the service it runs
     from app.settings import Settings
 
     try:
@@ -90,6 +91,7 @@ def _settings() -> Any:
 
 
 def cmd_migrate(args: argparse.Namespace) -> int:
+    # here, not at the top: a command loads only the part of the service it runs
     from app.migrate import upgrade
 
     settings = _settings()
@@ -100,6 +102,7 @@ def cmd_migrate(args: argparse.Namespace) -> int:
 def cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
+    # here, not at the top: a command loads only the part of the service it runs
     from app.migrate import upgrade
     from app.viewer.child import ViewerChild
 
@@ -133,6 +136,7 @@ def cmd_viewer(args: argparse.Namespace) -> int:
     """The viser server behind the API's proxy (app.viewer.process) until SIGTERM."""
     if args.parent_pid is not None:  # serve's child: let the server start first on a busy host
         os.nice(5)
+    # here, not at the top: a command loads only the part of the service it runs
     from app.viewer.process import run
 
     settings = _settings()
@@ -146,6 +150,7 @@ def cmd_worker(args: argparse.Namespace) -> int:
     (finish running tasks) or SIGTERM (stop now)."""
     import logging
 
+    # here, not at the top: a command loads only the part of the service it runs
     from app import clock
     from app.queue import Queue
     from app.system import redact
@@ -168,6 +173,7 @@ def cmd_worker(args: argparse.Namespace) -> int:
 
 
 def _database() -> Any:
+    # here, not at the top: a command loads only the part of the service it runs
     from app.db import Database, make_engine
 
     settings = _settings()
@@ -176,6 +182,7 @@ def _database() -> Any:
 
 
 def cmd_create_user(args: argparse.Namespace) -> int:
+    # here, not at the top: a command loads only the part of the service it runs
     from app.auth import passwords, service
     from app.db import unit_of_work
     from app.errors import ProblemError
@@ -204,6 +211,7 @@ def cmd_create_user(args: argparse.Namespace) -> int:
 def cmd_create_cell(args: argparse.Namespace) -> int:
     from sqlalchemy.exc import IntegrityError
 
+    # here, not at the top: a command loads only the part of the service it runs
     from app.db import unit_of_work
     from app.models import Cell
 
@@ -225,6 +233,7 @@ def cmd_create_cell(args: argparse.Namespace) -> int:
 def cmd_create_token(args: argparse.Namespace) -> int:
     from sqlalchemy import select
 
+    # here, not at the top: a command loads only the part of the service it runs
     from app.auth import service
     from app.db import unit_of_work
     from app.models import Cell, User
@@ -253,6 +262,7 @@ def cmd_create_token(args: argparse.Namespace) -> int:
 def cmd_db_backup(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    # here, not at the top: a command loads only the part of the service it runs
     from app.system import backup
 
     url = _settings().resolved_database_url
@@ -274,6 +284,7 @@ def cmd_db_backup(args: argparse.Namespace) -> int:
 def cmd_db_restore(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    # here, not at the top: a command loads only the part of the service it runs
     from app.system import backup
 
     url = _settings().resolved_database_url

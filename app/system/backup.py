@@ -22,6 +22,8 @@ from pathlib import Path
 
 from sqlalchemy.engine import make_url
 
+from app.migrate import alembic_config
+
 
 class BackupError(Exception):
     """A refusal with a message for the operator (the CLI exits 2)."""
@@ -44,8 +46,6 @@ def libpq_url(url: str) -> str:
 def check_file(path: Path) -> str:
     """The backup's Alembic revision, after integrity_check; BackupError if it is unusable."""
     from alembic.script import ScriptDirectory
-
-    from app.migrate import alembic_config
 
     if not path.is_file():
         raise BackupError(f"{path}: no such file")

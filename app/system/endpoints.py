@@ -11,6 +11,7 @@ from sqlalchemy import select, text
 
 from app.db import Database
 from app.deps import CurrentAdmin, PageDep, SessionDep
+from app.errors import problem_response
 from app.models import AuditEntry
 from app.pagination import Page, paginate
 from app.schemas import AuditOut
@@ -22,8 +23,6 @@ router = APIRouter()
 def healthz(request: Request) -> dict[str, Any]:
     """Open. 200 with the database reachable; 503 (problem+json) otherwise."""
     database: Database = request.app.state.database
-    from app.errors import problem_response
-
     try:
         with database.engine.connect() as conn:
             conn.execute(text("SELECT 1"))

@@ -29,6 +29,8 @@ def check_api(port: int, timeout_s: float = 3.0) -> str | None:
 def check_worker() -> str | None:
     from sqlalchemy import text
 
+    # imported here, not at the top: the api check (the image's HEALTHCHECK, every few
+    # seconds) needs only urllib; only the worker check pays for the service stack
     from app.db import make_engine
     from app.queue import make_huey
     from app.settings import Settings
@@ -61,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
         print("usage: python -m app.system.healthcheck api|worker", file=sys.stderr)
         return 2
     if args[0] == "api":
-        from app.settings import Settings
+        from app.settings import Settings  # the api check stays light (see check_worker)
 
         problem = check_api(Settings().port)
     else:
