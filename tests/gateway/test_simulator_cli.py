@@ -8,6 +8,7 @@ import asyncio
 import os
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -80,7 +81,10 @@ def test_the_simulator_command_serves_the_handshake(tmp_path: Path) -> None:
             await task
             return str(link.values["robot_state"]), latch.joints_deg, latch.displacement_mm
 
-        state, joints, disp = asyncio.run(one_move())
+        # a thread of its own: a session's Playwright (tests/dashboard) keeps an event loop
+        # running on the main thread, where asyncio.run refuses to start another
+        with ThreadPoolExecutor(1) as pool:
+            state, joints, disp = pool.submit(asyncio.run, one_move()).result()
         assert state == "idle"  # production_s 0: always in intermission
         assert joints == pytest.approx([0.0, 10.0, 90.0, 0.0, 45.0, 0.0])  # not aligned
         assert len(disp) == 3 and all(isinstance(v, float) for v in disp)
