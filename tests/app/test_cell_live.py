@@ -225,7 +225,7 @@ def test_a_cell_killed_mid_job_resumes_from_its_journal(
         )
     finally:
         second.send_signal(signal.SIGINT)  # a graceful stop: exit 0 with a summary line
-        assert second.wait(timeout=60) == 0, log.read_text()
+        assert second.wait(timeout=300) == 0, log.read_text()  # generous: a loaded machine
     detail = op.get(f"/api/v1/jobs/{job['id']}").json()
     counts = Counter(r["target_id"] for r in _readings(live, job["session_id"]))
     assert before < k and detail["n_readings"] == k

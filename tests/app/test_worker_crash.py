@@ -425,10 +425,10 @@ def test_a_solve_run_twice_at_once_makes_one_candidate(
 
     import multical
     from app.db import Database, make_engine, unit_of_work
-    from app.jobs import tasks as jobs_tasks
     from app.migrate import upgrade
     from app.models import Cell, MeasurementSession, Recalibration
     from app.queue import TaskContext
+    from app.recalibration import tasks as jobs_tasks
     from app.robots import service as robots
     from app.sessions.service import setup_of_cell
     from multical.simulate import simulate_session
@@ -460,8 +460,9 @@ def test_a_solve_run_twice_at_once_makes_one_candidate(
             recal_id = recal.id
         session, _ = simulate_session(per_position=4, seed=7)
         result = multical.calibrate(session)
-        module = importlib.import_module("multical.identify.calibrate")  # the package's
-        monkeypatch.setattr(module, "calibrate", lambda doc: result)  # name is the function
+        # the name the recalibration's computation calls (it imports the function itself)
+        module = importlib.import_module("app.recalibration.compute")
+        monkeypatch.setattr(module, "calibrate", lambda doc: result)
         settings = Settings(data_dir=tmp_path, database_url=url, **TEST_SETTINGS)
         ctx = TaskContext(settings, db_, Queue(settings))
         original = robots.create_parameter_version
