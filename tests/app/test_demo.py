@@ -125,14 +125,17 @@ def test_demo_plant_alarms_and_recalibrates(tmp_path: Path) -> None:
             assert any(a["robot_id"] == fast_robot and a["sets_stop_flag"] for a in robot_alarms)
             dev = [a for a in alarms if a["robot_id"] == bumped_robot]
             assert dev and all(a["kind"] == "device" and not a["sets_stop_flag"] for a in dev)
-            proposed = [r for r in recals if r["alarm_id"] is not None and r["state"] == "active"]
+            # approved recalibrations: the robot's newest is active, earlier ones superseded
+            approved = [r for r in recals if r["state"] in ("active", "superseded")]
+            proposed = [r for r in approved if r["alarm_id"] is not None]
             assert proposed, recals
             for r in proposed:
                 assert r["progress"]["positions_done"] == 5
                 v = r["validation"]
                 assert v["after_max_mm"] < 0.3 < v["before_max_mm"], v
                 assert ok(op.get(f"/api/v1/alarms/{r['alarm_id']}"))["state"] == "cleared"
-            assert len([r for r in recals if r["state"] == "active"]) == 3 + len(proposed)
+            assert len(approved) == 3 + len(proposed)  # commissioning + the alarms'
+            assert len([r for r in recals if r["state"] == "active"]) == 3  # one per robot
             for c in cells.values():
                 robot = ok(op.get(f"/api/v1/robots/{c['robot_id']}"))
                 last = max(
