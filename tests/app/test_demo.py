@@ -149,10 +149,12 @@ def test_demo_plant_alarms_and_recalibrates(tmp_path: Path) -> None:
                 assert robot["active_parameter_version_id"] == last["candidate_version_id"]
                 checks = ok(op.get(f"/api/v1/robots/{c['robot_id']}/checks", params={"limit": 500}))
                 assert len([x for x in checks["items"] if not x["is_baseline"]]) == c["checks_run"]
-                # one clock: the checks are spread over simulated days, in the cells' order
+                # one clock: the checks are stamped on the simulated clock (hours for the demo's
+                # wall minute; how many depends on how long the story took in wall time, so the
+                # test asks for more than an hour, far beyond the run's wall time)
                 times = [dt.datetime.fromisoformat(x["measured_at"]) for x in checks["items"]]
                 assert times == sorted(times, reverse=True)
-                assert times[0] - times[-1] > dt.timedelta(days=1), (times[-1], times[0])
+                assert times[0] - times[-1] > dt.timedelta(hours=1), (times[-1], times[0])
     finally:
         server.stop()
 

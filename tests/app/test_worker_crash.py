@@ -371,8 +371,16 @@ def _assert_consistent(
         recals = _rows(db, "SELECT id, state, reason, candidate_version_id FROM recalibrations")
         assert {r[0] for r in recals} == set(ends)
         for rid, state, reason, candidate in recals:
-            assert state == "active" or (state == "failed" and reason), (rid, state, reason)
-            assert ends[rid]["state"] == state
+            # approved ones end active, or superseded by the robot's next approval (issue 16)
+            assert state in ("active", "superseded") or (state == "failed" and reason), (
+                rid,
+                state,
+                reason,
+            )
+            assert ends[rid]["state"] == state or (ends[rid]["state"], state) == (
+                "active",
+                "superseded",
+            )
             validations = _scalar(
                 db,
                 "SELECT count(*) FROM jobs WHERE recalibration_id = :r AND purpose = 'validation'",
