@@ -50,6 +50,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     queue: Queue = app.state.queue
     consumer = None
     if settings.worker == "embedded":
+        # only the embedded worker runs the recovery sweep in this process
         from app.system.tasks import recover
 
         recover(queue.context)

@@ -68,6 +68,7 @@ def robot_page(request: Request, robot_id: int, db: SessionDep, user: PageUser) 
     robot = db.get(Robot, robot_id)
     if robot is None:
         return _not_found(request, user, f"robot {robot_id}")
+    # not at module level: left for the owner (issue 15 sweep), no cycle needs it
     from app.monitoring.service import trend
 
     t = trend(db, robot)

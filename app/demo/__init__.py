@@ -48,6 +48,7 @@ def register(sub: Any) -> None:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    # lazy: `multical demo`'s plugin hook stays light for every other command
     from app.demo.plant import DemoOptions, run
 
     return run(
