@@ -5,6 +5,7 @@ Only argparse here; the plant (:mod:`app.demo.plant`) is imported when the comma
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +40,12 @@ def register(sub: Any) -> None:
         "--duration", type=float, help="wall seconds to run once the cells start (default: Ctrl-C)"
     )
     d.add_argument(
+        "--time-scale",
+        type=float,
+        help="simulated seconds per wall second between recalibrations (default 1200: a wall "
+        "minute is 20 h; 7200 runs a simulated day of checks in a few wall minutes)",
+    )
+    d.add_argument(
         "--opcua",
         action="store_true",
         help="run the fast-drift cell through the OPC UA path: a PLC simulator (asyncua, Sign & "
@@ -51,13 +58,14 @@ def cmd_demo(args: argparse.Namespace) -> int:
     # lazy: `multical demo`'s plugin hook stays light for every other command
     from app.demo.plant import DemoOptions, run
 
-    return run(
-        DemoOptions(
-            port=args.port,
-            data_dir=args.data_dir,
-            password=args.password,
-            auto_operator=args.auto_operator,
-            duration_s=args.duration,
-            opcua=args.opcua,
-        )
+    opts = DemoOptions(
+        port=args.port,
+        data_dir=args.data_dir,
+        password=args.password,
+        auto_operator=args.auto_operator,
+        duration_s=args.duration,
+        opcua=args.opcua,
     )
+    if args.time_scale is not None:
+        opts = dataclasses.replace(opts, time_scale=args.time_scale)
+    return run(opts)

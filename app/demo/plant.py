@@ -62,6 +62,7 @@ class DemoOptions:
     auto_operator: bool = False
     duration_s: float | None = None
     opcua: bool = False  # OPCUA_CELL through a PLC simulator and the OPC UA bridge
+    time_scale: float = TIME_SCALE  # the clock's fast pace (app.demo.watch)
 
 
 # -- the command -------------------------------------------------------------------------------
@@ -79,11 +80,13 @@ def _run(opts: DemoOptions) -> int:
         raise DemoError("--password: use at least 8 characters")
     if opts.duration_s is not None and not opts.duration_s > 0:
         raise DemoError(f"--duration: is {opts.duration_s:g}; give seconds > 0")
+    if not opts.time_scale >= 1:
+        raise DemoError(f"--time-scale: is {opts.time_scale:g}; give 1 or more")
     if not port_free(opts.port):
         raise DemoError(f"--port: {opts.port} is in use on 127.0.0.1; give another")
     data_dir = prepare_data_dir(opts.data_dir)
     env = service_env(data_dir)
-    clock = SharedClock.create(data_dir / CLOCK_FILE, scale=TIME_SCALE)  # server + cells
+    clock = SharedClock.create(data_dir / CLOCK_FILE, scale=opts.time_scale)  # server + cells
     stop = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
@@ -103,7 +106,7 @@ def _run(opts: DemoOptions) -> int:
         opcua = {OPCUA_CELL: data_dir / "opcua"} if opts.opcua else {}
         cells = [arrange_cell(op, server.url, spec, clock, opcua.get(spec.name)) for spec in CELLS]
         operator = Operator(server.url, dict(op.headers), operator_stop, say)
-        watcher = Watcher(op, cells, operator, opts.auto_operator, clock)
+        watcher = Watcher(op, cells, operator, opts.auto_operator, clock, opts.time_scale)
         t_start = time.monotonic()
         for c in cells:
             c.start()

@@ -26,18 +26,28 @@ class Watcher:
     """Polls the API: one line per alarm and recalibration event; hands recalibrations to the
     operator; records each approved one's true accuracy before and after (the truth now); sets
     the plant clock's pace: a person's (real) speed while a recalibration that no virtual
-    operator takes waits for a mount or an approval, else fast (TIME_SCALE)."""
+    operator takes waits for a mount or an approval, else fast (``fast_scale``, --time-scale)."""
 
     op: httpx.Client
     cells: list[Cell]
     operator: Operator
     auto_operator: bool
     clock: SharedClock
+    fast_scale: float = TIME_SCALE  # the pace between recalibrations (--time-scale)
     commissioning: set[int] = field(default_factory=set)
     alarm_seen: dict[int, tuple[str, str]] = field(default_factory=dict)
     recal_seen: dict[int, tuple[str, int | None]] = field(default_factory=dict)
     accuracy: dict[int, dict[str, Any]] = field(default_factory=dict)
     commissioned: set[int] = field(default_factory=set)  # robot ids
+    alarm_of: dict[int, int] = field(default_factory=dict)  # recalibration -> its alarm
+
+    def cause(self, r: dict[str, Any]) -> str:
+        """Why the recalibration (or the one it was measured again for) was made."""
+        first = self.operator.origin(r["id"])
+        if first in self.commissioning:
+            return "commissioning"
+        alarm_id = r["alarm_id"] or self.alarm_of.get(first)
+        return f"alarm {alarm_id}" if alarm_id else "requested"
 
     def cell_of(self, robot_id: int | None) -> Cell | None:
         return next((c for c in self.cells if c.robot_id == robot_id), None)
@@ -55,12 +65,14 @@ class Watcher:
                 self.alarm_seen[a["id"]] = key
         recals = fetch_all(self.op, "/api/v1/recalibrations")
         for r in recals:
+            if r["alarm_id"]:
+                self.alarm_of[r["id"]] = r["alarm_id"]
             key = (r["state"], r["current_position"])
             if self.recal_seen.get(r["id"]) != key:
                 c = self.cell_of(r["robot_id"])
-                why = "commissioning" if r["id"] in self.commissioning else (
-                    f"alarm {r['alarm_id']}" if r["alarm_id"] else "requested"
-                )  # fmt: skip
+                why = self.cause(r)
+                if r["id"] in self.operator.again:
+                    why += f", measured again after {self.operator.again[r['id']]}"
                 at = f" (position {r['current_position']})" if r["current_position"] else ""
                 say(f"{c.spec.name if c else r['cell_id']}: recalibration {r['id']} "
                     f"[{why}] {r['state']}{at}")  # fmt: skip
@@ -75,21 +87,23 @@ class Watcher:
         """The plant clock's pace: a person's (real) speed while a recalibration that no
         virtual operator takes waits for a mount or an approval; RECAL_SCALE while one is
         planned, measured, solved or validated (the robot is out of production and must not
-        drift for days under a slow solve); else TIME_SCALE."""
+        drift for days under a slow solve); else ``fast_scale``. A recalibration that ended
+        (active, superseded, rejected, failed, cancelled) slows nothing."""
         busy = [r for r in recals if r["state"] not in TERMINAL]
         waiting = [
             r["id"]
             for r in busy
             if r["state"] in PERSON_STEPS and r["id"] not in self.operator.handled
         ]
-        scale = 1.0 if waiting else RECAL_SCALE if busy else TIME_SCALE
+        fast = self.fast_scale
+        scale = 1.0 if waiting else min(RECAL_SCALE, fast) if busy else fast
         if scale == self.clock.scale:
             return
         self.clock.set_scale(scale)
         if waiting:
             say(f"clock: real time while recalibration {waiting[0]} waits for you")
         elif not busy:
-            say(f"clock: {TIME_SCALE:g}x (1 wall minute = {TIME_SCALE / 60:g} h)")
+            say(f"clock: {fast:g}x (1 wall minute = {fast / 60:g} h)")
         else:
             say(f"clock: {RECAL_SCALE:g}x while recalibration {busy[0]['id']} runs")
 
@@ -101,12 +115,15 @@ class Watcher:
         before = c.vc.accuracy_mm(versions[prev]["mdh"] if prev else c.vc.nominal_rows(), t_s=t)
         after = c.vc.accuracy_mm(versions[r["candidate_version_id"]]["mdh"], t_s=t)
         v = r.get("validation") or {}
-        if r["id"] in self.commissioning:
+        cause = self.cause(r)
+        if cause == "commissioning":
             self.commissioned.add(c.robot_id)
+        first = self.operator.origin(r["id"])
         self.accuracy[r["id"]] = {
             "id": r["id"],
-            "cause": "commissioning" if r["id"] in self.commissioning else "alarm",
-            "alarm_id": r["alarm_id"],
+            "cause": "commissioning" if cause == "commissioning" else "alarm",
+            "alarm_id": r["alarm_id"] or self.alarm_of.get(first),
+            "measured_again_after": self.operator.again.get(r["id"]),
             "sim_time_h": round(t / 3600, 3),
             "true_before_mm": {"rms": before.rms_mm, "max": before.max_mm},
             "true_after_mm": {"rms": after.rms_mm, "max": after.max_mm},

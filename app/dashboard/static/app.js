@@ -1,39 +1,9 @@
-// MultiCal dashboard: every action is a call to the public REST API with the session's CSRF
-// token (X-CSRF-Token, from the readable multical_csrf cookie); live parts poll JSON.
+// MultiCal dashboard: every action is a call to the public REST API through static/api.js
+// (the session's CSRF token on each); the header's alarm badge polls. The live parts are
+// static/live.js, the recalibration page static/job.js.
 (() => {
   "use strict";
-  const csrf = () => {
-    const c = document.cookie.split("; ").find((x) => x.startsWith("multical_csrf="));
-    return c ? decodeURIComponent(c.slice("multical_csrf=".length)) : "";
-  };
-
-  async function api(method, url, body) {
-    const opts = { method, credentials: "same-origin",
-      headers: { Accept: "application/json", "X-CSRF-Token": csrf() } };
-    if (body !== undefined) {
-      opts.headers["Content-Type"] = "application/json";
-      opts.body = JSON.stringify(body);
-    }
-    const r = await fetch(url, opts);
-    const text = await r.text();
-    let data = null;
-    try { data = text ? JSON.parse(text) : null; } catch (e) { data = text; }
-    if (!r.ok) {
-      const detail = data && data.detail ? data.detail : `HTTP ${r.status}`;
-      const err = new Error(data && data.field ? `${detail} (${data.field})` : detail);
-      err.status = r.status;
-      err.detail = detail;
-      throw err;
-    }
-    return data;
-  }
-
-  function flash(message, kind = "error") {
-    const box = document.getElementById("flash");
-    if (!box) return;
-    box.className = kind;
-    box.textContent = message;
-  }
+  const { api, flash } = window.multicalApi;  // static/api.js
 
   function formBody(form) {
     const body = {};
@@ -130,7 +100,7 @@
     } catch (e) { flash(e.message); }
   }
 
-  // --- live updates -------------------------------------------------------------------
+  // --- the header's alarm badge ----------------------------------------------------------
   function every(seconds, fn) {
     let stopped = false;
     const tick = async () => {
@@ -142,10 +112,6 @@
     };
     tick();
   }
-  const typing = () => {
-    const a = document.activeElement;
-    return a && (a.tagName === "INPUT" || a.tagName === "TEXTAREA") && a.value;
-  };
 
   const badge = document.querySelector("[data-poll-alarms]");
   if (badge) {
@@ -153,23 +119,6 @@
       const page = await api("GET", badge.dataset.pollAlarms);
       badge.textContent = page.total ? String(page.total) : "";
       badge.title = `${page.total} open alarms`;
-    });
-  }
-
-  const job = document.querySelector("[data-poll-job]");
-  if (job) {
-    every(3, async () => {
-      const r = await api("GET", job.dataset.pollJob);
-      if (r.next_action) document.getElementById("next-action").textContent = r.next_action;
-      const p = r.progress || {};
-      if (p.readings_expected) {
-        document.getElementById("job-readings").textContent =
-          `· ${p.readings} of ${p.readings_expected} readings`;
-      }
-      const moved = r.state !== job.dataset.state
-        || String(p.positions_done) !== job.dataset.positionsDone;
-      if (moved && !typing()) location.reload();
-      return !["active", "rejected", "failed", "cancelled"].includes(r.state);
     });
   }
 })();

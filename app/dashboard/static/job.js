@@ -7,37 +7,7 @@
   if (!root()) return;
   const apiUrl = root().dataset.liveJob;
 
-  const csrf = () => {
-    const c = document.cookie.split("; ").find((x) => x.startsWith("multical_csrf="));
-    return c ? decodeURIComponent(c.slice("multical_csrf=".length)) : "";
-  };
-
-  async function api(method, url, body) {
-    const opts = { method, credentials: "same-origin",
-      headers: { Accept: "application/json", "X-CSRF-Token": csrf() } };
-    if (body !== undefined) {
-      opts.headers["Content-Type"] = "application/json";
-      opts.body = JSON.stringify(body);
-    }
-    const r = await fetch(url, opts);
-    const text = await r.text();
-    let data = null;
-    try { data = text ? JSON.parse(text) : null; } catch (e) { data = text; }
-    if (!r.ok) {
-      const detail = data && data.detail ? data.detail : `HTTP ${r.status}`;
-      const err = new Error(data && data.field ? `${detail} (${data.field})` : detail);
-      err.status = r.status;
-      throw err;
-    }
-    return data;
-  }
-
-  function flash(message, kind = "error") {
-    const box = document.getElementById("flash");
-    if (!box) return;
-    box.className = kind;
-    box.textContent = message;
-  }
+  const { api, flash } = window.multicalApi;  // static/api.js
 
   // a person is filling in a form of the page (a reason, the override): don't swap it away
   const editing = () => [...root().querySelectorAll("input, textarea")].some(
