@@ -134,7 +134,12 @@ def test_demo_plant_alarms_and_recalibrates(tmp_path: Path) -> None:
                 v = r["validation"]
                 assert v["after_max_mm"] < 0.3 < v["before_max_mm"], v
                 assert ok(op.get(f"/api/v1/alarms/{r['alarm_id']}"))["state"] == "cleared"
-            assert len(approved) == 3 + len(proposed)  # commissioning + the alarms'
+            # commissioning + the alarms' + those the operator measured again after a failed
+            # validation (a new recalibration, no alarm of its own: app/demo/operator.py)
+            again = {r["id"] for c in cells.values() for r in c["recalibrations"]
+                     if r.get("measured_again_after")}  # fmt: skip
+            remeasured = [r for r in approved if r["id"] in again and r["alarm_id"] is None]
+            assert len(approved) == 3 + len(proposed) + len(remeasured)
             assert len([r for r in recals if r["state"] == "active"]) == 3  # one per robot
             for c in cells.values():
                 robot = ok(op.get(f"/api/v1/robots/{c['robot_id']}"))
