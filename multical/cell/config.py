@@ -18,7 +18,9 @@ from numpy.typing import NDArray
 from multical.cell.physics import CellPhysics, drift_rates_per_s
 from multical.measurement.errors import InputError
 from multical.measurement.session import SENSOR_HALF_RANGE_MM
-from multical.robots.presets import preset
+from multical.robots.errors import RobotError
+from multical.robots.files import load_robot
+from multical.robots.model import Robot
 from multical.robots.rod import Rod
 from multical.simulate.session import PAPER_FIXTURE_W_MM, default_T_base_W
 
@@ -32,9 +34,12 @@ FIXTURE_W_MM = PAPER_FIXTURE_W_MM
 class CellConfig:
     """A virtual cell. Times are simulated seconds unless named ``_wall_``.
 
-    seed : the true errors (when ``errors`` is None) and the noise; robot : preset name;
+    seed : the true errors (when ``errors`` is None) and the noise; robot : a preset name or
+        alias (``ur5e``, ``kr16``) or a robot file / URDF path (``multical robot import``);
     errors : (N, 5) true TCP-model errors (mm, rad), None for seeded ``random_errors``, zeros
-        for a perfect robot; T_base_W : (4, 4) true device pose; fixture_W_mm : (p, 3) true
+        for a perfect robot; T_base_W : (4, 4) true device pose (None: the TX90's default
+        placement, scaled to the robot's reach for other robots,
+        :func:`multical.planning.plan.default_fixture_pose`); fixture_W_mm : (p, 3) true
         datums (default Table 1); rod : the measuring rod;
     sensor_sd_mm : reading noise; sensor_half_range_mm : readings beyond fail the job;
     time_scale : simulated seconds per wall second; production_s, intermission_s : the cycle;
@@ -52,7 +57,7 @@ class CellConfig:
     seed: int = 0
     robot: str = "staubli_tx90"
     errors: Array | None = None
-    T_base_W: Array = field(default_factory=default_T_base_W)
+    T_base_W: Array = None  # type: ignore[assignment]  # resolved for the robot on construction
     fixture_W_mm: Array = field(default_factory=lambda: FIXTURE_W_MM.copy())
     rod: Rod = field(default_factory=lambda: Rod(125.0, 500.0, 90.0))
     sensor_sd_mm: float = 0.003
@@ -99,20 +104,42 @@ class CellConfig:
             raise InputError("align", f"is {self.align!r}; use calibration, always or never")
         if np.asarray(self.fixture_W_mm).ndim != 2 or np.asarray(self.fixture_W_mm).shape[1] != 3:
             raise InputError("fixture_W_mm", "give (p, 3) datums in W, mm")
+        robot = self.robot_model()
+        if self.T_base_W is None:
+            T = default_T_base_W() if robot.model == "staubli_tx90" else _fixture_for(robot)
+            object.__setattr__(self, "T_base_W", T)
+        T = np.asarray(self.T_base_W, dtype=float)
+        if T.shape != (4, 4):
+            raise InputError("T_base_W", f"has shape {T.shape}; give a (4, 4) transform, mm")
+        object.__setattr__(self, "T_base_W", T)
+        if self.errors is not None and np.shape(self.errors) != (robot.n_joints, 5):
+            raise InputError(
+                "errors", f"has shape {np.shape(self.errors)}; give ({robot.n_joints}, 5)"
+            )
+        drift_rates_per_s(robot.n_joints, self.drift_mm_per_h, self.drift_deg_per_h)
+
+    def robot_model(self) -> Robot:
+        """The nominal robot of ``robot`` (a preset or a robot file); InputError on 'robot'."""
         try:
-            n_joints = preset(self.robot).n_joints
-        except KeyError as exc:
-            raise InputError("robot", str(exc.args[0])) from None
-        drift_rates_per_s(n_joints, self.drift_mm_per_h, self.drift_deg_per_h)  # names, units
+            return load_robot(self.robot)
+        except RobotError as exc:
+            reason = exc.reason if exc.field == "robot" else str(exc)
+            raise InputError("robot", reason) from None
 
     def aligns(self, kind: str) -> bool:
         """Whether a job of this kind is aligned on the sensors (``align``)."""
         return self.align == "always" or (self.align == "calibration" and kind == "calibration")
 
 
+def _fixture_for(robot: Robot) -> Array:
+    from multical.planning.plan import default_fixture_pose
+
+    return default_fixture_pose(robot)
+
+
 def physics_of(cfg: CellConfig) -> CellPhysics:
     """The truth ``cfg`` describes (robot, device, drift, bump, noise)."""
-    robot = preset(cfg.robot)
+    robot = cfg.robot_model()
     return CellPhysics(
         robot,
         cfg.rod,

@@ -60,6 +60,7 @@ def config_from_args(args: argparse.Namespace) -> Any:
     try:
         return CellConfig(
             seed=args.seed,
+            robot=args.robot,
             time_scale=args.time_scale,
             production_s=args.production_s,
             intermission_s=args.intermission_s,
@@ -183,7 +184,13 @@ def cmd_cell(args: argparse.Namespace) -> int:
 def register(sub: Any) -> None:
     """Add ``cell`` to the CLI's subparsers."""
     p = sub.add_parser(
-        "cell", help="a virtual robot cell (simulated TX90 + device) on the gateway contract"
+        "cell", help="a virtual robot cell (simulated robot + device) on the gateway contract"
+    )
+    p.add_argument(
+        "--robot",
+        default="staubli_tx90",
+        help="the simulated robot: a preset (tx90, kr16, ur5e, ...) or a robot file / URDF "
+        "(multical robot import); the device goes where its reach puts it",
     )
     p.add_argument("--url", help="the service, e.g. http://127.0.0.1:8000")
     p.add_argument("--token", help=f"the cell's gateway token (default: ${TOKEN_ENV})")

@@ -41,7 +41,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "report": ("multical.cli.report", "one self-contained HTML accuracy report"),
     "cell": (
         "multical.cli.cell",
-        "a virtual robot cell (simulated TX90 + device) on the gateway contract",
+        "a virtual robot cell (simulated robot + device) on the gateway contract",
     ),
     "gateway": (
         "multical.cli.gateway",

@@ -64,21 +64,10 @@ def _rod(text: str) -> Rod:
 
 
 def default_fixture(robot: Robot) -> np.ndarray:
-    """The default ``T_base_W`` for a robot: the TX90's placement (400, -190) mm from axis 1,
-    100 mm below its base frame, 2 deg about z) scaled by the robot's reach over the TX90's
-    1000 mm, and at the same height below its shoulder (the z of frame 1) as the TX90's."""
-    from multical.kinematics.mdh import fk_frames
-    from multical.planning.plan import fixture_pose
-    from multical.robots.presets import staubli_tx90
+    """The default ``T_base_W`` for a robot (:func:`multical.planning.plan.default_fixture_pose`)."""
+    from multical.planning.plan import default_fixture_pose
 
-    tx90 = staubli_tx90()
-
-    def shoulder_z(r: Robot) -> float:
-        return float(fk_frames(r.mdh, np.zeros((1, r.n_joints)))[0, 0, 2, 3])
-
-    scale = (robot.reach_mm or 1000.0) / 1000.0
-    z = -100.0 + shoulder_z(robot) - shoulder_z(tx90)
-    return fixture_pose(np.array([400.0 * scale, -190.0 * scale, z]), 2.0)
+    return default_fixture_pose(robot)
 
 
 def _cell(fixture: str | None, positions_file: str | None, robot: Robot | None = None) -> Cell:
@@ -98,7 +87,8 @@ def _cell(fixture: str | None, positions_file: str | None, robot: Robot | None =
         from multical.measurement.session import load_session
 
         P = load_session(positions_file).fixture_positions_W_mm
-    return Cell(T, P)
+    cell = Cell(T, P)
+    return cell if robot is None else cell.for_robot(robot)
 
 
 def _progress() -> Progress:
@@ -182,6 +172,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         f"estimated cell time {sc.total_s / 60:.1f} min (moves {sc.moves_s:.0f} s, measuring "
         f"{sc.measuring_s:.0f} s, {sc.switches} mounting switches {sc.switching_s:.0f} s; "
         f"the paper: {PAPER_MINUTES_40} min for 40)"
+        + (f"; {sc.via_home_moves} moves via home" if sc.via_home_moves else "")
         + (f"; {sc.blocked_moves} moves blocked by collisions" if sc.blocked_moves else "")
     )
     if plan.predicted is not None:

@@ -1,9 +1,16 @@
 """Static and sampled dynamic collision checks with capsules, boxes and the table plane.
 
-The moving bodies are capsules (a segment and a radius) built from the kinematic chain of the
-TCP model: the upper arm (from the shoulder offset point to the elbow), the forearm (elbow to
-wrist centre), the wrist (wrist centre to flange) and the two rod segments (flange to bend,
-bend to just short of the ball). The obstacles, for the device at mounting position j:
+The moving bodies are capsules (a segment and a radius) derived from the link geometry of the
+TCP model's MDH table, for any 6R (:func:`body_layout`): every link's ``d`` part (along the
+previous joint axis) and ``a`` part (along the common normal) longer than ``MIN_SEGMENT_MM``
+is a capsule (link 1's ``d`` is the robot base column, an obstacle below), the last link is
+the wrist (the last frame's origin to the flange), then the two rod segments (flange to bend,
+bend to just short of the ball). On the TX90 these are the shoulder offsets, the upper arm
+(axis 2 to axis 3), the forearm (to the wrist centre) and the wrist; on a UR also the wrist-1
+and wrist-2 offsets. Radii: ``link_radii_mm`` (upper arm and the links before it, forearm,
+wrist) and ``base_radius_mm``; by default the TX90's (90, 70, 60) and 140 mm scaled by the
+arm's longest link over the TX90's 425 mm (:func:`size_scale`). The obstacles, for the device
+at mounting position j:
 
 - the **fixture**: an axis-aligned box in W (default: the paper's 500 x 300 x 151 mm fixture,
   its top plate ``DEVICE_HEIGHT_MM`` below the datum points);
@@ -11,7 +18,10 @@ bend to just short of the ball). The obstacles, for the device at mounting posit
   sensor bodies (capsules along the closed directions of W's axes); their tips touch the ball
   on purpose, so the first ``SENSOR_TIP_MM`` beyond the ball are not an obstacle;
 - the **table plane** the fixture stands on (``z_base`` below its bottom is solid);
-- the **robot base** column (axis 1, up to the shoulder) for the rod and the wrist.
+- the **robot base** column (axis 1, up to the shoulder) for the rod and the wrist;
+- the **robot itself** (self-collision): every pair of bodies that are not neighbours on the
+  chain: pairs joined by less than ``SELF_SKIP_FACTOR`` x (radius + radius + margin) of
+  nominal link length (a joint housing holds them together) are not checked.
 
 A body collides when its clearance to an obstacle is below ``margin_mm``. Capsule-box
 distances are exact: the distance from a point moving along a segment to a convex box is a
@@ -24,13 +34,14 @@ Cartesian) positions; the sample spacing is documented by the caller (``DEFAULT_
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
 
 from multical.kinematics.mdh import chain
 from multical.kinematics.transforms import apply_T, inv_T
+from multical.robots.model import Robot
 from multical.robots.rod import Rod
 
 Array = NDArray[np.float64]
@@ -41,8 +52,15 @@ SENSOR_TIP_MM = 15.0
 """Length of a sensor's tip region beyond the ball surface that touches the ball by design."""
 BALL_RADIUS_MM = 15.0
 DEFAULT_SAMPLES = 16
-BODY_NAMES = ("upper arm", "forearm", "wrist", "rod l1", "rod l2")
-OBSTACLE_NAMES = ("fixture", "device block", "sensors", "table", "robot base")
+OBSTACLE_NAMES = ("fixture", "device block", "sensors", "table", "robot base", "robot itself")
+MIN_SEGMENT_MM = 5.0
+"""Link parts (d or a) shorter than this are inside the joint housings: no capsule of their own."""
+SELF_SKIP_FACTOR = 1.5
+"""Bodies joined by less than this x (sum of radii + margin) of link length are not checked
+against each other (module doc)."""
+TX90_LINK_RADII_MM = (90.0, 70.0, 60.0)
+TX90_BASE_RADIUS_MM = 140.0
+TX90_LONGEST_LINK_MM = 425.0
 
 
 @dataclass(frozen=True)
@@ -55,8 +73,10 @@ class Cell:
         ``d * open_octant_W > 0`` componentwise; the sensors sit on the other sides;
     fixture_box_W_mm : (2, 3) lower and upper corner of the fixture body in W (default: the
         paper's 300 x 500 x 151 mm fixture under the datum points, see module doc);
-    link_radii_mm : (3,) capsule radii of the upper arm, forearm and wrist;
-    rod_radius_mm, ball_radius_mm : the rod pipe and ball; base_radius_mm : axis 1 column;
+    link_radii_mm : (3,) capsule radii of the upper arm (and the links before it), forearm
+        and wrist; None: the TX90's scaled to the robot (:func:`size_scale`);
+    rod_radius_mm, ball_radius_mm : the rod pipe and ball; base_radius_mm : axis 1 column
+        (None: the TX90's 140 mm scaled);
     margin_mm : the clearance every body must keep;
     table_z_mm : height of the table plane in the base frame (default: the fixture's bottom).
     """
@@ -65,10 +85,10 @@ class Cell:
     fixture_W_mm: Array
     open_octant_W: Array = field(default_factory=lambda: np.array([-1.0, 1.0, 1.0]))
     fixture_box_W_mm: Array | None = None
-    link_radii_mm: tuple[float, float, float] = (90.0, 70.0, 60.0)
+    link_radii_mm: tuple[float, float, float] | None = None
     rod_radius_mm: float = 12.0
     ball_radius_mm: float = BALL_RADIUS_MM
-    base_radius_mm: float = 140.0
+    base_radius_mm: float | None = None
     sensor_radius_mm: float = 12.0
     sensor_length_mm: float = 110.0
     device_block_mm: float = 110.0
@@ -97,6 +117,18 @@ class Cell:
         else:
             object.__setattr__(self, "fixture_box_W_mm", np.asarray(self.fixture_box_W_mm, float))
 
+    def for_robot(self, robot: Robot) -> Cell:
+        """This cell with the robot's capsule radii (``Robot.capsule_radii_mm``) where the cell
+        gives none."""
+        c = robot.capsule_radii_mm
+        if c is None:
+            return self
+        links = self.link_radii_mm if self.link_radii_mm is not None else (c[0], c[1], c[2])
+        base = self.base_radius_mm if self.base_radius_mm is not None else c[3]
+        if links == self.link_radii_mm and base == self.base_radius_mm:
+            return self
+        return replace(self, link_radii_mm=links, base_radius_mm=base)
+
     @property
     def table_z_base_mm(self) -> float:
         """Height of the table plane (default: the fixture's bottom) in the base frame, mm."""
@@ -111,30 +143,132 @@ class Cell:
         return np.asarray(apply_T(self.T_base_W, self.fixture_W_mm[position]))
 
 
+def size_scale(tcp_mdh: Array) -> float:
+    """The arm's size relative to the TX90: its longest link part (``|d|`` or ``|a|`` of links
+    2 .. N-1) over the TX90's 425 mm, clipped to [0.4, 3]."""
+    m = np.asarray(tcp_mdh, dtype=float)
+    longest = float(np.abs(m[1:-1, 1:3]).max()) if len(m) > 2 else TX90_LONGEST_LINK_MM
+    return float(np.clip(longest / TX90_LONGEST_LINK_MM, 0.4, 3.0))
+
+
+@dataclass(frozen=True)
+class BodyLayout:
+    """The moving bodies of a TCP model (module doc): names, radii (mm), which link part
+    each is (``(link index 0-based, "d" | "a")``; ``("wrist", -)``, ``("rod", 1 | 2)``), the
+    body pairs checked for self-collision, and which bodies meet the base column."""
+
+    names: tuple[str, ...]
+    radii_mm: Array
+    parts: tuple[tuple[str, int], ...]
+    self_pairs: NDArray[np.int64]
+    base_bodies: NDArray[np.int64]
+    base_radius_mm: float
+
+
+def body_layout(tcp_mdh: Array, rod: Rod, cell: Cell) -> BodyLayout:
+    """The capsules of a TCP model (module doc), from its nominal link lengths."""
+    m = np.asarray(tcp_mdh, dtype=float)
+    n = len(m)
+    scale = size_scale(m)
+    radii3 = np.asarray(
+        cell.link_radii_mm
+        if cell.link_radii_mm is not None
+        else np.array(TX90_LINK_RADII_MM) * scale,
+        dtype=float,
+    )
+    base_r = (
+        float(cell.base_radius_mm)
+        if cell.base_radius_mm is not None
+        else TX90_BASE_RADIUS_MM * scale
+    )
+    parts: list[tuple[str, int]] = []
+    names: list[str] = []
+    radii: list[float] = []
+    lengths: list[float] = []  # nominal length of every part, kept or not, in chain order
+    kept_at: list[int] = []  # index into lengths of each kept body
+    arm_names = iter(("upper arm", "forearm"))
+    for k in range(n - 1):
+        for kind, col in (("d", 1), ("a", 2)):
+            length = abs(float(m[k, col]))
+            if k == 0 and kind == "d":
+                lengths.append(length)  # the base column: an obstacle
+                continue
+            lengths.append(length)
+            if length < MIN_SEGMENT_MM:
+                continue
+            group = 0 if k <= 1 else (1 if k <= 3 else 2)
+            if length >= 0.5 * TX90_LONGEST_LINK_MM * scale and group < 2:
+                label = next(arm_names, f"link {k + 1}")
+            else:
+                label = f"link {k + 1} {kind}"
+            parts.append((f"{kind}", k))
+            names.append(label)
+            radii.append(float(radii3[group]))
+            kept_at.append(len(lengths) - 1)
+    wrist_len = float(np.linalg.norm([m[-1, 1] - rod.tcp_flange_mm[2], m[-1, 2] - rod.tcp_flange_mm[0]]))
+    for name, part, r, length in (
+        ("wrist", ("wrist", 0), float(radii3[2]), wrist_len),
+        ("rod l1", ("rod", 1), cell.rod_radius_mm, rod.l1_mm),
+        ("rod l2", ("rod", 2), cell.rod_radius_mm, rod.l2_mm),
+    ):
+        lengths.append(length)
+        parts.append(part)
+        names.append(name)
+        radii.append(r)
+        kept_at.append(len(lengths) - 1)
+    R = np.array(radii)
+    cum = np.concatenate([[0.0], np.cumsum(lengths)])
+    pairs = []
+    for i in range(len(names)):
+        for j in range(i + 1, len(names)):
+            between = cum[kept_at[j]] - cum[kept_at[i] + 1]  # from the end of i to j's start
+            if between >= SELF_SKIP_FACTOR * (R[i] + R[j] + cell.margin_mm):
+                pairs.append((i, j))
+    nb = len(names)
+    return BodyLayout(
+        tuple(names),
+        R,
+        tuple(parts),
+        np.array(pairs, dtype=np.int64).reshape(-1, 2),
+        np.arange(nb - 3, nb, dtype=np.int64),  # the wrist and the rod (module doc)
+        base_r,
+    )
+
+
 def robot_capsules(
     tcp_mdh: Array, rod: Rod, q_rad: Array, cell: Cell
 ) -> tuple[Array, Array, Array]:
-    """The moving capsules (``BODY_NAMES``) of configurations q_rad (n, 6), base frame.
+    """The moving capsules (:func:`body_layout`) of configurations q_rad (n, 6), base frame.
 
-    tcp_mdh : (6, 5) TCP model (rod folded in). Returns segment starts (n, 5, 3) and ends
-    (n, 5, 3) in mm, and radii (5,) mm.
+    tcp_mdh : (6, 5) TCP model (rod folded in). Returns segment starts (n, B, 3) and ends
+    (n, B, 3) in mm, and radii (B,) mm; the last three bodies are the wrist, rod l1, rod l2.
     """
-    fr = chain(tcp_mdh, q_rad).frames  # (7, 3, n, 4)
-    o = np.transpose(fr[..., 3], (2, 0, 1))  # (n, 7, 3) frame origins
-    z1 = fr[1, :, :, 2].T
-    R6 = np.transpose(fr[6, :, :, :3], (1, 0, 2))  # (n, 3, 3)
-    shoulder = o[:, 1] + tcp_mdh[1, 1] * z1  # after the shoulder offset d2 along z1
-    ball = o[:, 6]
+    layout = body_layout(tcp_mdh, rod, cell)
+    fr = chain(tcp_mdh, q_rad).frames  # (N + 1, 3, n, 4)
+    o = np.transpose(fr[..., 3], (2, 0, 1))  # (n, N + 1, 3) frame origins
+    z = np.transpose(fr[..., 2], (2, 0, 1))  # (n, N + 1, 3) frame z axes
+    m = np.asarray(tcp_mdh, dtype=float)
+    N = len(m)
+    R6 = np.transpose(fr[N, :, :, :3], (1, 0, 2))  # (n, 3, 3)
+    ball = o[:, N]
     flange = ball - R6 @ rod.tcp_flange_mm
     bend = flange + rod.l1_mm * R6[:, :, 2]
     to_bend = bend - ball
     length = np.linalg.norm(to_bend, axis=1, keepdims=True)
     skip = cell.ball_radius_mm + 5.0  # the ball and its holder touch the sensors by design
     rod_start = ball + to_bend * np.minimum(skip / np.maximum(length, 1e-9), 1.0)
-    a = np.stack([shoulder, o[:, 3], o[:, 4], flange, bend], axis=1)
-    b = np.stack([o[:, 2], o[:, 4], flange, bend, rod_start], axis=1)
-    r = np.array([*cell.link_radii_mm, cell.rod_radius_mm, cell.rod_radius_mm])
-    return a, b, r
+    starts, ends = [], []
+    for kind, k in layout.parts[:-3]:
+        mid = o[:, k] + m[k, 1] * z[:, k]  # after Tz(d_{k+1}) along the previous z axis
+        if kind == "d":
+            starts.append(o[:, k])
+            ends.append(mid)
+        else:
+            starts.append(mid)
+            ends.append(o[:, k + 1])
+    starts += [o[:, N - 1], flange, bend]
+    ends += [flange, bend, rod_start]
+    return np.stack(starts, axis=1), np.stack(ends, axis=1), layout.radii_mm
 
 
 def segment_segment_distance(p0: Array, p1: Array, q0: Array, q1: Array) -> Array:
@@ -166,15 +300,32 @@ def point_box_distance(p: Array, lo: Array, hi: Array) -> Array:
     return np.asarray(np.linalg.norm(d, axis=-1))
 
 
-def segment_box_distance(p0: Array, p1: Array, lo: Array, hi: Array, iterations: int = 45) -> Array:
-    """Exact distance from segments p0-p1 (..., 3) to the box [lo, hi] (golden section), mm."""
-    g = (np.sqrt(5.0) - 1.0) / 2.0
+def segment_box_distance(
+    p0: Array, p1: Array, lo: Array, hi: Array, iterations: int = 45, exact_below: float = np.inf
+) -> Array:
+    """Exact distance from segments p0-p1 (..., 3) to the box [lo, hi] (golden section), mm.
+
+    exact_below : segments whose lower bound (the midpoint's distance minus half the length)
+    is at least this get the lower bound instead (they are far; saves the search).
+    """
+    p0, p1 = np.broadcast_arrays(np.asarray(p0, float), np.asarray(p1, float))
     shape = p0.shape[:-1]
-    a, b = np.zeros(shape), np.ones(shape)
-    d = p1 - p0
+    lo_b, hi_b = np.broadcast_to(lo, p0.shape), np.broadcast_to(hi, p0.shape)
+    mid = 0.5 * (p0 + p1)
+    bound = point_box_distance(mid, lo_b, hi_b) - 0.5 * np.linalg.norm(p1 - p0, axis=-1)
+    out = np.maximum(bound, 0.0)
+    near = bound < exact_below
+    if not near.any():
+        return np.asarray(out)
+    a0, a1 = p0[near], p1[near]
+    blo, bhi = lo_b[near], hi_b[near]
+    g = (np.sqrt(5.0) - 1.0) / 2.0
+    m = len(a0)
+    a, b = np.zeros(m), np.ones(m)
+    d = a1 - a0
 
     def f(t: Array) -> Array:
-        return point_box_distance(p0 + t[..., None] * d, lo, hi)
+        return point_box_distance(a0 + t[..., None] * d, blo, bhi)
 
     x1, x2 = b - g * (b - a), a + g * (b - a)
     f1, f2 = f(x1), f(x2)
@@ -187,33 +338,48 @@ def segment_box_distance(p0: Array, p1: Array, lo: Array, hi: Array, iterations:
         fx = f(np.where(left, new_x1, new_x2))
         f1, f2 = np.where(left, fx, f2), np.where(left, f1, fx)
         x1, x2 = new_x1, new_x2
-    ends = np.minimum(f(np.zeros(shape)), f(np.ones(shape)))
-    return np.asarray(np.minimum(np.minimum(f1, f2), ends))
+    ends = np.minimum(f(np.zeros(m)), f(np.ones(m)))
+    out[near] = np.minimum(np.minimum(f1, f2), ends)
+    return np.asarray(out.reshape(shape))
+
+
+FAR_MM = 300.0
+"""Clearances to the fixture and the device block above this are lower bounds, not exact."""
 
 
 def clearances(
     tcp_mdh: Array, rod: Rod, q_rad: Array, position: NDArray[np.int64], cell: Cell
 ) -> Array:
-    """Clearance (n, 5 bodies, 5 obstacles) in mm, ``BODY_NAMES`` x ``OBSTACLE_NAMES``.
+    """Clearance (n, B bodies, 6 obstacles) in mm, :func:`body_layout` names x
+    ``OBSTACLE_NAMES`` (the last: the nearest other body of the robot itself).
 
     q_rad : (n, 6) joints, rad; position : (n,) 0-based mounting position of the device.
-    Negative values are penetration depths (for boxes: 0 minus the radius at most).
+    Negative values are penetration depths (for boxes: 0 minus the radius at most); fixture and
+    device clearances above ``FAR_MM`` are lower bounds.
     """
     q = np.atleast_2d(np.asarray(q_rad, dtype=float))
     pos = np.broadcast_to(np.asarray(position, dtype=np.int64), (len(q),))
+    layout = body_layout(tcp_mdh, rod, cell)
     a, b, r = robot_capsules(tcp_mdh, rod, q, cell)
+    nb = a.shape[1]
     T_W_base = inv_T(cell.T_base_W)
     aW, bW = apply_T(T_W_base, a), apply_T(T_W_base, b)
-    out = np.full((len(q), 5, 5), np.inf)
+    out = np.full((len(q), nb, len(OBSTACLE_NAMES)), np.inf)
     box = np.asarray(cell.fixture_box_W_mm)
-    out[:, :, 0] = segment_box_distance(aW, bW, box[0], box[1]) - r
+    out[:, :, 0] = segment_box_distance(aW, bW, box[0], box[1], exact_below=FAR_MM + r) - r
     # The device block sits in the closed octant behind the datum of the current mounting.
     s = cell.open_octant_W
     P = cell.fixture_W_mm[pos][:, None, :]  # (n, 1, 3)
     near = P - s * (cell.ball_radius_mm + SENSOR_TIP_MM)
     far = P - s * (cell.ball_radius_mm + SENSOR_TIP_MM + cell.device_block_mm)
-    out[:, :, 1] = segment_box_distance(aW, bW, np.minimum(near, far), np.maximum(near, far)) - r
-    sensor = np.full((len(q), 5), np.inf)
+    lo, hi = np.minimum(near, far), np.maximum(near, far)
+    out[:, :, 1] = (
+        segment_box_distance(
+            aW, bW, np.broadcast_to(lo, aW.shape), np.broadcast_to(hi, aW.shape), exact_below=FAR_MM + r
+        )
+        - r
+    )
+    sensor = np.full((len(q), nb), np.inf)
     for k in range(3):
         e = np.zeros(3)
         e[k] = -s[k]
@@ -225,12 +391,19 @@ def clearances(
         sensor = np.minimum(sensor, dist - r - cell.sensor_radius_mm)
     out[:, :, 2] = sensor
     out[:, :, 3] = np.minimum(a[..., 2], b[..., 2]) - r - cell.table_z_base_mm
-    base0 = np.zeros_like(a)
-    base1 = np.zeros_like(a)
+    ib = layout.base_bodies
+    base0 = np.zeros_like(a[:, ib])
+    base1 = np.zeros_like(a[:, ib])
     base1[..., 2] = tcp_mdh[0, 1]
-    base = segment_segment_distance(a, b, base0, base1) - r - cell.base_radius_mm
-    base[:, :2] = np.inf  # the upper arm and forearm are mounted on it
-    out[:, :, 4] = base
+    out[:, ib, 4] = (
+        segment_segment_distance(a[:, ib], b[:, ib], base0, base1) - r[ib] - layout.base_radius_mm
+    )
+    if len(layout.self_pairs):
+        i, j = layout.self_pairs.T
+        d = segment_segment_distance(a[:, i], b[:, i], a[:, j], b[:, j]) - r[i] - r[j]
+        for k in range(len(i)):
+            out[:, i[k], 5] = np.minimum(out[:, i[k], 5], d[:, k])
+            out[:, j[k], 5] = np.minimum(out[:, j[k], 5], d[:, k])
     return out
 
 

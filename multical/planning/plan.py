@@ -14,13 +14,16 @@
      "estimated_cell_time_s": ..., "estimated_cell_time_min": ...,
      "time_breakdown_s": {"moves": ..., "measuring": ..., "switching": ..., "switches": 4},
      "positions": [{"position": 1, "targets": [{"target_id": "p1-01", "joints_deg": [...6],
-                    "approach_joints_deg": [...6], "config": {"shoulder": "righty",
+                    "approach_joints_deg": [...6], "via_joints_deg": [], "config": {"shoulder": "righty",
                     "elbow": "positive", "wrist": "positive"}, "end_axis_W": [...3],
                     "roll_deg": 30.0}, ...]}, ...]}
 
 ``positions`` are in execution order, their targets too; ``position`` is 1-based like the
 session file; ``approach_joints_deg`` is the retreat point on the rod's end axis (move there
-joint-interpolated, then approach linearly).
+joint-interpolated, then approach linearly); ``via_joints_deg`` lists the waypoints of the
+joint move from the previous target's approach point (or home) to this one's: empty for a
+direct move, ``[home]`` where the direct move would collide (:mod:`multical.planning.timing`
+routes it via the home pose; every pool configuration reaches home collision-free).
 """
 
 from __future__ import annotations
@@ -71,6 +74,21 @@ def fixture_pose(origin_mm: Array, yaw_deg: float) -> Array:
     return make_T(rot_z(np.deg2rad(yaw_deg)), np.asarray(origin_mm, dtype=float))
 
 
+def default_fixture_pose(robot: Robot) -> Array:
+    """The default ``T_base_W`` for a robot: the TX90's placement (400, -190) mm from axis 1,
+    100 mm below its base frame, 2 deg about z) scaled by the robot's reach over the TX90's
+    1000 mm, and at the same height below its shoulder (the z of frame 1) as the TX90's."""
+    from multical.kinematics.mdh import fk_frames
+    from multical.robots.presets import staubli_tx90
+
+    def shoulder_z(r: Robot) -> float:
+        return float(fk_frames(r.mdh, np.zeros((1, r.n_joints)))[0, 0, 2, 3])
+
+    scale = (robot.reach_mm or 1000.0) / 1000.0
+    z = -100.0 + shoulder_z(robot) - shoulder_z(staubli_tx90())
+    return fixture_pose(np.array([400.0 * scale, -190.0 * scale, z]), 2.0)
+
+
 @dataclass(frozen=True)
 class Plan:
     """A planned measurement: the pool, the chosen configurations and their schedule.
@@ -88,6 +106,7 @@ class Plan:
     criterion: str
     predicted: PredictedAccuracy | None = None
     task_source: str = "workspace"
+    home_rad: Array | None = None
 
     @property
     def pool_index(self) -> NDArray[np.int64]:
@@ -106,6 +125,31 @@ class Plan:
         return self.pool.position_index[self.pool_index]
 
     @property
+    def via_home(self) -> NDArray[np.bool_]:
+        """(n,) True where the joint move into the k-th configuration (from the previous one's
+        retreat point) collides, so the plan goes via the home pose."""
+        qa, pos = self.q_approach_rad, self.position_index
+        out = np.zeros(len(qa), dtype=bool)
+        if len(qa) > 1:
+            ok = joint_move_free(
+                self.rod.tcp_mdh(self.robot.mdh),
+                self.rod,
+                qa[:-1],
+                qa[1:],
+                np.maximum(pos[:-1], pos[1:]),
+                self.cell,
+            )
+            out[1:] = ~ok
+        return out
+
+    @property
+    def home_q_rad(self) -> Array:
+        """(6,) the home pose the plan starts and ends at (the cell-time model's)."""
+        if self.home_rad is not None:
+            return np.asarray(self.home_rad, dtype=float)
+        return upright_home_rad(self.rod.tcp_mdh(self.robot.mdh))
+
+    @property
     def observability(self) -> Observability:
         return self.selection.observability
 
@@ -114,6 +158,8 @@ class Plan:
         names = {1: "righty", -1: "lefty"}, {1: "positive", -1: "negative"}
         positions: list[dict[str, Any]] = []
         counters: dict[int, int] = {}
+        via = self.via_home
+        home_deg = np.rad2deg(self.home_q_rad).round(9).tolist()
         for k, row in enumerate(self.pool_index):
             p = int(self.pool.position_index[row])
             if not positions or positions[-1]["position"] != p + 1:
@@ -125,6 +171,7 @@ class Plan:
                     "target_id": f"p{p + 1}-{counters[p]:02d}",
                     "joints_deg": np.rad2deg(self.q_rad[k]).round(9).tolist(),
                     "approach_joints_deg": np.rad2deg(self.q_approach_rad[k]).round(9).tolist(),
+                    "via_joints_deg": [home_deg] if via[k] else [],
                     "config": {"shoulder": names[0][s], "elbow": names[1][e], "wrist": names[1][w]},
                     "end_axis_W": self.pool.direction_W[row].round(12).tolist(),
                     "roll_deg": float(self.pool.roll_deg[row]),
@@ -181,6 +228,7 @@ def blocked_moves(
     (sampled, device at the mounting of the move's end; moves across mountings are checked
     with the device at the later one, as the robot waits while it is switched)."""
     n = len(q_approach_rad)
+    cell = cell.for_robot(robot)
     i, j = np.triu_indices(n, 1)
     ok = joint_move_free(
         rod.tcp_mdh(robot.mdh),
@@ -206,6 +254,7 @@ def schedule_rows(
     """The collision-checked, cell-time-optimal order of the pool rows (see
     :func:`multical.planning.timing.schedule`)."""
     qa, pos = pool.q_retreat_rad[rows], pool.position_index[rows]
+    cell = cell.for_robot(robot)
     blocked = blocked_moves(robot, rod, cell, qa, pos)
     home = np.broadcast_to(np.asarray((time_model or TimeModel()).home_q_rad), qa.shape)
     home_free = joint_move_free(rod.tcp_mdh(robot.mdh), rod, qa, home, pos, cell)
@@ -267,6 +316,7 @@ def make_plan(
     TCP error down to this, mm.
     """
     say = progress or (lambda _msg: None)
+    cell = cell.for_robot(robot)
     if time_model is None and robot.model != "staubli_tx90":  # its speeds and upright pose
         home = upright_home_rad(rod.tcp_mdh(robot.mdh))
         time_model = TimeModel.for_robot(robot.speed_limits_rad_s, home)
@@ -274,7 +324,8 @@ def make_plan(
         raise InputError("n", "give a configuration count, or criterion I with a target")
     if pool is None:
         say("pool")
-        pool = generate_pool(robot, rod, cell)
+        home = None if time_model is None else np.asarray(time_model.home_q_rad, dtype=float)
+        pool = generate_pool(robot, rod, cell, home_q_rad=home)
     if n is not None and len(pool) < n:
         raise InputError(
             "n",
@@ -311,7 +362,8 @@ def make_plan(
     sc = schedule_rows(robot, rod, cell, pool, sel.index, time_model)
     predicted = predict_accuracy(design, sel.index)
     source = "workspace" if task is None else task.source
-    return Plan(robot, rod, cell, pool, sel, sc, criterion, predicted, source)
+    home = np.asarray((time_model or TimeModel()).home_q_rad, dtype=float)
+    return Plan(robot, rod, cell, pool, sel, sc, criterion, predicted, source, home)
 
 
 def _select_to_target(

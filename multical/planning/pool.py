@@ -19,7 +19,13 @@ solved. Then dropped, in this order (the counts are kept in ``Pool.rejected``):
 4. ``static collision``: see :mod:`multical.planning.collision`;
 5. ``retreat collision``: the ball retreats ``retreat_mm`` along the end axis (the approach
    run backwards), checked at ``retreat_samples`` Cartesian points with IK on the branch;
-   every point must be solved, stay on the branch, within the limits and collision-free.
+   every point must be solved, stay on the branch, within the limits and collision-free;
+6. ``home move collision``: the joint-interpolated move between the retreat point and the
+   robot's home pose (``home_q_rad``, default :func:`multical.planning.ik6r.upright_home_rad`,
+   the cell-time model's home) collides (sampled, ``DEFAULT_SAMPLES``, device at the
+   configuration's mounting). So every pool configuration can be reached from home and left
+   for it, and any plan from the pool is executable: a direct move between two
+   configurations that collides goes via home (:mod:`multical.planning.timing`).
 
 Joint-interpolated moves between consecutive configurations are checked where the order is
 decided (:mod:`multical.planning.timing`): a move that collides is not used.
@@ -33,9 +39,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from multical.identify.parameters import ANGLE_SCALE_MM
-from multical.planning.collision import Cell, collision_free
+from multical.planning.collision import Cell, collision_free, joint_move_free
 from multical.planning.ik import N_BRANCHES, pose_jacobian, refine
-from multical.planning.ik6r import solve_slots
+from multical.planning.ik6r import solve_slots, upright_home_rad
 from multical.robots.model import Robot
 from multical.robots.rod import Rod
 
@@ -150,15 +156,20 @@ def generate_pool(
     retreat_mm: float = RETREAT_MM,
     retreat_samples: int = 6,
     positions: list[int] | None = None,
+    home_q_rad: Array | None = None,
 ) -> Pool:
     """The feasible pool over the mounting positions of ``cell`` (module doc).
 
-    robot : its ``mdh`` may be nominal or calibrated; rod : the measuring rod;
-    positions : 0-based mounting positions to use (default: all).
+    robot : its ``mdh`` may be nominal or calibrated (its capsule radii are used where the
+    cell gives none, ``Cell.for_robot``); rod : the measuring rod; positions : 0-based
+    mounting positions to use (default: all); home_q_rad : (6,) the home pose every
+    configuration must reach collision-free (default: the arm upright).
     """
+    cell = cell.for_robot(robot)
     if roll_step_deg <= 0 or latitude_step_deg <= 0 or latitude_step_deg >= 90:
         raise ValueError("latitude_step_deg must be in (0, 90) and roll_step_deg positive")
     tcp_mdh = rod.tcp_mdh(robot.mdh)
+    home = upright_home_rad(tcp_mdh) if home_q_rad is None else np.asarray(home_q_rad, float)
     R_base_W = cell.T_base_W[:3, :3]
     dirs_W = octant_directions(cell.open_octant_W, latitude_step_deg)
     rolls = np.deg2rad(np.arange(0.0, 360.0 - 1e-9, roll_step_deg))
@@ -186,7 +197,13 @@ def generate_pool(
         keep[idx[~ok]] = False
 
     def empty() -> Pool:
-        for name in ("joint limits", "singular", "static collision", "retreat collision"):
+        for name in (
+            "joint limits",
+            "singular",
+            "static collision",
+            "retreat collision",
+            "home move collision",
+        ):
             rejected.setdefault(name, 0)
         z = np.zeros((0, 6))
         e = np.zeros(0, dtype=np.int64)
@@ -222,6 +239,13 @@ def generate_pool(
     drop("retreat collision", ok_all)
     q_retreat = q_r.reshape(len(idx), len(steps), 6)[ok_all, -1]
     idx = idx[ok_all]
+    if not len(idx):
+        return empty()
+    home_ok = joint_move_free(
+        tcp_mdh, rod, q_retreat, np.broadcast_to(home, q_retreat.shape), pos[tgt[idx]], cell
+    )
+    drop("home move collision", home_ok)
+    q_retreat, idx = q_retreat[home_ok], idx[home_ok]
     t = tgt[idx]
     return Pool(
         q_rad=q[idx],

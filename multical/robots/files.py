@@ -40,6 +40,8 @@ def robot_to_dict(robot: Robot) -> dict[str, Any]:
         doc["reach_mm"] = robot.reach_mm
     if robot.link_lengths_mm:
         doc["link_lengths_mm"] = list(robot.link_lengths_mm)
+    if robot.capsule_radii_mm is not None:
+        doc["capsule_radii_mm"] = list(robot.capsule_radii_mm)
     for key in ("T_base_frame0", "T_frameN_flange"):
         T = getattr(robot, key)
         if T is not None:
@@ -85,6 +87,15 @@ def robot_from_dict(doc: Any) -> Robot:
     except (TypeError, ValueError):
         raise RobotFileError("joint_limits_deg", f"expected {N} [lower, upper] pairs") from None
     speeds = doc.get("speed_limits_deg_s")
+    capsules = doc.get("capsule_radii_mm")
+    if capsules is not None and not (
+        isinstance(capsules, list)
+        and len(capsules) == 4
+        and all(isinstance(v, int | float) and v > 0 for v in capsules)
+    ):
+        raise RobotFileError(
+            "capsule_radii_mm", "expected 4 positive radii in mm: upper arm, forearm, wrist, base"
+        )
     try:
         return Robot(
             str(doc.get("name", "robot")),
@@ -96,6 +107,7 @@ def robot_from_dict(doc: Any) -> Robot:
             T_base_frame0=_matrix(doc, "T_base_frame0_mm"),
             T_frameN_flange=_matrix(doc, "T_frameN_flange_mm"),
             source=str(doc.get("source", "")),
+            capsule_radii_mm=None if capsules is None else tuple(float(v) for v in capsules),  # type: ignore[arg-type]
         )
     except ValueError as exc:
         raise RobotFileError("robot file", str(exc)) from None

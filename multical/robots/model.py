@@ -28,7 +28,10 @@ class Robot:
         calibration never needs it (``T_base_W`` absorbs it); FK and URDF export use it;
     T_frameN_flange : (4, 4) the robot's flange in MDH frame N, mm; None is the identity.
         The rod is always described in frame N (z along the last joint axis);
-    source : where the model comes from (datasheet, URDF file, DH table).
+    source : where the model comes from (datasheet, URDF file, DH table);
+    capsule_radii_mm : (4,) collision capsule radii of the upper arm (and the links before
+        it), the forearm, the wrist and the base column, mm; None: the TX90's (90, 70, 60,
+        140) scaled by the arm's size (``multical.planning.collision.size_scale``).
     """
 
     model: str
@@ -40,6 +43,7 @@ class Robot:
     T_base_frame0: Array | None = None
     T_frameN_flange: Array | None = None
     source: str = ""
+    capsule_radii_mm: tuple[float, float, float, float] | None = None
 
     def __post_init__(self) -> None:
         mdh = np.asarray(self.mdh, dtype=float)
@@ -62,6 +66,14 @@ class Robot:
                     "positive joint speeds in rad/s"
                 )
             object.__setattr__(self, "speed_limits_rad_s", v)
+        if self.capsule_radii_mm is not None:
+            c = tuple(float(v) for v in self.capsule_radii_mm)
+            if len(c) != 4 or not all(np.isfinite(c)) or min(c) <= 0:
+                raise ValueError(
+                    "capsule_radii_mm: expected 4 positive radii (upper arm, forearm, wrist, "
+                    "base), mm"
+                )
+            object.__setattr__(self, "capsule_radii_mm", c)
         for name in ("T_base_frame0", "T_frameN_flange"):
             T = getattr(self, name)
             if T is not None:

@@ -151,6 +151,8 @@ _DH_PRESETS: dict[str, dict[str, object]] = {
         "speeds": [180, 180, 180, 180, 180, 180],
         "reach": 850.0,
         "links": (425.0, 392.2),
+        # base 149 mm across; shoulder / elbow housings ~130 mm; forearm and wrists ~90 mm
+        "capsules": (65.0, 50.0, 45.0, 75.0),
         "source": "Universal Robots, DH parameters for calculations of kinematics (UR5e)",
     },
     "ur10e": {
@@ -166,6 +168,8 @@ _DH_PRESETS: dict[str, dict[str, object]] = {
         "speeds": [120, 120, 180, 180, 180, 180],
         "reach": 1300.0,
         "links": (612.7, 571.55),
+        # base 190 mm across; shoulder / elbow housings ~170 mm; forearm and wrists ~120 mm
+        "capsules": (85.0, 65.0, 60.0, 95.0),
         "source": "Universal Robots, DH parameters for calculations of kinematics (UR10e)",
     },
 }
@@ -184,6 +188,7 @@ def _dh_preset(name: str) -> Robot:
         speed_limits_rad_s=np.deg2rad(np.array(spec["speeds"], dtype=float)),
         reach_mm=float(spec["reach"]),  # type: ignore[arg-type]
         link_lengths_mm=tuple(spec["links"]),  # type: ignore[arg-type]
+        capsule_radii_mm=spec.get("capsules"),  # type: ignore[arg-type]
     )
 
 

@@ -66,13 +66,14 @@ FAR = (np.array([9e3, 9e3, 9e3]), np.array([9.1e3, 9.1e3, 9.1e3]))
 
 def test_the_test_configuration_is_clear_of_everything() -> None:
     c = clearances(MDH, ROD, Q, np.array([0]), _cell_with_box(*FAR))
-    assert c.min() > 100.0
+    assert c[..., :5].min() > 100.0  # the obstacles
+    assert c[..., 5].min() > 50.0  # the robot itself: the rod passes the wrist at 53 mm
 
 
 @pytest.mark.parametrize("gap_mm, free", [(-0.01, False), (0.01, True), (-30.0, False)])
 def test_fixture_box_in_front_of_the_rod(gap_mm: float, free: bool) -> None:
     a, b, r = robot_capsules(MDH, ROD, Q, _cell_with_box(*FAR))
-    start, end = a[0, 4], b[0, 4]  # rod l2: bend -> just short of the ball
+    start, end = a[0, -1], b[0, -1]  # rod l2: bend -> just short of the ball
     u = (end - start) / np.linalg.norm(end - start)
     # W: origin at the segment's end, z along the segment; a block ahead of it in W.
     helper = np.array([0.0, 0.0, 1.0]) if abs(u[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
@@ -82,11 +83,11 @@ def test_fixture_box_in_front_of_the_rod(gap_mm: float, free: bool) -> None:
     T[:3, :3] = np.column_stack([x, np.cross(u, x), u])
     T[:3, 3] = end
     gap = 10.0 + gap_mm  # margin + gap
-    lo, hi = np.array([-40.0, -40.0, r[4] + gap]), np.array([40.0, 40.0, r[4] + gap + 60.0])
+    lo, hi = np.array([-40.0, -40.0, r[-1] + gap]), np.array([40.0, 40.0, r[-1] + gap + 60.0])
     cell = _cell_with_box(lo, hi, T)
     c = clearances(MDH, ROD, Q, np.array([0]), cell)[0]
     # beyond contact the box distance is 0, so the clearance bottoms out at minus the radius
-    assert c[4, 0] == pytest.approx(max(gap, -r[4]), abs=1e-6)
+    assert c[-1, 0] == pytest.approx(max(gap, -r[-1]), abs=1e-6)
     assert bool(collision_free(MDH, ROD, Q, np.array([0]), cell)[0]) is free
 
 
