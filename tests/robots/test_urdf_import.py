@@ -83,7 +83,9 @@ def _assert_round_trip(first, tmp_path: Path) -> None:  # type: ignore[no-untype
         a, b = getattr(first, key), getattr(again, key)
         assert (a is None) == (b is None), key
         if a is not None:
-            assert np.abs(a[:3, :3] - b[:3, :3]).max() < 1e-10, key
+            # the fixed frames' rotations carry the same round-off as the MDH angles they
+            # complement (a theta on a micrometre radius: 1e-8 rad above); FK is exact above
+            assert np.abs(a[:3, :3] - b[:3, :3]).max() < 1e-8, key
             assert np.abs(a[:3, 3] - b[:3, 3]).max() < 1e-9, key
 
 
