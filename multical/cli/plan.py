@@ -64,7 +64,7 @@ def _rod(text: str) -> Rod:
 
 
 def default_fixture(robot: Robot) -> np.ndarray:
-    """The default ``T_base_W`` for a robot (:func:`multical.planning.plan.default_fixture_pose`)."""
+    """The default ``T_base_W`` of a robot (``multical.planning.plan.default_fixture_pose``)."""
     from multical.planning.plan import default_fixture_pose
 
     return default_fixture_pose(robot)

@@ -205,7 +205,8 @@ def body_layout(tcp_mdh: Array, rod: Rod, cell: Cell) -> BodyLayout:
             names.append(label)
             radii.append(float(radii3[group]))
             kept_at.append(len(lengths) - 1)
-    wrist_len = float(np.linalg.norm([m[-1, 1] - rod.tcp_flange_mm[2], m[-1, 2] - rod.tcp_flange_mm[0]]))
+    x_tool, _, z_tool = rod.tcp_flange_mm
+    wrist_len = float(np.hypot(m[-1, 1] - z_tool, m[-1, 2] - x_tool))
     for name, part, r, length in (
         ("wrist", ("wrist", 0), float(radii3[2]), wrist_len),
         ("rod l1", ("rod", 1), cell.rod_radius_mm, rod.l1_mm),
@@ -301,7 +302,12 @@ def point_box_distance(p: Array, lo: Array, hi: Array) -> Array:
 
 
 def segment_box_distance(
-    p0: Array, p1: Array, lo: Array, hi: Array, iterations: int = 45, exact_below: float = np.inf
+    p0: Array,
+    p1: Array,
+    lo: Array,
+    hi: Array,
+    exact_below: float = np.inf,
+    iterations: int = 45,
 ) -> Array:
     """Exact distance from segments p0-p1 (..., 3) to the box [lo, hi] (golden section), mm.
 
@@ -366,7 +372,8 @@ def clearances(
     aW, bW = apply_T(T_W_base, a), apply_T(T_W_base, b)
     out = np.full((len(q), nb, len(OBSTACLE_NAMES)), np.inf)
     box = np.asarray(cell.fixture_box_W_mm)
-    out[:, :, 0] = segment_box_distance(aW, bW, box[0], box[1], exact_below=FAR_MM + r) - r
+    far_mm = FAR_MM + float(r.max())
+    out[:, :, 0] = segment_box_distance(aW, bW, box[0], box[1], exact_below=far_mm) - r
     # The device block sits in the closed octant behind the datum of the current mounting.
     s = cell.open_octant_W
     P = cell.fixture_W_mm[pos][:, None, :]  # (n, 1, 3)
@@ -375,7 +382,7 @@ def clearances(
     lo, hi = np.minimum(near, far), np.maximum(near, far)
     out[:, :, 1] = (
         segment_box_distance(
-            aW, bW, np.broadcast_to(lo, aW.shape), np.broadcast_to(hi, aW.shape), exact_below=FAR_MM + r
+            aW, bW, np.broadcast_to(lo, aW.shape), np.broadcast_to(hi, aW.shape), far_mm
         )
         - r
     )

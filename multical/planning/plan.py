@@ -14,8 +14,9 @@
      "estimated_cell_time_s": ..., "estimated_cell_time_min": ...,
      "time_breakdown_s": {"moves": ..., "measuring": ..., "switching": ..., "switches": 4},
      "positions": [{"position": 1, "targets": [{"target_id": "p1-01", "joints_deg": [...6],
-                    "approach_joints_deg": [...6], "via_joints_deg": [], "config": {"shoulder": "righty",
-                    "elbow": "positive", "wrist": "positive"}, "end_axis_W": [...3],
+                    "approach_joints_deg": [...6], "via_joints_deg": [],
+                    "config": {"shoulder": "righty", "elbow": "positive", "wrist": "positive"},
+                    "end_axis_W": [...3],
                     "roll_deg": 30.0}, ...]}, ...]}
 
 ``positions`` are in execution order, their targets too; ``position`` is 1-based like the
@@ -324,8 +325,8 @@ def make_plan(
         raise InputError("n", "give a configuration count, or criterion I with a target")
     if pool is None:
         say("pool")
-        home = None if time_model is None else np.asarray(time_model.home_q_rad, dtype=float)
-        pool = generate_pool(robot, rod, cell, home_q_rad=home)
+        pool_home = None if time_model is None else np.asarray(time_model.home_q_rad, float)
+        pool = generate_pool(robot, rod, cell, home_q_rad=pool_home)
     if n is not None and len(pool) < n:
         raise InputError(
             "n",
@@ -362,8 +363,8 @@ def make_plan(
     sc = schedule_rows(robot, rod, cell, pool, sel.index, time_model)
     predicted = predict_accuracy(design, sel.index)
     source = "workspace" if task is None else task.source
-    home = np.asarray((time_model or TimeModel()).home_q_rad, dtype=float)
-    return Plan(robot, rod, cell, pool, sel, sc, criterion, predicted, source, home)
+    home_rad = np.asarray((time_model or TimeModel()).home_q_rad, dtype=float)
+    return Plan(robot, rod, cell, pool, sel, sc, criterion, predicted, source, home_rad)
 
 
 def _select_to_target(

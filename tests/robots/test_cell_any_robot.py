@@ -55,4 +55,5 @@ def test_the_cell_cli_names_an_unknown_robot(capsys: pytest.CaptureFixture[str])
     args = ["cell", "--url", "http://127.0.0.1:9", "--token", "mcg_x", "--robot", "nope9"]
     assert main(args) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith("multical: error: --robot: 'nope9' is neither a preset") and "\n" not in err
+    assert err.startswith("multical: error: --robot: 'nope9' is neither a preset")
+    assert "\n" not in err

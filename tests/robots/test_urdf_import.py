@@ -77,7 +77,9 @@ def _assert_round_trip(first, tmp_path: Path) -> None:  # type: ignore[no-untype
     q = np.random.default_rng(0).uniform(-3.0, 3.0, (200, first.n_joints))
     T_a, T_b = again.fk_flange(q), first.fk_flange(q)
     assert np.abs(T_a[:, :3, 3] - T_b[:, :3, 3]).max() < 1e-9
-    assert np.abs(T_a[:, :3, :3] - T_b[:, :3, :3]).max() < 1e-12
+    # rotation: the re-imported angles carry ~1e-12 rad of round-off on near-degenerate axes
+    # (hypothesis: an axis (0.68, 1e-300, 0.71) gave 3.2e-12); positions stay below 1e-9 mm
+    assert np.abs(T_a[:, :3, :3] - T_b[:, :3, :3]).max() < 1e-10
     np.testing.assert_array_equal(again.joint_limits_rad, first.joint_limits_rad)
     for key in ("T_base_frame0", "T_frameN_flange"):
         a, b = getattr(first, key), getattr(again, key)
