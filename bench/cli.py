@@ -9,6 +9,10 @@ commands as fresh processes in a shuffled order; wall time per process (what a u
 and its CPU time (user + sys, less sensitive to a busy machine) are recorded; ratios are
 taken per round. Same answer: both calibrate runs print the same report.
 
+The children run with the caller's environment less ``PYTHONDONTWRITEBYTECODE`` (set on the
+machine these numbers come from), so that the warm-up writes both trees' ``.pyc`` files as any
+normal install has them; ``--no-bytecode`` keeps it (every run compiles every module).
+
 Goals (issue 15): ``--help`` < 0.3 s, ``calibrate`` < 0.5 s.
 
 Run: ``.venv/bin/python bench/cli.py [--rounds N]``.
@@ -50,6 +54,10 @@ def today_tree() -> Path:
     return root
 
 
+ENV = {**os.environ, "PYTHONPATH": ""}
+ENV.pop("PYTHONDONTWRITEBYTECODE", None)
+
+
 def run(cwd: Path, args: list[str]) -> tuple[float, float, str]:
     """Wall seconds, CPU seconds (user + sys) and stdout of ``python -m multical.cli ARGS``."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -59,7 +67,7 @@ def run(cwd: Path, args: list[str]) -> tuple[float, float, str]:
         cwd=cwd,
         capture_output=True,
         text=True,
-        env={**os.environ, "PYTHONPATH": ""},
+        env=ENV,
         check=True,
     )
     wall = time.perf_counter() - t0
@@ -107,6 +115,7 @@ def main(rounds: int = ROUNDS) -> dict[str, Any]:
         "cpu_ratio": {c: ratio(cpu, c) for c in COMMANDS},
         "same_calibrate_output": outputs[("ours", "calibrate")] == outputs[("today", "calibrate")],
         "loadavg": os.getloadavg(),
+        "bytecode": "PYTHONDONTWRITEBYTECODE" not in ENV,
         "targets_s": TARGET_S,
     }
 
@@ -114,7 +123,8 @@ def main(rounds: int = ROUNDS) -> dict[str, Any]:
 def print_report(res: dict[str, Any]) -> None:
     print(
         f"CLI start-up, {res['rounds']} interleaved rounds, today = {res['baseline_commit'][:9]}"
-        f" (load average at the end {res['loadavg'][0]:.1f})"
+        f" (load average at the end {res['loadavg'][0]:.1f}; .pyc files "
+        f"{'written and used' if res['bytecode'] else 'not written'})"
     )
     for key in res["wall_s"]:
         print(f"  {key:16s} wall {res['wall_s'][key]:6.3f} s   cpu {res['cpu_s'][key]:6.3f} s")
@@ -129,4 +139,8 @@ def print_report(res: dict[str, Any]) -> None:
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=ROUNDS)
-    print_report(main(ap.parse_args().rounds))
+    ap.add_argument("--no-bytecode", action="store_true", help="PYTHONDONTWRITEBYTECODE=1")
+    cli = ap.parse_args()
+    if cli.no_bytecode:
+        ENV["PYTHONDONTWRITEBYTECODE"] = "1"
+    print_report(main(cli.rounds))

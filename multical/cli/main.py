@@ -6,12 +6,20 @@ Start-up: a command's module, and with it numpy, SciPy or the service, is import
 that command runs. ``multical --help`` lists the commands from :data:`COMMANDS` without
 importing their modules (``tests/cli/test_startup.py`` checks that the listing's help is each
 module's own, and that the listing imports no SciPy, matplotlib or ``app``).
+
+BLAS threads: the identification commands (:data:`ONE_BLAS_THREAD`) solve problems of a few
+hundred rows by ~30 unknowns, where OpenBLAS's thread pool only costs: its threads start with
+numpy and spin after every call. ``multical calibrate`` on the example session took 0.67-1.2 s
+CPU with numpy's default threads and 0.49 s with one on this 2-core machine (under load;
+docs/benchmarks.md). So these commands run with ``OPENBLAS_NUM_THREADS=1`` unless the caller
+set it (or numpy is already imported, when it would have no effect).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
@@ -56,6 +64,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "simulate, calibrate and validate TX90 cells offline; print before/after",
     ),
 }
+ONE_BLAS_THREAD = frozenset(
+    name for name, (m, _) in COMMANDS.items() if m == "multical.cli.identify"
+)
+"""Commands run with one OpenBLAS thread unless the caller says otherwise (module docstring)."""
 PLUGIN_GROUP = "multical.cli"
 """Entry points adding commands (the service adds ``serve``, ``admin``, ...): loaded only for a
 command the library does not know itself."""
@@ -97,6 +109,8 @@ def _add_plugin_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in ONE_BLAS_THREAD and "numpy" not in sys.modules:
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     args = build_parser(argv[0] if argv else None).parse_args(argv)
     if not hasattr(args, "func"):  # a listed command whose module was not registered
         raise AssertionError(f"multical {args.command}: its module did not register it")

@@ -3,15 +3,18 @@
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import numpy as np
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from multical.identify.result import CalibrationResult
 from multical.measurement.session import Session
 from multical.validation import AccuracyStats
+
+if TYPE_CHECKING:
+    from rich.progress import Progress
 
 
 @lru_cache(maxsize=1)
@@ -22,6 +25,16 @@ def console() -> Console:
 def progress(transient: bool = False) -> Progress:
     """The CLI's progress bar: description, bar, done/total, elapsed time (``transient``:
     removed when done)."""
+    # Imported here: rich.progress is ~15 ms of start-up that `multical calibrate` (no bar)
+    # does not need.
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+    )
+
     return Progress(
         TextColumn("[bold]{task.description}"),
         BarColumn(),

@@ -19,7 +19,6 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import cholesky, solve_triangular
 
 Array = NDArray[np.float64]
 
@@ -53,5 +52,9 @@ class NoiseModel:
 
     def whitening(self, position_index: NDArray[np.int64], J_q: Array | None) -> Array:
         """(3n, 3n) matrix W with ``W Sigma W^T = I`` (the inverse Cholesky factor)."""
+        # Imported here: only a weighted fit whitens, and scipy.linalg costs ~0.3 s to import
+        # (multical._lapack).
+        from scipy.linalg import cholesky, solve_triangular
+
         L = cholesky(self.covariance(position_index, J_q), lower=True)
         return solve_triangular(L, np.eye(L.shape[0]), lower=True)

@@ -1,5 +1,6 @@
 """CLI start-up: `multical --help` lists every command without importing it, and neither the
-listing nor `multical calibrate` pulls in scipy.stats, matplotlib or the service (`app`).
+listing nor `multical calibrate` pulls in scipy.stats, matplotlib or the service (`app`);
+`multical calibrate` not scipy.linalg either (multical._lapack), and it runs on one BLAS thread.
 
 Checked on sys.modules in a fresh interpreter, not on the time (bench/cli.py measures that).
 """
@@ -9,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -21,20 +23,31 @@ SESSION = Path(__file__).resolve().parents[1] / "data" / "examples" / "tx90-sess
 HEAVY = ("scipy.stats", "matplotlib", "app")
 
 
-def modules_after(argv: list[str]) -> tuple[int, list[str]]:
-    """Exit code of ``multical ARGV`` run in a fresh interpreter, and the modules it loaded."""
+def run_fresh(
+    argv: list[str], env: dict[str, str] | None = None
+) -> tuple[int, list[str], dict[str, str]]:
+    """Exit code of ``multical ARGV`` run in a fresh interpreter (started with ``env``, default
+    this one's), the modules it loaded and its environment at the end."""
     code = (
-        "import json, sys\n"
+        "import json, os, sys\n"
         "from multical.cli.main import main\n"
         "try:\n"
         f"    rc = main({argv!r})\n"
         "except SystemExit as exc:\n"
         "    rc = exc.code\n"
-        "print(json.dumps([rc, sorted(sys.modules)]))\n"
+        "print(json.dumps([rc, sorted(sys.modules), dict(os.environ)]))\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    rc, modules = json.loads(out.stdout.strip().splitlines()[-1])
-    return int(rc or 0), modules
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env
+    )
+    rc, modules, environ = json.loads(out.stdout.strip().splitlines()[-1])
+    return int(rc or 0), modules, environ
+
+
+def modules_after(argv: list[str]) -> tuple[int, list[str]]:
+    """Exit code of ``multical ARGV`` run in a fresh interpreter, and the modules it loaded."""
+    rc, modules, _ = run_fresh(argv)
+    return rc, modules
 
 
 def heavy(modules: list[str]) -> list[str]:
@@ -54,6 +67,19 @@ def test_calibrate_imports_no_scipy_stats_matplotlib_or_app(tmp_path):
     assert rc == 0
     assert (tmp_path / "r.json").exists()
     assert heavy(modules) == []
+    # nor the scipy.linalg package (~0.3 s): its LAPACK wrapper is loaded alone
+    assert "scipy.linalg" not in modules
+
+
+def test_calibrate_runs_on_one_blas_thread_unless_told_otherwise(tmp_path):
+    argv = ["calibrate", str(SESSION), "-o", str(tmp_path / "r.json")]
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    assert run_fresh(argv, env=env)[2]["OPENBLAS_NUM_THREADS"] == "1"
+    assert (
+        run_fresh(argv, env={**env, "OPENBLAS_NUM_THREADS": "2"})[2]["OPENBLAS_NUM_THREADS"] == "2"
+    )
+    # the listing and the other commands leave numpy's default
+    assert "OPENBLAS_NUM_THREADS" not in run_fresh(["robot", "--help"], env=env)[2]
 
 
 @pytest.mark.parametrize("module", sorted({module for module, _ in COMMANDS.values()}))
