@@ -7,7 +7,8 @@ interpreter and virtualenv from that directory (``python -m multical.cli`` puts 
 ``sys.path``, ahead of the editable install; checked before timing). Each round runs the four
 commands as fresh processes in a shuffled order; wall time per process (what a user waits)
 and its CPU time (user + sys, less sensitive to a busy machine) are recorded; ratios are
-taken per round. Same answer: both calibrate runs print the same report.
+taken per round. Same answer: every line of today's calibrate report is in ours, in order
+(ours adds lines since: the errors the structure leaves out).
 
 The children run with the caller's environment less ``PYTHONDONTWRITEBYTECODE`` (set on the
 machine these numbers come from), so that the warm-up writes both trees' ``.pyc`` files as any
@@ -84,6 +85,16 @@ def which_multical(cwd: Path) -> Path:
     return Path(out.stdout.strip()).resolve()
 
 
+def added_lines(today: str, ours: str) -> int | None:
+    """How many lines ``ours`` adds to ``today`` if today's lines are all in it in order
+    (a subsequence), else None."""
+    mine = iter(ours.splitlines())
+    theirs = today.splitlines()
+    if not all(any(line == m for m in mine) for line in theirs):
+        return None
+    return len(ours.splitlines()) - len(theirs)
+
+
 def main(rounds: int = ROUNDS) -> dict[str, Any]:
     today = today_tree()
     trees = {"ours": REPO, "today": today}
@@ -113,7 +124,9 @@ def main(rounds: int = ROUNDS) -> dict[str, Any]:
         "cpu_s": {f"{t}/{c}": float(np.median(cpu[(t, c)])) for t, c in names},
         "wall_ratio": {c: ratio(wall, c) for c in COMMANDS},
         "cpu_ratio": {c: ratio(cpu, c) for c in COMMANDS},
-        "same_calibrate_output": outputs[("ours", "calibrate")] == outputs[("today", "calibrate")],
+        "same_calibrate_output": added_lines(
+            outputs[("today", "calibrate")], outputs[("ours", "calibrate")]
+        ),
         "loadavg": os.getloadavg(),
         "bytecode": "PYTHONDONTWRITEBYTECODE" not in ENV,
         "targets_s": TARGET_S,
@@ -133,7 +146,11 @@ def print_report(res: dict[str, Any]) -> None:
             f"  {cmd}: today / ours, wall {fmt_ratio(res['wall_ratio'][cmd])}, "
             f"cpu {fmt_ratio(res['cpu_ratio'][cmd])} (goal < {res['targets_s'][cmd]} s)"
         )
-    print(f"  calibrate prints the same report as today's: {res['same_calibrate_output']}")
+    added = res["same_calibrate_output"]
+    print(
+        "  calibrate prints today's report: "
+        + ("no" if added is None else f"yes, every line, in order (and {added} more)")
+    )
 
 
 if __name__ == "__main__":
