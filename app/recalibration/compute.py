@@ -1,5 +1,12 @@
 """The task side of the workflow: planning, identification, validation. Never commits.
 
+An adaptive recalibration (``plan["format"] == "multical.adaptive/1"``, see
+:mod:`multical.planning.adaptive`) plans one batch at a time: the plan task runs after every
+batch, identifies from what is measured, predicts the TCP error over the workspace, and
+either hands the cell the next batch (at the mounted position: straight to ``measuring``;
+elsewhere: ``awaiting_mount``) or stops (``solving``) when the prediction reaches the target
+or the budget is spent, the stop and its reason recorded in the plan.
+
 Planning and identification take seconds, so each runs in three steps, each its own
 function for the task in :mod:`app.recalibration.tasks` to call: read what it needs in one
 transaction (``*_inputs``; None when there is nothing to do), compute outside any
@@ -11,6 +18,7 @@ retry: an infeasible cell or a singular identification does not improve by repea
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 from typing import Any
 
@@ -21,8 +29,9 @@ from sqlalchemy.orm import Session
 from app.models import Job, MeasurementSession, ParameterVersion
 from app.models.jobs import JobPurpose, JobState, RecalibrationState
 from app.monitoring import service as monitoring
+from app.queue import Queue, after_commit
 from app.recalibration import repository
-from app.recalibration.service import fail
+from app.recalibration.service import SOLVE_TASK, fail, is_adaptive, position_job
 from app.robots import gate, kinematics
 from app.robots import service as robots
 from app.robots.schemas import ParameterVersionCreate
@@ -30,7 +39,10 @@ from app.sessions.service import export
 from multical.identify.calibrate import calibrate
 from multical.kinematics.mdh import fk_tcp
 from multical.measurement.errors import InputError
+from multical.planning.adaptive import advance_plan
 from multical.planning.plan import make_plan
+from multical.planning.pool import Pool, generate_pool
+from multical.planning.taskspace import DeviceNoise
 
 S = RecalibrationState
 Array = NDArray[np.float64]
@@ -71,6 +83,9 @@ class PlanInputs:
     cell: Any  # multical.planning.collision.Cell
     home: int
     n: int
+    adaptive: dict[str, Any] | None = None  # the adaptive plan so far (multical.adaptive/1)
+    done: int = 0  # batches measured (adaptive)
+    session: dict[str, Any] | None = None  # their readings (multical.session/1; adaptive)
 
 
 def plan_inputs(db: Session, recal_id: int) -> PlanInputs | None:
@@ -84,6 +99,11 @@ def plan_inputs(db: Session, recal_id: int) -> PlanInputs | None:
     try:
         if rod is None or fixture is None:
             raise ValueError("the cell needs a current rod and fixture")
+        adaptive = recal.plan if is_adaptive(recal) else None
+        session = None
+        if adaptive is not None and recal.step and recal.session_id is not None:
+            ms = db.get(MeasurementSession, recal.session_id)
+            session = export(db, ms) if ms is not None else None
         return PlanInputs(
             recal.id,
             recal.attempt,
@@ -92,14 +112,48 @@ def plan_inputs(db: Session, recal_id: int) -> PlanInputs | None:
             kinematics.planning_cell(fixture, kinematics.best_T_base_W(fixture, active)),
             fixture.home_position,
             recal.n_configurations,
+            adaptive,
+            recal.step,
+            session,
         )
     except Exception as exc:
         fail(db, recal, S.PLANNING, f"cannot plan: {reason_of(exc)}")
         return None
 
 
+_POOLS: dict[str, Pool] = {}
+"""Pools by their inputs (the pool is deterministic; an adaptive plan needs it after every
+batch, and generating it takes seconds). Another process generates the same pool again."""
+
+
+def _pool(inputs: PlanInputs) -> Pool:
+    robot, rod, cell = inputs.robot, inputs.rod, inputs.cell
+    parts = (rod.tcp_mdh(robot.mdh), robot.joint_limits_rad, cell.T_base_W, cell.fixture_W_mm)
+    raw = b"".join(np.ascontiguousarray(a, dtype=float).tobytes() for a in parts)
+    key = hashlib.sha1(raw).hexdigest()
+    if key not in _POOLS:
+        while len(_POOLS) >= 4:
+            _POOLS.pop(next(iter(_POOLS)))
+        _POOLS[key] = generate_pool(robot, rod, cell)
+    return _POOLS[key]
+
+
 def plan(inputs: PlanInputs) -> dict[str, Any] | Failed:
-    """DETMAX over the pool (multical.plan/1), or why not."""
+    """DETMAX over the pool (multical.plan/1), or the adaptive plan's next batch or stop
+    (multical.adaptive/1), or why not."""
+    if inputs.adaptive is not None:
+        try:
+            return advance_plan(
+                inputs.adaptive,
+                inputs.done,
+                inputs.robot,
+                inputs.rod,
+                inputs.cell,
+                inputs.session,
+                pool=_pool(inputs),
+            )
+        except Exception as exc:
+            return Failed(f"adaptive planning failed: {reason_of(exc)}")
     try:
         return make_plan(
             inputs.robot,
@@ -113,12 +167,17 @@ def plan(inputs: PlanInputs) -> dict[str, Any] | Failed:
         return Failed(f"planning failed: {reason_of(exc)}")
 
 
-def store_plan(db: Session, inputs: PlanInputs, outcome: dict[str, Any] | Failed) -> None:
+def store_plan(
+    db: Session, inputs: PlanInputs, outcome: dict[str, Any] | Failed, queue: Queue | None = None
+) -> None:
     recal = repository.find(db, inputs.recal_id)
     if recal is None or recal.attempt != inputs.attempt:
         return
     if isinstance(outcome, Failed):
         fail(db, recal, S.PLANNING, outcome.reason)
+        return
+    if inputs.adaptive is not None:
+        store_batch(db, queue, inputs, outcome)
         return
     repository.compare_and_set(
         db,
@@ -131,6 +190,30 @@ def store_plan(db: Session, inputs: PlanInputs, outcome: dict[str, Any] | Failed
     )
 
 
+def store_batch(db: Session, queue: Queue | None, inputs: PlanInputs, doc: dict[str, Any]) -> None:
+    """The adaptive plan's outcome: stopped -> ``solving``; the next batch at the mounted
+    position -> ``measuring`` (its job handed to the gateway at once); elsewhere ->
+    ``awaiting_mount``."""
+    recal = repository.find(db, inputs.recal_id)
+    assert recal is not None
+    if doc["stopped"] is not None:
+        if repository.compare_and_set(db, recal, S.PLANNING, state=S.SOLVING, plan=doc):
+            after_commit(db, queue, SOLVE_TASK, recal.id)
+        return
+    batch = doc["positions"][-1]
+    order = [int(b["position"]) for b in doc["positions"]]
+    mounted = order[-2] if inputs.done and len(order) >= 2 else None
+    if batch["position"] == mounted:
+        if repository.compare_and_set(
+            db, recal, S.PLANNING, state=S.MEASURING, plan=doc, position_order=order
+        ):
+            position_job(db, recal, batch["position"], batch["targets"], recal.created_by_id)
+        return
+    repository.compare_and_set(
+        db, recal, S.PLANNING, state=S.AWAITING_MOUNT, plan=doc, position_order=order
+    )
+
+
 # -- identification -------------------------------------------------------------------------
 
 
@@ -139,6 +222,7 @@ class SolveInputs:
     recal_id: int
     attempt: int
     session: dict[str, Any]  # multical.session/1
+    weighted: bool = False  # the adaptive policy: the noise model its prediction assumed
 
 
 @dataclass(frozen=True)
@@ -154,13 +238,15 @@ def solve_inputs(db: Session, recal_id: int) -> SolveInputs | None:
         return None
     ms = db.get(MeasurementSession, recal.session_id)
     assert ms is not None
-    return SolveInputs(recal.id, recal.attempt, export(db, ms))
+    return SolveInputs(recal.id, recal.attempt, export(db, ms), is_adaptive(recal))
 
 
 def solve(inputs: SolveInputs) -> Solved | Failed:
-    """Identify from all positions' readings."""
+    """Identify from all positions' readings (weighted by the device's noise model for an
+    adaptive recalibration: its predictions assume that identification)."""
     try:
-        result = calibrate(inputs.session)
+        noise = DeviceNoise().noise_model() if inputs.weighted else None
+        result = calibrate(inputs.session, noise=noise)
         doc = result.to_dict()
     except Exception as exc:
         return Failed(f"identification failed: {reason_of(exc)}")

@@ -30,9 +30,19 @@ def create(
     body: RecalibrationCreate, db: SessionDep, user: CurrentOperator, queue: QueueDep
 ) -> RecalibrationOut:
     """Plan a recalibration (DETMAX over the pool, on the task queue); it then waits for the
-    operator to mount the device at each position in turn."""
+    operator to mount the device at each position in turn. ``policy: adaptive`` plans batch
+    by batch and stops when the predicted error reaches the target (or the budget)."""
     robot = get_robot(db, body.robot_id, "body.robot_id")
-    return service.describe(db, service.propose(db, queue, robot, body.n_configurations, user))
+    recal = service.propose(
+        db,
+        queue,
+        robot,
+        body.n_configurations,
+        user,
+        policy=body.policy,
+        target_mm=body.target_mm,
+    )
+    return service.describe(db, recal)
 
 
 @router.get("/recalibrations", response_model=Page[RecalibrationOut])

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import datetime as dt
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import Field
 
@@ -15,7 +15,23 @@ from app.schemas import ORM, BodyId, Strict
 class RecalibrationCreate(Strict):
     robot_id: BodyId
     n_configurations: int | None = Field(
-        None, ge=10, le=200, description="configurations over the five positions (default: robot's)"
+        None,
+        ge=10,
+        le=200,
+        description="configurations over the five positions (default: robot's); with the "
+        "adaptive policy the budget: at most this many",
+    )
+    policy: Literal["fixed", "adaptive"] = Field(
+        "fixed",
+        description="fixed: the DETMAX plan of n_configurations; adaptive: batches until the "
+        "predicted mean TCP error over the workspace reaches target_mm (or the budget)",
+    )
+    target_mm: float | None = Field(
+        None,
+        gt=0,
+        le=5,
+        description="adaptive: the predicted mean TCP error to stop at, mm (default: the "
+        "robot's warning level / 5)",
     )
 
 
@@ -42,6 +58,35 @@ class RecalibrationProgress(ORM):
     readings_expected: int
 
 
+class AdaptiveBatchOut(ORM):
+    """The prediction after one measured batch (with everything measured up to it)."""
+
+    batch: int
+    position: int = Field(description="where the batch was measured (1-based)")
+    n_configurations: int = Field(description="configurations measured so far")
+    positions_used: int
+    predicted_mean_mm: float = Field(description="predicted mean TCP error over the workspace")
+    predicted_p95_mm: float
+    one_calibration_p90_mm: float = Field(
+        description="90th percentile of one calibration's mean error (the spread to expect)"
+    )
+    noise_scale: float = Field(description="chi-square scale of the noise model (>= 1)")
+    residual_rms_mm: float | None = Field(description="identification residual (3+ positions)")
+
+
+class AdaptiveOut(ORM):
+    target_mm: float
+    target_source: str
+    budget: int = Field(description="at most this many configurations")
+    batches_planned: int
+    configurations_planned: int
+    history: list[AdaptiveBatchOut]
+    stopped: bool
+    stop_reason: str | None
+    target_reached: bool | None = Field(description="once stopped: did the prediction reach it")
+    outcome: str | None = Field(description="the stop in plain words")
+
+
 class RecalibrationOut(ORM):
     id: int
     cell_id: int
@@ -60,6 +105,8 @@ class RecalibrationOut(ORM):
     validation: dict[str, Any] | None
     verdict: VerdictOut | None = Field(description="once the candidate is validated")
     estimated_cell_time_min: float | None
+    policy: Literal["fixed", "adaptive"]
+    adaptive: AdaptiveOut | None = Field(description="the adaptive policy's progress")
     alarm_id: int | None = Field(description="the alarm that proposed this recalibration")
     reason: str | None
     failure_reason: str | None

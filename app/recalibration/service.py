@@ -11,6 +11,19 @@
 The plan comes from the planner (DETMAX over the pool, ordered for cell time) with the home
 position moved last, so the device ends where the checks run: the validation check measures
 the candidate's check targets there, and its readings become the check baseline on approval.
+
+The adaptive policy (``policy="adaptive"``: :mod:`multical.planning.adaptive`) plans one batch
+at a time, and ``position_order`` / ``step`` count batches (a position may have several):
+
+    planning ──> awaiting_mount(p) ──> measuring(p) ──(batch done)──> planning (predict; next?)
+      ──> measuring(p) (the next batch at the mounted position: no mount)
+        | awaiting_mount(q) (the next batch elsewhere)
+        | solving (the prediction reached the target, or the budget is spent: ``stopped``)
+
+The target is the robot's warning level / ``WARNING_TARGET_FACTOR`` unless the operator sets
+one; the budget is ``n_configurations``; the home position is mounted last (the validation
+check runs there). Stopping on the budget says so (``target_reached`` false); either way the
+candidate is validated and goes through the approval gate as any other.
 Every state lives in the ``recalibrations`` row; every transition below is a compare-and-set
 on (state, attempt) (:func:`app.recalibration.repository.compare_and_set`), so a task that
 runs twice after a crash changes nothing the second time, and the recovery sweep can simply
@@ -24,6 +37,7 @@ the dashboard's first render alike (:func:`describe`).
 from __future__ import annotations
 
 import logging
+from typing import Any
 
 from sqlalchemy.orm import Session
 
@@ -49,10 +63,22 @@ from app.models.jobs import (
 from app.monitoring import service as monitoring
 from app.queue import Queue, after_commit
 from app.recalibration import repository
-from app.recalibration.schemas import RecalibrationOut, RecalibrationProgress, VerdictOut
+from app.recalibration.schemas import (
+    AdaptiveBatchOut,
+    AdaptiveOut,
+    RecalibrationOut,
+    RecalibrationProgress,
+    VerdictOut,
+)
 from app.robots import gate, kinematics
 from app.robots import service as robots
 from app.sessions.service import new_gateway_session
+from multical.planning.adaptive import (
+    ADAPTIVE_FORMAT,
+    WARNING_TARGET_FACTOR,
+    new_adaptive_plan,
+    target_from_warning,
+)
 
 log = logging.getLogger("multical.recalibration")
 
@@ -80,8 +106,12 @@ def propose(
     actor: User | None,
     *,
     alarm_id: int | None = None,
+    policy: str = "fixed",
+    target_mm: float | None = None,
 ) -> Recalibration:
-    """A new recalibration of ``robot``, planned on the task queue."""
+    """A new recalibration of ``robot``, planned on the task queue. policy : ``fixed`` (the
+    DETMAX plan of ``n_configurations``) or ``adaptive`` (batches until the predicted error
+    reaches ``target_mm``, default the warning level / 5, at most ``n_configurations``)."""
     running = repository.open_for_robot(db, robot.id)
     if running is not None:
         raise ProblemError(
@@ -98,12 +128,23 @@ def propose(
         raise ProblemError(409, "the cell has no current fixture", field="body.robot_id")
     active = robots.active_version(db, robot.id)
     kinematics.best_T_base_W(fixture, active)  # 409 if the device frame is unknown
+    n = n_configurations or robot.recalibration_n
+    plan = None
+    if policy == "adaptive":
+        source = (
+            "set by the operator"
+            if target_mm is not None
+            else f"warning level {robot.warning_level_mm:.3f} mm / {WARNING_TARGET_FACTOR:g}"
+        )
+        target = target_mm if target_mm is not None else target_from_warning(robot.warning_level_mm)
+        plan = new_adaptive_plan(target, n, target_source=source, end_at=fixture.home_position)
     ms = new_gateway_session(db, cell, "calibration", actor.id if actor else None)
     recal = Recalibration(
         cell_id=cell.id,
         robot_id=robot.id,
         state=S.PLANNING,
-        n_configurations=n_configurations or robot.recalibration_n,
+        plan=plan,
+        n_configurations=n,
         session_id=ms.id,
         previous_version_id=active.id if active else None,
         alarm_id=alarm_id,
@@ -133,6 +174,11 @@ def propose_for_alarm(
 # -- the operator's and the gateway's transitions -------------------------------------------
 
 
+def is_adaptive(recal: Recalibration) -> bool:
+    """Planned batch by batch (module doc)."""
+    return (recal.plan or {}).get("format") == ADAPTIVE_FORMAT
+
+
 def current_position(recal: Recalibration) -> int | None:
     """The position to mount (or being measured), while positions remain."""
     order = list(recal.position_order or [])
@@ -156,7 +202,23 @@ def confirm_mount(db: Session, recal: Recalibration, position: int, actor: User 
             field="body.position",
         )
     assert recal.plan is not None
-    targets = next(p["targets"] for p in recal.plan["positions"] if p["position"] == position)
+    if is_adaptive(recal):  # this batch's targets
+        targets = recal.plan["positions"][recal.step]["targets"]
+    else:
+        targets = next(p["targets"] for p in recal.plan["positions"] if p["position"] == position)
+    if not repository.compare_and_set(db, recal, S.AWAITING_MOUNT, state=S.MEASURING):
+        raise _conflict()
+    return position_job(db, recal, position, targets, actor.id if actor else None)
+
+
+def position_job(
+    db: Session,
+    recal: Recalibration,
+    position: int,
+    targets: list[dict[str, Any]],
+    created_by_id: int | None,
+) -> Job:
+    """The gateway job measuring ``targets`` at ``position`` for the recalibration."""
     job = Job(
         cell_id=recal.cell_id,
         robot_id=recal.robot_id,
@@ -166,7 +228,7 @@ def confirm_mount(db: Session, recal: Recalibration, position: int, actor: User 
         position=position,
         session_id=recal.session_id,
         recalibration_id=recal.id,
-        created_by_id=actor.id if actor else None,
+        created_by_id=created_by_id,
     )
     db.add(job)
     db.flush()
@@ -174,8 +236,6 @@ def confirm_mount(db: Session, recal: Recalibration, position: int, actor: User 
         JobTarget(job_id=job.id, seq=i, position=position, joints_deg=t["joints_deg"])
         for i, t in enumerate(targets)
     )
-    if not repository.compare_and_set(db, recal, S.AWAITING_MOUNT, state=S.MEASURING):
-        raise _conflict()
     return job
 
 
@@ -191,6 +251,10 @@ def job_completed(db: Session, queue: Queue | None, job: Job) -> None:
     if recal.state != S.MEASURING or current_position(recal) != job.position:
         return
     step = recal.step + 1
+    if is_adaptive(recal):  # predict, then the next batch or the stop (the plan task)
+        if repository.compare_and_set(db, recal, S.MEASURING, state=S.PLANNING, step=step):
+            after_commit(db, queue, PLAN_TASK, recal.id)
+        return
     if step < len(recal.position_order):
         repository.compare_and_set(db, recal, S.MEASURING, state=S.AWAITING_MOUNT, step=step)
     elif repository.compare_and_set(db, recal, S.MEASURING, state=S.SOLVING, step=step):
@@ -305,8 +369,14 @@ def supersede_others(db: Session, version: ParameterVersion) -> list[int]:
 def next_action(recal: Recalibration) -> str:
     """The operator's next step, in plain words (the API's ``next_action`` and the page)."""
     s, pos = recal.state, current_position(recal)
+    planning = "Planning the measurement configurations; nothing to do yet."
+    if s == S.PLANNING and recal.step:
+        planning = (
+            f"Predicting the accuracy after batch {recal.step} and choosing the next "
+            "configurations; nothing to do yet."
+        )
     text = {
-        S.PLANNING: "Planning the measurement configurations; nothing to do yet.",
+        S.PLANNING: planning,
         S.AWAITING_MOUNT: f"Mount the device at position {pos}, then press Continue.",
         S.MEASURING: f"The robot is measuring at position {pos}; keep the cell clear "
         "(the robot must be idle).",
@@ -325,6 +395,9 @@ def next_action(recal: Recalibration) -> str:
 def positions_progress(recal: Recalibration) -> dict[str, int]:
     """Positions done of positions planned (no query: for lists)."""
     order = list(recal.position_order or [])
+    if is_adaptive(recal):  # batches: count the distinct positions
+        done = len(set(order[: recal.step]))
+        return {"positions_done": done, "positions_total": len(set(order))}
     return {"positions_done": min(recal.step, len(order)), "positions_total": len(order)}
 
 
@@ -349,6 +422,45 @@ def verdict_of(db: Session, recal: Recalibration) -> gate.Verdict | None:
     return gate.judge_validation(robot, recal.validation)
 
 
+def adaptive_of(recal: Recalibration) -> AdaptiveOut | None:
+    """The adaptive policy's target, stop and predicted error batch by batch (None: fixed)."""
+    if not is_adaptive(recal):
+        return None
+    doc = recal.plan or {}
+    batches = doc.get("positions", [])
+    history = [
+        AdaptiveBatchOut(batch=i + 1, position=int(batches[i]["position"]), **h)
+        for i, h in enumerate(doc.get("history", []))
+    ]
+    stopped = doc.get("stopped")
+    target = float(doc["target_mm"])
+    if stopped is None:
+        outcome = None
+    elif stopped["target_reached"]:
+        outcome = (
+            f"Stopped after {stopped['n_configurations']} configurations: the predicted mean "
+            f"error {history[-1].predicted_mean_mm:.4f} mm reached the target {target:.4f} mm."
+        )
+    else:
+        last = f" ({history[-1].predicted_mean_mm:.4f} mm predicted)" if history else ""
+        outcome = (
+            f"Stopped without reaching the target {target:.4f} mm{last}: {stopped['reason']}. "
+            "The candidate is still validated and judged by the approval gate."
+        )
+    return AdaptiveOut(
+        target_mm=target,
+        target_source=doc["target_source"],
+        budget=int(doc["budget"]),
+        batches_planned=len(batches),
+        configurations_planned=sum(len(b["targets"]) for b in batches),
+        history=history,
+        stopped=stopped is not None,
+        stop_reason=None if stopped is None else stopped["reason"],
+        target_reached=None if stopped is None else bool(stopped["target_reached"]),
+        outcome=outcome,
+    )
+
+
 def describe(db: Session, recal: Recalibration, readings: int | None = None) -> RecalibrationOut:
     """The recalibration as the API and the job page show it."""
     v = verdict_of(db, recal)
@@ -370,6 +482,8 @@ def describe(db: Session, recal: Recalibration, readings: int | None = None) -> 
         validation=recal.validation,
         verdict=VerdictOut(**v.as_dict()) if v is not None else None,
         estimated_cell_time_min=(recal.plan or {}).get("estimated_cell_time_min"),
+        policy="adaptive" if is_adaptive(recal) else "fixed",
+        adaptive=adaptive_of(recal),
         alarm_id=recal.alarm_id,
         reason=recal.reason,
         failure_reason=recal.reason if recal.state == S.FAILED else None,

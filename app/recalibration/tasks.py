@@ -16,12 +16,13 @@ from app.recalibration.service import PLAN_TASK, SOLVE_TASK, VALIDATE_TASK
 
 @task(PLAN_TASK, retries=1, retry_delay_s=2.0)
 def plan_recalibration(ctx: TaskContext, recal_id: int) -> None:
+    """The plan, or (adaptive) after each batch the prediction and the next batch or stop."""
     with unit_of_work(ctx.database) as db:
         inputs = compute.plan_inputs(db, recal_id)
     if inputs is not None:
         outcome = compute.plan(inputs)
         with unit_of_work(ctx.database) as db:
-            compute.store_plan(db, inputs, outcome)
+            compute.store_plan(db, inputs, outcome, ctx.queue)
 
 
 @task(SOLVE_TASK, retries=1, retry_delay_s=2.0)

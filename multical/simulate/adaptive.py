@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 from multical.identify.calibrate import calibrate
 from multical.identify.result import CalibrationResult
 from multical.measurement.session import Session
-from multical.planning.adaptive import next_batch
+from multical.planning.adaptive import next_batch, noise_scale_of
 from multical.planning.pool import Pool
 from multical.planning.taskspace import DeviceNoise, TaskDesign
 
@@ -100,9 +100,7 @@ def run_adaptive(
         rows = np.asarray(run.rows, dtype=np.int64)
         if len(set(run.positions)) >= min_positions:
             run.result = calibrate(subset(pool_session, rows), noise=model)
-            dof = 3 * len(rows) - run.result.rank
-            if dof > 0:
-                run.noise_scale = max(1.0, float(np.sqrt(2.0 * run.result.cost / dof)))
+            run.noise_scale = noise_scale_of(run.result)
         assert step.predicted_after_mm is not None
         run.history.append((len(rows), step.predicted_after_mm[0]))
     rows = np.asarray(run.rows, dtype=np.int64)

@@ -1,0 +1,74 @@
+"""The adaptive policy on the recalibration API (in process): its target (the robot's warning
+level / 5 unless the operator sets one), its budget, and what it refuses. The run itself, end
+to end against a virtual cell, is tests/app/test_adaptive_recalibration.py (slow)."""
+
+from __future__ import annotations
+
+import pytest
+from apphelp import assert_problem
+from conftest import World
+from fastapi.testclient import TestClient
+from sqlalchemy.orm import Session
+
+from app.recalibration import repository
+from app.recalibration import service as recalibration
+from app.robots import service as robots
+
+
+@pytest.fixture
+def placed(world: World, db: Session) -> World:
+    fixture = robots.current_fixture(db, world.cells["A"].id)
+    assert fixture is not None
+    fixture.base_origin_mm, fixture.base_yaw_deg = [600.0, -100.0, -200.0], 0.0
+    db.commit()
+    return world
+
+
+def test_the_default_target_is_the_warning_level_over_five(
+    client: TestClient, placed: World, db: Session
+) -> None:
+    robot = placed.robots["A"]
+    body = {"robot_id": robot.id, "policy": "adaptive", "n_configurations": 24}
+    r = client.post("/api/v1/recalibrations", json=body, headers=placed.auth("operator"))
+    assert r.status_code == 201, r.text
+    out = r.json()
+    assert out["policy"] == "adaptive" and out["state"] == "planning"
+    a = out["adaptive"]
+    assert a["target_mm"] == pytest.approx(robot.warning_level_mm / 5)
+    assert a["target_source"] == f"warning level {robot.warning_level_mm:.3f} mm / 5"
+    assert a["budget"] == 24 and a["history"] == [] and a["stopped"] is False
+    recal = repository.get(db, out["id"])
+    assert recalibration.is_adaptive(recal)
+    assert recal.plan is not None and recal.plan["end_at"] == 1  # the home position, last
+
+
+def test_an_operator_target_and_the_fixed_default(
+    client: TestClient, placed: World, db: Session
+) -> None:
+    robot = placed.robots["A"]
+    body = {"robot_id": robot.id, "policy": "adaptive", "target_mm": 0.045}
+    out = client.post("/api/v1/recalibrations", json=body, headers=placed.auth("operator")).json()
+    assert out["adaptive"]["target_mm"] == 0.045
+    assert out["adaptive"]["target_source"] == "set by the operator"
+    assert out["adaptive"]["budget"] == robot.recalibration_n
+    client.post(
+        f"/api/v1/recalibrations/{out['id']}/cancel",
+        json={"reason": "test"},
+        headers=placed.auth("operator"),
+    )
+    fixed = client.post(
+        "/api/v1/recalibrations", json={"robot_id": robot.id}, headers=placed.auth("operator")
+    ).json()
+    assert fixed["policy"] == "fixed" and fixed["adaptive"] is None
+
+
+@pytest.mark.parametrize(
+    ("extra", "field"),
+    [({"target_mm": 0}, "body.target_mm"), ({"policy": "greedy"}, "body.policy")],
+)
+def test_bad_adaptive_settings_name_the_field(
+    client: TestClient, placed: World, extra: dict[str, object], field: str
+) -> None:
+    body = {"robot_id": placed.robots["A"].id, "policy": "adaptive", **extra}
+    r = client.post("/api/v1/recalibrations", json=body, headers=placed.auth("operator"))
+    assert_problem(r, 422, field)
