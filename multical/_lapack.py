@@ -56,7 +56,7 @@ def _load() -> Callable[..., Any]:
         return found
     from scipy.linalg.lapack import dposv as public
 
-    return public  # type: ignore[no-any-return]
+    return public
 
 
 dposv: Callable[..., Any] = _load()

@@ -21,8 +21,7 @@ def test_it_is_scipys_wrapper_not_the_fallback():
         [
             sys.executable,
             "-c",
-            "import sys; from multical._lapack import dposv; "
-            "print('scipy.linalg' in sys.modules)",
+            "import sys; from multical._lapack import dposv; print('scipy.linalg' in sys.modules)",
         ],
         capture_output=True,
         text=True,
