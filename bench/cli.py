@@ -7,7 +7,12 @@ interpreter and virtualenv from that directory (``python -m multical.cli`` puts 
 ``sys.path``, ahead of the editable install; checked before timing). Each round runs the four
 commands as fresh processes in a shuffled order; wall time per process (what a user waits)
 and its CPU time (user + sys, less sensitive to a busy machine) are recorded; ratios are
-taken per round. Same answer: both calibrate runs print the same report.
+taken per round. Same answer: every line of today's calibrate report is in ours, in order
+(ours adds lines since: the errors the structure leaves out).
+
+The children run with the caller's environment less ``PYTHONDONTWRITEBYTECODE`` (set on the
+machine these numbers come from), so that the warm-up writes both trees' ``.pyc`` files as any
+normal install has them; ``--no-bytecode`` keeps it (every run compiles every module).
 
 Goals (issue 15): ``--help`` < 0.3 s, ``calibrate`` < 0.5 s.
 
@@ -50,6 +55,10 @@ def today_tree() -> Path:
     return root
 
 
+ENV = {**os.environ, "PYTHONPATH": ""}
+ENV.pop("PYTHONDONTWRITEBYTECODE", None)
+
+
 def run(cwd: Path, args: list[str]) -> tuple[float, float, str]:
     """Wall seconds, CPU seconds (user + sys) and stdout of ``python -m multical.cli ARGS``."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -59,7 +68,7 @@ def run(cwd: Path, args: list[str]) -> tuple[float, float, str]:
         cwd=cwd,
         capture_output=True,
         text=True,
-        env={**os.environ, "PYTHONPATH": ""},
+        env=ENV,
         check=True,
     )
     wall = time.perf_counter() - t0
@@ -74,6 +83,16 @@ def which_multical(cwd: Path) -> Path:
         [sys.executable, "-c", code], cwd=cwd, capture_output=True, text=True, check=True
     )
     return Path(out.stdout.strip()).resolve()
+
+
+def added_lines(today: str, ours: str) -> int | None:
+    """How many lines ``ours`` adds to ``today`` if today's lines are all in it in order
+    (a subsequence), else None."""
+    mine = iter(ours.splitlines())
+    theirs = today.splitlines()
+    if not all(any(line == m for m in mine) for line in theirs):
+        return None
+    return len(ours.splitlines()) - len(theirs)
 
 
 def main(rounds: int = ROUNDS) -> dict[str, Any]:
@@ -105,8 +124,11 @@ def main(rounds: int = ROUNDS) -> dict[str, Any]:
         "cpu_s": {f"{t}/{c}": float(np.median(cpu[(t, c)])) for t, c in names},
         "wall_ratio": {c: ratio(wall, c) for c in COMMANDS},
         "cpu_ratio": {c: ratio(cpu, c) for c in COMMANDS},
-        "same_calibrate_output": outputs[("ours", "calibrate")] == outputs[("today", "calibrate")],
+        "same_calibrate_output": added_lines(
+            outputs[("today", "calibrate")], outputs[("ours", "calibrate")]
+        ),
         "loadavg": os.getloadavg(),
+        "bytecode": "PYTHONDONTWRITEBYTECODE" not in ENV,
         "targets_s": TARGET_S,
     }
 
@@ -114,7 +136,8 @@ def main(rounds: int = ROUNDS) -> dict[str, Any]:
 def print_report(res: dict[str, Any]) -> None:
     print(
         f"CLI start-up, {res['rounds']} interleaved rounds, today = {res['baseline_commit'][:9]}"
-        f" (load average at the end {res['loadavg'][0]:.1f})"
+        f" (load average at the end {res['loadavg'][0]:.1f}; .pyc files "
+        f"{'written and used' if res['bytecode'] else 'not written'})"
     )
     for key in res["wall_s"]:
         print(f"  {key:16s} wall {res['wall_s'][key]:6.3f} s   cpu {res['cpu_s'][key]:6.3f} s")
@@ -123,10 +146,18 @@ def print_report(res: dict[str, Any]) -> None:
             f"  {cmd}: today / ours, wall {fmt_ratio(res['wall_ratio'][cmd])}, "
             f"cpu {fmt_ratio(res['cpu_ratio'][cmd])} (goal < {res['targets_s'][cmd]} s)"
         )
-    print(f"  calibrate prints the same report as today's: {res['same_calibrate_output']}")
+    added = res["same_calibrate_output"]
+    print(
+        "  calibrate prints today's report: "
+        + ("no" if added is None else f"yes, every line, in order (and {added} more)")
+    )
 
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=ROUNDS)
-    print_report(main(ap.parse_args().rounds))
+    ap.add_argument("--no-bytecode", action="store_true", help="PYTHONDONTWRITEBYTECODE=1")
+    cli = ap.parse_args()
+    if cli.no_bytecode:
+        ENV["PYTHONDONTWRITEBYTECODE"] = "1"
+    print_report(main(cli.rounds))
