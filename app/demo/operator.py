@@ -88,6 +88,7 @@ def operate(
     # the actions done, by what they answered (recalibration, state, step, updated_at): each
     # is sent once; a refusal (4xx) is not repeated, only an answer lost on the way is
     done: set[tuple[Any, ...]] = set()
+    refused: set[int] = set()  # recalibrations whose approval the gate refused
     while not stop.is_set():
         action: tuple[Any, ...] | None = None
         try:
@@ -100,7 +101,7 @@ def operate(
                      {"position": r["current_position"]})  # fmt: skip
             elif state == "awaiting_approval" and seen not in done:
                 done.add(action := seen)
-                r = _decide(op, r, report)
+                r = _decide(op, r, report, refused)
             elif state in TERMINAL:
                 if state in APPROVED or state == "cancelled" or tried >= attempts:
                     return r
@@ -127,17 +128,22 @@ def operate(
     return r
 
 
-def _decide(op: httpx.Client, r: dict[str, Any], report: Callable[[str], None]) -> dict[str, Any]:
-    """Approve a candidate whose verdict passed (once); reject one that failed, or that the
-    gate refused, with the numbers as the reason."""
+def _decide(
+    op: httpx.Client, r: dict[str, Any], report: Callable[[str], None], refused: set[int]
+) -> dict[str, Any]:
+    """Approve a candidate whose verdict passed (once: never after a refusal); reject one that
+    failed, or that the gate refused, with the numbers as the reason."""
     rid = r["id"]
     base = f"/api/v1/recalibrations/{rid}"
     v = r.get("verdict") or {}
-    if v.get("passed"):
+    if rid in refused:
+        reason = "the approval was refused; measuring again"
+    elif v.get("passed"):
         report(f"operator: approving recalibration {rid}: {verdict_line(r)}")
         try:
             return _act(op, f"{base}/approve")
         except Refused as exc:
+            refused.add(rid)
             reason = f"the approval was refused: {exc.detail}"
     else:
         reason = f"validation failed, measuring again: {verdict_line(r)}"

@@ -12,6 +12,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -149,5 +150,40 @@ def login(page: Any, username: str = ADMIN, password: str = PASSWORD, next_path:
 def shot(page: Any, name: str) -> Path:
     IMG_DIR.mkdir(parents=True, exist_ok=True)
     path = IMG_DIR / f"{name}.png"
+    dismiss_viewer_notices(page)
     page.screenshot(path=str(path))
     return path
+
+
+def dismiss_viewer_notices(page: Any) -> None:
+    """Close the 3D view's notices before a picture: headless chromium renders WebGL in
+    software, and viser says so in a toast that stays ("Software WebGL rendering detected"),
+    covering part of the scene. What a person with a GPU does not see."""
+    closed = 0
+    for frame in page.frames:
+        if "/viser/" not in frame.url:
+            continue
+        buttons = frame.locator(".mantine-Notification-root button")
+        for i in range(buttons.count()):
+            try:
+                buttons.nth(i).click(timeout=2000)
+                closed += 1
+            except Exception:  # gone meanwhile (closed, or the view reconnected)
+                pass
+    if closed:
+        page.wait_for_timeout(600)  # the toast's closing animation
+
+
+def settle_viewer(page: Any, robot_id: int, timeout_s: float = 300.0) -> None:
+    """Until the page's embedded 3D view of ``robot_id`` has drawn its scene (the viewer lists
+    it with its nodes, GET /api/v1/viewer/scene, this browser's login), then a moment for the
+    frames to render: for a picture of the page with its 3D view, not a synchronisation."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        r = page.request.get("/api/v1/viewer/scene")
+        views = r.json().get("clients", []) if r.ok else []
+        if any(v["robot_id"] == robot_id and v["nodes"] for v in views):
+            page.wait_for_timeout(1500)
+            return
+        page.wait_for_timeout(1000)
+    raise AssertionError(f"the 3D view of robot {robot_id} drew nothing in {timeout_s} s")

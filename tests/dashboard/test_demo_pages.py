@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from dashhelp import shot
+from dashhelp import settle_viewer, shot
 from demohelp import demo, login, wait
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]  # about 6 min on two busy cores
@@ -53,7 +53,7 @@ def test_the_demo_robot_page_shows_days_of_checks(browser: Any, tmp_path: Path) 
             assert chart.locator("polyline.line-device").count() == 1
             assert chart.locator("circle.pt title").count() >= 12  # exact values on hover
             assert "mm/day" in page.locator("#forecast").inner_text()
-            chart.scroll_into_view_if_needed()
+            settle_viewer(page, robot["id"])
             shot(page, "robot")
             page.goto("/alarms?state=all")
             shot(page, "alarms-demo")

@@ -48,7 +48,7 @@ def _run(coro: Any) -> Any:
         return pool.submit(asyncio.run, coro).result()
 
 
-def _wait(what: str, probe: Callable[[], Any], timeout_s: float = 60.0) -> Any:
+def _wait(what: str, probe: Callable[[], Any], timeout_s: float = 300.0) -> Any:
     """Poll ``probe`` until it returns something truthy (state, not time: the timeout only
     bounds a failure)."""
     import time
