@@ -18,13 +18,14 @@ ARGS ?=
 demo: setup
 	$(BIN)/multical demo --auto-operator $(ARGS)
 
-## lint: ruff (lint + format check), mypy on the packages and bench/, the import contracts (.importlinter)
+## lint: ruff (lint + format check), mypy on the packages, bench/ and tests/, the import contracts (.importlinter)
 lint: setup
 	$(BIN)/ruff check multical app tests bench
 	$(BIN)/ruff format --check multical app tests bench
 	$(BIN)/mypy
 	$(BIN)/mypy -p app
 	$(BIN)/mypy --config-file bench/mypy.ini bench
+	$(BIN)/mypy --config-file tests/mypy.ini tests
 	$(BIN)/lint-imports
 
 ## test: lint, then every test but the `slow` ones (CI runs this, then test-slow: .ci/run)

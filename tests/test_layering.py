@@ -15,11 +15,12 @@ def test_no_service_imports_in_the_library_source():
     offenders = []
     for path in PACKAGE.rglob("*.py"):
         for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
-            names = []
             if isinstance(node, ast.Import):
                 names = [a.name for a in node.names]
             elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
                 names = [node.module]
+            else:
+                continue
             offenders += [
                 f"{path}:{node.lineno} {n}" for n in names if n.split(".")[0] in FORBIDDEN
             ]

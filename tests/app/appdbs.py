@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 from sqlalchemy import create_engine, text
-from sqlalchemy.engine import make_url
+from sqlalchemy.engine import Engine, make_url
 
 PG_URL = os.environ.get(
     "MULTICAL_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test"
@@ -17,7 +17,7 @@ PG_URL = os.environ.get(
 BACKENDS = ("sqlite", "postgresql")
 
 
-def _admin_engine():  # type: ignore[no-untyped-def]
+def _admin_engine() -> Engine:
     return create_engine(PG_URL, isolation_level="AUTOCOMMIT", pool_size=1)
 
 

@@ -26,6 +26,7 @@ from livehelp import ROLES, LiveWorld, database
 from schemathesis import GenerationMode
 from schemathesis.checks import not_a_server_error
 from schemathesis.core.failures import FailureGroup
+from schemathesis.core.result import Err
 from schemathesis.specs.openapi.checks import (
     content_type_conformance,
     response_headers_conformance,
@@ -110,7 +111,11 @@ def fuzz(
     """``callers``: (name, make headers) in order; the headers are made again when the
     caller's credential stopped working (the admin's fuzzing may revoke or demote it)."""
     schema = schemathesis.openapi.from_url(base_url + "/openapi.json")
-    operations = [op.ok() for op in schema.get_all_operations()]
+    operations = []
+    for found in schema.get_all_operations():
+        if isinstance(found, Err):  # a part of the schema schemathesis cannot read
+            raise found.err()
+        operations.append(found.ok())
     report = FuzzReport(operations=len(operations))
     for caller, make_headers in callers:
         headers = make_headers()

@@ -116,6 +116,7 @@ def test_a_failed_candidate_is_refused_unless_an_admin_overrides_with_a_reason(
     verdict = shown["verdict"]
     assert verdict["passed"] is False and verdict["basis"] == "validation"
     assert verdict["after_max_mm"] >= verdict["warning_mm"] == world.robots["A"].warning_level_mm
+    assert recal.validation is not None
     assert len(verdict["errors_after_mm"]) == len(recal.validation["targets_deg"])
     # the normal approval, by an operator or an admin without the override: 409 with numbers
     for who in ("operator", "admin"):
@@ -138,8 +139,8 @@ def test_a_failed_candidate_is_refused_unless_an_admin_overrides_with_a_reason(
         "body.reason",
     )
     db.expire_all()
-    assert db.get(ParameterVersion, recal.candidate_version_id).status == "candidate"
-    assert db.get(Recalibration, recal.id).state == RecalibrationState.AWAITING_APPROVAL
+    assert db.get_one(ParameterVersion, recal.candidate_version_id).status == "candidate"
+    assert db.get_one(Recalibration, recal.id).state == RecalibrationState.AWAITING_APPROVAL
     assert not _audit(db, "parameter_version.override")
     # the admin's override lands, with the reason and the numbers in the audit log
     r = client.post(f"{url}/approve", json=body, headers=world.auth("admin"))
@@ -148,7 +149,7 @@ def test_a_failed_candidate_is_refused_unless_an_admin_overrides_with_a_reason(
     assert out["state"] == "active" and out["decided_by"] == "admin"
     assert out["override_reason"] == body["reason"]
     db.expire_all()
-    assert db.get(ParameterVersion, recal.candidate_version_id).status == "active"
+    assert db.get_one(ParameterVersion, recal.candidate_version_id).status == "active"
     (entry,) = _audit(db, "parameter_version.override")
     assert entry.actor_user_id == world.users["admin"].id
     assert entry.entity_id == recal.candidate_version_id
@@ -170,6 +171,7 @@ def test_a_passing_candidate_is_approved_and_supersedes_the_active_recalibration
     assert r.status_code == 200 and r.json()["state"] == "active", r.text
     assert r.json()["decided_by"] == "operator" and r.json()["override_reason"] is None
     cs = monitoring.current_check_set(db, world.robots["A"].id)
+    assert first.validation is not None
     assert cs is not None and cs.id == first.validation["check_set_id"] and cs.baseline
     second = _at_validation(db, client, world, example, 0.0)
     r = client.post(f"/api/v1/recalibrations/{second.id}/approve", headers=world.auth("operator"))
@@ -323,7 +325,8 @@ def test_migration_0004_supersedes_active_recalibrations_whose_version_is_not(
         downgrade(url, "0003")  # the old schema: both say active, as they did
         upgrade(url)
         with engine.connect() as conn:
-            states = dict(conn.execute(text("SELECT id, state FROM recalibrations")).all())
+            rows = conn.execute(text("SELECT id, state FROM recalibrations")).all()
+            states: dict[int, str] = {id_: state for id_, state in rows}
         assert states == {ids[0]: "superseded", ids[1]: "active"}
     finally:
         engine.dispose()

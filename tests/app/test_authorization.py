@@ -4,6 +4,7 @@ health, metrics and the docs are open. A new route without an auth dependency fa
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 from apphelp import make_job
@@ -15,8 +16,12 @@ from app.auth import service as auth
 from app.deps import current_admin, current_operator, current_viewer, gateway_cell
 from app.main import OPEN_PATHS
 
-NEEDS = {current_viewer: "viewer", current_operator: "operator", current_admin: "admin"}
-NEEDS[gateway_cell] = "gateway"
+NEEDS: dict[Callable[..., Any], str] = {
+    current_viewer: "viewer",
+    current_operator: "operator",
+    current_admin: "admin",
+    gateway_cell: "gateway",
+}
 WRONG = {
     "viewer": ["A"],
     "operator": ["viewer", "A"],
@@ -32,7 +37,7 @@ def _requirement(route: APIRoute) -> str | None:
     while stack:
         dep = stack.pop()
         if dep.call in NEEDS:
-            found.add(NEEDS[dep.call])  # type: ignore[index]
+            found.add(NEEDS[dep.call])
         stack += dep.dependencies
     assert len(found) <= 1, (route.path, found)
     return found.pop() if found else None
@@ -43,6 +48,7 @@ def _routes(app: Any) -> list[tuple[str, str, Any]]:
     for ctx in iter_route_contexts(app.routes):
         for method in sorted(ctx.methods or ()):
             if method != "HEAD":
+                assert ctx.path is not None, ctx.route  # a route with methods has a path
                 out.append((method, ctx.path, ctx.route))
     return out
 

@@ -112,8 +112,8 @@ def test_fifty_gateways_at_once(backend: str, tmp_path: Path) -> None:
                 ).json()["n_readings"]
                 for o in offers
             ]
-        answers = sum(map(len, log.answers.values()))
-        print(f"{backend}: {answers} answers, {log.retries} retries, {log.busy} busy (503)")
+        n_answers = sum(map(len, log.answers.values()))
+        print(f"{backend}: {n_answers} answers, {log.retries} retries, {log.busy} busy (503)")
         assert not log.bad, log.bad[:5]
         keys = [key for plan in plans for key, _ in plan]
         all_ids: list[int] = []

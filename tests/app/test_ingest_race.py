@@ -22,6 +22,7 @@ from app.jobs.service import create as create_job
 from app.jobs.service import targets as job_targets
 from app.migrate import upgrade
 from app.models import Cell, Fixture, IngestBatch, Reading, Rod, utcnow
+from app.models.jobs import JobState
 from app.robots.schemas import RobotCreate
 from app.robots.service import create_robot
 
@@ -39,7 +40,7 @@ def _arrange(database: Database) -> tuple[int, int, list[int]]:
             cell_id=cell.id, targets=[TargetIn(joints_deg=[k, 10, 80, 0, 30, 0]) for k in range(5)]
         )
         job = create_job(db, body, None)
-        job.state, job.dispatched_at = "running", utcnow()
+        job.state, job.dispatched_at = JobState.RUNNING, utcnow()
         db.flush()
         return cell.id, job.id, [t.id for t in job_targets(db, job.id)]
 

@@ -115,8 +115,8 @@ def test_every_datetime_the_api_takes_needs_its_zone(client: TestClient) -> None
         assert mine and mine[0]["type"] == "timezone_aware", (name, prop, mine)
 
 
-def _subclasses(base: type) -> list[type]:
-    out: list[type] = []
+def _subclasses(base: type[BaseModel]) -> list[type[BaseModel]]:
+    out: list[type[BaseModel]] = []
     for sub in base.__subclasses__():
         out += [sub, *_subclasses(sub)]
     return out
@@ -139,7 +139,7 @@ def test_a_non_ascii_idempotency_key_is_refused_clearly(client: TestClient, worl
         (b"authorization", world.auth("A")["Authorization"].encode()),
         (b"idempotency-key", "lot-\u00e9t\u00e9-\u2713".encode()),
     ]
-    r = client.post(url, json=readings_for(offer), headers=headers)  # type: ignore[arg-type]
+    r = client.post(url, json=readings_for(offer), headers=headers)
     problem = assert_problem(r, 422, "header.Idempotency-Key")
     assert "ASCII" in problem["detail"]
     ok = _post(client, world, offer, readings_for(offer), "lot-2026-\u0041")

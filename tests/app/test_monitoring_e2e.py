@@ -30,7 +30,12 @@ WARNING_MM, ALARM_MM = 0.3, 0.5
 # how long to wait for a state before calling the test hung: generous, since with every core
 # busy (make test-under-load) a simulated cycle costs many wall seconds of HTTP
 DEADLINE_S = 900.0
-FAST = {"time_scale": 1200.0, "production_s": 600.0, "intermission_s": 240.0, "poll_s": 20.0}
+FAST: dict[str, Any] = {
+    "time_scale": 1200.0,
+    "production_s": 600.0,
+    "intermission_s": 240.0,
+    "poll_s": 20.0,
+}
 
 
 def _redis_url() -> str | None:

@@ -15,6 +15,7 @@ from sqlalchemy.orm import Session
 
 from app.alarms import service as alarms
 from app.models import Alarm, CheckSet, Job, JobTarget, ParameterVersion, Reading
+from app.models.jobs import JobPurpose, JobState
 from app.monitoring.service import evaluate_job, make_check_job
 from multical.identify.calibrate import calibrate
 from multical.simulate.session import SimulationNoise, simulate_session
@@ -37,11 +38,11 @@ def calibrated() -> tuple[dict[str, Any], np.ndarray, np.ndarray]:
 
 def _check(db: Session, world: World, cs: CheckSet, q: np.ndarray, d: np.ndarray) -> Any:
     robot, cell = world.robots["A"], world.cells["A"]
-    job = make_check_job(db, cell, robot, cs, "check")
+    job = make_check_job(db, cell, robot, cs, JobPurpose.CHECK)
     for target, qi, di in zip(job_targets(db, job), q, d, strict=True):
         db.add(Reading(session_id=job.session_id, job_id=job.id, target_id=target.id, position=1,
                        joints_deg=qi.tolist(), displacement_mm=di.tolist()))  # fmt: skip
-    job.state = "completed"
+    job.state = JobState.COMPLETED
     db.flush()
     return evaluate_job(db, job, test_settings(""))
 

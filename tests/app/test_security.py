@@ -95,7 +95,7 @@ def test_a_known_address_keeps_its_own_pair_limit() -> None:
 
 
 def test_the_store_is_the_queues_redis_when_there_is_one() -> None:
-    base = {"environment": "test", "secret_key": "test-secret-0123456789abcdef"}
+    base: dict[str, Any] = {"environment": "test", "secret_key": "test-secret-0123456789abcdef"}
     assert storage_url(Settings(**base)) == "memory://"
     redis = "redis://127.0.0.1:6379/12"
     assert storage_url(Settings(**base, queue_url=redis)) == redis

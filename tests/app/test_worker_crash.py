@@ -41,7 +41,12 @@ from app.queue import TICK_LOCK, Queue
 from app.settings import Settings
 from multical.cell.virtual import CellConfig
 
-FAST = {"time_scale": 1200.0, "production_s": 600.0, "intermission_s": 240.0, "poll_s": 20.0}
+FAST: dict[str, Any] = {
+    "time_scale": 1200.0,
+    "production_s": 600.0,
+    "intermission_s": 240.0,
+    "poll_s": 20.0,
+}
 N_CONFIGURATIONS = 20  # per recalibration: 4 a position (the API's minimum is 10)
 MIN_KILLS, MAX_KILLS = 10, 16
 MIN_CHECKS = 15  # evaluated checks (not baselines) before the kills stop

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -63,7 +65,7 @@ def test_drift_grows_the_error_of_the_model_calibrated_at_the_start() -> None:
 
 def test_a_bump_offsets_every_reading_by_the_bump() -> None:
     bump = (0.25, -0.1, 0.05)
-    cfg = {"seed": 4, "sensor_sd_mm": 0.0}
+    cfg: dict[str, Any] = {"seed": 4, "sensor_sd_mm": 0.0}
     plain = VirtualCell(CellConfig(**cfg))
     bumped = VirtualCell(CellConfig(**cfg, bump_at_s=100.0, bump_mm=bump))
     q = _targets_deg(plain, 1, 5)

@@ -105,7 +105,8 @@ def test_a_weighted_calibration_does_load_scipy_stats(tmp_path):
 def test_a_listed_command_gets_its_modules_full_parser():
     """build_parser(name) registers that command from its module; the others stay stubs."""
     for name in COMMANDS:
-        sub = build_parser(name)._subparsers._group_actions[0]  # type: ignore[union-attr]
+        parser = build_parser(name)
+        (sub,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
         own = sub.choices[name]
         assert len(own._actions) > 1, f"{name}: only the listing's stub"
         others = [c for n, c in sub.choices.items() if COMMANDS[n][0] != COMMANDS[name][0]]

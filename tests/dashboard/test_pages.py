@@ -215,7 +215,7 @@ def test_times_render_in_the_browsers_zone(browser: Any, live: LiveServer, fleet
         t = page.locator("table.sessions time").first
         iso_utc = dt.datetime.fromisoformat(t.get_attribute("datetime"))
         berlin = iso_utc.astimezone(ZoneInfo("Europe/Berlin"))
-        assert t.inner_text() == berlin.strftime("%Y-%m-%d %H:%M:%S ") + berlin.tzname()
+        assert t.inner_text() == berlin.strftime("%Y-%m-%d %H:%M:%S %Z")
         assert t.get_attribute("title") == berlin.isoformat() + " (Europe/Berlin)"
         # a user may pin another zone: UTC, kept across pages
         page.get_by_label("Time zone").select_option("UTC")

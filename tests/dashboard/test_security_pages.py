@@ -161,10 +161,12 @@ def test_pages_work_under_the_policy(page: Any, fleet: Fleet, path: str) -> None
     fmt = {"robot": fleet.robots["cell-1"], "session": fleet.sessions["calibration"]}
     path = path.format(**fmt)
     outside: list[str] = []
-    page.context.route(
-        lambda url: urlsplit(url).hostname != "127.0.0.1",
-        lambda route: (outside.append(route.request.url), route.abort()),
-    )
+
+    def refuse(route: Any) -> None:
+        outside.append(route.request.url)
+        route.abort()
+
+    page.context.route(lambda url: urlsplit(url).hostname != "127.0.0.1", refuse)
     violations: list[str] = []
     page.on(
         "console",
@@ -180,10 +182,12 @@ def test_pages_work_under_the_policy(page: Any, fleet: Fleet, path: str) -> None
 def test_api_docs_are_served_offline(page: Any, fleet: Fleet) -> None:
     """/docs (Swagger UI) loads and renders the API with every asset from the app."""
     outside: list[str] = []
-    page.context.route(
-        lambda url: urlsplit(url).hostname != "127.0.0.1",
-        lambda route: (outside.append(route.request.url), route.abort()),
-    )
+
+    def refuse(route: Any) -> None:
+        outside.append(route.request.url)
+        route.abort()
+
+    page.context.route(lambda url: urlsplit(url).hostname != "127.0.0.1", refuse)
     violations: list[str] = []
     page.on(
         "console",

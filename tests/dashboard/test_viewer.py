@@ -12,6 +12,7 @@ import subprocess
 import sys
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -103,6 +104,10 @@ def _open_view(page: Any, url: str) -> None:
 
 def _robot_field(page: Any) -> Any:
     return page.get_by_label("Robot", exact=True)
+
+
+def _shows_robot(page: Any, label: str) -> bool:
+    return bool(_robot_field(page).input_value() == label)
 
 
 def _pick_robot(page: Any, label: str) -> None:
@@ -248,9 +253,7 @@ def test_two_browsers_each_keep_their_own_robot(
             _open_view(pg, f"/viser/?robot_id={rid}")
             pg.get_by_text("Error map").first.wait_for()
         for pg, label in ((a, label1), (b, label2)):
-            _wait(
-                f"{label} shown", lambda pg=pg, label=label: _robot_field(pg).input_value() == label
-            )
+            _wait(f"{label} shown", partial(_shows_robot, pg, label))
         # B opening robot 2 left A on robot 1 (one shared scene switched both)
         assert _robot_field(a).input_value() == label1
         # each changes its own: A to robot 2, then B to robot 1
@@ -457,6 +460,14 @@ def test_a_logged_in_websocket_gets_the_scene(live: LiveServer, fleet: Fleet) ->
     assert _run(talk()) > 100
 
 
+def _mounted_after(done: int, r: dict[str, Any]) -> bool:
+    """The recalibration counts more than ``done`` positions and waits for the next step."""
+    return r["progress"]["positions_done"] > done and r["state"] in (
+        "awaiting_mount",
+        "awaiting_approval",
+    )
+
+
 def _recal(
     c: httpx.Client, recal_id: int, done: Callable[[dict[str, Any]], bool]
 ) -> dict[str, Any]:
@@ -516,11 +527,7 @@ def test_a_recalibration_in_the_job_page(page: Any, live: LiveServer, fleet: Fle
                 c.post(
                     f"/api/v1/recalibrations/{rec_id}/confirm-mount", json={"position": position}
                 )
-                r = _recal(
-                    c, rec_id,
-                    lambda r, d=done: r["progress"]["positions_done"] > d
-                    and r["state"] in ("awaiting_mount", "awaiting_approval"),
-                )  # fmt: skip
+                r = _recal(c, rec_id, partial(_mounted_after, done))
             r = _recal(c, rec_id, lambda r: r["state"] == "awaiting_approval")
             errors = r["validation"]["errors_after_mm"]
             quantity = (

@@ -238,7 +238,11 @@ def test_the_compose_plant_runs_as_processes(tmp_path: Path) -> None:
                                capture_output=True, check=True).stdout.split()[-1]  # fmt: skip
         base = f"http://127.0.0.1:{plant.port}"
         op = httpx.Client(base_url=base, headers={"Authorization": f"Bearer {token}"}, timeout=60)
-        timing = {"time_scale": 1200.0, "production_s": 600.0, "intermission_s": 240.0}
+        timing: dict[str, Any] = {
+            "time_scale": 1200.0,
+            "production_s": 600.0,
+            "intermission_s": 240.0,
+        }
         robots = []
         for k, name in enumerate(("cell-a", "cell-b")):
             config = CellConfig(seed=40 + k, poll_s=20.0, **timing)

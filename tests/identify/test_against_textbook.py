@@ -4,6 +4,8 @@ no worse on any case (they should reach the same optimum)."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 from scipy.optimize import least_squares
@@ -28,7 +30,7 @@ def ur5_like() -> Robot:
         {"theta_deg": 0, "d_mm": 94.65, "a_mm": 0, "alpha_deg": -90},
         {"theta_deg": 0, "d_mm": 82.3, "a_mm": 0, "alpha_deg": 0},
     ]
-    return Robot.from_rows("ur5_like", rows, [[-360, 360]] * 6)
+    return Robot.from_rows("ur5_like", rows, np.array([[-360.0, 360.0]] * 6))
 
 
 def textbook(session: multical.Session) -> np.ndarray:
@@ -53,7 +55,7 @@ def textbook(session: multical.Session) -> np.ndarray:
     return m
 
 
-CASES = {
+CASES: dict[str, dict[str, Any]] = {
     "tx90-125-500-90-n30": dict(rod=Rod(125, 500, 90), per_position=6),
     "tx90-425-650-90-n40": dict(rod=Rod(425, 650, 90), per_position=8),
     "tx90-100-100-135-n20": dict(rod=Rod(100, 100, 135), per_position=4),

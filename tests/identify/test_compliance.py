@@ -89,6 +89,7 @@ def test_result_file_round_trip(tmp_path: object) -> None:
     q = np.rad2deg(workspace_configurations(vr.robot, 10, np.random.default_rng(6)))
     assert np.max(np.abs(loaded.predict(q) - result.predict(q))) < 1e-9
     assert loaded.compliance == result.compliance
+    assert result.compliance is not None
     assert not result.compliance["rod_sag"]["identified"]
 
 

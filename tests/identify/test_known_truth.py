@@ -240,17 +240,17 @@ def test_all_parameters_names_what_cannot_be_identified():
 def test_initial_frames_on_the_coplanar_fixture():
     """Why Kabsch is the default: the fixture's datums are nearly coplanar, which leaves the
     paper's affine fit (Eq. 4) without a well-defined third axis."""
-    from multical.identify.initial import initial_frame
+    from multical.identify.initial import InitialFrame, initial_frame
 
-    errs = {"kabsch": [], "eq4": []}
+    errs: dict[InitialFrame, list[float]] = {"kabsch": [], "eq4": []}
     for seed in range(6):
         session, truth = simulate_session(
             per_position=6, seed=seed, noise=SimulationNoise(0.003, 0.0, 0.017)
         )
         p_n = fk_tcp(session.tcp_mdh, session.joints_rad)
         for method, acc in errs.items():
-            T = initial_frame(session.p_W_mm, p_n, method)  # type: ignore[arg-type]
-            acc.append(np.linalg.norm(log_so3(T[:3, :3].T @ truth.T_base_W[:3, :3])))
+            T = initial_frame(session.p_W_mm, p_n, method)
+            acc.append(float(np.linalg.norm(log_so3(T[:3, :3].T @ truth.T_base_W[:3, :3]))))
     assert np.median(errs["kabsch"]) < np.deg2rad(0.5)
     assert np.median(errs["eq4"]) > 10 * np.median(errs["kabsch"])
 

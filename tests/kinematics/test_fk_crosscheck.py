@@ -14,7 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from roboticstoolbox import ET, ETS
+from roboticstoolbox import ET
+from roboticstoolbox.ets.ETS import ETS  # the class (mypy reads roboticstoolbox.ETS as its module)
 
 from multical.kinematics.mdh import chain, fk_frames, fk_pose, fk_tcp
 from multical.robots import Rod, staubli_tx90

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from typing import Any
 
 import numpy as np
 import pytest
@@ -11,7 +12,7 @@ from multical.kinematics.mdh import fk_tcp
 from multical.measurement.errors import InputError
 from multical.monitoring import CheckReadings, evaluate_check, noise_floors
 
-THRESHOLDS = {"device_threshold_mm": 0.02, "robot_threshold_mm": 0.02}
+THRESHOLDS: dict[str, Any] = {"device_threshold_mm": 0.02, "robot_threshold_mm": 0.02}
 THETA2_DRIFT_RAD = np.deg2rad(0.05)
 
 

@@ -6,6 +6,7 @@ check), and DETMAX identifies the simulated robot better than random selection."
 from __future__ import annotations
 
 from functools import cache
+from typing import Any
 
 import numpy as np
 import pytest
@@ -31,11 +32,14 @@ from multical.validation import accuracy
 
 ROD = Rod(125, 500, 90)
 # a coarser grid than the default (15 / 30 deg) keeps the general solver's pool quick
-GRID = {"kuka_kr16": {}, "ur5e": {"latitude_step_deg": 30.0, "roll_step_deg": 60.0}}
+GRID: dict[str, dict[str, Any]] = {
+    "kuka_kr16": {},
+    "ur5e": {"latitude_step_deg": 30.0, "roll_step_deg": 60.0},
+}
 
 
 @cache
-def _setup(name: str):  # type: ignore[no-untyped-def]
+def _setup(name: str):
     robot = preset(name)
     cell = Cell(default_fixture(robot), PAPER_FIXTURE_W_MM)
     pool = generate_pool(robot, ROD, cell, **GRID[name])

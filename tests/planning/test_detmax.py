@@ -190,8 +190,8 @@ def test_cover_positions_gives_every_position_its_share_at_a_small_cost() -> Non
     assert len(covered.index) == 30 and len(set(covered.index.tolist())) == 30
     assert after.min() >= 3, (before, after)
     # the exchange keeps what DETMAX chose where it can: the O1 given up is small
-    o1 = observability_of(G[sel.index]).as_dict()["O1"]
-    o1_cov = covered.observability.as_dict()["O1"]
+    o1 = observability_of(G[sel.index]).O1
+    o1_cov = covered.observability.O1
     assert o1_cov > 0.95 * o1
     if before.min() >= 3:  # already covered: nothing changes
         assert np.array_equal(covered.index, sel.index)

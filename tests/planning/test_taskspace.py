@@ -181,10 +181,11 @@ def test_next_batch_checks_its_arguments(design: TaskDesign) -> None:
 
 def test_task_volume_errors_name_the_argument() -> None:
     with pytest.raises(ValueError, match="hi > lo"):
-        TaskVolume.box(ROBOT.joint_limits_rad, MDH, [0, 0, 0], [0, 1, 1])
+        TaskVolume.box(ROBOT.joint_limits_rad, MDH, np.zeros(3), np.array([0.0, 1.0, 1.0]))
     with pytest.raises(ValueError, match="at least 3"):
         TaskVolume.targets(np.zeros((2, 6)))
-    box = TaskVolume.box(ROBOT.joint_limits_rad, MDH, [300, -300, 0], [700, 300, 600], 30)
+    lo, hi = np.array([300.0, -300.0, 0.0]), np.array([700.0, 300.0, 600.0])
+    box = TaskVolume.box(ROBOT.joint_limits_rad, MDH, lo, hi, 30)
     p = fk_tcp(MDH, box.q_rad)
     assert np.all((p >= [300, -300, 0]) & (p <= [700, 300, 600]))
 

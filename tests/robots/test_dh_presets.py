@@ -5,6 +5,7 @@ robot files round-trip."""
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +20,7 @@ from multical.robots.presets import _DH_PRESETS, PRESETS, preset
 from multical.simulate.session import simulate_session
 
 
-def _dh_fk(rows: list[tuple[float, float, float, float]], q: np.ndarray, modified: bool):
+def _dh_fk(rows: Sequence[tuple[float, float, float, float]], q: np.ndarray, modified: bool):
     """Reference FK written from the textbook definitions, one config at a time."""
     out = []
     for qi in q:
@@ -35,7 +36,7 @@ def _dh_fk(rows: list[tuple[float, float, float, float]], q: np.ndarray, modifie
     return np.array(out)
 
 
-def _csv(header: str, rows) -> str:  # type: ignore[no-untyped-def]
+def _csv(header: str, rows) -> str:
     return header + "\n" + "\n".join(",".join(repr(float(v)) for v in r) for r in rows) + "\n"
 
 

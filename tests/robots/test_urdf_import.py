@@ -6,6 +6,7 @@ represented is refused naming the joint."""
 from __future__ import annotations
 
 import math
+from functools import partial
 from importlib import metadata
 from pathlib import Path
 
@@ -64,7 +65,7 @@ def test_ur_import_export_import_is_exact(tmp_path: Path) -> None:
     _assert_round_trip(first, tmp_path)
 
 
-def _assert_round_trip(first, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def _assert_round_trip(first, tmp_path: Path) -> None:
     out = tmp_path / "x.urdf"
     out.write_text(robot_urdf(first))
     again = robot_from_urdf(out.read_text())
@@ -96,6 +97,10 @@ def _assert_round_trip(first, tmp_path: Path) -> None:  # type: ignore[no-untype
 _angle = st.one_of(st.just(0.0), st.floats(1e-6, math.pi), st.floats(-math.pi, -1e-6))
 _coord = st.one_of(st.just(0.0), st.floats(1e-6, 0.6), st.floats(-0.6, -1e-6))
 _axis = st.tuples(*[st.floats(-1, 1, allow_nan=False)] * 3).filter(lambda v: math.hypot(*v) > 0.2)
+
+
+def _far_from(last: tuple[float, ...], v: tuple[float, ...]) -> bool:
+    return _apart_deg(v, last) > 15.0
 
 
 def _apart_deg(u: tuple[float, ...], v: tuple[float, ...]) -> float:
@@ -132,7 +137,7 @@ def chains(draw: st.DrawFn) -> str:
         if draw(st.booleans()):
             joint("fixed")
         choice = draw(st.sampled_from(["free", "same", "tilted", "flipped"]))
-        free = draw(_axis.filter(lambda v, last=last_axis: _apart_deg(v, last) > 15.0))
+        free = draw(_axis.filter(partial(_far_from, last_axis)))
         ax = {
             "free": free,
             "same": last_axis,
@@ -156,7 +161,7 @@ def chains(draw: st.DrawFn) -> str:
     phases=[Phase.explicit, Phase.reuse, Phase.generate],  # shrinking reloads yourdfpy: minutes
 )
 @given(text=chains(), seed=st.integers(0, 2**31))
-def test_fk_equals_yourdfpy_on_generated_chains(text: str, seed: int, tmp_path_factory) -> None:  # type: ignore[no-untyped-def]
+def test_fk_equals_yourdfpy_on_generated_chains(text: str, seed: int, tmp_path_factory) -> None:
     tmp = tmp_path_factory.mktemp("gen")
     path = tmp / "gen.urdf"
     path.write_text(text)

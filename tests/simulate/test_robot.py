@@ -56,7 +56,7 @@ def test_gravity_torque_is_minus_the_gradient_of_potential_energy():
 
         o = np.transpose(chain(v.tcp_mdh, qq).frames[..., 3], (0, 2, 1))
         z = sum(m.mass_kg * 0.5 * (o[m.frame_a, :, 2] + o[m.frame_b, :, 2]) for m in comp.masses)
-        return GRAVITY_M_S2 * z / 1000.0  # N m
+        return np.asarray(GRAVITY_M_S2 * z / 1000.0)  # N m
 
     tau = comp.torques_Nm(v.tcp_mdh, q)
     h = 1e-6
@@ -158,6 +158,7 @@ def test_closed_loop_alignment_puts_the_real_ball_on_the_actual_datum():
     assert np.abs(session.displacement_mm).max() <= Alignment().tolerance_mm  # small readings
     # Where the loop stopped, the true ball sits on the actual datum up to the reading.
     ball_W = apply_T(inv_T(truth.T_base_W), v.ball_base_mm(session.joints_rad))
+    assert truth.datum_W_mm is not None  # the virtual robot's actual datums are recorded
     gap = ball_W - truth.datum_W_mm[session.position_index]
     # joints are recorded with encoder noise, so allow its TCP effect (~0.01 mm) on top
     assert np.abs(gap - session.displacement_mm).max() < 0.05
