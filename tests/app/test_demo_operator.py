@@ -24,7 +24,12 @@ from app.demo.operator import Operator, operate
 from multical.cell.virtual import CellConfig
 
 DEADLINE_S = 900.0  # a state a loaded machine takes long to reach; not a speed limit
-FAST = {"time_scale": 1200.0, "production_s": 600.0, "intermission_s": 240.0, "poll_s": 20.0}
+FAST: dict[str, Any] = {
+    "time_scale": 1200.0,
+    "production_s": 600.0,
+    "intermission_s": 240.0,
+    "poll_s": 20.0,
+}
 TOO_STRICT_MM = 0.001  # no candidate's validation gets below this: the gate fails it
 
 
