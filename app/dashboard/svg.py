@@ -61,6 +61,8 @@ def time_ticks(t0: float, t1: float, max_ticks: int = 7) -> tuple[list[float], s
     """Tick times (Unix s, on whole steps) inside [t0, t1] and their strftime label format."""
     span = max(t1 - t0, 1.0)
     step, fmt = next(((s, f) for s, f in _TIME_STEPS if span / s <= max_ticks), (365 * 86400, "%Y"))
+    if span > 86400 and "%d" not in fmt:
+        fmt = "%d %b %H:%M"  # hours over more than a day: "18:00" would stand twice
     first = math.ceil(t0 / step) * step
     return [first + k * step for k in range(int((t1 - first) // step) + 1)], fmt
 

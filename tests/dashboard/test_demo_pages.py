@@ -47,7 +47,7 @@ def test_the_demo_robot_page_shows_days_of_checks(browser: Any, tmp_path: Path) 
             shot(page, "fleet")
             page.goto(f"/robots/{robot['id']}")
             chart = page.locator("svg.trend")
-            ticks = chart.locator("text.tick").all_inner_texts()
+            ticks = chart.locator("text.tick").all_text_contents()  # SVG text has no innerText
             assert len(ticks) >= 2 and len(set(ticks)) == len(ticks), ticks  # no overprinting
             assert chart.locator("polyline.line").count() == 1
             assert chart.locator("polyline.line-device").count() == 1

@@ -41,6 +41,18 @@ def test_two_days_of_checks_get_day_ticks_not_one_overprinted_label() -> None:
     assert times[-1] == times_end
 
 
+def test_a_day_and_a_bit_of_checks_gets_hour_ticks_that_name_their_day() -> None:
+    """Between one and two days the ticks are 6 h apart: as hours alone "18:00" stood twice
+    (seen on the demo's robot page after 30 simulated hours)."""
+    for span_h in (25, 30, 41):
+        ticks, fmt = time_ticks(T0.timestamp(), (T0 + dt.timedelta(hours=span_h)).timestamp())
+        labels = [dt.datetime.fromtimestamp(t, dt.UTC).strftime(fmt) for t in ticks]
+        assert len(ticks) >= 4 and len(set(labels)) == len(labels), (span_h, labels)
+        assert "%d" in fmt and "%H" in fmt, fmt
+    ticks, fmt = time_ticks(T0.timestamp(), (T0 + dt.timedelta(hours=12)).timestamp())
+    assert fmt == "%H:%M"  # within a day the hours alone are unambiguous
+
+
 def test_both_series_and_the_thresholds_are_drawn_with_exact_values_on_hover() -> None:
     root, _ = _chart([0.05, 0.1, 0.12], [0.0, 0.4, 0.41], None, T0 + dt.timedelta(hours=4))
     classes = [e.get("class") for e in root.iter(f"{SVG}polyline")]
