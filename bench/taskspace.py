@@ -18,6 +18,14 @@ Run from the repository root. Three parts, each against a baseline in the same r
    the estimated cell time of each plan (:mod:`multical.planning.timing`).
 3. **Prediction against realisation**: the predicted median of one calibration's mean error
    against the realised median over the robots, with the spreads.
+
+``--floor`` runs a fourth part alone: **what a quarter of today's cell time would take**. The
+I-optimal plan's predicted mean error at 10-40 configurations when the per-mounting datum
+errors (mounting repeatability, the fixture table's error) are smaller than the paper's, the
+first count that reaches today's 40-configuration accuracy and its estimated cell time (with
+the documented time model, and with one alignment correction per configuration instead of
+three: issue 21 item 4), and, for the variants that reach it, the realised mean over the
+simulated robots with that noise (the prediction checked).
 """
 
 from __future__ import annotations
@@ -47,6 +55,7 @@ from multical.planning.taskspace import (
     predict_accuracy,
     select,
 )
+from multical.planning.timing import TimeModel
 from multical.robots import Rod, staubli_tx90
 from multical.simulate.adaptive import run_adaptive, subset
 from multical.simulate.session import (
@@ -318,13 +327,176 @@ def plot(st: dict[str, Any], path: str) -> None:
     fig.savefig(path, dpi=110)
 
 
+FLOOR_VARIANTS = (
+    ("the paper's hardware (17.2 um mounting, 20 um table)", 1.0, 1.0),
+    ("table error 2 um (datums re-measured), mounting as the paper's", 1.0, 0.1),
+    ("mounting and table halved (8.6 um, 10 um)", 0.5, 0.5),
+    ("mounting and table a quarter (4.3 um, 5 um)", 0.25, 0.25),
+    ("mounting and table a tenth (1.7 um, 2 um)", 0.1, 0.1),
+)
+FLOOR_COUNTS = (10, 12, 15, 20, 25, 30, 40)
+
+
+def _variant_noise(sm: float, st: float) -> tuple[DeviceNoise, SimulationNoise]:
+    base, sim = DeviceNoise(), SimulationNoise.paper()
+    dn = DeviceNoise(base.sensor_mm, base.encoder_rad, base.mounting_mm * sm, base.table_mm * st)
+    sn = SimulationNoise(
+        sim.sensor_mm, sim.encoder_rad, sim.datum_mm * sm, sim.fixture_table_mm * st
+    )
+    return dn, sn
+
+
+def floor(robots: int, target_mm: float, progress: bool) -> dict[str, Any]:
+    """Part 4 (module doc)."""
+    c = Cell(default_T_base_W(), PAPER_FIXTURE_W_MM)
+    pool = generate_pool(ROBOT, ROD, c)
+    G = design_rows(MDH, pool.q_rad, c.T_base_W)
+    o1_40 = detmax(G, 40, restarts=3, polish=True, rng=np.random.default_rng(0)).index
+    today = schedule_rows(ROBOT, ROD, c, pool, o1_40)
+    one_correction = TimeModel(alignment_iterations=1)
+    out: list[dict[str, Any]] = []
+    for label, sm, st in FLOOR_VARIANTS:
+        dn, sn = _variant_noise(sm, st)
+        d = task_design(ROBOT, ROD, c, pool, noise=dn)
+        row: dict[str, Any] = {"label": label, "pred": {}, "hit": None}
+        for n in FLOOR_COUNTS:
+            o1 = detmax(G, n, restarts=3, polish=True, rng=np.random.default_rng(0)).index
+            idx = select(d, n, starts=(o1,)).index
+            pred = predict_accuracy(d, idx)
+            row["pred"][n] = pred.mean_mm
+            if progress:
+                console.log(f"{label}: n={n} predicted {pred.mean_mm:.4f} mm")
+            if row["hit"] is None and pred.mean_mm <= target_mm:
+                sc = schedule_rows(ROBOT, ROD, c, pool, idx)
+                fast = schedule_rows(ROBOT, ROD, c, pool, idx, one_correction)
+                realised_mm = []
+                for r in range(robots):
+                    rng = np.random.default_rng([r, 23])
+                    sess, truth = simulate_session(
+                        ROBOT,
+                        ROD,
+                        errors=random_errors(ROBOT, ROD, rng),
+                        fixture_W_mm=PAPER_FIXTURE_W_MM,
+                        T_base_W=c.T_base_W,
+                        noise=sn,
+                        seed=rng,
+                        configurations_rad=pool.q_rad[idx],
+                        position_index=pool.position_index[idx],
+                    )
+                    res = calibrate(sess, noise=dn.noise_model())
+                    realised_mm.append(_validation_mean(res.tcp_mdh, truth.tcp_mdh, r))
+                row["hit"] = {
+                    "n": n,
+                    "time_min": sc.total_s / 60.0,
+                    "time_one_correction_min": fast.total_s / 60.0,
+                    "realised_mean_mm": float(np.mean(realised_mm)),
+                    "positions": len(set(pool.position_index[idx].tolist())),
+                }
+        out.append(row)
+    # the shortest identifiable plan: 10 configurations (27 unknowns, 3 equations each)
+    d0 = task_design(ROBOT, ROD, c, pool)
+    o1 = detmax(G, 10, restarts=3, polish=True, rng=np.random.default_rng(0)).index
+    idx10 = select(d0, 10, starts=(o1,)).index
+    sc10 = schedule_rows(ROBOT, ROD, c, pool, idx10)
+    sc10_fast = schedule_rows(ROBOT, ROD, c, pool, idx10, one_correction)
+    return {
+        "variants": out,
+        "today_min": today.total_s / 60.0,
+        "target_mm": target_mm,
+        "per_configuration_s": TimeModel().per_configuration_s,
+        "per_configuration_one_correction_s": one_correction.per_configuration_s,
+        "ten": sc10,
+        "ten_fast": sc10_fast,
+        "ten_positions": len(set(pool.position_index[idx10].tolist())),
+    }
+
+
+def floor_report(f: dict[str, Any], robots: int, cmd: str) -> str:
+    quarter = f["today_min"] / 4
+    head = " | ".join(f"n = {n}" for n in FLOOR_COUNTS)
+    lines = [
+        f"Measured {dt.date.today().isoformat()} with `{cmd}`; realised: {robots} simulated "
+        "TX90s with that noise, weighted identification.",
+        "",
+        f"Today: DETMAX-O1 40 configurations, {f['today_min']:.2f} min estimated; a quarter is "
+        f"**{quarter:.2f} min**. Target: today's 40-configuration mean, {f['target_mm']:.4f} mm.",
+        "",
+        f"| datum errors | predicted mean (mm), I-optimal: {head} | first count reaching the "
+        "target | its time (min; share) | with one alignment correction (min; share) | "
+        "realised mean there (mm) |",
+        "|---|" + "---|" * len(FLOOR_COUNTS) + "---|---|---|---|",
+    ]
+    for v in f["variants"]:
+        preds = " | ".join(f"{v['pred'][n]:.4f}" for n in FLOOR_COUNTS)
+        h = v["hit"]
+        if h is None:
+            tail = "not reached at 40 | | |"
+        else:
+            tail = (
+                f"{h['n']} ({h['positions']} positions) | {h['time_min']:.2f} "
+                f"({100 * h['time_min'] / f['today_min']:.0f} %) | "
+                f"{h['time_one_correction_min']:.2f} "
+                f"({100 * h['time_one_correction_min'] / f['today_min']:.0f} %) | "
+                f"{h['realised_mean_mm']:.4f} |"
+            )
+        lines.append(f"| {v['label']} | {preds} | {tail}")
+    t, tf = f["ten"], f["ten_fast"]
+    lines += [
+        "",
+        f"The shortest identifiable plan (10 configurations at {f['ten_positions']} positions, "
+        f"I-optimal): {t.total_s / 60:.2f} min = moves {t.moves_s:.0f} s + measuring "
+        f"{t.measuring_s:.0f} s ({f['per_configuration_s']:.1f} s a configuration: approach, "
+        f"3 alignment corrections, settle, read, retreat) + switching {t.switching_s:.0f} s "
+        f"({t.switches} switches); with one alignment correction {tf.total_s / 60:.2f} min "
+        f"({f['per_configuration_one_correction_s']:.1f} s a configuration).",
+    ]
+    return "\n".join(lines)
+
+
+def floor_plot(f: dict[str, Any], path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for v in f["variants"]:
+        ax.plot(FLOOR_COUNTS, [1000 * v["pred"][n] for n in FLOOR_COUNTS], "o-", label=v["label"])
+    ax.axhline(1000 * f["target_mm"], color="grey", ls=":", label="today's 40-configuration mean")
+    ax.axvline(10, color="tab:red", ls="--", lw=0.8)
+    ax.annotate(
+        f"10 configurations (the minimum):\n{f['ten'].total_s / 60:.2f} min; a quarter of "
+        f"today is {f['today_min'] / 4:.2f} min",
+        (10.3, 1000 * f["target_mm"] * 1.35),
+        fontsize=7,
+        color="tab:red",
+    )
+    ax.set_xlabel("configurations (I-optimal plan)")
+    ax.set_ylabel("predicted mean TCP error (um, registered)")
+    ax.set_title("The per-mounting datum floor, simulated TX90")
+    ax.legend(fontsize=6.5)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="8 robots, 3 rounds")
     ap.add_argument("--robots", type=int, default=24)
     ap.add_argument("--plot", help="write the accuracy-per-time plot here (PNG)")
+    ap.add_argument("--floor", action="store_true", help="part 4 alone (module doc)")
+    ap.add_argument(
+        "--target-mm", type=float, default=0.0223, help="--floor: today's 40-configuration mean"
+    )
     args = ap.parse_args()
     robots = 8 if args.quick else args.robots
+    if args.floor:
+        cmd = "python bench/taskspace.py " + shlex.join(sys.argv[1:])
+        f = floor(robots, args.target_mm, progress=True)
+        print(floor_report(f, robots, cmd))
+        if args.plot:
+            floor_plot(f, args.plot)
+        return 0
     rounds = 3 if args.quick else 9
     cmd = "python bench/taskspace.py " + shlex.join(sys.argv[1:])
     c = Cell(default_T_base_W(), PAPER_FIXTURE_W_MM)

@@ -19,6 +19,7 @@ retry: an infeasible cell or a singular identification does not improve by repea
 from __future__ import annotations
 
 import hashlib
+import itertools
 from dataclasses import dataclass
 from typing import Any
 
@@ -43,6 +44,7 @@ from multical.planning.adaptive import advance_plan
 from multical.planning.plan import make_plan
 from multical.planning.pool import Pool, generate_pool
 from multical.planning.taskspace import DeviceNoise
+from multical.planning.timing import TimeModel
 
 S = RecalibrationState
 Array = NDArray[np.float64]
@@ -86,6 +88,55 @@ class PlanInputs:
     adaptive: dict[str, Any] | None = None  # the adaptive plan so far (multical.adaptive/1)
     done: int = 0  # batches measured (adaptive)
     session: dict[str, Any] | None = None  # their readings (multical.session/1; adaptive)
+    learned: dict[str, Any] | None = None  # the cell's measured time per configuration
+
+
+LEARN_MAX_GAP_S = 120.0
+"""Intervals between consecutive readings of a job longer than this are pauses (a stop, a
+retry), not the per-configuration cycle: left out of the learned time."""
+
+
+def learned_cycle(times: list[list[Any]]) -> dict[str, Any] | None:
+    """The cell's real per-configuration time from its past calibration jobs' readings (each
+    job's ``measured_at`` in order): the median interval between consecutive readings (move,
+    approach, alignment, reading, retreat; pauses over ``LEARN_MAX_GAP_S`` left out). None
+    before any job has two timed readings."""
+    gaps = [(b - a).total_seconds() for job in times for a, b in itertools.pairwise(job)]
+    gaps = [g for g in gaps if 0 < g <= LEARN_MAX_GAP_S]
+    if not gaps:
+        return None
+    return {
+        "per_configuration_s": round(float(np.median(gaps)), 3),
+        "p10_p90_s": [round(float(q), 3) for q in np.quantile(gaps, [0.1, 0.9])],
+        "intervals": len(gaps),
+        "jobs": sum(1 for job in times if len(job) > 1),
+    }
+
+
+def _with_learned(doc: dict[str, Any], learned: dict[str, Any] | None) -> dict[str, Any]:
+    """The plan with the learned cycle beside the time model's (its moves and measuring per
+    configuration) and the cell time it gives (switches as modelled)."""
+    n = sum(len(p["targets"]) for p in doc.get("positions", []))
+    est = doc.get("estimated_cell_time_s")
+    if learned is None or not n or est is None:
+        return doc
+    breakdown = doc.get("time_breakdown_s") or {}
+    if breakdown:
+        switching = float(breakdown.get("switching", 0.0))
+    else:  # adaptive: per batch; a switch for each new position
+        mounts = len({p["position"] for p in doc["positions"]})
+        switching = TimeModel().switch_s * max(0, mounts - 1)
+    model_s = (float(est) - switching) / n
+    total_s = n * learned["per_configuration_s"] + switching
+    return {
+        **doc,
+        "learned_time": {
+            **learned,
+            "model_per_configuration_s": round(model_s, 3),
+            "ratio_to_model": round(learned["per_configuration_s"] / model_s, 3),
+            "estimated_cell_time_min": round(total_s / 60.0, 3),
+        },
+    }
 
 
 def plan_inputs(db: Session, recal_id: int) -> PlanInputs | None:
@@ -115,6 +166,7 @@ def plan_inputs(db: Session, recal_id: int) -> PlanInputs | None:
             adaptive,
             recal.step,
             session,
+            learned_cycle(repository.calibration_reading_times(db, robot.cell_id)),
         )
     except Exception as exc:
         fail(db, recal, S.PLANNING, f"cannot plan: {reason_of(exc)}")
@@ -176,6 +228,7 @@ def store_plan(
     if isinstance(outcome, Failed):
         fail(db, recal, S.PLANNING, outcome.reason)
         return
+    outcome = _with_learned(outcome, inputs.learned)
     if inputs.adaptive is not None:
         store_batch(db, queue, inputs, outcome)
         return

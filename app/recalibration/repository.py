@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import datetime as dt
 from typing import Any
 
 from sqlalchemy import Select, func, select, update
@@ -138,3 +139,34 @@ def username(db: Session, user_id: int | None) -> str | None:
         return None
     user = db.get(User, user_id)
     return user.username if user else None
+
+
+def calibration_reading_times(
+    db: Session, cell_id: int, max_jobs: int = 20
+) -> list[list[dt.datetime]]:
+    """The cell's latest completed calibration jobs (at most ``max_jobs``): each one's readings'
+    ``measured_at`` (the cell's clock), in measuring order. Two statements."""
+    job_ids = list(
+        db.scalars(
+            select(Job.id)
+            .where(
+                Job.cell_id == cell_id,
+                Job.purpose == JobPurpose.CALIBRATION,
+                Job.state == JobState.COMPLETED,
+            )
+            .order_by(Job.id.desc())
+            .limit(max_jobs)
+        )
+    )
+    if not job_ids:
+        return []
+    rows = db.execute(
+        select(Reading.job_id, Reading.measured_at)
+        .where(Reading.job_id.in_(job_ids), Reading.measured_at.is_not(None))
+        .order_by(Reading.job_id, Reading.measured_at)
+    )
+    out: dict[int, list[dt.datetime]] = {}
+    for job_id, at in rows:
+        if at is not None and job_id is not None:
+            out.setdefault(int(job_id), []).append(at)
+    return list(out.values())

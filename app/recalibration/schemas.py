@@ -87,6 +87,18 @@ class AdaptiveOut(ORM):
     outcome: str | None = Field(description="the stop in plain words")
 
 
+class LearnedTimeOut(ORM):
+    """The cell's real per-configuration time, learned from its past calibration jobs."""
+
+    per_configuration_s: float = Field(description="median interval between readings")
+    p10_p90_s: list[float]
+    intervals: int
+    jobs: int
+    model_per_configuration_s: float = Field(description="the time model's, for this plan")
+    ratio_to_model: float
+    estimated_cell_time_min: float = Field(description="this plan at the learned time")
+
+
 class RecalibrationOut(ORM):
     id: int
     cell_id: int
@@ -105,6 +117,9 @@ class RecalibrationOut(ORM):
     validation: dict[str, Any] | None
     verdict: VerdictOut | None = Field(description="once the candidate is validated")
     estimated_cell_time_min: float | None
+    learned_time: LearnedTimeOut | None = Field(
+        description="the cell's measured time per configuration (after its first calibration)"
+    )
     policy: Literal["fixed", "adaptive"]
     adaptive: AdaptiveOut | None = Field(description="the adaptive policy's progress")
     alarm_id: int | None = Field(description="the alarm that proposed this recalibration")

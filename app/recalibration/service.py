@@ -482,6 +482,7 @@ def describe(db: Session, recal: Recalibration, readings: int | None = None) -> 
         validation=recal.validation,
         verdict=VerdictOut(**v.as_dict()) if v is not None else None,
         estimated_cell_time_min=(recal.plan or {}).get("estimated_cell_time_min"),
+        learned_time=(recal.plan or {}).get("learned_time"),
         policy="adaptive" if is_adaptive(recal) else "fixed",
         adaptive=adaptive_of(recal),
         alarm_id=recal.alarm_id,

@@ -4,13 +4,15 @@ to end against a virtual cell, is tests/app/test_adaptive_recalibration.py (slow
 
 from __future__ import annotations
 
+import datetime as dt
+
 import pytest
 from apphelp import assert_problem
 from conftest import World
 from fastapi.testclient import TestClient
 from sqlalchemy.orm import Session
 
-from app.recalibration import repository
+from app.recalibration import compute, repository
 from app.recalibration import service as recalibration
 from app.robots import service as robots
 
@@ -72,3 +74,23 @@ def test_bad_adaptive_settings_name_the_field(
     body = {"robot_id": placed.robots["A"].id, "policy": "adaptive", **extra}
     r = client.post("/api/v1/recalibrations", json=body, headers=placed.auth("operator"))
     assert_problem(r, 422, field)
+
+
+def test_the_learned_cycle_is_the_median_interval_without_pauses() -> None:
+    t0 = dt.datetime(2026, 12, 17, 1, 0, tzinfo=dt.UTC)
+    job1 = [t0 + dt.timedelta(seconds=s) for s in (0, 7, 14, 22, 29)]
+    job2 = [t0 + dt.timedelta(seconds=s) for s in (1000, 1006, 1400, 1407)]  # a 394 s pause
+    learned = compute.learned_cycle([job1, job2, [t0]])
+    assert learned is not None
+    assert learned["per_configuration_s"] == 7.0 and learned["intervals"] == 6
+    assert learned["jobs"] == 2
+    assert compute.learned_cycle([[t0], []]) is None
+    plan = {
+        "estimated_cell_time_s": 100.0,
+        "time_breakdown_s": {"switching": 30.0},
+        "positions": [{"position": 1, "targets": [{}] * 4}, {"position": 2, "targets": [{}] * 6}],
+    }
+    out = compute._with_learned(plan, learned)["learned_time"]
+    assert out["model_per_configuration_s"] == 7.0  # (100 - 30) / 10
+    assert out["ratio_to_model"] == 1.0
+    assert out["estimated_cell_time_min"] == round((10 * 7.0 + 30.0) / 60, 3)

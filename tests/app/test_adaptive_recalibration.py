@@ -119,7 +119,8 @@ def test_an_adaptive_recalibration_stops_at_the_target_and_meets_it_on_the_truth
     live: dict[str, Any],
 ) -> None:
     op: httpx.Client = live["op"]
-    config = CellConfig(seed=7, time_scale=1e6, fixture_W_mm=FIXTURE_W_MM.copy())
+    # 60x: a target takes target_s / 60 = 0.1 s of wall time, the cell's clock for measured_at
+    config = CellConfig(seed=7, time_scale=60.0, fixture_W_mm=FIXTURE_W_MM.copy())
     robot_id, token = _provision(op, config)
     warning = _ok(op.get(f"/api/v1/robots/{robot_id}"))["warning_level_mm"]
     vc = VirtualCell(config, GatewayClient(live["server"].url, token))
@@ -168,10 +169,15 @@ def test_an_adaptive_recalibration_stops_at_the_target_and_meets_it_on_the_truth
         _ok(page.post("/api/v1/auth/login", json={"username": "ada", "password": PASSWORD}))
         html = page.get(f"/jobs/{r['id']}").text
     assert 'id="job-adaptive"' in html and f"{target:.4f} mm" in html
-    for h in hist:  # before three positions the device pose (and so the error) is open
-        shown = f"{h['predicted_mean_mm']:.4f} mm" in html
-        assert shown == (h["positions_used"] >= 3), h
+    for h in hist:
+        assert f"{h['predicted_mean_mm']:.4f} mm" in html, h
+    assert ("the device pose is still open" in html) == (hist[0]["positions_used"] < 3)
     assert "reached the target" in html
+    # the time model learned the cell's real cycle from this job's first batches' readings
+    learned = r["learned_time"]
+    assert learned is not None and learned["intervals"] >= 1, learned
+    assert config.target_s / config.time_scale <= learned["per_configuration_s"] < 30.0
+    assert learned["estimated_cell_time_min"] < r["estimated_cell_time_min"]
     # the gate still judges it: approval goes through the gate (passes here)
     assert r["verdict"]["passed"] is True, r["verdict"]
     done = _ok(op.post(f"/api/v1/recalibrations/{r['id']}/approve"))
