@@ -12,10 +12,20 @@ from typing import Annotated
 
 from fastapi import Depends, Query, Request
 from sqlalchemy.orm import Session
+from starlette.concurrency import run_in_threadpool
 
-from app.auth.principal import SAFE_METHODS, Principal, identify, require_gateway, require_user
-from app.db import Database
-from app.models import Cell, User
+from app.auth.gateway_cache import GatewayCaller, GatewayPrincipals
+from app.auth.principal import (
+    SAFE_METHODS,
+    Principal,
+    gateway_digest,
+    gateway_token,
+    identify,
+    require_gateway,
+    require_user,
+)
+from app.db import Database, unit_of_work
+from app.models import User
 from app.queue import Queue
 from app.schemas import MAX_ID
 from app.settings import Settings
@@ -78,14 +88,46 @@ def current_admin(principal: PrincipalDep) -> User:
     return require_user(principal, "admin")
 
 
-def gateway_cell(principal: PrincipalDep) -> Cell:
-    return require_gateway(principal)
+async def gateway_cell(request: Request) -> GatewayCaller:
+    """The gateway routes' caller, refused as ``require_gateway`` refuses (401, 403), before
+    anything else of the request is looked at. The token's lookup (and the stamp of its last
+    use) is cached for MULTICAL_AUTH_CACHE_TTL_S (``app.auth.gateway_cache``), so a gateway's
+    request usually costs no query and no thread hop here; the route's one unit of work loads
+    the cell if it needs it (``app.gateway.endpoints``)."""
+    principals: GatewayPrincipals = request.app.state.gateway_principals
+    digest = gateway_digest(request)  # 401 for a malformed Authorization header
+    if digest is None:  # no gateway token: refused (401, or 403 for an operator's), as before
+        await run_in_threadpool(_refuse_as_gateway, request)
+        raise AssertionError("refused above")  # pragma: no cover
+    hit = principals.get(digest)
+    if hit is not None:
+        return GatewayCaller(hit.cell_id)
+    database: Database = request.app.state.database
+    generation = principals.generation  # before the token is read (gateway_cache)
+    async with database.turn(write=True):  # the last use is stamped
+        cell_id, token_id = await run_in_threadpool(_look_up_gateway, database, digest)
+    principals.put(digest, cell_id, token_id, generation)
+    return GatewayCaller(cell_id)
+
+
+def _look_up_gateway(database: Database, digest: str) -> tuple[int, int]:
+    with unit_of_work(database) as db:
+        token, cell = gateway_token(db, digest)  # 401 unless live
+        return cell.id, token.id
+
+
+def _refuse_as_gateway(request: Request) -> None:
+    """Raise what ``require_gateway`` answers to credentials that are no gateway token."""
+    database: Database = request.app.state.database
+    with database.session(write=False) as db:
+        cell = require_gateway(identify(request, db))
+    raise AssertionError(f"cell {cell.id} without a gateway token")  # pragma: no cover
 
 
 CurrentViewer = Annotated[User, Depends(current_viewer)]
 CurrentOperator = Annotated[User, Depends(current_operator)]
 CurrentAdmin = Annotated[User, Depends(current_admin)]
-GatewayCell = Annotated[Cell, Depends(gateway_cell)]
+GatewayCell = Annotated[GatewayCaller, Depends(gateway_cell)]
 
 
 class PageParams:

@@ -13,6 +13,7 @@ from app import clock as clock_mod
 from app import errors
 from app.alarms.endpoints import router as alarms_router
 from app.auth.endpoints import router as auth_router
+from app.auth.gateway_cache import GatewayPrincipals
 from app.dashboard.mount import install as install_dashboard  # dashboard
 from app.db import Database, make_engine
 from app.gateway.endpoints import router as gateway_router
@@ -92,6 +93,7 @@ def create_app(
         )
     )
     app.state.metrics = metrics_mod.Metrics()
+    app.state.gateway_principals = GatewayPrincipals(settings.auth_cache_ttl_s)
     app.state.queue = Queue(settings)
     errors.install(app)
     limits.install(app, settings.max_body_bytes, settings.max_readings_per_post, OPEN_PATHS)
@@ -100,13 +102,13 @@ def create_app(
         app.add_middleware(ProxyHeadersMiddleware, trusted_hosts=settings.trusted_proxies)
     app.add_middleware(headers.SecurityHeaders)  # outermost: on every answer, errors too
     for router in (
+        gateway_router,  # first: the hot path, matched before the other routes are tried
         system_router,
         auth_router,
         robots_router,
         sessions_router,
         jobs_router,
         schedules_router,
-        gateway_router,
         monitoring_router,
         alarms_router,
         recalibrations_router,

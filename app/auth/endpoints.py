@@ -9,6 +9,7 @@ from fastapi import APIRouter, Query, Request, Response, status
 from sqlalchemy import select
 
 from app.auth import passwords, ratelimit, service
+from app.auth.gateway_cache import GatewayPrincipals
 from app.auth.principal import CSRF_COOKIE, SESSION_COOKIE
 from app.auth.schemas import (
     ApiTokenCreated,
@@ -161,5 +162,12 @@ def create_gateway_token(
 
 
 @router.delete("/gateway-tokens/{token_id}", tags=["tokens"], response_model=GatewayTokenOut)
-def revoke_gateway_token(token_id: Id, db: SessionDep, admin: CurrentAdmin) -> GatewayToken:
+def revoke_gateway_token(
+    token_id: Id, db: SessionDep, admin: CurrentAdmin, request: Request
+) -> GatewayToken:
+    """Refused from the next request on in this process (its cached lookup is dropped when
+    this commits); in other API processes within MULTICAL_AUTH_CACHE_TTL_S
+    (app.auth.gateway_cache)."""
+    principals: GatewayPrincipals = request.app.state.gateway_principals
+    principals.forget_when_committed(db)
     return service.revoke_gateway_token(db, token_id, admin)

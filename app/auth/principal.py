@@ -17,7 +17,7 @@ from app.auth import repository
 from app.auth.security import API_PREFIX, GATEWAY_PREFIX, same, token_hash
 from app.clock import wall_now as utcnow  # sessions and tokens expire in real seconds
 from app.errors import ProblemError
-from app.models import Cell, User
+from app.models import Cell, GatewayToken, User
 
 SESSION_COOKIE = "multical_session"
 CSRF_COOKIE = "multical_csrf"
@@ -58,17 +58,31 @@ def _live(expires_at: dt.datetime | None, revoked_at: dt.datetime | None) -> boo
     return revoked_at is None and (expires_at is None or expires_at > now)
 
 
+def gateway_digest(request: Request) -> str | None:
+    """The SHA-256 of the request's gateway token; None for any other credential or none
+    (401 for a malformed Authorization header)."""
+    token = _bearer(request)
+    if token is None or not token.startswith(GATEWAY_PREFIX):
+        return None
+    return token_hash(token)
+
+
+def gateway_token(db: Session, digest: str) -> tuple[GatewayToken, Cell]:
+    """The live gateway token of this SHA-256 and its cell, its last use stamped; else 401."""
+    found = repository.gateway_token(db, digest)
+    if found is None or not _live(None, found[0].revoked_at):
+        raise _unauthenticated("unknown or revoked gateway token")
+    found[0].last_used_at = utcnow()
+    return found
+
+
 def identify(request: Request, db: Session) -> Principal:
     """The caller, or 401 for credentials that are present but wrong."""
     token = _bearer(request)
     if token is not None:
         digest = token_hash(token)
         if token.startswith(GATEWAY_PREFIX):
-            found_gw = repository.gateway_token(db, digest)
-            if found_gw is None or not _live(None, found_gw[0].revoked_at):
-                raise _unauthenticated("unknown or revoked gateway token")
-            found_gw[0].last_used_at = utcnow()
-            return Principal(cell=found_gw[1], via="gateway")
+            return Principal(cell=gateway_token(db, digest)[1], via="gateway")
         found = repository.api_token(db, digest) if token.startswith(API_PREFIX) else None
         if found is None or not _live(found[0].expires_at, found[0].revoked_at):
             raise _unauthenticated("unknown, expired or revoked API token")

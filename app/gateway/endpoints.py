@@ -1,18 +1,37 @@
-"""/api/v1/gateway: the contract of design.md, for a cell's gateway token only."""
+"""/api/v1/gateway: the contract of design.md, for a cell's gateway token only.
+
+The hot path (issue 20 item 1; measured in docs/benchmarks.md, bench/gateway.py). Each
+route is an async endpoint: its caller comes from ``app.deps.GatewayCell`` (the token's
+lookup cached for a short TTL, ``app.auth.gateway_cache``: usually no query and no thread
+hop), it waits for its database turn in the event loop (``Database.turn``: SQLite's write
+lock, a session slot), and then does its whole unit of work in **one** worker thread
+(:func:`_unit`): the session, the service call, commit. Before, a sync session dependency,
+the principal's dependencies and a sync endpoint took 3-4 thread hops and FastAPI's
+dependency solving per request, and every request stamped its token's last use (an UPDATE).
+Status and heartbeat are Core statements on the cell (one SELECT with the pending-work
+EXISTS; the heartbeat's one UPDATE before it), and ``status`` is a read (no SQLite write
+lock). Answers are serialised once, by their own model (``_json``): the routes return a
+``Response``, so FastAPI does not validate them again against ``response_model`` (kept for
+the OpenAPI document). Bodies are parsed in the unit, after the credentials are checked.
+"""
 
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Annotated, Any
+from typing import Annotated, Any, TypeVar
 
-from fastapi import APIRouter, Depends, Header, Request, Response, status
+from fastapi import APIRouter, Header, Request, Response, status
 from fastapi.exceptions import RequestValidationError
-from pydantic import TypeAdapter, ValidationError
+from pydantic import BaseModel, TypeAdapter, ValidationError
+from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
 from app import reactions
-from app.deps import GatewayCell, QueueDep, SessionDep, SettingsDep
+from app.auth.gateway_cache import GatewayCaller
+from app.db import Database
+from app.deps import GatewayCell
 from app.errors import ProblemError
 from app.gateway import repository, service
 from app.gateway.schemas import (
@@ -24,8 +43,10 @@ from app.gateway.schemas import (
     JobState,
     ReadingIn,
 )
-from app.models import utcnow
+from app.models import Cell
+from app.queue import Queue
 from app.schemas import Id
+from app.settings import Settings
 
 router = APIRouter(prefix="/api/v1/gateway", tags=["gateway"])
 IdempotencyKey = Annotated[
@@ -44,6 +65,12 @@ _READINGS_BODY = {
         "application/json": {"schema": {"type": "array", "items": ReadingIn.model_json_schema()}}
     },
 }
+_HEARTBEAT_BODY = {
+    "required": True,
+    "content": {"application/json": {"schema": HeartbeatIn.model_json_schema()}},
+}
+_HEARTBEAT = TypeAdapter(HeartbeatIn)
+T = TypeVar("T")
 
 
 def _too_many(n: int | str, most: int) -> ProblemError:
@@ -65,9 +92,9 @@ def _parse(raw: bytes) -> Any:
         ) from None
 
 
-def _validate(data: Any) -> list[ReadingIn]:
+def _validate(data: Any, adapter: TypeAdapter[Any] = _READINGS) -> Any:
     try:
-        return _READINGS.validate_python(data)
+        return adapter.validate_python(data)
     except ValidationError as exc:
         errors = [{**e, "loc": ("body", *e["loc"])} for e in exc.errors(include_context=False)]
         raise RequestValidationError(errors) from None
@@ -87,22 +114,83 @@ class Batch:
         return self.readings
 
 
-async def readings_body(request: Request, settings: SettingsDep) -> Batch:
-    """The batch, counted before it is parsed and parsed before it is validated, off the
-    event loop: a batch over the limit costs a byte count, not a parse (another cell's
-    heartbeat waited seconds behind one: docs/benchmarks.md). Its size was capped, and for
-    a large one the credentials checked, before it was read (app.system.limits)."""
-    raw = await request.body()
-    most = settings.max_readings_per_post
+SMALL_BODY = 64 * 1024  # parsed in the request's one worker thread; larger ones before it
+
+
+def readings_batch(raw: bytes, most: int) -> Batch:
+    """The batch, counted before it is parsed and parsed before it is validated: a batch
+    over the limit costs a byte count, not a parse (another cell's heartbeat waited seconds
+    behind one: docs/benchmarks.md). Its size was capped, and for a large one the credentials
+    checked, before it was read (app.system.limits). Runs in a worker thread."""
     try:
         if raw.count(b'"target_id"') > most:  # each reading names its target once
             raise _too_many("more than " + str(most), most)
-        data = await run_in_threadpool(_parse, raw)
+        data = _parse(raw)
         if isinstance(data, list) and len(data) > most:
             raise _too_many(len(data), most)
-        return Batch(await run_in_threadpool(_validate, data))
+        return Batch(_validate(data))
     except (ProblemError, RequestValidationError) as exc:
         return Batch([], exc)
+
+
+@dataclass(frozen=True)
+class Caller:
+    """The cell calling: its id always; its row when the route asked for it (``cell``)."""
+
+    id: int
+    row: Cell | None
+
+    @property
+    def cell(self) -> Cell:
+        assert self.row is not None, "the route did not ask for the cell's row"
+        return self.row
+
+
+def _json(model: BaseModel, status_code: int = 200) -> Response:
+    return Response(model.model_dump_json(), status_code, media_type="application/json")
+
+
+def _unit(
+    database: Database,
+    write: bool,
+    cell_id: int,
+    needs_row: bool,
+    work: Callable[[Session, Caller], T],
+) -> T:
+    """One request's transaction, in one worker thread: the cell's row if asked for,
+    ``work``, commit."""
+    db = database.session(write=write)
+    try:
+        row = db.get(Cell, cell_id) if needs_row else None
+        if needs_row and row is None:  # the cell was deleted, and its tokens with it
+            raise _gone()
+        out = work(db, Caller(cell_id, row))
+        db.commit()
+    except BaseException:
+        db.rollback()
+        raise
+    finally:
+        db.close()
+    return out
+
+
+async def _gateway(
+    request: Request,
+    caller: GatewayCaller,
+    work: Callable[[Session, Caller], T],
+    *,
+    write: bool = True,
+    needs_row: bool = False,
+) -> T:
+    """Run ``work`` as the request's unit of work (module docstring)."""
+    database: Database = request.app.state.database
+    async with database.turn(write=write):
+        return await run_in_threadpool(_unit, database, write, caller.cell_id, needs_row, work)
+
+
+def _settings(request: Request) -> Settings:
+    settings: Settings = request.app.state.settings
+    return settings
 
 
 @router.get(
@@ -110,9 +198,14 @@ async def readings_body(request: Request, settings: SettingsDep) -> Batch:
     response_model=JobOffer,
     responses={204: {"description": "nothing is due (or the robot is busy)"}},
 )
-def next_job(db: SessionDep, cell: GatewayCell, settings: SettingsDep) -> JobOffer | Response:
-    offer = service.offer(db, cell, settings.heartbeat_timeout_s)
-    return offer if offer is not None else Response(status_code=status.HTTP_204_NO_CONTENT)
+async def next_job(request: Request, caller: GatewayCell) -> Response:
+    timeout_s = _settings(request).heartbeat_timeout_s
+
+    def work(db: Session, me: Caller) -> Response:
+        offer = service.offer(db, me.cell, timeout_s)
+        return _json(offer) if offer is not None else Response(status_code=204)
+
+    return await _gateway(request, caller, work, needs_row=True)
 
 
 @router.post(
@@ -127,69 +220,96 @@ def next_job(db: SessionDep, cell: GatewayCell, settings: SettingsDep) -> JobOff
     },
     openapi_extra={"requestBody": _READINGS_BODY},
 )
-def post_readings(
-    batch: Annotated[Batch, Depends(readings_body)],  # first: read before the session opens
-    job_id: Id,
-    db: SessionDep,
-    cell: GatewayCell,
-    request: Request,
-    response: Response,
-    idempotency_key: IdempotencyKey,
-) -> IngestOut:
-    if not idempotency_key.isascii() or not idempotency_key.isprintable():
-        raise ProblemError(
-            422,
-            "use printable ASCII for the Idempotency-Key (e.g. a UUID); header values are "
-            "bytes and other characters would not come back as sent",
-            field="header.Idempotency-Key",
-        )
-    readings = batch.get()
-    if not readings:
-        raise ProblemError(
-            422, "post at least one reading (an empty batch would use up its key)", field="body"
-        )
-    out = service.ingest(db, cell, job_id, idempotency_key, readings)
-    if out.replayed:
-        response.status_code = status.HTTP_200_OK
-    else:
+async def post_readings(
+    job_id: Id, request: Request, caller: GatewayCell, idempotency_key: IdempotencyKey
+) -> Response:
+    raw = await request.body()
+    most = _settings(request).max_readings_per_post
+    # a large batch is parsed before the request's turn (it holds no lock while it parses)
+    batch = await run_in_threadpool(readings_batch, raw, most) if len(raw) > SMALL_BODY else None
+
+    def work(db: Session, me: Caller) -> IngestOut:
+        if not idempotency_key.isascii() or not idempotency_key.isprintable():
+            raise ProblemError(
+                422,
+                "use printable ASCII for the Idempotency-Key (e.g. a UUID); header values are "
+                "bytes and other characters would not come back as sent",
+                field="header.Idempotency-Key",
+            )
+        readings = (batch or readings_batch(raw, most)).get()  # after the credentials
+        if not readings:
+            raise ProblemError(
+                422,
+                "post at least one reading (an empty batch would use up its key)",
+                field="body",
+            )
+        return service.ingest(db, me, job_id, idempotency_key, readings)
+
+    out = await _gateway(request, caller, work)
+    if not out.replayed:
         request.app.state.metrics.readings.inc(out.stored)
-    return out
+    return _json(out, status.HTTP_200_OK if out.replayed else status.HTTP_201_CREATED)
 
 
 @router.post("/jobs/{job_id}/complete", response_model=JobState)
-def complete(job_id: Id, db: SessionDep, cell: GatewayCell, queue: QueueDep) -> JobState:
+async def complete(job_id: Id, request: Request, caller: GatewayCell) -> Response:
     """Every target needs its reading first. A check is then evaluated on the task queue; a
     recalibration's position advances its workflow."""
-    job = service.complete(db, cell, job_id)
-    reactions.job_completed(db, queue, job)  # idempotent: a retried complete reacts again
-    return JobState(job_id=job.id, state=job.state, n_readings=repository.n_readings(db, job.id))
+    queue: Queue = request.app.state.queue
+
+    def work(db: Session, me: Caller) -> Response:
+        job = service.complete(db, me, job_id)
+        reactions.job_completed(db, queue, job)  # idempotent: a retried complete reacts again
+        n = repository.n_readings(db, job.id)
+        return _json(JobState(job_id=job.id, state=job.state, n_readings=n))
+
+    return await _gateway(request, caller, work)
 
 
 @router.post("/jobs/{job_id}/fail", response_model=JobState)
-def fail(job_id: Id, body: FailIn, db: SessionDep, cell: GatewayCell) -> JobState:
-    job = service.fail(db, cell, job_id, body.reason)
-    reactions.job_failed(db, job, body.reason)
-    return JobState(job_id=job.id, state=job.state, n_readings=repository.n_readings(db, job.id))
+async def fail(job_id: Id, body: FailIn, request: Request, caller: GatewayCell) -> Response:
+    def work(db: Session, me: Caller) -> Response:
+        job = service.fail(db, me, job_id, body.reason)
+        reactions.job_failed(db, job, body.reason)
+        n = repository.n_readings(db, job.id)
+        return _json(JobState(job_id=job.id, state=job.state, n_readings=n))
+
+    return await _gateway(request, caller, work)
+
+
+def _status(db: Session, cell_id: int, heartbeat_timeout_s: float) -> Response:
+    out = service.status(db, cell_id, heartbeat_timeout_s)
+    if out is None:  # the cell was deleted, and its tokens with it
+        raise _gone()
+    return _json(out)
+
+
+def _gone() -> ProblemError:
+    return ProblemError(401, "unknown or revoked gateway token", field="header.Authorization")
 
 
 @router.get("/status", response_model=CellStatus)
-def cell_status(db: SessionDep, cell: GatewayCell, settings: SettingsDep) -> CellStatus:
+async def cell_status(request: Request, caller: GatewayCell) -> Response:
     """The cell's stop flag and alarm level (the PLC reads these). ``robot_state`` is the
     last heartbeat's, or ``unknown`` once that is older than MULTICAL_HEARTBEAT_TIMEOUT_S."""
-    return CellStatus(
-        cell_id=cell.id,
-        stop_flag=cell.stop_flag,
-        alarm_level=cell.alarm_level,
-        robot_state=service.robot_state(cell, settings.heartbeat_timeout_s),
-        job_pending=repository.has_work(db, cell.id),
-        server_time=utcnow(),
+    timeout_s = _settings(request).heartbeat_timeout_s
+    return await _gateway(
+        request, caller, lambda db, me: _status(db, me.id, timeout_s), write=False
     )
 
 
-@router.post("/heartbeat", response_model=CellStatus)
-def heartbeat(
-    body: HeartbeatIn, db: SessionDep, cell: GatewayCell, settings: SettingsDep
-) -> CellStatus:
+@router.post(
+    "/heartbeat", response_model=CellStatus, openapi_extra={"requestBody": _HEARTBEAT_BODY}
+)
+async def heartbeat(request: Request, caller: GatewayCell) -> Response:
     """The robot's state: idle | busy | fault. Answers with the status."""
-    service.heartbeat(db, cell, body.state)
-    return cell_status(db, cell, settings)
+    raw = await request.body()
+    timeout_s = _settings(request).heartbeat_timeout_s
+
+    def work(db: Session, me: Caller) -> Response:
+        body: HeartbeatIn = _validate(_parse(raw), _HEARTBEAT)  # after the credentials
+        if not service.heartbeat(db, me.id, body.state):
+            raise _gone()
+        return _status(db, me.id, timeout_s)
+
+    return await _gateway(request, caller, work)

@@ -9,9 +9,10 @@ which it reads the winner's row and answers the same.
 
 from __future__ import annotations
 
+import datetime as dt
 import hashlib
 import json
-from typing import Any
+from typing import Any, Protocol
 
 from sqlalchemy import insert
 from sqlalchemy.exc import IntegrityError
@@ -20,7 +21,7 @@ from sqlalchemy.orm import Session
 from app.clock import measured_at_problem, wall_now
 from app.errors import ProblemError, not_found
 from app.gateway import repository
-from app.gateway.schemas import IngestOut, JobOffer, ReadingIn, Target
+from app.gateway.schemas import CellStatus, IngestOut, JobOffer, ReadingIn, Target
 from app.jobs.service import targets as job_targets
 from app.models import Cell, IngestBatch, Job, JobTarget, Reading, Robot, utcnow
 from app.models.jobs import GATEWAY_STATES, JobState
@@ -29,12 +30,39 @@ from app.monitoring.service import due_check
 from multical.measurement.readings import ReadingError, check_reading
 
 
+class CellId(Protocol):
+    """A cell, or the gateway's ``Caller``: what the job routes need of the cell (its id)."""
+
+    @property
+    def id(self) -> int: ...
+
+
 def robot_state(cell: Cell, heartbeat_timeout_s: float) -> RobotState:
     """The last reported state, or ``unknown`` once the heartbeat is older than the timeout."""
-    last = cell.last_heartbeat_at
+    return reported_state(cell.robot_state, cell.last_heartbeat_at, heartbeat_timeout_s)
+
+
+def reported_state(
+    state: RobotState, last: dt.datetime | None, heartbeat_timeout_s: float
+) -> RobotState:
     if last is None or (wall_now() - last).total_seconds() > heartbeat_timeout_s:
         return RobotState.UNKNOWN
-    return cell.robot_state
+    return state
+
+
+def status(db: Session, cell_id: int, heartbeat_timeout_s: float) -> CellStatus | None:
+    """The status answer (docs/gateway.md), or None if there is no such cell."""
+    row = repository.status_row(db, cell_id)
+    if row is None:
+        return None
+    return CellStatus(
+        cell_id=row.id,
+        stop_flag=row.stop_flag,
+        alarm_level=row.alarm_level,
+        robot_state=reported_state(row.robot_state, row.last_heartbeat_at, heartbeat_timeout_s),
+        job_pending=bool(row.job_pending),
+        server_time=utcnow(),
+    )
 
 
 def offer(db: Session, cell: Cell, heartbeat_timeout_s: float) -> JobOffer | None:
@@ -62,7 +90,7 @@ def offer(db: Session, cell: Cell, heartbeat_timeout_s: float) -> JobOffer | Non
     )
 
 
-def own_job(db: Session, cell: Cell, job_id: int) -> Job:
+def own_job(db: Session, cell: CellId, job_id: int) -> Job:
     job = repository.job_of_cell(db, cell.id, job_id)
     if job is None:
         raise not_found(f"job {job_id} of this cell", "path.job_id")
@@ -90,7 +118,9 @@ def _replay(batch: IngestBatch, job_id: int, digest: str) -> IngestOut:
     return IngestOut(**{**batch.response, "replayed": True})
 
 
-def ingest(db: Session, cell: Cell, job_id: int, key: str, readings: list[ReadingIn]) -> IngestOut:
+def ingest(
+    db: Session, cell: CellId, job_id: int, key: str, readings: list[ReadingIn]
+) -> IngestOut:
     """Store a batch once (module docstring): a retry or a concurrent twin of the same key and
     body answers what the first stored; a checked batch claims its key, then stores."""
     job = own_job(db, cell, job_id)
@@ -222,7 +252,7 @@ def _store(
         ) from None
 
 
-def complete(db: Session, cell: Cell, job_id: int) -> Job:
+def complete(db: Session, cell: CellId, job_id: int) -> Job:
     """Every target must have its reading. What follows (a check's evaluation, a
     recalibration's next step) is app.reactions.job_completed, called by the route."""
     job = own_job(db, cell, job_id)
@@ -242,7 +272,7 @@ def complete(db: Session, cell: Cell, job_id: int) -> Job:
     return job
 
 
-def fail(db: Session, cell: Cell, job_id: int, reason: str) -> Job:
+def fail(db: Session, cell: CellId, job_id: int, reason: str) -> Job:
     """The gateway gave up on the job (app.reactions.job_failed follows, from the route)."""
     job = own_job(db, cell, job_id)
     if job.state == JobState.FAILED:
@@ -254,6 +284,7 @@ def fail(db: Session, cell: Cell, job_id: int, reason: str) -> Job:
     return job
 
 
-def heartbeat(db: Session, cell: Cell, state: str) -> None:
+def heartbeat(db: Session, cell_id: int, state: str) -> bool:
+    """False if there is no such cell."""
     # liveness in real seconds (app.clock): a heartbeat's age is about the connection
-    cell.robot_state, cell.last_heartbeat_at = RobotState(state), wall_now()
+    return repository.record_heartbeat(db, cell_id, RobotState(state), wall_now())

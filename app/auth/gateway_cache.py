@@ -1,0 +1,93 @@
+"""Gateway tokens recently found valid, so the gateway's hot path skips their lookup.
+
+A gateway calls every few seconds with the same token; looking it up (and stamping its last
+use, a write) on every call was a query and an UPDATE per request. An entry maps the token's
+SHA-256 (never the token) to its cell and lives ``ttl_s`` seconds (monotonic); only tokens
+found valid are kept (an unknown token is looked up every time, so nobody fills the cache
+with guesses), and at most ``max_entries`` of them (then it starts again empty).
+
+Revocation: the process that revokes a token drops every entry at once and again when the
+revoking transaction commits, and a lookup that began before a revocation does not store
+what it read (the generation count), so in that process the next request is refused. Other
+API processes (``--workers N``, other hosts) refuse it once their entry is older than
+``ttl_s`` (``MULTICAL_AUTH_CACHE_TTL_S``, default 5 s; 0 turns the cache off). A token's
+``last_used_at`` is stamped when it is looked up, so it is at most ``ttl_s`` old.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from sqlalchemy import event
+from sqlalchemy.orm import Session
+
+
+@dataclass(frozen=True)
+class GatewayCaller:
+    """A gateway route's caller: the cell of a live gateway token (from the cache or just
+    looked up); the route's unit of work loads the cell's row if it needs it."""
+
+    cell_id: int
+
+
+@dataclass(frozen=True)
+class CachedGateway:
+    cell_id: int
+    token_id: int
+    until: float  # on the cache's clock (time.monotonic)
+
+
+class GatewayPrincipals:
+    def __init__(
+        self,
+        ttl_s: float,
+        max_entries: int = 100_000,
+        now: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.ttl_s, self.max_entries, self._now = ttl_s, max_entries, now
+        self._entries: dict[str, CachedGateway] = {}
+        self._generation = 0
+        self._lock = threading.Lock()
+
+    @property
+    def generation(self) -> int:
+        """Read before a lookup; pass to :meth:`put` after it."""
+        return self._generation
+
+    def get(self, digest: str) -> CachedGateway | None:
+        entry = self._entries.get(digest)
+        if entry is None:
+            return None
+        if entry.until <= self._now():
+            self._entries.pop(digest, None)
+            return None
+        return entry
+
+    def put(self, digest: str, cell_id: int, token_id: int, generation: int) -> None:
+        """Keep a token found valid by a lookup that began at ``generation``; nothing if a
+        revocation came in between (the lookup may have read the row before it)."""
+        if self.ttl_s <= 0:
+            return
+        with self._lock:
+            if generation != self._generation:
+                return
+            if len(self._entries) >= self.max_entries:
+                self._entries.clear()
+            self._entries[digest] = CachedGateway(cell_id, token_id, self._now() + self.ttl_s)
+
+    def forget_all(self) -> None:
+        with self._lock:
+            self._generation += 1
+            self._entries.clear()
+
+    def forget_when_committed(self, db: Session) -> None:
+        """A token is being revoked in ``db``'s transaction: forget now, and again once it
+        commits (a request may have read the row, not yet revoked, in between)."""
+        self.forget_all()
+        event.listen(db, "after_commit", lambda _session: self.forget_all(), once=True)
+
+    def __len__(self) -> int:
+        return len(self._entries)

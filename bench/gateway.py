@@ -1,0 +1,311 @@
+"""Server CPU per gateway request, by route, today's code against this tree's, in one run
+(issue 20 item 1).
+
+For each code tree (``--baseline`` commits, extracted with ``git archive``, and this working
+tree) a real ``multical serve`` (one uvicorn process, ``MULTICAL_WORKER=external`` so no task
+consumer shares its CPU) on a fresh database of its own, migrated and arranged by this tree's
+code (the same rows for every server). Then, in rounds, the trees in a shuffled order, each
+route's phase is timed on each server: ``--clients`` threads of keep-alive httpx clients, one
+cell each at a time, send the phase's requests; the server's CPU time (user + system of its
+process tree, psutil) over the phase divided by the requests is its CPU per request. The
+phases of a round, in the gateway's order:
+
+- ``next-job (offer)``: an operator made a check job of 6 targets for every cell (untimed);
+  each cell's first poll hands it out (pending -> running);
+- ``readings``: each cell posts its 6 readings in one batch (a fresh Idempotency-Key);
+- ``complete``: each cell completes its job;
+- ``next-job (204)``: nothing due, every cell polls ``--per-cell`` times;
+- ``heartbeat`` (idle) and ``status``: ``--per-cell`` times per cell.
+
+Every answer is checked (status code, and for readings the stored count). Reported per route:
+the median over rounds of each tree's ms of CPU per request and the median (p10-p90) of the
+per-round ratios today / ours.
+
+    .venv/bin/python bench/gateway.py                       # SQLite, today = 25326de
+    .venv/bin/python bench/gateway.py --backends sqlite postgresql --rounds 7
+    .venv/bin/python bench/gateway.py --baseline 25326de --baseline main
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import random
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+import uuid
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+import psutil
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path[:0] = [str(ROOT), str(ROOT / "tests" / "app")]
+
+from baseline import BASELINE_COMMIT  # noqa: E402
+
+ROUTES = ("next-job (offer)", "readings", "complete", "next-job (204)", "heartbeat", "status")
+N_TARGETS = 6  # a check's targets (the robots' default check_targets_k)
+
+
+def tree_of(commit: str) -> Path:
+    """The whole repository at ``commit`` in a temporary folder (git archive)."""
+    folder = Path(tempfile.mkdtemp(prefix=f"multical-gw-{commit[:8]}-"))
+    archive = subprocess.run(
+        ["git", "-C", str(ROOT), "archive", commit], check=True, capture_output=True
+    ).stdout
+    subprocess.run(["tar", "-x", "-C", str(folder)], input=archive, check=True)
+    return folder
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of the process and its children (a forked worker)."""
+    p = psutil.Process(pid)
+    total = 0.0
+    for q in [p, *p.children(recursive=True)]:
+        try:
+            t = q.cpu_times()
+            total += t.user + t.system
+        except psutil.NoSuchProcess:
+            pass
+    return total
+
+
+@dataclass
+class Server:
+    name: str
+    tree: Path
+    url: str  # the database
+    folder: Path
+    world: Any = None
+    proc: subprocess.Popen[bytes] | None = None
+    base: str = ""
+    clients: dict[str, httpx.Client] = field(default_factory=dict)
+
+    def start(self) -> None:
+        from liveserver import free_port, service_env
+
+        port = free_port()
+        self.base = f"http://127.0.0.1:{port}"
+        env = service_env(self.url, self.folder) | {
+            "MULTICAL_VIEWER_ENABLED": "false",
+            "MULTICAL_WORKER": "external",
+            "PYTHONPATH": str(self.tree),
+        }
+        log = open(self.folder / "server.log", "w")  # noqa: SIM115 (closed with the process)
+        serve = ["serve", "--port", str(port), "--no-migrate", "--log-level", "warning"]
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "multical.cli", *serve],
+            cwd=self.tree,
+            env=env,
+            stdout=log,
+            stderr=log,
+        )
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError((self.folder / "server.log").read_text()[-3000:])
+            try:
+                if httpx.get(self.base + "/healthz", timeout=1).status_code == 200:
+                    return
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.1)
+        raise RuntimeError("server did not start: " + (self.folder / "server.log").read_text())
+
+    def client(self, cell: str) -> httpx.Client:
+        if cell not in self.clients:
+            self.clients[cell] = httpx.Client(
+                base_url=self.base, headers=self.world.auth(cell), timeout=120
+            )
+        return self.clients[cell]
+
+    def stop(self) -> None:
+        for c in self.clients.values():
+            c.close()
+        if self.proc is not None:
+            self.proc.terminate()
+            self.proc.wait(60)
+
+
+def _expect(r: httpx.Response, *codes: int) -> httpx.Response:
+    if r.status_code not in codes:
+        raise RuntimeError(f"{r.request.method} {r.request.url.path}: {r.status_code} {r.text}")
+    return r
+
+
+def make_jobs(s: Server, cells: list[str]) -> None:
+    op = s.world.auth("operator")
+    with httpx.Client(base_url=s.base, headers=op, timeout=120) as c:
+        for name in cells:
+            body = {
+                "cell_id": s.world.cells[name],
+                "kind": "check",
+                "targets": [{"joints_deg": [i * 0.1, 10, 80, 0, 30, 0]} for i in range(N_TARGETS)],
+            }
+            _expect(c.post("/api/v1/jobs", json=body), 201)
+
+
+def reading(target_id: int) -> dict[str, Any]:
+    return {
+        "target_id": target_id,
+        "joints_deg": [0.0, 10.0, 80.0, 0.0, 30.0, random.random() * 1e-3],
+        "displacement_mm": [0.01, -0.02, random.random() * 1e-3],
+        "measured_at": "2026-12-12T06:00:00Z",
+    }
+
+
+def phase(
+    s: Server, cells: list[str], per_cell: int, call: Callable[[httpx.Client, str], None], n: int
+) -> float:
+    """Run ``call(client, cell)`` ``per_cell`` times for every cell on ``n`` threads (one
+    cell per thread at a time); the server's CPU ms per call."""
+    assert s.proc is not None
+
+    def work(cell: str) -> None:
+        c = s.client(cell)
+        for _ in range(per_cell):
+            call(c, cell)
+
+    for cell in cells:
+        s.client(cell)  # connections are made outside the timed phase
+    before = cpu_s(s.proc.pid)
+    with ThreadPoolExecutor(n) as pool:
+        list(pool.map(work, cells))
+    return (cpu_s(s.proc.pid) - before) * 1000 / (len(cells) * per_cell)
+
+
+def one_round(s: Server, cells: list[str], args: argparse.Namespace) -> dict[str, float]:
+    make_jobs(s, cells)
+    offers: dict[str, dict[str, Any]] = {}
+
+    def offer(c: httpx.Client, cell: str) -> None:
+        offers[cell] = _expect(c.get("/api/v1/gateway/next-job"), 200).json()
+
+    def post(c: httpx.Client, cell: str) -> None:
+        o = offers[cell]
+        body = [reading(t["target_id"]) for t in o["targets"]]
+        key = {"Idempotency-Key": uuid.uuid4().hex}
+        r = _expect(
+            c.post(f"/api/v1/gateway/jobs/{o['job_id']}/readings", json=body, headers=key), 201
+        )
+        assert r.json()["stored"] == N_TARGETS
+
+    def complete(c: httpx.Client, cell: str) -> None:
+        _expect(c.post(f"/api/v1/gateway/jobs/{offers[cell]['job_id']}/complete"), 200)
+
+    def idle_poll(c: httpx.Client, cell: str) -> None:
+        _expect(c.get("/api/v1/gateway/next-job"), 204)
+
+    def heartbeat(c: httpx.Client, cell: str) -> None:
+        _expect(c.post("/api/v1/gateway/heartbeat", json={"state": "idle"}), 200)
+
+    def status(c: httpx.Client, cell: str) -> None:
+        _expect(c.get("/api/v1/gateway/status"), 200)
+
+    n, k = args.clients, args.per_cell
+    return {
+        "next-job (offer)": phase(s, cells, 1, offer, n),
+        "readings": phase(s, cells, 1, post, n),
+        "complete": phase(s, cells, 1, complete, n),
+        "next-job (204)": phase(s, cells, k, idle_poll, n),
+        "heartbeat": phase(s, cells, k, heartbeat, n),
+        "status": phase(s, cells, k, status, n),
+    }
+
+
+def quantile(xs: list[float], q: float) -> float:
+    xs = sorted(xs)
+    return xs[min(len(xs) - 1, max(0, round(q * (len(xs) - 1))))]
+
+
+def run_backend(backend: str, trees: dict[str, Path], args: argparse.Namespace) -> None:
+    from appdbs import drop_database, new_database
+    from livehelp import arrange
+
+    from app.migrate import upgrade
+
+    cell_names = tuple(f"c{i}" for i in range(args.cells))
+    servers: list[Server] = []
+    try:
+        for name, tree in trees.items():
+            folder = Path(tempfile.mkdtemp(prefix=f"multical-gwbench-{backend}-"))
+            url = new_database(backend, folder)
+            upgrade(url)
+            s = Server(name, tree, url, folder)
+            s.world = arrange(url, cell_names)
+            s.start()
+            servers.append(s)
+        cells = list(cell_names)
+        for s in servers:  # warm-up, untimed
+            one_round(s, cells, args)
+        per: dict[str, dict[str, list[float]]] = {s.name: {r: [] for r in ROUTES} for s in servers}
+        for i in range(args.rounds):
+            order = servers[:]
+            random.shuffle(order)
+            for s in order:
+                for route, ms in one_round(s, cells, args).items():
+                    per[s.name][route].append(ms)
+            print(f"  {backend} round {i + 1}/{args.rounds}", file=sys.stderr, flush=True)
+        ours = servers[-1].name
+        print(
+            f"\n{backend}: server CPU per request, ms (median of {args.rounds} rounds; "
+            f"{args.cells} cells, {args.clients} client threads)\n"
+        )
+        head = ["route", *[f"{s.name}" for s in servers]]
+        head += [f"{s.name} / {ours}" for s in servers[:-1]]
+        print("| " + " | ".join(head) + " |")
+        print("| --- | " + " | ".join("---:" for _ in head[1:]) + " |")
+        for route in ROUTES:
+            row = [route] + [f"{statistics.median(per[s.name][route]):.2f}" for s in servers]
+            for s in servers[:-1]:
+                ratios = [a / b for a, b in zip(per[s.name][route], per[ours][route], strict=True)]
+                row.append(
+                    f"**{statistics.median(ratios):.1f}x** "
+                    f"({quantile(ratios, 0.1):.1f}-{quantile(ratios, 0.9):.1f})"
+                )
+            print("| " + " | ".join(row) + " |")
+        print()
+    finally:
+        for s in servers:
+            s.stop()
+            drop_database(s.url)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--baseline",
+        action="append",
+        help=f"today's code, a commit (default {BASELINE_COMMIT[:7]})",
+    )
+    parser.add_argument("--backends", nargs="+", default=["sqlite"])
+    parser.add_argument("--cells", type=int, default=16)
+    parser.add_argument("--clients", type=int, default=4)
+    parser.add_argument("--per-cell", type=int, default=10)
+    parser.add_argument("--rounds", type=int, default=7)
+    args = parser.parse_args()
+    trees: dict[str, Path] = {}
+    for commit in args.baseline or [BASELINE_COMMIT]:
+        trees[f"today ({commit[:7]})"] = tree_of(commit)
+    trees["ours"] = ROOT
+    t0 = time.time()
+    for backend in args.backends:
+        run_backend(backend, trees, args)
+    print(
+        f"- {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {time.time() - t0:.0f} s, "
+        f"load average at the end {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; "
+        f"command: {' '.join(['bench/gateway.py', *sys.argv[1:]])}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
