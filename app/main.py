@@ -12,8 +12,9 @@ from uvicorn.middleware.proxy_headers import ProxyHeadersMiddleware
 from app import clock as clock_mod
 from app import errors
 from app.alarms.endpoints import router as alarms_router
+from app.auth import ratelimit
 from app.auth.endpoints import router as auth_router
-from app.auth.gateway_cache import GatewayPrincipals
+from app.auth.gateway_cache import GatewayPrincipals, RevocationListener
 from app.dashboard.mount import install as install_dashboard  # dashboard
 from app.db import Database, make_engine
 from app.gateway.endpoints import router as gateway_router
@@ -50,6 +51,12 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     settings: Settings = app.state.settings
     queue: Queue = app.state.queue
     consumer = None
+    principals: GatewayPrincipals = app.state.gateway_principals
+    listener = (
+        RevocationListener(principals, principals.redis_url).start()
+        if principals.redis_url
+        else None
+    )
     if settings.worker == "embedded":
         # only the embedded worker runs the recovery sweep in this process
         from app.system.tasks import recover
@@ -62,6 +69,8 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     finally:
         if consumer is not None:
             consumer.stop(graceful=True)
+        if listener is not None:
+            listener.stop()
 
 
 def create_app(
@@ -93,7 +102,10 @@ def create_app(
         )
     )
     app.state.metrics = metrics_mod.Metrics()
-    app.state.gateway_principals = GatewayPrincipals(settings.auth_cache_ttl_s)
+    shared = ratelimit.storage_url(settings)  # Redis for API replicas (app.auth.gateway_cache)
+    app.state.gateway_principals = GatewayPrincipals(
+        settings.auth_cache_ttl_s, redis_url="" if shared == "memory://" else shared
+    )
     app.state.queue = Queue(settings)
     errors.install(app)
     limits.install(app, settings.max_body_bytes, settings.max_readings_per_post, OPEN_PATHS)

@@ -32,9 +32,9 @@ class Settings(BaseSettings):
     max_readings_per_post: int = Field(default=10_000, ge=1)
     heartbeat_timeout_s: float = Field(default=120.0, gt=0)
     # gateway tokens found valid are not looked up again for this long (s; 0: every request);
-    # a revocation holds at once in the revoking process, within this in others
-    # (app.auth.gateway_cache)
-    auth_cache_ttl_s: float = Field(default=5.0, ge=0, le=60)
+    # a revocation holds at once in the revoking process, in others when they hear it through
+    # Redis, else within this (app.auth.gateway_cache)
+    auth_cache_ttl_s: float = Field(default=30.0, ge=0, le=300)
     # request bodies above this get 413 (app.system.limits); login failures of
     # the pair username + client address within the window get 429 (app.auth.ratelimit)
     max_body_bytes: int = Field(default=16 * 1024 * 1024, ge=1)

@@ -8,21 +8,29 @@ with guesses), and at most ``max_entries`` of them (then it starts again empty).
 
 Revocation: the process that revokes a token drops every entry at once and again when the
 revoking transaction commits, and a lookup that began before a revocation does not store
-what it read (the generation count), so in that process the next request is refused. Other
-API processes (``--workers N``, other hosts) refuse it once their entry is older than
-``ttl_s`` (``MULTICAL_AUTH_CACHE_TTL_S``, default 5 s; 0 turns the cache off). A token's
-``last_used_at`` is stamped when it is looked up, so it is at most ``ttl_s`` old.
+what it read (the generation count), so in that process the next request is refused. With
+Redis configured (``MULTICAL_LOGIN_LIMIT_URL`` or a Redis ``MULTICAL_QUEUE_URL``, as API
+replicas have), the commit is also published on :data:`CHANNEL` and every other API process
+drops its entries when it hears it (:class:`RevocationListener`), in milliseconds. Without
+Redis, or if the message is lost, another process refuses the token once its entry is older
+than ``ttl_s`` (``MULTICAL_AUTH_CACHE_TTL_S``, default 30 s; 0 turns the cache off). A
+token's ``last_used_at`` is stamped when it is looked up, so it is at most ``ttl_s`` old.
 """
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from sqlalchemy import event
 from sqlalchemy.orm import Session
+
+CHANNEL = "multical:gateway-token-revoked"
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -46,8 +54,10 @@ class GatewayPrincipals:
         ttl_s: float,
         max_entries: int = 100_000,
         now: Callable[[], float] = time.monotonic,
+        redis_url: str = "",
     ) -> None:
         self.ttl_s, self.max_entries, self._now = ttl_s, max_entries, now
+        self.redis_url = redis_url  # where revocations are published (empty: nowhere)
         self._entries: dict[str, CachedGateway] = {}
         self._generation = 0
         self._lock = threading.Lock()
@@ -87,7 +97,64 @@ class GatewayPrincipals:
         """A token is being revoked in ``db``'s transaction: forget now, and again once it
         commits (a request may have read the row, not yet revoked, in between)."""
         self.forget_all()
-        event.listen(db, "after_commit", lambda _session: self.forget_all(), once=True)
+        event.listen(db, "after_commit", lambda _session: self._committed(), once=True)
+
+    def _committed(self) -> None:
+        self.forget_all()
+        if not self.redis_url:
+            return
+        try:
+            client = _redis(self.redis_url)
+            try:
+                client.publish(CHANNEL, "1")
+            finally:
+                client.close()
+        except Exception as exc:  # other processes still refuse it within ttl_s
+            log.warning("gateway token revocation not published (%s): %s", CHANNEL, exc)
 
     def __len__(self) -> int:
         return len(self._entries)
+
+
+def _redis(url: str) -> Any:
+    import redis  # the service's dependency; only processes configured with Redis load it
+
+    return redis.Redis.from_url(url, socket_timeout=5, socket_connect_timeout=5)
+
+
+class RevocationListener:
+    """Drops ``principals``' entries whenever another process publishes a revocation on
+    :data:`CHANNEL` (a daemon thread; reconnects after a lost connection, dropping the
+    entries then too, since a message may have been missed)."""
+
+    def __init__(self, principals: GatewayPrincipals, url: str) -> None:
+        self.principals, self.url = principals, url
+        self._stop = threading.Event()
+        self.subscribed = threading.Event()  # set once listening (tests wait on it)
+        self._thread = threading.Thread(target=self._run, name="gateway-revocations", daemon=True)
+
+    def start(self) -> RevocationListener:
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=10)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                client = _redis(self.url)
+                pubsub = client.pubsub(ignore_subscribe_messages=True)
+                pubsub.subscribe(CHANNEL)
+                self.principals.forget_all()  # anything missed while not listening
+                self.subscribed.set()
+                while not self._stop.is_set():
+                    if pubsub.get_message(timeout=1.0) is not None:
+                        self.principals.forget_all()
+                pubsub.close()
+                client.close()
+            except Exception as exc:
+                self.subscribed.clear()
+                log.warning("gateway token revocations: %s; retrying in 5 s", exc)
+                self._stop.wait(5.0)

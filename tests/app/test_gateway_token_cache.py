@@ -5,6 +5,7 @@ cache's clock (simulated here); nothing but valid tokens' digests is kept."""
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 from apphelp import assert_problem, make_job, readings_for
@@ -14,7 +15,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.auth import service as auth
-from app.auth.gateway_cache import GatewayPrincipals
+from app.auth.gateway_cache import GatewayPrincipals, RevocationListener
 from app.auth.security import token_hash
 from app.models import GatewayToken, utcnow
 
@@ -140,3 +141,30 @@ def test_deleted_cell_is_refused_with_a_cached_token(
     assert_problem(
         client.post("/api/v1/gateway/heartbeat", json={"state": "idle"}, headers=gw), 401
     )
+
+
+REDIS = "redis://127.0.0.1:6379/14"  # this test's own Redis database (pub/sub only)
+
+
+def _wait_for(predicate: Any, timeout_s: float = 300.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.05)
+
+
+def test_revocation_reaches_another_process_through_redis(db: Session) -> None:
+    """Process B (its own cache and listener) drops its entries when process A's revoking
+    transaction commits, long before B's TTL."""
+    here = GatewayPrincipals(300.0, redis_url=REDIS)
+    there = GatewayPrincipals(300.0)
+    listener = RevocationListener(there, REDIS).start()
+    try:
+        _wait_for(listener.subscribed.is_set)
+        there.put("digest", 1, 1, there.generation)
+        here.forget_when_committed(db)  # A revokes; B has not heard yet
+        assert there.get("digest") is not None
+        db.commit()
+        _wait_for(lambda: there.get("digest") is None)
+    finally:
+        listener.stop()
