@@ -135,6 +135,18 @@ class Server:
             self.proc.wait(60)
 
 
+def _send(c: httpx.Client, method: str, path: str, **kw: Any) -> httpx.Response:
+    """One call; again on a transport error (the server closed an idle keep-alive connection
+    as it was reused; every call here is safe to repeat: readings keep their key)."""
+    for attempt in range(3):
+        try:
+            return c.request(method, path, **kw)
+        except httpx.TransportError:
+            if attempt == 2:
+                raise
+    raise AssertionError("unreachable")
+
+
 def _expect(r: httpx.Response, *codes: int) -> httpx.Response:
     if r.status_code not in codes:
         raise RuntimeError(f"{r.request.method} {r.request.url.path}: {r.status_code} {r.text}")
@@ -187,28 +199,28 @@ def one_round(s: Server, cells: list[str], args: argparse.Namespace) -> dict[str
     offers: dict[str, dict[str, Any]] = {}
 
     def offer(c: httpx.Client, cell: str) -> None:
-        offers[cell] = _expect(c.get("/api/v1/gateway/next-job"), 200).json()
+        offers[cell] = _expect(_send(c, "GET", "/api/v1/gateway/next-job"), 200).json()
 
     def post(c: httpx.Client, cell: str) -> None:
         o = offers[cell]
         body = [reading(t["target_id"]) for t in o["targets"]]
         key = {"Idempotency-Key": uuid.uuid4().hex}
-        r = _expect(
-            c.post(f"/api/v1/gateway/jobs/{o['job_id']}/readings", json=body, headers=key), 201
-        )
+        path = f"/api/v1/gateway/jobs/{o['job_id']}/readings"
+        r = _expect(_send(c, "POST", path, json=body, headers=key), 201, 200)  # 200: a retry
         assert r.json()["stored"] == N_TARGETS
 
     def complete(c: httpx.Client, cell: str) -> None:
-        _expect(c.post(f"/api/v1/gateway/jobs/{offers[cell]['job_id']}/complete"), 200)
+        path = f"/api/v1/gateway/jobs/{offers[cell]['job_id']}/complete"
+        _expect(_send(c, "POST", path), 200)
 
     def idle_poll(c: httpx.Client, cell: str) -> None:
-        _expect(c.get("/api/v1/gateway/next-job"), 204)
+        _expect(_send(c, "GET", "/api/v1/gateway/next-job"), 204)
 
     def heartbeat(c: httpx.Client, cell: str) -> None:
-        _expect(c.post("/api/v1/gateway/heartbeat", json={"state": "idle"}), 200)
+        _expect(_send(c, "POST", "/api/v1/gateway/heartbeat", json={"state": "idle"}), 200)
 
     def status(c: httpx.Client, cell: str) -> None:
-        _expect(c.get("/api/v1/gateway/status"), 200)
+        _expect(_send(c, "GET", "/api/v1/gateway/status"), 200)
 
     n, k = args.clients, args.per_cell
     return {

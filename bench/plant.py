@@ -244,24 +244,11 @@ class Plant:
             }
         return env
 
-    def start(self, n_cells: int) -> None:
-        from appdbs import new_database
-        from livehelp import arrange
+    def start(self, url: str, world: Any) -> None:
+        """The processes of the topology on a database arranged beforehand (``arrange``)."""
         from liveserver import free_port
 
-        from app.migrate import upgrade
-
-        backend = "sqlite" if self.topology == "sqlite" else "postgresql"
-        self.url = new_database(backend, self.folder)
-        upgrade(self.url)
-        t0 = time.monotonic()
-        self.world = arrange(self.url, tuple(str(i) for i in range(n_cells)))
-        queue_jobs(self.url, self.world, n_cells)
-        print(
-            f"  {self.topology}: {n_cells} cells arranged in {time.monotonic() - t0:.0f} s",
-            file=sys.stderr,
-            flush=True,
-        )
+        self.url, self.world = url, world
         self.port = free_port()
         env = self.env()
         cmd = [sys.executable, "-m", "multical.cli"]
@@ -311,7 +298,7 @@ class Plant:
                     p.kill()
 
 
-def queue_jobs(url: str, world: Any, n_cells: int, per_cell: int = 3) -> None:
+def queue_jobs(url: str, world: Any, n_cells: int, per_cell: int = 1) -> None:
     """Single-point check jobs waiting for each cell (the operator's, made beforehand)."""
     from livehelp import database
 
@@ -417,27 +404,47 @@ async def drive(plant: Plant, args: argparse.Namespace) -> tuple[list[dict[str, 
     return rows, stats
 
 
-def run_topology(topology: str, args: argparse.Namespace) -> dict[str, Any]:
-    from appdbs import drop_database
+def arrange(backend: str, n_cells: int, folder: Path) -> tuple[str, Any]:
+    """A database with ``n_cells`` cells, each with a gateway token and a check job queued."""
+    from appdbs import new_database
+    from livehelp import arrange as arrange_cells
 
+    from app.migrate import upgrade
+
+    url = new_database(backend, folder)
+    upgrade(url)
+    t0 = time.monotonic()
+    world = arrange_cells(url, tuple(str(i) for i in range(n_cells)))
+    queue_jobs(url, world, n_cells)
+    print(f"  {backend}: {n_cells} cells arranged in {time.monotonic() - t0:.0f} s",
+          file=sys.stderr, flush=True)  # fmt: skip
+    return url, world
+
+
+def run_topology(topology: str, url: str, world: Any, args: argparse.Namespace) -> dict[str, Any]:
     folder = Path(tempfile.mkdtemp(prefix=f"multical-plant-{topology.replace(':', '')}-"))
     plant = Plant(topology, folder)
     try:
-        plant.start(max(args.steps))
+        plant.start(url, world)
         rows, stats = asyncio.run(drive(plant, args))
-        acked = [i for ids in stats.acked.values() for i in ids]
-        stored, distinct_targets = count_readings(plant.url)
-        exact = {
-            "acknowledged": len(acked),
-            "acknowledged distinct": len(set(acked)),
-            "stored": stored,
-            "stored distinct targets": distinct_targets,
-            "exactly once": len(acked) == len(set(acked)) == stored == distinct_targets,
-        }
-        return {"topology": topology, "rows": rows, "exactly_once": exact}
     finally:
         plant.stop()
-        drop_database(plant.url)
+    acked = [i for ids in stats.acked.values() for i in ids]
+    return {"topology": topology, "rows": rows, "acked": acked}
+
+
+def exactly_once(url: str, results: list[dict[str, Any]]) -> None:
+    """The readings in the database are those acknowledged over the topologies run on it."""
+    acked = [i for r in results for i in r["acked"]]
+    stored, distinct_targets = count_readings(url)
+    exact = {
+        "acknowledged": len(acked),
+        "stored": stored,
+        "exactly once": len(acked) == len(set(acked)) == stored == distinct_targets,
+    }
+    for r in results:
+        r["exactly_once"] = exact
+        del r["acked"]
 
 
 def broken(row: dict[str, Any]) -> bool:
@@ -508,8 +515,21 @@ def main() -> int:
     args = parser.parse_args()
     if args.quick:
         args.steps, args.window_s, args.warmup_s = [50, 100], 10.0, 5.0
+    from appdbs import drop_database
+
     t0 = time.time()
-    results = [run_topology(t, args) for t in args.topologies]
+    results: list[dict[str, Any]] = []
+    for backend in ("sqlite", "postgresql"):  # one database per backend, for its topologies
+        mine = [t for t in args.topologies if (t == "sqlite") == (backend == "sqlite")]
+        if not mine:
+            continue
+        url, world = arrange(backend, max(args.steps), Path(tempfile.mkdtemp()))
+        try:
+            done = [run_topology(t, url, world, args) for t in mine]
+            exactly_once(url, done)
+            results += done
+        finally:
+            drop_database(url)
     report(results)
     print(
         f"\n- {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {time.time() - t0:.0f} s, "

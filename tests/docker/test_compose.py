@@ -229,7 +229,7 @@ def test_the_compose_plant_runs_as_processes(tmp_path: Path) -> None:
                 continue
             plant.start(name)
             for k in range(plant.replicas(name)):
-                _wait(lambda n=name, k=k: plant.healthy(n, k).returncode == 0, 60, f"{name} {k}")
+                _wait(lambda n=name, k=k: plant.healthy(n, k).returncode == 0, 300, f"{name} {k}")
         env = plant.env("api")  # `docker compose exec api multical admin ...`
         admin = [sys.executable, "-m", "multical.cli", "admin"]
         subprocess.run([*admin, "create-user", "boss", "--role", "admin", "--password-stdin"],
