@@ -61,9 +61,9 @@ services:
         condition: service_healthy
 
   # --workers N: N uvicorn processes behind the one port, stateless (login limit and gateway
-  # token revocations shared through Redis); about 500 cells at a 5 s heartbeat per process
-  # on a 2-core host (docs/operations.md, "Sizing a plant"). Keep N x 3 x MULTICAL_DB_POOL_SIZE
-  # plus the workers' connections under PostgreSQL's max_connections (100).
+  # token revocations shared through Redis); how many cells a process takes: docs/operations.md,
+  # "Sizing a plant". Keep N x 3 x MULTICAL_DB_POOL_SIZE plus the workers' connections under
+  # PostgreSQL's max_connections (100).
   api:
     <<: *multical
     command: ["multical", "serve", "--no-migrate", "--host", "0.0.0.0", "--port", "8000", "--workers", "2"]
