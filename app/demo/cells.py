@@ -1,5 +1,7 @@
-"""The demo's three cells: what each one's story is, how it is provisioned over the operator
-API, and its virtual cell running in a thread on the plant's shared clock."""
+"""The demo's three cells, a mixed fleet (a Universal Robots UR5e, a Staubli TX90 and a KUKA
+KR 16): what each one's story is, how it is provisioned over the operator API (the robot
+from its stored preset model), and its virtual cell running in a thread on the plant's
+shared clock."""
 
 from __future__ import annotations
 
@@ -40,30 +42,35 @@ class CellSpec:
 CELLS = (
     CellSpec(
         "slow-drift",
-        "joints 2/3 drift slowly (0.004 / -0.003 deg/h)",
-        {"seed": 21, "drift_deg_per_h": {"theta2": 0.004, "theta3": -0.003}},
+        "a UR5e; joints 2/3 drift slowly (0.004 / -0.003 deg/h)",
+        {"seed": 21, "robot": "ur5e", "drift_deg_per_h": {"theta2": 0.004, "theta3": -0.003}},
     ),
     CellSpec(
         "fast-drift",
-        "joints 2/3 drift fast (0.02 / -0.016 deg/h): warning, alarm, recalibration",
+        "a TX90; joints 2/3 drift fast (0.02 / -0.016 deg/h): warning, alarm, recalibration",
         {"seed": 11, "drift_deg_per_h": {"theta2": 0.02, "theta3": -0.016}},
     ),
     CellSpec(
         "bumped",
-        "the device is knocked by 0.63 mm 3 simulated hours after commissioning",
-        {"seed": 12, "bump_mm": BUMP_MM},
+        "a KR 16; the device is knocked by 0.63 mm 3 simulated hours after commissioning",
+        {"seed": 12, "robot": "kuka_kr16", "bump_mm": BUMP_MM},
     ),
 )
+SHORT = {"staubli_tx90": "tx90", "ur5e": "ur5e", "kuka_kr16": "kr16"}
 
 
 def provision_cell(
     op: httpx.Client, name: str, config: CellConfig, interval_s: int = 1
 ) -> tuple[dict[str, Any], dict[str, Any], str]:
-    """Over the operator API: cell, robot (nominal TX90), rod, fixture (its installed pose
-    known to a few mm, as an installer measures it), a gateway token and a check schedule.
-    Returns the cell and robot documents and the gateway token's secret."""
+    """Over the operator API: cell, robot (the nominal preset of ``config.robot``, stored as
+    its robot model on first use), rod, fixture (its installed pose known to a few mm, as an
+    installer measures it), a gateway token and a check schedule. Returns the cell and robot
+    documents and the gateway token's secret."""
     cell = ok(op.post("/api/v1/cells", json={"name": name}))
-    robot = ok(op.post("/api/v1/robots", json={"cell_id": cell["id"], "name": f"{name}-tx90"}))
+    model = config.robot_model().model
+    robot = ok(op.post("/api/v1/robots", json={
+        "cell_id": cell["id"], "name": f"{name}-{SHORT.get(model, model)}", "model": model,
+    }))  # fmt: skip
     rod = config.rod
     ok(op.post("/api/v1/rods", json={
         "cell_id": cell["id"], "l1_mm": rod.l1_mm, "l2_mm": rod.l2_mm, "gamma_deg": rod.gamma_deg,

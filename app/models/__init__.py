@@ -14,7 +14,7 @@ from app.models.monitoring import (
     Notification,
     Schedule,
 )
-from app.models.robots import Cell, Fixture, ParameterVersion, Robot, Rod
+from app.models.robots import Cell, Fixture, ParameterVersion, Robot, RobotModel, Rod
 
 __all__ = [
     "ROLES",
@@ -39,6 +39,7 @@ __all__ = [
     "Reading",
     "Recalibration",
     "Robot",
+    "RobotModel",
     "Rod",
     "Schedule",
     "User",

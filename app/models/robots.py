@@ -6,7 +6,7 @@ import datetime as dt
 from enum import StrEnum
 from typing import Any
 
-from sqlalchemy import CheckConstraint, ForeignKey, Index, String, UniqueConstraint, text
+from sqlalchemy import CheckConstraint, ForeignKey, Index, String, Text, UniqueConstraint, text
 from sqlalchemy.orm import Mapped, mapped_column
 
 from app.models.base import Base, str_enum, utcnow
@@ -49,8 +49,34 @@ class Cell(Base):
     created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
 
 
+ROBOT_MODEL_SOURCES = ("preset", "robot_file", "urdf")
+
+
+class RobotModel(Base):
+    """A stored robot description: a validated ``multical.robot/1`` document (MDH rows,
+    joint limits, speeds, reach, capsule radii, fixed frames), versioned by name. Rows are
+    immutable: an upload under a name already stored is its next version; a model robots
+    refer to cannot be deleted. ``source_text`` keeps an uploaded URDF as it came."""
+
+    __tablename__ = "robot_models"
+    __table_args__ = (
+        UniqueConstraint("name", "version"),
+        CheckConstraint("source_kind IN ('preset', 'robot_file', 'urdf')", name="source_kind"),
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(String(100))
+    version: Mapped[int]
+    description: Mapped[dict[str, Any]]
+    source_kind: Mapped[str] = mapped_column(String(16))
+    source_text: Mapped[str | None] = mapped_column(Text)
+    created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
+
+
 class Robot(Base):
-    """The cell's robot: model, nominal flange MDH rows (mm/deg) and joint limits (deg)."""
+    """The cell's robot: model, nominal flange MDH rows (mm/deg) and joint limits (deg);
+    ``robot_model_id`` the stored description its kinematics come from (None: the rows and
+    limits alone, as before robot models were stored)."""
 
     __tablename__ = "robots"
 
@@ -58,6 +84,9 @@ class Robot(Base):
     cell_id: Mapped[int] = mapped_column(ForeignKey("cells.id", ondelete="CASCADE"), unique=True)
     name: Mapped[str] = mapped_column(String(100))
     model: Mapped[str] = mapped_column(String(100))
+    robot_model_id: Mapped[int | None] = mapped_column(
+        ForeignKey("robot_models.id", ondelete="RESTRICT"), index=True
+    )
     nominal_mdh: Mapped[list[Any]]
     joint_limits_deg: Mapped[list[Any]]
     warning_level_mm: Mapped[float] = mapped_column(default=0.3)

@@ -11,7 +11,7 @@ from sqlalchemy import select
 from app import reactions
 from app.deps import CurrentAdmin, CurrentOperator, CurrentViewer, PageDep, QueueDep, SessionDep
 from app.errors import ProblemError, not_found
-from app.models import Cell, Fixture, ParameterVersion, Robot, Rod
+from app.models import Cell, Fixture, ParameterVersion, Robot, RobotModel, Rod
 from app.pagination import Page, paginate
 from app.robots import gate, schemas, service
 from app.robots.service import flush_unique
@@ -56,6 +56,38 @@ def update_cell(
 def delete_cell(cell_id: Id, db: SessionDep, user: CurrentAdmin) -> None:
     """Admins: deletes the cell with everything recorded for it."""
     db.delete(service.get_cell(db, cell_id))
+
+
+@router.get("/robot-models", tags=["robots"], response_model=Page[schemas.RobotModelOut])
+def list_robot_models(
+    db: SessionDep,
+    user: CurrentViewer,
+    page: PageDep,
+    name: Annotated[str | None, Query(max_length=100, description="only this name's")] = None,
+) -> dict[str, Any]:
+    """Stored robot descriptions, every version (newest first per name)."""
+    stmt = select(RobotModel).order_by(RobotModel.name, RobotModel.version.desc())
+    if name is not None:
+        stmt = stmt.where(RobotModel.name == name)
+    out = paginate(db, stmt, page.limit, page.offset)
+    out["items"] = [service.robot_model_out(r) for r in out["items"]]
+    return out
+
+
+@router.post(
+    "/robot-models", tags=["robots"], response_model=schemas.RobotModelOut, status_code=201
+)
+def create_robot_model(
+    body: schemas.RobotModelCreate, db: SessionDep, user: CurrentOperator
+) -> schemas.RobotModelOut:
+    """Store a robot description (a preset, a multical.robot/1 file or a URDF) as the next
+    version of its name; a 422 names the field (for a URDF: the joint) and the fix."""
+    return service.robot_model_out(service.create_robot_model(db, body))
+
+
+@router.get("/robot-models/{model_id}", tags=["robots"], response_model=schemas.RobotModelOut)
+def get_robot_model(model_id: Id, db: SessionDep, user: CurrentViewer) -> schemas.RobotModelOut:
+    return service.robot_model_out(service.get_robot_model(db, model_id))
 
 
 @router.get("/robots", tags=["robots"], response_model=Page[schemas.RobotOut])

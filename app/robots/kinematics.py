@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from app.errors import ProblemError
-from app.models import Fixture, ParameterVersion, Robot, Rod
+from app.models import Fixture, ParameterVersion, Robot, RobotModel, Rod
 
 if TYPE_CHECKING:
     from multical.monitoring.check import CheckModel
@@ -23,11 +23,30 @@ Array = NDArray[np.float64]
 
 
 def library_robot(robot: Robot, mdh_rows: list[dict[str, Any]] | None = None) -> LibraryRobot:
-    """The robot's flange model (nominal, or ``mdh_rows`` e.g. a calibrated version's)."""
+    """The robot's flange model (nominal, or ``mdh_rows`` e.g. a calibrated version's), with
+    its stored model's speeds, reach, collision radii and fixed frames when it has one; the
+    rows and joint limits are always the robot's own."""
+    from dataclasses import replace
+
+    from sqlalchemy.orm import object_session
+
+    from multical.kinematics.mdh import mdh_from_rows
+    from multical.robots.files import robot_from_dict
     from multical.robots.model import Robot as LibraryRobot
 
-    return LibraryRobot.from_rows(
-        robot.model, mdh_rows or robot.nominal_mdh, np.asarray(robot.joint_limits_deg, float)
+    rows = mdh_rows or robot.nominal_mdh
+    limits = np.asarray(robot.joint_limits_deg, float)
+    db = object_session(robot)
+    stored = (
+        db.get(RobotModel, robot.robot_model_id)
+        if db is not None and robot.robot_model_id is not None
+        else None
+    )
+    if stored is None:
+        return LibraryRobot.from_rows(robot.model, rows, limits)
+    lib = robot_from_dict(stored.description)
+    return replace(
+        lib, model=robot.model, mdh=mdh_from_rows(rows), joint_limits_rad=np.deg2rad(limits)
     )
 
 

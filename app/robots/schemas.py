@@ -42,10 +42,42 @@ class MdhRow(Strict):
     beta_deg: Finite = 0.0
 
 
+class RobotModelCreate(Strict):
+    """A robot description to store: exactly one of ``preset``, ``robot_file`` and ``urdf``
+    (validated as ``multical robot import`` does; errors name the field). Stored under
+    ``name`` as its next version: nothing stored is replaced."""
+
+    name: Name
+    preset: Name | None = Field(None, description="a preset name or alias (ur5e, kr16, ...)")
+    robot_file: dict[str, Any] | None = Field(
+        None, description="a multical.robot/1 document (multical robot import -o robot.json)"
+    )
+    urdf: str | None = Field(None, max_length=2_000_000, description="a URDF's XML text")
+    base_link: Name | None = Field(None, description="URDF: the base link (default: the root)")
+    flange_link: Name | None = Field(
+        None, description="URDF: the flange link (default: tool0, flange, or the one leaf)"
+    )
+
+
+class RobotModelOut(ORM):
+    id: int
+    name: str
+    version: int
+    source_kind: Literal["preset", "robot_file", "urdf"]
+    description: dict[str, Any] = Field(description="the multical.robot/1 document")
+    n_joints: int
+    created_at: dt.datetime
+
+
 class RobotCreate(Strict):
     cell_id: BodyId
     name: Name
     model: Name = "staubli_tx90"
+    robot_model_id: BodyId | None = Field(
+        None,
+        description="a stored robot model (POST /robot-models): its rows, limits, speeds and "
+        "collision radii; omit for a preset named by 'model' (stored on first use)",
+    )
     nominal_mdh: list[MdhRow] | None = Field(
         None, min_length=1, max_length=12, description="flange model; omit for a known model"
     )
@@ -73,6 +105,7 @@ class RobotOut(ORM):
     cell_id: int
     name: str
     model: str
+    robot_model_id: int | None = None
     nominal_mdh: list[MdhRow]
     joint_limits_deg: list[list[float]]
     warning_level_mm: float

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from sqlalchemy import select, update
+from sqlalchemy import func, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -15,6 +15,7 @@ from app.models import (
     MeasurementSession,
     ParameterVersion,
     Robot,
+    RobotModel,
     Rod,
     User,
     utcnow,
@@ -24,6 +25,10 @@ from app.schemas import require_finite
 from multical.identify.result import load_result
 from multical.measurement.errors import InputError
 from multical.robots import PRESETS, preset
+from multical.robots.errors import RobotError
+from multical.robots.files import robot_from_dict, robot_to_dict
+from multical.robots.model import Robot as LibraryRobot
+from multical.robots.presets import ALIASES
 
 MDH_KEYS = ("theta_deg", "d_mm", "a_mm", "alpha_deg", "beta_deg")
 
@@ -78,17 +83,149 @@ def robot_out(db: Session, robot: Robot) -> schemas.RobotOut:
     return out
 
 
+def _planable(robot: LibraryRobot, field: str) -> None:
+    """The service plans, checks and recalibrates 6R arms with the industrial structure."""
+    from multical.planning.ik6r import structure
+    from multical.robots.rod import Rod as LibraryRod
+
+    if robot.n_joints != 6:
+        raise ProblemError(
+            422,
+            f"has {robot.n_joints} revolute joints between base and flange; the service plans "
+            "6-joint arms (choose another --flange / flange_link, or another robot)",
+            field=field,
+        )
+    if not structure(LibraryRod(125.0, 500.0, 90.0).tcp_mdh(robot.mdh)).arm:
+        raise ProblemError(
+            422,
+            "axis 1 is not at right angles to axis 2 or axes 2 and 3 are not parallel (within "
+            "5 deg): the planner cannot name its IK branches; check the base / flange links",
+            field=field,
+        )
+
+
+def _store_model(
+    db: Session, name: str, robot: LibraryRobot, kind: str, text: str | None
+) -> RobotModel:
+    latest = db.scalar(select(func.max(RobotModel.version)).where(RobotModel.name == name))
+    doc = robot_to_dict(robot)
+    doc["name"] = name
+    row = RobotModel(
+        name=name,
+        version=(latest or 0) + 1,
+        description=doc,
+        source_kind=kind,
+        source_text=text,
+    )
+    db.add(row)
+    flush_unique(db, "body.name", f"robot model {name!r} version {row.version}")
+    return row
+
+
+def create_robot_model(db: Session, body: schemas.RobotModelCreate) -> RobotModel:
+    """Validate and store a robot description as the next version of ``body.name``."""
+    given = [k for k in ("preset", "robot_file", "urdf") if getattr(body, k) is not None]
+    if len(given) != 1:
+        raise ProblemError(
+            422,
+            f"give exactly one of preset, robot_file or urdf (got {', '.join(given) or 'none'})",
+            field="body." + (given[1] if len(given) > 1 else "preset"),
+        )
+    kind = given[0]
+    if kind != "urdf" and (body.base_link or body.flange_link):
+        raise ProblemError(
+            422, "base_link and flange_link apply to a URDF only", field="body.base_link"
+        )
+    text: str | None = None
+    try:
+        if body.preset is not None:
+            key = ALIASES.get(body.preset, body.preset)
+            if key not in PRESETS:
+                raise ProblemError(
+                    422,
+                    f"{body.preset!r} is not a preset; known: {', '.join(sorted(PRESETS))}",
+                    field="body.preset",
+                )
+            robot = preset(key)
+        elif body.robot_file is not None:
+            robot = robot_from_dict(body.robot_file)
+        else:
+            from multical.robots.urdf_import import robot_from_urdf
+
+            text = body.urdf
+            robot = robot_from_urdf(
+                text or "", body.base_link, body.flange_link, source=f"URDF upload {body.name!r}"
+            )
+    except RobotError as exc:
+        if kind == "robot_file":
+            inside = exc.field not in ("", "robot file")
+            where = "body.robot_file" + (f".{exc.field}" if inside else "")
+            raise ProblemError(422, exc.reason, field=where) from None
+        raise ProblemError(422, str(exc), field=f"body.{kind}") from None
+    _planable(robot, f"body.{kind}")
+    return _store_model(db, body.name, robot, "robot_file" if kind == "robot_file" else kind, text)
+
+
+def get_robot_model(db: Session, model_id: int, field: str = "path.model_id") -> RobotModel:
+    row = db.get(RobotModel, model_id)
+    if row is None:
+        raise not_found(f"robot model {model_id}", field)
+    return row
+
+
+def preset_model(db: Session, name: str) -> RobotModel:
+    """The stored description of a preset (its newest version; stored on first use)."""
+    key = ALIASES.get(name, name)
+    row = db.scalar(
+        select(RobotModel)
+        .where(RobotModel.name == key, RobotModel.source_kind == "preset")
+        .order_by(RobotModel.version.desc())
+        .limit(1)
+    )
+    return row if row is not None else _store_model(db, key, preset(key), "preset", None)
+
+
+def robot_model_out(row: RobotModel) -> schemas.RobotModelOut:
+    return schemas.RobotModelOut(
+        id=row.id,
+        name=row.name,
+        version=row.version,
+        source_kind=row.source_kind,  # type: ignore[arg-type]
+        description=row.description,
+        n_joints=len(row.description.get("mdh", [])),
+        created_at=row.created_at,
+    )
+
+
 def create_robot(db: Session, body: schemas.RobotCreate) -> Robot:
     get_cell(db, body.cell_id, "body.cell_id")
-    if body.nominal_mdh is None:
-        if body.model not in PRESETS:
+    model_row: RobotModel | None = None
+    model_name = body.model
+    if body.robot_model_id is not None:
+        if body.nominal_mdh is not None:
+            raise ProblemError(
+                422,
+                "give robot_model_id or nominal_mdh, not both (the model has its own rows)",
+                field="body.nominal_mdh",
+            )
+        model_row = get_robot_model(db, body.robot_model_id, "body.robot_model_id")
+        lib = robot_from_dict(model_row.description)
+        rows = [{k: float(r[k]) for k in MDH_KEYS} for r in lib.mdh_rows()]
+        limits = np.rad2deg(lib.joint_limits_rad).tolist()
+        if "model" not in body.model_fields_set:
+            model_name = model_row.name
+    elif body.nominal_mdh is None:
+        key = ALIASES.get(body.model, body.model)
+        if key not in PRESETS:
             raise ProblemError(
                 422,
                 f"is missing and {body.model!r} is not a known model "
-                f"({', '.join(sorted(PRESETS))}); give the MDH table",
+                f"({', '.join(sorted(PRESETS))}); give the MDH table or a robot_model_id",
                 field="body.nominal_mdh",
             )
-        model = preset(body.model)
+        model_row = preset_model(db, key)
+        model_name = key
+        model = preset(key)
         rows = [{k: float(r[k]) for k in MDH_KEYS} for r in model.mdh_rows()]
         limits = np.rad2deg(model.joint_limits_rad).tolist()
     else:
@@ -107,7 +244,8 @@ def create_robot(db: Session, body: schemas.RobotCreate) -> Robot:
     robot = Robot(
         cell_id=body.cell_id,
         name=body.name,
-        model=body.model,
+        model=model_name,
+        robot_model_id=model_row.id if model_row is not None else None,
         nominal_mdh=rows,
         joint_limits_deg=[list(map(float, lim)) for lim in limits],
         warning_level_mm=body.warning_level_mm,

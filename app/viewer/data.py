@@ -9,7 +9,7 @@ nominal TCPs, so a never-calibrated robot still shows something sensible). The e
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,10 +26,12 @@ from app.models import (
     Robot,
 )
 from app.models.jobs import RECALIBRATION_FINAL
+from app.robots.kinematics import library_robot
 from app.viewer.errors import ErrorMap, check_map, validation_map
 from multical.identify import load_result
 from multical.kinematics.mdh import fk_tcp, mdh_from_rows
 from multical.kinematics.transforms import apply_T, kabsch
+from multical.planning.ik6r import upright_home_rad
 from multical.robots.rod import Rod
 
 F32 = NDArray[np.float32]
@@ -50,7 +52,10 @@ class SceneData:
     joints_rad : (n, N) the session's configurations; measured/nominal/calibrated : (n, 3)
     TCPs in base, mm; errors : the error map; recalibration_id, next_position : the robot's
     recalibration in progress (or the one whose session is shown) and the 1-based fixture
-    position it asks to mount next (None: none asked)."""
+    position it asks to mount next (None: none asked); model : the robot's model name; rod :
+    the rod folded into tcp_mdh; capsule_radii_mm : its stored model's collision radii
+    (upper arm, forearm, wrist, base; None: scaled from its links); home_rad : the pose drawn
+    without a session (the arm upright)."""
 
     robot_id: int
     session_id: int | None
@@ -66,6 +71,10 @@ class SceneData:
     errors: ErrorMap
     recalibration_id: int | None
     next_position: int | None
+    model: str = "staubli_tx90"
+    rod: Rod = field(default_factory=lambda: Rod(125.0, 500.0, 90.0))
+    capsule_radii_mm: tuple[float, float, float, float] | None = None
+    home_rad: F64 | None = None
 
 
 def robot_choices(db: Session) -> list[Choice]:
@@ -218,4 +227,16 @@ def load(db: Session, robot_id: int, session_id: int | None) -> SceneData:
         errors=errors,
         recalibration_id=recal.id if recal is not None else None,
         next_position=next_position(recal),
+        model=robot.model,
+        rod=rod,
+        capsule_radii_mm=library_robot(robot).capsule_radii_mm,
+        home_rad=_home(np.asarray(drawn_mdh, dtype=float)),
     )
+
+
+def _home(tcp_mdh: F64) -> F64 | None:
+    """The arm-upright pose of a 6R arm (None: not one; the viewer draws zeros)."""
+    try:
+        return upright_home_rad(tcp_mdh) if len(tcp_mdh) == 6 else None
+    except ValueError:
+        return None

@@ -153,33 +153,57 @@ def fixture(scene: Any, reg: Registry, data: SceneData) -> None:
 
 
 def robot(scene: Any, reg: Registry, data: SceneData, index: int) -> None:
-    """The robot at configuration ``index`` of the session: cylinders between link frames."""
+    """The robot at configuration ``index`` of the session (none: the arm upright), drawn
+    from its own kinematics: the base column, then one cylinder per link part of its MDH
+    table with the collision model's radius (``multical.planning.collision.body_layout``:
+    a UR shows its wrist offsets, a KUKA its shoulder and elbow offsets), a sphere at every
+    joint, the rod and the ball."""
+    from multical.planning.collision import Cell as PlanningCell
+    from multical.planning.collision import body_layout, robot_capsules
+
     reg.drop_prefix("/robot")
-    q = data.joints_rad[index] if len(data.joints_rad) else np.zeros(data.tcp_mdh.shape[0])
-    frames = fk_frames(data.tcp_mdh, q[None, :])[0]  # (N, 4, 4) T_base_i
-    origins = np.vstack([np.zeros(3), frames[:, :3, 3]]) * M_PER_MM
-    # A vertical pedestal from the floor to the first joint, then one cylinder per link.
-    for i in range(len(origins) - 1):
-        a, b = origins[i], origins[i + 1]
-        length = float(np.linalg.norm(b - a))
+    n = data.tcp_mdh.shape[0]
+    if len(data.joints_rad):
+        q = data.joints_rad[index]
+    else:
+        q = data.home_rad if data.home_rad is not None else np.zeros(n)
+    radii = data.capsule_radii_mm
+    cell = PlanningCell(
+        np.eye(4),
+        np.zeros((1, 3)),
+        link_radii_mm=None if radii is None else (radii[0], radii[1], radii[2]),
+        base_radius_mm=None if radii is None else radii[3],
+    )
+    layout = body_layout(data.tcp_mdh, data.rod, cell)
+    a, b, r = robot_capsules(data.tcp_mdh, data.rod, np.asarray(q, float)[None, :], cell)
+    base_top = np.array([0.0, 0.0, float(data.tcp_mdh[0, 1])])
+    starts = np.vstack([np.zeros(3), a[0]]) * M_PER_MM
+    ends = np.vstack([base_top, b[0]]) * M_PER_MM
+    widths = np.concatenate([[layout.base_radius_mm], r]) * M_PER_MM
+    names = ("base", *layout.names)
+    for i, (p0, p1) in enumerate(zip(starts, ends, strict=True)):
+        length = float(np.linalg.norm(p1 - p0))
         name = f"/robot/link_{i + 1}"
+        rod_part = names[i].startswith("rod")
+        radius = float(widths[i]) * (1.0 if rod_part else 0.6)  # the capsule bounds the link
         if length > 1e-4:
             scene.add_cylinder(
                 name,
-                radius=0.035 if i < 3 else 0.025,
+                radius=radius,
                 height=length,
-                color=COLOR_LINK,
-                wxyz=_z_to(b - a),
-                position=(a + b) / 2,
+                color=(200, 200, 205) if rod_part else COLOR_LINK,
+                wxyz=_z_to(p1 - p0),
+                position=(p0 + p1) / 2,
             )
-            reg.add(name, "cylinder")
-        scene.add_icosphere(
-            f"/robot/joint_{i + 1}", radius=0.045 if i < 3 else 0.032, color=COLOR_JOINT,
-            position=a,
-        )  # fmt: skip
-        reg.add(f"/robot/joint_{i + 1}", "icosphere")
-    scene.add_icosphere("/robot/ball", radius=0.0125, color=(240, 240, 240), position=origins[-1])
-    reg.add("/robot/ball", "icosphere")
+            reg.add(name, "cylinder", body=names[i])
+        if not rod_part:
+            scene.add_icosphere(
+                f"/robot/joint_{i + 1}", radius=radius * 1.15, color=COLOR_JOINT, position=p1
+            )
+            reg.add(f"/robot/joint_{i + 1}", "icosphere")
+    tip = fk_frames(data.tcp_mdh, np.asarray(q, float)[None, :])[0][-1, :3, 3] * M_PER_MM
+    scene.add_icosphere("/robot/ball", radius=0.0125, color=(240, 240, 240), position=tip)
+    reg.add("/robot/ball", "icosphere", model=data.model)
 
 
 def clouds(scene: Any, reg: Registry, data: SceneData) -> None:

@@ -74,6 +74,7 @@ def _ids(client: TestClient, world: World, db: Any) -> dict[str, int]:
         "check_id": 1,
         "alarm_id": 1,
         "recalibration_id": 1,
+        "model_id": 1,  # the TX90's stored robot model (the world's robots made it)
     }
 
 
