@@ -133,7 +133,7 @@ def fixture(scene: Any, reg: Registry, data: SceneData) -> None:
     placed = position_labels(data)
     leaders = np.array([[p[j - 1], anchor] for j, _, anchor in placed], dtype=np.float32)
     scene.add_line_segments(
-        "/fixture/leaders", points=leaders, colors=COLOR_POSITION, thickness=1.0
+        "/fixture/leaders", points=leaders, colors=COLOR_POSITION, thickness=0.002
     )
     reg.add("/fixture/leaders", "line_segments", len(leaders))
     for j, text, anchor in placed:

@@ -5,6 +5,7 @@ pixels. With MULTICAL_UPDATE_SCREENSHOTS=1 it writes docs/img/viewer-ur.png."""
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import subprocess
@@ -12,8 +13,12 @@ import sys
 import time
 from typing import Any
 
+import numpy as np
 import pytest
 from dashhelp import FIXTURE_MM, IMG_DIR, Fleet, login
+from PIL import Image
+
+from app.viewer.draw import COLOR_LINK
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -64,7 +69,17 @@ def test_a_ur_is_drawn_from_its_own_kinematics(page: Any, fleet: Fleet, tmp_path
     assert view is not None, "the viewer never opened the UR's view"
     bodies = {n.get("body") for n in view["nodes"] if n["name"].startswith("/robot/link_")}
     assert {"upper arm", "forearm", "link 4 d", "link 5 d", "wrist", "rod l2"} <= bodies
-    page.wait_for_timeout(1500)  # a few frames (the pixels, not a synchronisation)
+    # the robot's links are on screen (the link colour), once the frames have rendered
+    canvas = page.locator("canvas").first
+    drawn = 0
+    while time.monotonic() < deadline:
+        img = np.asarray(Image.open(io.BytesIO(canvas.screenshot())).convert("RGB"), float)
+        drawn = int((np.abs(img - np.array(COLOR_LINK)).sum(axis=2) < 60).sum())
+        if drawn > 300:
+            break
+        page.wait_for_timeout(1000)
+    assert drawn > 300, drawn
+    page.wait_for_timeout(1000)
     if os.environ.get("MULTICAL_UPDATE_SCREENSHOTS") == "1":
         IMG_DIR.mkdir(parents=True, exist_ok=True)
         page.screenshot(path=str(IMG_DIR / "viewer-ur.png"))
