@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import os
 import secrets
 
 from argon2 import PasswordHasher
@@ -17,7 +18,23 @@ API_PREFIX = "mco_"
 GATEWAY_PREFIX = "mcg_"
 SESSION_PREFIX = "mcs_"
 
-_hasher = PasswordHasher()
+# argon2id at argon2-cffi's defaults (RFC 9106's second recommendation: 64 MiB, 3 passes, 4
+# lanes; ~0.4 s of CPU a hash on this machine). The test suite alone lowers the cost
+# (tests/conftest.py sets MULTICAL_PASSWORD_HASH=test-weak: 1 MiB, 1 pass) - most service
+# tests create three users and the defaults cost more than half their CPU. A hash carries its
+# own parameters, so verification is the same code either way; app.settings refuses to run a
+# production service with the weak profile.
+WEAK_HASH_PROFILE = "test-weak"
+HASH_PROFILE = os.environ.get("MULTICAL_PASSWORD_HASH", "argon2id")
+if HASH_PROFILE not in ("argon2id", WEAK_HASH_PROFILE):
+    raise RuntimeError(
+        f"MULTICAL_PASSWORD_HASH={HASH_PROFILE!r}: use 'argon2id' (the default) or unset it"
+    )
+_hasher = (
+    PasswordHasher(time_cost=1, memory_cost=1024, parallelism=1)
+    if HASH_PROFILE == WEAK_HASH_PROFILE
+    else PasswordHasher()
+)
 # verified against when the user does not exist, so timing does not tell which usernames exist
 _DUMMY_HASH = _hasher.hash("not-a-real-password")
 
