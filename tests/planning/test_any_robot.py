@@ -8,6 +8,7 @@ self-collisions; and DETMAX identifies the simulated robot better than random se
 from __future__ import annotations
 
 from functools import cache
+from typing import Any
 
 import numpy as np
 import pytest
@@ -33,12 +34,15 @@ from multical.validation import accuracy
 
 ROD = Rod(125, 500, 90)
 # a coarser grid than the default (15 / 30 deg) keeps the general solver's pool quick
-GRID = {"kuka_kr16": {}, "ur5e": {"latitude_step_deg": 30.0, "roll_step_deg": 60.0}}
+GRID: dict[str, dict[str, Any]] = {
+    "kuka_kr16": {},
+    "ur5e": {"latitude_step_deg": 30.0, "roll_step_deg": 60.0},
+}
 FINE = 64  # samples per joint move in the path check (the planner uses 16)
 
 
 @cache
-def _setup(name: str, grid: bool = True):  # type: ignore[no-untyped-def]
+def _setup(name: str, grid: bool = True):
     robot = preset(name)
     cell = Cell(default_fixture(robot), PAPER_FIXTURE_W_MM).for_robot(robot)
     pool = generate_pool(robot, ROD, cell, **(GRID[name] if grid else {}))
