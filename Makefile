@@ -28,9 +28,14 @@ lint: setup
 	$(BIN)/mypy --config-file tests/mypy.ini tests
 	$(BIN)/lint-imports
 
-## test: lint, then every test but the `slow` ones (CI runs this, then test-slow: .ci/run)
+## test: lint, then every test but the `slow` ones on two workers (CI runs this, then test-slow: .ci/run)
+# pytest-xdist: a test file runs whole on one worker (its module fixtures start once); every
+# run has its own databases (tests/app/appdbs.py), ports and Redis databases. PYTEST_WORKERS=0
+# runs in one process.
+PYTEST_WORKERS ?= 2
+XDIST = $(if $(filter 0,$(PYTEST_WORKERS)),,-n $(PYTEST_WORKERS) --dist loadfile)
 test: lint
-	$(BIN)/pytest -q -m "not slow"
+	$(BIN)/pytest -q $(XDIST) -m "not slow"
 
 ## test-slow: the `slow` tests (statistics, the PostgreSQL+Redis plant, the demo, crash runs)
 test-slow: setup
@@ -43,7 +48,7 @@ test-fast: setup
 
 ## test-under-load: test's tests with a CPU hog on every core (stress-ng if installed, else busy loops)
 test-under-load: setup
-	$(BIN)/python tests/underload.py -- $(BIN)/pytest -q -m "not slow"
+	$(BIN)/python tests/underload.py -- $(BIN)/pytest -q $(XDIST) -m "not slow"
 
 ## screenshots: rewrite docs/img/ (every dashboard page, the demo's, the 3D view; docs/dashboard.md)
 screenshots: setup

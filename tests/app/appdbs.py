@@ -62,3 +62,24 @@ def drop_database(url: str) -> None:
     with engine.connect() as conn:
         conn.execute(text(f'DROP DATABASE IF EXISTS "{parsed.database}" WITH (FORCE)'))
     engine.dispose()
+
+
+# Redis databases 1..12 go to runs that flush theirs (a queue of their own: huey's name is
+# fixed); 13 is the login-limit test's (tests/app/test_login_limit_shared.py), 15 the worker-crash
+# test's. A counter in database 0 hands them out in turn, so two runs at once (pytest-xdist,
+# or two checkouts on one machine) never flush each other's.
+REDIS_URL = os.environ.get("MULTICAL_TEST_REDIS_URL", "redis://127.0.0.1:6379")
+SHARED_REDIS_DBS = 12
+
+
+def new_redis_db() -> str | None:
+    """The URL of an emptied Redis database of this run's own, or None without Redis."""
+    import redis
+
+    try:
+        n = int(redis.Redis.from_url(REDIS_URL + "/0", socket_timeout=5).incr("multical-tests:db"))
+    except redis.RedisError:
+        return None
+    url = f"{REDIS_URL}/{1 + (n - 1) % SHARED_REDIS_DBS}"
+    redis.Redis.from_url(url).flushdb()
+    return url

@@ -14,14 +14,13 @@ contract, and a virtual operator on the REST API.
 
 from __future__ import annotations
 
-import uuid
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from appdbs import drop_database, new_database, postgres_available
+from appdbs import drop_database, new_database, new_redis_db, postgres_available
 from monitorhelp import Handle, Plant, api, arrange_cell, ok, operate, true_drift_mm, wait_for
 
 from multical.cell.virtual import CellConfig
@@ -64,11 +63,9 @@ def plant(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Plant]:
             pytest.skip("Redis is not running on 127.0.0.1:6379")
         url = new_database("postgresql", tmp_path)
         # a queue of its own: the huey name is fixed, so give the run its own Redis database
-        db_no = 1 + uuid.uuid4().int % 14
-        import redis
-
-        redis.Redis.from_url(f"redis://127.0.0.1:6379/{db_no}").flushdb()
-        p = Plant(url, tmp_path, queue_url=f"redis://127.0.0.1:6379/{db_no}", n_workers=2)
+        queue_url = new_redis_db()
+        assert queue_url is not None
+        p = Plant(url, tmp_path, queue_url=queue_url, n_workers=2)
     p.start()
     try:
         yield p

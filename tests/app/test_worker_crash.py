@@ -50,7 +50,7 @@ FAST: dict[str, Any] = {
 N_CONFIGURATIONS = 20  # per recalibration: 4 a position (the API's minimum is 10)
 MIN_KILLS, MAX_KILLS = 10, 16
 MIN_CHECKS = 15  # evaluated checks (not baselines) before the kills stop
-REDIS_DB = 15  # test_monitoring_e2e.py takes 1..14 at random; 0 is probed by it
+REDIS_DB = 15  # its own (tests/app/appdbs.py hands out 1..12; 13 is the login limit's)
 TEST_SETTINGS: dict[str, Any] = {
     "environment": "test",
     "secret_key": "test-secret-0123456789abcdef",

@@ -13,13 +13,12 @@ import subprocess
 import sys
 import threading
 import time
-import uuid
 from pathlib import Path
 from typing import Any
 
 import httpx
 import pytest
-from appdbs import drop_database, new_database, postgres_available
+from appdbs import drop_database, new_database, new_redis_db, postgres_available
 from composeplant import (
     INFRASTRUCTURE,
     ROOT,
@@ -169,8 +168,8 @@ def _redis_db() -> str:
         redis.Redis.from_url("redis://127.0.0.1:6379/0", socket_timeout=1).ping()
     except Exception:
         pytest.skip("Redis is not running on 127.0.0.1:6379")
-    url = f"redis://127.0.0.1:6379/{1 + uuid.uuid4().int % 14}"
-    redis.Redis.from_url(url).flushdb()
+    url = new_redis_db()
+    assert url is not None
     return url
 
 
