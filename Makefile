@@ -3,15 +3,25 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test test-slow test-fast test-under-load test-all lint bench setup serve bench-ingest bench-fleet fuzz screenshots
+.PHONY: demo test test-slow test-fast test-min test-under-load test-all lint lock bench setup serve bench-ingest bench-fleet fuzz screenshots
 
-$(BIN)/multical: pyproject.toml
+# The virtualenv installs the locked versions (requirements/dev.lock, `make lock`), then the
+# package itself without resolving again; pyproject.toml keeps the minimum versions, which
+# `make test-min` installs and tests.
+LOCK := requirements/dev.lock
+$(BIN)/multical: pyproject.toml $(LOCK)
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[dev]'
+	$(BIN)/pip install --quiet -r $(LOCK)
+	$(BIN)/pip install --quiet --no-deps -e .
 	touch $(BIN)/multical
 
 setup: $(BIN)/multical
+
+## lock: regenerate requirements/dev.lock from pyproject.toml (uv; keeps the locked versions that still fit, `UPGRADE=1` takes the newest)
+UPGRADE ?=
+lock: setup
+	$(BIN)/uv pip compile pyproject.toml --extra dev --python-version 3.11 $(if $(UPGRADE),--upgrade) -o $(LOCK)
 
 ## demo: a live demo plant: the service on :8000, three virtual cells, alarms and recalibrations (ARGS="--duration 60")
 ARGS ?=
@@ -40,6 +50,13 @@ test-slow: setup
 SERVICE_TESTS := --ignore=tests/app --ignore=tests/dashboard --ignore=tests/docker
 test-fast: setup
 	$(BIN)/pytest -q -m "not slow" $(SERVICE_TESTS)
+
+## test-min: test-fast's tests in .venv-min, every direct dependency at its minimum version (uv --resolution lowest-direct)
+MIN_VENV := .venv-min
+test-min: setup
+	$(BIN)/uv venv --quiet --allow-existing --python $(BIN)/python $(MIN_VENV)
+	$(BIN)/uv pip install --quiet --python $(MIN_VENV)/bin/python --resolution lowest-direct -e '.[dev]'
+	$(MIN_VENV)/bin/pytest -q -n 2 -m "not slow" $(SERVICE_TESTS)
 
 ## test-under-load: test's tests with a CPU hog on every core (stress-ng if installed, else busy loops)
 test-under-load: setup
