@@ -122,21 +122,30 @@ def _run(opts: DemoOptions) -> int:
                             "you, in the dashboard (commissioning is automatic)"))  # fmt: skip
         deadline = None if opts.duration_s is None else t_start + opts.duration_s
         bumped = {c.spec.name: False for c in cells if "bump_mm" in c.spec.config}
+        # the knock is scripted after commissioning (the baseline is the unbumped device), and
+        # between jobs: a check whose readings straddle it would look like robot drift
+        due: dict[str, tuple[float, int] | None] = dict.fromkeys(bumped)
         while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
             if server.proc.poll() is not None:
                 raise DemoError(f"the server exited: {server.tail()}")
             watcher.poll()
             for c in cells:
-                # the knock is scripted after commissioning: the baseline is the unbumped device
-                if (
-                    c.spec.name in bumped
-                    and not bumped[c.spec.name]
-                    and (c.robot_id in watcher.commissioned)
-                ):
-                    c.vc.physics.bump_at_s = c.vc.t_s + BUMP_AFTER_S
-                    bumped[c.spec.name] = True
-                    say(f"{c.spec.name}: the device will be knocked at "
-                        f"t={(c.vc.t_s + BUMP_AFTER_S) / 3600:.2f} h (simulated)")  # fmt: skip
+                name = c.spec.name
+                if name not in bumped or bumped[name] or c.robot_id not in watcher.commissioned:
+                    continue
+                sim = getattr(c.vc, "sim", None)
+                count = int(getattr(sim, "readings_measured", 0))
+                when = due[name]
+                if when is None:
+                    due[name] = (c.vc.t_s + BUMP_AFTER_S, count)
+                    at_h = (c.vc.t_s + BUMP_AFTER_S) / 3600
+                    say(f"{name}: the device will be knocked after t={at_h:.2f} h (simulated)")
+                elif c.vc.t_s >= when[0] and count == when[1]:  # no reading since the last poll
+                    c.vc.physics.bump_at_s = c.vc.t_s
+                    bumped[name] = True
+                    say(f"{name}: the device is knocked at t={c.vc.t_s / 3600:.2f} h (simulated)")
+                else:
+                    due[name] = (when[0], count)
             stop.wait(0.5)
         wall_s = time.monotonic() - t_start
         say("stopping the cells")
