@@ -54,14 +54,14 @@ test-slow: setup
 ## test-fast: the library's tests alone (multical/: no service, no browser, no lint)
 SERVICE_TESTS := --ignore=tests/app --ignore=tests/dashboard --ignore=tests/docker
 test-fast: setup
-	$(BIN)/pytest -q -m "not slow" $(SERVICE_TESTS)
+	$(BIN)/pytest -q $(XDIST) -m "not slow" $(SERVICE_TESTS)
 
 ## test-min: test-fast's tests in .venv-min, every direct dependency at its minimum version (uv --resolution lowest-direct)
 MIN_VENV := .venv-min
 test-min: setup
 	$(BIN)/uv venv --quiet --allow-existing --python $(BIN)/python $(MIN_VENV)
 	$(BIN)/uv pip install --quiet --python $(MIN_VENV)/bin/python --resolution lowest-direct -e '.[dev]'
-	$(MIN_VENV)/bin/pytest -q -n 2 -m "not slow" $(SERVICE_TESTS)
+	$(MIN_VENV)/bin/pytest -q $(XDIST) -m "not slow" $(SERVICE_TESTS)
 
 ## test-under-load: test's tests with a CPU hog on every core (stress-ng if installed, else busy loops)
 test-under-load: setup

@@ -123,6 +123,7 @@ def test_robots_refer_to_their_model_and_use_its_kinematics(
     assert row is not None
     lib = library_robot(row)
     assert lib.capsule_radii_mm == (65.0, 50.0, 45.0, 75.0)  # the model's, not the rows'
+    assert lib.speed_limits_rad_s is not None
     assert np.allclose(lib.speed_limits_rad_s, np.deg2rad(180.0))
     q = np.random.default_rng(1).uniform(-3, 3, (20, 6))
     assert np.abs(lib.fk_flange(q) - preset("ur5e").fk_flange(q)).max() < 1e-9
