@@ -3,15 +3,25 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test test-slow test-fast test-under-load test-all lint bench setup serve bench-ingest bench-fleet fuzz screenshots
+.PHONY: demo test test-slow test-fast test-min test-under-load test-all lint lock bench setup serve bench-ingest bench-fleet fuzz screenshots
 
-$(BIN)/multical: pyproject.toml
+# The virtualenv installs the locked versions (requirements/dev.lock, `make lock`), then the
+# package itself without resolving again; pyproject.toml keeps the minimum versions, which
+# `make test-min` installs and tests.
+LOCK := requirements/dev.lock
+$(BIN)/multical: pyproject.toml $(LOCK)
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[dev]'
+	$(BIN)/pip install --quiet -r $(LOCK)
+	$(BIN)/pip install --quiet --no-deps -e .
 	touch $(BIN)/multical
 
 setup: $(BIN)/multical
+
+## lock: regenerate requirements/dev.lock from pyproject.toml (uv; keeps the locked versions that still fit, `UPGRADE=1` takes the newest)
+UPGRADE ?=
+lock: setup
+	$(BIN)/uv pip compile pyproject.toml --extra dev --python-version 3.11 $(if $(UPGRADE),--upgrade) -o $(LOCK)
 
 ## demo: a live demo plant: the service on :8000, three virtual cells, alarms and recalibrations (ARGS="--duration 60")
 ARGS ?=
@@ -28,9 +38,14 @@ lint: setup
 	$(BIN)/mypy --config-file tests/mypy.ini tests
 	$(BIN)/lint-imports
 
-## test: lint, then every test but the `slow` ones (CI runs this, then test-slow: .ci/run)
+## test: lint, then every test but the `slow` ones on two workers (CI runs this, then test-slow: .ci/run)
+# pytest-xdist: a test file runs whole on one worker (its module fixtures start once); every
+# run has its own databases (tests/app/appdbs.py), ports and Redis databases. PYTEST_WORKERS=0
+# runs in one process.
+PYTEST_WORKERS ?= 2
+XDIST = $(if $(filter 0,$(PYTEST_WORKERS)),,-n $(PYTEST_WORKERS) --dist loadfile)
 test: lint
-	$(BIN)/pytest -q -m "not slow"
+	$(BIN)/pytest -q $(XDIST) -m "not slow"
 
 ## test-slow: the `slow` tests (statistics, the PostgreSQL+Redis plant, the demo, crash runs)
 test-slow: setup
@@ -39,11 +54,18 @@ test-slow: setup
 ## test-fast: the library's tests alone (multical/: no service, no browser, no lint)
 SERVICE_TESTS := --ignore=tests/app --ignore=tests/dashboard --ignore=tests/docker
 test-fast: setup
-	$(BIN)/pytest -q -m "not slow" $(SERVICE_TESTS)
+	$(BIN)/pytest -q $(XDIST) -m "not slow" $(SERVICE_TESTS)
+
+## test-min: test-fast's tests in .venv-min, every direct dependency at its minimum version (uv --resolution lowest-direct)
+MIN_VENV := .venv-min
+test-min: setup
+	$(BIN)/uv venv --quiet --allow-existing --python $(BIN)/python $(MIN_VENV)
+	$(BIN)/uv pip install --quiet --python $(MIN_VENV)/bin/python --resolution lowest-direct -e '.[dev]'
+	$(MIN_VENV)/bin/pytest -q $(XDIST) -m "not slow" $(SERVICE_TESTS)
 
 ## test-under-load: test's tests with a CPU hog on every core (stress-ng if installed, else busy loops)
 test-under-load: setup
-	$(BIN)/python tests/underload.py -- $(BIN)/pytest -q -m "not slow"
+	$(BIN)/python tests/underload.py -- $(BIN)/pytest -q $(XDIST) -m "not slow"
 
 ## screenshots: rewrite docs/img/ (every dashboard page, the demo's, the 3D view; docs/dashboard.md)
 screenshots: setup
