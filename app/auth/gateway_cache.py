@@ -10,7 +10,7 @@ Revocation: the process that revokes a token drops every entry at once and again
 revoking transaction commits, and a lookup that began before a revocation does not store
 what it read (the generation count), so in that process the next request is refused. With
 Redis configured (``MULTICAL_LOGIN_LIMIT_URL`` or a Redis ``MULTICAL_QUEUE_URL``, as API
-replicas have), the commit is also published on :data:`CHANNEL` and every other API process
+replicas have), the commit is also published (:func:`channel`) and every other API process
 drops its entries when it hears it (:class:`RevocationListener`), in milliseconds. Without
 Redis, or if the message is lost, another process refuses the token once its entry is older
 than ``ttl_s`` (``MULTICAL_AUTH_CACHE_TTL_S``, default 30 s; 0 turns the cache off). A
@@ -106,7 +106,7 @@ class GatewayPrincipals:
         try:
             client = _redis(self.redis_url)
             try:
-                client.publish(CHANNEL, "1")
+                client.publish(channel(self.redis_url), "1")
             finally:
                 client.close()
         except Exception as exc:  # other processes still refuse it within ttl_s
@@ -114,6 +114,13 @@ class GatewayPrincipals:
 
     def __len__(self) -> int:
         return len(self._entries)
+
+
+def channel(url: str) -> str:
+    """:data:`CHANNEL` for the Redis database of ``url``: Redis's pub/sub ignores database
+    numbers, so plants (and test runs) sharing one Redis on different databases stay apart."""
+    database = url.rsplit("/", 1)[-1] if url.count("/") >= 3 else "0"
+    return f"{CHANNEL}:{database or '0'}"
 
 
 def _redis(url: str) -> Any:
@@ -124,7 +131,7 @@ def _redis(url: str) -> Any:
 
 class RevocationListener:
     """Drops ``principals``' entries whenever another process publishes a revocation on
-    :data:`CHANNEL` (a daemon thread; reconnects after a lost connection, dropping the
+    :func:`channel` (a daemon thread; reconnects after a lost connection, dropping the
     entries then too, since a message may have been missed)."""
 
     def __init__(self, principals: GatewayPrincipals, url: str) -> None:
@@ -146,7 +153,7 @@ class RevocationListener:
             try:
                 client = _redis(self.url)
                 pubsub = client.pubsub(ignore_subscribe_messages=True)
-                pubsub.subscribe(CHANNEL)
+                pubsub.subscribe(channel(self.url))
                 self.principals.forget_all()  # anything missed while not listening
                 self.subscribed.set()
                 while not self._stop.is_set():
