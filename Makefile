@@ -52,7 +52,10 @@ test-slow: setup
 	$(BIN)/pytest -q -m slow
 
 ## test-fast: the library's tests alone (multical/: no service, no browser, no lint)
-SERVICE_TESTS := --ignore=tests/app --ignore=tests/dashboard --ignore=tests/docker
+# tests/gateway/test_bridge_live.py drives the OPC UA bridge against a running `multical serve`
+# (the service): measured 113-214 s per test in a test-fast run at load 23, most of that run's time
+SERVICE_TESTS := --ignore=tests/app --ignore=tests/dashboard --ignore=tests/docker \
+	--ignore=tests/gateway/test_bridge_live.py
 test-fast: setup
 	$(BIN)/pytest -q $(XDIST) -m "not slow" $(SERVICE_TESTS)
 
