@@ -34,16 +34,22 @@ BUMP_MM = (0.45, -0.4, 0.2)
 
 @dataclass(frozen=True)
 class CellSpec:
+    """commission_last: its commissioning starts once the others' are done (the UR's IK has
+    no closed form: its pool takes the service's one worker minutes, which would hold the
+    other cells' validations while their robots drift)."""
+
     name: str
     story: str
     config: dict[str, Any]
+    commission_last: bool = False
 
 
 CELLS = (
     CellSpec(
         "slow-drift",
-        "a UR5e; joints 2/3 drift slowly (0.004 / -0.003 deg/h)",
-        {"seed": 21, "robot": "ur5e", "drift_deg_per_h": {"theta2": 0.004, "theta3": -0.003}},
+        "a UR5e; joints 2/3 drift slowly (0.002 / -0.0015 deg/h)",
+        {"seed": 21, "robot": "ur5e", "drift_deg_per_h": {"theta2": 0.002, "theta3": -0.0015}},
+        commission_last=True,
     ),
     CellSpec(
         "fast-drift",

@@ -108,13 +108,19 @@ def _run(opts: DemoOptions) -> int:
         operator = Operator(server.url, dict(op.headers), operator_stop, say)
         watcher = Watcher(op, cells, operator, opts.auto_operator, clock, opts.time_scale)
         t_start = time.monotonic()
-        for c in cells:
-            c.start()
+
+        def commission(c: Cell) -> None:
             r = ok(op.post("/api/v1/recalibrations", json={
                 "robot_id": c.robot_id, "n_configurations": N_CONFIGURATIONS,
             }))  # fmt: skip
             watcher.commissioning.add(r["id"])
             operator.take(r["id"])  # commissioning is automatic in both modes
+
+        late = [c for c in cells if c.spec.commission_last]
+        for c in cells:
+            c.start()
+            if not c.spec.commission_last:
+                commission(c)
         say(f"dashboard: {server.url}/   login: {USERNAME} / {password}")
         for c in cells:
             say(f"  {c.spec.name}: {c.spec.story}")
@@ -129,6 +135,11 @@ def _run(opts: DemoOptions) -> int:
             if server.proc.poll() is not None:
                 raise DemoError(f"the server exited: {server.tail()}")
             watcher.poll()
+            first = [c.robot_id for c in cells if not c.spec.commission_last]
+            if late and all(rid in watcher.commissioned for rid in first):
+                for c in late:
+                    commission(c)
+                late = []
             for c in cells:
                 name = c.spec.name
                 if name not in bumped or bumped[name] or c.robot_id not in watcher.commissioned:
