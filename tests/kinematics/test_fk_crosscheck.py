@@ -12,10 +12,16 @@ trajectory returns one (4, 4) instead of (n, 4, 4), and a one-row q always comes
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import pytest
 from roboticstoolbox import ET
-from roboticstoolbox.ets.ETS import ETS  # the class (mypy reads roboticstoolbox.ETS as its module)
+
+if TYPE_CHECKING:  # the class: mypy reads roboticstoolbox.ETS as the module of that name
+    from roboticstoolbox.ets.ETS import ETS
+else:  # roboticstoolbox 1.1 (the minimum) has no roboticstoolbox.ets
+    from roboticstoolbox import ETS
 
 from multical.kinematics.mdh import chain, fk_frames, fk_pose, fk_tcp
 from multical.robots import Rod, staubli_tx90
