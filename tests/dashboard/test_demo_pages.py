@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from dashhelp import shot
+from dashhelp import settle_viewer, shot
 from demohelp import demo, login, wait
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]  # about 6 min on two busy cores
@@ -47,13 +47,13 @@ def test_the_demo_robot_page_shows_days_of_checks(browser: Any, tmp_path: Path) 
             shot(page, "fleet")
             page.goto(f"/robots/{robot['id']}")
             chart = page.locator("svg.trend")
-            ticks = chart.locator("text.tick").all_inner_texts()
+            ticks = chart.locator("text.tick").all_text_contents()  # SVG text has no innerText
             assert len(ticks) >= 2 and len(set(ticks)) == len(ticks), ticks  # no overprinting
             assert chart.locator("polyline.line").count() == 1
             assert chart.locator("polyline.line-device").count() == 1
             assert chart.locator("circle.pt title").count() >= 12  # exact values on hover
             assert "mm/day" in page.locator("#forecast").inner_text()
-            chart.scroll_into_view_if_needed()
+            settle_viewer(page, robot["id"])
             shot(page, "robot")
             page.goto("/alarms?state=all")
             shot(page, "alarms-demo")
