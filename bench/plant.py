@@ -382,7 +382,8 @@ async def run_step(
 
 
 async def drive(plant: Plant, args: argparse.Namespace) -> tuple[list[dict[str, Any]], Stats]:
-    stats, running, stop = Stats(), {}, asyncio.Event()
+    stats, stop = Stats(), asyncio.Event()
+    running: dict[int, Any] = {}
     rows: list[dict[str, Any]] = []
     try:
         for n in args.steps:

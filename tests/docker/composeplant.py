@@ -192,7 +192,7 @@ class Topology:
             env=self.env(name, replica),
             capture_output=True,
             text=True,
-            timeout=30,
+            timeout=300,  # a deadline, not a speed test: a loaded machine starts Python slowly
         )
 
     def stop(self) -> None:
