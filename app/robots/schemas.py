@@ -12,6 +12,10 @@ from app.schemas import ORM, BodyId, Finite, Name, Strict
 Vec3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
 
 
+# how a stored robot model was given (the robot_models table's CHECK constraint)
+SourceKind = Literal["preset", "robot_file", "urdf"]
+
+
 class CellCreate(Strict):
     name: Name
     description: str = Field("", max_length=1000)
@@ -63,7 +67,7 @@ class RobotModelOut(ORM):
     id: int
     name: str
     version: int
-    source_kind: Literal["preset", "robot_file", "urdf"]
+    source_kind: SourceKind
     description: dict[str, Any] = Field(description="the multical.robot/1 document")
     n_joints: int
     created_at: dt.datetime

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 from sqlalchemy import func, select, update
 from sqlalchemy.exc import IntegrityError
@@ -190,7 +192,7 @@ def robot_model_out(row: RobotModel) -> schemas.RobotModelOut:
         id=row.id,
         name=row.name,
         version=row.version,
-        source_kind=row.source_kind,  # type: ignore[arg-type]
+        source_kind=cast(schemas.SourceKind, row.source_kind),  # the CHECK constraint's values
         description=row.description,
         n_joints=len(row.description.get("mdh", [])),
         created_at=row.created_at,
