@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Literal
 
@@ -93,12 +92,6 @@ class Settings(BaseSettings):
             )
         if len(self.secret_key) < 16:
             raise ValueError("MULTICAL_SECRET_KEY: use at least 16 characters")
-        # the test suite's cheap password hashes (app/auth/security.py) never reach production
-        if self.environment == "production" and os.environ.get("MULTICAL_PASSWORD_HASH"):
-            raise ValueError(
-                "MULTICAL_PASSWORD_HASH: unset it in production (it only lowers the password "
-                "hash cost for the test suite)"
-            )
         return self
 
     @property

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from logging.config import fileConfig
+from typing import Any
 
 import sqlalchemy as sa
 from alembic import context
@@ -51,9 +52,31 @@ def render_item(type_: str, obj: object, autogen_context: object) -> str | bool:
     return False
 
 
-def _run(connection: object) -> None:
+def _run(connection: sa.Connection) -> None:
+    # SQLite ALTERs copy the table and drop the old one (batch mode): with foreign keys on, the
+    # drop deletes every row that references it ON DELETE CASCADE (an upgrade to 0005 emptied
+    # recalibrations). Off for the migration - the pragma is a no-op inside a transaction, so
+    # before it begins - then the references are checked and the setting restored.
+    # on the driver's connection: SQLAlchemy's would BEGIN first (app.db emits BEGIN itself)
+    sqlite = connection.dialect.name == "sqlite"
+    raw: Any = connection.connection.driver_connection if sqlite else None
+    if sqlite:
+        if connection.in_transaction():
+            connection.commit()
+        raw.execute("PRAGMA foreign_keys=OFF")
+    try:
+        _migrate(connection)
+    finally:
+        if sqlite:
+            broken = raw.execute("PRAGMA foreign_key_check").fetchall()
+            raw.execute("PRAGMA foreign_keys=ON")
+            if broken:
+                raise RuntimeError(f"the migration left rows with broken references: {broken[:5]}")
+
+
+def _migrate(connection: sa.Connection) -> None:
     context.configure(
-        connection=connection,  # type: ignore[arg-type]
+        connection=connection,
         target_metadata=target_metadata,
         render_as_batch=True,  # SQLite needs table copies for ALTERs
         compare_type=True,
@@ -61,8 +84,8 @@ def _run(connection: object) -> None:
     )
     with context.begin_transaction():
         context.run_migrations()
-    if connection.in_transaction():  # type: ignore[attr-defined]
-        connection.commit()  # type: ignore[attr-defined]
+    if connection.in_transaction():
+        connection.commit()
 
 
 if context.is_offline_mode():

@@ -22,18 +22,17 @@ SESSION_PREFIX = "mcs_"
 # lanes; ~0.4 s of CPU a hash on this machine). The test suite alone lowers the cost
 # (tests/conftest.py sets MULTICAL_PASSWORD_HASH=test-weak: 1 MiB, 1 pass) - most service
 # tests create three users and the defaults cost more than half their CPU. A hash carries its
-# own parameters, so verification is the same code either way; app.settings refuses to run a
-# production service with the weak profile.
+# own parameters, so verification is the same code either way. A production service
+# (MULTICAL_ENVIRONMENT=production) ignores the weak profile and hashes at full cost.
 WEAK_HASH_PROFILE = "test-weak"
 HASH_PROFILE = os.environ.get("MULTICAL_PASSWORD_HASH", "argon2id")
 if HASH_PROFILE not in ("argon2id", WEAK_HASH_PROFILE):
     raise RuntimeError(
         f"MULTICAL_PASSWORD_HASH={HASH_PROFILE!r}: use 'argon2id' (the default) or unset it"
     )
+_weak = HASH_PROFILE == WEAK_HASH_PROFILE and os.environ.get("MULTICAL_ENVIRONMENT") != "production"
 _hasher = (
-    PasswordHasher(time_cost=1, memory_cost=1024, parallelism=1)
-    if HASH_PROFILE == WEAK_HASH_PROFILE
-    else PasswordHasher()
+    PasswordHasher(time_cost=1, memory_cost=1024, parallelism=1) if _weak else PasswordHasher()
 )
 # verified against when the user does not exist, so timing does not tell which usernames exist
 _DUMMY_HASH = _hasher.hash("not-a-real-password")

@@ -8,9 +8,6 @@ import subprocess
 import sys
 
 import pytest
-from pydantic import ValidationError
-
-from app.settings import Settings
 
 
 def _hasher_params(env: dict[str, str]) -> str:
@@ -44,8 +41,10 @@ def test_an_unknown_profile_is_refused_by_name() -> None:
     assert "MULTICAL_PASSWORD_HASH='md5'" in err.value.stderr
 
 
-def test_production_refuses_the_weak_profile(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("MULTICAL_PASSWORD_HASH", "test-weak")
-    with pytest.raises(ValidationError, match="MULTICAL_PASSWORD_HASH: unset it in production"):
-        Settings(environment="production", secret_key="a-production-secret-0123456789")
-    Settings(environment="test", secret_key="a-test-secret-0123456789")
+def test_production_ignores_the_weak_profile() -> None:
+    env = {
+        **os.environ,
+        "MULTICAL_PASSWORD_HASH": "test-weak",
+        "MULTICAL_ENVIRONMENT": "production",
+    }
+    assert _hasher_params(env).startswith("65536 3 4 $argon2id$v=19$m=65536,t=3,p=4")
