@@ -115,7 +115,10 @@ def test_acknowledge_an_alarm_with_a_comment(page: Any, live: LiveServer, fleet:
     login(page, next_path="/alarms")
     card = page.locator(f"#alarm-{alarm_id}")
     assert card.locator(".state").inner_text() == "raised"
-    assert page.locator("#alarm-count").inner_text() != ""
+    # the badge is filled by the page's poll (app.js): wait for it, not for the machine
+    page.wait_for_function(
+        "() => document.querySelector('#alarm-count').innerText.trim() !== ''", timeout=300_000
+    )
     shot(page, "alarms")
     assert "robot drift when raised: 0.620 mm, alarm level" in card.locator(".value").inner_text()
     assert card.locator("input").count() == 1  # one comment box

@@ -65,16 +65,21 @@ def test_ur_import_export_import_is_exact(tmp_path: Path) -> None:
     _assert_round_trip(first, tmp_path)
 
 
-def _assert_round_trip(first, tmp_path: Path) -> None:
+def _assert_round_trip(first, tmp_path: Path, parameters: bool = True) -> None:
+    """The re-imported model has the same FK (always) and the same parameters (``parameters``:
+    for real robots; generated chains have near-degenerate axes, e.g. (1e-12, -0.58, 3e-275),
+    where the split of a rotation between MDH angles and the fixed frames is not unique to
+    round-off: CI found two splits 1.6e-4 rad apart with the same FK)."""
     out = tmp_path / "x.urdf"
     out.write_text(robot_urdf(first))
     again = robot_from_urdf(out.read_text())
     # exact to round-off (URDF text has 17 digits; rpy and metres convert): the same lengths
     # to 1e-9 mm and the same FK to 1e-9 mm / 1e-12; angles to 1e-8 rad only, as a theta on a
     # radius of a micrometre is fixed by round-off to no better (its FK effect is 1e-14 mm)
-    assert np.abs(again.mdh[:, 1:3] - first.mdh[:, 1:3]).max() < 1e-9
-    d_angle = again.mdh[:, [0, 3, 4]] - first.mdh[:, [0, 3, 4]]
-    assert np.abs(np.angle(np.exp(1j * d_angle))).max() < 1e-8
+    if parameters:
+        assert np.abs(again.mdh[:, 1:3] - first.mdh[:, 1:3]).max() < 1e-9
+        d_angle = again.mdh[:, [0, 3, 4]] - first.mdh[:, [0, 3, 4]]
+        assert np.abs(np.angle(np.exp(1j * d_angle))).max() < 1e-8
     q = np.random.default_rng(0).uniform(-3.0, 3.0, (200, first.n_joints))
     T_a, T_b = again.fk_flange(q), first.fk_flange(q)
     assert np.abs(T_a[:, :3, 3] - T_b[:, :3, 3]).max() < 1e-9
@@ -82,7 +87,7 @@ def _assert_round_trip(first, tmp_path: Path) -> None:
     # (hypothesis: an axis (0.68, 1e-300, 0.71) gave 3.2e-12); positions stay below 1e-9 mm
     assert np.abs(T_a[:, :3, :3] - T_b[:, :3, :3]).max() < 1e-10
     np.testing.assert_array_equal(again.joint_limits_rad, first.joint_limits_rad)
-    for key in ("T_base_frame0", "T_frameN_flange"):
+    for key in ("T_base_frame0", "T_frameN_flange") if parameters else ():
         a, b = getattr(first, key), getattr(again, key)
         assert (a is None) == (b is None), key
         if a is not None:
@@ -172,7 +177,7 @@ def test_fk_equals_yourdfpy_on_generated_chains(text: str, seed: int, tmp_path_f
     q = np.random.default_rng(seed).uniform(-3.0, 3.1, (250, robot.n_joints))
     dp, dR = max_fk_difference(robot, yourdfpy_fk(path, "tool0", q, base="l0"), q)
     assert dp < 1e-9 and dR < 1e-12
-    _assert_round_trip(robot, tmp)
+    _assert_round_trip(robot, tmp, parameters=False)
 
 
 # --- refusals -------------------------------------------------------------------------------
