@@ -475,7 +475,7 @@ def test_a_solve_run_twice_at_once_makes_one_candidate(
         result = multical.calibrate(session)
         # the name the recalibration's computation calls (it imports the function itself)
         module = importlib.import_module("app.recalibration.compute")
-        monkeypatch.setattr(module, "calibrate", lambda doc: result)
+        monkeypatch.setattr(module, "calibrate", lambda doc, **options: result)  # noise=... too
         settings = Settings(data_dir=tmp_path, database_url=url, **TEST_SETTINGS)
         ctx = TaskContext(settings, db_, Queue(settings))
         original = robots.create_parameter_version
