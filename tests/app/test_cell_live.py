@@ -132,6 +132,7 @@ def test_the_cell_runs_a_check_job(live: dict[str, Any], tmp_path: Path) -> None
     assert cell.step().jobs == []  # nothing more is due
 
 
+@pytest.mark.slow  # 17 s of the default run (CI runs it in test-slow)
 def test_a_server_killed_and_restarted_loses_no_reading_and_stores_none_twice(
     live: dict[str, Any],
 ) -> None:

@@ -164,6 +164,7 @@ def test_demo_plant_alarms_and_recalibrates(tmp_path: Path) -> None:
         server.stop()
 
 
+@pytest.mark.slow  # 20 s of the default run (CI runs it in test-slow)
 def test_demo_stops_cleanly_on_sigterm(tmp_path: Path) -> None:
     """Without --duration it runs until a signal; SIGTERM stops the cells and the server and
     prints the summary."""

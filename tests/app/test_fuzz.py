@@ -20,6 +20,7 @@ from app.migrate import upgrade
 EXAMPLES = int(os.environ.get("MULTICAL_FUZZ_EXAMPLES", "2"))
 
 
+@pytest.mark.slow  # 88 s a backend of the default run (CI runs it in test-slow)
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_fuzz_every_operation_as_every_caller(backend: str, tmp_path: Path) -> None:
     url = new_database(backend, tmp_path)

@@ -7,6 +7,7 @@ import secrets
 from pathlib import Path
 
 import httpx
+import pytest
 from liveserver import LiveServer, multical
 
 REDIS = "redis://127.0.0.1:6379/13"  # this test's own Redis database; keys expire by window
@@ -22,6 +23,7 @@ def _login(url: str, user: str, password: str, forwarded_for: str) -> httpx.Resp
     )
 
 
+@pytest.mark.slow  # 18 s of the default run (CI runs it in test-slow)
 def test_two_api_processes_share_the_login_limit(tmp_path: Path) -> None:
     url = f"sqlite:///{tmp_path / 'multical.sqlite3'}"
     env = {

@@ -92,6 +92,7 @@ def _alarms(op: Any, robot_id: int) -> list[dict[str, Any]]:
     return list(ok(op.get("/api/v1/alarms", params={"robot_id": robot_id}))["items"])
 
 
+@pytest.mark.slow  # 40 s embedded of the default run (CI runs it in test-slow)
 def test_drift_alarm_recalibration_and_bump(plant: Plant) -> None:
     op = api(plant)
     drift = arrange_cell(plant, op, "drift", CellConfig(
@@ -192,6 +193,7 @@ def test_drift_alarm_recalibration_and_bump(plant: Plant) -> None:
             h.halt()
 
 
+@pytest.mark.slow  # 35 s embedded of the default run (CI runs it in test-slow)
 def test_killed_mid_job_resumes_without_losing_or_repeating_a_reading(plant: Plant) -> None:
     """SIGKILL every process (server, and the workers of the plant topology) twice during a
     recalibration: while a position's readings are half posted, and while it is solving.

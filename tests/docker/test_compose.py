@@ -206,6 +206,7 @@ def _commission(op: httpx.Client, robot_id: int) -> dict[str, Any]:
     raise AssertionError(f"recalibration {recal['id']} stuck")
 
 
+@pytest.mark.slow  # 55 s of the default run (CI runs it in test-slow)
 def test_the_compose_plant_runs_as_processes(tmp_path: Path) -> None:
     if not postgres_available():
         pytest.skip("PostgreSQL is not running on 127.0.0.1:5432")

@@ -23,6 +23,9 @@ from multical.kinematics.transforms import apply_T
 from multical.robots import Rod, staubli_tx90
 from multical.simulate.session import default_T_base_W, reach_datum
 
+# each runs the bridge against a live `multical serve` (10-17 s): CI runs them in test-slow
+pytestmark = pytest.mark.slow
+
 PLC_CELL = {"time_scale": 50.0, "production_s": 0.0, "target_s": 1.0}
 
 
