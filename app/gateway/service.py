@@ -135,7 +135,15 @@ def ingest(
             field="path.job_id",
         )
     targets = {t.id: t for t in job_targets(db, job.id)}
-    _check_batch(db, job, targets, readings)
+    try:
+        _check_batch(db, job, targets, readings)
+    except ProblemError as problem:
+        # a concurrent twin of this key may have committed since the lookup above (PostgreSQL,
+        # read committed): its readings are why the targets look taken; answer what it stored
+        twin = repository.batch(db, cell.id, key) if problem.status == 409 else None
+        if twin is None:
+            raise
+        return _replay(twin, job.id, digest)
     batch = IngestBatch(
         cell_id=cell.id,
         job_id=job.id,
