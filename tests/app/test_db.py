@@ -6,6 +6,7 @@ import asyncio
 from pathlib import Path
 
 import pytest
+from aiorun import run_async
 from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
 from appdbs import BACKENDS, drop_database, new_database
@@ -160,7 +161,7 @@ def test_request_sessions_never_outnumber_the_pooled_connections(
         async def burst() -> None:
             await asyncio.gather(*(request(i % 3 == 0) for i in range(30)))
 
-        asyncio.run(burst())
+        run_async(burst())
         assert peak["all"] == 6
         if backend == "sqlite":
             assert peak["write"] == 1

@@ -5,12 +5,12 @@ handshake's header lines, each scrubbed. And every logger at every level is scru
 
 from __future__ import annotations
 
-import asyncio
 import logging
 from pathlib import Path
 
 import httpx
 import pytest
+from aiorun import run_async
 from appdbs import new_database
 from livehelp import Server, arrange
 from websockets.asyncio.client import connect
@@ -45,8 +45,8 @@ def test_a_debug_log_holds_no_credential(tmp_path: Path) -> None:
             "X-CSRF-Token": csrf,
         }
         ws = server.url.replace("http://", "ws://")
-        asyncio.run(_handshake(ws + "/viser", headers))
-        asyncio.run(_handshake(ws + "/viser/", {"Authorization": f"Bearer {gateway_token}"}))
+        run_async(_handshake(ws + "/viser", headers))
+        run_async(_handshake(ws + "/viser/", {"Authorization": f"Bearer {gateway_token}"}))
         httpx.get(server.url + "/api/v1/auth/me", headers=headers)
         httpx.post(
             server.url + "/api/v1/auth/login",

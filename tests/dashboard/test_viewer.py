@@ -11,7 +11,6 @@ import re
 import subprocess
 import sys
 from collections.abc import Callable, Iterator
-from concurrent.futures import ThreadPoolExecutor
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -20,6 +19,7 @@ import httpx
 import numpy as np
 import pytest
 import viser
+from aiorun import run_async
 from dashhelp import ADMIN, FIXTURE_MM, PASSWORD, Fleet, login, shot
 from gatewayhelp import Gateway
 from liveserver import LiveServer, free_port
@@ -41,12 +41,6 @@ SLOW_MS = 180_000
 def page(page: Any) -> Any:
     page.set_default_timeout(SLOW_MS)
     return page
-
-
-def _run(coro: Any) -> Any:
-    """asyncio.run in its own thread (Playwright's sync API holds this thread's loop)."""
-    with ThreadPoolExecutor(1) as pool:
-        return pool.submit(asyncio.run, coro).result()
 
 
 def _wait(what: str, probe: Callable[[], Any], timeout_s: float = 300.0) -> Any:
@@ -298,7 +292,7 @@ def test_no_page_no_data_no_scene_without_login(page: Any, live: LiveServer) -> 
         return "accepted"
 
     for path in ("/viser", "/viser/view/any/latest/full"):
-        assert _run(bare(path)) == "refused 403", path
+        assert run_async(bare(path)) == "refused 403", path
 
 
 def _login(live: LiveServer, username: str = ADMIN, password: str = PASSWORD) -> httpx.Client:
@@ -342,7 +336,7 @@ def _ends_the_view(live: LiveServer, c: httpx.Client, end: Callable[[], httpx.Re
         assert r.is_success, r.text
         return await _closed_code(ws)
 
-    return int(_run(scenario()) or 0)
+    return int(run_async(scenario()) or 0)
 
 
 def test_logging_out_closes_the_open_view(live: LiveServer, fleet: Fleet) -> None:
@@ -388,7 +382,7 @@ def test_the_viewer_port_serves_nothing_without_the_proxy(live: LiveServer, flee
         await ws.close()
         return "accepted"
 
-    assert _run(direct()) == "refused 403"
+    assert run_async(direct()) == "refused 403"
 
 
 @pytest.fixture
@@ -439,12 +433,12 @@ def test_the_viewer_process_refuses_an_unauthenticated_websocket(
         await ws.close()
         return f"accepted {len(first) > 100}"
 
-    assert _run(attempt(good)) == "refused 403"  # no key
-    assert _run(attempt(good, **{KEY_HEADER: "not-the-key"})) == "refused 403"
-    assert _run(attempt("", **{KEY_HEADER: key})) == "refused 401"  # no login
-    assert _run(attempt("multical_session=mcs_forged", **{KEY_HEADER: key})) == "refused 401"
-    assert _run(attempt(stale, **{KEY_HEADER: key})) == "refused 401"  # logged out
-    assert _run(attempt(good, **{KEY_HEADER: key})) == "accepted True"
+    assert run_async(attempt(good)) == "refused 403"  # no key
+    assert run_async(attempt(good, **{KEY_HEADER: "not-the-key"})) == "refused 403"
+    assert run_async(attempt("", **{KEY_HEADER: key})) == "refused 401"  # no login
+    assert run_async(attempt("multical_session=mcs_forged", **{KEY_HEADER: key})) == "refused 401"
+    assert run_async(attempt(stale, **{KEY_HEADER: key})) == "refused 401"  # logged out
+    assert run_async(attempt(good, **{KEY_HEADER: key})) == "accepted True"
 
 
 def test_a_logged_in_websocket_gets_the_scene(live: LiveServer, fleet: Fleet) -> None:
@@ -457,7 +451,7 @@ def test_a_logged_in_websocket_gets_the_scene(live: LiveServer, fleet: Fleet) ->
         await ws.close()
         return len(first)
 
-    assert _run(talk()) > 100
+    assert run_async(talk()) > 100
 
 
 def _mounted_after(done: int, r: dict[str, Any]) -> bool:

@@ -8,10 +8,10 @@ import asyncio
 import os
 import subprocess
 import sys
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
+from aiorun import run_async
 from liveserver import free_port
 from opcuahelp import wait_until
 
@@ -81,10 +81,7 @@ def test_the_simulator_command_serves_the_handshake(tmp_path: Path) -> None:
             await task
             return str(link.values["robot_state"]), latch.joints_deg, latch.displacement_mm
 
-        # a thread of its own: a session's Playwright (tests/dashboard) keeps an event loop
-        # running on the main thread, where asyncio.run refuses to start another
-        with ThreadPoolExecutor(1) as pool:
-            state, joints, disp = pool.submit(asyncio.run, one_move()).result()
+        state, joints, disp = run_async(one_move())  # not on a thread Playwright's loop holds
         assert state == "idle"  # production_s 0: always in intermission
         assert joints == pytest.approx([0.0, 10.0, 90.0, 0.0, 45.0, 0.0])  # not aligned
         assert len(disp) == 3 and all(isinstance(v, float) for v in disp)
