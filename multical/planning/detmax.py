@@ -329,7 +329,9 @@ def pair_exchange_ratios(G: Array, members: NDArray[np.int64], Minv: Array) -> A
     A_ji = (GjM.reshape(3 * o, p) @ Gi.reshape(3 * i, p).T).reshape(o, 3, i, 3)
     A_ji = A_ji.transpose(0, 2, 1, 3)  # (o, i, 3, 3): g_j M^-1 g_i^T
     B22 = np.eye(3) - (Gi @ Minv) @ np.swapaxes(Gi, 1, 2)  # (i, 3, 3)
-    X = np.linalg.solve(B11, np.eye(3))  # (o, 3, 3) = B11^-1
+    # (o, 3, 3) = B11^-1; the identity broadcast explicitly: numpy < 2 takes a (3, 3) b with
+    # an (o, 3, 3) a for a stack of three vectors and raises
+    X = np.linalg.solve(B11, np.broadcast_to(np.eye(3), B11.shape))
     # B21 B11^-1 B12 = A_ij B11^-1 (-A_ji) with A_ij = A_ji^T
     S = B22[None] + np.swapaxes(A_ji, 2, 3) @ X[:, None] @ A_ji
     return np.asarray(_det3(B11)[:, None] * _det3(S))
