@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -148,42 +149,103 @@ def login(page: Any, username: str = ADMIN, password: str = PASSWORD, next_path:
 
 
 def shot(page: Any, name: str) -> Path:
+    """A picture of the page as a person with a GPU sees it: every 3D view on it has drawn
+    its scene (``settle_views``), viser's software-WebGL notice is closed as a user closes it
+    (``close_software_webgl_notice``), and no other notice is up (one would be news the
+    picture must not hide: the test fails instead)."""
     IMG_DIR.mkdir(parents=True, exist_ok=True)
     path = IMG_DIR / f"{name}.png"
-    dismiss_viewer_notices(page)
+    scroll = page.evaluate("[window.scrollX, window.scrollY]")
+    settle_views(page)
+    for frame in viewer_frames(page):
+        close_software_webgl_notice(frame)
+        notices = frame.locator(NOTICE)
+        shown = [notices.nth(i).inner_text() for i in range(notices.count())]
+        assert not [n for n in shown if n.strip()], (name, frame.url, shown)
+    # a canvas screenshot or a click scrolls its element into view: back to where the test was
+    page.evaluate("([x, y]) => window.scrollTo(x, y)", scroll)
     page.screenshot(path=str(path))
     return path
 
 
-def dismiss_viewer_notices(page: Any) -> None:
-    """Close the 3D view's notices before a picture: headless chromium renders WebGL in
-    software, and viser says so in a toast that stays ("Software WebGL rendering detected"),
-    covering part of the scene. What a person with a GPU does not see."""
-    closed = 0
-    for frame in page.frames:
-        if "/viser/" not in frame.url:
-            continue
-        buttons = frame.locator(".mantine-Notification-root button")
-        for i in range(buttons.count()):
-            try:
-                buttons.nth(i).click(timeout=2000)
-                closed += 1
-            except Exception:  # gone meanwhile (closed, or the view reconnected)
-                pass
-    if closed:
-        page.wait_for_timeout(600)  # the toast's closing animation
+NOTICE = ".mantine-Notification-root"
+SOFTWARE_NOTICE = "Software WebGL rendering detected"
+# viser's own test (viser/client/src/BrowserWarning.tsx): the notice is shown when the WebGL
+# renderer's name says software; the same test here says whether this browser gets it
+_SOFTWARE_WEBGL_JS = """() => {
+  const gl = document.createElement('canvas').getContext('webgl2')
+          || document.createElement('canvas').getContext('webgl');
+  const info = gl && gl.getExtension('WEBGL_debug_renderer_info');
+  const name = info ? String(gl.getParameter(info.UNMASKED_RENDERER_WEBGL)).toLowerCase() : '';
+  return ['swiftshader', 'llvmpipe', 'softpipe', 'software'].some((s) => name.includes(s));
+}"""
+_VIEW_URL = re.compile(r"/viser/view/([^/]+)/([^/]+)/(embed|full)/")
 
 
-def settle_viewer(page: Any, robot_id: int, timeout_s: float = 300.0) -> None:
-    """Until the page's embedded 3D view of ``robot_id`` has drawn its scene (the viewer lists
-    it with its nodes, GET /api/v1/viewer/scene, this browser's login), then a moment for the
-    frames to render: for a picture of the page with its 3D view, not a synchronisation."""
+def viewer_frames(page: Any) -> list[Any]:
+    """The page's 3D views: the page itself when it is one, or its viewer iframes."""
+    return [f for f in page.frames if _VIEW_URL.search(f.url)]
+
+
+def close_software_webgl_notice(frame: Any) -> None:
+    """Close viser's "Software WebGL rendering detected" notice the way a user does (its close
+    button), once it is up, and wait until it is gone. Headless chromium has no GPU here:
+    WebGL is SwiftShader with any launch flags (``--disable-gpu``, ``--use-angle=swiftshader
+    --enable-unsafe-swiftshader``, ``--use-gl=angle --ignore-gpu-blocklist`` all report
+    "ANGLE (Google, Vulkan 1.3.0 (SwiftShader Device ...))"), so the notice is true for this
+    browser and says nothing about the scene; viser shows it without a timeout
+    (autoClose: false), so waiting does not close it. Only when this browser's renderer is
+    one viser calls software: with a GPU there is none to wait for."""
+    if not frame.evaluate(_SOFTWARE_WEBGL_JS):
+        return
+    notice = frame.locator(NOTICE).filter(has_text=SOFTWARE_NOTICE)
+    notice.first.wait_for(state="visible")  # shown when the view's page mounts
+    notice.first.locator("button").click()
+    notice.first.wait_for(state="detached")  # after its closing animation
+
+
+def settle_views(page: Any) -> None:
+    """Until every 3D view on the page has drawn its scene: its robot's view has nodes in the
+    viewer's own list (GET /api/v1/viewer/scene, this browser's login) and its canvas shows
+    the same picture twice running (the renderer has drawn what it was sent)."""
+    for frame in viewer_frames(page):
+        robot, _, mode = _VIEW_URL.search(frame.url).groups()  # type: ignore[union-attr]
+        frame.get_by_text("MultiCal").first.wait_for()  # our panel: the view is connected
+        _wait_for_scene(page, int(robot) if robot.isdigit() else None, mode == "embed")
+        canvas = frame.locator("canvas").first
+        canvas.wait_for()
+        deadline = time.monotonic() + 300.0
+        before = canvas.screenshot()
+        while True:
+            page.wait_for_timeout(500)  # the interval between two looks, not a synchronisation
+            now = canvas.screenshot()
+            if now == before:
+                break
+            if time.monotonic() > deadline:
+                raise AssertionError(f"the 3D view at {frame.url} never stopped changing")
+            before = now
+
+
+def _wait_for_scene(
+    page: Any, robot_id: int | None, embedded: bool | None, timeout_s: float = 300.0
+) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         r = page.request.get("/api/v1/viewer/scene")
         views = r.json().get("clients", []) if r.ok else []
-        if any(v["robot_id"] == robot_id and v["nodes"] for v in views):
-            page.wait_for_timeout(1500)
+        if any(
+            v["nodes"]
+            and (robot_id is None or v["robot_id"] == robot_id)
+            and (embedded is None or v["embedded"] == embedded)
+            for v in views
+        ):
             return
         page.wait_for_timeout(1000)
     raise AssertionError(f"the 3D view of robot {robot_id} drew nothing in {timeout_s} s")
+
+
+def settle_viewer(page: Any, robot_id: int, timeout_s: float = 300.0) -> None:
+    """Until the page's embedded 3D view of ``robot_id`` has drawn its scene (the viewer lists
+    it with its nodes, GET /api/v1/viewer/scene, this browser's login); ``shot`` then waits
+    for its pixels too."""
+    _wait_for_scene(page, robot_id, None, timeout_s)

@@ -28,6 +28,7 @@ from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 
 from app.viewer.access import KEY_HEADER
+from app.viewer.draw import COLOR_POSITION
 from multical.simulate.session import default_T_base_W
 
 pytestmark = pytest.mark.browser
@@ -121,6 +122,10 @@ def test_the_3d_view_draws_the_scene(page: Any, fleet: Fleet) -> None:
     png = page.locator("canvas").first.screenshot()
     away, std = _drawn_fraction(png)
     assert away > 0.02 and std > 5.0, (away, std)
+    # the labels' leader lines are lines: drawn 1 m thick (viser's thickness is in world
+    # units) they covered 13 % of the old docs/img/viewer.png in the fixture's grey
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=float)
+    assert (np.abs(img - np.array(COLOR_POSITION)).sum(axis=2) < 30).mean() < 0.02
     shot(page, "viewer")
 
     view = _view_of(fleet, rid, session_id=sid)

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import subprocess
 import sys
 import time
@@ -15,7 +14,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from dashhelp import FIXTURE_MM, IMG_DIR, Fleet, login
+from dashhelp import FIXTURE_MM, Fleet, login, shot
 from PIL import Image
 
 from app.viewer.draw import COLOR_LINK
@@ -79,7 +78,4 @@ def test_a_ur_is_drawn_from_its_own_kinematics(page: Any, fleet: Fleet, tmp_path
             break
         page.wait_for_timeout(1000)
     assert drawn > 300, drawn
-    page.wait_for_timeout(1000)
-    if os.environ.get("MULTICAL_UPDATE_SCREENSHOTS") == "1":
-        IMG_DIR.mkdir(parents=True, exist_ok=True)
-        page.screenshot(path=str(IMG_DIR / "viewer-ur.png"))
+    shot(page, "viewer-ur")  # docs/img with MULTICAL_UPDATE_SCREENSHOTS=1, else a temporary folder
