@@ -59,12 +59,14 @@ SERVICE_TESTS := --ignore=tests/app --ignore=tests/dashboard --ignore=tests/dock
 test-fast: setup
 	$(BIN)/pytest -q $(XDIST) -m "not slow" $(SERVICE_TESTS)
 
-## test-min: test-fast's tests in .venv-min, every direct dependency at its minimum version (uv --resolution lowest-direct)
+## test-min: test-fast's and the service's tests (tests/app) in .venv-min, every direct dependency at its minimum version (uv --resolution lowest-direct)
+# not the browser tests (tests/dashboard), the containers' (tests/docker) or the live bridge's
 MIN_VENV := .venv-min
+MIN_TESTS := --ignore=tests/dashboard --ignore=tests/docker --ignore=tests/gateway/test_bridge_live.py
 test-min: setup
 	$(BIN)/uv venv --quiet --allow-existing --python $(BIN)/python $(MIN_VENV)
 	$(BIN)/uv pip install --quiet --python $(MIN_VENV)/bin/python --resolution lowest-direct -e '.[dev]'
-	$(MIN_VENV)/bin/pytest -q $(XDIST) -m "not slow" $(SERVICE_TESTS)
+	$(MIN_VENV)/bin/pytest -q $(XDIST) -m "not slow" $(MIN_TESTS)
 
 ## test-under-load: test's tests with a CPU hog on every core (stress-ng if installed, else busy loops)
 test-under-load: setup

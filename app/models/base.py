@@ -6,7 +6,7 @@ import datetime as dt
 from enum import StrEnum
 from typing import Any
 
-from sqlalchemy import JSON, DateTime, MetaData, TypeDecorator
+from sqlalchemy import JSON, DateTime, Double, MetaData, TypeDecorator
 from sqlalchemy import Enum as SAEnum
 from sqlalchemy.dialects.postgresql import JSONB
 from sqlalchemy.engine import Dialect
@@ -70,6 +70,9 @@ class Base(DeclarativeBase):
     metadata = MetaData(naming_convention=NAMING_CONVENTION)
     type_annotation_map = {  # noqa: RUF012 (SQLAlchemy reads it as a class attribute)
         dt.datetime: UTCDateTime(),
+        # SQLAlchemy 2.1's default, which the migrations were generated with (2.0 maps float to
+        # Float: a schema drift on SQLite, tests/app/test_db.py at the 2.0 minimum)
+        float: Double(),
         dict[str, Any]: Json,
         list[Any]: Json,
     }
