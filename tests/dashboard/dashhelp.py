@@ -156,8 +156,9 @@ def shot(page: Any, name: str) -> Path:
     IMG_DIR.mkdir(parents=True, exist_ok=True)
     path = IMG_DIR / f"{name}.png"
     scroll = page.evaluate("[window.scrollX, window.scrollY]")
-    settle_views(page)
-    for frame in viewer_frames(page):
+    frames = viewer_frames(page)  # before anything scrolls
+    settle_views(page, frames)
+    for frame in frames:
         close_software_webgl_notice(frame)
         notices = frame.locator(NOTICE)
         shown = [notices.nth(i).inner_text() for i in range(notices.count())]
@@ -183,8 +184,26 @@ _VIEW_URL = re.compile(r"/viser/view/([^/]+)/([^/]+)/(embed|full)/")
 
 
 def viewer_frames(page: Any) -> list[Any]:
-    """The page's 3D views: the page itself when it is one, or its viewer iframes."""
-    return [f for f in page.frames if _VIEW_URL.search(f.url)]
+    """The 3D views in the picture: the page itself when it is one, else its viewer iframes
+    inside the viewport (a lazy iframe below the fold is not in the picture, nor loaded),
+    each once it has reached its view (``/viser/?robot_id=..`` redirects there)."""
+    if _VIEW_URL.search(page.url):
+        return [page.main_frame]
+    size = page.viewport_size
+    frames = []
+    for element in page.locator("iframe.viewer").element_handles():
+        box = element.bounding_box()
+        if box is None or not (
+            box["x"] < size["width"]
+            and box["x"] + box["width"] > 0
+            and box["y"] < size["height"]
+            and box["y"] + box["height"] > 0
+        ):
+            continue
+        frame = element.content_frame()
+        frame.wait_for_url(_VIEW_URL)
+        frames.append(frame)
+    return frames
 
 
 def close_software_webgl_notice(frame: Any) -> None:
@@ -204,11 +223,11 @@ def close_software_webgl_notice(frame: Any) -> None:
     notice.first.wait_for(state="detached")  # after its closing animation
 
 
-def settle_views(page: Any) -> None:
-    """Until every 3D view on the page has drawn its scene: its robot's view has nodes in the
-    viewer's own list (GET /api/v1/viewer/scene, this browser's login) and its canvas shows
-    the same picture twice running (the renderer has drawn what it was sent)."""
-    for frame in viewer_frames(page):
+def settle_views(page: Any, frames: list[Any]) -> None:
+    """Until each of the page's 3D views ``frames`` has drawn its scene: its robot's view has
+    nodes in the viewer's own list (GET /api/v1/viewer/scene, this browser's login) and its
+    canvas shows the same picture twice running (the renderer has drawn what it was sent)."""
+    for frame in frames:
         robot, _, mode = _VIEW_URL.search(frame.url).groups()  # type: ignore[union-attr]
         frame.get_by_text("MultiCal").first.wait_for()  # our panel: the view is connected
         _wait_for_scene(page, int(robot) if robot.isdigit() else None, mode == "embed")
