@@ -18,6 +18,19 @@ RobotState = Literal["idle", "busy", "fault"]
 class Target(Strict):
     target_id: int
     joints_deg: list[float]
+    via_joints_deg: list[list[float]] = Field(
+        default_factory=list,
+        description="joint waypoints (deg) of the move from the previous target's approach "
+        "point (from home for the first target of a job) to this target's: empty for a "
+        "direct joint move (docs/gateway.md, Moving to a target)",
+    )
+    approach_joints_deg: list[float] | None = Field(
+        None,
+        description="the retreat point (deg) on the rod's end axis: move there joint-"
+        "interpolated, then approach joints_deg linearly and retreat back after the reading; "
+        "null where the job has no planned path (a hand-made job): the robot moves to "
+        "joints_deg directly",
+    )
 
 
 class JobOffer(Strict):

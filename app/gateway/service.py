@@ -86,7 +86,15 @@ def offer(db: Session, cell: Cell, heartbeat_timeout_s: float) -> JobOffer | Non
         job_id=job.id,
         kind=job.kind,
         position=job.position,
-        targets=[Target(target_id=t.id, joints_deg=t.joints_deg) for t in targets],
+        targets=[
+            Target(
+                target_id=t.id,
+                joints_deg=t.joints_deg,
+                via_joints_deg=t.via_joints_deg or [],
+                approach_joints_deg=t.approach_joints_deg,
+            )
+            for t in targets
+        ],
     )
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import datetime as dt
 from typing import Annotated, Any
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from app.models.jobs import JobKind, JobPurpose, JobState
 from app.schemas import ORM, BodyId, JointDeg, Strict
@@ -16,6 +16,28 @@ Joints = Annotated[list[JointDeg], Field(min_length=1, max_length=12)]
 class TargetIn(Strict):
     joints_deg: Joints
     position: int | None = Field(None, ge=1, le=5, description="default: the job's position")
+    via_joints_deg: list[Joints] = Field(
+        default_factory=list,
+        max_length=8,
+        description="joint waypoints (deg) from the previous target's approach point (home "
+        "for the first): route around the device (docs/gateway.md, Moving to a target)",
+    )
+    approach_joints_deg: Joints | None = Field(
+        None,
+        description="the retreat point (deg) on the rod's end axis the target is approached "
+        "from linearly; omitted: the robot moves to joints_deg directly (the plan's "
+        "targets carry one: take them from a multical.plan/1 file)",
+    )
+
+    @model_validator(mode="after")
+    def _same_joints(self) -> TargetIn:
+        n = len(self.joints_deg)
+        for name, q in [("approach_joints_deg", self.approach_joints_deg)] + [
+            (f"via_joints_deg[{i}]", v) for i, v in enumerate(self.via_joints_deg)
+        ]:
+            if q is not None and len(q) != n:
+                raise ValueError(f"{name} has {len(q)} joints; give {n}, as joints_deg has")
+        return self
 
 
 class JobCreate(Strict):
@@ -32,6 +54,8 @@ class TargetOut(ORM):
     seq: int
     position: int
     joints_deg: list[float]
+    via_joints_deg: list[list[float]] | None = None
+    approach_joints_deg: list[float] | None = None
 
 
 class JobOut(ORM):

@@ -45,7 +45,14 @@ def create(db: Session, body: JobCreate, actor: User | None) -> Job:
     db.add(job)
     db.flush()
     db.add_all(
-        JobTarget(job_id=job.id, seq=i, position=t.position or position, joints_deg=t.joints_deg)
+        JobTarget(
+            job_id=job.id,
+            seq=i,
+            position=t.position or position,
+            joints_deg=t.joints_deg,
+            via_joints_deg=t.via_joints_deg or None,
+            approach_joints_deg=t.approach_joints_deg,
+        )
         for i, t in enumerate(body.targets)
     )
     db.flush()

@@ -161,7 +161,11 @@ class Recalibration(Base):
 
 
 class JobTarget(Base):
-    """A joint configuration the gateway is to run, at a fixture position (1-based)."""
+    """A joint configuration the gateway is to run, at a fixture position (1-based), and how
+    the robot gets there (docs/gateway.md "Moving to a target"; NULL: no path known, the
+    robot moves to ``joints_deg`` directly): ``via_joints_deg`` the joint waypoints from the
+    previous target's approach point (home for a job's first), ``approach_joints_deg`` the
+    retreat point on the rod's end axis it approaches the target from linearly."""
 
     __tablename__ = "job_targets"
     __table_args__ = (UniqueConstraint("job_id", "seq"),)
@@ -171,6 +175,8 @@ class JobTarget(Base):
     seq: Mapped[int]
     position: Mapped[int]
     joints_deg: Mapped[list[Any]]
+    via_joints_deg: Mapped[list[Any] | None]
+    approach_joints_deg: Mapped[list[Any] | None]
 
 
 class IngestBatch(Base):

@@ -161,6 +161,9 @@ class CheckSet(Base):
     position: Mapped[int]
     # [[j1..jN] deg] in check order; baseline: {"joints_deg": [...], "displacement_mm": [...]}
     targets_deg: Mapped[list[Any]]
+    # per target, how the robot gets there: [{"via_joints_deg": [[..]], "approach_joints_deg":
+    # [..]}] (docs/gateway.md "Moving to a target"); NULL for sets stored before paths existed
+    paths: Mapped[list[Any] | None]
     baseline: Mapped[dict[str, Any] | None]
     baseline_job_id: Mapped[int | None]  # the job that measured it (no FK: jobs refer here)
     o3_mm: Mapped[float | None]

@@ -43,32 +43,48 @@ from multical.measurement.errors import InputError
 from multical.monitoring.alarm import trend_forecast
 from multical.monitoring.check import CheckReadings, evaluate_check
 from multical.monitoring.targets import select_check_targets
+from multical.planning.ik6r import upright_home_rad
 from multical.planning.pool import generate_pool
+from multical.planning.routing import via_home, via_lists_deg
 
 
 def current_check_set(db: Session, robot_id: int) -> CheckSet | None:
     return db.scalar(select(CheckSet).where(CheckSet.robot_id == robot_id, CheckSet.is_current))
 
 
-def check_targets_deg(db: Session, robot: Robot, version: ParameterVersion) -> tuple[Any, float]:
-    """k check targets (deg) at the home position for a version's model, and their O3 (mm)."""
+def check_targets_deg(
+    db: Session, robot: Robot, version: ParameterVersion
+) -> tuple[Any, float, list[dict[str, Any]]]:
+    """k check targets (deg) at the home position for a version's model, their O3 (mm) and
+    their paths (``via_joints_deg`` and ``approach_joints_deg`` per target, in check order:
+    the pool's retreat points, and via home where the joint move from the previous one's
+    would collide; :mod:`multical.planning.routing`)."""
 
     rod = robots.current_rod(db, robot.cell_id)
     fixture = robots.current_fixture(db, robot.cell_id)
     if rod is None or fixture is None:
         raise ValueError(f"cell {robot.cell_id} needs a current rod and fixture for checks")
+    model, lrod = kinematics.library_robot(robot, version.mdh), kinematics.library_rod(rod)
     cell = kinematics.planning_cell(fixture, kinematics.version_T_base_W(version))
-    pool = generate_pool(
-        kinematics.library_robot(robot, version.mdh),
-        kinematics.library_rod(rod),
-        cell,
-        positions=[fixture.home_position - 1],
-    )
+    pool = generate_pool(model, lrod, cell, positions=[fixture.home_position - 1])
     k = min(robot.check_targets_k, len(pool))
     if k < 2:
         raise ValueError(f"only {len(pool)} feasible check orientations at the home position")
     chosen = select_check_targets(kinematics.check_model(version), np.rad2deg(pool.q_rad), k)
-    return chosen.joints_deg.round(9).tolist(), float(chosen.o3_mm)
+    approach_rad = pool.q_retreat_rad[chosen.index]
+    tcp = lrod.tcp_mdh(model.mdh)
+    mask = via_home(
+        tcp, lrod, cell.for_robot(model), approach_rad, pool.position_index[chosen.index]
+    )
+    paths = [
+        {"via_joints_deg": via, "approach_joints_deg": q}
+        for via, q in zip(
+            via_lists_deg(mask, upright_home_rad(tcp)),
+            np.rad2deg(approach_rad).round(9).tolist(),
+            strict=True,
+        )
+    ]
+    return chosen.joints_deg.round(9).tolist(), float(chosen.o3_mm), paths
 
 
 def new_check_set(
@@ -87,13 +103,15 @@ def new_check_set(
     fixture = robots.current_fixture(db, robot.cell_id)
     if fixture is None:
         raise ValueError(f"cell {robot.cell_id} needs a current fixture for checks")
+    paths = None  # given targets (a test, a bench) come without paths: none is offered
     if targets_deg is None:
-        targets_deg, o3_mm = check_targets_deg(db, robot, version)
+        targets_deg, o3_mm, paths = check_targets_deg(db, robot, version)
     cs = CheckSet(
         robot_id=robot.id,
         parameter_version_id=version.id,
         position=fixture.home_position,
         targets_deg=targets_deg,
+        paths=paths,
         o3_mm=o3_mm,
         is_current=False,
     )
@@ -186,9 +204,17 @@ def make_check_job(
     )
     db.add(job)
     db.flush()
+    paths = cs.paths or [{}] * len(cs.targets_deg)
     db.add_all(
-        JobTarget(job_id=job.id, seq=i, position=cs.position, joints_deg=list(q))
-        for i, q in enumerate(cs.targets_deg)
+        JobTarget(
+            job_id=job.id,
+            seq=i,
+            position=cs.position,
+            joints_deg=list(q),
+            via_joints_deg=path.get("via_joints_deg"),
+            approach_joints_deg=path.get("approach_joints_deg"),
+        )
+        for i, (q, path) in enumerate(zip(cs.targets_deg, paths, strict=True))
     )
     db.flush()
     return job

@@ -233,7 +233,14 @@ def position_job(
     db.add(job)
     db.flush()
     db.add_all(
-        JobTarget(job_id=job.id, seq=i, position=position, joints_deg=t["joints_deg"])
+        JobTarget(
+            job_id=job.id,
+            seq=i,
+            position=position,
+            joints_deg=t["joints_deg"],
+            via_joints_deg=t.get("via_joints_deg"),
+            approach_joints_deg=t.get("approach_joints_deg"),
+        )
         for i, t in enumerate(targets)
     )
     return job

@@ -14,7 +14,7 @@ fails it with the service's reason.
 from __future__ import annotations
 
 import datetime as dt
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass
 from typing import Any, Protocol
 
@@ -50,11 +50,44 @@ class TargetFailed(Exception):
         self.reason = reason
 
 
-class Instrument(Protocol):
-    """What measures a job's targets: moves the robot to ``joints_deg`` with the device at
-    ``position`` and reads the sensors, or raises :class:`TargetFailed`."""
+@dataclass(frozen=True)
+class TargetPath:
+    """How the robot reaches a target: the gateway contract's path fields (docs/gateway.md,
+    "Moving to a target"; :mod:`multical.planning.routing`), joints in deg.
 
-    def reading(self, target_id: int, joints_deg: Any, position: int, kind: str) -> Reading: ...
+    via_deg : the joint waypoints from the previous target's approach point (from home for
+    the first target of a job) to this one's; approach_deg : the retreat point on the rod's
+    end axis the target is approached from linearly (None: the offer gave none, the robot
+    moves to ``joints_deg`` directly); from_home : the first target measured in this run of
+    the job (the robot starts a job at home).
+    """
+
+    via_deg: tuple[tuple[float, ...], ...] = ()
+    approach_deg: tuple[float, ...] | None = None
+    from_home: bool = False
+
+    @classmethod
+    def of(cls, target: Mapping[str, Any], from_home: bool = False) -> TargetPath:
+        """The path of an offered target (``via_joints_deg``, ``approach_joints_deg``)."""
+        approach = target.get("approach_joints_deg")
+        return cls(
+            tuple(tuple(float(v) for v in q) for q in target.get("via_joints_deg") or ()),
+            None if approach is None else tuple(float(v) for v in approach),
+            from_home,
+        )
+
+
+NO_PATH = TargetPath()
+"""A target offered without a path: moved to directly from where the robot is."""
+
+
+class Instrument(Protocol):
+    """What measures a job's targets: moves the robot along ``path`` to ``joints_deg`` with
+    the device at ``position`` and reads the sensors, or raises :class:`TargetFailed`."""
+
+    def reading(
+        self, target_id: int, joints_deg: Any, position: int, kind: str, path: TargetPath
+    ) -> Reading: ...
 
 
 @dataclass
@@ -171,11 +204,14 @@ class JobRunner:
             todo = [t for t in job["targets"] if int(t["target_id"]) not in done]
             size = self.batch_size or max(len(todo), 1)
             batch: list[dict[str, Any]] = []
-            for t in todo:
+            for i, t in enumerate(todo):
                 if self._should_stop():
                     break  # asked to stop: post what was measured, leave the job running
+                path = TargetPath.of(t, from_home=i == 0)
                 try:
-                    r = instrument.reading(int(t["target_id"]), t["joints_deg"], position, kind)
+                    r = instrument.reading(
+                        int(t["target_id"]), t["joints_deg"], position, kind, path
+                    )
                 except TargetFailed as exc:
                     out = self.client.fail(job_id, exc.reason[:1000])
                     return finish("failed", exc.reason, out.get("n_readings"))

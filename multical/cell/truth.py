@@ -17,8 +17,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from multical.cell.config import CellConfig, physics_of
-from multical.cell.jobs import Reading, TargetFailed
+from multical.cell.jobs import NO_PATH, Reading, TargetFailed, TargetPath
 from multical.cell.physics import Accuracy, Measured
+from multical.planning.collision import Cell
+from multical.planning.ik6r import upright_home_rad
+from multical.planning.routing import first_blocked_move
 
 Array = NDArray[np.float64]
 
@@ -41,7 +44,9 @@ class TruthAt:
 class SimulatedCell:
     """The true robot and device of ``config`` on a simulated clock ``t_s`` (seconds).
 
-    ``readings_measured`` and ``bump_applied`` count what was measured since construction.
+    ``readings_measured`` and ``bump_applied`` count what was measured since construction;
+    ``moves_refused`` the paths refused because a joint move would collide, and
+    ``unchecked_moves`` the targets moved to without a path (:meth:`check_path`).
     """
 
     def __init__(
@@ -53,6 +58,13 @@ class SimulatedCell:
         self.t_s = 0.0
         self.readings_measured = 0
         self.bump_applied = False
+        self.moves_refused = 0
+        self.unchecked_moves = 0
+        p = self.physics
+        # the true cell's bodies, touching at zero clearance (a plan keeps a margin)
+        self._bodies = Cell(p.T_base_W, p.fixture_W_mm, margin_mm=0.0).for_robot(p.robot)
+        self.home_rad = upright_home_rad(p.nominal_tcp_mdh)
+        self._at_rad: NDArray[np.float64] | None = None  # where the robot is; None: home
 
     def truth_at(self, t_s: float | None = None) -> TruthAt:
         """The true robot and device at simulated time t_s (default: now)."""
@@ -100,9 +112,49 @@ class SimulatedCell:
             self.t_s += self.config.target_s
         return out
 
-    def reading(self, target_id: int, joints_deg: Any, position: int, kind: str) -> Reading:
-        """Measure one target of a job (aligned as ``config.align`` says for ``kind``) as a
-        reading to post; out of the sensors' range raises :class:`TargetFailed`."""
+    def check_path(self, target_id: int, joints_deg: Any, position: int, path: TargetPath) -> None:
+        """Move along ``path`` to the target, or raise :class:`TargetFailed` (the robot stays
+        where it is) where a joint move would collide with the true cell: from where the robot
+        is (home at ``path.from_home``) through ``path.via_deg`` to ``path.approach_deg`` (or
+        to ``joints_deg`` itself when the offer gave no approach point). The linear approach
+        along the rod's axis is the plan's (checked when the pool was made).
+
+        A target offered with no path at all (a hand-made job: ``NO_PATH``) is moved to as
+        told, unchecked: its author vouches for the move (``unchecked_moves`` counts them)."""
+        if path.approach_deg is None and not path.via_deg:
+            self.unchecked_moves += 1
+            self._at_rad = np.deg2rad(np.asarray(joints_deg, dtype=float))
+            return
+        start = self.home_rad if path.from_home or self._at_rad is None else self._at_rad
+        end = joints_deg if path.approach_deg is None else path.approach_deg
+        points = [start, *np.deg2rad(np.asarray(path.via_deg, float).reshape(-1, 6))]
+        points.append(np.deg2rad(np.asarray(end, dtype=float)))
+        k = first_blocked_move(
+            self.physics.truth_tcp_mdh(self.t_s), self.physics.rod, self._bodies, points,
+            position - 1,
+        )  # fmt: skip
+        if k is not None:
+            self.moves_refused += 1
+            raise TargetFailed(
+                f"target {target_id}: the joint move {k + 1} of {len(points) - 1} on its path "
+                f"(from {_deg(points[k])} to {_deg(points[k + 1])} deg) would collide with "
+                f"the device at position {position}; the robot did not move. A target's path "
+                f"must route around the device (via_joints_deg, docs/gateway.md)"
+            )
+        self._at_rad = np.asarray(points[-1], dtype=float)
+
+    def reading(
+        self,
+        target_id: int,
+        joints_deg: Any,
+        position: int,
+        kind: str,
+        path: TargetPath = NO_PATH,
+    ) -> Reading:
+        """Move along ``path`` (:meth:`check_path`) and measure one target of a job (aligned
+        as ``config.align`` says for ``kind``) as a reading to post; a path that would collide
+        or a reading out of the sensors' range raises :class:`TargetFailed`."""
+        self.check_path(target_id, joints_deg, position, path)
         m = self.measure_target(joints_deg, position, self.config.aligns(kind))
         if not m.in_range:
             raise TargetFailed(out_of_range_reason(
@@ -114,6 +166,10 @@ class SimulatedCell:
             [float(v) for v in m.displacement_mm],
             self._now(),
         )
+
+
+def _deg(q_rad: Any) -> list[float]:
+    return [round(float(v), 1) for v in np.rad2deg(np.asarray(q_rad, dtype=float))]
 
 
 def out_of_range_reason(

@@ -31,7 +31,14 @@ from collections.abc import Callable
 from typing import Any
 
 from multical.cell.client import GatewayClient, GatewayUnavailable, RetryPolicy
-from multical.cell.jobs import CellCounters, JobReport, JobRunner, Reading, TargetFailed
+from multical.cell.jobs import (
+    CellCounters,
+    JobReport,
+    JobRunner,
+    Reading,
+    TargetFailed,
+    TargetPath,
+)
 from multical.cell.journal import BatchJournal
 from multical.cell.truth import out_of_range_reason
 from multical.gateway.config import BridgeConfig
@@ -47,12 +54,14 @@ class OpcuaInstrument:
     def __init__(self, bridge: Bridge, loop: asyncio.AbstractEventLoop) -> None:
         self.bridge, self.loop = bridge, loop
 
-    def reading(self, target_id: int, joints_deg: Any, position: int, kind: str) -> Reading:
+    def reading(
+        self, target_id: int, joints_deg: Any, position: int, kind: str, path: TargetPath
+    ) -> Reading:
         b = self.bridge
         align = kind == "calibration"
+        joints = [float(v) for v in joints_deg]
         fut = asyncio.run_coroutine_threadsafe(
-            b.plc.move_and_read(target_id, [float(v) for v in joints_deg], position, align),
-            self.loop,
+            b.plc.move_and_read(target_id, joints, position, align, path), self.loop
         )
         latch = fut.result()
         half = b.config.sensor_half_range_mm

@@ -35,7 +35,11 @@ class NodeMap:
     (Double per axis, deg), displacement (3 Double, mm, the sensors along W), measured_at
     (DateTime, the PLC's clock when it latched the readings), in_position (Boolean),
     reached_target_id (Int64), move_fault (String, empty when none), plc_clock (DateTime).
-    Bridge -> PLC: target_id (Int64), target_joints_deg (Double array), position (Int32,
+    Bridge -> PLC: target_id (Int64), target_joints_deg (Double array), the target's path
+    (docs/gateway.md "Moving to a target"): via_joints_deg (Double array, the waypoints' joints
+    one after the other, n_axes values each; empty for a direct move), approach_joints_deg
+    (Double array; empty when the job gave none: move to the target directly), from_home
+    (Boolean, the first target of a job: the robot starts at home), position (Int32,
     fixture position 1..5), align (Boolean), request (Boolean), done (Boolean), stop_flag
     (Boolean), alarm_level (String ``ok`` | ``warning`` | ``alarm``), service_unreachable
     (Boolean), job_active (Boolean), job_id (Int64), last_contact (DateTime),
@@ -56,6 +60,9 @@ class NodeMap:
     plc_clock: str = f"{APP}.Clock"
     target_id: str = f"{APP}.Move.TargetId"
     target_joints_deg: str = f"{APP}.Move.TargetJoints_deg"
+    via_joints_deg: str = f"{APP}.Move.ViaJoints_deg"
+    approach_joints_deg: str = f"{APP}.Move.ApproachJoints_deg"
+    from_home: str = f"{APP}.Move.FromHome"
     position: str = f"{APP}.Move.Position"
     align: str = f"{APP}.Move.Align"
     request: str = f"{APP}.Move.Request"
@@ -113,6 +120,9 @@ def signal_types(nodes: NodeMap) -> dict[str, tuple[ua.VariantType, Any]]:
         nodes.plc_clock: (V.DateTime, epoch),
         nodes.target_id: (V.Int64, 0),
         nodes.target_joints_deg: (V.Double, [0.0] * len(nodes.actual_position)),
+        nodes.via_joints_deg: (V.Double, []),
+        nodes.approach_joints_deg: (V.Double, []),
+        nodes.from_home: (V.Boolean, False),
         nodes.position: (V.Int32, 1),
         nodes.align: (V.Boolean, False),
         nodes.request: (V.Boolean, False),

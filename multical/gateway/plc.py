@@ -32,7 +32,7 @@ from typing import Any
 from asyncua import Client, Node, ua
 from asyncua.crypto import security_policies
 
-from multical.cell.jobs import TargetFailed
+from multical.cell.jobs import NO_PATH, TargetFailed, TargetPath
 from multical.gateway.config import PlcConfig, Timing
 from multical.gateway.nodes import NodeMap, signal_types
 
@@ -238,7 +238,12 @@ class PlcLink:
 
     # -- the handshake ---------------------------------------------------------------------
     async def move_and_read(
-        self, target_id: int, joints_deg: list[float], position: int, align: bool
+        self,
+        target_id: int,
+        joints_deg: list[float],
+        position: int,
+        align: bool,
+        path: TargetPath = NO_PATH,
     ) -> Latch:
         """Move to one target and read it (module doc); repeats the handshake after a lost
         session, raises :class:`TargetFailed` on a timeout, a PLC fault or a PLC away for
@@ -252,7 +257,7 @@ class PlcLink:
                     f"{self.timing.plc_lost_timeout_s:g} s (timing.plc_lost_timeout_s)"
                 ) from None
             try:
-                return await self._handshake(target_id, joints_deg, position, align)
+                return await self._handshake(target_id, joints_deg, position, align, path)
             except LOST as exc:
                 self._log(f"target {target_id}: PLC session lost mid-handshake ({exc}); again")
                 self._lose(str(exc))
@@ -271,7 +276,7 @@ class PlcLink:
             )
 
     async def _handshake(
-        self, target_id: int, joints_deg: list[float], position: int, align: bool
+        self, target_id: int, joints_deg: list[float], position: int, align: bool, path: TargetPath
     ) -> Latch:
         t, n = self.timing, self.nodes
         if self._clean_on != self.connects or self.values.get("in_position"):
@@ -280,6 +285,9 @@ class PlcLink:
         await self.write(
             target_id=int(target_id),
             target_joints_deg=[float(v) for v in joints_deg],
+            via_joints_deg=[float(v) for q in path.via_deg for v in q],
+            approach_joints_deg=[float(v) for v in path.approach_deg or ()],
+            from_home=bool(path.from_home),
             position=int(position),
             align=bool(align),
         )

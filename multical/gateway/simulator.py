@@ -38,6 +38,7 @@ from asyncua.crypto.truststore import TrustStore
 from asyncua.crypto.validator import CertificateValidator, CertificateValidatorOptions
 
 from multical.cell.config import CellConfig
+from multical.cell.jobs import TargetFailed, TargetPath
 from multical.cell.truth import SimulatedCell
 from multical.gateway.nodes import NAMESPACE_URI, NodeMap, signal_types, string_id
 from multical.gateway.security import PasswordUsers, make_certificate
@@ -235,6 +236,20 @@ class PlcSimulator:
         elif request and not in_position and self._move is None:
             self._move = asyncio.create_task(self._do_move())
 
+    def _path(self) -> TargetPath:
+        """The requested target's path from the Move nodes (the waypoints' joints flattened,
+        n_axes values each)."""
+        n, k = self.nodes, len(self.nodes.actual_position)
+        via = [float(v) for v in self._get(n.via_joints_deg) or ()]
+        approach = [float(v) for v in self._get(n.approach_joints_deg) or ()]
+        if len(via) % k:
+            raise TargetFailed(f"{n.via_joints_deg} holds {len(via)} values, not {k} per waypoint")
+        return TargetPath(
+            tuple(tuple(via[i : i + k]) for i in range(0, len(via), k)),
+            tuple(approach) or None,
+            bool(self._get(n.from_home)),
+        )
+
     async def _do_move(self) -> None:
         n = self.nodes
         try:
@@ -247,7 +262,11 @@ class PlcSimulator:
             if not self._get(n.request) or int(self._get(n.target_id)) != target_id:
                 return  # the request was withdrawn while moving
             try:
+                self.sim.check_path(target_id, joints, position, self._path())
                 m = self.sim.measure_target(joints, position, align)
+            except TargetFailed as exc:  # the path would collide: the robot does not move
+                await self._set(n.move_fault, exc.reason)
+                return
             except ValueError as exc:  # e.g. a position the fixture does not have
                 await self._set(n.move_fault, f"target {target_id}: {exc}")
                 return

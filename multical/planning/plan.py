@@ -49,6 +49,7 @@ from multical.planning.detmax import Selection, cover_positions, detmax
 from multical.planning.ik import BRANCH_FLAGS
 from multical.planning.ik6r import upright_home_rad
 from multical.planning.pool import Pool, generate_pool
+from multical.planning.routing import via_home, via_lists_deg
 from multical.planning.taskspace import (
     DeviceNoise,
     TaskDesign,
@@ -128,20 +129,10 @@ class Plan:
     @property
     def via_home(self) -> NDArray[np.bool_]:
         """(n,) True where the joint move into the k-th configuration (from the previous one's
-        retreat point) collides, so the plan goes via the home pose."""
-        qa, pos = self.q_approach_rad, self.position_index
-        out = np.zeros(len(qa), dtype=bool)
-        if len(qa) > 1:
-            ok = joint_move_free(
-                self.rod.tcp_mdh(self.robot.mdh),
-                self.rod,
-                qa[:-1],
-                qa[1:],
-                np.maximum(pos[:-1], pos[1:]),
-                self.cell,
-            )
-            out[1:] = ~ok
-        return out
+        retreat point) collides, so the plan goes via the home pose
+        (:func:`multical.planning.routing.via_home`)."""
+        tcp = self.rod.tcp_mdh(self.robot.mdh)
+        return via_home(tcp, self.rod, self.cell, self.q_approach_rad, self.position_index)
 
     @property
     def home_q_rad(self) -> Array:
@@ -159,8 +150,7 @@ class Plan:
         names = {1: "righty", -1: "lefty"}, {1: "positive", -1: "negative"}
         positions: list[dict[str, Any]] = []
         counters: dict[int, int] = {}
-        via = self.via_home
-        home_deg = np.rad2deg(self.home_q_rad).round(9).tolist()
+        via = via_lists_deg(self.via_home, self.home_q_rad)
         for k, row in enumerate(self.pool_index):
             p = int(self.pool.position_index[row])
             if not positions or positions[-1]["position"] != p + 1:
@@ -172,7 +162,7 @@ class Plan:
                     "target_id": f"p{p + 1}-{counters[p]:02d}",
                     "joints_deg": np.rad2deg(self.q_rad[k]).round(9).tolist(),
                     "approach_joints_deg": np.rad2deg(self.q_approach_rad[k]).round(9).tolist(),
-                    "via_joints_deg": [home_deg] if via[k] else [],
+                    "via_joints_deg": via[k],
                     "config": {"shoulder": names[0][s], "elbow": names[1][e], "wrist": names[1][w]},
                     "end_axis_W": self.pool.direction_W[row].round(12).tolist(),
                     "roll_deg": float(self.pool.roll_deg[row]),
