@@ -156,6 +156,14 @@ def drain_checks(w: Watcher, timeout_s: float = 30.0) -> None:
         time.sleep(0.3)
 
 
+def _moves(cell: Any) -> dict[str, int] | None:
+    sim = getattr(cell, "sim", None)
+    if sim is None:
+        return None
+    return {"checked": int(sim.moves_checked), "refused": int(sim.moves_refused),
+            "unchecked": int(sim.unchecked_moves)}  # fmt: skip
+
+
 def summary(w: Watcher, wall_s: float, url: str, password: str, data_dir: Path) -> dict[str, Any]:
     alarms = fetch_all(w.op, "/api/v1/alarms")
     recals = fetch_all(w.op, "/api/v1/recalibrations")
@@ -177,6 +185,8 @@ def summary(w: Watcher, wall_s: float, url: str, password: str, data_dir: Path) 
             # simulated hours the cell skipped, too slow to follow the clock (a busy machine)
             "sim_skipped_h": round(c.sleep.skipped_s / 3600, 3) if c.sleep else None,
             "checks_run": len(evaluated),
+            # the targets' paths the simulated cell checked, and those it refused (collision)
+            "moves": _moves(c.vc),
             "alarms": [
                 {"id": a["id"], "kind": a["kind"], "level": a["level"], "state": a["state"],
                  "value_mm": a["value_mm"]}

@@ -102,6 +102,9 @@ class CellCounters:
     jobs_failed: int = 0
     jobs_abandoned: int = 0
     readings_measured: int = 0
+    moves_checked: int = 0  # targets' paths checked for collisions (a simulated cell)
+    moves_refused: int = 0  # of those, refused: a joint move would collide
+    moves_unchecked: int = 0  # targets offered without a path, moved to as told
     readings_posted: int = 0
     batches_posted: int = 0
     batches_replayed: int = 0

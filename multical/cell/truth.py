@@ -45,8 +45,9 @@ class SimulatedCell:
     """The true robot and device of ``config`` on a simulated clock ``t_s`` (seconds).
 
     ``readings_measured`` and ``bump_applied`` count what was measured since construction;
-    ``moves_refused`` the paths refused because a joint move would collide, and
-    ``unchecked_moves`` the targets moved to without a path (:meth:`check_path`).
+    ``moves_checked`` the targets' paths checked, ``moves_refused`` those refused because a
+    joint move would collide, and ``unchecked_moves`` the targets moved to without a path
+    (:meth:`check_path`).
     """
 
     def __init__(
@@ -58,6 +59,7 @@ class SimulatedCell:
         self.t_s = 0.0
         self.readings_measured = 0
         self.bump_applied = False
+        self.moves_checked = 0
         self.moves_refused = 0
         self.unchecked_moves = 0
         p = self.physics
@@ -129,6 +131,7 @@ class SimulatedCell:
         end = joints_deg if path.approach_deg is None else path.approach_deg
         points = [start, *np.deg2rad(np.asarray(path.via_deg, float).reshape(-1, 6))]
         points.append(np.deg2rad(np.asarray(end, dtype=float)))
+        self.moves_checked += 1
         k = first_blocked_move(
             self.physics.truth_tcp_mdh(self.t_s), self.physics.rod, self._bodies, points,
             position - 1,

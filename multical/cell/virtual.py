@@ -260,6 +260,8 @@ class VirtualCell:
         c = self.counters
         c.sim_time_s = self.t_s
         c.readings_measured = self.sim.readings_measured
+        c.moves_checked, c.moves_refused = self.sim.moves_checked, self.sim.moves_refused
+        c.moves_unchecked = self.sim.unchecked_moves
         c.bump_applied = c.bump_applied or self.sim.bump_applied
         c.retries = self.client.stats.retries if self.client is not None else 0
         c.stop_flag = bool(self.status.get("stop_flag", False))

@@ -93,6 +93,9 @@ def test_demo_plant_alarms_and_recalibrates(tmp_path: Path) -> None:
     cells = {c["name"]: c for c in s["cells"]}
     assert set(cells) == {"slow-drift", "fast-drift", "bumped"}
     assert all(c["error"] is None and c["checks_run"] > 0 for c in cells.values())
+    # every planned target's path was checked against the true cell (a UR5e, a TX90, a KR16),
+    # and none would have collided (the service hands on the plan's via points, issue 18)
+    assert all(c["moves"]["checked"] > 0 and c["moves"]["refused"] == 0 for c in cells.values())
     assert s["checks_run"] == sum(c["checks_run"] for c in cells.values())
     for c in cells.values():
         done = [r for r in c["recalibrations"] if "true_after_mm" in r]
