@@ -69,15 +69,19 @@ def _clients(fleet: Fleet) -> list[dict[str, Any]]:
 def _view_of(fleet: Fleet, robot_id: int, **match: Any) -> dict[str, Any]:
     """The one open view of ``robot_id`` (matching ``match``), once the viewer has it."""
 
+    seen: list[Any] = []
+
     def probe() -> dict[str, Any] | None:
-        found = [
-            v
-            for v in _clients(fleet)
-            if v["robot_id"] == robot_id and all(v[k] == x for k, x in match.items())
-        ]
+        seen[:] = _clients(fleet)
+        wanted = {"robot_id": robot_id, **match}
+        found = [v for v in seen if all(v[k] == x for k, x in wanted.items())]
         return found[0] if len(found) == 1 else None
 
-    return dict(_wait(f"the view of robot {robot_id} {match}", probe))
+    try:
+        return dict(_wait(f"the view of robot {robot_id} {match}", probe))
+    except AssertionError as exc:  # say what the viewer had instead (a CI run timed out here)
+        brief = [{k: v.get(k) for k in ("robot_id", "embedded", "session_id")} for v in seen]
+        raise AssertionError(f"{exc}; the viewer's views: {brief}") from None
 
 
 def _nodes(view: dict[str, Any]) -> dict[str, dict[str, Any]]:
