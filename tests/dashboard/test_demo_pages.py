@@ -56,6 +56,10 @@ def test_the_demo_robot_page_shows_days_of_checks(browser: Any, tmp_path: Path) 
             settle_viewer(page, robot["id"])
             shot(page, "robot")
             page.goto("/alarms?state=all")
+            # a cleared alarm's card tells how it ended, never "still present" as if open
+            for card in page.locator("article.alarm-card[data-state='cleared']").all():
+                condition = card.locator(".condition").inner_text()
+                assert "still present at the last check" not in condition, condition
             shot(page, "alarms-demo")
             page.goto("/jobs")
             shot(page, "jobs-demo")

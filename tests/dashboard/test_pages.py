@@ -187,6 +187,10 @@ def test_clearing_a_condition_still_present_needs_a_reason(
         alarm = c.get(f"/api/v1/alarms/{alarm_id}").json()
     assert alarm["state"] == "cleared"
     assert [x["text"] for x in alarm["comments"]] == ["device re-seated, checking next cycle"]
+    # the cleared card tells what was true when it was cleared, not "still present" now
+    page.goto(f"/alarms?state=all#alarm-{alarm_id}")
+    condition = page.locator(f"#alarm-{alarm_id} .condition").inner_text()
+    assert "still present at its last check when it was cleared" in condition, condition
 
 
 def test_a_fleet_row_changes_state_without_a_reload(page: Any, fleet: Fleet) -> None:
