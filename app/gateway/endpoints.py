@@ -43,7 +43,6 @@ from app.gateway.schemas import (
     JobState,
     ReadingIn,
 )
-from app.models import Cell
 from app.queue import Queue
 from app.schemas import Id
 from app.settings import Settings
@@ -135,36 +134,21 @@ def readings_batch(raw: bytes, most: int) -> Batch:
 
 @dataclass(frozen=True)
 class Caller:
-    """The cell calling: its id always; its row when the route asked for it (``cell``)."""
+    """The cell calling (its id: what the service needs of it; the cell's row is read by the
+    route's own query, ``app.gateway.repository``)."""
 
     id: int
-    row: Cell | None
-
-    @property
-    def cell(self) -> Cell:
-        assert self.row is not None, "the route did not ask for the cell's row"
-        return self.row
 
 
 def _json(model: BaseModel, status_code: int = 200) -> Response:
     return Response(model.model_dump_json(), status_code, media_type="application/json")
 
 
-def _unit(
-    database: Database,
-    write: bool,
-    cell_id: int,
-    needs_row: bool,
-    work: Callable[[Session, Caller], T],
-) -> T:
-    """One request's transaction, in one worker thread: the cell's row if asked for,
-    ``work``, commit."""
+def _unit(database: Database, write: bool, cell_id: int, work: Callable[[Session, Caller], T]) -> T:
+    """One request's transaction, in one worker thread: ``work``, commit."""
     db = database.session(write=write)
     try:
-        row = db.get(Cell, cell_id) if needs_row else None
-        if needs_row and row is None:  # the cell was deleted, and its tokens with it
-            raise _gone()
-        out = work(db, Caller(cell_id, row))
+        out = work(db, Caller(cell_id))
         db.commit()
     except BaseException:
         db.rollback()
@@ -180,12 +164,11 @@ async def _gateway(
     work: Callable[[Session, Caller], T],
     *,
     write: bool = True,
-    needs_row: bool = False,
 ) -> T:
     """Run ``work`` as the request's unit of work (module docstring)."""
     database: Database = request.app.state.database
     async with database.turn(write=write):
-        return await run_in_threadpool(_unit, database, write, caller.cell_id, needs_row, work)
+        return await run_in_threadpool(_unit, database, write, caller.cell_id, work)
 
 
 def _settings(request: Request) -> Settings:
@@ -202,10 +185,13 @@ async def next_job(request: Request, caller: GatewayCell) -> Response:
     timeout_s = _settings(request).heartbeat_timeout_s
 
     def work(db: Session, me: Caller) -> Response:
-        offer = service.offer(db, me.cell, timeout_s)
+        try:
+            offer = service.offer(db, me.id, timeout_s)
+        except service.NoSuchCell:  # the cell was deleted, and its tokens with it
+            raise _gone() from None
         return _json(offer) if offer is not None else Response(status_code=204)
 
-    return await _gateway(request, caller, work, needs_row=True)
+    return await _gateway(request, caller, work)
 
 
 @router.post(
@@ -308,8 +294,9 @@ async def heartbeat(request: Request, caller: GatewayCell) -> Response:
 
     def work(db: Session, me: Caller) -> Response:
         body: HeartbeatIn = _validate(_parse(raw), _HEARTBEAT)  # after the credentials
-        if not service.heartbeat(db, me.id, body.state):
+        out = service.heartbeat(db, me.id, body.state, timeout_s)
+        if out is None:  # the cell was deleted, and its tokens with it
             raise _gone()
-        return _status(db, me.id, timeout_s)
+        return _json(out)
 
     return await _gateway(request, caller, work)

@@ -1,30 +1,114 @@
-"""Queries of the gateway routes."""
+"""Queries of the gateway routes.
+
+The hot path (issue 20 item 1): each of the frequent requests is a fixed, small number of
+statements whatever the job's size (``tests/app/test_query_counts.py`` counts them), in Core
+where no ORM object is needed: the heartbeat one UPDATE ... RETURNING; next-job one SELECT of
+the cell's state, its job and whether a check is due, then the targets still to measure; a
+readings post one SELECT of the job, its robot's joint count and the key's batch, one of the
+targets with whether each has its reading, and three writes.
+"""
 
 from __future__ import annotations
 
 import datetime as dt
+from typing import Any
 
-from sqlalchemy import case, exists, func, select, update
+from sqlalchemy import and_, case, exists, func, select, update
+from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.engine import Row
 from sqlalchemy.orm import Session
 
-from app.models import Cell, IngestBatch, Job, Reading
+from app.models import Cell, IngestBatch, Job, JobTarget, Reading, Robot
 from app.models.monitoring import Level
 from app.models.robots import RobotState
+from app.monitoring.service import due_schedule
+
+_WORK = ("running", "pending")
 
 
 def job_of_cell(db: Session, cell_id: int, job_id: int) -> Job | None:
     return db.scalar(select(Job).where(Job.id == job_id, Job.cell_id == cell_id))
 
 
-def next_job(db: Session, cell_id: int) -> Job | None:
-    """The job already handed out (a gateway that restarted gets it again), else the oldest
-    pending one: one query."""
-    return db.scalar(
-        select(Job)
-        .where(Job.cell_id == cell_id, Job.state.in_(("running", "pending")))
+def offer_row(
+    db: Session, cell_id: int, now: dt.datetime
+) -> Row[RobotState, dt.datetime | None, Job, int | None] | None:
+    """What next-job decides on, in one query: the cell's reported state and heartbeat, its
+    job already handed out (a gateway that restarted gets it again) else its oldest pending
+    one (``job``, None if neither), and the id of its robot's check schedule that is due now
+    if the robot can take a check (``due``: ``app.monitoring.service.due_schedule``). None if
+    there is no such cell."""
+    return db.execute(
+        select(
+            Cell.robot_state,
+            Cell.last_heartbeat_at,
+            Job,
+            due_schedule(Cell.id, now).scalar_subquery().label("due"),
+        )
+        .select_from(Cell)
+        .outerjoin(Job, and_(Job.cell_id == Cell.id, Job.state.in_(_WORK)))
+        .where(Cell.id == cell_id)
         .order_by(case((Job.state == "running", 0), else_=1), Job.id)
         .limit(1)
+    ).first()
+
+
+def open_targets(db: Session, job_id: int, position: int | None) -> list[Row[Any]]:
+    """The job's targets (at ``position`` if given) without a reading yet, in order."""
+    read = exists().where(Reading.job_id == job_id, Reading.target_id == JobTarget.id)
+    query = select(
+        JobTarget.id, JobTarget.joints_deg, JobTarget.via_joints_deg, JobTarget.approach_joints_deg
+    ).where(JobTarget.job_id == job_id, ~read)
+    if position is not None:
+        query = query.where(JobTarget.position == position)
+    return list(db.execute(query.order_by(JobTarget.seq)).all())
+
+
+def ingest_row(db: Session, cell_id: int, job_id: int, key: str) -> Row[Any] | None:
+    """A readings post's job (id, state, session), its robot's ``nominal_mdh`` (None without
+    a robot) and the batch that holds ``key`` for the cell (None if none), in one query; None
+    if the cell has no such job."""
+    return db.execute(
+        select(Job.id, Job.state, Job.session_id, Robot.nominal_mdh, IngestBatch)
+        .select_from(Job)
+        .outerjoin(Robot, Robot.id == Job.robot_id)
+        .outerjoin(
+            IngestBatch,
+            and_(IngestBatch.cell_id == cell_id, IngestBatch.idempotency_key == key),
+        )
+        .where(Job.id == job_id, Job.cell_id == cell_id)
+    ).first()
+
+
+def target_positions(db: Session, job_id: int) -> dict[int, tuple[int, bool]]:
+    """Each target of the job: its position and whether it has its reading, in one query."""
+    read = exists().where(Reading.job_id == job_id, Reading.target_id == JobTarget.id)
+    rows = db.execute(
+        select(JobTarget.id, JobTarget.position, read).where(JobTarget.job_id == job_id)
+    ).all()
+    return {i: (position, bool(done)) for i, position, done in rows}
+
+
+def claim_batch(db: Session, values: dict[str, Any]) -> int | None:
+    """Insert the batch row; its id, or None if the cell's key is held already (a concurrent
+    twin that committed first: PostgreSQL waits on the unique index until it does). One
+    statement, no savepoint: ``ON CONFLICT DO NOTHING``."""
+    dialect = postgresql if db.get_bind().dialect.name == "postgresql" else sqlite
+    statement = (
+        dialect.insert(IngestBatch)
+        .values(**values)
+        .on_conflict_do_nothing(index_elements=["cell_id", "idempotency_key"])
+        .returning(IngestBatch.id)
+    )
+    return db.scalar(statement)
+
+
+def set_batch_response(db: Session, batch_id: int, response: dict[str, Any]) -> None:
+    db.execute(
+        update(IngestBatch)
+        .where(IngestBatch.id == batch_id)
+        .values(response=response)
+        .execution_options(synchronize_session=False)
     )
 
 
@@ -33,34 +117,35 @@ _PENDING = (
     .where(Job.cell_id == Cell.id, Job.state.in_(("pending", "running")))
     .label("job_pending")
 )
+_STATUS = (
+    Cell.id,
+    Cell.stop_flag,
+    Cell.alarm_level,
+    Cell.robot_state,
+    Cell.last_heartbeat_at,
+    _PENDING,
+)
+StatusRow = Row[int, bool, Level, RobotState, dt.datetime | None, bool]
 
 
-def status_row(
-    db: Session, cell_id: int
-) -> Row[int, bool, Level, RobotState, dt.datetime | None, bool] | None:
+def status_row(db: Session, cell_id: int) -> StatusRow | None:
     """What the status answer needs of a cell, and whether it has work, in one query and no
     ORM object (the hot path: every heartbeat answers with it)."""
+    return db.execute(select(*_STATUS).where(Cell.id == cell_id)).first()
+
+
+def record_heartbeat(
+    db: Session, cell_id: int, state: RobotState, at: dt.datetime
+) -> StatusRow | None:
+    """The cell's reported state and its time, by one UPDATE that answers the status row
+    (RETURNING); None if there is no such cell."""
     return db.execute(
-        select(
-            Cell.id,
-            Cell.stop_flag,
-            Cell.alarm_level,
-            Cell.robot_state,
-            Cell.last_heartbeat_at,
-            _PENDING,
-        ).where(Cell.id == cell_id)
-    ).first()
-
-
-def record_heartbeat(db: Session, cell_id: int, state: RobotState, at: dt.datetime) -> bool:
-    """The cell's reported state and its time, by one UPDATE; False if there is no such cell."""
-    result = db.execute(
         update(Cell)
         .where(Cell.id == cell_id)
         .values(robot_state=state, last_heartbeat_at=at)
+        .returning(*_STATUS)
         .execution_options(synchronize_session=False)
-    )
-    return bool(getattr(result, "rowcount", 0))
+    ).first()
 
 
 def batch(db: Session, cell_id: int, key: str) -> IngestBatch | None:

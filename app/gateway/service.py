@@ -1,10 +1,10 @@
 """The gateway's side of jobs. Never commits.
 
-Idempotent ingest: the batch row (unique per cell and Idempotency-Key) is inserted in a
-savepoint before the readings. A retry finds it and answers what the first post stored; a
-concurrent twin either sees it (SQLite: writers are serialised by BEGIN IMMEDIATE) or blocks
-on the unique index until the first commits and then fails the insert (PostgreSQL), after
-which it reads the winner's row and answers the same.
+Idempotent ingest: the batch row (unique per cell and Idempotency-Key) is inserted before the
+readings, ``ON CONFLICT DO NOTHING``. A retry finds it and answers what the first post stored;
+a concurrent twin either sees it (SQLite: writers are serialised by BEGIN IMMEDIATE) or blocks
+on the unique index until the first commits and then inserts nothing (PostgreSQL), after which
+it reads the winner's row and answers the same.
 """
 
 from __future__ import annotations
@@ -23,10 +23,10 @@ from app.errors import ProblemError, not_found
 from app.gateway import repository
 from app.gateway.schemas import CellStatus, IngestOut, JobOffer, ReadingIn, Target
 from app.jobs.service import targets as job_targets
-from app.models import Cell, IngestBatch, Job, JobTarget, Reading, Robot, utcnow
+from app.models import Cell, IngestBatch, Job, Reading, utcnow
 from app.models.jobs import GATEWAY_STATES, JobState
 from app.models.robots import RobotState
-from app.monitoring.service import due_check
+from app.monitoring.service import start_due_check
 from multical.measurement.readings import ReadingError, check_reading
 
 
@@ -37,24 +37,16 @@ class CellId(Protocol):
     def id(self) -> int: ...
 
 
-def robot_state(cell: Cell, heartbeat_timeout_s: float) -> RobotState:
-    """The last reported state, or ``unknown`` once the heartbeat is older than the timeout."""
-    return reported_state(cell.robot_state, cell.last_heartbeat_at, heartbeat_timeout_s)
-
-
 def reported_state(
     state: RobotState, last: dt.datetime | None, heartbeat_timeout_s: float
 ) -> RobotState:
+    """The last reported state, or ``unknown`` once the heartbeat is older than the timeout."""
     if last is None or (wall_now() - last).total_seconds() > heartbeat_timeout_s:
         return RobotState.UNKNOWN
     return state
 
 
-def status(db: Session, cell_id: int, heartbeat_timeout_s: float) -> CellStatus | None:
-    """The status answer (docs/gateway.md), or None if there is no such cell."""
-    row = repository.status_row(db, cell_id)
-    if row is None:
-        return None
+def _status_of(row: repository.StatusRow, heartbeat_timeout_s: float) -> CellStatus:
     return CellStatus(
         cell_id=row.id,
         stop_flag=row.stop_flag,
@@ -65,23 +57,38 @@ def status(db: Session, cell_id: int, heartbeat_timeout_s: float) -> CellStatus 
     )
 
 
-def offer(db: Session, cell: Cell, heartbeat_timeout_s: float) -> JobOffer | None:
+def status(db: Session, cell_id: int, heartbeat_timeout_s: float) -> CellStatus | None:
+    """The status answer (docs/gateway.md), or None if there is no such cell."""
+    row = repository.status_row(db, cell_id)
+    return None if row is None else _status_of(row, heartbeat_timeout_s)
+
+
+class NoSuchCell(Exception):
+    """The cell was deleted (and its tokens with it) since its token was cached."""
+
+
+def offer(db: Session, cell_id: int, heartbeat_timeout_s: float) -> JobOffer | None:
     """The job to run now: one already handed out, else the oldest pending, else a due check
     (made now: checks are handed out only while the robot is idle). Lists only the targets
-    that have no reading yet, so a gateway that restarted mid-job resumes where it was."""
-    if robot_state(cell, heartbeat_timeout_s) in (RobotState.BUSY, RobotState.FAULT):
+    that have no reading yet, so a gateway that restarted mid-job resumes where it was.
+    Decided on one query (``repository.offer_row``), then the targets' one; a due check's
+    rows are loaded only when it is made. Raises :class:`NoSuchCell`."""
+    now = utcnow()
+    row = repository.offer_row(db, cell_id, now)
+    if row is None:
+        raise NoSuchCell(cell_id)
+    state = reported_state(row.robot_state, row.last_heartbeat_at, heartbeat_timeout_s)
+    if state in (RobotState.BUSY, RobotState.FAULT):
         return None  # never hand work to a robot that is producing or faulted
-    job = repository.next_job(db, cell.id) or due_check(db, cell)
+    job: Job | None = row.Job
+    if job is None and row.due is not None:
+        cell = db.get(Cell, cell_id)  # loaded only to make the check (rare: at its schedule)
+        job = start_due_check(db, cell, row.due, now) if cell is not None else None
     if job is None:
         return None
     if job.state == JobState.PENDING:
-        job.state, job.dispatched_at = JobState.RUNNING, utcnow()
-    done = repository.read_target_ids(db, job.id)
-    targets = [
-        t
-        for t in job_targets(db, job.id)
-        if (job.position is None or t.position == job.position) and t.id not in done
-    ]
+        job.state, job.dispatched_at = JobState.RUNNING, now
+    targets = repository.open_targets(db, job.id, job.position)
     return JobOffer(
         job_id=job.id,
         kind=job.kind,
@@ -130,61 +137,69 @@ def ingest(
     db: Session, cell: CellId, job_id: int, key: str, readings: list[ReadingIn]
 ) -> IngestOut:
     """Store a batch once (module docstring): a retry or a concurrent twin of the same key and
-    body answers what the first stored; a checked batch claims its key, then stores."""
-    job = own_job(db, cell, job_id)
+    body answers what the first stored; a checked batch claims its key, then stores. Five
+    statements for a new batch whatever its size (the job with its robot and the key's batch;
+    the targets with their readings; the batch row, the readings, the batch's answer), one
+    for a retry."""
+    row = repository.ingest_row(db, cell.id, job_id, key)
+    if row is None:
+        raise not_found(f"job {job_id} of this cell", "path.job_id")
     digest = _digest(readings)
-    seen = repository.batch(db, cell.id, key)
-    if seen is not None:
-        return _replay(seen, job.id, digest)
-    if job.state != JobState.RUNNING:
+    if row.IngestBatch is not None:
+        return _replay(row.IngestBatch, row.id, digest)
+    if row.state != JobState.RUNNING:
         raise ProblemError(
             409,
-            f"the job is {job.state}; readings are taken while it is running (poll next-job first)",
+            f"the job is {row.state}; readings are taken while it is running (poll next-job first)",
             field="path.job_id",
         )
-    targets = {t.id: t for t in job_targets(db, job.id)}
+    targets = repository.target_positions(db, row.id)
+    n_joints = len(row.nominal_mdh) if row.nominal_mdh else 0
     try:
-        _check_batch(db, job, targets, readings)
+        _check_batch(row.id, n_joints, targets, readings)
     except ProblemError as problem:
         # a concurrent twin of this key may have committed since the lookup above (PostgreSQL,
         # read committed): its readings are why the targets look taken; answer what it stored
         twin = repository.batch(db, cell.id, key) if problem.status == 409 else None
         if twin is None:
             raise
-        return _replay(twin, job.id, digest)
-    batch = IngestBatch(
-        cell_id=cell.id,
-        job_id=job.id,
-        idempotency_key=key,
-        request_sha256=digest,
-        n_readings=len(readings),
-        response={},
+        return _replay(twin, row.id, digest)
+    batch_id = repository.claim_batch(
+        db,
+        {
+            "cell_id": cell.id,
+            "job_id": row.id,
+            "idempotency_key": key,
+            "request_sha256": digest,
+            "n_readings": len(readings),
+            "response": {},
+        },
     )
-    winner = _claim(db, batch)
-    if winner is not None:
-        return _replay(winner, job.id, digest)
-    ids = _store(db, job, batch, targets, readings)
+    if batch_id is None:  # a concurrent twin holds the key (PostgreSQL: it committed first)
+        winner = repository.batch(db, cell.id, key)
+        if winner is None:  # pragma: no cover - the conflict names this row
+            raise ProblemError(409, "this Idempotency-Key is being used", field="body")
+        return _replay(winner, row.id, digest)
+    ids = _store(db, row.id, row.session_id, batch_id, targets, readings)
     out = IngestOut(
-        job_id=job.id,
+        job_id=row.id,
         idempotency_key=key,
-        batch_id=batch.id,
+        batch_id=batch_id,
         stored=len(ids),
         reading_ids=ids,
         target_ids=[r.target_id for r in readings],
         replayed=False,
     )
-    batch.response = out.model_dump(mode="json")
+    repository.set_batch_response(db, batch_id, out.model_dump(mode="json"))
     return out
 
 
 def _check_batch(
-    db: Session, job: Job, targets: dict[int, JobTarget], readings: list[ReadingIn]
+    job_id: int, n_joints: int, targets: dict[int, tuple[int, bool]], readings: list[ReadingIn]
 ) -> None:
-    """Every reading is of a target of the job still without one, once in the batch, and
-    holds what a reading may (multical.measurement.readings: what session files are held to)."""
-    robot = db.get(Robot, job.robot_id)
-    n_joints = len(robot.nominal_mdh) if robot else 0
-    done = repository.read_target_ids(db, job.id)
+    """Every reading is of a target of the job (``targets``: position, has its reading)
+    still without one, once in the batch, and holds what a reading may
+    (multical.measurement.readings: what session files are held to)."""
     in_batch: set[int] = set()
     now = utcnow()
     for i, r in enumerate(readings):
@@ -193,12 +208,12 @@ def _check_batch(
             raise ProblemError(422, late, field=f"body[{i}].measured_at")
         if r.target_id not in targets:
             raise ProblemError(
-                422, f"{r.target_id} is not a target of job {job.id}", field=f"body[{i}].target_id"
+                422, f"{r.target_id} is not a target of job {job_id}", field=f"body[{i}].target_id"
             )
-        if r.target_id in done:
+        if targets[r.target_id][1]:
             raise ProblemError(
                 409,
-                f"target {r.target_id} of job {job.id} has its reading already "
+                f"target {r.target_id} of job {job_id} has its reading already "
                 "(retry a lost answer with the same Idempotency-Key)",
                 field=f"body[{i}].target_id",
             )
@@ -215,36 +230,24 @@ def _check_batch(
             raise ProblemError(422, exc.reason, field=exc.field) from None
 
 
-def _claim(db: Session, batch: IngestBatch) -> IngestBatch | None:
-    """Insert the batch row in a savepoint; None when it is ours, else the row of the post
-    that holds the key (a concurrent twin that committed first: PostgreSQL's unique index)."""
-    try:
-        with db.begin_nested():
-            db.add(batch)
-            db.flush()
-    except IntegrityError:
-        winner = repository.batch(db, batch.cell_id, batch.idempotency_key)
-        if winner is None:  # pragma: no cover - the unique violation names this row
-            raise
-        return winner
-    return None
-
-
 def _store(
     db: Session,
-    job: Job,
-    batch: IngestBatch,
-    targets: dict[int, JobTarget],
+    job_id: int,
+    session_id: int | None,
+    batch_id: int,
+    targets: dict[int, tuple[int, bool]],
     readings: list[ReadingIn],
 ) -> list[int]:
-    """The readings' rows in one insert (in a savepoint); their ids in the batch's order."""
+    """The readings' rows in one INSERT (a multi-row VALUES: SQLAlchemy's insertmanyvalues);
+    their ids in the batch's order, matched by target (once each in a batch). No savepoint:
+    a failure here fails the whole request, whose transaction is rolled back."""
     rows: list[dict[str, Any]] = [
         {
-            "session_id": job.session_id,
-            "job_id": job.id,
+            "session_id": session_id,
+            "job_id": job_id,
             "target_id": r.target_id,
-            "batch_id": batch.id,
-            "position": targets[r.target_id].position,
+            "batch_id": batch_id,
+            "position": targets[r.target_id][0],
             "joints_deg": r.joints_deg,
             "displacement_mm": r.displacement_mm,
             "measured_at": r.measured_at,
@@ -254,18 +257,16 @@ def _store(
     if not rows:
         return []
     try:
-        with db.begin_nested():
-            result = db.execute(
-                insert(Reading).returning(Reading.id, sort_by_parameter_order=True), rows
-            )
-            return [row[0] for row in result]
+        result = db.execute(insert(Reading).returning(Reading.id, Reading.target_id), rows)
     except IntegrityError:  # another batch (another key) stored one of these targets
         raise ProblemError(
             409,
-            f"a target of this batch got its reading from another batch of job {job.id} "
+            f"a target of this batch got its reading from another batch of job {job_id} "
             "meanwhile; poll next-job for the targets still to measure",
             field="body",
         ) from None
+    by_target = {target: reading_id for reading_id, target in result}
+    return [by_target[r.target_id] for r in readings]
 
 
 def complete(db: Session, cell: CellId, job_id: int) -> Job:
@@ -300,7 +301,11 @@ def fail(db: Session, cell: CellId, job_id: int, reason: str) -> Job:
     return job
 
 
-def heartbeat(db: Session, cell_id: int, state: str) -> bool:
-    """False if there is no such cell."""
+def heartbeat(
+    db: Session, cell_id: int, state: str, heartbeat_timeout_s: float
+) -> CellStatus | None:
+    """Record the robot's state; the status answer (one statement), None if there is no such
+    cell."""
     # liveness in real seconds (app.clock): a heartbeat's age is about the connection
-    return repository.record_heartbeat(db, cell_id, RobotState(state), wall_now())
+    row = repository.record_heartbeat(db, cell_id, RobotState(state), wall_now())
+    return None if row is None else _status_of(row, heartbeat_timeout_s)

@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 from croniter import croniter
-from sqlalchemy import func, select, update
-from sqlalchemy.orm import Session
+from sqlalchemy import Select, SQLColumnExpression, exists, func, select, update
+from sqlalchemy.orm import Session, aliased
 
 from app.models import (
     Cell,
@@ -220,31 +220,51 @@ def make_check_job(
     return job
 
 
+def due_schedule(cell_id: SQLColumnExpression[int] | int, now: dt.datetime) -> Select[int]:
+    """The id of the first check schedule of the cell's robot that is due at ``now``, if the
+    robot can take a check now (:func:`due_check`'s rules), as one query: none while a check
+    is already open, nor while a recalibration has the device, nor before the robot has a
+    current check set (an active parameter version). ``cell_id`` may be a column to correlate
+    to (the gateway's next-job asks it with the cell's row); the tables are aliased, so no
+    enclosing query's ``jobs`` or ``robots`` is taken for them."""
+    robot, schedule, job = aliased(Robot), aliased(Schedule), aliased(Job)
+    check_set, recalibration = aliased(CheckSet), aliased(Recalibration)
+    open_check = exists().where(
+        job.robot_id == robot.id, job.kind == JobKind.CHECK, job.state.in_(GATEWAY_STATES)
+    )
+    has_set = exists().where(check_set.robot_id == robot.id, check_set.is_current)
+    recalibrating = exists().where(
+        recalibration.robot_id == robot.id, recalibration.state.not_in(RECALIBRATION_FINAL)
+    )
+    return (
+        select(schedule.id)
+        .join(robot, robot.id == schedule.robot_id)
+        .where(robot.cell_id == cell_id, schedule.enabled, schedule.kind == "check")
+        .where(schedule.next_due_at.is_(None) | (schedule.next_due_at <= now))
+        .where(has_set, ~open_check, ~recalibrating)
+        .order_by(schedule.id)
+        .limit(1)
+    )
+
+
 def due_check(db: Session, cell: Cell, now: dt.datetime | None = None) -> Job | None:
     """Create the check job of a due schedule, if the robot can take one now.
 
     Not while a check is already open, nor while a recalibration has the device, nor before
-    the robot has a check set (an active parameter version)."""
+    the robot has a check set (an active parameter version): tested in one query
+    (:func:`due_schedule`); the rows are loaded only when a check is made."""
     now = now or utcnow()
+    schedule_id = db.scalar(due_schedule(cell.id, now))
+    return None if schedule_id is None else start_due_check(db, cell, schedule_id, now)
+
+
+def start_due_check(db: Session, cell: Cell, schedule_id: int, now: dt.datetime) -> Job | None:
+    """The check job of schedule ``schedule_id``, found due at ``now`` by
+    :func:`due_schedule` in this transaction; the schedule moves on to its next time."""
+    schedule = db.get(Schedule, schedule_id)
     robot = robots.robot_of_cell(db, cell.id)
-    if robot is None:
-        return None
-    schedule = db.scalar(
-        select(Schedule)
-        .where(Schedule.robot_id == robot.id, Schedule.enabled, Schedule.kind == "check")
-        .where((Schedule.next_due_at.is_(None)) | (Schedule.next_due_at <= now))
-        .order_by(Schedule.id)
-        .limit(1)
-    )
-    if schedule is None:
-        return None
-    open_job = db.scalar(
-        select(Job.id).where(
-            Job.robot_id == robot.id, Job.kind == JobKind.CHECK, Job.state.in_(GATEWAY_STATES)
-        )
-    )
-    cs = current_check_set(db, robot.id)
-    if open_job is not None or cs is None or recalibration_in_progress(db, robot.id):
+    cs = current_check_set(db, robot.id) if robot is not None else None
+    if schedule is None or robot is None or cs is None:  # pragma: no cover - tested just now
         return None
     purpose = JobPurpose.CHECK if cs.baseline else JobPurpose.BASELINE
     job = make_check_job(db, cell, robot, cs, purpose)

@@ -9,13 +9,15 @@ comments, readings), so a per-row query would show.
 
 from __future__ import annotations
 
+import datetime as dt
 from collections.abc import Callable
 from typing import Any
 
 import pytest
+from apphelp import make_job, readings_for
 from conftest import TX90_LIMITS_OK_JOINTS, World
 from fastapi.testclient import TestClient
-from sqlalchemy import Engine, event
+from sqlalchemy import Engine, event, func, select
 from sqlalchemy.orm import Session
 
 from app.models import (
@@ -29,7 +31,10 @@ from app.models import (
     ParameterVersion,
     Reading,
     Recalibration,
+    Schedule,
+    utcnow,
 )
+from app.models.jobs import RecalibrationState
 from app.robots import service as robots
 from app.robots.schemas import RobotCreate
 
@@ -253,3 +258,204 @@ def test_an_alarm_acted_on_answers_who_and_every_comment(
     assert r.status_code == 200, r.text
     assert (r.json()["state"], r.json()["cleared_by"]) == ("cleared", "admin")
     assert [c["text"] for c in r.json()["comments"]][-1] == "done"
+
+
+# The gateway's hot path (issue 20 item 1): each frequent request is a fixed number of
+# statements, whatever the job's size, on both backends. The test's wrapping transaction
+# turns the request's BEGIN and COMMIT into a SAVEPOINT and its RELEASE: two statements more
+# than the request's own (WRAP).
+
+WRAP = 2
+
+
+class StatementLog(StatementCounter):
+    """The statements themselves, so a failed count says which ones ran."""
+
+    def __init__(self, engine: Engine) -> None:
+        super().__init__(engine)
+        self.sql: list[str] = []
+
+    def _count(self, *args: Any) -> None:
+        super()._count(*args)
+        self.sql.append(" ".join(str(args[2]).split())[:120])
+
+
+def gateway_call(
+    client: TestClient, engine: Engine, world: World, method: str, path: str, **kw: Any
+) -> tuple[StatementLog, Any]:
+    """(the statements of one gateway call of cell A, its response); the token is cached by
+    a warm-up status call first (its lookup is counted in test_gateway_token_cache)."""
+    gw = world.auth("A")
+    assert client.get("/api/v1/gateway/status", headers=gw).status_code == 200
+    headers = gw | kw.pop("headers", {})
+    log = StatementLog(engine)
+    with log:
+        r = client.request(method, path, headers=headers, **kw)
+    return log, r
+
+
+def assert_statements(log: StatementLog, n: int) -> None:
+    assert log.n == n + WRAP, f"{log.n - WRAP} statements, not {n}:\n" + "\n".join(log.sql)
+
+
+def _heartbeat(state: str = "idle") -> dict[str, Any]:
+    return {"json": {"state": state}}
+
+
+def _checkable(db: Session, world: World, due_in_s: float) -> CheckSet:
+    """Robot A with an active version, a current check set of 3 targets (with its baseline)
+    and a check schedule due ``due_in_s`` from now."""
+    robot = world.robots["A"]
+    version = ParameterVersion(robot_id=robot.id, version=1, status="active",
+                               mdh=robot.nominal_mdh, result={})  # fmt: skip
+    db.add(version)
+    db.flush()
+    targets = [[float(i), 10.0, 80.0, 0.0, 30.0, 0.0] for i in range(3)]
+    cs = CheckSet(robot_id=robot.id, parameter_version_id=version.id, position=1,
+                  targets_deg=targets, is_current=True,
+                  baseline={"joints_deg": targets, "displacement_mm": [[0.0] * 3] * 3})  # fmt: skip
+    db.add(cs)
+    due = utcnow() + dt.timedelta(seconds=due_in_s)
+    db.add(Schedule(robot_id=robot.id, kind="check", interval_s=3600, next_due_at=due))
+    db.commit()
+    return cs
+
+
+NEXT_JOB = "/api/v1/gateway/next-job"
+
+
+def test_gateway_heartbeat_is_one_statement(
+    client: TestClient, engine: Engine, db: Session, world: World
+) -> None:
+    """One UPDATE ... RETURNING the status row (was an UPDATE and a SELECT)."""
+    make_job(client, world)
+    log, r = gateway_call(client, engine, world, "POST", "/api/v1/gateway/heartbeat",
+                          **_heartbeat("busy"))  # fmt: skip
+    assert r.status_code == 200, r.text
+    assert_statements(log, 1)
+    body = r.json()
+    assert (body["cell_id"], body["robot_state"], body["job_pending"]) == (
+        world.cells["A"].id, "busy", True,
+    )  # fmt: skip
+    db.expire_all()
+    cell = db.get(Cell, world.cells["A"].id)
+    assert cell is not None and cell.robot_state == "busy" and cell.last_heartbeat_at
+
+
+def test_gateway_next_job_with_nothing_due_is_one_statement(
+    client: TestClient, engine: Engine, db: Session, world: World
+) -> None:
+    """The cell's state, its job and the due-check test in one SELECT (was four: the cell,
+    its job, its robot, its schedule; and three more once a schedule was due)."""
+    cs = _checkable(db, world, due_in_s=3600)
+    log, r = gateway_call(client, engine, world, "GET", NEXT_JOB)
+    assert r.status_code == 204, r.text
+    assert_statements(log, 1)
+    # due, but not while a check is open: the operator's check job is handed out instead
+    schedule = db.scalar(select(Schedule).where(Schedule.robot_id == cs.robot_id))
+    assert schedule is not None
+    schedule.next_due_at = utcnow() - dt.timedelta(seconds=1)
+    db.commit()
+    job = make_job(client, world)
+    client.post("/api/v1/gateway/heartbeat", json={"state": "busy"}, headers=world.auth("A"))
+    log, r = gateway_call(client, engine, world, "GET", NEXT_JOB)  # never to a busy robot
+    assert r.status_code == 204, r.text
+    assert_statements(log, 1)
+    client.post("/api/v1/gateway/heartbeat", json={"state": "idle"}, headers=world.auth("A"))
+    assert client.get(NEXT_JOB, headers=world.auth("A")).json()["job_id"] == job["id"]
+    db.expire_all()
+    assert db.scalar(select(func.count()).select_from(Job)) == 1  # no check beside it
+    # nor while a recalibration has the device
+    client.post(f"/api/v1/jobs/{job['id']}/cancel", headers=world.auth("operator"))
+    robot = world.robots["A"]
+    recal = Recalibration(cell_id=robot.cell_id, robot_id=robot.id, n_configurations=20,
+                          state=RecalibrationState.MEASURING)  # fmt: skip
+    db.add(recal)
+    db.commit()
+    log, r = gateway_call(client, engine, world, "GET", NEXT_JOB)
+    assert r.status_code == 204, r.text
+    assert_statements(log, 1)
+    # nor before the robot has a current check set
+    recal.state = RecalibrationState.CANCELLED
+    cs.is_current = False
+    db.commit()
+    log, r = gateway_call(client, engine, world, "GET", NEXT_JOB)
+    assert r.status_code == 204, r.text
+    assert_statements(log, 1)
+    # and then it is made, once
+    cs.is_current = True
+    db.commit()
+    r = client.get(NEXT_JOB, headers=world.auth("A"))
+    assert r.status_code == 200 and r.json()["kind"] == "check", r.text
+    assert len(r.json()["targets"]) == 3
+    assert client.get(NEXT_JOB, headers=world.auth("A")).json()["job_id"] == r.json()["job_id"]
+    db.expire_all()
+    made = db.scalars(select(Job).where(Job.check_set_id == cs.id)).all()
+    assert [(j.purpose, j.state) for j in made] == [("check", "running")]
+    assert schedule.next_due_at is not None and schedule.next_due_at > utcnow()
+    # a deleted cell's cached token is refused here too (the route's row is the cell's)
+    gw = world.auth("B")
+    assert client.get("/api/v1/gateway/status", headers=gw).status_code == 200
+    assert client.delete(f"/api/v1/cells/{world.cells['B'].id}",
+                         headers=world.auth("admin")).status_code == 204  # fmt: skip
+    assert client.get(NEXT_JOB, headers=gw).status_code == 401
+
+
+def test_gateway_next_job_handing_out_a_job(
+    client: TestClient, engine: Engine, db: Session, world: World
+) -> None:
+    """Handing out a pending job: its SELECT with the cell's, its UPDATE to running, its
+    targets without a reading (was five: the cell, the job, the readings, the targets and
+    the UPDATE); again, to a gateway that restarted: two, at any number of targets."""
+    job = make_job(client, world, n=10)
+    log, r = gateway_call(client, engine, world, "GET", NEXT_JOB)
+    assert r.status_code == 200, r.text
+    assert_statements(log, 3)
+    offer = r.json()
+    assert offer["job_id"] == job["id"] and len(offer["targets"]) == 10
+    db.expire_all()
+    handed = db.get(Job, job["id"])
+    assert handed is not None and handed.state == "running" and handed.dispatched_at
+    gw = world.auth("A")
+    body = readings_for(offer)[:4]
+    path = f"/api/v1/gateway/jobs/{job['id']}/readings"
+    assert client.post(path, json=body, headers=gw | {"Idempotency-Key": "k"}).status_code == 201
+    log, r = gateway_call(client, engine, world, "GET", NEXT_JOB)
+    assert r.status_code == 200, r.text
+    assert_statements(log, 2)
+    assert [t["target_id"] for t in r.json()["targets"]] == [
+        t["target_id"] for t in offer["targets"][4:]
+    ]
+
+
+def test_gateway_readings_are_five_statements_at_any_batch_size(
+    client: TestClient, engine: Engine, db: Session, world: World
+) -> None:
+    """A new batch: the job with its robot and the key's batch; the targets with whether
+    each has its reading; the batch row (ON CONFLICT DO NOTHING, no savepoint); the readings
+    in one INSERT; the batch's answer (was 12 on PostgreSQL, 21 on SQLite for 10 readings:
+    one INSERT per reading there). A retry: one."""
+    for n in (10, 30):
+        job = make_job(client, world, n=n)
+        offer = client.get(NEXT_JOB, headers=world.auth("A")).json()
+        assert offer["job_id"] == job["id"]
+        body = readings_for(offer)
+        path = f"/api/v1/gateway/jobs/{job['id']}/readings"
+        key = {"Idempotency-Key": f"batch-{n}"}
+        log, r = gateway_call(client, engine, world, "POST", path, json=body, headers=key)
+        assert r.status_code == 201, r.text
+        assert_statements(log, 5)
+        out = r.json()
+        assert out["stored"] == n and out["target_ids"] == [
+            t["target_id"] for t in offer["targets"]
+        ]
+        db.expire_all()
+        stored = dict(db.execute(select(Reading.id, Reading.target_id).where(
+            Reading.job_id == job["id"])).all())  # fmt: skip
+        assert [stored[i] for i in out["reading_ids"]] == out["target_ids"]  # in batch order
+        log, again = gateway_call(client, engine, world, "POST", path, json=body, headers=key)
+        assert again.status_code == 200, again.text
+        assert_statements(log, 1)
+        assert again.json() == out | {"replayed": True}
+        complete = f"/api/v1/gateway/jobs/{job['id']}/complete"
+        assert client.post(complete, headers=world.auth("A")).status_code == 200
