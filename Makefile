@@ -47,9 +47,9 @@ XDIST = $(if $(filter 0,$(PYTEST_WORKERS)),,-n $(PYTEST_WORKERS) --dist loadfile
 test: lint
 	$(BIN)/pytest -q $(XDIST) -m "not slow"
 
-## test-slow: the `slow` tests (statistics, the PostgreSQL+Redis plant, the demo, crash runs)
+## test-slow: the `slow` tests (statistics, the PostgreSQL+Redis plant, the demo, crash runs), on two workers by file like test
 test-slow: setup
-	$(BIN)/pytest -q -m slow
+	$(BIN)/pytest -q $(XDIST) -m slow
 
 ## test-fast: the library's tests alone (multical/: no service, no browser, no lint)
 # tests/gateway/test_bridge_live.py drives the OPC UA bridge against a running `multical serve`
