@@ -47,6 +47,7 @@ from multical.planning.collision import Cell, joint_move_free
 from multical.planning.ik6r import upright_home_rad
 from multical.planning.plan import schedule_rows, task_design
 from multical.planning.pool import Pool, generate_pool
+from multical.planning.routing import via_home, via_lists_deg
 from multical.planning.taskspace import DeviceNoise, TaskDesign, greedy_path, predict_accuracy
 from multical.planning.timing import Schedule, TimeModel, schedule
 from multical.robots.model import Robot
@@ -377,11 +378,18 @@ def advance_plan(
     rows = step.rows[sc.order]
     position = step.position + 1
     n_before = sum(1 for b in batches if b["position"] == position)
+    tcp = rod.tcp_mdh(robot.mdh)
+    home = upright_home_rad(tcp) if time_model is None else np.asarray(time_model.home_q_rad)
+    qa = pool.q_retreat_rad[rows]
+    via = via_lists_deg(
+        via_home(tcp, rod, cell.for_robot(robot), qa, pool.position_index[rows]), home
+    )  # the batch starts from home: its first move is always direct
     targets = [
         {
             "target_id": f"p{position}-b{n_before + 1}-{i + 1:02d}",
             "joints_deg": np.rad2deg(pool.q_rad[r]).round(9).tolist(),
             "approach_joints_deg": np.rad2deg(pool.q_retreat_rad[r]).round(9).tolist(),
+            "via_joints_deg": via[i],
         }
         for i, r in enumerate(rows)
     ]

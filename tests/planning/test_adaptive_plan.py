@@ -19,6 +19,7 @@ from multical.planning.adaptive import (
 )
 from multical.planning.collision import Cell
 from multical.planning.pool import Pool, generate_pool
+from multical.planning.routing import via_home
 from multical.planning.taskspace import DeviceNoise
 from multical.robots import Rod, staubli_tx90
 from multical.simulate.adaptive import subset
@@ -82,6 +83,13 @@ def test_the_plan_stops_at_the_target_and_ends_at_the_home_position(cell: Cell, 
     assert len(hist) == len(batches) and hist[-1]["predicted_mean_mm"] <= target
     assert hist[0]["predicted_mean_mm"] > target
     assert doc["estimated_cell_time_min"] > 0
+    # every batch target says how to get there: its retreat point and via home where the
+    # direct joint move from the previous one's would collide (the batch starts at home)
+    tcp, home = ROD.tcp_mdh(ROBOT.mdh), [0.0] * 6
+    for b in batches:
+        qa = np.deg2rad([t["approach_joints_deg"] for t in b["targets"]])
+        want = via_home(tcp, ROD, cell.for_robot(ROBOT), qa, [b["position"] - 1] * len(qa))
+        assert [t["via_joints_deg"] for t in b["targets"]] == [[home] if v else [] for v in want]
     # the result, identified from the measured rows, meets the target on the truth
     rows = np.asarray([r for b in batches for r in b["rows"]], dtype=np.int64)
     res = calibrate(subset(sess, rows), noise=DeviceNoise().noise_model())
