@@ -63,8 +63,8 @@ class SimulatedCell:
         self.moves_refused = 0
         self.unchecked_moves = 0
         p = self.physics
-        # the true cell's bodies, touching at zero clearance (a plan keeps a margin)
-        self._bodies = Cell(p.T_base_W, p.fixture_W_mm, margin_mm=0.0).for_robot(p.robot)
+        # the true cell for collision checks: bodies touch at 0 mm (a plan keeps a margin)
+        self.true_cell = Cell(p.T_base_W, p.fixture_W_mm, margin_mm=0.0).for_robot(p.robot)
         self.home_rad = upright_home_rad(p.nominal_tcp_mdh)
         self._at_rad: NDArray[np.float64] | None = None  # where the robot is; None: home
 
@@ -133,7 +133,7 @@ class SimulatedCell:
         points.append(np.deg2rad(np.asarray(end, dtype=float)))
         self.moves_checked += 1
         k = first_blocked_move(
-            self.physics.truth_tcp_mdh(self.t_s), self.physics.rod, self._bodies, points,
+            self.physics.truth_tcp_mdh(self.t_s), self.physics.rod, self.true_cell, points,
             position - 1,
         )  # fmt: skip
         if k is not None:

@@ -33,7 +33,7 @@ def blocked_pair() -> tuple[SimulatedCell, Any, Any, Any, Any]:
     tcp = p.truth_tcp_mdh(0.0)
     for i in range(len(qa)):
         for j in range(i + 1, len(qa), 7):
-            if first_blocked_move(tcp, p.rod, sim._bodies, [qa[i], qa[j]], 0) is not None:
+            if first_blocked_move(tcp, p.rod, sim.true_cell, [qa[i], qa[j]], 0) is not None:
                 return sim, pool.q_rad[i], qa[i], pool.q_rad[j], qa[j]
     raise AssertionError("no pool pair at position 1 collides on a direct move")
 

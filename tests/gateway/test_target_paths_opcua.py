@@ -46,7 +46,7 @@ def test_the_plc_moves_along_the_path_and_refuses_a_colliding_move(tmp_path: Pat
         (i, j)
         for i in range(len(qa))
         for j in range(i + 1, len(qa), 7)
-        if first_blocked_move(tcp, p.rod, sim._bodies, [qa[i], qa[j]], 0) is not None
+        if first_blocked_move(tcp, p.rod, sim.true_cell, [qa[i], qa[j]], 0) is not None
     )
     thread = SimulatorThread(plc)
     thread.start()
