@@ -20,7 +20,7 @@ from multical.robots.presets import preset
 
 pytestmark = pytest.mark.browser
 
-MODEL = "line-7-ur5e"
+MODEL, PRESET_MODEL = "line-7-ur5e", "line-8-kr16"
 CELL = "cell-models"
 OPERATOR, OPERATOR_PASSWORD = "oskar", "oskar-password-1"
 
@@ -93,6 +93,14 @@ def test_an_admin_stores_a_urdf_as_a_model_and_makes_a_robot_from_it(
     page.reload()  # what is stored is what the page lists
     assert rows.all_inner_texts() == listed
     assert _models(fleet) == stored
+
+    # a preset, chosen in the same form
+    form.get_by_label("Model name").fill(PRESET_MODEL)
+    form.get_by_label("Preset").select_option("kuka_kr16")
+    with page.expect_navigation():
+        form.get_by_role("button", name="Store model").click()
+    kr16 = section.locator(f"tr[data-model='{PRESET_MODEL}'] td").all_inner_texts()
+    assert kr16[:4] == [PRESET_MODEL, "v1", "preset", "6"]
 
     # a robot from the stored model: offered in the new-robot form besides the presets
     page.get_by_label("Cell name").fill(CELL)
