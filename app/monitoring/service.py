@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 from croniter import croniter
-from sqlalchemy import func, select, update
-from sqlalchemy.orm import Session
+from sqlalchemy import Select, SQLColumnExpression, exists, func, select, update
+from sqlalchemy.orm import Session, aliased
 
 from app.models import (
     Cell,
@@ -43,32 +43,48 @@ from multical.measurement.errors import InputError
 from multical.monitoring.alarm import trend_forecast
 from multical.monitoring.check import CheckReadings, evaluate_check
 from multical.monitoring.targets import select_check_targets
+from multical.planning.ik6r import upright_home_rad
 from multical.planning.pool import generate_pool
+from multical.planning.routing import via_home, via_lists_deg
 
 
 def current_check_set(db: Session, robot_id: int) -> CheckSet | None:
     return db.scalar(select(CheckSet).where(CheckSet.robot_id == robot_id, CheckSet.is_current))
 
 
-def check_targets_deg(db: Session, robot: Robot, version: ParameterVersion) -> tuple[Any, float]:
-    """k check targets (deg) at the home position for a version's model, and their O3 (mm)."""
+def check_targets_deg(
+    db: Session, robot: Robot, version: ParameterVersion
+) -> tuple[Any, float, list[dict[str, Any]]]:
+    """k check targets (deg) at the home position for a version's model, their O3 (mm) and
+    their paths (``via_joints_deg`` and ``approach_joints_deg`` per target, in check order:
+    the pool's retreat points, and via home where the joint move from the previous one's
+    would collide; :mod:`multical.planning.routing`)."""
 
     rod = robots.current_rod(db, robot.cell_id)
     fixture = robots.current_fixture(db, robot.cell_id)
     if rod is None or fixture is None:
         raise ValueError(f"cell {robot.cell_id} needs a current rod and fixture for checks")
+    model, lrod = kinematics.library_robot(robot, version.mdh), kinematics.library_rod(rod)
     cell = kinematics.planning_cell(fixture, kinematics.version_T_base_W(version))
-    pool = generate_pool(
-        kinematics.library_robot(robot, version.mdh),
-        kinematics.library_rod(rod),
-        cell,
-        positions=[fixture.home_position - 1],
-    )
+    pool = generate_pool(model, lrod, cell, positions=[fixture.home_position - 1])
     k = min(robot.check_targets_k, len(pool))
     if k < 2:
         raise ValueError(f"only {len(pool)} feasible check orientations at the home position")
     chosen = select_check_targets(kinematics.check_model(version), np.rad2deg(pool.q_rad), k)
-    return chosen.joints_deg.round(9).tolist(), float(chosen.o3_mm)
+    approach_rad = pool.q_retreat_rad[chosen.index]
+    tcp = lrod.tcp_mdh(model.mdh)
+    mask = via_home(
+        tcp, lrod, cell.for_robot(model), approach_rad, pool.position_index[chosen.index]
+    )
+    paths = [
+        {"via_joints_deg": via, "approach_joints_deg": q}
+        for via, q in zip(
+            via_lists_deg(mask, upright_home_rad(tcp)),
+            np.rad2deg(approach_rad).round(9).tolist(),
+            strict=True,
+        )
+    ]
+    return chosen.joints_deg.round(9).tolist(), float(chosen.o3_mm), paths
 
 
 def new_check_set(
@@ -87,13 +103,15 @@ def new_check_set(
     fixture = robots.current_fixture(db, robot.cell_id)
     if fixture is None:
         raise ValueError(f"cell {robot.cell_id} needs a current fixture for checks")
+    paths = None  # given targets (a test, a bench) come without paths: none is offered
     if targets_deg is None:
-        targets_deg, o3_mm = check_targets_deg(db, robot, version)
+        targets_deg, o3_mm, paths = check_targets_deg(db, robot, version)
     cs = CheckSet(
         robot_id=robot.id,
         parameter_version_id=version.id,
         position=fixture.home_position,
         targets_deg=targets_deg,
+        paths=paths,
         o3_mm=o3_mm,
         is_current=False,
     )
@@ -186,39 +204,67 @@ def make_check_job(
     )
     db.add(job)
     db.flush()
+    paths = cs.paths or [{}] * len(cs.targets_deg)
     db.add_all(
-        JobTarget(job_id=job.id, seq=i, position=cs.position, joints_deg=list(q))
-        for i, q in enumerate(cs.targets_deg)
+        JobTarget(
+            job_id=job.id,
+            seq=i,
+            position=cs.position,
+            joints_deg=list(q),
+            via_joints_deg=path.get("via_joints_deg"),
+            approach_joints_deg=path.get("approach_joints_deg"),
+        )
+        for i, (q, path) in enumerate(zip(cs.targets_deg, paths, strict=True))
     )
     db.flush()
     return job
+
+
+def due_schedule(cell_id: SQLColumnExpression[int] | int, now: dt.datetime) -> Select[int]:
+    """The id of the first check schedule of the cell's robot that is due at ``now``, if the
+    robot can take a check now (:func:`due_check`'s rules), as one query: none while a check
+    is already open, nor while a recalibration has the device, nor before the robot has a
+    current check set (an active parameter version). ``cell_id`` may be a column to correlate
+    to (the gateway's next-job asks it with the cell's row); the tables are aliased, so no
+    enclosing query's ``jobs`` or ``robots`` is taken for them."""
+    robot, schedule, job = aliased(Robot), aliased(Schedule), aliased(Job)
+    check_set, recalibration = aliased(CheckSet), aliased(Recalibration)
+    open_check = exists().where(
+        job.robot_id == robot.id, job.kind == JobKind.CHECK, job.state.in_(GATEWAY_STATES)
+    )
+    has_set = exists().where(check_set.robot_id == robot.id, check_set.is_current)
+    recalibrating = exists().where(
+        recalibration.robot_id == robot.id, recalibration.state.not_in(RECALIBRATION_FINAL)
+    )
+    return (
+        select(schedule.id)
+        .join(robot, robot.id == schedule.robot_id)
+        .where(robot.cell_id == cell_id, schedule.enabled, schedule.kind == "check")
+        .where(schedule.next_due_at.is_(None) | (schedule.next_due_at <= now))
+        .where(has_set, ~open_check, ~recalibrating)
+        .order_by(schedule.id)
+        .limit(1)
+    )
 
 
 def due_check(db: Session, cell: Cell, now: dt.datetime | None = None) -> Job | None:
     """Create the check job of a due schedule, if the robot can take one now.
 
     Not while a check is already open, nor while a recalibration has the device, nor before
-    the robot has a check set (an active parameter version)."""
+    the robot has a check set (an active parameter version): tested in one query
+    (:func:`due_schedule`); the rows are loaded only when a check is made."""
     now = now or utcnow()
+    schedule_id = db.scalar(due_schedule(cell.id, now))
+    return None if schedule_id is None else start_due_check(db, cell, schedule_id, now)
+
+
+def start_due_check(db: Session, cell: Cell, schedule_id: int, now: dt.datetime) -> Job | None:
+    """The check job of schedule ``schedule_id``, found due at ``now`` by
+    :func:`due_schedule` in this transaction; the schedule moves on to its next time."""
+    schedule = db.get(Schedule, schedule_id)
     robot = robots.robot_of_cell(db, cell.id)
-    if robot is None:
-        return None
-    schedule = db.scalar(
-        select(Schedule)
-        .where(Schedule.robot_id == robot.id, Schedule.enabled, Schedule.kind == "check")
-        .where((Schedule.next_due_at.is_(None)) | (Schedule.next_due_at <= now))
-        .order_by(Schedule.id)
-        .limit(1)
-    )
-    if schedule is None:
-        return None
-    open_job = db.scalar(
-        select(Job.id).where(
-            Job.robot_id == robot.id, Job.kind == JobKind.CHECK, Job.state.in_(GATEWAY_STATES)
-        )
-    )
-    cs = current_check_set(db, robot.id)
-    if open_job is not None or cs is None or recalibration_in_progress(db, robot.id):
+    cs = current_check_set(db, robot.id) if robot is not None else None
+    if schedule is None or robot is None or cs is None:  # pragma: no cover - tested just now
         return None
     purpose = JobPurpose.CHECK if cs.baseline else JobPurpose.BASELINE
     job = make_check_job(db, cell, robot, cs, purpose)
