@@ -5,7 +5,8 @@ statements whatever the job's size (``tests/app/test_query_counts.py`` counts th
 where no ORM object is needed: the heartbeat one UPDATE ... RETURNING; next-job one SELECT of
 the cell's state, its job and whether a check is due, then the targets still to measure; a
 readings post one SELECT of the job, its robot's joint count and the key's batch, one of the
-targets with whether each has its reading, and three writes.
+targets with whether each has its reading, and three writes. The statements are built once,
+with bound parameters (building one per call cost about as much as running it).
 """
 
 from __future__ import annotations
@@ -13,12 +14,13 @@ from __future__ import annotations
 import datetime as dt
 from typing import Any
 
-from sqlalchemy import and_, case, exists, func, select, update
+from sqlalchemy import BindParameter, and_, bindparam, case, exists, func, insert, select, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.engine import Row
 from sqlalchemy.orm import Session
 
 from app.models import Cell, IngestBatch, Job, JobTarget, Reading, Robot
+from app.models.base import UTCDateTime
 from app.models.monitoring import Level
 from app.models.robots import RobotState
 from app.monitoring.service import due_schedule
@@ -30,6 +32,21 @@ def job_of_cell(db: Session, cell_id: int, job_id: int) -> Job | None:
     return db.scalar(select(Job).where(Job.id == job_id, Job.cell_id == cell_id))
 
 
+_OFFER = (
+    select(
+        Cell.robot_state,
+        Cell.last_heartbeat_at,
+        Job,
+        due_schedule(Cell.id, bindparam("now", type_=UTCDateTime())).scalar_subquery().label("due"),
+    )
+    .select_from(Cell)
+    .outerjoin(Job, and_(Job.cell_id == Cell.id, Job.state.in_(_WORK)))
+    .where(Cell.id == bindparam("cell_id"))
+    .order_by(case((Job.state == "running", 0), else_=1), Job.id)
+    .limit(1)
+)  # made once: built per call, its aliased subquery cost more than it runs
+
+
 def offer_row(
     db: Session, cell_id: int, now: dt.datetime
 ) -> Row[RobotState, dt.datetime | None, Job, int | None] | None:
@@ -38,78 +55,91 @@ def offer_row(
     one (``job``, None if neither), and the id of its robot's check schedule that is due now
     if the robot can take a check (``due``: ``app.monitoring.service.due_schedule``). None if
     there is no such cell."""
-    return db.execute(
-        select(
-            Cell.robot_state,
-            Cell.last_heartbeat_at,
-            Job,
-            due_schedule(Cell.id, now).scalar_subquery().label("due"),
-        )
-        .select_from(Cell)
-        .outerjoin(Job, and_(Job.cell_id == Cell.id, Job.state.in_(_WORK)))
-        .where(Cell.id == cell_id)
-        .order_by(case((Job.state == "running", 0), else_=1), Job.id)
-        .limit(1)
-    ).first()
+    return db.execute(_OFFER, {"cell_id": cell_id, "now": now}).first()
+
+
+_JOB_ID: BindParameter[int] = bindparam("job_id")
+_READ = exists().where(Reading.job_id == _JOB_ID, Reading.target_id == JobTarget.id)
+_OPEN_TARGETS = (
+    select(
+        JobTarget.id, JobTarget.joints_deg, JobTarget.via_joints_deg, JobTarget.approach_joints_deg
+    )
+    .where(JobTarget.job_id == _JOB_ID, ~_READ)
+    .order_by(JobTarget.seq)
+)
+_OPEN_TARGETS_AT = _OPEN_TARGETS.where(JobTarget.position == bindparam("position"))
 
 
 def open_targets(db: Session, job_id: int, position: int | None) -> list[Row[Any]]:
     """The job's targets (at ``position`` if given) without a reading yet, in order."""
-    read = exists().where(Reading.job_id == job_id, Reading.target_id == JobTarget.id)
-    query = select(
-        JobTarget.id, JobTarget.joints_deg, JobTarget.via_joints_deg, JobTarget.approach_joints_deg
-    ).where(JobTarget.job_id == job_id, ~read)
-    if position is not None:
-        query = query.where(JobTarget.position == position)
-    return list(db.execute(query.order_by(JobTarget.seq)).all())
+    if position is None:
+        return list(db.execute(_OPEN_TARGETS, {"job_id": job_id}).all())
+    return list(db.execute(_OPEN_TARGETS_AT, {"job_id": job_id, "position": position}).all())
+
+
+_KEY: BindParameter[str] = bindparam("key")
+_INGEST = (
+    select(Job.id, Job.state, Job.session_id, Robot.nominal_mdh, IngestBatch)
+    .select_from(Job)
+    .outerjoin(Robot, Robot.id == Job.robot_id)
+    .outerjoin(
+        IngestBatch,
+        and_(IngestBatch.cell_id == bindparam("cell_id"), IngestBatch.idempotency_key == _KEY),
+    )
+    .where(Job.id == _JOB_ID, Job.cell_id == bindparam("cell_id"))
+)
 
 
 def ingest_row(db: Session, cell_id: int, job_id: int, key: str) -> Row[Any] | None:
     """A readings post's job (id, state, session), its robot's ``nominal_mdh`` (None without
     a robot) and the batch that holds ``key`` for the cell (None if none), in one query; None
     if the cell has no such job."""
-    return db.execute(
-        select(Job.id, Job.state, Job.session_id, Robot.nominal_mdh, IngestBatch)
-        .select_from(Job)
-        .outerjoin(Robot, Robot.id == Job.robot_id)
-        .outerjoin(
-            IngestBatch,
-            and_(IngestBatch.cell_id == cell_id, IngestBatch.idempotency_key == key),
-        )
-        .where(Job.id == job_id, Job.cell_id == cell_id)
-    ).first()
+    return db.execute(_INGEST, {"cell_id": cell_id, "job_id": job_id, "key": key}).first()
+
+
+_TARGETS = select(JobTarget.id, JobTarget.position, _READ).where(JobTarget.job_id == _JOB_ID)
 
 
 def target_positions(db: Session, job_id: int) -> dict[int, tuple[int, bool]]:
     """Each target of the job: its position and whether it has its reading, in one query."""
-    read = exists().where(Reading.job_id == job_id, Reading.target_id == JobTarget.id)
-    rows = db.execute(
-        select(JobTarget.id, JobTarget.position, read).where(JobTarget.job_id == job_id)
-    ).all()
+    rows = db.execute(_TARGETS, {"job_id": job_id}).all()
     return {i: (position, bool(done)) for i, position, done in rows}
+
+
+_CLAIM = {
+    dialect.__name__.rsplit(".", 1)[-1]: dialect.insert(IngestBatch)
+    .on_conflict_do_nothing(index_elements=["cell_id", "idempotency_key"])
+    .returning(IngestBatch.id)
+    for dialect in (postgresql, sqlite)
+}
 
 
 def claim_batch(db: Session, values: dict[str, Any]) -> int | None:
     """Insert the batch row; its id, or None if the cell's key is held already (a concurrent
     twin that committed first: PostgreSQL waits on the unique index until it does). One
     statement, no savepoint: ``ON CONFLICT DO NOTHING``."""
-    dialect = postgresql if db.get_bind().dialect.name == "postgresql" else sqlite
-    statement = (
-        dialect.insert(IngestBatch)
-        .values(**values)
-        .on_conflict_do_nothing(index_elements=["cell_id", "idempotency_key"])
-        .returning(IngestBatch.id)
-    )
-    return db.scalar(statement)
+    return db.scalar(_CLAIM[db.get_bind().dialect.name], values)
+
+
+_RESPONSE = (
+    update(IngestBatch)
+    .where(IngestBatch.id == bindparam("batch_id"))
+    .values(response=bindparam("answer", type_=IngestBatch.__table__.c.response.type))
+    .execution_options(synchronize_session=False)
+)
 
 
 def set_batch_response(db: Session, batch_id: int, response: dict[str, Any]) -> None:
-    db.execute(
-        update(IngestBatch)
-        .where(IngestBatch.id == batch_id)
-        .values(response=response)
-        .execution_options(synchronize_session=False)
-    )
+    db.execute(_RESPONSE, {"batch_id": batch_id, "answer": response})
+
+
+_NEW_READINGS = insert(Reading).returning(Reading.id, Reading.target_id)
+
+
+def insert_readings(db: Session, rows: list[dict[str, Any]]) -> list[tuple[int, int | None]]:
+    """The rows in one INSERT (a multi-row VALUES: SQLAlchemy's insertmanyvalues); (id,
+    target_id) of each, in no particular order."""
+    return [(i, t) for i, t in db.execute(_NEW_READINGS, rows)]
 
 
 _PENDING = (
@@ -128,10 +158,23 @@ _STATUS = (
 StatusRow = Row[int, bool, Level, RobotState, dt.datetime | None, bool]
 
 
+_STATUS_ROW = select(*_STATUS).where(Cell.id == bindparam("cell_id"))
+_HEARTBEAT = (
+    update(Cell)
+    .where(Cell.id == bindparam("cell_id"))
+    .values(
+        robot_state=bindparam("hb_state", type_=Cell.__table__.c.robot_state.type),
+        last_heartbeat_at=bindparam("hb_at", type_=Cell.__table__.c.last_heartbeat_at.type),
+    )
+    .returning(*_STATUS)
+    .execution_options(synchronize_session=False)
+)
+
+
 def status_row(db: Session, cell_id: int) -> StatusRow | None:
     """What the status answer needs of a cell, and whether it has work, in one query and no
     ORM object (the hot path: every heartbeat answers with it)."""
-    return db.execute(select(*_STATUS).where(Cell.id == cell_id)).first()
+    return db.execute(_STATUS_ROW, {"cell_id": cell_id}).first()
 
 
 def record_heartbeat(
@@ -139,13 +182,7 @@ def record_heartbeat(
 ) -> StatusRow | None:
     """The cell's reported state and its time, by one UPDATE that answers the status row
     (RETURNING); None if there is no such cell."""
-    return db.execute(
-        update(Cell)
-        .where(Cell.id == cell_id)
-        .values(robot_state=state, last_heartbeat_at=at)
-        .returning(*_STATUS)
-        .execution_options(synchronize_session=False)
-    ).first()
+    return db.execute(_HEARTBEAT, {"cell_id": cell_id, "hb_state": state, "hb_at": at}).first()
 
 
 def batch(db: Session, cell_id: int, key: str) -> IngestBatch | None:

@@ -14,7 +14,6 @@ import hashlib
 import json
 from typing import Any, Protocol
 
-from sqlalchemy import insert
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -23,7 +22,7 @@ from app.errors import ProblemError, not_found
 from app.gateway import repository
 from app.gateway.schemas import CellStatus, IngestOut, JobOffer, ReadingIn, Target
 from app.jobs.service import targets as job_targets
-from app.models import Cell, IngestBatch, Job, Reading, utcnow
+from app.models import Cell, IngestBatch, Job, utcnow
 from app.models.jobs import GATEWAY_STATES, JobState
 from app.models.robots import RobotState
 from app.monitoring.service import start_due_check
@@ -238,9 +237,9 @@ def _store(
     targets: dict[int, tuple[int, bool]],
     readings: list[ReadingIn],
 ) -> list[int]:
-    """The readings' rows in one INSERT (a multi-row VALUES: SQLAlchemy's insertmanyvalues);
-    their ids in the batch's order, matched by target (once each in a batch). No savepoint:
-    a failure here fails the whole request, whose transaction is rolled back."""
+    """The readings' rows in one INSERT (``repository.insert_readings``); their ids in the
+    batch's order, matched by target (once each in a batch). No savepoint: a failure here
+    fails the whole request, whose transaction is rolled back."""
     rows: list[dict[str, Any]] = [
         {
             "session_id": session_id,
@@ -257,7 +256,7 @@ def _store(
     if not rows:
         return []
     try:
-        result = db.execute(insert(Reading).returning(Reading.id, Reading.target_id), rows)
+        result = repository.insert_readings(db, rows)
     except IntegrityError:  # another batch (another key) stored one of these targets
         raise ProblemError(
             409,

@@ -220,13 +220,9 @@ def make_check_job(
     return job
 
 
-def due_schedule(cell_id: SQLColumnExpression[int] | int, now: dt.datetime) -> Select[int]:
-    """The id of the first check schedule of the cell's robot that is due at ``now``, if the
-    robot can take a check now (:func:`due_check`'s rules), as one query: none while a check
-    is already open, nor while a recalibration has the device, nor before the robot has a
-    current check set (an active parameter version). ``cell_id`` may be a column to correlate
-    to (the gateway's next-job asks it with the cell's row); the tables are aliased, so no
-    enclosing query's ``jobs`` or ``robots`` is taken for them."""
+def _due_tables() -> tuple[Any, ...]:
+    """:func:`due_schedule`'s aliased tables and its robot-wide conditions, made once (an
+    ``aliased()`` and its adapted columns cost milliseconds to build: too much per poll)."""
     robot, schedule, job = aliased(Robot), aliased(Schedule), aliased(Job)
     check_set, recalibration = aliased(CheckSet), aliased(Recalibration)
     open_check = exists().where(
@@ -236,15 +232,31 @@ def due_schedule(cell_id: SQLColumnExpression[int] | int, now: dt.datetime) -> S
     recalibrating = exists().where(
         recalibration.robot_id == robot.id, recalibration.state.not_in(RECALIBRATION_FINAL)
     )
-    return (
+    base = (
         select(schedule.id)
         .join(robot, robot.id == schedule.robot_id)
-        .where(robot.cell_id == cell_id, schedule.enabled, schedule.kind == "check")
-        .where(schedule.next_due_at.is_(None) | (schedule.next_due_at <= now))
-        .where(has_set, ~open_check, ~recalibrating)
+        .where(schedule.enabled, schedule.kind == "check", has_set, ~open_check, ~recalibrating)
         .order_by(schedule.id)
         .limit(1)
     )
+    return robot, schedule, base
+
+
+_DUE_ROBOT, _DUE_SCHEDULE, _DUE_BASE = _due_tables()
+
+
+def due_schedule(
+    cell_id: SQLColumnExpression[int] | int, now: SQLColumnExpression[dt.datetime] | dt.datetime
+) -> Select[int]:
+    """The id of the first check schedule of the cell's robot that is due at ``now``, if the
+    robot can take a check now (:func:`due_check`'s rules), as one query: none while a check
+    is already open, nor while a recalibration has the device, nor before the robot has a
+    current check set (an active parameter version). ``cell_id`` (and ``now``) may be a
+    column or a bound parameter to correlate to (the gateway's next-job asks it with the
+    cell's row); the tables are aliased, so no enclosing query's ``jobs`` or ``robots`` is
+    taken for them."""
+    due = _DUE_SCHEDULE.next_due_at
+    return _DUE_BASE.where(_DUE_ROBOT.cell_id == cell_id, due.is_(None) | (due <= now))
 
 
 def due_check(db: Session, cell: Cell, now: dt.datetime | None = None) -> Job | None:
