@@ -12,9 +12,20 @@ with bound parameters (building one per call cost about as much as running it).
 from __future__ import annotations
 
 import datetime as dt
-from typing import Any
+from typing import Any, cast
 
-from sqlalchemy import BindParameter, and_, bindparam, case, exists, func, insert, select, update
+from sqlalchemy import (
+    BindParameter,
+    Table,
+    and_,
+    bindparam,
+    case,
+    exists,
+    func,
+    insert,
+    select,
+    update,
+)
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.engine import Row
 from sqlalchemy.orm import Session
@@ -106,10 +117,12 @@ def target_positions(db: Session, job_id: int) -> dict[int, tuple[int, bool]]:
     return {i: (position, bool(done)) for i, position, done in rows}
 
 
+_BATCHES = cast(Table, IngestBatch.__table__)  # Core tables: no ORM bulk-insert layer
+_READINGS = cast(Table, Reading.__table__)
 _CLAIM = {
-    dialect.__name__.rsplit(".", 1)[-1]: dialect.insert(IngestBatch)
+    dialect.__name__.rsplit(".", 1)[-1]: dialect.insert(_BATCHES)
     .on_conflict_do_nothing(index_elements=["cell_id", "idempotency_key"])
-    .returning(IngestBatch.id)
+    .returning(_BATCHES.c.id)
     for dialect in (postgresql, sqlite)
 }
 
@@ -133,7 +146,7 @@ def set_batch_response(db: Session, batch_id: int, response: dict[str, Any]) -> 
     db.execute(_RESPONSE, {"batch_id": batch_id, "answer": response})
 
 
-_NEW_READINGS = insert(Reading).returning(Reading.id, Reading.target_id)
+_NEW_READINGS = insert(_READINGS).returning(_READINGS.c.id, _READINGS.c.target_id)
 
 
 def insert_readings(db: Session, rows: list[dict[str, Any]]) -> list[tuple[int, int | None]]:
