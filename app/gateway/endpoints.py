@@ -8,11 +8,14 @@ lock, a session slot), and then does its whole unit of work in **one** worker th
 (:func:`_unit`): the session, the service call, commit. Before, a sync session dependency,
 the principal's dependencies and a sync endpoint took 3-4 thread hops and FastAPI's
 dependency solving per request, and every request stamped its token's last use (an UPDATE).
-Status and heartbeat are Core statements on the cell (one SELECT with the pending-work
-EXISTS; the heartbeat's one UPDATE before it), and ``status`` is a read (no SQLite write
-lock). Answers are serialised once, by their own model (``_json``): the routes return a
-``Response``, so FastAPI does not validate them again against ``response_model`` (kept for
-the OpenAPI document). Bodies are parsed in the unit, after the credentials are checked.
+Each route's statements are few and fixed (``app.gateway.repository``; counted in
+tests/app/test_query_counts.py): status one SELECT with the pending-work EXISTS, and a read
+(no SQLite write lock); heartbeat one UPDATE ... RETURNING that row; next-job one SELECT of
+the cell's state, its job and whether a check is due (and, handing out, the UPDATE and the
+open targets); readings five. Answers are serialised once, by their own model (``_json``):
+the routes return a ``Response``, so FastAPI does not validate them again against
+``response_model`` (kept for the OpenAPI document). Bodies are parsed in the unit, after
+the credentials are checked.
 """
 
 from __future__ import annotations
