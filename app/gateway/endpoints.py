@@ -36,7 +36,7 @@ from app.auth.gateway_cache import GatewayCaller
 from app.db import Database
 from app.deps import GatewayCell
 from app.errors import ProblemError
-from app.gateway import repository, service
+from app.gateway import service
 from app.gateway.schemas import (
     CellStatus,
     FailIn,
@@ -247,9 +247,8 @@ async def complete(job_id: Id, request: Request, caller: GatewayCell) -> Respons
     queue: Queue = request.app.state.queue
 
     def work(db: Session, me: Caller) -> Response:
-        job = service.complete(db, me, job_id)
+        job, n = service.complete(db, me, job_id)
         reactions.job_completed(db, queue, job)  # idempotent: a retried complete reacts again
-        n = repository.n_readings(db, job.id)
         return _json(JobState(job_id=job.id, state=job.state, n_readings=n))
 
     return await _gateway(request, caller, work)
@@ -258,9 +257,8 @@ async def complete(job_id: Id, request: Request, caller: GatewayCell) -> Respons
 @router.post("/jobs/{job_id}/fail", response_model=JobState)
 async def fail(job_id: Id, body: FailIn, request: Request, caller: GatewayCell) -> Response:
     def work(db: Session, me: Caller) -> Response:
-        job = service.fail(db, me, job_id, body.reason)
+        job, n = service.fail(db, me, job_id, body.reason)
         reactions.job_failed(db, job, body.reason)
-        n = repository.n_readings(db, job.id)
         return _json(JobState(job_id=job.id, state=job.state, n_readings=n))
 
     return await _gateway(request, caller, work)

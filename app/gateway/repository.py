@@ -39,8 +39,23 @@ from app.monitoring.service import due_schedule
 _WORK = ("running", "pending")
 
 
-def job_of_cell(db: Session, cell_id: int, job_id: int) -> Job | None:
-    return db.scalar(select(Job).where(Job.id == job_id, Job.cell_id == cell_id))
+def _count_of(table: Any, *where: Any) -> Any:
+    return select(func.count()).select_from(table).where(*where).correlate(Job).scalar_subquery()
+
+
+_JOB_COUNTED = select(
+    Job,
+    _count_of(JobTarget, JobTarget.job_id == Job.id).label("n_targets"),
+    _count_of(Reading, Reading.job_id == Job.id).label("n_readings"),
+    _count_of(Reading, Reading.job_id == Job.id, Reading.target_id.is_not(None)).label("n_read"),
+).where(Job.id == bindparam("job_id"), Job.cell_id == bindparam("cell_id"))
+CountedJob = Row[Job, int, int, int]
+
+
+def job_counted(db: Session, cell_id: int, job_id: int) -> CountedJob | None:
+    """The cell's job with the number of its targets, of its readings, and of its readings
+    of a target (a target has one at most), in one query; None if the cell has no such job."""
+    return db.execute(_JOB_COUNTED, {"cell_id": cell_id, "job_id": job_id}).first()
 
 
 _OFFER = (
@@ -202,20 +217,5 @@ def batch(db: Session, cell_id: int, key: str) -> IngestBatch | None:
     return db.scalar(
         select(IngestBatch).where(
             IngestBatch.cell_id == cell_id, IngestBatch.idempotency_key == key
-        )
-    )
-
-
-def n_readings(db: Session, job_id: int) -> int:
-    return db.scalar(select(func.count()).where(Reading.job_id == job_id)) or 0
-
-
-def read_target_ids(db: Session, job_id: int) -> set[int]:
-    """The targets of a job that have their reading."""
-    return set(
-        db.scalars(
-            select(Reading.target_id).where(
-                Reading.job_id == job_id, Reading.target_id.is_not(None)
-            )
         )
     )

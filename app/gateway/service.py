@@ -21,7 +21,6 @@ from app.clock import measured_at_problem, wall_now
 from app.errors import ProblemError, not_found
 from app.gateway import repository
 from app.gateway.schemas import CellStatus, IngestOut, JobOffer, ReadingIn, Target
-from app.jobs.service import targets as job_targets
 from app.models import Cell, IngestBatch, Job, utcnow
 from app.models.jobs import GATEWAY_STATES, JobState
 from app.models.robots import RobotState
@@ -102,13 +101,6 @@ def offer(db: Session, cell_id: int, heartbeat_timeout_s: float) -> JobOffer | N
             for t in targets
         ],
     )
-
-
-def own_job(db: Session, cell: CellId, job_id: int) -> Job:
-    job = repository.job_of_cell(db, cell.id, job_id)
-    if job is None:
-        raise not_found(f"job {job_id} of this cell", "path.job_id")
-    return job
 
 
 def _digest(readings: list[ReadingIn]) -> str:
@@ -268,15 +260,24 @@ def _store(
     return [by_target[r.target_id] for r in readings]
 
 
-def complete(db: Session, cell: CellId, job_id: int) -> Job:
+def _own_counted(db: Session, cell: CellId, job_id: int) -> repository.CountedJob:
+    row = repository.job_counted(db, cell.id, job_id)
+    if row is None:
+        raise not_found(f"job {job_id} of this cell", "path.job_id")
+    return row
+
+
+def complete(db: Session, cell: CellId, job_id: int) -> tuple[Job, int]:
     """Every target must have its reading. What follows (a check's evaluation, a
-    recalibration's next step) is app.reactions.job_completed, called by the route."""
-    job = own_job(db, cell, job_id)
+    recalibration's next step) is app.reactions.job_completed, called by the route. The job
+    and its readings' count (the answer's ``n_readings``): one SELECT, and the UPDATE."""
+    row = _own_counted(db, cell, job_id)
+    job = row.Job
     if job.state == JobState.COMPLETED:
-        return job  # a retried complete
+        return job, row.n_readings  # a retried complete
     if job.state != JobState.RUNNING:
         raise ProblemError(409, f"the job is {job.state}, not running", field="path.job_id")
-    missing = len(job_targets(db, job.id)) - len(repository.read_target_ids(db, job.id))
+    missing = row.n_targets - row.n_read
     if missing > 0:
         raise ProblemError(
             409,
@@ -285,19 +286,21 @@ def complete(db: Session, cell: CellId, job_id: int) -> Job:
         )
     job.state, job.finished_at = JobState.COMPLETED, utcnow()
     db.flush()
-    return job
+    return job, row.n_readings
 
 
-def fail(db: Session, cell: CellId, job_id: int, reason: str) -> Job:
-    """The gateway gave up on the job (app.reactions.job_failed follows, from the route)."""
-    job = own_job(db, cell, job_id)
+def fail(db: Session, cell: CellId, job_id: int, reason: str) -> tuple[Job, int]:
+    """The gateway gave up on the job (app.reactions.job_failed follows, from the route);
+    the job and its readings' count."""
+    row = _own_counted(db, cell, job_id)
+    job = row.Job
     if job.state == JobState.FAILED:
-        return job
+        return job, row.n_readings
     if job.state not in GATEWAY_STATES:
         raise ProblemError(409, f"the job is {job.state} already", field="path.job_id")
     job.state, job.finished_at, job.failure_reason = JobState.FAILED, utcnow(), reason
     db.flush()
-    return job
+    return job, row.n_readings
 
 
 def heartbeat(

@@ -459,3 +459,42 @@ def test_gateway_readings_are_five_statements_at_any_batch_size(
         assert again.json() == out | {"replayed": True}
         complete = f"/api/v1/gateway/jobs/{job['id']}/complete"
         assert client.post(complete, headers=world.auth("A")).status_code == 200
+
+
+def test_gateway_complete_and_fail_are_two_statements(
+    client: TestClient, engine: Engine, db: Session, world: World
+) -> None:
+    """The job with its counts of targets, readings and read targets in one SELECT, and its
+    UPDATE (was five: the job, its targets, its read targets, the UPDATE, the readings'
+    COUNT); a retried complete, one. A fail: the same two."""
+    gw = world.auth("A")
+    job = make_job(client, world, n=6)
+    offer = client.get(NEXT_JOB, headers=gw).json()
+    path = f"/api/v1/gateway/jobs/{job['id']}"
+    body = readings_for(offer)
+    assert client.post(
+        f"{path}/readings", json=body[:5], headers=gw | {"Idempotency-Key": "a"}
+    ).is_success
+    log, r = gateway_call(client, engine, world, "POST", f"{path}/complete")
+    assert r.status_code == 409 and "1 target(s) have no reading yet" in r.text, r.text
+    assert_statements(log, 1)
+    assert client.post(
+        f"{path}/readings", json=body[5:], headers=gw | {"Idempotency-Key": "b"}
+    ).is_success
+    log, r = gateway_call(client, engine, world, "POST", f"{path}/complete")
+    assert r.status_code == 200, r.text
+    assert_statements(log, 2)
+    assert r.json() == {"job_id": job["id"], "state": "completed", "n_readings": 6}
+    log, again = gateway_call(client, engine, world, "POST", f"{path}/complete")
+    assert again.json() == r.json()
+    assert_statements(log, 1)
+    other = make_job(client, world, n=2)
+    assert client.get(NEXT_JOB, headers=gw).json()["job_id"] == other["id"]
+    log, r = gateway_call(client, engine, world, "POST", f"/api/v1/gateway/jobs/{other['id']}/fail",
+                          json={"reason": "rod dropped"})  # fmt: skip
+    assert r.status_code == 200, r.text
+    assert_statements(log, 2)
+    assert r.json() == {"job_id": other["id"], "state": "failed", "n_readings": 0}
+    db.expire_all()
+    failed = db.get(Job, other["id"])
+    assert failed is not None and failed.failure_reason == "rod dropped" and failed.finished_at
