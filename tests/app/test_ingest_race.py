@@ -1,7 +1,8 @@
 """Two posts of the same batch racing inside the database, made deterministic: the first has
 stored the batch but not committed when the second arrives. The second must wait, then answer
-the first's result and store nothing (PostgreSQL: it blocks on the unique index and takes the
-IntegrityError path; SQLite: it blocks at BEGIN IMMEDIATE and finds the batch)."""
+the first's result and store nothing (PostgreSQL: it blocks on the unique index, its
+INSERT ... ON CONFLICT DO NOTHING inserts nothing, and it reads the first's answer; SQLite: it
+blocks at BEGIN IMMEDIATE and finds the batch)."""
 
 from __future__ import annotations
 

@@ -182,4 +182,4 @@ def test_the_walk_from_propose_to_active_is_the_documented_one(
         "ran, not documented": sorted(domain - set(documented)),
         "documented, not run": sorted(set(documented) - domain),
     }
-    assert len(documented) == len(set(documented)) == 16  # the count the doc states
+    assert len(documented) == len(set(documented)) == 15  # the count the doc states
