@@ -7,14 +7,11 @@ become savepoint releases), so tests see an empty database and leave nothing beh
 
 from __future__ import annotations
 
-import tempfile
 from collections.abc import Iterator
-from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any
 
 import pytest
 from appdbs import BACKENDS, drop_database, new_database
+from appworld import FIXTURE_MM, World, test_settings
 from fastapi.testclient import TestClient
 from sqlalchemy import Connection, Engine
 from sqlalchemy.orm import Session, sessionmaker
@@ -23,17 +20,7 @@ from app.auth import service as auth
 from app.db import Database, make_engine
 from app.main import create_app
 from app.migrate import upgrade
-from app.models import Cell, Fixture, Robot, Rod, User
-from app.settings import Settings
-
-TX90_LIMITS_OK_JOINTS = [0.0, 10.0, 80.0, 0.0, 30.0, 0.0]
-FIXTURE_MM = [
-    [0.0, 0.0, 0.0],
-    [164.796, -1.234, -0.295],
-    [82.1, 142.3, 0.4],
-    [-82.4, 142.0, -0.2],
-    [-164.9, 0.8, 0.1],
-]
+from app.models import Cell, Fixture, Rod
 
 
 @pytest.fixture(scope="session", params=BACKENDS)
@@ -73,22 +60,6 @@ def db(connection: Connection) -> Iterator[Session]:
     session.close()
 
 
-def test_settings(database_url: str, **extra: Any) -> Settings:
-    """In-process apps: no consumer (the worker's own connections would not see the test's
-    uncommitted transaction); the queue file lives in a temporary data folder."""
-    extra.setdefault("worker", "external")
-    extra.setdefault("data_dir", Path(tempfile.mkdtemp(prefix="multical-test-")))
-    return Settings(
-        environment="test",
-        secret_key="test-secret-0123456789abcdef",
-        database_url=database_url,
-        **extra,
-    )
-
-
-test_settings.__test__ = False  # type: ignore[attr-defined]
-
-
 @pytest.fixture
 def client(database_url: str, connection: Connection, engine: Engine) -> Iterator[TestClient]:
     database = Database(engine)
@@ -99,22 +70,6 @@ def client(database_url: str, connection: Connection, engine: Engine) -> Iterato
     app = create_app(test_settings(database_url), database)
     with TestClient(app) as c:
         yield c
-
-
-@dataclass
-class World:
-    """Three operators (one per role, each with an API token) and two cells A and B, each
-    with a TX90, a rod, a fixture and a gateway token."""
-
-    users: dict[str, User] = field(default_factory=dict)
-    tokens: dict[str, str] = field(default_factory=dict)
-    cells: dict[str, Cell] = field(default_factory=dict)
-    robots: dict[str, Robot] = field(default_factory=dict)
-    gateway: dict[str, str] = field(default_factory=dict)
-
-    def auth(self, who: str) -> dict[str, str]:
-        token = self.tokens.get(who) or self.gateway[who]
-        return {"Authorization": f"Bearer {token}"}
 
 
 @pytest.fixture

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
-from conftest import FIXTURE_MM
+from appworld import FIXTURE_MM
 from liveserver import free_port, service_env
 
 from app.db import Database, make_engine, unit_of_work

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 from apphelp import assert_problem
-from conftest import World
+from appworld import World
 from fastapi.testclient import TestClient
 
 from app.auth import passwords

@@ -8,7 +8,7 @@ import datetime as dt
 
 import pytest
 from apphelp import assert_problem
-from conftest import World
+from appworld import World
 from fastapi.testclient import TestClient
 from sqlalchemy.orm import Session
 

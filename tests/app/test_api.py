@@ -7,7 +7,7 @@ from typing import Any
 
 import pytest
 from apphelp import assert_problem
-from conftest import FIXTURE_MM, World
+from appworld import FIXTURE_MM, World
 from fastapi.testclient import TestClient
 from sqlalchemy import select
 from sqlalchemy.orm import Session

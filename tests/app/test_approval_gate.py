@@ -19,7 +19,7 @@ from typing import Any
 import pytest
 from appdbs import BACKENDS, drop_database, new_database
 from apphelp import assert_problem
-from conftest import World
+from appworld import World
 from fastapi.testclient import TestClient
 from sqlalchemy import func, select, text
 from sqlalchemy.orm import Session

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from apphelp import assert_problem
-from conftest import World
+from appworld import World
 from fastapi.testclient import TestClient
 from sqlalchemy import select
 from sqlalchemy.orm import Session

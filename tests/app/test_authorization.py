@@ -8,7 +8,7 @@ from collections.abc import Callable
 from typing import Any
 
 from apphelp import make_job
-from conftest import World
+from appworld import World
 from fastapi.routing import APIRoute, iter_route_contexts
 from fastapi.testclient import TestClient
 

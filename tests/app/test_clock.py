@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 from apphelp import assert_problem
-from conftest import World, test_settings
+from appworld import World, test_settings
 from fastapi.testclient import TestClient
 from sqlalchemy import Connection, Engine, select
 from sqlalchemy.orm import Session, sessionmaker

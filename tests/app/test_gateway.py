@@ -7,7 +7,7 @@ from typing import Any
 
 import pytest
 from apphelp import assert_problem, make_job, readings_for
-from conftest import FIXTURE_MM, World
+from appworld import FIXTURE_MM, World
 from fastapi.testclient import TestClient
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session

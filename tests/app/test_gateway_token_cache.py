@@ -9,7 +9,7 @@ import time
 from typing import Any
 
 from apphelp import assert_problem, make_job, readings_for
-from conftest import World
+from appworld import World
 from fastapi.testclient import TestClient
 from sqlalchemy import select
 from sqlalchemy.orm import Session

@@ -12,7 +12,7 @@ from typing import Any
 
 import pytest
 from appdbs import BACKENDS, drop_database, new_database
-from conftest import FIXTURE_MM
+from appworld import FIXTURE_MM
 from sqlalchemy import event, func, select
 
 from app.db import Database, make_engine, unit_of_work

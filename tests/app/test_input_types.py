@@ -10,7 +10,7 @@ from typing import Any
 
 import pytest
 from apphelp import assert_problem, make_job, readings_for
-from conftest import World
+from appworld import World
 from fastapi.testclient import TestClient
 from pydantic import BaseModel, ValidationError
 from sqlalchemy import func, select

@@ -11,7 +11,7 @@ from typing import Any
 import httpx
 import pytest
 from appdbs import drop_database, new_database
-from conftest import FIXTURE_MM
+from appworld import FIXTURE_MM
 from liveserver import LiveServer, multical
 
 

@@ -15,7 +15,7 @@ from typing import Any
 
 import pytest
 from apphelp import make_job, readings_for
-from conftest import TX90_LIMITS_OK_JOINTS, World
+from appworld import TX90_LIMITS_OK_JOINTS, World
 from fastapi.testclient import TestClient
 from sqlalchemy import Engine, event, func, select
 from sqlalchemy.orm import Session

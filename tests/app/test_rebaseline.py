@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest import World, test_settings
+from appworld import World, test_settings
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 from apphelp import assert_problem
-from conftest import World
+from appworld import World
 from fastapi.testclient import TestClient
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session

@@ -13,7 +13,7 @@ from typing import Any
 import httpx
 import pytest
 from apphelp import assert_problem
-from conftest import World, test_settings
+from appworld import World, test_settings
 from fastapi.testclient import TestClient
 from limits.storage import MemoryStorage
 from livehelp import Server, arrange, reading, running_job

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import pytest
 from apphelp import assert_problem
-from conftest import World
+from appworld import World
 from fastapi.testclient import TestClient
 from sqlalchemy.orm import Session
 
