@@ -8,11 +8,14 @@ lock, a session slot), and then does its whole unit of work in **one** worker th
 (:func:`_unit`): the session, the service call, commit. Before, a sync session dependency,
 the principal's dependencies and a sync endpoint took 3-4 thread hops and FastAPI's
 dependency solving per request, and every request stamped its token's last use (an UPDATE).
-Status and heartbeat are Core statements on the cell (one SELECT with the pending-work
-EXISTS; the heartbeat's one UPDATE before it), and ``status`` is a read (no SQLite write
-lock). Answers are serialised once, by their own model (``_json``): the routes return a
-``Response``, so FastAPI does not validate them again against ``response_model`` (kept for
-the OpenAPI document). Bodies are parsed in the unit, after the credentials are checked.
+Each route's statements are few and fixed (``app.gateway.repository``; counted in
+tests/app/test_query_counts.py): status one SELECT with the pending-work EXISTS, and a read
+(no SQLite write lock); heartbeat one UPDATE ... RETURNING that row; next-job one SELECT of
+the cell's state, its job and whether a check is due (and, handing out, the UPDATE and the
+open targets); readings five. Answers are serialised once, by their own model (``_json``):
+the routes return a ``Response``, so FastAPI does not validate them again against
+``response_model`` (kept for the OpenAPI document). Bodies are parsed in the unit, after
+the credentials are checked.
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ from app.auth.gateway_cache import GatewayCaller
 from app.db import Database
 from app.deps import GatewayCell
 from app.errors import ProblemError
-from app.gateway import repository, service
+from app.gateway import service
 from app.gateway.schemas import (
     CellStatus,
     FailIn,
@@ -244,9 +247,8 @@ async def complete(job_id: Id, request: Request, caller: GatewayCell) -> Respons
     queue: Queue = request.app.state.queue
 
     def work(db: Session, me: Caller) -> Response:
-        job = service.complete(db, me, job_id)
+        job, n = service.complete(db, me, job_id)
         reactions.job_completed(db, queue, job)  # idempotent: a retried complete reacts again
-        n = repository.n_readings(db, job.id)
         return _json(JobState(job_id=job.id, state=job.state, n_readings=n))
 
     return await _gateway(request, caller, work)
@@ -255,9 +257,8 @@ async def complete(job_id: Id, request: Request, caller: GatewayCell) -> Respons
 @router.post("/jobs/{job_id}/fail", response_model=JobState)
 async def fail(job_id: Id, body: FailIn, request: Request, caller: GatewayCell) -> Response:
     def work(db: Session, me: Caller) -> Response:
-        job = service.fail(db, me, job_id, body.reason)
+        job, n = service.fail(db, me, job_id, body.reason)
         reactions.job_failed(db, job, body.reason)
-        n = repository.n_readings(db, job.id)
         return _json(JobState(job_id=job.id, state=job.state, n_readings=n))
 
     return await _gateway(request, caller, work)
