@@ -73,17 +73,14 @@ def simulated(tmp: Path, seed: int, per_position: int) -> tuple[dict[str, Any], 
     return json.loads(s.read_text()), json.loads(r.read_text())
 
 
+def create_user(live: LiveServer, username: str, password: str, role: str) -> None:
+    """A user made by the admin CLI (the password on stdin, as a person would type it)."""
+    multical(live.env, "admin", "create-user", username, "--role", role, "--password-stdin",
+             stdin=password + "\n")  # fmt: skip
+
+
 def arrange(live: LiveServer) -> Fleet:
-    multical(
-        live.env,
-        "admin",
-        "create-user",
-        ADMIN,
-        "--role",
-        "admin",
-        "--password-stdin",
-        stdin=PASSWORD + "\n",
-    )
+    create_user(live, ADMIN, PASSWORD, "admin")
     token = multical(live.env, "admin", "create-token", "--user", ADMIN).split()[-1]
     fleet = Fleet(live.url, token)
     tmp = live.log.parent

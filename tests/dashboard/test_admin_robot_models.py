@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from dashhelp import Fleet, login
+from dashhelp import Fleet, create_user, login
 from liveserver import LiveServer, multical
 
 from multical.robots.files import robot_to_dict
@@ -127,16 +127,7 @@ def test_an_admin_stores_a_urdf_as_a_model_and_makes_a_robot_from_it(
 def test_an_operator_gets_no_plant_page_nor_its_model_form(
     page: Any, live: LiveServer, fleet: Fleet
 ) -> None:
-    multical(
-        live.env,
-        "admin",
-        "create-user",
-        OPERATOR,
-        "--role",
-        "operator",
-        "--password-stdin",
-        stdin=OPERATOR_PASSWORD + "\n",
-    )
+    create_user(live, OPERATOR, OPERATOR_PASSWORD, "operator")
     login(page, OPERATOR, OPERATOR_PASSWORD, next_path="/admin/plant")
     assert page.locator("h1").inner_text() == "Admins only"
     assert page.locator("form[data-api='POST /api/v1/robot-models']").count() == 0

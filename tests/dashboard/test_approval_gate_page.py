@@ -18,9 +18,9 @@ from typing import Any
 
 import httpx
 import pytest
-from dashhelp import Fleet, login
+from dashhelp import Fleet, create_user, login
 from gatewayhelp import Gateway
-from liveserver import LiveServer, multical
+from liveserver import LiveServer
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]  # one recalibration: ~2 min on two cores
 
@@ -47,16 +47,7 @@ def _wait(c: httpx.Client, recal_id: int, done: Any, deadline_s: float = 300) ->
 
 @pytest.fixture(scope="module")
 def failed_candidate(live: LiveServer, fleet: Fleet) -> Iterator[dict[str, Any]]:
-    multical(
-        live.env,
-        "admin",
-        "create-user",
-        OPERATOR,
-        "--role",
-        "operator",
-        "--password-stdin",
-        stdin=OPERATOR_PASSWORD + "\n",
-    )
+    create_user(live, OPERATOR, OPERATOR_PASSWORD, "operator")
     rid, cid = fleet.robots["cell-1"], fleet.cells["cell-1"]
     with fleet.client() as c:
         warning_mm = _ok(c.get(f"/api/v1/robots/{rid}"))["warning_level_mm"]
