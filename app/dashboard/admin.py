@@ -17,6 +17,7 @@ from app.dashboard.context import PageUser
 from app.dashboard.render import templates
 from app.deps import SessionDep
 from app.models import Cell, Fixture, Robot, RobotModel, Rod, Schedule
+from app.robots.schemas import RobotCreate
 from multical.robots.presets import PRESETS
 
 router = APIRouter()
@@ -57,6 +58,7 @@ def plant(db: Session) -> dict[str, Any]:
         "fixtures": fixtures,
         "schedules": schedules,
         "models": sorted(PRESETS),
+        "default_model": RobotCreate.model_fields["model"].default,  # the API's default
         "robot_models": listed,
         "model_of": {m["id"]: m for m in listed},
     }

@@ -289,6 +289,7 @@ def test_an_admin_manages_the_plant_over_the_api(page: Any, fleet: Fleet) -> Non
         fixtures = c.get("/api/v1/fixtures", params={"cell_id": cell["id"]}).json()["items"]
     assert (robot["name"], robot["warning_level_mm"], robot["alarm_level_mm"]) == (
         "tx90-admin", 0.2, 0.4)  # fmt: skip
+    assert robot["model"] == "staubli_tx90"  # the form preselects the API's default model
     assert [r["l2_mm"] for r in rods] == [350.0]
     assert len(fixtures) == 1 and fixtures[0]["positions_mm"][1] == [164.796, -1.234, -0.295]
     submit(card().get_by_role("button", name="Delete cell"))
