@@ -41,13 +41,19 @@ def link_constant(row: Array) -> Array:
 
 
 def rpy_from_R(R: Array) -> Array:
-    """URDF roll, pitch, yaw (rad) of a rotation: ``R = Rz(yaw) Ry(pitch) Rx(roll)``."""
-    pitch = float(np.arctan2(-R[2, 0], np.hypot(R[0, 0], R[1, 0])))
-    if np.hypot(R[0, 0], R[1, 0]) < 1e-12:  # gimbal lock: put the whole turn in roll
-        return np.array([float(np.arctan2(-R[1, 2], R[1, 1])), pitch, 0.0])
-    return np.array(
-        [float(np.arctan2(R[2, 1], R[2, 2])), pitch, float(np.arctan2(R[1, 0], R[0, 0]))]
-    )
+    """URDF roll, pitch, yaw (rad) of a rotation: ``R = Rz(yaw) Ry(pitch) Rx(roll)``.
+
+    Yaw first, then roll and pitch from ``Rz(-yaw) R = Ry(pitch) Rx(roll)``, whose second row is
+    ``(0, cos roll, -sin roll)`` whatever the pitch: the rotation is rebuilt to round-off also
+    near gimbal lock, where roll and yaw taken each from two entries of size cos(pitch) lose
+    eps / cos(pitch) (1.5e-6 rad at cos(pitch) ~ 1e-10: a generated URDF chain's round trip).
+    """
+    yaw = float(np.arctan2(R[1, 0], R[0, 0]))
+    c, s = np.cos(yaw), np.sin(yaw)
+    row0, row1 = c * R[0] + s * R[1], c * R[1] - s * R[0]  # rows 0 and 1 of Rz(-yaw) R
+    roll = float(np.arctan2(-row1[2], row1[1]))
+    pitch = float(np.arctan2(-R[2, 0], row0[0]))
+    return np.array([roll, pitch, yaw])
 
 
 def _fmt(v: float) -> str:

@@ -84,6 +84,18 @@ def test_rpy_round_trip_including_gimbal_lock() -> None:
         assert np.allclose(from_rpy_rad(rpy_from_R(R)), R, atol=1e-12)
 
 
+@pytest.mark.parametrize("off_lock", [1e-3, 1e-6, 1e-8, 1e-10, 1e-12, 1e-14])
+@pytest.mark.parametrize("side", [1.0, -1.0])
+def test_rpy_rebuilds_the_rotation_near_gimbal_lock(off_lock: float, side: float) -> None:
+    """cos(pitch) of 1e-10 lost 1.5e-6 rad when roll and yaw were each taken from two entries
+    of that size (a generated URDF chain's export -> import round trip)."""
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        roll, yaw = rng.uniform(-np.pi, np.pi, 2)
+        R = from_rpy_rad([roll, side * (np.pi / 2 - off_lock), yaw])
+        assert np.abs(from_rpy_rad(rpy_from_R(R)) - R).max() < 1e-14
+
+
 def test_parameter_set_reproduces_the_model(result: multical.CalibrationResult) -> None:
     doc = parameter_set(result)
     assert doc["format"] == "multical.parameters/1"
