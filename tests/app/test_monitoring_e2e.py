@@ -119,7 +119,13 @@ def test_drift_alarm_recalibration_and_bump(plant: Plant) -> None:
             active = ok(op.get(f"/api/v1/robots/{h.robot_id}/parameter-versions"))["items"]
             rows = next(x for x in active if x["status"] == "active")["mdh"]
             t_val = h.jobs[first[h.name]["validation"]["job_id"]]
-            assert h.vc.accuracy_mm(rows, t_s=t_val).max_mm < tol_mm
+            # the robot drifted from its first measurement to the validation for as long as the
+            # machine took (simulated time runs while the service plans and solves): the bound
+            # grows by that drift, measured on the truth, not by the machine's speed
+            t_first = min(h.jobs.values())
+            during = h.vc.accuracy_mm(h.vc.physics.truth_rows(t_first), t_s=t_val).max_mm
+            assert h.vc.accuracy_mm(rows, t_s=t_val).max_mm < max(tol_mm, 0.05 + during), (
+                h.name, t_first, t_val, during)  # fmt: skip
 
         # -- the drifting robot: warning, then alarm, at the checks the truth says -----------
         alarm = wait_for(
