@@ -5,19 +5,23 @@ Rows keep the interchange units (mm, degrees); the library works in mm and radia
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from dataclasses import replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from sqlalchemy.orm import object_session
 
 from app.errors import ProblemError
 from app.models import Fixture, ParameterVersion, Robot, RobotModel, Rod
-
-if TYPE_CHECKING:
-    from multical.monitoring.check import CheckModel
-    from multical.planning.collision import Cell as PlanningCell
-    from multical.robots.model import Robot as LibraryRobot
-    from multical.robots.rod import Rod as LibraryRod
+from multical.identify.result import load_result
+from multical.kinematics.mdh import mdh_from_rows
+from multical.monitoring.check import CheckModel
+from multical.planning.collision import Cell as PlanningCell
+from multical.planning.plan import fixture_pose
+from multical.robots.files import robot_from_dict
+from multical.robots.model import Robot as LibraryRobot
+from multical.robots.rod import Rod as LibraryRod
 
 Array = NDArray[np.float64]
 
@@ -26,13 +30,6 @@ def library_robot(robot: Robot, mdh_rows: list[dict[str, Any]] | None = None) ->
     """The robot's flange model (nominal, or ``mdh_rows`` e.g. a calibrated version's), with
     its stored model's speeds, reach, collision radii and fixed frames when it has one; the
     rows and joint limits are always the robot's own."""
-    from dataclasses import replace
-
-    from sqlalchemy.orm import object_session
-
-    from multical.kinematics.mdh import mdh_from_rows
-    from multical.robots.files import robot_from_dict
-    from multical.robots.model import Robot as LibraryRobot
 
     rows = mdh_rows or robot.nominal_mdh
     limits = np.asarray(robot.joint_limits_deg, float)
@@ -51,7 +48,6 @@ def library_robot(robot: Robot, mdh_rows: list[dict[str, Any]] | None = None) ->
 
 
 def library_rod(rod: Rod) -> LibraryRod:
-    from multical.robots.rod import Rod as LibraryRod
 
     return LibraryRod(rod.l1_mm, rod.l2_mm, rod.gamma_deg)
 
@@ -64,7 +60,6 @@ def fixture_T_base_W(fixture: Fixture) -> Array | None:
     """The installed pose (``base_origin_mm``, ``base_yaw_deg``), if the operator gave it."""
     if fixture.base_origin_mm is None:
         return None
-    from multical.planning.plan import fixture_pose
 
     return fixture_pose(np.asarray(fixture.base_origin_mm, float), float(fixture.base_yaw_deg or 0))
 
@@ -85,14 +80,11 @@ def best_T_base_W(fixture: Fixture, active: ParameterVersion | None) -> Array:
 
 
 def planning_cell(fixture: Fixture, T_base_W: Array) -> PlanningCell:
-    from multical.planning.collision import Cell as PlanningCell
 
     return PlanningCell(T_base_W, np.asarray(fixture.positions_mm, dtype=float))
 
 
 def check_model(version: ParameterVersion) -> CheckModel:
     """The calibrated TCP model and device pose of a version (drift parameters: defaults)."""
-    from multical.identify.result import load_result
-    from multical.monitoring.check import CheckModel
 
     return CheckModel.from_result(load_result(version.result))

@@ -26,11 +26,14 @@ from app.robots import gate, schemas
 from app.schemas import require_finite
 from multical.identify.result import load_result
 from multical.measurement.errors import InputError
+from multical.planning.ik6r import structure
 from multical.robots import PRESETS, preset
 from multical.robots.errors import RobotError
 from multical.robots.files import robot_from_dict, robot_to_dict
 from multical.robots.model import Robot as LibraryRobot
 from multical.robots.presets import ALIASES
+from multical.robots.rod import Rod as LibraryRod
+from multical.robots.urdf_import import robot_from_urdf
 
 MDH_KEYS = ("theta_deg", "d_mm", "a_mm", "alpha_deg", "beta_deg")
 
@@ -87,8 +90,6 @@ def robot_out(db: Session, robot: Robot) -> schemas.RobotOut:
 
 def _planable(robot: LibraryRobot, field: str) -> None:
     """The service plans, checks and recalibrates 6R arms with the industrial structure."""
-    from multical.planning.ik6r import structure
-    from multical.robots.rod import Rod as LibraryRod
 
     if robot.n_joints != 6:
         raise ProblemError(
@@ -152,8 +153,6 @@ def create_robot_model(db: Session, body: schemas.RobotModelCreate) -> RobotMode
         elif body.robot_file is not None:
             robot = robot_from_dict(body.robot_file)
         else:
-            from multical.robots.urdf_import import robot_from_urdf
-
             text = body.urdf
             robot = robot_from_urdf(
                 text or "", body.base_link, body.flange_link, source=f"URDF upload {body.name!r}"

@@ -12,6 +12,8 @@ from app.models import Cell, MeasurementSession, Reading, User
 from app.robots import service as robots
 from app.schemas import require_finite
 from app.sessions.schemas import SessionUpload
+from multical.measurement.errors import InputError
+from multical.measurement.session import session_from_dict
 
 FORMAT = "multical.session/1"
 
@@ -63,8 +65,6 @@ def new_gateway_session(
 
 
 def upload(db: Session, body: SessionUpload, actor: User) -> MeasurementSession:
-    from multical.measurement.errors import InputError
-    from multical.measurement.session import session_from_dict
 
     cell = robots.get_cell(db, body.cell_id, "body.cell_id")
     require_finite(body.session, "body.session")

@@ -22,6 +22,8 @@ from viser import transforms as vtf
 from app.viewer import labels
 from app.viewer.data import SceneData
 from multical.kinematics.mdh import fk_frames
+from multical.planning.collision import Cell as PlanningCell
+from multical.planning.collision import body_layout, robot_capsules
 
 M_PER_MM = 1e-3
 COLOR_MEASURED = (30, 110, 230)
@@ -158,8 +160,6 @@ def robot(scene: Any, reg: Registry, data: SceneData, index: int) -> None:
     table with the collision model's radius (``multical.planning.collision.body_layout``:
     a UR shows its wrist offsets, a KUKA its shoulder and elbow offsets), a sphere at every
     joint, the rod and the ball."""
-    from multical.planning.collision import Cell as PlanningCell
-    from multical.planning.collision import body_layout, robot_capsules
 
     reg.drop_prefix("/robot")
     n = data.tcp_mdh.shape[0]
