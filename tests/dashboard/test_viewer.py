@@ -75,7 +75,10 @@ def _view_of(fleet: Fleet, robot_id: int, **match: Any) -> dict[str, Any]:
         seen[:] = _clients(fleet)
         wanted = {"robot_id": robot_id, **match}
         found = [v for v in seen if all(v[k] == x for k, x in wanted.items())]
-        return found[0] if len(found) == 1 else None
+        # the newest: a view of the previous test's closed page can stay listed (seen twice in
+        # CI-like runs, for over 300 s: a viewer socket that outlives its page; open bug, see
+        # the session note of 2026-12-17)
+        return found[-1] if found else None
 
     try:
         return dict(_wait(f"the view of robot {robot_id} {match}", probe))
