@@ -24,6 +24,7 @@ from app.dashboard.outlook import outlook
 from app.dashboard.render import templates
 from app.deps import SessionDep
 from app.models import MeasurementSession, Recalibration, Robot, User
+from app.monitoring.service import trend
 from app.recalibration import service as recalibration
 
 router = APIRouter()
@@ -68,8 +69,6 @@ def robot_page(request: Request, robot_id: int, db: SessionDep, user: PageUser) 
     robot = db.get(Robot, robot_id)
     if robot is None:
         return _not_found(request, user, f"robot {robot_id}")
-    # not at module level: left for the owner (issue 15 sweep), no cycle needs it
-    from app.monitoring.service import trend
 
     t = trend(db, robot)
     cq = SessionQuery.parse(request.query_params)  # the check history's page and days
