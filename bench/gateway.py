@@ -24,6 +24,13 @@ per-round ratios today / ours.
     .venv/bin/python bench/gateway.py                       # SQLite, today = 25326de
     .venv/bin/python bench/gateway.py --backends sqlite postgresql --rounds 7
     .venv/bin/python bench/gateway.py --baseline 25326de --baseline main
+    .venv/bin/python bench/gateway.py --profile /tmp/gwprof --rounds 20 --cells 64
+
+``--profile DIR``: this tree only, each phase of each round sampled by ``py-spy record
+--rate 200 --format raw`` (attached to the server for that phase alone, so every sample is
+of one route); the samples merged by route into ``DIR/<route>.txt`` (flame-graph input) and
+summarised: where each route's on-CPU samples are, by package of the innermost Python frame
+and by the layers (inclusive) a request goes through.
 """
 
 from __future__ import annotations
@@ -31,6 +38,9 @@ from __future__ import annotations
 import argparse
 import os
 import random
+import re
+import signal
+import shutil
 import statistics
 import subprocess
 import sys
@@ -174,8 +184,49 @@ def reading(target_id: int) -> dict[str, Any]:
     }
 
 
+class Profiler:
+    """``py-spy record`` attached to a server for one phase at a time (``--profile``)."""
+
+    def __init__(self, folder: Path) -> None:
+        self.folder, self.n = folder, 0
+        folder.mkdir(parents=True, exist_ok=True)
+        self.exe = shutil.which("py-spy") or str(Path(sys.executable).parent / "py-spy")
+
+    def start(self, pid: int, route: str) -> subprocess.Popen[bytes]:
+        self.n += 1
+        out = self.folder / "raw" / f"{_slug(route)}-{self.n}.txt"
+        out.parent.mkdir(exist_ok=True)
+        spy = subprocess.Popen(
+            [self.exe, "record", "--rate", "200", "--format", "raw", "--pid", str(pid)]
+            + ["--output", str(out)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+        )
+        assert spy.stdout is not None
+        for line in spy.stdout:  # attached once it says it samples
+            if b"Sampling process" in line:
+                return spy
+        raise RuntimeError(f"py-spy did not start (exit {spy.wait()})")
+
+    @staticmethod
+    def stop(spy: subprocess.Popen[bytes]) -> None:
+        spy.send_signal(signal.SIGINT)
+        if spy.stdout is not None:
+            spy.stdout.read()
+        spy.wait(60)
+
+
+def _slug(route: str) -> str:
+    return re.sub(r"[^a-z0-9]+", "-", route).strip("-")
+
+
 def phase(
-    s: Server, cells: list[str], per_cell: int, call: Callable[[httpx.Client, str], None], n: int
+    s: Server,
+    cells: list[str],
+    per_cell: int,
+    call: Callable[[httpx.Client, str], None],
+    n: int,
+    profile: tuple[Profiler, str] | None = None,
 ) -> float:
     """Run ``call(client, cell)`` ``per_cell`` times for every cell on ``n`` threads (one
     cell per thread at a time); the server's CPU ms per call."""
@@ -188,13 +239,19 @@ def phase(
 
     for cell in cells:
         s.client(cell)  # connections are made outside the timed phase
+    spy = profile[0].start(s.proc.pid, profile[1]) if profile else None
     before = cpu_s(s.proc.pid)
     with ThreadPoolExecutor(n) as pool:
         list(pool.map(work, cells))
-    return (cpu_s(s.proc.pid) - before) * 1000 / (len(cells) * per_cell)
+    ms = (cpu_s(s.proc.pid) - before) * 1000 / (len(cells) * per_cell)
+    if spy is not None:
+        Profiler.stop(spy)
+    return ms
 
 
-def one_round(s: Server, cells: list[str], args: argparse.Namespace) -> dict[str, float]:
+def one_round(
+    s: Server, cells: list[str], args: argparse.Namespace, profiler: Profiler | None = None
+) -> dict[str, float]:
     make_jobs(s, cells)
     offers: dict[str, dict[str, Any]] = {}
 
@@ -223,19 +280,129 @@ def one_round(s: Server, cells: list[str], args: argparse.Namespace) -> dict[str
         _expect(_send(c, "GET", "/api/v1/gateway/status"), 200)
 
     n, k = args.clients, args.per_cell
+    phases = (
+        ("next-job (offer)", 1, offer),
+        ("readings", 1, post),
+        ("complete", 1, complete),
+        ("next-job (204)", k, idle_poll),
+        ("heartbeat", k, heartbeat),
+        ("status", k, status),
+    )
     return {
-        "next-job (offer)": phase(s, cells, 1, offer, n),
-        "readings": phase(s, cells, 1, post, n),
-        "complete": phase(s, cells, 1, complete, n),
-        "next-job (204)": phase(s, cells, k, idle_poll, n),
-        "heartbeat": phase(s, cells, k, heartbeat, n),
-        "status": phase(s, cells, k, status, n),
+        route: phase(s, cells, per, call, n, (profiler, route) if profiler else None)
+        for route, per, call in phases
     }
 
 
 def quantile(xs: list[float], q: float) -> float:
     xs = sorted(xs)
     return xs[min(len(xs) - 1, max(0, round(q * (len(xs) - 1))))]
+
+
+# where a sample's innermost Python frame is (first match wins), and the layers it is inside
+_SELF = (
+    ("driver: execute", r"sqlalchemy/engine/default\.py:\d+\)$", r"^do_execute"),
+    ("sqlalchemy", r"/sqlalchemy/", ""),
+    ("psycopg", r"/psycopg", ""),
+    ("pydantic", r"/pydantic", ""),
+    ("fastapi", r"/fastapi/", ""),
+    ("starlette", r"/starlette/", ""),
+    ("uvicorn/httptools", r"/(uvicorn|httptools)/", ""),
+    ("anyio/threads", r"/(anyio|concurrent/futures|threading\.py|queue\.py)", ""),
+    ("asyncio/uvloop", r"/(asyncio|uvloop)/", ""),
+    ("app.system (middlewares)", r"/app/system/", ""),
+    ("app.gateway", r"/app/gateway/", ""),
+    ("app (other)", r"/app/", ""),
+    ("prometheus", r"/prometheus_client/", ""),
+)
+_LAYERS = (
+    ("SecurityHeaders", r"headers\.py", r"^(__call__|send_with_headers)"),
+    ("MeasureRequests", r"metrics\.py", ""),
+    ("BodyLimit", r"limits\.py", ""),
+    ("starlette routing", r"starlette/routing\.py", ""),
+    ("fastapi solve_dependencies", r"fastapi/dependencies/utils\.py", r"^solve_dependencies"),
+    ("gateway_cell (auth)", r"app/deps\.py", r"^gateway_cell"),
+    ("Database.turn", r"app/db\.py", r"^(turn|_slot|write_turn)"),
+    ("run_in_threadpool", r"starlette/concurrency\.py", r"^run_in_threadpool"),
+    ("_unit (worker thread)", r"app/gateway/endpoints\.py", r"^_unit"),
+    ("session commit", r"sqlalchemy/orm/session\.py", r"^commit"),
+    ("session close", r"sqlalchemy/orm/session\.py", r"^close"),
+    ("Connection.execute", r"sqlalchemy/engine/base\.py", r"^_execute_context"),
+    ("driver execute", r"sqlalchemy/engine/default\.py", r"^do_execute"),
+    ("pool checkout", r"sqlalchemy/pool/base\.py", r"^_checkout"),
+    ("pydantic dump/validate", r"/pydantic/", ""),
+    ("_json (answer)", r"app/gateway/endpoints\.py", r"^_json"),
+)
+
+
+def _matches(frame: str, path_rx: str, func_rx: str) -> bool:
+    return bool(re.search(path_rx, frame)) and (not func_rx or bool(re.match(func_rx, frame)))
+
+
+def summarise_profile(folder: Path) -> None:
+    """Merge the raw samples by route (``DIR/<route>.txt``) and print where they are."""
+    for route in ROUTES:
+        stacks: dict[str, int] = {}
+        for f in sorted((folder / "raw").glob(f"{_slug(route)}-*.txt")):
+            for line in f.read_text().splitlines():
+                stack, _, count = line.rpartition(" ")
+                if stack and count.isdigit():
+                    stacks[stack] = stacks.get(stack, 0) + int(count)
+        (folder / f"{_slug(route)}.txt").write_text(
+            "".join(f"{k} {v}\n" for k, v in sorted(stacks.items()))
+        )
+        total = sum(stacks.values()) or 1
+        own: dict[str, int] = {}
+        layers: dict[str, int] = {}
+        for stack, count in stacks.items():
+            frames = stack.split(";")
+            leaf = frames[-1]
+            name = next((n for n, p, fn in _SELF if _matches(leaf, p, fn)), "other")
+            own[name] = own.get(name, 0) + count
+            for n, p, fn in _LAYERS:
+                if any(_matches(fr, p, fn) for fr in frames):
+                    layers[n] = layers.get(n, 0) + count
+        print(f"\n{route}: {total} samples")
+        print("  innermost frame: " + ", ".join(
+            f"{n} {100 * c / total:.0f}%" for n, c in sorted(own.items(), key=lambda x: -x[1])
+        ))
+        print("  inside: " + ", ".join(
+            f"{n} {100 * layers.get(n, 0) / total:.0f}%" for n, _, _ in _LAYERS
+        ))
+
+
+def profile(args: argparse.Namespace) -> None:
+    """``--profile``: this tree on each backend, every phase under py-spy."""
+    from appdbs import drop_database, new_database
+    from livehelp import arrange
+
+    from app.migrate import upgrade
+
+    for backend in args.backends:
+        folder = Path(args.profile) / backend
+        shutil.rmtree(folder, ignore_errors=True)
+        profiler = Profiler(folder)
+        cell_names = tuple(f"c{i}" for i in range(args.cells))
+        tmp = Path(tempfile.mkdtemp(prefix=f"multical-gwprof-{backend}-"))
+        url = new_database(backend, tmp)
+        upgrade(url)
+        s = Server("ours", ROOT, url, tmp)
+        s.world = arrange(url, cell_names)
+        s.start()
+        try:
+            one_round(s, list(cell_names), args)  # warm-up, unsampled
+            per: dict[str, list[float]] = {r: [] for r in ROUTES}
+            for i in range(args.rounds):
+                for route, ms in one_round(s, list(cell_names), args, profiler).items():
+                    per[route].append(ms)
+                print(f"  {backend} round {i + 1}/{args.rounds}", file=sys.stderr, flush=True)
+        finally:
+            s.stop()
+            drop_database(url)
+        print(f"\n{backend} (sampled, so slower): " + ", ".join(
+            f"{r} {statistics.median(v):.2f} ms" for r, v in per.items()
+        ))
+        summarise_profile(folder)
 
 
 def run_backend(backend: str, trees: dict[str, Path], args: argparse.Namespace) -> None:
@@ -303,7 +470,11 @@ def main() -> int:
     parser.add_argument("--clients", type=int, default=4)
     parser.add_argument("--per-cell", type=int, default=10)
     parser.add_argument("--rounds", type=int, default=7)
+    parser.add_argument("--profile", metavar="DIR", help="this tree under py-spy (docstring)")
     args = parser.parse_args()
+    if args.profile:
+        profile(args)
+        return 0
     trees: dict[str, Path] = {}
     for commit in args.baseline or [BASELINE_COMMIT]:
         trees[f"today ({commit[:7]})"] = tree_of(commit)

@@ -20,8 +20,11 @@ the credentials are checked.
 
 from __future__ import annotations
 
+import asyncio
 import json
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from contextvars import copy_context
 from dataclasses import dataclass
 from typing import Annotated, Any, TypeVar
 
@@ -29,7 +32,6 @@ from fastapi import APIRouter, Header, Request, Response, status
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, TypeAdapter, ValidationError
 from sqlalchemy.orm import Session
-from starlette.concurrency import run_in_threadpool
 
 from app import reactions
 from app.auth.gateway_cache import GatewayCaller
@@ -161,6 +163,32 @@ def _unit(database: Database, write: bool, cell_id: int, work: Callable[[Session
     return out
 
 
+# The gateway's worker threads (as many as anyio's default pool); the session slots bound how
+# many units run at once (``Database.turn``). Threads start when first needed.
+_THREADS = ThreadPoolExecutor(max_workers=40, thread_name_prefix="gateway")
+
+
+async def in_thread(fn: Callable[..., T], *args: Any) -> T:
+    """``fn(*args)`` in a worker thread (in a copy of the context), as Starlette's
+    ``run_in_threadpool`` does, with less on the way: anyio's hop takes a capacity limiter
+    with a checkpoint (one more pass of the event loop) and a cancel scope, ~10 % of a status
+    request's CPU in the profile (docs/benchmarks.md). As there, a caller that is cancelled
+    waits for ``fn`` to finish before it lets go (its database turn outlives the unit); a unit
+    not started yet is not started."""
+    done = _THREADS.submit(copy_context().run, fn, *args)
+    try:
+        return await asyncio.wrap_future(done)
+    except asyncio.CancelledError:
+        while not done.done():  # running: wait it out, however often we are cancelled
+            try:
+                await asyncio.wrap_future(done)
+            except asyncio.CancelledError:
+                pass
+            except Exception:  # its own error; we were cancelled first  # noqa: S110
+                pass
+        raise
+
+
 async def _gateway(
     request: Request,
     caller: GatewayCaller,
@@ -171,7 +199,7 @@ async def _gateway(
     """Run ``work`` as the request's unit of work (module docstring)."""
     database: Database = request.app.state.database
     async with database.turn(write=write):
-        return await run_in_threadpool(_unit, database, write, caller.cell_id, work)
+        return await in_thread(_unit, database, write, caller.cell_id, work)
 
 
 def _settings(request: Request) -> Settings:
@@ -215,7 +243,7 @@ async def post_readings(
     raw = await request.body()
     most = _settings(request).max_readings_per_post
     # a large batch is parsed before the request's turn (it holds no lock while it parses)
-    batch = await run_in_threadpool(readings_batch, raw, most) if len(raw) > SMALL_BODY else None
+    batch = await in_thread(readings_batch, raw, most) if len(raw) > SMALL_BODY else None
 
     def work(db: Session, me: Caller) -> IngestOut:
         if not idempotency_key.isascii() or not idempotency_key.isprintable():

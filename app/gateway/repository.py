@@ -6,7 +6,13 @@ where no ORM object is needed: the heartbeat one UPDATE ... RETURNING; next-job 
 the cell's state, its job and whether a check is due, then the targets still to measure; a
 readings post one SELECT of the job, its robot's joint count and the key's batch, one of the
 targets with whether each has its reading, and three writes. The statements are built once,
-with bound parameters (building one per call cost about as much as running it).
+with bound parameters (building one per call cost about as much as running it), and run on
+the session's connection (``_conn``): ``Session.execute`` takes them through the ORM's
+execution layer (compile state, autoflush, the ORM result) for nothing, as none selects an
+ORM entity but ``job_counted``'s (complete and fail hand the ``Job`` to the reactions) and
+the rare ``batch``. The session's transaction is the request's all the same; nothing is
+flushed before them (the hot paths make no ORM change before a statement: next-job's due
+check, which does, flushes first).
 """
 
 from __future__ import annotations
@@ -27,7 +33,7 @@ from sqlalchemy import (
     update,
 )
 from sqlalchemy.dialects import postgresql, sqlite
-from sqlalchemy.engine import Row
+from sqlalchemy.engine import Connection, Row
 from sqlalchemy.orm import Session
 
 from app.models import Cell, IngestBatch, Job, JobTarget, Reading, Robot
@@ -37,6 +43,11 @@ from app.models.robots import RobotState
 from app.monitoring.service import due_schedule
 
 _WORK = ("running", "pending")
+
+
+def _conn(db: Session) -> Connection:
+    """The session's connection, in its transaction (module docstring)."""
+    return db.connection()
 
 
 def _count_of(table: Any, *where: Any) -> Any:
@@ -62,7 +73,10 @@ _OFFER = (
     select(
         Cell.robot_state,
         Cell.last_heartbeat_at,
-        Job,
+        Job.id.label("job_id"),
+        Job.state.label("job_state"),
+        Job.kind.label("job_kind"),
+        Job.position.label("job_position"),
         due_schedule(Cell.id, bindparam("now", type_=UTCDateTime())).scalar_subquery().label("due"),
     )
     .select_from(Cell)
@@ -73,15 +87,25 @@ _OFFER = (
 )  # made once: built per call, its aliased subquery cost more than it runs
 
 
-def offer_row(
-    db: Session, cell_id: int, now: dt.datetime
-) -> Row[RobotState, dt.datetime | None, Job, int | None] | None:
+def offer_row(db: Session, cell_id: int, now: dt.datetime) -> Row[Any] | None:
     """What next-job decides on, in one query: the cell's reported state and heartbeat, its
     job already handed out (a gateway that restarted gets it again) else its oldest pending
-    one (``job``, None if neither), and the id of its robot's check schedule that is due now
-    if the robot can take a check (``due``: ``app.monitoring.service.due_schedule``). None if
-    there is no such cell."""
-    return db.execute(_OFFER, {"cell_id": cell_id, "now": now}).first()
+    one (``job_id``, ``job_state``, ``job_kind``, ``job_position``; None if neither), and the
+    id of its robot's check schedule that is due now if the robot can take a check (``due``:
+    ``app.monitoring.service.due_schedule``). None if there is no such cell."""
+    return _conn(db).execute(_OFFER, {"cell_id": cell_id, "now": now}).first()
+
+
+_DISPATCH = (
+    update(cast(Table, Job.__table__))
+    .where(Job.__table__.c.id == bindparam("job_id"))
+    .values(state="running", dispatched_at=bindparam("now", type_=UTCDateTime()))
+)
+
+
+def dispatch(db: Session, job_id: int, now: dt.datetime) -> None:
+    """The pending job handed out: running since ``now`` (one UPDATE, no ORM flush)."""
+    _conn(db).execute(_DISPATCH, {"job_id": job_id, "now": now})
 
 
 _JOB_ID: BindParameter[int] = bindparam("job_id")
@@ -99,13 +123,23 @@ _OPEN_TARGETS_AT = _OPEN_TARGETS.where(JobTarget.position == bindparam("position
 def open_targets(db: Session, job_id: int, position: int | None) -> list[Row[Any]]:
     """The job's targets (at ``position`` if given) without a reading yet, in order."""
     if position is None:
-        return list(db.execute(_OPEN_TARGETS, {"job_id": job_id}).all())
-    return list(db.execute(_OPEN_TARGETS_AT, {"job_id": job_id, "position": position}).all())
+        return list(_conn(db).execute(_OPEN_TARGETS, {"job_id": job_id}).all())
+    params = {"job_id": job_id, "position": position}
+    return list(_conn(db).execute(_OPEN_TARGETS_AT, params).all())
 
 
 _KEY: BindParameter[str] = bindparam("key")
 _INGEST = (
-    select(Job.id, Job.state, Job.session_id, Robot.nominal_mdh, IngestBatch)
+    select(
+        Job.id,
+        Job.state,
+        Job.session_id,
+        Robot.nominal_mdh,
+        IngestBatch.id.label("batch_id"),
+        IngestBatch.job_id.label("batch_job_id"),
+        IngestBatch.request_sha256,
+        IngestBatch.response,
+    )
     .select_from(Job)
     .outerjoin(Robot, Robot.id == Job.robot_id)
     .outerjoin(
@@ -118,9 +152,11 @@ _INGEST = (
 
 def ingest_row(db: Session, cell_id: int, job_id: int, key: str) -> Row[Any] | None:
     """A readings post's job (id, state, session), its robot's ``nominal_mdh`` (None without
-    a robot) and the batch that holds ``key`` for the cell (None if none), in one query; None
-    if the cell has no such job."""
-    return db.execute(_INGEST, {"cell_id": cell_id, "job_id": job_id, "key": key}).first()
+    a robot) and the batch that holds ``key`` for the cell (``batch_id``, ``batch_job_id``,
+    ``request_sha256``, ``response``; None if none), in one query; None if the cell has no
+    such job."""
+    params = {"cell_id": cell_id, "job_id": job_id, "key": key}
+    return _conn(db).execute(_INGEST, params).first()
 
 
 _TARGETS = select(JobTarget.id, JobTarget.position, _READ).where(JobTarget.job_id == _JOB_ID)
@@ -128,7 +164,7 @@ _TARGETS = select(JobTarget.id, JobTarget.position, _READ).where(JobTarget.job_i
 
 def target_positions(db: Session, job_id: int) -> dict[int, tuple[int, bool]]:
     """Each target of the job: its position and whether it has its reading, in one query."""
-    rows = db.execute(_TARGETS, {"job_id": job_id}).all()
+    rows = _conn(db).execute(_TARGETS, {"job_id": job_id}).all()
     return {i: (position, bool(done)) for i, position, done in rows}
 
 
@@ -146,19 +182,19 @@ def claim_batch(db: Session, values: dict[str, Any]) -> int | None:
     """Insert the batch row; its id, or None if the cell's key is held already (a concurrent
     twin that committed first: PostgreSQL waits on the unique index until it does). One
     statement, no savepoint: ``ON CONFLICT DO NOTHING``."""
-    return db.scalar(_CLAIM[db.get_bind().dialect.name], values)
+    conn = _conn(db)
+    return conn.execute(_CLAIM[conn.dialect.name], values).scalar()
 
 
 _RESPONSE = (
-    update(IngestBatch)
-    .where(IngestBatch.id == bindparam("batch_id"))
-    .values(response=bindparam("answer", type_=IngestBatch.__table__.c.response.type))
-    .execution_options(synchronize_session=False)
+    update(_BATCHES)
+    .where(_BATCHES.c.id == bindparam("batch_id"))
+    .values(response=bindparam("answer", type_=_BATCHES.c.response.type))
 )
 
 
 def set_batch_response(db: Session, batch_id: int, response: dict[str, Any]) -> None:
-    db.execute(_RESPONSE, {"batch_id": batch_id, "answer": response})
+    _conn(db).execute(_RESPONSE, {"batch_id": batch_id, "answer": response})
 
 
 _NEW_READINGS = insert(_READINGS).returning(_READINGS.c.id, _READINGS.c.target_id)
@@ -167,7 +203,7 @@ _NEW_READINGS = insert(_READINGS).returning(_READINGS.c.id, _READINGS.c.target_i
 def insert_readings(db: Session, rows: list[dict[str, Any]]) -> list[tuple[int, int | None]]:
     """The rows in one INSERT (a multi-row VALUES: SQLAlchemy's insertmanyvalues); (id,
     target_id) of each, in no particular order."""
-    return [(i, t) for i, t in db.execute(_NEW_READINGS, rows)]
+    return [(i, t) for i, t in _conn(db).execute(_NEW_READINGS, rows)]
 
 
 _PENDING = (
@@ -187,22 +223,22 @@ StatusRow = Row[int, bool, Level, RobotState, dt.datetime | None, bool]
 
 
 _STATUS_ROW = select(*_STATUS).where(Cell.id == bindparam("cell_id"))
+_CELLS = cast(Table, Cell.__table__)
 _HEARTBEAT = (
-    update(Cell)
-    .where(Cell.id == bindparam("cell_id"))
+    update(_CELLS)
+    .where(_CELLS.c.id == bindparam("cell_id"))
     .values(
-        robot_state=bindparam("hb_state", type_=Cell.__table__.c.robot_state.type),
-        last_heartbeat_at=bindparam("hb_at", type_=Cell.__table__.c.last_heartbeat_at.type),
+        robot_state=bindparam("hb_state", type_=_CELLS.c.robot_state.type),
+        last_heartbeat_at=bindparam("hb_at", type_=_CELLS.c.last_heartbeat_at.type),
     )
     .returning(*_STATUS)
-    .execution_options(synchronize_session=False)
 )
 
 
 def status_row(db: Session, cell_id: int) -> StatusRow | None:
     """What the status answer needs of a cell, and whether it has work, in one query and no
     ORM object (the hot path: every heartbeat answers with it)."""
-    return db.execute(_STATUS_ROW, {"cell_id": cell_id}).first()
+    return _conn(db).execute(_STATUS_ROW, {"cell_id": cell_id}).first()
 
 
 def record_heartbeat(
@@ -210,7 +246,8 @@ def record_heartbeat(
 ) -> StatusRow | None:
     """The cell's reported state and its time, by one UPDATE that answers the status row
     (RETURNING); None if there is no such cell."""
-    return db.execute(_HEARTBEAT, {"cell_id": cell_id, "hb_state": state, "hb_at": at}).first()
+    params = {"cell_id": cell_id, "hb_state": state, "hb_at": at}
+    return _conn(db).execute(_HEARTBEAT, params).first()
 
 
 def batch(db: Session, cell_id: int, key: str) -> IngestBatch | None:

@@ -78,19 +78,25 @@ def offer(db: Session, cell_id: int, heartbeat_timeout_s: float) -> JobOffer | N
     state = reported_state(row.robot_state, row.last_heartbeat_at, heartbeat_timeout_s)
     if state in (RobotState.BUSY, RobotState.FAULT):
         return None  # never hand work to a robot that is producing or faulted
-    job: Job | None = row.Job
-    if job is None and row.due is not None:
+    job_id, kind, position = row.job_id, row.job_kind, row.job_position
+    if job_id is not None:
+        if row.job_state == JobState.PENDING:
+            repository.dispatch(db, job_id, now)
+    elif row.due is not None:
         cell = db.get(Cell, cell_id)  # loaded only to make the check (rare: at its schedule)
         job = start_due_check(db, cell, row.due, now) if cell is not None else None
-    if job is None:
-        return None
-    if job.state == JobState.PENDING:
+        if job is None:
+            return None
         job.state, job.dispatched_at = JobState.RUNNING, now
-    targets = repository.open_targets(db, job.id, job.position)
+        db.flush()  # the job and its targets, before the targets' query (not through the ORM)
+        job_id, kind, position = job.id, job.kind, job.position
+    else:
+        return None
+    targets = repository.open_targets(db, job_id, position)
     return JobOffer(
-        job_id=job.id,
-        kind=job.kind,
-        position=job.position,
+        job_id=job_id,
+        kind=kind,
+        position=position,
         targets=[
             Target(
                 target_id=t.id,
@@ -108,20 +114,28 @@ def _digest(readings: list[ReadingIn]) -> str:
     return hashlib.sha256(canonical.encode()).hexdigest()
 
 
-def _replay(batch: IngestBatch, job_id: int, digest: str) -> IngestOut:
-    if batch.job_id != job_id:
+def _replay(
+    batch_job_id: int, sha256: str, response: dict[str, Any], job_id: int, digest: str
+) -> IngestOut:
+    """The answer to a retry of a key whose batch (of job ``batch_job_id``, body ``sha256``)
+    answered ``response``."""
+    if batch_job_id != job_id:
         raise ProblemError(
             422,
-            f"this Idempotency-Key was used for job {batch.job_id}; use a new key per batch",
+            f"this Idempotency-Key was used for job {batch_job_id}; use a new key per batch",
             field="header.Idempotency-Key",
         )
-    if batch.request_sha256 != digest:
+    if sha256 != digest:
         raise ProblemError(
             422,
             "this Idempotency-Key was used with a different body; use a new key per batch",
             field="header.Idempotency-Key",
         )
-    return IngestOut(**{**batch.response, "replayed": True})
+    return IngestOut(**{**response, "replayed": True})
+
+
+def _replay_of(batch: IngestBatch, job_id: int, digest: str) -> IngestOut:
+    return _replay(batch.job_id, batch.request_sha256, batch.response, job_id, digest)
 
 
 def ingest(
@@ -136,8 +150,8 @@ def ingest(
     if row is None:
         raise not_found(f"job {job_id} of this cell", "path.job_id")
     digest = _digest(readings)
-    if row.IngestBatch is not None:
-        return _replay(row.IngestBatch, row.id, digest)
+    if row.batch_id is not None:
+        return _replay(row.batch_job_id, row.request_sha256, row.response, row.id, digest)
     if row.state != JobState.RUNNING:
         raise ProblemError(
             409,
@@ -154,7 +168,7 @@ def ingest(
         twin = repository.batch(db, cell.id, key) if problem.status == 409 else None
         if twin is None:
             raise
-        return _replay(twin, row.id, digest)
+        return _replay_of(twin, row.id, digest)
     batch_id = repository.claim_batch(
         db,
         {
@@ -170,7 +184,7 @@ def ingest(
         winner = repository.batch(db, cell.id, key)
         if winner is None:  # pragma: no cover - the conflict names this row
             raise ProblemError(409, "this Idempotency-Key is being used", field="body")
-        return _replay(winner, row.id, digest)
+        return _replay_of(winner, row.id, digest)
     ids = _store(db, row.id, row.session_id, batch_id, targets, readings)
     out = IngestOut(
         job_id=row.id,
