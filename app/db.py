@@ -70,7 +70,8 @@ def _install_sqlite_hooks(engine: Engine, busy_timeout_s: float) -> None:
     @event.listens_for(engine, "begin")
     def _on_begin(conn: Any) -> None:
         mode = conn.get_execution_options().get(WRITE_LOCK_OPTION, "DEFERRED")
-        conn.exec_driver_sql(f"BEGIN {mode}")
+        if mode:  # "": no transaction (statement_engine)
+            conn.exec_driver_sql(f"BEGIN {mode}")
 
 
 def writer_engine(engine: Engine) -> Engine:
@@ -78,6 +79,15 @@ def writer_engine(engine: Engine) -> Engine:
     if engine.dialect.name != "sqlite":
         return engine
     return engine.execution_options(**{WRITE_LOCK_OPTION: "IMMEDIATE"})
+
+
+def statement_engine(engine: Engine) -> Engine:
+    """The same pool, without a transaction around the statements: for a unit of one
+    statement, atomic on its own (PostgreSQL: autocommit, no BEGIN and COMMIT round trips;
+    SQLite: no BEGIN, the statement takes the write lock it needs itself)."""
+    if engine.dialect.name == "sqlite":
+        return engine.execution_options(**{WRITE_LOCK_OPTION: ""})
+    return engine.execution_options(isolation_level="AUTOCOMMIT")
 
 
 def pool_capacity(engine: Engine) -> int | None:
@@ -98,6 +108,10 @@ class Database:
         self.engine = engine
         self.read_sessions = sessionmaker(bind=engine, expire_on_commit=False)
         self.write_sessions = sessionmaker(bind=writer_engine(engine), expire_on_commit=False)
+        self._own = (self.read_sessions, self.write_sessions)
+        self._statement_sessions = sessionmaker(
+            bind=statement_engine(engine), expire_on_commit=False
+        )
         self._serialise_writers = engine.dialect.name == "sqlite"
         self._write_lock: asyncio.Lock | None = None
         self.max_sessions = max_sessions if max_sessions is not None else pool_capacity(engine)
@@ -137,6 +151,14 @@ class Database:
 
     def session(self, *, write: bool) -> Session:
         return (self.write_sessions if write else self.read_sessions)()
+
+    def statement_session(self, *, write: bool) -> Session:
+        """A session for a unit of exactly one statement (``statement_engine``: no BEGIN or
+        COMMIT of its own); a request's session as above once the factories were replaced
+        (a test that binds them to its own connection)."""
+        if (self.read_sessions, self.write_sessions) == self._own:
+            return self._statement_sessions()
+        return self.session(write=write)
 
 
 @contextmanager

@@ -149,9 +149,17 @@ def _json(model: BaseModel, status_code: int = 200) -> Response:
     return Response(model.model_dump_json(), status_code, media_type="application/json")
 
 
-def _unit(database: Database, write: bool, cell_id: int, work: Callable[[Session, Caller], T]) -> T:
-    """One request's transaction, in one worker thread: ``work``, commit."""
-    db = database.session(write=write)
+def _unit(
+    database: Database,
+    write: bool,
+    single: bool,
+    cell_id: int,
+    work: Callable[[Session, Caller], T],
+) -> T:
+    """One request's transaction, in one worker thread: ``work``, commit. ``single``: work
+    is one statement, atomic on its own, run without a transaction around it (no BEGIN or
+    COMMIT: two round trips of PostgreSQL's four; ``Database.statement_session``)."""
+    db = database.statement_session(write=write) if single else database.session(write=write)
     try:
         out = work(db, Caller(cell_id))
         db.commit()
@@ -195,11 +203,12 @@ async def _gateway(
     work: Callable[[Session, Caller], T],
     *,
     write: bool = True,
+    single: bool = False,
 ) -> T:
     """Run ``work`` as the request's unit of work (module docstring)."""
     database: Database = request.app.state.database
     async with database.turn(write=write):
-        return await in_thread(_unit, database, write, caller.cell_id, work)
+        return await in_thread(_unit, database, write, single, caller.cell_id, work)
 
 
 def _settings(request: Request) -> Settings:
@@ -309,7 +318,7 @@ async def cell_status(request: Request, caller: GatewayCell) -> Response:
     last heartbeat's, or ``unknown`` once that is older than MULTICAL_HEARTBEAT_TIMEOUT_S."""
     timeout_s = _settings(request).heartbeat_timeout_s
     return await _gateway(
-        request, caller, lambda db, me: _status(db, me.id, timeout_s), write=False
+        request, caller, lambda db, me: _status(db, me.id, timeout_s), write=False, single=True
     )
 
 
@@ -328,4 +337,4 @@ async def heartbeat(request: Request, caller: GatewayCell) -> Response:
             raise _gone()
         return _json(out)
 
-    return await _gateway(request, caller, work)
+    return await _gateway(request, caller, work, single=True)  # one UPDATE ... RETURNING
