@@ -27,10 +27,11 @@ per-round ratios today / ours.
     .venv/bin/python bench/gateway.py --profile /tmp/gwprof --rounds 20 --cells 64
 
 ``--profile DIR``: this tree only, each phase of each round sampled by ``py-spy record
---rate 200 --format raw`` (attached to the server for that phase alone, so every sample is
-of one route); the samples merged by route into ``DIR/<route>.txt`` (flame-graph input) and
-summarised: where each route's on-CPU samples are, by package of the innermost Python frame
-and by the layers (inclusive) a request goes through.
+--rate 200 --format raw --gil`` (attached to the server for that phase alone, so every
+sample is of one route; ``--gil``: the thread holding the GIL only, as py-spy's idle
+detection counts waiting threads on this machine); the samples merged by route into
+``DIR/<backend>/<route>.txt`` (flame-graph input) and summarised: the share of each route's
+samples by the layer of its innermost frame (the first known one from the inside out).
 """
 
 from __future__ import annotations
@@ -39,8 +40,8 @@ import argparse
 import os
 import random
 import re
-import signal
 import shutil
+import signal
 import statistics
 import subprocess
 import sys
@@ -196,9 +197,9 @@ class Profiler:
         self.n += 1
         out = self.folder / "raw" / f"{_slug(route)}-{self.n}.txt"
         out.parent.mkdir(exist_ok=True)
+        command = [self.exe, "record", "--rate", "200", "--format", "raw", "--gil"]
         spy = subprocess.Popen(
-            [self.exe, "record", "--rate", "200", "--format", "raw", "--pid", str(pid)]
-            + ["--output", str(out)],
+            [*command, "--pid", str(pid), "--output", str(out)],
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
         )
@@ -299,44 +300,38 @@ def quantile(xs: list[float], q: float) -> float:
     return xs[min(len(xs) - 1, max(0, round(q * (len(xs) - 1))))]
 
 
-# where a sample's innermost Python frame is (first match wins), and the layers it is inside
-_SELF = (
-    ("driver: execute", r"sqlalchemy/engine/default\.py:\d+\)$", r"^do_execute"),
-    ("sqlalchemy", r"/sqlalchemy/", ""),
-    ("psycopg", r"/psycopg", ""),
-    ("pydantic", r"/pydantic", ""),
-    ("fastapi", r"/fastapi/", ""),
-    ("starlette", r"/starlette/", ""),
-    ("uvicorn/httptools", r"/(uvicorn|httptools)/", ""),
-    ("anyio/threads", r"/(anyio|concurrent/futures|threading\.py|queue\.py)", ""),
-    ("asyncio/uvloop", r"/(asyncio|uvloop)/", ""),
-    ("app.system (middlewares)", r"/app/system/", ""),
-    ("app.gateway", r"/app/gateway/", ""),
-    ("app (other)", r"/app/", ""),
-    ("prometheus", r"/prometheus_client/", ""),
-)
-_LAYERS = (
-    ("SecurityHeaders", r"headers\.py", r"^(__call__|send_with_headers)"),
-    ("MeasureRequests", r"metrics\.py", ""),
-    ("BodyLimit", r"limits\.py", ""),
-    ("starlette routing", r"starlette/routing\.py", ""),
-    ("fastapi solve_dependencies", r"fastapi/dependencies/utils\.py", r"^solve_dependencies"),
-    ("gateway_cell (auth)", r"app/deps\.py", r"^gateway_cell"),
-    ("Database.turn", r"app/db\.py", r"^(turn|_slot|write_turn)"),
-    ("run_in_threadpool", r"starlette/concurrency\.py", r"^run_in_threadpool"),
-    ("_unit (worker thread)", r"app/gateway/endpoints\.py", r"^_unit"),
-    ("session commit", r"sqlalchemy/orm/session\.py", r"^commit"),
-    ("session close", r"sqlalchemy/orm/session\.py", r"^close"),
-    ("Connection.execute", r"sqlalchemy/engine/base\.py", r"^_execute_context"),
-    ("driver execute", r"sqlalchemy/engine/default\.py", r"^do_execute"),
-    ("pool checkout", r"sqlalchemy/pool/base\.py", r"^_checkout"),
-    ("pydantic dump/validate", r"/pydantic/", ""),
-    ("_json (answer)", r"app/gateway/endpoints\.py", r"^_json"),
-)
-
-
-def _matches(frame: str, path_rx: str, func_rx: str) -> bool:
-    return bool(re.search(path_rx, frame)) and (not func_rx or bool(re.match(func_rx, frame)))
+# A sample's bucket: the first of these that its innermost frame matches, else the next frame
+# out's, and so on ("frame" is py-spy's "qualname (path:line)"). Samples whose innermost frame
+# is a wait (an idle worker thread, the event loop in its C code) are left out.
+_IDLE = re.compile(r"^(Condition\.wait|Queue\.get|Event\.wait|Runner\.run) ")
+_BUCKETS = [
+    (name, re.compile(rx))
+    for name, rx in (
+        ("driver (C)", r"^DefaultDialect\.do_(execute|commit|rollback|executemany) "),
+        ("psycopg", r"\(psycopg"),
+        ("sqlalchemy pool", r"\(sqlalchemy/pool/"),
+        ("sqlalchemy results", r"\(sqlalchemy/engine/(cursor|result|row)\.py"),
+        ("sqlalchemy Core execution", r"\(sqlalchemy/(engine|sql|dialects)/"),
+        ("sqlalchemy ORM session", r"\(sqlalchemy/"),
+        ("pydantic", r"\(pydantic"),
+        ("app.gateway", r"\(app/gateway/"),
+        ("app.db, app.deps, app.auth", r"\(app/(db|deps|auth)"),
+        ("app (other)", r"\(app/(?!system)"),
+        ("thread hop", r"\((anyio|starlette/concurrency|concurrent|threading\.py|queue\.py)"),
+        ("our middlewares", r"\(app/system/"),
+        ("prometheus", r"\(prometheus_client"),
+        ("fastapi dependencies", r"\(fastapi/dependencies"),
+        ("routing, request handling", r"\((fastapi/routing|starlette/routing)"),
+        (
+            "starlette/fastapi middlewares",
+            r"\((starlette/middleware|starlette/_exception|fastapi/middleware|fastapi/telemetry"
+            r"|fastapi/_body|fastapi/applications|starlette/applications)",
+        ),
+        ("starlette requests, responses", r"\(starlette/"),
+        ("uvicorn", r"\(uvicorn/"),
+        ("asyncio", r"\(asyncio/"),
+    )
+]
 
 
 def summarise_profile(folder: Path) -> None:
@@ -351,24 +346,21 @@ def summarise_profile(folder: Path) -> None:
         (folder / f"{_slug(route)}.txt").write_text(
             "".join(f"{k} {v}\n" for k, v in sorted(stacks.items()))
         )
-        total = sum(stacks.values()) or 1
-        own: dict[str, int] = {}
-        layers: dict[str, int] = {}
+        buckets: dict[str, int] = {}
+        idle = 0
         for stack, count in stacks.items():
             frames = stack.split(";")
-            leaf = frames[-1]
-            name = next((n for n, p, fn in _SELF if _matches(leaf, p, fn)), "other")
-            own[name] = own.get(name, 0) + count
-            for n, p, fn in _LAYERS:
-                if any(_matches(fr, p, fn) for fr in frames):
-                    layers[n] = layers.get(n, 0) + count
-        print(f"\n{route}: {total} samples")
-        print("  innermost frame: " + ", ".join(
-            f"{n} {100 * c / total:.0f}%" for n, c in sorted(own.items(), key=lambda x: -x[1])
-        ))
-        print("  inside: " + ", ".join(
-            f"{n} {100 * layers.get(n, 0) / total:.0f}%" for n, _, _ in _LAYERS
-        ))
+            if _IDLE.match(frames[-1]):
+                idle += count
+                continue
+            name = next(
+                (n for fr in reversed(frames) for n, rx in _BUCKETS if rx.search(fr)), "other"
+            )
+            buckets[name] = buckets.get(name, 0) + count
+        busy = sum(buckets.values()) or 1
+        print(f"\n{route}: {busy} samples ({idle} idle left out)")
+        ranked = sorted(buckets.items(), key=lambda x: -x[1])
+        print("  " + ", ".join(f"{n} {100 * c / busy:.0f}%" for n, c in ranked))
 
 
 def profile(args: argparse.Namespace) -> None:
@@ -399,9 +391,10 @@ def profile(args: argparse.Namespace) -> None:
         finally:
             s.stop()
             drop_database(url)
-        print(f"\n{backend} (sampled, so slower): " + ", ".join(
-            f"{r} {statistics.median(v):.2f} ms" for r, v in per.items()
-        ))
+        print(
+            f"\n{backend} (sampled, so slower): "
+            + ", ".join(f"{r} {statistics.median(v):.2f} ms" for r, v in per.items())
+        )
         summarise_profile(folder)
 
 

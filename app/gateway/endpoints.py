@@ -192,7 +192,7 @@ async def in_thread(fn: Callable[..., T], *args: Any) -> T:
                 await asyncio.wrap_future(done)
             except asyncio.CancelledError:
                 pass
-            except Exception:  # its own error; we were cancelled first  # noqa: S110
+            except Exception:  # its own error; we were cancelled first
                 pass
         raise
 
