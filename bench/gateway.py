@@ -340,9 +340,9 @@ def summarise_profile(folder: Path) -> None:
         stacks: dict[str, int] = {}
         for f in sorted((folder / "raw").glob(f"{_slug(route)}-*.txt")):
             for line in f.read_text().splitlines():
-                stack, _, count = line.rpartition(" ")
-                if stack and count.isdigit():
-                    stacks[stack] = stacks.get(stack, 0) + int(count)
+                stack, _, times = line.rpartition(" ")
+                if stack and times.isdigit():
+                    stacks[stack] = stacks.get(stack, 0) + int(times)
         (folder / f"{_slug(route)}.txt").write_text(
             "".join(f"{k} {v}\n" for k, v in sorted(stacks.items()))
         )
