@@ -22,25 +22,36 @@ event loop, holding neither a thread nor a connection.
 from __future__ import annotations
 
 import asyncio
+import time
 from collections.abc import AsyncIterator, Iterator
 from contextlib import asynccontextmanager, contextmanager
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import Engine, create_engine, event
+from sqlalchemy import Engine, create_engine, event, exc
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 from sqlalchemy.pool import QueuePool
 
 WRITE_LOCK_OPTION = "multical_sqlite_begin"
+PING_AFTER_IDLE_S = 1.0
+_IDLE_SINCE = "multical_idle_since"
 
 
 def is_sqlite(url: str) -> bool:
     return make_url(url).get_backend_name() == "sqlite"
 
 
-def make_engine(url: str, *, busy_timeout_s: float = 30.0, pool_size: int = 10) -> Engine:
-    """An engine for ``url``; creates the SQLite file's folder if needed."""
+def make_engine(
+    url: str,
+    *,
+    busy_timeout_s: float = 30.0,
+    pool_size: int = 10,
+    ping_after_idle_s: float = PING_AFTER_IDLE_S,
+) -> Engine:
+    """An engine for ``url``; creates the SQLite file's folder if needed. A PostgreSQL
+    connection is pinged when it is checked out after more than ``ping_after_idle_s`` in the
+    pool (``_install_ping``)."""
     if is_sqlite(url):
         database = make_url(url).database
         if database and database != ":memory:":
@@ -53,7 +64,36 @@ def make_engine(url: str, *, busy_timeout_s: float = 30.0, pool_size: int = 10) 
         )
         _install_sqlite_hooks(engine, busy_timeout_s)
         return engine
-    return create_engine(url, pool_size=pool_size, max_overflow=2 * pool_size, pool_pre_ping=True)
+    engine = create_engine(url, pool_size=pool_size, max_overflow=2 * pool_size)
+    _install_ping(engine, ping_after_idle_s)
+    return engine
+
+
+def _install_ping(engine: Engine, after_idle_s: float) -> None:
+    """Pessimistic disconnect handling, but only for a connection that sat in the pool for
+    more than ``after_idle_s``: SQLAlchemy's ``pool_pre_ping`` pings at every checkout, one
+    round trip more per request (the gateway's heartbeat is one statement). A database that
+    restarted, or dropped the connection, did so while the connection was idle; one that was
+    used a moment ago is taken as it is, and if it turns out dead the statement fails as a
+    disconnect: SQLAlchemy invalidates the pool, and the gateway's units run once more on a
+    fresh connection (``app.gateway.endpoints._unit``)."""
+
+    @event.listens_for(engine, "checkin")
+    def _idle_from(_dbapi_conn: Any, record: Any) -> None:
+        record.info[_IDLE_SINCE] = time.monotonic()
+
+    @event.listens_for(engine, "checkout")
+    def _ping_if_idle(dbapi_conn: Any, record: Any, _proxy: Any) -> None:
+        since = record.info.get(_IDLE_SINCE)  # None: connected for this checkout
+        if since is None or time.monotonic() - since <= after_idle_s:
+            return
+        dialect = engine.dialect
+        try:
+            dialect.do_ping(dbapi_conn)
+        except dialect.loaded_dbapi.Error as err:
+            if dialect.is_disconnect(err, dbapi_conn, None):
+                raise exc.DisconnectionError(f"ping after idle: {err}") from err  # reconnects
+            raise
 
 
 def _install_sqlite_hooks(engine: Engine, busy_timeout_s: float) -> None:

@@ -37,6 +37,7 @@ samples by the layer of its innermost frame (the first known one from the inside
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import random
 import re
@@ -444,6 +445,20 @@ def run_backend(backend: str, trees: dict[str, Path], args: argparse.Namespace) 
                     f"({quantile(ratios, 0.1):.1f}-{quantile(ratios, 0.9):.1f})"
                 )
             print("| " + " | ".join(row) + " |")
+        if len(servers) > 2:  # each step: a tree against the one before it (in --baseline order)
+            steps = list(itertools.pairwise(servers))
+            print("\n| route | " + " | ".join(f"{a.name} / {b.name}" for a, b in steps) + " |")
+            print("| --- | " + " | ".join("---:" for _ in steps) + " |")
+            for route in ROUTES:
+                cells_ = []
+                for a, b in steps:
+                    pairs = zip(per[a.name][route], per[b.name][route], strict=True)
+                    ratios = [x / y for x, y in pairs]
+                    cells_.append(
+                        f"{statistics.median(ratios):.2f}x "
+                        f"({quantile(ratios, 0.1):.2f}-{quantile(ratios, 0.9):.2f})"
+                    )
+                print(f"| {route} | " + " | ".join(cells_) + " |")
         print()
     finally:
         for s in servers:

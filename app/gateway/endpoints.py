@@ -31,6 +31,7 @@ from typing import Annotated, Any, TypeVar
 from fastapi import APIRouter, Header, Request, Response, status
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, TypeAdapter, ValidationError
+from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import Session
 
 from app import reactions
@@ -158,17 +159,30 @@ def _unit(
 ) -> T:
     """One request's transaction, in one worker thread: ``work``, commit. ``single``: work
     is one statement, atomic on its own, run without a transaction around it (no BEGIN or
-    COMMIT: two round trips of PostgreSQL's four; ``Database.statement_session``)."""
-    db = database.statement_session(write=write) if single else database.session(write=write)
-    try:
-        out = work(db, Caller(cell_id))
-        db.commit()
-    except BaseException:
-        db.rollback()
-        raise
-    finally:
-        db.close()
-    return out
+    COMMIT: two round trips of PostgreSQL's four; ``Database.statement_session``).
+
+    Run once more if the database connection turned out dead (a PostgreSQL connection used a
+    moment ago is not pinged first: ``app.db._install_ping``): every gateway unit may be
+    repeated (a heartbeat, status, next-job that offers the same job again, readings under
+    their Idempotency-Key, complete and fail that answer as before), even when the commit
+    itself was lost on its way back."""
+    for attempt in (1, 2):
+        db = database.statement_session(write=write) if single else database.session(write=write)
+        try:
+            out = work(db, Caller(cell_id))
+            db.commit()
+        except DBAPIError as err:
+            db.rollback()
+            if attempt == 1 and err.connection_invalidated:
+                continue  # the pool is invalidated: the next checkout connects afresh
+            raise
+        except BaseException:
+            db.rollback()
+            raise
+        finally:
+            db.close()
+        return out
+    raise AssertionError("unreachable")  # pragma: no cover
 
 
 # The gateway's worker threads (as many as anyio's default pool); the session slots bound how
