@@ -8,7 +8,8 @@ API's authenticated proxy.
 - Each connection keeps who opened it; every ``viewer_recheck_s`` the watcher re-checks each
   open connection's login session (logged out, revoked, expired, user deactivated or
   changed: closed with code 4401) and redraws a view whose data changed.
-- Each browser gets its own view (:class:`app.viewer.view.ClientView`).
+- Each browser gets its own view (:class:`app.viewer.view.ClientView`), listed only while
+  viser lists its client (:meth:`ViewerProcess._register`; the watcher drops any other).
 - ``/_multical/healthz`` answers without the key (no data); ``/_multical/scene`` lists the
   views (the API's GET /api/v1/viewer/scene).
 """
@@ -143,9 +144,26 @@ class ViewerProcess:
         if who is None:  # cannot happen through _admit; refuse rather than show a default
             self._close(client.client_id, WS_LOGIN_ENDED)
             return
-        view = ClientView(client, self._database, who)
+        view = ClientView(client, self._database, who)  # seconds under load
+        if not self._register(client.client_id, view):
+            log.info("viewer client %s left while its view was built: not listed", client.client_id)
+
+    def _register(self, client_id: int, view: ClientView) -> bool:
+        """List ``view`` if its client is still connected (True); else drop it (False).
+
+        viser runs sync connect and disconnect callbacks on its thread pool, each submitted on
+        its own, so a socket that closes while ``_connect`` builds the view gets its
+        ``_disconnect``, on another thread, before there is a view to remove. viser pops the
+        client from its table (``get_clients``) BEFORE it submits the disconnect callbacks, and
+        never lists a client id again; checked and inserted under ``_views_lock``, which
+        ``_disconnect`` takes too: if the check sees the client, its pop, hence
+        ``_disconnect``'s lock, come after the check, so ``_disconnect`` removes the view once
+        it is in; if the check does not see it, nothing is listed."""
         with self._views_lock:
-            self._views[client.client_id] = view
+            if client_id not in self.server.get_clients():
+                return False
+            self._views[client_id] = view
+            return True
 
     def _disconnect(self, client: Any) -> None:
         with self._views_lock:
@@ -158,7 +176,8 @@ class ViewerProcess:
             asyncio.run_coroutine_threadsafe(connection.close(code, "login ended"), loop)
 
     def sweep(self) -> None:
-        """Close the connections whose login ended; redraw views whose data changed."""
+        """Close the connections whose login ended; drop the views of clients gone; redraw
+        views whose data changed."""
         for client_id, connection in self._connections().items():
             who: Viewer | None = getattr(connection, "multical_viewer", None)
             with self._database.session(write=False) as db:
@@ -168,7 +187,16 @@ class ViewerProcess:
                 log.info("closing viewer connection %s: its login ended", client_id)
                 self._close(client_id, WS_LOGIN_ENDED)
         with self._views_lock:
+            # a second guard: a view whose client viser no longer lists (its _disconnect is
+            # only due, or it escaped _register) is not shown nor refreshed. The snapshot is
+            # taken under the lock: every listed view's client was live when it was inserted.
+            listed = self.server.get_clients()
+            gone = [client_id for client_id in self._views if client_id not in listed]
+            for client_id in gone:
+                del self._views[client_id]
             views = list(self._views.values())
+        for client_id in gone:
+            log.info("dropped the view of client %s: viser no longer lists it", client_id)
         for view in views:
             try:
                 view.refresh_if_changed()

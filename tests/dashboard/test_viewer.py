@@ -70,21 +70,25 @@ def _view_of(fleet: Fleet, robot_id: int, **match: Any) -> dict[str, Any]:
     """The one open view of ``robot_id`` (matching ``match``), once the viewer has it."""
 
     seen: list[Any] = []
+    matched = [0]
 
     def probe() -> dict[str, Any] | None:
         seen[:] = _clients(fleet)
         wanted = {"robot_id": robot_id, **match}
         found = [v for v in seen if all(v[k] == x for k, x in wanted.items())]
-        # the newest: a view of the previous test's closed page can stay listed (seen twice in
-        # CI-like runs, for over 300 s: a viewer socket that outlives its page; open bug, see
-        # the session note of 2026-12-17)
-        return found[-1] if found else None
+        matched[0] = len(found)
+        # exactly one: a closed page's view leaves the list once the viewer sees its socket
+        # close (tests/viewer/test_view_lifecycle.py), so two for the whole wait is a failure
+        return found[0] if len(found) == 1 else None
 
     try:
         return dict(_wait(f"the view of robot {robot_id} {match}", probe))
     except AssertionError as exc:  # say what the viewer had instead (a CI run timed out here)
-        brief = [{k: v.get(k) for k in ("robot_id", "embedded", "session_id")} for v in seen]
-        raise AssertionError(f"{exc}; the viewer's views: {brief}") from None
+        brief = [
+            {k: v.get(k) for k in ("client_id", "robot_id", "embedded", "session_id")} for v in seen
+        ]
+        many = f"{matched[0]} views matched" if matched[0] > 1 else "none matched"
+        raise AssertionError(f"{exc} ({many}); the viewer's views: {brief}") from None
 
 
 def _nodes(view: dict[str, Any]) -> dict[str, dict[str, Any]]:
