@@ -6,7 +6,8 @@ A robot's current :class:`CheckSet` holds k targets at the home position chosen 
 parameter version (orientations sensitive to the drifting parameters, from the planning pool)
 and its baseline: the readings taken right after that calibration (a recalibration's
 validation readings; or, after a plain activation, the first check). A due check becomes a
-gateway job when the robot reports idle (:func:`due_check`, called from ``next-job``).
+gateway job when the robot reports idle: the gateway's ``next-job`` asks :func:`due_schedule`
+in its one query, then :func:`start_due_check` makes the job.
 """
 
 from __future__ import annotations
@@ -249,7 +250,7 @@ def due_schedule(
     cell_id: SQLColumnExpression[int] | int, now: SQLColumnExpression[dt.datetime] | dt.datetime
 ) -> Select[int]:
     """The id of the first check schedule of the cell's robot that is due at ``now``, if the
-    robot can take a check now (:func:`due_check`'s rules), as one query: none while a check
+    robot can take a check now, as one query: none while a check
     is already open, nor while a recalibration has the device, nor before the robot has a
     current check set (an active parameter version). ``cell_id`` (and ``now``) may be a
     column or a bound parameter to correlate to (the gateway's next-job asks it with the
@@ -257,17 +258,6 @@ def due_schedule(
     taken for them."""
     due = _DUE_SCHEDULE.next_due_at
     return _DUE_BASE.where(_DUE_ROBOT.cell_id == cell_id, due.is_(None) | (due <= now))
-
-
-def due_check(db: Session, cell: Cell, now: dt.datetime | None = None) -> Job | None:
-    """Create the check job of a due schedule, if the robot can take one now.
-
-    Not while a check is already open, nor while a recalibration has the device, nor before
-    the robot has a check set (an active parameter version): tested in one query
-    (:func:`due_schedule`); the rows are loaded only when a check is made."""
-    now = now or utcnow()
-    schedule_id = db.scalar(due_schedule(cell.id, now))
-    return None if schedule_id is None else start_due_check(db, cell, schedule_id, now)
 
 
 def start_due_check(db: Session, cell: Cell, schedule_id: int, now: dt.datetime) -> Job | None:
