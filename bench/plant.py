@@ -43,6 +43,7 @@ from typing import Any
 
 import httpx
 import psutil
+from sqlalchemy.engine import make_url
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "tests" / "app")]
@@ -191,15 +192,23 @@ def pct(xs: list[float], q: float) -> float:
     return xs[min(len(xs) - 1, int(q * len(xs)))]
 
 
-def cpu_of(procs: list[psutil.Process]) -> float:
-    total = 0.0
+def cpu_of(procs: list[psutil.Process]) -> dict[int, float]:
+    """pid -> CPU seconds (user + system) of each process still alive."""
+    out: dict[int, float] = {}
     for p in procs:
         try:
             t = p.cpu_times()
-            total += t.user + t.system
+            out[p.pid] = t.user + t.system
         except psutil.NoSuchProcess:
             pass
-    return total
+    return out
+
+
+def cpu_between(start: dict[int, float], end: dict[int, float]) -> float:
+    """CPU seconds spent between two snapshots: per process, so a process that ended in the
+    window takes nothing away (its window's CPU is lost: an under-count) and one that started
+    in it counts from zero."""
+    return sum(t - start.get(pid, 0.0) for pid, t in end.items())
 
 
 def tree(pid: int) -> list[psutil.Process]:
@@ -210,8 +219,18 @@ def tree(pid: int) -> list[psutil.Process]:
         return []
 
 
-def named(name: str) -> list[psutil.Process]:
-    return [p for p in psutil.process_iter(["name"]) if (p.info["name"] or "").startswith(name)]
+def named(name: str, database: str | None = None) -> list[psutil.Process]:
+    """The processes called ``name``; with ``database``, only PostgreSQL's backends that serve
+    it (their title is ``postgres: USER DATABASE HOST(PORT) STATE``), not other jobs' on this
+    machine, nor the server's shared background processes."""
+    found = []
+    for p in psutil.process_iter(["name", "cmdline"]):
+        if not (p.info["name"] or "").startswith(name):
+            continue
+        title = " ".join(p.info["cmdline"] or [])
+        if database is None or f" {database} " in f" {title} ":
+            found.append(p)
+    return found
 
 
 @dataclass
@@ -282,7 +301,7 @@ class Plant:
         out = {"api": [q for p in self.procs["api"] for q in tree(p.pid)]}
         if self.topology != "sqlite":
             out["workers"] = [q for p in self.procs["workers"] for q in tree(p.pid)]
-            out["postgresql"] = named("postgres")
+            out["postgresql"] = named("postgres", make_url(self.url).database)
             out["redis"] = named("redis-server")
         return out
 
@@ -356,13 +375,14 @@ async def run_step(
     t0 = time.monotonic()
     await asyncio.sleep(args.window_s)
     t1 = time.monotonic()
+    kinds = plant.kinds()  # again: backends and workers' children started in the window
     cpu1 = {k: cpu_of(v) for k, v in kinds.items()} | {"load generator": cpu_of([me])}
     beats = [s for at, s in stats.heartbeats if t0 <= at < t1]
     checks = [s for at, s in stats.checks if t0 <= at < t1]
     calls = sum(1 for at in stats.calls if t0 <= at < t1)
     errors = [e for at, e in stats.errors if t0 <= at < t1]
     window = t1 - t0
-    cpu = {k: (cpu1[k] - cpu0[k]) for k in cpu0}
+    cpu = {k: cpu_between(cpu0[k], cpu1[k]) for k in cpu0}
     return {
         "cells": n,
         "heartbeats_per_s": len(beats) / window,
