@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from functools import lru_cache
 from typing import TYPE_CHECKING, Any, Literal, TypeAlias
 
 import numpy as np
@@ -66,9 +67,16 @@ def _spd_inverse(A: Array) -> Array:
     """Inverse of a symmetric positive definite matrix (one Cholesky solve against I); the
     pseudo-inverse where it is singular."""
     try:
-        return spd_solve(A, np.eye(A.shape[0]))
+        return spd_solve(A, _identity(A.shape[0]))
     except np.linalg.LinAlgError:
         return np.asarray(np.linalg.pinv(A), dtype=float)
+
+
+@lru_cache(maxsize=16)
+def _identity(p: int) -> Array:
+    eye = np.eye(p)
+    eye.flags.writeable = False
+    return eye
 
 
 def _solve_with_restarts(
@@ -173,7 +181,8 @@ class _Identified:
 
 
 def _unknown_names(N: int, mask: NDArray[np.bool_], extra: list[str]) -> list[str]:
-    return [n for n, m in zip(error_names(N), mask, strict=True) if m] + extra + list(POSE_NAMES)
+    chosen = mask.tolist()
+    return [n for n, m in zip(error_names(N), chosen, strict=True) if m] + extra + list(POSE_NAMES)
 
 
 def _identify(
@@ -241,11 +250,15 @@ def _statistics(out: SolveOutput, names: list[str], noise: NoiseModel | None) ->
     """Covariance in the identified subspace, lifted back; unidentified parameters get NaN."""
     ident = out.identifiability
     m = out.J.shape[0]
-    if ident.basis is None:
-        cov_unit = _spd_inverse(out.J.T @ out.J)
+    if out.normal is not None:  # the solver's, of its final Jacobian
+        normal = out.normal
     else:
-        Jr = out.J @ ident.basis
-        cov_unit = ident.basis @ _spd_inverse(Jr.T @ Jr) @ ident.basis.T
+        Jr = out.J if ident.basis is None else out.J @ ident.basis
+        normal = Jr.T @ Jr
+    if ident.basis is None:
+        cov_unit = _spd_inverse(normal)
+    else:
+        cov_unit = ident.basis @ _spd_inverse(normal) @ ident.basis.T
     dof = m - ident.rank
     rss = float(out.r @ out.r)
     warning = None
@@ -264,14 +277,14 @@ def _statistics(out: SolveOutput, names: list[str], noise: NoiseModel | None) ->
                     f"degrees of freedom, expected {lo:.0f}-{hi:.0f}); "
                     "standard errors assume it does"
                 )
-    d = np.sqrt(np.clip(np.diag(cov), 0, None))
+    d = np.sqrt(np.maximum(cov.diagonal(), 0.0))  # np.clip(diag, 0, None), without wrappers
     std = d.copy()
     if ident.unidentifiable or ident.unfixed:
         unident = set(ident.unidentifiable) | set(ident.unfixed)
         std[[i for i, name in enumerate(names) if name in unident]] = np.nan
-    inv_d = np.divide(1.0, d, out=np.zeros_like(d), where=d > 0)
+    inv_d = np.divide(1.0, d, out=np.zeros(d.shape), where=d > 0)
     corr = cov * inv_d[:, None] * inv_d[None, :]  # unidentified rows and columns are 0
-    np.fill_diagonal(corr, 1.0)
+    corr.reshape(-1)[:: len(d) + 1] = 1.0  # the diagonal
     return _Statistics(std, corr, sigma_mm, dof, rss, warning)
 
 
@@ -298,7 +311,7 @@ def _warnings(
             f"orientation about {len(out.blind_axes_W)} axis/axes of W: {axes}; measure at "
             "more mounting positions, at least three not on one line"
         )
-    n_positions = len(np.unique(session.position_index))
+    n_positions = len(set(session.position_index.tolist()))
     if n_positions < 3:
         warnings.append(
             f"all readings come from {n_positions} mounting "
@@ -343,14 +356,14 @@ def _result(
 ) -> CalibrationResult:
     """The calibrated robot (flange table), the device pose and the report's figures."""
     out, ident = fit.out, fit.out.identifiability
-    N = session.robot.n_joints
-    k_mdh = int(mask.sum())
+    k_mdh = np.count_nonzero(mask)
     # From the identification Jacobian at the nominal model, scaled by physical_scale (angles
     # as arc length at ANGLE_SCALE_MM): the figure a configuration plan is judged by.
     obs = observability_from_singular_values(ident.singular_values, session.n_readings)
-    cal_tcp = session.tcp_mdh.ravel().copy()
-    cal_tcp[mask] += out.errors[:k_mdh]
-    cal_flange = session.rod.flange_mdh(cal_tcp.reshape(N, 5))
+    # The errors added to the flange table: the same as to the TCP table with the rod taken
+    # out again (rod.flange_mdh), without the rod's trigonometry.
+    cal_flange = session.robot.mdh.copy()
+    cal_flange.reshape(-1)[mask] += out.errors[:k_mdh]
     x = np.concatenate([out.errors[:k_mdh], np.zeros(6)])
     names, std, corr = fit.names, stats.std, stats.correlation
     compliance_block = None
@@ -386,6 +399,33 @@ def _result(
     )
 
 
+def _options(
+    max_iterations: int,
+    initial_frame: InitialFrame,
+    noise: NoiseModel | None,
+    linear_step: bool,
+    compliant: CompliantModel | None,
+) -> SolverOptions:
+    if noise is None and compliant is None:  # frozen and hashable: made once per choice
+        return _geometric_options(max_iterations, initial_frame, linear_step)
+    return SolverOptions(
+        max_iterations=max_iterations,
+        initial_frame=initial_frame,
+        noise=noise,
+        linear_step=linear_step,
+        compliance=compliant,
+    )
+
+
+@lru_cache(maxsize=16)
+def _geometric_options(
+    max_iterations: int, initial_frame: InitialFrame, linear_step: bool
+) -> SolverOptions:
+    return SolverOptions(
+        max_iterations=max_iterations, initial_frame=initial_frame, linear_step=linear_step
+    )
+
+
 def calibrate(
     session: Session | str | dict[str, Any],
     *,
@@ -416,13 +456,7 @@ def calibrate(
         session = load_session(session)
     mask = _resolve_mask(session, parameters)
     compliant = compliant_model(session, model, identify_rod_sag, rod_sag_mm_at_1m, masses)
-    options = SolverOptions(
-        max_iterations=max_iterations,
-        initial_frame=initial_frame,
-        noise=noise,
-        linear_step=linear_step,
-        compliance=compliant,
-    )
+    options = _options(max_iterations, initial_frame, noise, linear_step, compliant)
     fit = _identify(session, mask, compliant, options)
     stats = _statistics(fit.out, fit.names, noise)
     pairs = coupled_pairs(stats.correlation, fit.names)

@@ -112,14 +112,18 @@ def analyse(
     N = Jn.T @ Jn
     lam = np.linalg.eigvalsh(N)[::-1]
     p = J.shape[1]
-    s_full = np.sqrt(np.clip(lam, 0.0, None))
-    smax = s_full[0] if s_full[0] > 0 else 1.0
+    s_full = np.sqrt(np.maximum(lam, 0.0))  # = np.clip(lam, 0, None), without its wrapper
+    smax = float(s_full[0]) if s_full[0] > 0 else 1.0
+    # Common case first, from the smallest singular value alone: all kept, none weak.
+    smin = float(s_full[-1])
+    if smin > RANK_RTOL * smax and not smin < WEAK_RTOL * smax:
+        return Identifiability(p, p, s_full, None)
     keep = s_full > RANK_RTOL * smax
-    rank = int(keep.sum())
+    rank = int(np.count_nonzero(keep))
     result = Identifiability(rank, p, s_full, None)
     weak = np.flatnonzero(keep & (s_full < WEAK_RTOL * smax))
     if rank == p and weak.size == 0:
-        return result  # the common case: nothing to name, no basis needed
+        return result  # nothing to name, no basis needed
     lam, V = np.linalg.eigh(N)
     V = V[:, ::-1]
     null = V[:, ~keep]
@@ -146,8 +150,12 @@ def coupled_pairs(
 ) -> list[tuple[str, str, float]]:
     """Pairs (name_i, name_j, rho) with |rho| > limit, strongest first."""
     c = np.asarray(correlation)
-    ii, jj = np.nonzero(np.abs(np.triu(c, 1)) > limit)
-    pairs = [(names[i], names[j], float(c[i, j])) for i, j in zip(ii, jj, strict=True)]
+    ii, jj = (np.abs(c) > limit).nonzero()  # row by row, as np.nonzero(np.triu(c, 1)) orders
+    pairs = [
+        (names[i], names[j], float(c[i, j]))
+        for i, j in zip(ii.tolist(), jj.tolist(), strict=True)
+        if i < j
+    ]
     return sorted(pairs, key=lambda t: -abs(t[2]))
 
 

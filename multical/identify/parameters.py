@@ -46,8 +46,15 @@ def axes_parallel(mdh: Array, tol_deg: float = PARALLEL_AXES_TOL_DEG) -> NDArray
 def default_error_mask(tcp_mdh: Array) -> NDArray[np.bool_]:
     """(N, 5) True for the MDH errors identified by default (module doc). tcp_mdh : (N, 5)."""
     m = np.asarray(tcp_mdh, dtype=float)
-    # Only the parallel-axes pattern matters: cache on it (this runs on every solve).
-    return _default_mask(tuple(axes_parallel(m).tolist())).copy()
+    # Only the parallel-axes pattern matters: cache on it, and on the table (this runs on
+    # every solve; the test costs more than the lookup).
+    return _default_mask_of(m.tobytes(), m.shape).copy()
+
+
+@lru_cache(maxsize=64)
+def _default_mask_of(mdh_bytes: bytes, shape: tuple[int, ...]) -> NDArray[np.bool_]:
+    m = np.frombuffer(mdh_bytes).reshape(shape)
+    return _default_mask(tuple(axes_parallel(m).tolist()))
 
 
 @lru_cache(maxsize=64)

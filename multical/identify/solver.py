@@ -13,13 +13,16 @@ linearised step the Jacobian is re-evaluated (usually a few um from the solution
 frozen while the gain ratio (actual / predicted cost decrease) stays within 25 % of 1;
 convergence is only declared with a Jacobian taken within ``_JACOBIAN_REUSE_MM`` of the
 solution, so the answer is that of a fresh-Jacobian Gauss-Newton (tested to ~1e-8).
-Typical TX90 solve: 3 FK evaluations, 2 of them with the Jacobian.
+Typical TX90 solve: 3 FK evaluations, 2 of them with the Jacobian, by the fused small-batch
+kinematics of :mod:`multical.kinematics.twists` (the compliant model keeps its own); the
+normal matrix of the final Jacobian is handed on for the covariance (``SolveOutput.normal``).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -30,7 +33,8 @@ from multical.identify.identifiability import Identifiability, analyse
 from multical.identify.initial import InitialFrame, initial_frame
 from multical.identify.noise import NoiseModel
 from multical.identify.parameters import default_error_mask, physical_scale
-from multical.kinematics.mdh import THETA, chain, fk_tcp, jacobian_from_chain
+from multical.kinematics.mdh import THETA
+from multical.kinematics.twists import release, small_batch
 
 if TYPE_CHECKING:
     from multical.identify.compliance import CompliantModel
@@ -65,6 +69,9 @@ class SolveOutput:
     J: Array  # (3n, k + 6) at the solution, weighted if a noise model is given
     r: Array  # (3n,) at the solution, weighted if a noise model is given
     identifiability: Identifiability
+    normal: Array | None
+    """(r, r) ``Jr^T Jr`` of J reduced to the identified basis (J itself when full rank), or
+    None if J changed after it was last formed: what the covariance inverts."""
     iterations: int
     n_fk: int
     n_jacobian: int
@@ -113,7 +120,7 @@ def unobservable_rotation_axes(p_W: Array) -> Array:
     # axes) from the SVD as always.
     if len(p_W) >= 3:
         S = centred.T @ centred
-        margin = n * (1.1 * MIN_LEVER_MM) ** 2 + 1e-6 * float(np.trace(S))
+        margin = n * (1.1 * MIN_LEVER_MM) ** 2 + 1e-6 * float(S.trace())
         if _middle_eigenvalue(S) > margin:
             return np.zeros((0, 3))
     _, sv, Vt = np.linalg.svd(centred, full_matrices=False)
@@ -136,7 +143,8 @@ solution (mm at the TCP): its relative change is ~1e-5, far below any statistica
 
 
 class _Problem:
-    """Fixed data of one identification; evaluation never mutates it."""
+    """Fixed data of one identification; evaluation mutates only the buffers of its
+    kinematics (``small``, given back to the pool when :func:`solve` ends)."""
 
     def __init__(
         self,
@@ -148,28 +156,37 @@ class _Problem:
         compliance: CompliantModel | None = None,
     ) -> None:
         self.mdh0 = np.asarray(tcp_mdh, dtype=float)
-        self.sel = np.flatnonzero(flat_mask)
+        self.sel = np.asarray(flat_mask).ravel().nonzero()[0]  # np.flatnonzero, unwrapped
         # Unknowns: the selected MDH errors, then the compliant model's (its Jacobian rows
         # follow the 5N MDH rows).
         self.compliance = compliance
-        m = 0 if compliance is None else compliance.n_params
-        self.cols = np.concatenate([self.sel, self.mdh0.size + np.arange(m)])
+        if compliance is None:
+            self.cols = self.sel
+        else:
+            m = compliance.n_params
+            self.cols = np.concatenate([self.sel, self.mdh0.size + np.arange(m)])
         self.q = q_rad
         self.p_W = p_W
         self.position_index = position_index
         self.n = q_rad.shape[0]
         self.W: Array | None = None
+        # The fused FK + Jacobian of these joint angles (the geometric model).
+        self.small = None if compliance is not None else small_batch(q_rad, self.sel)
 
-    def mdh(self, e: Array) -> Array:
+    def mdh(self, e: Array | None) -> Array:
+        """(N, 5) the model with errors e (None: the nominal one, not a copy)."""
+        if e is None:
+            return self.mdh0
         m = self.mdh0.ravel().copy()
         m[self.sel] += e[: len(self.sel)]
         return m.reshape(self.mdh0.shape)
 
     def tcp(self, e: Array) -> Array:
         """(n, 3) model ball centre in the base frame, mm."""
-        if self.compliance is None:
-            return fk_tcp(self.mdh(e), self.q)
-        return self.compliance.evaluate(self.mdh(e), self.q, e[len(self.sel) :], False)[0]
+        if self.compliance is not None:
+            return self.compliance.evaluate(self.mdh(e), self.q, e[len(self.sel) :], False)[0]
+        assert self.small is not None
+        return self.small.tcp(self.mdh(e))
 
     def raw_residual(self, tcp: Array, R: Array, t: Array) -> Array:
         return tcp - (self.p_W @ R.T + t)
@@ -177,31 +194,87 @@ class _Problem:
     def weigh(self, x: Array) -> Array:
         return x if self.W is None else self.W @ x
 
-    def full_jacobian(self, e: Array) -> tuple[Array, Array]:
-        """TCP (n, 3) and the Jacobian over every MDH parameter (5N, 3, n), then over the
-        compliant model's unknowns (m, 3, n) when there is one."""
+    def full_jacobian(self, e: Array | None) -> tuple[Array, Array]:
+        """TCP (n, 3) and the error Jacobian at e, for :meth:`jacobian`.
+
+        Geometric model: a new (3n, k + 6) array with the error columns written (the fused
+        small-batch kinematics), the pose columns left for :meth:`jacobian`. Compliant model:
+        the Jacobian over every MDH parameter (5N, 3, n), then over the compliant model's
+        unknowns (m, 3, n).
+        """
         if self.compliance is not None:
+            e = np.zeros(len(self.cols)) if e is None else e
             tcp, J = self.compliance.evaluate(self.mdh(e), self.q, e[len(self.sel) :])
             assert J is not None
             return tcp, J
-        ch = chain(self.mdh(e), self.q)
-        return ch.tcp_base, jacobian_from_chain(ch)
+        assert self.small is not None
+        k = len(self.cols)
+        J = np.empty((3 * self.n, k + 6))
+        return self.small.tcp_jacobian(self.mdh(e), J[:, :k]), J
+
+    def joint_jacobian(self, Je: Array) -> Array:
+        """(n, 3, N) d TCP / d q of the last :meth:`full_jacobian` (whose result is Je)."""
+        if Je.ndim == 2:
+            assert self.small is not None
+            return self.small.joint_jacobian()
+        return np.transpose(Je[THETA : self.mdh0.size : 5], (2, 1, 0))
 
     def jacobian(
-        self, Je_full: Array, R: Array, w_base: Array | None = None, weighted: bool = True
+        self,
+        Je: Array,
+        R: Array,
+        w_base: Array | None = None,
+        weighted: bool = True,
+        w: Array | None = None,
     ) -> Array:
-        """(3n, k + 6): error columns (selected) then pose columns (omega, v). A new array.
+        """(3n, k + 6): error columns (selected) then pose columns (omega, v).
 
+        ``Je`` is :meth:`full_jacobian`'s (3n, k + 6) (its pose columns are written here, in
+        place, unless ``w_base`` is given: then on a copy) or a Jacobian over every
+        parameter (5N [+ m], 3, n), gathered into a new array.
         ``w_base`` (n, 3) replaces ``R p_W`` in the pose columns: passing the model TCP minus
         t gives the design Jacobian of the noise-free problem (see :func:`solve`).
-        ``weighted`` applies the noise model's whitening (if any).
+        ``weighted`` applies the noise model's whitening (if any). ``w`` (n, 3): ``p_W R^T``
+        if the caller has it.
         """
         n, k = self.n, len(self.cols)
-        J = np.empty((n, 3, k + 6))
-        J[:, :, :k] = Je_full[self.cols].T  # (k, 3, n) -> (n, 3, k)
-        _set_pose_columns(J, self.p_W @ R.T if w_base is None else w_base)
-        J2 = J.reshape(3 * n, k + 6)
-        return self.weigh(J2) if weighted else J2
+        if Je.ndim == 2:
+            J = Je if w_base is None else Je.copy()
+        else:
+            J = np.empty((3 * n, k + 6))
+            J.reshape(n, 3, k + 6)[:, :, :k] = Je[self.cols].T  # (k, 3, n) -> (n, 3, k)
+        if w_base is None:
+            w_base = self.p_W @ R.T if w is None else w
+        _set_pose_columns(J.reshape(n, 3, k + 6), w_base)
+        return self.weigh(J) if weighted else J
+
+
+_DEFAULT_OPTIONS = SolverOptions()
+
+
+def _priority(
+    tcp_mdh: Array, flat_mask: NDArray[np.bool_], k: int
+) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    """The rank analysis's column priority (pose, default errors, other unknowns) and which
+    of the k + 6 columns are errors (droppable): of the nominal model's structure only."""
+    mask = np.asarray(flat_mask, dtype=bool)
+    return _priority_of(tcp_mdh.tobytes(), tcp_mdh.shape, mask.tobytes(), k)
+
+
+@lru_cache(maxsize=64)
+def _priority_of(
+    mdh_bytes: bytes, shape: tuple[int, ...], mask_bytes: bytes, k: int
+) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    mdh = np.frombuffer(mdh_bytes).reshape(shape)
+    sel = np.flatnonzero(np.frombuffer(mask_bytes, dtype=bool))
+    preferred = default_error_mask(mdh).ravel()[sel]
+    preferred = np.concatenate([preferred, np.ones(k - len(sel), dtype=bool)])
+    priority = np.concatenate(
+        [np.arange(k, k + 6), np.nonzero(preferred)[0], np.nonzero(~preferred)[0]]
+    )
+    is_error = np.arange(k + 6) < k
+    priority.flags.writeable = is_error.flags.writeable = False
+    return priority, is_error
 
 
 _SKEW = np.zeros((3, 9))
@@ -219,6 +292,12 @@ def _set_pose_columns(J: Array, w_base: Array) -> None:
     n, _, p = J.shape
     J[:, :, p - 6 : p - 3] = (w_base @ _SKEW).reshape(n, 3, 3)
     J[:, :, p - 3 :] = _MINUS_I
+
+
+def _cosine(g: Array, column_norms: Array, cost: float) -> float:
+    """MINPACK's gradient test: the largest |J_j . r| / (|J_j| |r|), g = J^T r, cost = |r|^2 / 2."""
+    rnorm = math.sqrt(2.0 * cost)
+    return float(np.maximum.reduce(np.abs(g) / np.maximum(column_norms * rnorm, 1e-300)))
 
 
 def _rotation(omega: Array) -> Array:
@@ -278,12 +357,12 @@ def solve(
     q_rad : (n, N) joints, rad; p_W : (n, 3) ball centres in W, mm (Eq. 2);
     position_index : (n,) mounting of each reading; names : k + 6 unknown names.
     """
-    opt = options or SolverOptions()
+    opt = options or _DEFAULT_OPTIONS
     prob = _Problem(tcp_mdh, flat_mask, q_rad, p_W, position_index, opt.compliance)
     k = len(prob.cols)
 
     # Nominal evaluation: FK for the initial frame, Jacobian for rank, Eq. 9 and the first step.
-    tcp0, Jfull0 = prob.full_jacobian(np.zeros(k))
+    tcp0, Jfull0 = prob.full_jacobian(None)
     n_fk, n_jac = 1, 1
     if opt.initial_T_base_W is None:
         T0 = initial_frame(p_W, tcp0, opt.initial_frame)
@@ -292,9 +371,10 @@ def solve(
     R, t = T0[:3, :3].copy(), T0[:3, 3].copy()
     e = np.zeros(k)
     if opt.noise is not None:
-        J_q = np.transpose(Jfull0[THETA : prob.mdh0.size : 5], (2, 1, 0))  # (n, 3, N)
+        J_q = prob.joint_jacobian(Jfull0)  # (n, 3, N)
         prob.W = opt.noise.whitening(position_index, J_q)
-    J = prob.jacobian(Jfull0, R)
+    w = p_W @ R.T  # readings in the base frame (without t), mm
+    J = prob.jacobian(Jfull0, R, w=w)
     step_scale = physical_scale(flat_mask)
     if opt.compliance is not None:
         step_scale = np.insert(step_scale, len(prob.sel), opt.compliance.scale)
@@ -303,18 +383,9 @@ def solve(
     # the base z axis, say) leave the cost unchanged but turn the residual with them, so the
     # Jacobian at a misfit start (~1 mm) shows them as merely weak (~1e-3), not as null.
     # If something cannot be identified, keep the pose and the default (minimal) errors first.
-    preferred = default_error_mask(prob.mdh0).ravel()[prob.sel]
-    preferred = np.concatenate([preferred, np.ones(k - len(prob.sel), dtype=bool)])
-    priority = np.concatenate(
-        [np.arange(k, k + 6), np.nonzero(preferred)[0], np.nonzero(~preferred)[0]]
-    )
-    if prob.W is None:  # same error columns as J: copy them rather than gather them again
-        design = J.copy()
-        _set_pose_columns(design.reshape(prob.n, 3, k + 6), tcp0 - t)
-    else:
-        design = prob.jacobian(Jfull0, R, w_base=tcp0 - t, weighted=False)
+    priority, is_error = _priority(prob.mdh0, flat_mask, k)
+    design = prob.jacobian(Jfull0, R, w_base=tcp0 - t, weighted=False)
     blind_axes_W = unobservable_rotation_axes(p_W)
-    is_error = np.arange(k + 6) < k
     ident = analyse(design, names, step_scale, priority, droppable=is_error)
     P = ident.basis  # None when full rank
 
@@ -325,7 +396,7 @@ def solve(
         return z if P is None else P @ z
 
     tcp = tcp0
-    r = prob.weigh(prob.raw_residual(tcp, R, t).ravel())
+    r = prob.weigh((tcp - (w + t)).ravel())
     if opt.linear_step:
         # Eq. 9, the linearised identification, here with the pose columns beside the errors:
         # holding W at its initial estimate would make the errors absorb that estimate's misfit,
@@ -337,11 +408,16 @@ def solve(
         tcp, Jfull0 = prob.full_jacobian(e)
         n_fk += 1
         n_jac += 1
-        r = prob.weigh(prob.raw_residual(tcp, R, t).ravel())
-        J = prob.jacobian(Jfull0, R)
+        w = p_W @ R.T
+        r = prob.weigh((tcp - (w + t)).ravel())
+        J = prob.jacobian(Jfull0, R, w=w)
 
-    Jr0 = reduced(J)
-    scale = np.sqrt(np.add.reduce(Jr0 * Jr0, axis=0))  # column norms, as np.linalg.norm does
+    # The normal matrix of the (reduced) Jacobian, kept while the Jacobian is frozen.
+    Jr = reduced(J)
+    A: Array | None = Jr.T @ Jr
+    assert A is not None
+    sd = np.sqrt(A.diagonal())  # column norms
+    scale = sd.copy()
     scale[scale == 0] = 1.0
     cost = 0.5 * float(r @ r)
     lam = 1e-6
@@ -357,26 +433,25 @@ def solve(
     success, message = False, "iteration limit reached"
     it = 0
     for it in range(1, opt.max_iterations + 1):  # noqa: B007 (reported after the loop)
-        Jr = reduced(J)
-        A = Jr.T @ Jr
+        if A is None:  # re-linearised
+            Jr = reduced(J)
+            A = Jr.T @ Jr
+            sd = np.sqrt(A.diagonal())
+            np.maximum(scale, sd, out=scale)
         g = Jr.T @ r
-        diag = A.diagonal()
-        np.maximum(scale, np.sqrt(diag), out=scale)
         damped = A.copy()
-        damped.flat[:: A.shape[0] + 1] += lam * scale**2
+        damped.reshape(-1)[:: A.shape[0] + 1] += lam * scale**2
         try:
             z = -spd_solve(damped, g)
         except np.linalg.LinAlgError:
             lam = max(lam * 10, 1e-6)
             continue
         delta = lift(z)
-        step_mm = float(np.max(np.abs(delta) * step_scale))
-        predicted = -float(g @ z) - 0.5 * float(z @ A @ z)
+        step_mm = float(np.maximum.reduce(np.abs(delta) * step_scale))
+        predicted = -float(g @ z) - 0.5 * float(z @ (A @ z))
         # A small step means convergence only near Gauss-Newton (heavy damping shrinks every
         # step) or where the gradient vanishes: MINPACK's cosine test, |J_j . r| / |J_j| |r|.
-        rnorm = math.sqrt(2.0 * cost)
-        cosine = float(np.max(np.abs(g) / np.maximum(np.sqrt(diag) * rnorm, 1e-300)))
-        stationary = lam <= _GAUSS_NEWTON_LAMBDA or cosine <= _GTOL
+        stationary = lam <= _GAUSS_NEWTON_LAMBDA or _cosine(g, sd, cost) <= _GTOL
         negligible = stationary and (step_mm <= opt.step_tol_mm or predicted <= opt.ftol * cost)
         if negligible and moved_mm <= _JACOBIAN_REUSE_MM:
             # A step this small cannot change the fit: take it without another evaluation
@@ -400,6 +475,7 @@ def solve(
                     break
                 lam = 1e-6
                 J, moved_mm = refresh(e, R)
+                A = None
             continue
         e, R, t, r, cost, tcp = e_t, R_t, t_t, r_t, cost_t, tcp_t
         lam = max(lam * max(1 / 3, 1 - (2 * rho - 1) ** 3), 1e-12)
@@ -408,7 +484,10 @@ def solve(
             # The linear model predicted the decrease poorly, or we are converging far from
             # where the Jacobian was taken: re-linearise (it is frozen otherwise).
             J, moved_mm = refresh(e, R)
+            A = None
     raw = prob.raw_residual(tcp, R, t)
+    if prob.small is not None:  # its buffers serve the next identification of this shape
+        release(prob.small)
     return SolveOutput(
         errors=e,
         R_base_W=R,
@@ -417,6 +496,7 @@ def solve(
         J=J,
         r=prob.weigh(raw.ravel()),
         identifiability=ident,
+        normal=A,
         iterations=it,
         n_fk=n_fk,
         n_jacobian=n_jac,

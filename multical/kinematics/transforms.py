@@ -176,7 +176,8 @@ def kabsch(p_from: ArrayLike, p_to: ArrayLike, weights: ArrayLike | None = None)
     if _det3(R) < 0:  # a reflection fits better: flip the weakest axis
         Vt[2] *= -1.0
         R = Vt.T @ U.T
-    T = np.eye(4)
+    T = np.zeros((4, 4))
     T[:3, :3] = R
     T[:3, 3] = cb - R @ ca
+    T[3, 3] = 1.0
     return T

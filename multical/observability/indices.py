@@ -48,12 +48,12 @@ class Observability:
 
 def observability_from_singular_values(sigma: ArrayLike, n_configurations: int) -> Observability:
     """Indices from singular values (any order) of a Jacobian over n configurations."""
-    s = np.asarray(sigma, dtype=float)
-    m = s.size
-    smax, smin = float(s.max()), float(s.min())
+    s = np.asarray(sigma, dtype=float).ravel().tolist()  # a few dozen: Python floats
+    m = len(s)
+    smax, smin = max(s), min(s)
     if smin > 0:
-        o1 = math.exp(float(np.log(s).sum()) / m) / math.sqrt(n_configurations)
-        o5 = 1.0 / float((1.0 / s).sum())
+        o1 = math.exp(math.fsum(map(math.log, s)) / m) / math.sqrt(n_configurations)
+        o5 = 1.0 / math.fsum(1.0 / v for v in s)
     else:
         o1 = o5 = 0.0
     return Observability(
