@@ -131,6 +131,10 @@ def cmd_opcua_server(args: argparse.Namespace) -> int:
     return 0
 
 
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
 def cmd_cell(args: argparse.Namespace) -> int:
     from multical.cell.client import GatewayClient, GatewayError, RetryPolicy
     from multical.cell.virtual import VirtualCell
@@ -164,6 +168,10 @@ def cmd_cell(args: argparse.Namespace) -> int:
         f"nominal model {cell.accuracy_mm(cell.nominal_rows()).rms_mm:.3f} mm RMS",
         markup=False,
     )
+    # SIGTERM (a service manager's stop, and the one a background job cannot have ignored:
+    # a shell without job control starts background jobs with SIGINT ignored) stops the cell
+    # as Ctrl-C does: the summary line and exit 0; its journal keeps what a kill would lose
+    previous = signal.signal(signal.SIGTERM, _interrupt)
     try:
         c = cell.run(duration_s=args.duration)
     except KeyboardInterrupt:
@@ -172,6 +180,8 @@ def cmd_cell(args: argparse.Namespace) -> int:
         if exc.status in (401, 403):
             raise InputError("--token", f"refused by the service: {exc.detail}") from None
         raise RuntimeError(str(exc)) from None
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     out.print(
         f"stopped at t={c.sim_time_s / 3600:.3f} h: {c.checks_run} checks, "
         f"{c.calibration_jobs_run} calibration jobs, {c.readings_posted} readings posted, "

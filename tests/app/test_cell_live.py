@@ -5,7 +5,6 @@ port while the cell posts: every target ends with exactly one reading."""
 from __future__ import annotations
 
 import json
-import signal
 import subprocess
 import sys
 import threading
@@ -225,7 +224,10 @@ def test_a_cell_killed_mid_job_resumes_from_its_journal(
             second, lambda: op.get(f"/api/v1/jobs/{job['id']}").json()["state"] == "completed", log
         )
     finally:
-        second.send_signal(signal.SIGINT)  # a graceful stop: exit 0 with a summary line
+        # a graceful stop: exit 0 with a summary line. SIGTERM, not SIGINT: a run started as a
+        # background job of a shell without job control (nohup ... &) has SIGINT ignored, and
+        # the cell then never stopped (seen in `make test-under-load`: 300 s, then a failure)
+        second.terminate()
         assert second.wait(timeout=300) == 0, log.read_text()  # generous: a loaded machine
     detail = op.get(f"/api/v1/jobs/{job['id']}").json()
     counts = Counter(r["target_id"] for r in _readings(live, job["session_id"]))
