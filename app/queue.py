@@ -25,6 +25,7 @@ from typing import Any
 from huey import RedisHuey, SqliteHuey, crontab
 from huey.consumer import Consumer
 from huey.exceptions import TaskLockedException
+from huey.storage import SqliteStorage
 from sqlalchemy import event
 from sqlalchemy.orm import Session
 
@@ -75,6 +76,27 @@ class TaskContext:
     queue: Queue
 
 
+class _WalStorage(SqliteStorage):
+    """huey's SQLite storage at ``synchronous=NORMAL``, as the app's own database
+    (``app.db``): in WAL mode a commit is then written to the log without an fsync (the log
+    is synced at checkpoints), which halved an enqueue's CPU (docs/benchmarks.md: ~210 ->
+    ~90 us, and ~760 -> ~150 us of wall time). A committed task survives the process being
+    killed (the log is in the file; tests/app/test_monitoring_e2e.py kills the server
+    mid-job); a power cut may lose the last commits, as it may the app database's, and the
+    recovery sweep (``system.recover``) re-enqueues what the database says is unfinished.
+    huey's own ``fsync=False`` would be ``synchronous=OFF``, which can corrupt the file on a
+    power cut."""
+
+    def _create_connection(self) -> Any:
+        conn = super()._create_connection()
+        conn.execute("pragma synchronous=NORMAL")
+        return conn
+
+
+class _SqliteHuey(SqliteHuey):
+    storage_class = _WalStorage
+
+
 def make_huey(settings: Settings) -> Any:
     url = settings.queue_url
     if url.startswith(("redis://", "rediss://", "unix://")):
@@ -86,7 +108,7 @@ def make_huey(settings: Settings) -> Any:
         )
     path = Path(url.removeprefix("sqlite:///")) if url else settings.data_dir / "queue.sqlite3"
     path.parent.mkdir(parents=True, exist_ok=True)
-    return SqliteHuey("multical", filename=str(path), timeout=30)
+    return _SqliteHuey("multical", filename=str(path), timeout=30)
 
 
 @dataclass
