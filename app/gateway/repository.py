@@ -206,9 +206,10 @@ def insert_readings(db: Session, rows: list[dict[str, Any]]) -> list[tuple[int, 
     return [(i, t) for i, t in _conn(db).execute(_NEW_READINGS, rows)]
 
 
-_PENDING = (
+_PENDING = (  # the cell by its parameter: SQLite's RETURNING renders columns unqualified, and
+    # a correlated ``jobs.cell_id = cells.id`` came out as ``cell_id = id``, the job's own id
     exists()
-    .where(Job.cell_id == Cell.id, Job.state.in_(("pending", "running")))
+    .where(Job.cell_id == bindparam("cell_id"), Job.state.in_(("pending", "running")))
     .label("job_pending")
 )
 _STATUS = (
