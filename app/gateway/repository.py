@@ -38,6 +38,7 @@ from sqlalchemy.orm import Session
 
 from app.models import Cell, IngestBatch, Job, JobTarget, Reading, Robot
 from app.models.base import UTCDateTime
+from app.models.jobs import GATEWAY_STATES, JobState
 from app.models.monitoring import Level
 from app.models.robots import RobotState
 from app.monitoring.service import due_schedule
@@ -54,19 +55,63 @@ def _count_of(table: Any, *where: Any) -> Any:
     return select(func.count()).select_from(table).where(*where).correlate(Job).scalar_subquery()
 
 
+_JOBS = cast(Table, Job.__table__)
+_JOB_ID: BindParameter[int] = bindparam("job_id")
+_JOB_COLUMNS = (
+    Job.id,
+    Job.cell_id,
+    Job.robot_id,
+    Job.kind,
+    Job.state,
+    Job.position,
+    Job.purpose,
+    Job.session_id,
+    Job.recalibration_id,
+    Job.check_set_id,
+)
 _JOB_COUNTED = select(
-    Job,
+    *_JOB_COLUMNS,
     _count_of(JobTarget, JobTarget.job_id == Job.id).label("n_targets"),
     _count_of(Reading, Reading.job_id == Job.id).label("n_readings"),
     _count_of(Reading, Reading.job_id == Job.id, Reading.target_id.is_not(None)).label("n_read"),
 ).where(Job.id == bindparam("job_id"), Job.cell_id == bindparam("cell_id"))
-CountedJob = Row[Job, int, int, int]
 
 
-def job_counted(db: Session, cell_id: int, job_id: int) -> CountedJob | None:
-    """The cell's job with the number of its targets, of its readings, and of its readings
-    of a target (a target has one at most), in one query; None if the cell has no such job."""
-    return db.execute(_JOB_COUNTED, {"cell_id": cell_id, "job_id": job_id}).first()
+def job_counted(db: Session, cell_id: int, job_id: int) -> Row[Any] | None:
+    """The cell's job's columns (``_JOB_COLUMNS``: what the answer and the reactions read of
+    it) with the number of its targets, of its readings, and of its readings of a target (a
+    target has one at most), in one query and no ORM object; None if the cell has no such
+    job."""
+    params = {"cell_id": cell_id, "job_id": job_id}
+    return cast("Row[Any] | None", _conn(db).execute(_JOB_COUNTED, params).first())
+
+
+_NOW = bindparam("now", type_=UTCDateTime())
+_COMPLETE = (
+    update(_JOBS)
+    .where(_JOBS.c.id == _JOB_ID, _JOBS.c.state == JobState.RUNNING)
+    .values(state=JobState.COMPLETED, finished_at=_NOW)
+)
+_FAIL = (
+    update(_JOBS)
+    .where(_JOBS.c.id == _JOB_ID, _JOBS.c.state.in_(GATEWAY_STATES))
+    .values(
+        state=JobState.FAILED,
+        finished_at=_NOW,
+        failure_reason=bindparam("reason", type_=_JOBS.c.failure_reason.type),
+    )
+)
+
+
+def finish(db: Session, job_id: int, now: dt.datetime, reason: str | None = None) -> bool:
+    """The running job completed (``reason`` None), or the gateway's job failed for
+    ``reason``, by one UPDATE that changes it only from those states (a compare-and-set:
+    a concurrent cancel or a twin of this request got there first if False)."""
+    if reason is None:
+        result = _conn(db).execute(_COMPLETE, {"job_id": job_id, "now": now})
+    else:
+        result = _conn(db).execute(_FAIL, {"job_id": job_id, "now": now, "reason": reason})
+    return bool(result.rowcount == 1)
 
 
 _OFFER = (
@@ -108,7 +153,6 @@ def dispatch(db: Session, job_id: int, now: dt.datetime) -> None:
     _conn(db).execute(_DISPATCH, {"job_id": job_id, "now": now})
 
 
-_JOB_ID: BindParameter[int] = bindparam("job_id")
 _READ = exists().where(Reading.job_id == _JOB_ID, Reading.target_id == JobTarget.id)
 _OPEN_TARGETS = (
     select(
@@ -129,34 +173,47 @@ def open_targets(db: Session, job_id: int, position: int | None) -> list[Row[Any
 
 
 _KEY: BindParameter[str] = bindparam("key")
+_HELD_BY = and_(IngestBatch.cell_id == bindparam("cell_id"), IngestBatch.idempotency_key == _KEY)
+_HELD = (  # the key's batch and its readings (the answer to a retry is rebuilt from them)
+    IngestBatch.id.label("batch_id"),
+    IngestBatch.job_id.label("batch_job_id"),
+    IngestBatch.request_sha256,
+    IngestBatch.response,
+    Reading.id.label("reading_id"),
+    Reading.target_id.label("reading_target_id"),
+)
 _INGEST = (
-    select(
-        Job.id,
-        Job.state,
-        Job.session_id,
-        Robot.nominal_mdh,
-        IngestBatch.id.label("batch_id"),
-        IngestBatch.job_id.label("batch_job_id"),
-        IngestBatch.request_sha256,
-        IngestBatch.response,
-    )
+    select(Job.id, Job.state, Job.session_id, Robot.nominal_mdh, *_HELD)
     .select_from(Job)
     .outerjoin(Robot, Robot.id == Job.robot_id)
-    .outerjoin(
-        IngestBatch,
-        and_(IngestBatch.cell_id == bindparam("cell_id"), IngestBatch.idempotency_key == _KEY),
-    )
+    .outerjoin(IngestBatch, _HELD_BY)
+    .outerjoin(Reading, Reading.batch_id == IngestBatch.id)
     .where(Job.id == _JOB_ID, Job.cell_id == bindparam("cell_id"))
 )
 
 
-def ingest_row(db: Session, cell_id: int, job_id: int, key: str) -> Row[Any] | None:
+def ingest_rows(db: Session, cell_id: int, job_id: int, key: str) -> list[Row[Any]]:
     """A readings post's job (id, state, session), its robot's ``nominal_mdh`` (None without
     a robot) and the batch that holds ``key`` for the cell (``batch_id``, ``batch_job_id``,
-    ``request_sha256``, ``response``; None if none), in one query; None if the cell has no
-    such job."""
+    ``request_sha256``, ``response``; None if none) with its readings (``reading_id``,
+    ``reading_target_id``: a row each), in one query; no row if the cell has no such job.
+    A new key's post gets one row (no batch, no reading)."""
     params = {"cell_id": cell_id, "job_id": job_id, "key": key}
-    return _conn(db).execute(_INGEST, params).first()
+    return list(_conn(db).execute(_INGEST, params).all())
+
+
+_HELD_BATCH = (
+    select(*_HELD)
+    .select_from(IngestBatch)
+    .outerjoin(Reading, Reading.batch_id == IngestBatch.id)
+    .where(_HELD_BY)
+)
+
+
+def held_batch(db: Session, cell_id: int, key: str) -> list[Row[Any]]:
+    """The batch that holds ``key`` for the cell, with its readings, as ``ingest_rows``'
+    (a concurrent twin's, read after it committed); no row if none."""
+    return list(_conn(db).execute(_HELD_BATCH, {"cell_id": cell_id, "key": key}).all())
 
 
 _TARGETS = select(JobTarget.id, JobTarget.position, _READ).where(JobTarget.job_id == _JOB_ID)
@@ -184,17 +241,6 @@ def claim_batch(db: Session, values: dict[str, Any]) -> int | None:
     statement, no savepoint: ``ON CONFLICT DO NOTHING``."""
     conn = _conn(db)
     return conn.execute(_CLAIM[conn.dialect.name], values).scalar()
-
-
-_RESPONSE = (
-    update(_BATCHES)
-    .where(_BATCHES.c.id == bindparam("batch_id"))
-    .values(response=bindparam("answer", type_=_BATCHES.c.response.type))
-)
-
-
-def set_batch_response(db: Session, batch_id: int, response: dict[str, Any]) -> None:
-    _conn(db).execute(_RESPONSE, {"batch_id": batch_id, "answer": response})
 
 
 _NEW_READINGS = insert(_READINGS).returning(_READINGS.c.id, _READINGS.c.target_id)
@@ -249,11 +295,3 @@ def record_heartbeat(
     (RETURNING); None if there is no such cell."""
     params = {"cell_id": cell_id, "hb_state": state, "hb_at": at}
     return _conn(db).execute(_HEARTBEAT, params).first()
-
-
-def batch(db: Session, cell_id: int, key: str) -> IngestBatch | None:
-    return db.scalar(
-        select(IngestBatch).where(
-            IngestBatch.cell_id == cell_id, IngestBatch.idempotency_key == key
-        )
-    )

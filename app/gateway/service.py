@@ -21,7 +21,7 @@ from app.clock import measured_at_problem, wall_now
 from app.errors import ProblemError, not_found
 from app.gateway import repository
 from app.gateway.schemas import CellStatus, IngestOut, JobOffer, ReadingIn, Target
-from app.models import Cell, IngestBatch, Job, utcnow
+from app.models import Cell, Job, utcnow
 from app.models.jobs import GATEWAY_STATES, JobState
 from app.models.robots import RobotState
 from app.monitoring.service import start_due_check
@@ -115,43 +115,58 @@ def _digest(readings: list[ReadingIn]) -> str:
 
 
 def _replay(
-    batch_job_id: int, sha256: str, response: dict[str, Any], job_id: int, digest: str
+    rows: list[Any], job_id: int, key: str, digest: str, readings: list[ReadingIn]
 ) -> IngestOut:
-    """The answer to a retry of a key whose batch (of job ``batch_job_id``, body ``sha256``)
-    answered ``response``."""
-    if batch_job_id != job_id:
+    """The answer to a retry of a key whose batch is ``rows`` (``repository.ingest_rows``'
+    or ``held_batch``'s: the batch's columns, a row per reading): what the first post
+    answered, rebuilt from the batch's readings (the body is the first post's, its digest
+    says), or stored (a batch of before, whose ``response`` holds it)."""
+    held = rows[0]
+    if held.batch_job_id != job_id:
         raise ProblemError(
             422,
-            f"this Idempotency-Key was used for job {batch_job_id}; use a new key per batch",
+            f"this Idempotency-Key was used for job {held.batch_job_id}; use a new key per batch",
             field="header.Idempotency-Key",
         )
-    if sha256 != digest:
+    if held.request_sha256 != digest:
         raise ProblemError(
             422,
             "this Idempotency-Key was used with a different body; use a new key per batch",
             field="header.Idempotency-Key",
         )
-    return IngestOut(**{**response, "replayed": True})
-
-
-def _replay_of(batch: IngestBatch, job_id: int, digest: str) -> IngestOut:
-    return _replay(batch.job_id, batch.request_sha256, batch.response, job_id, digest)
+    if held.response:
+        return IngestOut(**{**held.response, "replayed": True})
+    stored = {r.reading_target_id: r.reading_id for r in rows if r.reading_id is not None}
+    if len(stored) != len(readings) or not all(r.target_id in stored for r in readings):
+        raise ProblemError(  # pragma: no cover - a batch's readings go with their job
+            409, "this Idempotency-Key's readings are gone; use a new key", field="body"
+        )
+    return IngestOut(
+        job_id=job_id,
+        idempotency_key=key,
+        batch_id=held.batch_id,
+        stored=len(readings),
+        reading_ids=[stored[r.target_id] for r in readings],
+        target_ids=[r.target_id for r in readings],
+        replayed=True,
+    )
 
 
 def ingest(
     db: Session, cell: CellId, job_id: int, key: str, readings: list[ReadingIn]
 ) -> IngestOut:
     """Store a batch once (module docstring): a retry or a concurrent twin of the same key and
-    body answers what the first stored; a checked batch claims its key, then stores. Five
+    body answers what the first stored; a checked batch claims its key, then stores. Four
     statements for a new batch whatever its size (the job with its robot and the key's batch;
-    the targets with their readings; the batch row, the readings, the batch's answer), one
-    for a retry."""
-    row = repository.ingest_row(db, cell.id, job_id, key)
-    if row is None:
+    the targets with their readings; the batch row; the readings), one for a retry: its
+    answer is rebuilt from the batch's readings, not stored."""
+    rows = repository.ingest_rows(db, cell.id, job_id, key)
+    if not rows:
         raise not_found(f"job {job_id} of this cell", "path.job_id")
+    row = rows[0]
     digest = _digest(readings)
     if row.batch_id is not None:
-        return _replay(row.batch_job_id, row.request_sha256, row.response, row.id, digest)
+        return _replay(rows, row.id, key, digest, readings)
     if row.state != JobState.RUNNING:
         raise ProblemError(
             409,
@@ -165,10 +180,10 @@ def ingest(
     except ProblemError as problem:
         # a concurrent twin of this key may have committed since the lookup above (PostgreSQL,
         # read committed): its readings are why the targets look taken; answer what it stored
-        twin = repository.batch(db, cell.id, key) if problem.status == 409 else None
-        if twin is None:
+        twin = repository.held_batch(db, cell.id, key) if problem.status == 409 else []
+        if not twin:
             raise
-        return _replay_of(twin, row.id, digest)
+        return _replay(twin, row.id, key, digest, readings)
     batch_id = repository.claim_batch(
         db,
         {
@@ -177,16 +192,16 @@ def ingest(
             "idempotency_key": key,
             "request_sha256": digest,
             "n_readings": len(readings),
-            "response": {},
+            "response": {},  # the answer is rebuilt from the readings (_replay)
         },
     )
     if batch_id is None:  # a concurrent twin holds the key (PostgreSQL: it committed first)
-        winner = repository.batch(db, cell.id, key)
-        if winner is None:  # pragma: no cover - the conflict names this row
+        winner = repository.held_batch(db, cell.id, key)
+        if not winner:  # pragma: no cover - the conflict names this row
             raise ProblemError(409, "this Idempotency-Key is being used", field="body")
-        return _replay_of(winner, row.id, digest)
+        return _replay(winner, row.id, key, digest, readings)
     ids = _store(db, row.id, row.session_id, batch_id, targets, readings)
-    out = IngestOut(
+    return IngestOut(
         job_id=row.id,
         idempotency_key=key,
         batch_id=batch_id,
@@ -195,8 +210,6 @@ def ingest(
         target_ids=[r.target_id for r in readings],
         replayed=False,
     )
-    repository.set_batch_response(db, batch_id, out.model_dump(mode="json"))
-    return out
 
 
 def _check_batch(
@@ -274,23 +287,58 @@ def _store(
     return [by_target[r.target_id] for r in readings]
 
 
-def _own_counted(db: Session, cell: CellId, job_id: int) -> repository.CountedJob:
+def _own_counted(db: Session, cell: CellId, job_id: int) -> Any:
     row = repository.job_counted(db, cell.id, job_id)
     if row is None:
         raise not_found(f"job {job_id} of this cell", "path.job_id")
     return row
 
 
-def complete(db: Session, cell: CellId, job_id: int) -> tuple[Job, int]:
+_JOB_FIELDS = (
+    "id",
+    "cell_id",
+    "robot_id",
+    "kind",
+    "state",
+    "position",
+    "purpose",
+    "session_id",
+    "recalibration_id",
+    "check_set_id",
+)
+
+
+def _job_of(db: Session, row: Any, **changed: Any) -> Job:
+    """The job for the answer and the reactions (``app.reactions``): a recalibration's is
+    the session's ``Job``, loaded (after the UPDATE: one statement more; five such jobs make
+    a recalibration), as its reactions walk the recalibration's state machine; any other is
+    a transient ``Job`` holding the row's columns and ``changed``, never added to the
+    session (nothing flushes it: the row was changed by ``repository.finish``), for a check's
+    reaction reads only its id and kind. Loading and flushing the ORM object was ~20 % of a
+    complete's CPU (docs/benchmarks.md)."""
+    if row.recalibration_id is not None:
+        job = db.get(Job, row.id, populate_existing=True)
+        if job is None:  # pragma: no cover - the row was read in this transaction
+            raise not_found(f"job {row.id} of this cell", "path.job_id")
+        return job
+    return Job(**{name: getattr(row, name) for name in _JOB_FIELDS} | changed)
+
+
+def _changed() -> ProblemError:
+    return ProblemError(409, "the job changed meanwhile; try again", field="path.job_id")
+
+
+def complete(db: Session, cell: CellId, job_id: int, *, again: bool = True) -> tuple[Job, int]:
     """Every target must have its reading. What follows (a check's evaluation, a
     recalibration's next step) is app.reactions.job_completed, called by the route. The job
-    and its readings' count (the answer's ``n_readings``): one SELECT, and the UPDATE."""
+    and its readings' count (the answer's ``n_readings``): one SELECT of its columns and
+    counts, and the UPDATE (Core, no ORM object: ``_job_of``); a retried complete, the
+    SELECT."""
     row = _own_counted(db, cell, job_id)
-    job = row.Job
-    if job.state == JobState.COMPLETED:
-        return job, row.n_readings  # a retried complete
-    if job.state != JobState.RUNNING:
-        raise ProblemError(409, f"the job is {job.state}, not running", field="path.job_id")
+    if row.state == JobState.COMPLETED:
+        return _job_of(db, row), row.n_readings  # a retried complete
+    if row.state != JobState.RUNNING:
+        raise ProblemError(409, f"the job is {row.state}, not running", field="path.job_id")
     missing = row.n_targets - row.n_read
     if missing > 0:
         raise ProblemError(
@@ -298,23 +346,33 @@ def complete(db: Session, cell: CellId, job_id: int) -> tuple[Job, int]:
             f"{missing} target(s) have no reading yet; post them, or fail the job with a reason",
             field="path.job_id",
         )
-    job.state, job.finished_at = JobState.COMPLETED, utcnow()
-    db.flush()
-    return job, row.n_readings
+    now = utcnow()
+    if not repository.finish(db, row.id, now):
+        # changed since the SELECT (PostgreSQL: a concurrent twin or an operator's cancel
+        # committed first): answer by its state now
+        if not again:  # pragma: no cover - changed twice within one request
+            raise _changed()
+        return complete(db, cell, job_id, again=False)
+    return _job_of(db, row, state=JobState.COMPLETED, finished_at=now), row.n_readings
 
 
-def fail(db: Session, cell: CellId, job_id: int, reason: str) -> tuple[Job, int]:
+def fail(
+    db: Session, cell: CellId, job_id: int, reason: str, *, again: bool = True
+) -> tuple[Job, int]:
     """The gateway gave up on the job (app.reactions.job_failed follows, from the route);
-    the job and its readings' count."""
+    the job and its readings' count. Statements as :func:`complete`'s."""
     row = _own_counted(db, cell, job_id)
-    job = row.Job
-    if job.state == JobState.FAILED:
-        return job, row.n_readings
-    if job.state not in GATEWAY_STATES:
-        raise ProblemError(409, f"the job is {job.state} already", field="path.job_id")
-    job.state, job.finished_at, job.failure_reason = JobState.FAILED, utcnow(), reason
-    db.flush()
-    return job, row.n_readings
+    if row.state == JobState.FAILED:
+        return _job_of(db, row), row.n_readings
+    if row.state not in GATEWAY_STATES:
+        raise ProblemError(409, f"the job is {row.state} already", field="path.job_id")
+    now = utcnow()
+    if not repository.finish(db, row.id, now, reason):
+        if not again:  # pragma: no cover - changed twice within one request
+            raise _changed()
+        return fail(db, cell, job_id, reason, again=False)
+    changed = {"state": JobState.FAILED, "finished_at": now, "failure_reason": reason}
+    return _job_of(db, row, **changed), row.n_readings
 
 
 def heartbeat(
