@@ -18,7 +18,7 @@ check, which does, flushes first).
 from __future__ import annotations
 
 import datetime as dt
-from typing import Any, cast
+from typing import Any, TypeVar, cast
 
 from sqlalchemy import (
     BindParameter,
@@ -29,12 +29,15 @@ from sqlalchemy import (
     exists,
     func,
     insert,
+    literal_column,
     select,
     update,
 )
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.engine import Connection, Row
 from sqlalchemy.orm import Session
+from sqlalchemy.sql import operators, visitors
+from sqlalchemy.sql.elements import BinaryExpression, ClauseElement
 
 from app.models import Cell, IngestBatch, Job, JobTarget, Reading, Robot
 from app.models.base import UTCDateTime
@@ -44,6 +47,53 @@ from app.models.robots import RobotState
 from app.monitoring.service import due_schedule
 
 _WORK = ("running", "pending")
+S = TypeVar("S")
+
+
+def _sql_literal(value: Any) -> str | None:
+    """``value`` as an SQL literal if it is one of our constants (an int, a plain string:
+    enum states and kinds), else None."""
+    if isinstance(value, bool) or not isinstance(value, (int, str)):
+        return None
+    if isinstance(value, int):
+        return str(value)
+    return None if "'" in value or "\\" in value else f"'{value}'"
+
+
+def _inline(statement: S) -> S:
+    """``statement`` with its constants written into the SQL: a bound constant (a state, a
+    kind, a LIMIT) as a literal, and an ``IN`` of constants as a fixed list instead of the
+    "expanding" parameter SQLAlchemy renders into the SQL string afresh at every execution
+    (a regular-expression pass over the statement: ~100 us of next-job's SELECT under
+    cProfile, with its three such lists; docs/benchmarks.md). The named parameters stay
+    parameters."""
+
+    def replace(element: Any, **kw: Any) -> Any:
+        if isinstance(element, BinaryExpression) and element.operator in _IN:
+            values = getattr(element.right, "value", None)
+            if getattr(element.right, "expanding", False) and values:
+                literals = [_sql_literal(v) for v in values]
+                if None not in literals:
+                    fixed = [literal_column(str(v), type_=element.left.type) for v in literals]
+                    if element.operator is operators.in_op:
+                        return element.left.in_(fixed)
+                    return element.left.not_in(fixed)
+        if (
+            isinstance(element, BindParameter)
+            and not element.expanding
+            and element.callable is None
+            and element.value is not None
+        ):
+            text = _sql_literal(element.value)
+            if text is not None:
+                return literal_column(text, type_=element.type)
+        return None
+
+    done: Any = visitors.replacement_traverse(cast(ClauseElement, statement), {}, replace)
+    return cast(S, done)
+
+
+_IN = (operators.in_op, operators.not_in_op)
 
 
 def _conn(db: Session) -> Connection:
@@ -69,12 +119,16 @@ _JOB_COLUMNS = (
     Job.recalibration_id,
     Job.check_set_id,
 )
-_JOB_COUNTED = select(
-    *_JOB_COLUMNS,
-    _count_of(JobTarget, JobTarget.job_id == Job.id).label("n_targets"),
-    _count_of(Reading, Reading.job_id == Job.id).label("n_readings"),
-    _count_of(Reading, Reading.job_id == Job.id, Reading.target_id.is_not(None)).label("n_read"),
-).where(Job.id == bindparam("job_id"), Job.cell_id == bindparam("cell_id"))
+_JOB_COUNTED = _inline(
+    select(
+        *_JOB_COLUMNS,
+        _count_of(JobTarget, JobTarget.job_id == Job.id).label("n_targets"),
+        _count_of(Reading, Reading.job_id == Job.id).label("n_readings"),
+        _count_of(Reading, Reading.job_id == Job.id, Reading.target_id.is_not(None)).label(
+            "n_read"
+        ),
+    ).where(Job.id == bindparam("job_id"), Job.cell_id == bindparam("cell_id"))
+)
 
 
 def job_counted(db: Session, cell_id: int, job_id: int) -> Row[Any] | None:
@@ -87,12 +141,12 @@ def job_counted(db: Session, cell_id: int, job_id: int) -> Row[Any] | None:
 
 
 _NOW = bindparam("now", type_=UTCDateTime())
-_COMPLETE = (
+_COMPLETE = _inline(
     update(_JOBS)
     .where(_JOBS.c.id == _JOB_ID, _JOBS.c.state == JobState.RUNNING)
     .values(state=JobState.COMPLETED, finished_at=_NOW)
 )
-_FAIL = (
+_FAIL = _inline(
     update(_JOBS)
     .where(_JOBS.c.id == _JOB_ID, _JOBS.c.state.in_(GATEWAY_STATES))
     .values(
@@ -114,7 +168,7 @@ def finish(db: Session, job_id: int, now: dt.datetime, reason: str | None = None
     return bool(result.rowcount == 1)
 
 
-_OFFER = (
+_OFFER = _inline(
     select(
         Cell.robot_state,
         Cell.last_heartbeat_at,
@@ -141,7 +195,7 @@ def offer_row(db: Session, cell_id: int, now: dt.datetime) -> Row[Any] | None:
     return _conn(db).execute(_OFFER, {"cell_id": cell_id, "now": now}).first()
 
 
-_DISPATCH = (
+_DISPATCH = _inline(
     update(cast(Table, Job.__table__))
     .where(Job.__table__.c.id == bindparam("job_id"))
     .values(state="running", dispatched_at=bindparam("now", type_=UTCDateTime()))
@@ -154,14 +208,17 @@ def dispatch(db: Session, job_id: int, now: dt.datetime) -> None:
 
 
 _READ = exists().where(Reading.job_id == _JOB_ID, Reading.target_id == JobTarget.id)
-_OPEN_TARGETS = (
+_OPEN_TARGETS = _inline(
     select(
-        JobTarget.id, JobTarget.joints_deg, JobTarget.via_joints_deg, JobTarget.approach_joints_deg
+        JobTarget.id,
+        JobTarget.joints_deg,
+        JobTarget.via_joints_deg,
+        JobTarget.approach_joints_deg,
     )
     .where(JobTarget.job_id == _JOB_ID, ~_READ)
     .order_by(JobTarget.seq)
 )
-_OPEN_TARGETS_AT = _OPEN_TARGETS.where(JobTarget.position == bindparam("position"))
+_OPEN_TARGETS_AT = _inline(_OPEN_TARGETS.where(JobTarget.position == bindparam("position")))
 
 
 def open_targets(db: Session, job_id: int, position: int | None) -> list[Row[Any]]:
@@ -182,7 +239,7 @@ _HELD = (  # the key's batch and its readings (the answer to a retry is rebuilt 
     Reading.id.label("reading_id"),
     Reading.target_id.label("reading_target_id"),
 )
-_INGEST = (
+_INGEST = _inline(
     select(Job.id, Job.state, Job.session_id, Robot.nominal_mdh, *_HELD)
     .select_from(Job)
     .outerjoin(Robot, Robot.id == Job.robot_id)
@@ -202,7 +259,7 @@ def ingest_rows(db: Session, cell_id: int, job_id: int, key: str) -> list[Row[An
     return list(_conn(db).execute(_INGEST, params).all())
 
 
-_HELD_BATCH = (
+_HELD_BATCH = _inline(
     select(*_HELD)
     .select_from(IngestBatch)
     .outerjoin(Reading, Reading.batch_id == IngestBatch.id)
@@ -216,7 +273,9 @@ def held_batch(db: Session, cell_id: int, key: str) -> list[Row[Any]]:
     return list(_conn(db).execute(_HELD_BATCH, {"cell_id": cell_id, "key": key}).all())
 
 
-_TARGETS = select(JobTarget.id, JobTarget.position, _READ).where(JobTarget.job_id == _JOB_ID)
+_TARGETS = _inline(
+    select(JobTarget.id, JobTarget.position, _READ).where(JobTarget.job_id == _JOB_ID)
+)
 
 
 def target_positions(db: Session, job_id: int) -> dict[int, tuple[int, bool]]:
@@ -269,9 +328,9 @@ _STATUS = (
 StatusRow = Row[int, bool, Level, RobotState, dt.datetime | None, bool]
 
 
-_STATUS_ROW = select(*_STATUS).where(Cell.id == bindparam("cell_id"))
+_STATUS_ROW = _inline(select(*_STATUS).where(Cell.id == bindparam("cell_id")))
 _CELLS = cast(Table, Cell.__table__)
-_HEARTBEAT = (
+_HEARTBEAT = _inline(
     update(_CELLS)
     .where(_CELLS.c.id == bindparam("cell_id"))
     .values(
