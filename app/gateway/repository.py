@@ -22,15 +22,19 @@ from typing import Any, TypeVar, cast
 
 from sqlalchemy import (
     BindParameter,
+    DateTime,
+    Integer,
     Table,
     and_,
     bindparam,
     case,
+    column,
     exists,
     func,
     insert,
     literal_column,
     select,
+    true,
     update,
 )
 from sqlalchemy.dialects import postgresql, sqlite
@@ -40,7 +44,7 @@ from sqlalchemy.sql import operators, visitors
 from sqlalchemy.sql.elements import BinaryExpression, ClauseElement
 
 from app.models import Cell, IngestBatch, Job, JobTarget, Reading, Robot
-from app.models.base import UTCDateTime
+from app.models.base import UTCDateTime, utcnow
 from app.models.jobs import GATEWAY_STATES, JobState
 from app.models.monitoring import Level
 from app.models.robots import RobotState
@@ -294,21 +298,98 @@ _CLAIM = {
 }
 
 
-def claim_batch(db: Session, values: dict[str, Any]) -> int | None:
-    """Insert the batch row; its id, or None if the cell's key is held already (a concurrent
-    twin that committed first: PostgreSQL waits on the unique index until it does). One
-    statement, no savepoint: ``ON CONFLICT DO NOTHING``."""
-    conn = _conn(db)
-    return conn.execute(_CLAIM[conn.dialect.name], values).scalar()
-
-
 _NEW_READINGS = insert(_READINGS).returning(_READINGS.c.id, _READINGS.c.target_id)
 
 
-def insert_readings(db: Session, rows: list[dict[str, Any]]) -> list[tuple[int, int | None]]:
-    """The rows in one INSERT (a multi-row VALUES: SQLAlchemy's insertmanyvalues); (id,
-    target_id) of each, in no particular order."""
-    return [(i, t) for i, t in _conn(db).execute(_NEW_READINGS, rows)]
+_ROW_COLUMNS = (  # a reading's own columns, in jsonb_to_recordset's record (store_batch)
+    column("target_id", Integer),
+    column("position", Integer),
+    column("joints_deg", postgresql.JSONB),
+    column("displacement_mm", postgresql.JSONB),
+    column("measured_at", DateTime(timezone=True)),
+)
+_CLAIMED = (
+    postgresql.insert(_BATCHES)
+    .values(
+        cell_id=bindparam("cell_id", type_=Integer),
+        job_id=_JOB_ID,
+        idempotency_key=bindparam("idempotency_key", type_=_BATCHES.c.idempotency_key.type),
+        request_sha256=bindparam("request_sha256", type_=_BATCHES.c.request_sha256.type),
+        n_readings=bindparam("n_readings", type_=Integer),
+        response=bindparam("response", type_=_BATCHES.c.response.type),
+        created_at=bindparam("created_at", type_=UTCDateTime()),
+    )
+    .on_conflict_do_nothing(index_elements=["cell_id", "idempotency_key"])
+    .returning(_BATCHES.c.id)
+    .cte("claimed")
+)
+_RECORDS = (
+    func.jsonb_to_recordset(bindparam("rows", type_=postgresql.JSONB))
+    .table_valued(*_ROW_COLUMNS)
+    .render_derived(name="r", with_types=True)
+)
+_STORE_PG = (
+    insert(_READINGS)
+    .from_select(
+        [
+            "session_id",
+            "job_id",
+            "batch_id",
+            "received_at",
+            "target_id",
+            "position",
+            "joints_deg",
+            "displacement_mm",
+            "measured_at",
+        ],
+        select(
+            bindparam("session_id", type_=Integer),
+            _JOB_ID,
+            _CLAIMED.c.id,
+            bindparam("created_at", type_=UTCDateTime()),
+            *(_RECORDS.c[c.name] for c in _ROW_COLUMNS),
+        ).select_from(_CLAIMED.join(_RECORDS, true())),
+        include_defaults=False,
+    )
+    .returning(_READINGS.c.id, _READINGS.c.target_id, _READINGS.c.batch_id)
+)
+
+
+def store_batch(
+    db: Session, batch: dict[str, Any], session_id: int | None, rows: list[dict[str, Any]]
+) -> tuple[int, list[tuple[int, int | None]]] | None:
+    """The batch row (``batch``: its columns) and its readings in ``session_id`` (``rows``:
+    each one's ``target_id``, ``position``, ``joints_deg``, ``displacement_mm``,
+    ``measured_at``); the
+    batch's id and (id, target_id) of each reading, in no particular order. None if the
+    cell's key is held already (a concurrent twin that committed first: PostgreSQL waits on
+    the unique index until it does), and then nothing is stored.
+
+    On SQLite two statements, the batch row (``ON CONFLICT DO NOTHING``, no savepoint) and
+    the readings in one INSERT; on PostgreSQL one, each a round trip less: the batch row's
+    INSERT as a CTE whose id the readings' INSERT ... SELECT takes, from the rows passed as
+    one JSON array (``jsonb_to_recordset``); if the CTE inserts nothing (the key is held),
+    nor does the SELECT, and the answer is empty."""
+    conn = _conn(db)
+    now = utcnow()
+    if conn.dialect.name == "postgresql" and rows:
+        records = [
+            r | {"measured_at": None if r["measured_at"] is None else r["measured_at"].isoformat()}
+            for r in rows
+        ]
+        params = batch | {"session_id": session_id, "created_at": now, "rows": records}
+        stored = conn.execute(_STORE_PG, params).all()
+        if not stored:
+            return None
+        return stored[0].batch_id, [(i, t) for i, t, _ in stored]
+    batch_id = conn.execute(_CLAIM[conn.dialect.name], batch | {"created_at": now}).scalar()
+    if batch_id is None:
+        return None
+    if not rows:
+        return batch_id, []
+    common = {"session_id": session_id, "job_id": batch["job_id"], "batch_id": batch_id}
+    readings = [common | r | {"received_at": now} for r in rows]
+    return batch_id, [(i, t) for i, t in conn.execute(_NEW_READINGS, readings)]
 
 
 _PENDING = (  # the cell by its parameter: SQLite's RETURNING renders columns unqualified, and

@@ -184,23 +184,13 @@ def ingest(
         if not twin:
             raise
         return _replay(twin, row.id, key, digest, readings)
-    batch_id = repository.claim_batch(
-        db,
-        {
-            "cell_id": cell.id,
-            "job_id": row.id,
-            "idempotency_key": key,
-            "request_sha256": digest,
-            "n_readings": len(readings),
-            "response": {},  # the answer is rebuilt from the readings (_replay)
-        },
-    )
-    if batch_id is None:  # a concurrent twin holds the key (PostgreSQL: it committed first)
+    stored = _store(db, cell.id, row.id, row.session_id, key, digest, targets, readings)
+    if stored is None:  # a concurrent twin holds the key (PostgreSQL: it committed first)
         winner = repository.held_batch(db, cell.id, key)
         if not winner:  # pragma: no cover - the conflict names this row
             raise ProblemError(409, "this Idempotency-Key is being used", field="body")
         return _replay(winner, row.id, key, digest, readings)
-    ids = _store(db, row.id, row.session_id, batch_id, targets, readings)
+    batch_id, ids = stored
     return IngestOut(
         job_id=row.id,
         idempotency_key=key,
@@ -250,21 +240,30 @@ def _check_batch(
 
 def _store(
     db: Session,
+    cell_id: int,
     job_id: int,
     session_id: int | None,
-    batch_id: int,
+    key: str,
+    digest: str,
     targets: dict[int, tuple[int, bool]],
     readings: list[ReadingIn],
-) -> list[int]:
-    """The readings' rows in one INSERT (``repository.insert_readings``); their ids in the
-    batch's order, matched by target (once each in a batch). No savepoint: a failure here
-    fails the whole request, whose transaction is rolled back."""
+) -> tuple[int, list[int]] | None:
+    """The batch row, claiming the key, and the readings' rows (``repository.store_batch``:
+    two statements on SQLite, one on PostgreSQL); the batch's id and the readings' ids in
+    the batch's order, matched by target (once each in a batch); None if a concurrent twin
+    holds the key. No savepoint: a failure here fails the whole request, whose transaction
+    is rolled back."""
+    batch = {
+        "cell_id": cell_id,
+        "job_id": job_id,
+        "idempotency_key": key,
+        "request_sha256": digest,
+        "n_readings": len(readings),
+        "response": {},  # the answer is rebuilt from the readings (_replay)
+    }
     rows: list[dict[str, Any]] = [
         {
-            "session_id": session_id,
-            "job_id": job_id,
             "target_id": r.target_id,
-            "batch_id": batch_id,
             "position": targets[r.target_id][0],
             "joints_deg": r.joints_deg,
             "displacement_mm": r.displacement_mm,
@@ -272,10 +271,8 @@ def _store(
         }
         for r in readings
     ]
-    if not rows:
-        return []
     try:
-        result = repository.insert_readings(db, rows)
+        stored = repository.store_batch(db, batch, session_id, rows)
     except IntegrityError:  # another batch (another key) stored one of these targets
         raise ProblemError(
             409,
@@ -283,8 +280,11 @@ def _store(
             "meanwhile; poll next-job for the targets still to measure",
             field="body",
         ) from None
+    if stored is None:
+        return None
+    batch_id, result = stored
     by_target = {target: reading_id for reading_id, target in result}
-    return [by_target[r.target_id] for r in readings]
+    return batch_id, [by_target[r.target_id] for r in readings]
 
 
 def _own_counted(db: Session, cell: CellId, job_id: int) -> Any:

@@ -1,8 +1,9 @@
 """Two posts of the same batch racing inside the database, made deterministic: the first has
 stored the batch but not committed when the second arrives. The second must wait, then answer
 the first's result and store nothing (PostgreSQL: it blocks on the unique index, its
-INSERT ... ON CONFLICT DO NOTHING inserts nothing, and it reads the first's answer; SQLite: it
-blocks at BEGIN IMMEDIATE and finds the batch)."""
+INSERT ... ON CONFLICT DO NOTHING inserts nothing, nor does the readings' INSERT of which it is
+a CTE, and it answers from the first's readings; SQLite: it blocks at BEGIN IMMEDIATE and finds
+the batch)."""
 
 from __future__ import annotations
 
@@ -71,9 +72,10 @@ def test_second_post_waits_and_stores_nothing(backend: str, tmp_path: Path) -> N
         @event.listens_for(database.engine, "before_cursor_execute")
         def _second_sends(conn: Any, cursor: Any, statement: str, *args: Any) -> None:
             # the statement the second post waits in: SQLite's write lock at BEGIN, the unique
-            # index of the batch row on PostgreSQL
-            waits_in = ("BEGIN IMMEDIATE", "INSERT INTO ingest_batches")
-            if threading.current_thread().name == "second" and statement.startswith(waits_in):
+            # index of the batch row on PostgreSQL (its INSERT a CTE of the readings' INSERT)
+            waits_in = ("BEGIN IMMEDIATE", "WITH claimed AS (INSERT INTO ingest_batches")
+            sent = " ".join(statement.split())
+            if threading.current_thread().name == "second" and sent.startswith(waits_in):
                 second_waits.set()
 
         @event.listens_for(database.engine, "commit")

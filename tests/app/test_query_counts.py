@@ -428,15 +428,17 @@ def test_gateway_next_job_handing_out_a_job(
     ]
 
 
-def test_gateway_readings_are_four_statements_at_any_batch_size(
+def test_gateway_readings_are_four_statements_three_on_postgresql_at_any_batch_size(
     client: TestClient, engine: Engine, db: Session, world: World
 ) -> None:
     """A new batch: the job with its robot and the key's batch (with its readings); the
     targets with whether each has its reading; the batch row (ON CONFLICT DO NOTHING, no
-    savepoint); the readings in one INSERT (was five: a last UPDATE stored the batch's
-    answer, now rebuilt from its readings on a retry; 12 on PostgreSQL and 21 on SQLite for
-    10 readings before that: one INSERT per reading there). A retry: one, answering the
-    same."""
+    savepoint); the readings in one INSERT; on PostgreSQL those two are one statement (the
+    batch row's INSERT a CTE of the readings' INSERT ... SELECT). Was five: a last UPDATE
+    stored the batch's answer, now rebuilt from its readings on a retry; 12 on PostgreSQL
+    and 21 on SQLite for 10 readings before that (one INSERT per reading there). A retry:
+    one, answering the same."""
+    new_batch = 3 if engine.dialect.name == "postgresql" else 4
     for n in (10, 30):
         job = make_job(client, world, n=n)
         offer = client.get(NEXT_JOB, headers=world.auth("A")).json()
@@ -446,7 +448,7 @@ def test_gateway_readings_are_four_statements_at_any_batch_size(
         key = {"Idempotency-Key": f"batch-{n}"}
         log, r = gateway_call(client, engine, world, "POST", path, json=body, headers=key)
         assert r.status_code == 201, r.text
-        assert_statements(log, 4)
+        assert_statements(log, new_batch)
         out = r.json()
         assert out["stored"] == n and out["target_ids"] == [
             t["target_id"] for t in offer["targets"]
