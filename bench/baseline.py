@@ -51,26 +51,34 @@ def archive(commit: str, path: str) -> bytes:
         ) from exc
 
 
+def package_name(commit: str) -> str:
+    """``multical_baseline`` for the pinned commit, ``multical_at_<commit>`` for another one
+    (``load(commit=...)``: several trees side by side in one process)."""
+    return BASELINE_PACKAGE if commit == BASELINE_COMMIT else f"multical_at_{commit[:12]}"
+
+
 def extract(commit: str = BASELINE_COMMIT) -> Path:
-    """Directory holding ``multical_baseline/`` (today's ``multical/`` at ``commit``)."""
+    """Directory holding the package :func:`package_name` (``multical/`` at ``commit``)."""
     root = Path(tempfile.mkdtemp(prefix="multical-baseline-"))
     atexit.register(shutil.rmtree, root, ignore_errors=True)
     with tarfile.open(fileobj=io.BytesIO(archive(commit, "multical")), mode="r:") as tar:
         tar.extractall(root, filter="data")
-    pkg = root / BASELINE_PACKAGE
+    name = package_name(commit)
+    pkg = root / name
     (root / "multical").rename(pkg)
     for f in pkg.rglob("*.py"):
         text = f.read_text()
-        f.write_text(_IMPORT.sub(rf"\1\2\3{BASELINE_PACKAGE}", text))
+        f.write_text(_IMPORT.sub(rf"\1\2\3{name}", text))
     return root
 
 
 def load(module: str = "", commit: str = BASELINE_COMMIT) -> ModuleType:
     """Import ``multical_baseline[.module]``: ``load("kinematics.mdh")`` is today's
-    ``multical.kinematics.mdh`` at ``commit``."""
+    ``multical.kinematics.mdh`` at ``commit`` (another commit: its own package name). A
+    commit's optional C kernel (``multical/_kernel.c``) is not built: it runs its numpy path."""
     if commit not in _loaded:
         root = extract(commit)
         sys.path.insert(0, str(root))
-        _loaded[commit] = importlib.import_module(BASELINE_PACKAGE)
-    name = BASELINE_PACKAGE + (f".{module}" if module else "")
+        _loaded[commit] = importlib.import_module(package_name(commit))
+    name = package_name(commit) + (f".{module}" if module else "")
     return importlib.import_module(name)

@@ -296,9 +296,12 @@ def check_session(seed: int, session: Session, q_check: np.ndarray) -> dict[str,
     return row
 
 
-def baseline_sessions(seeds: tuple[int, ...], sessions: list[Session]) -> list[Any]:
-    """The same sessions as today's library's own objects (its calibrate checks the type)."""
-    sim = load_baseline("simulate")
+def baseline_sessions(
+    seeds: tuple[int, ...], sessions: list[Session], commit: str = BASELINE_COMMIT
+) -> list[Any]:
+    """The same sessions as the library's own objects at ``commit`` (its calibrate checks the
+    type)."""
+    sim = load_baseline("simulate", commit)
     out = [
         sim.simulate_session(per_position=8, seed=s, noise=sim.SimulationNoise(sensor_mm=0.003))[0]
         for s in seeds
@@ -325,11 +328,15 @@ def baseline_solve_only(base: Any, session: Any) -> object:
 
 
 def same_as_today(
-    sessions: list[Session], base_sessions: list[Any], q_check: np.ndarray
+    sessions: list[Session],
+    base_sessions: list[Any],
+    q_check: np.ndarray,
+    commit: str = BASELINE_COMMIT,
 ) -> dict[str, float]:
-    """Largest difference between our and today's calibration (untimed): device pose (mm and
-    rotation entries) and TCP predictions over the check configurations, mm."""
-    base = load_baseline("identify.calibrate")
+    """Largest difference between our and the library's calibration at ``commit`` (untimed):
+    device pose (mm and rotation entries) and TCP predictions over the check configurations,
+    mm."""
+    base = load_baseline("identify.calibrate", commit)
     d_pose = d_tcp = 0.0
     for ours, theirs in zip(sessions, base_sessions, strict=True):
         a, b = multical.calibrate(ours), base.calibrate(theirs)
@@ -367,13 +374,34 @@ def today_contenders(base_calibrate: Any, base: Any, solve_only: Any) -> dict[st
     }
 
 
-def main_today(rounds: int, progress: bool = True) -> dict[str, Any]:
+def _numpy_path(session: Session) -> object:
+    """Ours with the compiled kernel off (the pure-numpy path), where this tree has one."""
+    try:
+        from multical.identify import compiled
+    except ImportError:
+        return multical.calibrate(session)
+    with compiled.enabled(False):
+        return multical.calibrate(session)
+
+
+def _kernel_built() -> bool:
+    try:
+        from multical.identify import compiled
+    except ImportError:
+        return False
+    return compiled.built()
+
+
+def main_today(rounds: int, progress: bool = True, also: tuple[str, ...] = ()) -> dict[str, Any]:
     """Only ours against today's code (no least_squares baselines): many cheap rounds, which a
     busy machine needs for a stable ratio of two ~1 ms calls, timed as the thread's CPU time
     with BLAS on one thread (wall time on a machine loaded ~10x its cores mostly measures the
-    wait for a core)."""
+    wait for a core). ``also``: more commits timed in the same rounds (``at_<commit>``: its
+    calibrate; a commit's C kernel is not built, so it runs its numpy path); where this tree
+    has the compiled kernel, ``ours_numpy`` is ours with it off."""
     sessions = make_sessions(SEEDS)
     base_sessions = baseline_sessions(SEEDS, sessions)
+    other_sessions = {c: baseline_sessions(SEEDS, sessions, c) for c in also}
 
     class _Base:
         parameters = load_baseline("identify.parameters")
@@ -382,7 +410,15 @@ def main_today(rounds: int, progress: bool = True) -> dict[str, Any]:
     contenders = today_contenders(
         load_baseline("identify.calibrate").calibrate, _Base, our_solve_only
     )
-    cases = list(zip(sessions, base_sessions, strict=True))
+    if _kernel_built():
+        contenders["ours_numpy"] = lambda c: _numpy_path(c[0])
+    for i, commit in enumerate(also):
+        calibrate_at = load_baseline("identify.calibrate", commit).calibrate
+        contenders[f"at_{commit[:9]}"] = lambda c, f=calibrate_at, i=i: f(c[2 + i])
+    cases = [
+        (ours, today, *(other_sessions[c][j] for c in also))
+        for j, (ours, today) in enumerate(zip(sessions, base_sessions, strict=True))
+    ]
     with openblas.limit(1):  # all single-threaded, so the thread's CPU time is the cost
         timing = run_rounds(
             contenders,
@@ -394,17 +430,32 @@ def main_today(rounds: int, progress: bool = True) -> dict[str, Any]:
         )
     q_check = workspace_configurations(sessions[0].robot, 100, np.random.default_rng(7))
     diff = same_as_today(sessions, base_sessions, q_check)
+    over = {
+        "calibrate": timing.ratio("today", "ours"),
+        "solve": timing.ratio("today_solve", "ours_solve"),
+    }
+    if "ours_numpy" in contenders:
+        over["calibrate, ours' numpy path"] = timing.ratio("today", "ours_numpy")
+        over["ours' numpy path over ours (what the kernel buys)"] = timing.ratio(
+            "ours_numpy", "ours"
+        )
+    same_as = {}
+    for commit in also:
+        name = f"at_{commit[:9]}"
+        over[f"calibrate at {commit[:9]}"] = timing.ratio("today", name)
+        over[f"ours over {commit[:9]}"] = timing.ratio(name, "ours")
+        if "ours_numpy" in contenders:
+            over[f"ours' numpy path over {commit[:9]}"] = timing.ratio(name, "ours_numpy")
+        same_as[commit[:9]] = same_as_today(sessions, other_sessions[commit], q_check, commit)
     return {
         "rounds": rounds,
         "sessions": len(sessions),
         "ms": {n: timing.median_ms(n) for n in contenders},
-        "over_today": {
-            "calibrate": timing.ratio("today", "ours"),
-            "solve": timing.ratio("today_solve", "ours_solve"),
-        },
+        "over_today": over,
         "baseline_commit": BASELINE_COMMIT,
         "same_as_today": diff,
         "same_as_today_ok": max(diff.values()) < SAME_AS_TODAY_MM,
+        "same_as": same_as,
     }
 
 
@@ -415,13 +466,18 @@ def print_today(res: dict[str, Any]) -> None:
     )
     for name, ms in res["ms"].items():
         print(f"  {name:12s} {ms:8.3f} ms CPU per call (median over rounds)")
+    print(f"  ratios (today's = {res['baseline_commit'][:9]}):")
     for name, r in res["over_today"].items():
-        print(f"  {name} over today's ({res['baseline_commit'][:9]}): {fmt_ratio(r)}")
+        print(f"    {name}: {fmt_ratio(r)}")
     d = res["same_as_today"]
     print(
         f"  vs today: max |dT_base_W| {d['T_base_W']:.1e}, max |dTCP| {d['tcp_mm']:.1e} mm "
         f"(< {SAME_AS_TODAY_MM:g}: {res['same_as_today_ok']})"
     )
+    for commit, d in res.get("same_as", {}).items():
+        print(
+            f"  vs {commit}: max |dT_base_W| {d['T_base_W']:.1e}, max |dTCP| {d['tcp_mm']:.1e} mm"
+        )
 
 
 def main(quick: bool = False, rounds: int | None = None, progress: bool = True) -> dict[str, Any]:
@@ -557,8 +613,15 @@ if __name__ == "__main__":
     ap.add_argument(
         "--today-only", action="store_true", help="only ours vs today's code (200 rounds)"
     )
+    ap.add_argument(
+        "--also",
+        action="append",
+        default=[],
+        metavar="COMMIT",
+        help="with --today-only: also time the library at COMMIT in the same rounds (repeatable)",
+    )
     args = ap.parse_args()
     if args.today_only:
-        print_today(main_today(args.rounds or 200))
+        print_today(main_today(args.rounds or 200, also=tuple(args.also)))
     else:
         print_report(main(quick=args.quick, rounds=args.rounds))

@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from multical._lapack import dposv
+from multical.identify import compiled
 from multical.identify.identifiability import Identifiability, analyse
 from multical.identify.initial import InitialFrame, initial_frame
 from multical.identify.noise import NoiseModel
@@ -350,14 +351,23 @@ def solve(
     position_index: NDArray[np.int64],
     names: list[str],
     options: SolverOptions | None = None,
+    *,
+    use_kernel: bool = True,
 ) -> SolveOutput:
     """Identify the selected MDH errors and ``T_base_W``.
 
     tcp_mdh : (N, 5) nominal TCP model; flat_mask : (5N,) errors to identify;
     q_rad : (n, N) joints, rad; p_W : (n, 3) ball centres in W, mm (Eq. 2);
     position_index : (n,) mounting of each reading; names : k + 6 unknown names.
+    use_kernel : take the compiled kernel (:mod:`multical.identify.compiled`) where it
+        applies (the geometric model, unweighted, every unknown identified) and is built;
+        False: always the numpy path (the reference the kernel is tested against).
     """
     opt = options or _DEFAULT_OPTIONS
+    if use_kernel and compiled.available() and opt.compliance is None and opt.noise is None:
+        found = _solve_compiled(tcp_mdh, flat_mask, q_rad, p_W, names, opt)
+        if found is not None:
+            return found
     prob = _Problem(tcp_mdh, flat_mask, q_rad, p_W, position_index, opt.compliance)
     k = len(prob.cols)
 
@@ -503,5 +513,72 @@ def solve(
         blind_axes_W=blind_axes_W,
         success=success,
         message=message,
+        T_initial=T0,
+    )
+
+
+_MESSAGES = (
+    "iteration limit reached",
+    "converged: step below tolerance",
+    "converged: no further decrease possible",
+)
+"""The compiled kernel's message codes (the same texts as :func:`solve`'s numpy path)."""
+
+
+def _solve_compiled(
+    tcp_mdh: Array,
+    flat_mask: NDArray[np.bool_],
+    q_rad: Array,
+    p_W: Array,
+    names: list[str],
+    opt: SolverOptions,
+) -> SolveOutput | None:
+    """:func:`solve` by the compiled kernel: the same start (initial frame, rank analysis of
+    the design Jacobian), then the whole iteration in C. None where the kernel does not apply
+    (a reduced basis, a singular linearised step): the numpy path then solves from scratch."""
+    mdh0 = np.ascontiguousarray(tcp_mdh, dtype=float)
+    sel = np.asarray(flat_mask).ravel().nonzero()[0]
+    q = np.asarray(q_rad, dtype=float)
+    cq, sq = np.cos(q), np.sin(q)  # new C-contiguous arrays
+    pw = np.ascontiguousarray(p_W, dtype=float)
+    n, k = q.shape[0], len(sel)
+    tcp = np.empty((n, 3))
+    J = np.empty((3 * n, k + 6))
+    compiled.tcp_jacobian(mdh0, cq, sq, sel, tcp, J)
+    if opt.initial_T_base_W is None:
+        T0 = initial_frame(pw, tcp, opt.initial_frame)
+    else:
+        T0 = np.asarray(opt.initial_T_base_W, dtype=float)
+    R, t = T0[:3, :3].copy(), T0[:3, 3].copy()
+    step_scale = physical_scale(flat_mask)
+    priority, is_error = _priority(mdh0, flat_mask, k)
+    design = J.copy()
+    _set_pose_columns(design.reshape(n, 3, k + 6), tcp - t)
+    blind_axes_W = unobservable_rotation_axes(pw)
+    ident = analyse(design, names, step_scale, priority, droppable=is_error)
+    if ident.basis is not None:
+        return None
+    e = np.empty(k)
+    A = np.empty((k + 6, k + 6))
+    raw = np.empty((n, 3))
+    found = compiled.solve(mdh0, cq, sq, pw, sel, step_scale, e, R, t, tcp, J, A, raw, opt)
+    if found is None:
+        return None
+    iterations, n_fk, n_jac, message = found
+    return SolveOutput(
+        errors=e,
+        R_base_W=R,
+        t_base_W_mm=t,
+        residual_mm=raw,
+        J=J,
+        r=raw.reshape(-1),
+        identifiability=ident,
+        normal=A,
+        iterations=iterations,
+        n_fk=n_fk,
+        n_jacobian=n_jac,
+        blind_axes_W=blind_axes_W,
+        success=message > 0,
+        message=_MESSAGES[message],
         T_initial=T0,
     )
