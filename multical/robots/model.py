@@ -87,8 +87,18 @@ class Robot:
         return int(self.mdh.shape[0])
 
     def with_mdh(self, mdh: Array) -> Robot:
-        """The same robot with another (for example calibrated) flange table."""
-        return replace(self, mdh=np.asarray(mdh, dtype=float))
+        """The same robot with another (for example calibrated) flange table.
+
+        A table of the same shape needs none of ``__post_init__``'s checks again (they are of
+        the shapes and of the other fields, already checked): the copy is made without them
+        (``dataclasses.replace`` re-validated every field, ~20 us of a 0.5 ms calibration)."""
+        m = np.asarray(mdh, dtype=float)
+        if m.shape != self.mdh.shape:
+            return replace(self, mdh=m)
+        new = object.__new__(type(self))
+        new.__dict__.update(self.__dict__)
+        object.__setattr__(new, "mdh", m)
+        return new
 
     def fk_flange(self, q_rad: ArrayLike) -> Array:
         """``T_base_flange`` (n, 4, 4), mm, of joints q_rad (n, N), rad: the fixed base
