@@ -36,6 +36,9 @@ try:  # by name: an extension module without a stub, typed as a module
 except ImportError:  # not built here: the numpy path
     _kernel = None
 
+MAX_LINKS = 64
+"""The kernel's largest chain (its per-link scratch is on the stack)."""
+
 _enabled = _kernel is not None and os.environ.get("MULTICAL_KERNEL", "1") != "0"
 
 

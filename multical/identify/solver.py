@@ -16,6 +16,11 @@ solution, so the answer is that of a fresh-Jacobian Gauss-Newton (tested to ~1e-
 Typical TX90 solve: 3 FK evaluations, 2 of them with the Jacobian, by the fused small-batch
 kinematics of :mod:`multical.kinematics.twists` (the compliant model keeps its own); the
 normal matrix of the final Jacobian is handed on for the covariance (``SolveOutput.normal``).
+
+Where the optional C extension is built (:mod:`multical.identify.compiled`), the geometric,
+unweighted, full-rank case runs the whole iteration after the rank analysis in one call of
+it: the same algorithm and branches as the numpy path below, which stays the reference
+(``use_kernel=False``) and runs every other case.
 """
 
 from __future__ import annotations
@@ -539,6 +544,8 @@ def _solve_compiled(
     mdh0 = np.ascontiguousarray(tcp_mdh, dtype=float)
     sel = np.asarray(flat_mask).ravel().nonzero()[0]
     q = np.asarray(q_rad, dtype=float)
+    if q.ndim != 2 or q.shape[0] < 1 or not 1 <= q.shape[1] <= compiled.MAX_LINKS:
+        return None
     cq, sq = np.cos(q), np.sin(q)  # new C-contiguous arrays
     pw = np.ascontiguousarray(p_W, dtype=float)
     n, k = q.shape[0], len(sel)
