@@ -26,6 +26,9 @@ from monitorhelp import Handle, Plant, api, arrange_cell, ok, operate, true_drif
 from multical.cell.virtual import CellConfig
 
 WARNING_MM, ALARM_MM = 0.3, 0.5
+# how far a check's measured drift may lie from the truth: sensor noise 3 um per axis, two
+# readings per target, RMS over the check set's targets
+NOISE_MM = 0.02
 # how long to wait for a state before calling the test hung: generous, since with every core
 # busy (make test-under-load) a simulated cycle costs many wall seconds of HTTP
 DEADLINE_S = 900.0
@@ -145,13 +148,23 @@ def test_drift_alarm_recalibration_and_bump(plant: Plant) -> None:
         ]
         measured = [c["robot_drift_mm"] for c in evaluated]
         # each check reports the true drift (sensor noise 3 um per axis, two readings)
-        np.testing.assert_allclose(measured, truth, atol=0.02)
-        expected_warning = next(i for i, t in enumerate(truth) if t >= WARNING_MM)
-        expected_alarm = next(i for i, t in enumerate(truth) if t >= ALARM_MM)
-        got_warning = next(i for i, c in enumerate(evaluated) if c["robot_level"] != "ok")
-        got_alarm = next(i for i, c in enumerate(evaluated) if c["robot_level"] == "alarm")
-        assert abs(got_warning - expected_warning) <= 1, (measured, truth)
-        assert abs(got_alarm - expected_alarm) <= 1, (measured, truth)
+        np.testing.assert_allclose(measured, truth, atol=NOISE_MM)
+        # a level is raised at the first check whose measured drift reaches it (the service's
+        # rule, on its own numbers); against the truth that is the right check within the
+        # noise: the truth had reached the level less NOISE_MM there, and had not reached it
+        # plus NOISE_MM before. (A truth that crosses by less than the noise may be raised at
+        # its neighbour, or - as in one CI run - by the measurement alone: truth 0.49x mm.)
+        got = {}
+        for name, level_mm, raised in (
+            ("warning", WARNING_MM, ("warning", "alarm")),
+            ("alarm", ALARM_MM, ("alarm",)),
+        ):
+            i = next(i for i, c in enumerate(evaluated) if c["robot_level"] in raised)
+            assert i == next(j for j, m in enumerate(measured) if m >= level_mm), (name, measured)
+            assert truth[i] >= level_mm - NOISE_MM, (name, i, measured, truth)
+            assert all(t < level_mm + NOISE_MM for t in truth[:i]), (name, i, measured, truth)
+            got[name] = i
+        got_warning, got_alarm = got["warning"], got["alarm"]
         assert got_warning < got_alarm, "a warning comes before the alarm"
         assert all(c["device_level"] == "ok" for c in evaluated), "drift is not a device alarm"
 
