@@ -231,3 +231,12 @@ def test_multical_kernel_0_selects_the_numpy_path():
         [sys.executable, "-c", code], check=True, env=env, timeout=60, capture_output=True
     )
     assert out.stdout.decode().strip() == "False"
+
+
+def test_the_kernel_is_built_where_the_run_requires_it() -> None:
+    """CI (``.ci/run`` sets ``MULTICAL_REQUIRE_KERNEL=1``) builds the kernel with the package:
+    there its tests must run, not skip because the build was quietly left out (setup.py's
+    extension is optional, so a failed compile would otherwise go unnoticed)."""
+    if os.environ.get("MULTICAL_REQUIRE_KERNEL", "0") != "1":
+        pytest.skip("MULTICAL_REQUIRE_KERNEL is not 1: the numpy path is allowed here")
+    assert compiled.built(), "multical._kernel did not build: see `pip install -e .`'s output"
