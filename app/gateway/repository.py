@@ -1,18 +1,19 @@
 """Queries of the gateway routes.
 
 The hot path (issue 20 item 1): each of the frequent requests is a fixed, small number of
-statements whatever the job's size (``tests/app/test_query_counts.py`` counts them), in Core
-where no ORM object is needed: the heartbeat one UPDATE ... RETURNING; next-job one SELECT of
-the cell's state, its job and whether a check is due, then the targets still to measure; a
-readings post one SELECT of the job, its robot's joint count and the key's batch, one of the
-targets with whether each has its reading, and three writes. The statements are built once,
-with bound parameters (building one per call cost about as much as running it), and run on
-the session's connection (``_conn``): ``Session.execute`` takes them through the ORM's
-execution layer (compile state, autoflush, the ORM result) for nothing, as none selects an
-ORM entity but ``job_counted``'s (complete and fail hand the ``Job`` to the reactions) and
-the rare ``batch``. The session's transaction is the request's all the same; nothing is
-flushed before them (the hot paths make no ORM change before a statement: next-job's due
-check, which does, flushes first).
+statements whatever the job's size (``tests/app/test_query_counts.py`` counts them), in Core,
+no ORM object: the heartbeat one UPDATE ... RETURNING; next-job one SELECT of the cell's
+state, its job and whether a check is due, then the targets still to measure; a readings post
+one SELECT of the job, its robot's joint count and the key's batch (with that batch's
+readings: a retry's answer is rebuilt from them), one of the targets with whether each has
+its reading, and the batch row with the readings (two INSERTs on SQLite, one on PostgreSQL:
+``store_batch``); complete and fail one SELECT of the job's columns and counts and one
+UPDATE. The statements are built once, with bound parameters (building one per call cost
+about as much as running it) and their constants written into the SQL (``_inline``), and run
+on the session's connection (``_conn``): ``Session.execute`` takes them through the ORM's
+execution layer (compile state, autoflush, the ORM result) for nothing. The session's
+transaction is the request's all the same; nothing is flushed before them (the hot paths
+make no ORM change before a statement: next-job's due check, which does, flushes first).
 """
 
 from __future__ import annotations

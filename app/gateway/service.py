@@ -1,10 +1,11 @@
 """The gateway's side of jobs. Never commits.
 
 Idempotent ingest: the batch row (unique per cell and Idempotency-Key) is inserted before the
-readings, ``ON CONFLICT DO NOTHING``. A retry finds it and answers what the first post stored;
-a concurrent twin either sees it (SQLite: writers are serialised by BEGIN IMMEDIATE) or blocks
+readings, ``ON CONFLICT DO NOTHING`` (on PostgreSQL in the same statement). A retry finds it
+and answers what the first post stored, rebuilt from the batch's readings (``_replay``); a
+concurrent twin either sees it (SQLite: writers are serialised by BEGIN IMMEDIATE) or blocks
 on the unique index until the first commits and then inserts nothing (PostgreSQL), after which
-it reads the winner's row and answers the same.
+it reads the winner's batch and readings and answers the same.
 """
 
 from __future__ import annotations
