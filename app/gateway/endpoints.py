@@ -104,6 +104,10 @@ def _parse(raw: bytes) -> Any:
         raise RequestValidationError(
             [{"type": "json_invalid", "loc": ("body", exc.pos), "msg": f"JSON: {exc.msg}"}]
         ) from None
+    except RecursionError:  # "[[[[..." thousands deep: the parser's recursion limit
+        raise ProblemError(
+            400, "the body is nested too deeply to be a gateway message", field="body"
+        ) from None
 
 
 def _validate(data: Any, adapter: TypeAdapter[Any] = _READINGS) -> Any:

@@ -105,6 +105,10 @@ def test_gateway_readings_refuse_bad_input(small: TestClient, world: World, db: 
     refused(b"\xff\xfe not json", 400, "body")
     refused("", 422, "body")
     refused({"readings": good}, 422, "body")
+    # nested past the JSON parser's recursion limit: a 400, not a server error
+    refused(b"[" * 50_000, 400, "body")
+    refused(b"[" * 50_000 + b"]" * 50_000, 400, "body")
+    refused(b'{"a":' * 20_000 + b"1" + b"}" * 20_000, 400, "body")
     # another job's target: not this job's
     make_job(small, world, cell="B", n=1)
     other = small.get("/api/v1/gateway/next-job", headers=world.auth("B")).json()
@@ -121,6 +125,13 @@ def test_gateway_readings_refuse_bad_input(small: TestClient, world: World, db: 
     # the key was never used up: the good batch is stored now, once
     assert _raw(small, url, json.dumps(good), gw).status_code == 201
     assert _counts(db)[:2] == (before[0] + 3, before[1] + 1)
+
+
+def test_gateway_heartbeat_refuses_a_deeply_nested_body(small: TestClient, world: World) -> None:
+    url = "/api/v1/gateway/heartbeat"
+    for body in (b"[" * 50_000, b'{"s":' * 5_000 + b"1" + b"}" * 5_000):
+        assert_problem(_raw(small, url, body, world.auth("A")), 400, "body")
+    assert _raw(small, url, b'{"state": "idle"}', world.auth("A")).status_code == 200
 
 
 def test_too_many_readings_per_post(client: TestClient, world: World, db: Session) -> None:
