@@ -15,6 +15,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -25,6 +26,7 @@ import pytest
 import uvicorn
 from liveserver import multical, service_env
 
+from app.gateway import endpoints
 from app.main import create_app
 from app.migrate import upgrade
 from app.settings import Settings
@@ -89,6 +91,12 @@ def server() -> Iterator[tuple[str, dict[str, str], Recorder]]:
     )
     rec = Recorder()
     threading.setprofile(rec)  # every thread started from here on: server, consumer, pool
+    # the gateway's worker pool is the process's: threads an earlier test of this process
+    # started run without the profiler, so the walk gets a pool of its own, started under it
+    pool, endpoints._THREADS = (
+        endpoints._THREADS,
+        ThreadPoolExecutor(max_workers=8, thread_name_prefix="gateway-walk"),
+    )
     try:
         with socket.socket() as s:
             s.bind(("127.0.0.1", 0))
@@ -112,6 +120,8 @@ def server() -> Iterator[tuple[str, dict[str, str], Recorder]]:
         thread.join(timeout=60)
     finally:
         threading.setprofile(None)
+        endpoints._THREADS.shutdown(wait=False)
+        endpoints._THREADS = pool
 
 
 def test_the_walk_from_propose_to_active_is_the_documented_one(
