@@ -10,7 +10,8 @@ cell each at a time, send the phase's requests; the server's CPU time (user + sy
 process tree, psutil) over the phase divided by the requests is its CPU per request. The
 phases of a round, in the gateway's order:
 
-- ``next-job (offer)``: an operator made a check job of 6 targets for every cell (untimed);
+- ``next-job (offer)``: an operator made a check job of 6 targets for every cell, and each cell
+  asked its status (untimed, so its token is in the cache as a heartbeating cell's is);
   each cell's first poll hands it out (pending -> running);
 - ``readings``: each cell posts its 6 readings in one batch (a fresh Idempotency-Key);
 - ``complete``: each cell completes its job;
@@ -255,6 +256,11 @@ def one_round(
     s: Server, cells: list[str], args: argparse.Namespace, profiler: Profiler | None = None
 ) -> dict[str, float]:
     make_jobs(s, cells)
+    # untimed, a status per cell first: a real cell's heartbeat every 5 s keeps its token in
+    # the gateway's cache (30 s), but a round here takes longer than that, so the offer, each
+    # cell's first request of the round, would also pay the token's lookup through FastAPI
+    for cell in cells:
+        _expect(_send(s.client(cell), "GET", "/api/v1/gateway/status"), 200)
     offers: dict[str, dict[str, Any]] = {}
 
     def offer(c: httpx.Client, cell: str) -> None:
