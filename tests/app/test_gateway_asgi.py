@@ -104,14 +104,15 @@ def _warm(pair: Pair, world: World) -> None:
         r = pair.fast.get(f"{G}/status", headers=world.auth(cell))
         assert r.status_code == 200, r.text
     a, nothing = world.auth("A"), f"{G}/jobs/2147483647"
-    for method, path, kw in [
+    cases: list[tuple[str, str, dict[str, Any]]] = [
         ("GET", f"{G}/status", {}),
         ("POST", f"{G}/heartbeat", {"json": {"state": "idle"}}),
         ("GET", f"{G}/next-job", {}),
         ("POST", f"{nothing}/complete", {}),
         ("POST", f"{nothing}/fail", {"json": {"reason": "x"}}),
         ("POST", f"{nothing}/readings", {"json": [{}], "headers": {"Idempotency-Key": "k"}}),
-    ]:
+    ]
+    for method, path, kw in cases:
         kw["headers"] = a | kw.get("headers", {})
         r = pair.fast.request(method, path, **kw)
         assert r.status_code in (200, 204, 404, 422), r.text

@@ -78,7 +78,9 @@ def test_readings_are_stored_as_posted(client: TestClient, world: World, db: Ses
         assert row.joints_deg == sent["joints_deg"]
         assert row.displacement_mm == sent["displacement_mm"]
         assert row.position == 1 and row.received_at is not None
-    assert rows[out["reading_ids"][2]].measured_at.isoformat() == "2026-12-12T05:00:00.123456+00:00"
+    measured_at = rows[out["reading_ids"][2]].measured_at
+    assert measured_at is not None
+    assert measured_at.isoformat() == "2026-12-12T05:00:00.123456+00:00"
     batch = db.get(IngestBatch, out["batch_id"])
     assert batch is not None and (batch.response, batch.n_readings) == ({}, 3)
     again = _post(client, world, offer["job_id"], body, "as-posted")
