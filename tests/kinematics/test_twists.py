@@ -11,6 +11,7 @@ parameter columns, one configuration and one link; and buffers reused for anothe
 from __future__ import annotations
 
 import threading
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -18,6 +19,7 @@ from test_jacobian import random_q, random_table
 
 from multical.identify.parameters import default_error_mask
 from multical.identify.solver import _Problem
+from multical.kinematics import twists
 from multical.kinematics.mdh import chain, fk_tcp, jacobian_from_chain, tcp_jacobian
 from multical.kinematics.twists import SmallBatch, release, small_batch
 from multical.robots import Rod, staubli_tx90
@@ -75,7 +77,18 @@ def test_fused_all_columns_and_joint_jacobian_tx90_with_rod():
     assert np.max(np.abs(batch.joint_jacobian() - J_full[:, :, 0::5])) <= tol
 
 
-def test_reused_buffers_keep_nothing_of_the_previous_table_or_joints():
+@pytest.fixture
+def empty_pool() -> Iterator[None]:
+    """This thread's pool of released batches, empty for the test and restored after: other
+    tests in the same process (an identification releases its batch) may have filled its
+    shapes, and a full pool keeps no new shape."""
+    before = getattr(twists._pool, "free", None)
+    twists._pool.free = {}
+    yield
+    twists._pool.free = before if before is not None else {}
+
+
+def test_reused_buffers_keep_nothing_of_the_previous_table_or_joints(empty_pool: None):
     rng = np.random.default_rng(11)
     columns = np.flatnonzero(default_error_mask(random_table(rng, 6)).ravel())
     q1, q2 = random_q(rng, 6, 40), random_q(rng, 6, 40)
@@ -95,7 +108,7 @@ def test_reused_buffers_keep_nothing_of_the_previous_table_or_joints():
     assert other is not again
 
 
-def test_large_batches_are_not_pooled():
+def test_large_batches_are_not_pooled(empty_pool: None):
     rng = np.random.default_rng(12)
     columns = np.arange(10)
     big = small_batch(random_q(rng, 6, 2500), columns)
