@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mdhtables import random_q, random_table
 
 import multical
 from multical.identify import compiled
@@ -34,20 +35,6 @@ needs_kernel = pytest.mark.skipif(
 )
 
 TOL_MM = 1e-9
-
-
-def random_table(rng: np.random.Generator, n_links: int) -> np.ndarray:
-    """MDH table with every parameter nonzero, beta included (as tests/kinematics')."""
-    theta = rng.uniform(-np.pi, np.pi, n_links)
-    d = rng.uniform(-400.0, 400.0, n_links)
-    a = rng.uniform(-400.0, 400.0, n_links)
-    alpha = rng.uniform(-np.pi, np.pi, n_links)
-    beta = rng.choice([-1.0, 1.0], n_links) * rng.uniform(0.1, 1.5, n_links)
-    return np.column_stack([theta, d, a, alpha, beta])
-
-
-def random_q(rng: np.random.Generator, n_links: int, n: int) -> np.ndarray:
-    return rng.uniform(-np.pi, np.pi, (n, n_links))
 
 
 def solve_both(session, options=None):

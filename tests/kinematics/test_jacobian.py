@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from mdhtables import random_q, random_table
 
 from multical.identify.solver import _Problem
 from multical.kinematics.mdh import chain, fk_tcp, jacobian_from_chain, tcp_jacobian
@@ -19,20 +20,6 @@ from multical.robots import Rod, staubli_tx90
 
 STEP = 1e-6
 REL_TOL = 1e-6
-
-
-def random_table(rng: np.random.Generator, n_links: int) -> np.ndarray:
-    """MDH table with every parameter nonzero, beta included (|beta| >= 0.1 rad)."""
-    theta = rng.uniform(-np.pi, np.pi, n_links)
-    d = rng.uniform(-400.0, 400.0, n_links)
-    a = rng.uniform(-400.0, 400.0, n_links)
-    alpha = rng.uniform(-np.pi, np.pi, n_links)
-    beta = rng.choice([-1.0, 1.0], n_links) * rng.uniform(0.1, 1.5, n_links)
-    return np.column_stack([theta, d, a, alpha, beta])
-
-
-def random_q(rng: np.random.Generator, n_links: int, n: int) -> np.ndarray:
-    return rng.uniform(-np.pi, np.pi, (n, n_links))
 
 
 def central_difference(f, x0: np.ndarray, step: float = STEP) -> np.ndarray:

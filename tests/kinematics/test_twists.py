@@ -15,7 +15,7 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
-from test_jacobian import random_q, random_table
+from mdhtables import random_q, random_table
 
 from multical.identify.parameters import default_error_mask
 from multical.identify.solver import _Problem
