@@ -7,10 +7,9 @@ BIN := $(VENV)/bin
 
 # The virtualenv installs the locked versions (requirements/dev.lock, `make lock`), then the
 # package itself without resolving again; pyproject.toml keeps the minimum versions, which
-# `make test-min` installs and tests. The editable install also builds the optional C kernel
-# (setup.py, multical/_kernel.c) in place; a change to it installs again.
+# `make test-min` installs and tests.
 LOCK := requirements/dev.lock
-$(BIN)/multical: pyproject.toml setup.py multical/_kernel.c $(LOCK)
+$(BIN)/multical: pyproject.toml $(LOCK)
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -r $(LOCK)

@@ -217,7 +217,7 @@ def our_counts(session: Session) -> dict[str, Any]:
 
 def _our_ftol() -> float | None:
     try:
-        from multical.identify.solver import SolverOptions
+        from multical.identify.options import SolverOptions
 
         v = getattr(SolverOptions(), "ftol", None)
         return None if v is None else float(v)
@@ -374,31 +374,12 @@ def today_contenders(base_calibrate: Any, base: Any, solve_only: Any) -> dict[st
     }
 
 
-def _numpy_path(session: Session) -> object:
-    """Ours with the compiled kernel off (the pure-numpy path), where this tree has one."""
-    try:
-        from multical.identify import compiled
-    except ImportError:
-        return multical.calibrate(session)
-    with compiled.enabled(False):
-        return multical.calibrate(session)
-
-
-def _kernel_built() -> bool:
-    try:
-        from multical.identify import compiled
-    except ImportError:
-        return False
-    return compiled.built()
-
-
 def main_today(rounds: int, progress: bool = True, also: tuple[str, ...] = ()) -> dict[str, Any]:
     """Only ours against today's code (no least_squares baselines): many cheap rounds, which a
     busy machine needs for a stable ratio of two ~1 ms calls, timed as the thread's CPU time
     with BLAS on one thread (wall time on a machine loaded ~10x its cores mostly measures the
     wait for a core). ``also``: more commits timed in the same rounds (``at_<commit>``: its
-    calibrate; a commit's C kernel is not built, so it runs its numpy path); where this tree
-    has the compiled kernel, ``ours_numpy`` is ours with it off."""
+    calibrate)."""
     sessions = make_sessions(SEEDS)
     base_sessions = baseline_sessions(SEEDS, sessions)
     other_sessions = {c: baseline_sessions(SEEDS, sessions, c) for c in also}
@@ -410,8 +391,6 @@ def main_today(rounds: int, progress: bool = True, also: tuple[str, ...] = ()) -
     contenders = today_contenders(
         load_baseline("identify.calibrate").calibrate, _Base, our_solve_only
     )
-    if _kernel_built():
-        contenders["ours_numpy"] = lambda c: _numpy_path(c[0])
     for i, commit in enumerate(also):
         calibrate_at = load_baseline("identify.calibrate", commit).calibrate
         contenders[f"at_{commit[:9]}"] = lambda c, f=calibrate_at, i=i: f(c[2 + i])
@@ -434,18 +413,11 @@ def main_today(rounds: int, progress: bool = True, also: tuple[str, ...] = ()) -
         "calibrate": timing.ratio("today", "ours"),
         "solve": timing.ratio("today_solve", "ours_solve"),
     }
-    if "ours_numpy" in contenders:
-        over["calibrate, ours' numpy path"] = timing.ratio("today", "ours_numpy")
-        over["ours' numpy path over ours (what the kernel buys)"] = timing.ratio(
-            "ours_numpy", "ours"
-        )
     same_as = {}
     for commit in also:
         name = f"at_{commit[:9]}"
         over[f"calibrate at {commit[:9]}"] = timing.ratio("today", name)
         over[f"ours over {commit[:9]}"] = timing.ratio(name, "ours")
-        if "ours_numpy" in contenders:
-            over[f"ours' numpy path over {commit[:9]}"] = timing.ratio(name, "ours_numpy")
         same_as[commit[:9]] = same_as_today(sessions, other_sessions[commit], q_check, commit)
     return {
         "rounds": rounds,

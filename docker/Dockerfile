@@ -16,8 +16,6 @@ COPY pyproject.toml README.md alembic.ini ./
 COPY multical ./multical
 COPY app ./app
 COPY migrations ./migrations
-# setup.py (the optional compiled kernel of `calibrate`) is not copied: the slim image has no C
-# compiler, so the image runs the numpy path (the same answers, docs/benchmarks.md issue 20)
 # editable: the migrations and alembic.ini stay beside the packages (app/migrate.py finds
 # them there), and the entry points (`multical`, its `serve`/`worker` plugin) are installed
 RUN /opt/venv/bin/pip install -e '.[service]' \

@@ -28,12 +28,12 @@ from multical.identify.compliance import (
 from multical.identify.identifiability import Identifiability, coupled_pairs
 from multical.identify.initial import InitialFrame
 from multical.identify.noise import NoiseModel
+from multical.identify.options import SolverOptions
 from multical.identify.parameters import POSE_NAMES, default_error_mask, error_names
 from multical.identify.result import CalibrationResult
 from multical.identify.solver import (
     MIN_LEVER_MM,
     SolveOutput,
-    SolverOptions,
     solve,
     spd_solve,
 )

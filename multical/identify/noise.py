@@ -52,8 +52,8 @@ class NoiseModel:
 
     def whitening(self, position_index: NDArray[np.int64], J_q: Array | None) -> Array:
         """(3n, 3n) matrix W with ``W Sigma W^T = I`` (the inverse Cholesky factor)."""
-        # Imported here: only a weighted fit whitens, and scipy.linalg costs ~0.3 s to import
-        # (multical._lapack).
+        # Imported here: only a weighted fit whitens, and scipy.linalg costs ~0.2 s to import
+        # (`multical calibrate` imports no scipy.linalg: tests/cli/test_startup.py).
         from scipy.linalg import cholesky, solve_triangular
 
         L = cholesky(self.covariance(position_index, J_q), lower=True)

@@ -16,11 +16,6 @@ solution, so the answer is that of a fresh-Jacobian Gauss-Newton (tested to ~1e-
 Typical TX90 solve: 3 FK evaluations, 2 of them with the Jacobian, by the fused small-batch
 kinematics of :mod:`multical.kinematics.twists` (the compliant model keeps its own); the
 normal matrix of the final Jacobian is handed on for the covariance (``SolveOutput.normal``).
-
-Where the optional C extension is built (:mod:`multical.identify.compiled`), the geometric,
-unweighted, full-rank case runs the whole iteration after the rank analysis in one call of
-it: the same algorithm and branches as the numpy path below, which stays the reference
-(``use_kernel=False``) and runs every other case.
 """
 
 from __future__ import annotations
@@ -33,11 +28,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from multical._lapack import dposv
-from multical.identify import compiled
 from multical.identify.identifiability import Identifiability, analyse
-from multical.identify.initial import InitialFrame, initial_frame
-from multical.identify.noise import NoiseModel
+from multical.identify.initial import initial_frame
+from multical.identify.options import SolverOptions
 from multical.identify.parameters import default_error_mask, physical_scale
 from multical.kinematics.mdh import THETA
 from multical.kinematics.twists import release, small_batch
@@ -46,24 +39,6 @@ if TYPE_CHECKING:
     from multical.identify.compliance import CompliantModel
 
 Array = NDArray[np.float64]
-
-
-@dataclass(frozen=True)
-class SolverOptions:
-    """Options of :func:`solve`. Tolerances are in mm of TCP motion (angles at 1 m)."""
-
-    max_iterations: int = 100
-    step_tol_mm: float = 1e-8
-    ftol: float = 1e-10
-    """Stop when the Gauss-Newton model promises less than this relative cost reduction; below
-    it the cost is at its round-off floor and the step moves the TCP by well under 1 nm."""
-    initial_frame: InitialFrame = "kabsch"
-    noise: NoiseModel | None = None
-    linear_step: bool = True
-    initial_T_base_W: Array | None = None
-    """Start from this device pose instead of the initial-frame fit (multi-start)."""
-    compliance: CompliantModel | None = None
-    """Identify joint compliance (and rod sag) too: its unknowns follow the MDH errors."""
 
 
 @dataclass
@@ -330,13 +305,10 @@ def _retract(e: Array, R: Array, t: Array, delta: Array, k: int) -> tuple[Array,
 
 
 def spd_solve(A: Array, b: Array) -> Array:
-    """Solve A x = b for symmetric positive definite A (p, p), b (p,) or (p, m): one Cholesky
-    factorisation (LAPACK dposv, called directly: ``scipy.linalg.solve``'s checks cost more
-    than the solve at these sizes). Raises LinAlgError where A is not positive definite."""
-    _, x, info = dposv(A, b)
-    if info != 0:
-        raise np.linalg.LinAlgError(f"normal matrix not positive definite (dposv info {info})")
-    return np.asarray(x)
+    """Solve A x = b for symmetric positive definite A (p, p), b (p,) or (p, m). Raises
+    LinAlgError where A is not positive definite: its Cholesky factorisation is the test."""
+    np.linalg.cholesky(A)
+    return np.asarray(np.linalg.solve(A, b), dtype=float)
 
 
 def _least_squares_step(Jr: Array, r: Array) -> Array:
@@ -356,23 +328,14 @@ def solve(
     position_index: NDArray[np.int64],
     names: list[str],
     options: SolverOptions | None = None,
-    *,
-    use_kernel: bool = True,
 ) -> SolveOutput:
     """Identify the selected MDH errors and ``T_base_W``.
 
     tcp_mdh : (N, 5) nominal TCP model; flat_mask : (5N,) errors to identify;
     q_rad : (n, N) joints, rad; p_W : (n, 3) ball centres in W, mm (Eq. 2);
     position_index : (n,) mounting of each reading; names : k + 6 unknown names.
-    use_kernel : take the compiled kernel (:mod:`multical.identify.compiled`) where it
-        applies (the geometric model, unweighted, every unknown identified) and is built;
-        False: always the numpy path (the reference the kernel is tested against).
     """
     opt = options or _DEFAULT_OPTIONS
-    if use_kernel and compiled.available() and opt.compliance is None and opt.noise is None:
-        found = _solve_compiled(tcp_mdh, flat_mask, q_rad, p_W, names, opt)
-        if found is not None:
-            return found
     prob = _Problem(tcp_mdh, flat_mask, q_rad, p_W, position_index, opt.compliance)
     k = len(prob.cols)
 
@@ -518,74 +481,5 @@ def solve(
         blind_axes_W=blind_axes_W,
         success=success,
         message=message,
-        T_initial=T0,
-    )
-
-
-_MESSAGES = (
-    "iteration limit reached",
-    "converged: step below tolerance",
-    "converged: no further decrease possible",
-)
-"""The compiled kernel's message codes (the same texts as :func:`solve`'s numpy path)."""
-
-
-def _solve_compiled(
-    tcp_mdh: Array,
-    flat_mask: NDArray[np.bool_],
-    q_rad: Array,
-    p_W: Array,
-    names: list[str],
-    opt: SolverOptions,
-) -> SolveOutput | None:
-    """:func:`solve` by the compiled kernel: the same start (initial frame, rank analysis of
-    the design Jacobian), then the whole iteration in C. None where the kernel does not apply
-    (a reduced basis, a singular linearised step): the numpy path then solves from scratch."""
-    mdh0 = np.ascontiguousarray(tcp_mdh, dtype=float)
-    sel = np.asarray(flat_mask).ravel().nonzero()[0]
-    q = np.asarray(q_rad, dtype=float)
-    if q.ndim != 2 or q.shape[0] < 1 or not 1 <= q.shape[1] <= compiled.MAX_LINKS:
-        return None
-    cq, sq = np.cos(q), np.sin(q)  # new C-contiguous arrays
-    pw = np.ascontiguousarray(p_W, dtype=float)
-    n, k = q.shape[0], len(sel)
-    tcp = np.empty((n, 3))
-    J = np.empty((3 * n, k + 6))
-    compiled.tcp_jacobian(mdh0, cq, sq, sel, tcp, J)
-    if opt.initial_T_base_W is None:
-        T0 = initial_frame(pw, tcp, opt.initial_frame)
-    else:
-        T0 = np.asarray(opt.initial_T_base_W, dtype=float)
-    R, t = T0[:3, :3].copy(), T0[:3, 3].copy()
-    step_scale = physical_scale(flat_mask)
-    priority, is_error = _priority(mdh0, flat_mask, k)
-    design = J.copy()
-    _set_pose_columns(design.reshape(n, 3, k + 6), tcp - t)
-    blind_axes_W = unobservable_rotation_axes(pw)
-    ident = analyse(design, names, step_scale, priority, droppable=is_error)
-    if ident.basis is not None:
-        return None
-    e = np.empty(k)
-    A = np.empty((k + 6, k + 6))
-    raw = np.empty((n, 3))
-    found = compiled.solve(mdh0, cq, sq, pw, sel, step_scale, e, R, t, tcp, J, A, raw, opt)
-    if found is None:
-        return None
-    iterations, n_fk, n_jac, message = found
-    return SolveOutput(
-        errors=e,
-        R_base_W=R,
-        t_base_W_mm=t,
-        residual_mm=raw,
-        J=J,
-        r=raw.reshape(-1),
-        identifiability=ident,
-        normal=A,
-        iterations=iterations,
-        n_fk=n_fk,
-        n_jacobian=n_jac,
-        blind_axes_W=blind_axes_W,
-        success=message > 0,
-        message=_MESSAGES[message],
         T_initial=T0,
     )

@@ -150,18 +150,6 @@ def _det3(M: Array) -> float:
     return float(a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g))
 
 
-def _svd3(H: Array) -> tuple[Array, Array, Array]:
-    """``np.linalg.svd(H)`` of one (3, 3) matrix by LAPACK's dgesdd called directly (the same
-    routine; numpy's wrapper costs ~10 us more than the SVD here). SciPy's LAPACK wrapper is
-    loaded on first use (:mod:`multical._lapack`, ~25 ms), not with this module."""
-    from multical._lapack import dgesdd
-
-    u, s, vt, info = dgesdd(H)
-    if info != 0:  # did not converge (NaN input): numpy's error or answer
-        return np.linalg.svd(H)
-    return u, s, vt
-
-
 def kabsch(p_from: ArrayLike, p_to: ArrayLike, weights: ArrayLike | None = None) -> Array:
     """Best rigid transform ``T_to_from`` minimising ``sum w |T p_from - p_to|^2`` (Kabsch/SVD).
 
@@ -183,7 +171,7 @@ def kabsch(p_from: ArrayLike, p_to: ArrayLike, weights: ArrayLike | None = None)
         w = w / w.sum()
         ca, cb = w @ a, w @ b
         H = ((a - ca) * w[:, None]).T @ (b - cb)
-    U, _, Vt = _svd3(H)
+    U, _, Vt = np.linalg.svd(H)
     R = Vt.T @ U.T
     if _det3(R) < 0:  # a reflection fits better: flip the weakest axis
         Vt[2] *= -1.0

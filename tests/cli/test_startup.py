@@ -1,6 +1,7 @@
 """CLI start-up: `multical --help` lists every command without importing it, and neither the
 listing nor `multical calibrate` pulls in scipy.stats, matplotlib or the service (`app`);
-`multical calibrate` not scipy.linalg either (multical._lapack), and it runs on one BLAS thread.
+`multical calibrate` not scipy.linalg either (the solver uses numpy.linalg), and it runs on one BLAS
+thread.
 
 Checked on sys.modules in a fresh interpreter, not on the time (bench/cli.py measures that).
 """
