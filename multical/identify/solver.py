@@ -12,8 +12,8 @@ Speed: the problem is nearly linear (errors are ~1e-3 of the link lengths). Afte
 linearised step the Jacobian is re-evaluated (usually a few um from the solution) and then
 frozen while the gain ratio (actual / predicted cost decrease) stays within 25 % of 1;
 convergence is only declared with a Jacobian taken within ``_JACOBIAN_REUSE_MM`` of the
-solution, so the answer is that of a fresh-Jacobian Gauss-Newton (tested to ~1e-8).
-Typical TX90 solve: 3 FK evaluations, 2 of them with the Jacobian, by the fused small-batch
+solution, so the answer is the exact optimum's (``scipy.optimize.least_squares``' to 1e-9).
+Typical TX90 solve: 4 FK evaluations, 3 of them with the Jacobian, by the fused small-batch
 kinematics of :mod:`multical.kinematics.twists` (the compliant model keeps its own); the
 normal matrix of the final Jacobian is handed on for the covariance (``SolveOutput.normal``).
 """
@@ -118,9 +118,11 @@ _GAUSS_NEWTON_LAMBDA = 1e-4
 _GTOL = 1e-6
 """Largest cosine between the residual and a Jacobian column at a stationary point."""
 
-_JACOBIAN_REUSE_MM = 0.01
+_JACOBIAN_REUSE_MM = 1e-4
 """The final Jacobian (covariance, convergence test) may come from a point this close to the
-solution (mm at the TCP): its relative change is ~1e-5, far below any statistical meaning."""
+solution (mm at the TCP). A stale Jacobian moves the point where the iteration stops: taken
+0.01 mm away it left the parameters up to 5e-8 (mm, rad) from the exact optimum; within 1e-4 mm
+they are at it to ~1e-11 (tests/identify/test_least_squares_reference.py holds 1e-9)."""
 
 
 class _Problem:
