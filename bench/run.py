@@ -212,9 +212,9 @@ def tables(cal: dict[str, Any], fkr: dict[str, Any]) -> str:
         f"Identification: {cal['sessions']} sessions (seeds {cal['seeds'][0]}-{cal['seeds'][-1]}), "
         f"{cal['unknowns']} unknowns, {cal['rounds']} rounds; FK: {fkr['rounds']} rounds. "
         "Times are per solve (identification) or per batch (FK). The FK rows with 1 BLAS thread "
-        "run ours with OpenBLAS limited to one thread (fk_pose's per-link (4, 4) @ (4, 3n) "
-        "product is a threaded GEMM, fk_tcp uses no BLAS from 256 configurations on; "
-        "roboticstoolbox is single-threaded C): on a loaded 2-core machine the threaded "
+        "run ours with OpenBLAS limited to one thread (the per-link (4, 4) @ (4, 3n) product "
+        "is a threaded GEMM; roboticstoolbox is single-threaded C): on a loaded 2-core machine "
+        "the threaded "
         "default can be several times slower. Today's code: bench/baseline.py.",
         "",
         "Work per solve (median over sessions):",

@@ -21,10 +21,11 @@ is evaluated many times (one identification):
 
 The buffers and their views cost more to make (~40 us) than an evaluation: a solve takes a
 :class:`SmallBatch` from a per-thread pool (:func:`small_batch`) and gives it back
-(:func:`release`) for the next identification of the same shape. Measured against the frame
-walk of :mod:`multical.kinematics.mdh` at n = 40, N = 6: FK 66 -> 37 us, FK + the 21-column
-Jacobian 122 -> 67 us (thread CPU, load ~7; ``tests/kinematics/test_twists.py`` checks both
-agree to 1e-12 mm per metre of reach).
+(:func:`release`) for the next identification of the same shape. This is the library's FK for
+the identification, :mod:`multical.kinematics.mdh`'s frame walk the one for everything else
+(every link frame, joints that change every call): ``bench/fk_solver.py`` measures the two
+(and the former point walk) for both uses in one run; ``tests/kinematics/test_twists.py``
+checks that they agree.
 
 Twists in the joint frame J (c the point ``Rz(theta) (a, 0, d)``, origin of frame i):
 theta: omega = z; d: v = z; a: v = Rz(theta) x; alpha: omega = Rz(theta) x through c;

@@ -246,10 +246,8 @@ def test_wrong_number_of_joints_raises_with_expected_shape(fk, shape):
 
 
 @pytest.mark.parametrize("n", [1, 255, 256, 257, 8192, 8193, 20_000])
-def test_fk_tcp_point_walk_matches_ets_across_batch_sizes(n):
-    """fk_tcp switches from the frame walk to the point walk at a batch size and works in
-    blocks: every size around those edges matches the ETS, with angles at and beyond +-pi
-    (the half-angle cos/sin) and a nonzero beta (the Ry branch)."""
+def test_fk_tcp_matches_ets_across_batch_sizes(n):
+    """Every batch size matches the ETS, with angles at and beyond +-pi and a nonzero beta."""
     rng = np.random.default_rng(n)
     mdh = Rod(125.0, 500.0, 90.0).tcp_mdh(staubli_tx90().mdh)
     mdh = mdh + rng.normal(0.0, 0.01, mdh.shape)
