@@ -21,6 +21,9 @@ from app.robots.schemas import RobotCreate
 from multical.robots.presets import PRESETS
 
 router = APIRouter()
+# the form's hint for a cell without a fixture: the format, not numbers a cell could keep by
+# mistake (this cell's positions are measured on its own fixture)
+FIXTURE_PLACEHOLDER = "[[x1, y1, z1], ..., [x5, y5, z5]]: five rows in W, mm, measured on this cell"
 
 
 def plant(db: Session) -> dict[str, Any]:
@@ -61,6 +64,7 @@ def plant(db: Session) -> dict[str, Any]:
         "default_model": RobotCreate.model_fields["model"].default,  # the API's default
         "robot_models": listed,
         "model_of": {m["id"]: m for m in listed},
+        "fixture_placeholder": FIXTURE_PLACEHOLDER,
     }
 
 

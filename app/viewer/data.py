@@ -46,7 +46,8 @@ class Choice:
 
 @dataclass(frozen=True)
 class SceneData:
-    """robot_id, session_id : what is shown; fixture_W_mm : (5, 3) datums in W, mm;
+    """robot_id, session_id : what is shown; fixture_W_mm : (5, 3) datums in W, mm ((0, 3):
+    the cell has no fixture and the session none of its own: none is drawn);
     home_position : 1-based position holding the device; T_base_W : (4, 4), mm;
     tcp_mdh : (N, 5) the drawn model (calibrated if there is an active version), mm/rad;
     joints_rad : (n, N) the session's configurations; measured/nominal/calibrated : (n, 3)
@@ -172,10 +173,11 @@ def load(db: Session, robot_id: int, session_id: int | None) -> SceneData:
     if ms is not None and ms.robot_id != robot_id:
         ms = None
     setup = ms.setup if ms is not None else {}
+    # the session's own fixture, else the cell's current one; none recorded: nothing drawn
     positions = (setup.get("fixture") or {}).get("positions_mm") or (
-        fixture.positions_mm if fixture else [[0.0, 0.0, 0.0]] * 5
+        fixture.positions_mm if fixture else []
     )
-    fixture_W = np.asarray(positions, dtype=float)
+    fixture_W = np.asarray(positions, dtype=float).reshape(-1, 3)
     home = int(
         (setup.get("fixture") or {}).get("home_position")
         or (fixture.home_position if fixture else 1)
@@ -194,17 +196,19 @@ def load(db: Session, robot_id: int, session_id: int | None) -> SceneData:
 
     readings = list(reversed(_readings(db, [ms.id]))) if ms is not None else []
     q, d, j = _arrays(readings)
-    p_W = fixture_W[np.clip(j, 0, len(fixture_W) - 1)] + d
+    if not len(fixture_W):  # no datum to add the displacements to: no measured points
+        d, j = np.zeros((0, 3)), np.zeros(0, dtype=np.int64)
+    p_W = fixture_W[np.clip(j, 0, len(fixture_W) - 1)] + d if len(j) else np.zeros((0, 3))
     nominal_tcp = fk_tcp(nominal_mdh, q) if len(q) else np.zeros((0, 3))
     if result is not None:
         T_base_W = np.asarray(result.T_base_W, dtype=float)
         calibrated_tcp = result.model_tcp_mm(q) if len(q) else np.zeros((0, 3))
         drawn_mdh = result.tcp_mdh
     else:
-        T_base_W = kabsch(p_W, nominal_tcp) if len(q) >= 3 else np.eye(4)
+        T_base_W = kabsch(p_W, nominal_tcp) if len(p_W) >= 3 else np.eye(4)
         calibrated_tcp = nominal_tcp
         drawn_mdh = nominal_mdh
-    measured = apply_T(T_base_W, p_W) if len(q) else np.zeros((0, 3))
+    measured = apply_T(T_base_W, p_W) if len(p_W) else np.zeros((0, 3))
 
     # the job page shows its recalibration's session: its validation; else the robot's drift
     recal = recalibration_for(db, robot_id, ms.id if ms is not None else None)

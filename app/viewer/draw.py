@@ -103,7 +103,10 @@ def position_labels(data: SceneData) -> list[tuple[int, str, NDArray[np.float64]
 
 
 def fixture(scene: Any, reg: Registry, data: SceneData) -> None:
-    """The plate, its five labelled mounting positions and the device at the home position."""
+    """The plate, its five labelled mounting positions and the device at the home position;
+    nothing for a cell without a fixture."""
+    if not len(data.fixture_W_mm):
+        return
     T = data.T_base_W
     scene.add_frame(
         "/fixture",

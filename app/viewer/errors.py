@@ -43,6 +43,9 @@ class ErrorMap:
     alarm_mm: float
 
 
+NO_FIXTURE = "no fixture recorded for this cell: no measured points to place"
+
+
 def _empty(robot: Robot, quantity: str) -> ErrorMap:
     z = np.zeros((0, 3))
     return ErrorMap(z, z, np.zeros(0), quantity, robot.warning_level_mm, robot.alarm_level_mm)
@@ -57,6 +60,8 @@ def validation_map(
     db: Session, robot: Robot, recal: Recalibration, positions_W_mm: F64
 ) -> ErrorMap | None:
     """The candidate's errors at the validation targets (None: not validated yet)."""
+    if not len(positions_W_mm):
+        return _empty(robot, NO_FIXTURE)
     v = recal.validation or {}
     errors = v.get("errors_after_mm")
     job = db.get(Job, v["job_id"]) if v.get("job_id") else None
@@ -82,6 +87,8 @@ def validation_map(
 
 def check_map(db: Session, robot: Robot, T_base_W: F64, positions_W_mm: F64) -> ErrorMap:
     """The robot drift per target at the robot's latest evaluated check."""
+    if not len(positions_W_mm):
+        return _empty(robot, NO_FIXTURE)
     found = db.scalar(
         select(CheckResult)
         .where(CheckResult.robot_id == robot.id, CheckResult.is_baseline.is_(False))

@@ -106,14 +106,19 @@ class ClientView:
             return "No robot yet."
         e = d.errors
         model = "calibrated (active version)" if d.calibrated else "nominal (no active version)"
+        fixture = (
+            "P1-P5: the fixture's mounting positions; home: where the device (red box) stays "
+            "for checks."
+            if len(d.fixture_W_mm)
+            else "No fixture is recorded for this cell: none is drawn (add one on the Plant page)."
+        )
         mount = f" **Mount next: P{d.next_position}** (yellow, 'next')." if d.next_position else ""
         return (
             "**Point clouds** (TCP, base frame): "
             "<span style='color:#1e6ee6'>measured</span> (W mapped by T_base_W), "
             "<span style='color:#969696'>nominal</span>, "
             "<span style='color:#28aa5a'>calibrated</span>; "
-            f"robot drawn with the {model} model. P1-P5: the fixture's mounting positions; "
-            "home: where the device (red box) stays for checks."
+            f"robot drawn with the {model} model. {fixture}"
             f"{mount}\n\n"
             f"**Error map**: {e.quantity}; {len(e.error_mm)} points, in mm: "
             f"<span style='color:#28aa3c'>green</span> below the warning level "
