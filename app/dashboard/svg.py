@@ -173,32 +173,48 @@ def _forecast(t_last: float, v_last: float, t_now: float, t_end: float, slope_mm
     )
 
 
-def histogram(errors_mm: Sequence[float], *, bins: int = 12, width: int = 360,
-              height: int = 160) -> Markup:  # fmt: skip
-    """Distribution of errors (mm) after calibration."""
+HIST_MAX_BINS = 12
+HIST_ROW_PX = 18
+
+
+def histogram(errors_mm: Sequence[float], *, max_bins: int = HIST_MAX_BINS,
+              width: int = 420) -> Markup:  # fmt: skip
+    """Distribution of errors (mm) after calibration: one row per bin, as many bins as there
+    are values up to ``max_bins``, so a few values make a small chart (its height is fixed
+    by its rows, never by the page's width; app.css ``svg.hist``). Each row names its range
+    in mm and its count."""
     if not errors_mm:
         return Markup('<p class="muted">No validation errors yet.</p>')
-    left, bottom = 30, 28
+    bins = max(min(len(errors_mm), max_bins), 1)
     hi = max(errors_mm) or 1.0
     counts = [0] * bins
     for e in errors_mm:
         counts[min(int(e / hi * bins), bins - 1)] += 1
     top = max(counts)
-    bw = (width - left - 4) / bins
+    left, right, pad, axis = 128, 34, 6, 22
+    height = pad + bins * HIST_ROW_PX + axis
+    span = width - left - right
     parts = [
-        f'<svg class="hist" viewBox="0 0 {width} {height}" role="img" '
-        f'aria-label="error histogram, mm"><title>errors after calibration, mm</title>'
+        f'<svg class="hist" width="{width}" height="{height}" viewBox="0 0 {width} {height}" '
+        f'role="img" aria-label="errors after calibration: {len(errors_mm)} values, mm" '
+        f'data-bins="{bins}"><title>errors after calibration, mm: {len(errors_mm)} targets'
+        "</title>"
     ]
     for i, c in enumerate(counts):
-        h = (height - bottom - 8) * c / top
+        y = pad + i * HIST_ROW_PX
+        lo_mm, hi_mm = i * hi / bins, (i + 1) * hi / bins
+        w = span * c / top
         parts.append(
-            f'<rect x="{left + i * bw:.1f}" y="{height - bottom - h:.1f}" width="{bw - 1:.1f}" '
-            f'height="{h:.1f}" class="bar"><title>{c} in {i * hi / bins:.3f}-'
-            f"{(i + 1) * hi / bins:.3f} mm</title></rect>"
+            f'<text x="{left - 6}" y="{y + 13}" class="ax" text-anchor="end">'
+            f"{lo_mm:.3f}-{hi_mm:.3f} mm</text>"
+            f'<rect x="{left}" y="{y + 2}" width="{w:.1f}" height="{HIST_ROW_PX - 4}" '
+            f'class="bar"><title>{c} of {len(errors_mm)} in {lo_mm:.3f}-{hi_mm:.3f} mm'
+            "</title></rect>"
+            f'<text x="{left + w + 4:.1f}" y="{y + 13}" class="ax">{c}</text>'
         )
+    base = pad + bins * HIST_ROW_PX
     parts.append(
-        f'<text x="{left}" y="{height - 8}" class="ax">0 mm</text>'
-        f'<text x="{width - 4}" y="{height - 8}" class="ax" text-anchor="end">{hi:.3f} mm</text>'
-        f'<text x="{left - 4}" y="16" class="ax" text-anchor="end">{top}</text></svg>'
+        f'<line x1="{left}" x2="{left}" y1="{pad}" y2="{base}" class="grid"/>'
+        f'<text x="{left}" y="{base + 15}" class="ax">number of targets (max {top})</text></svg>'
     )
     return Markup("".join(parts))
