@@ -15,6 +15,7 @@ from fastapi.staticfiles import StaticFiles
 from starlette.routing import Match, Mount
 
 from app.dashboard.admin import router as admin_router
+from app.dashboard.audit import router as audit_router
 from app.dashboard.exports import router as exports_router
 from app.dashboard.live import router as live_router
 from app.dashboard.mount_paths import STATIC_DIR
@@ -33,7 +34,7 @@ class PageMount(Mount):
 
 def install(app: FastAPI) -> None:
     pages = APIRouter()
-    for router in (pages_router, live_router, exports_router, admin_router):
+    for router in (pages_router, live_router, exports_router, admin_router, audit_router):
         pages.include_router(router)
     pages.include_router(viewer_page_router)
     app.router.routes.append(PageMount("", app=pages))

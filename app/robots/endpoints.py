@@ -8,7 +8,7 @@ from fastapi import APIRouter, Query, status
 from fastapi.responses import JSONResponse
 from sqlalchemy import select
 
-from app import reactions
+from app import audit, reactions
 from app.deps import CurrentAdmin, CurrentOperator, CurrentViewer, PageDep, QueueDep, SessionDep
 from app.errors import ProblemError, not_found
 from app.models import Cell, Fixture, ParameterVersion, Robot, RobotModel, Rod
@@ -54,8 +54,11 @@ def update_cell(
 
 @router.delete("/cells/{cell_id}", tags=["cells"], status_code=status.HTTP_204_NO_CONTENT)
 def delete_cell(cell_id: Id, db: SessionDep, user: CurrentAdmin) -> None:
-    """Admins: deletes the cell with everything recorded for it."""
-    db.delete(service.get_cell(db, cell_id))
+    """Admins: deletes the cell with everything recorded for it (audited)."""
+    cell = service.get_cell(db, cell_id)
+    robot_ids = list(db.scalars(select(Robot.id).where(Robot.cell_id == cell_id)))
+    audit.record(db, user, "cell.delete", "cell", cell.id, name=cell.name, robot_ids=robot_ids)
+    db.delete(cell)
 
 
 @router.get("/robot-models", tags=["robots"], response_model=Page[schemas.RobotModelOut])
@@ -130,7 +133,12 @@ def update_robot(
 
 @router.delete("/robots/{robot_id}", tags=["robots"], status_code=status.HTTP_204_NO_CONTENT)
 def delete_robot(robot_id: Id, db: SessionDep, user: CurrentAdmin) -> None:
-    db.delete(service.get_robot(db, robot_id))
+    """Admins: deletes the robot with its versions, checks and alarms (audited)."""
+    robot = service.get_robot(db, robot_id)
+    audit.record(
+        db, user, "robot.delete", "robot", robot.id, name=robot.name, cell_id=robot.cell_id
+    )
+    db.delete(robot)
 
 
 @router.get("/rods", tags=["rods"], response_model=Page[schemas.RodOut])
