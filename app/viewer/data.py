@@ -3,12 +3,15 @@
 Frames: ``base`` (robot base) and ``W`` (device frame). Everything in :class:`SceneData` is in
 the base frame, mm, except ``fixture_W_mm``; ``T_base_W`` maps W to base (from the active
 parameter version's result, else a rigid fit of the session's measured points onto the
-nominal TCPs, so a never-calibrated robot still shows something sensible). The error map is
-:mod:`app.viewer.errors`'s.
+nominal TCPs, so a never-calibrated robot still shows something sensible). The measured error
+map is :mod:`app.viewer.errors`'s, the model error map over the work volume
+:mod:`app.viewer.workspace`'s, both on one colour scale (:mod:`app.viewer.colours`); the
+default camera frames the fixture and the measured points (:func:`app.viewer.labels.frame`).
 """
 
 from __future__ import annotations
 
+import datetime as dt
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -27,6 +30,8 @@ from app.models import (
 )
 from app.models.jobs import RECALIBRATION_FINAL
 from app.robots.kinematics import library_robot
+from app.viewer import labels, workspace
+from app.viewer.colours import ColourScale
 from app.viewer.errors import ErrorMap, check_map, validation_map
 from multical.identify import load_result
 from multical.kinematics.mdh import fk_tcp, mdh_from_rows
@@ -56,7 +61,10 @@ class SceneData:
     position it asks to mount next (None: none asked); model : the robot's model name; rod :
     the rod folded into tcp_mdh; capsule_radii_mm : its stored model's collision radii
     (upper arm, forearm, wrist, base; None: scaled from its links); home_rad : the pose drawn
-    without a session (the arm upright)."""
+    without a session (the arm upright); model_map : the active version's predicted error
+    against the nominal model over the work volume (None: no active version); scale : the
+    colour scale of both error maps; camera : the default camera (the fixture and the
+    measured points framed)."""
 
     robot_id: int
     session_id: int | None
@@ -76,20 +84,44 @@ class SceneData:
     rod: Rod = field(default_factory=lambda: Rod(125.0, 500.0, 90.0))
     capsule_radii_mm: tuple[float, float, float, float] | None = None
     home_rad: F64 | None = None
+    model_map: workspace.ModelErrorMap | None = None
+    scale: ColourScale = field(default_factory=lambda: ColourScale(1.0, (0.0, 1.0), 0.3, 0.5))
+    camera: labels.Camera = labels.DEFAULT_CAMERA
 
 
 def robot_choices(db: Session) -> list[Choice]:
     return [Choice(r.id, f"{r.id}: {r.name}") for r in db.scalars(select(Robot).order_by(Robot.id))]
 
 
+def _utc(t: dt.datetime) -> dt.datetime:
+    return t.astimezone(dt.UTC) if t.tzinfo is not None else t.replace(tzinfo=dt.UTC)
+
+
 def session_choices(db: Session, robot_id: int) -> list[Choice]:
-    rows = db.scalars(
-        select(MeasurementSession)
-        .where(MeasurementSession.robot_id == robot_id)
-        .order_by(MeasurementSession.id.desc())
-        .limit(200)
+    """The robot's last 200 sessions, grouped: calibrations first (newest first), then the
+    checks by UTC day (newest day first), then any other kind; every time with its zone (the
+    viewer process knows no browser's zone: UTC, said so)."""
+    rows = list(
+        db.scalars(
+            select(MeasurementSession)
+            .where(MeasurementSession.robot_id == robot_id)
+            .order_by(MeasurementSession.id.desc())
+            .limit(200)
+        )
     )
-    return [Choice(s.id, f"{s.id}: {s.kind} {s.created_at:%Y-%m-%d %H:%M}") for s in rows]
+    order = {"calibration": 0, "check": 1}
+    rows.sort(key=lambda s: (order.get(s.kind, 2), -_utc(s.created_at).timestamp(), -s.id))
+    out = []
+    for s in rows:
+        at = _utc(s.created_at)
+        if s.kind == "calibration":
+            label = f"calibration · session {s.id} · {at:%Y-%m-%d %H:%M} UTC"
+        elif s.kind == "check":
+            label = f"checks of {at:%Y-%m-%d} (UTC) · session {s.id} · {at:%H:%M} UTC"
+        else:
+            label = f"{s.kind} · session {s.id} · {at:%Y-%m-%d %H:%M} UTC"
+        out.append(Choice(s.id, label))
+    return out
 
 
 def default_session(db: Session, robot_id: int) -> int | None:
@@ -216,6 +248,21 @@ def load(db: Session, robot_id: int, session_id: int | None) -> SceneData:
     errors = validation_map(db, robot, recal, fixture_W) if shown and recal is not None else None
     if errors is None:
         errors = check_map(db, robot, T_base_W, fixture_W)
+    fixture_base = apply_T(T_base_W, fixture_W) if len(fixture_W) else np.zeros((0, 3))
+    model_map = None
+    if active is not None and result is not None:
+        toward = fixture_base.mean(0) if len(fixture_base) else np.array([1.0, 0.0, 0.0])
+        azimuth = float(np.arctan2(toward[1], toward[0]))
+        model_map = workspace.cached_map(result, active.id, active.version, azimuth)
+    shown_mm = [float(errors.error_mm.max())] if len(errors.error_mm) else []
+    if model_map is not None:
+        shown_mm.append(model_map.max_mm)
+    scale = ColourScale.covering(shown_mm, robot.warning_level_mm, robot.alarm_level_mm)
+    home_rad = _home(np.asarray(drawn_mdh, dtype=float))
+    framed = np.vstack([fixture_base, measured]) if len(fixture_base) else measured
+    if not len(framed):  # nothing measured: the robot's base and its ball, upright
+        q_home = home_rad if home_rad is not None else np.zeros(len(drawn_mdh))
+        framed = np.vstack([np.zeros(3), fk_tcp(np.asarray(drawn_mdh, float), q_home[None])])
     return SceneData(
         robot_id=robot_id,
         session_id=ms.id if ms is not None else None,
@@ -234,7 +281,10 @@ def load(db: Session, robot_id: int, session_id: int | None) -> SceneData:
         model=robot.model,
         rod=rod,
         capsule_radii_mm=library_robot(robot).capsule_radii_mm,
-        home_rad=_home(np.asarray(drawn_mdh, dtype=float)),
+        home_rad=home_rad,
+        model_map=model_map,
+        scale=scale,
+        camera=labels.frame(np.asarray(framed, dtype=float).reshape(-1, 3) * 1e-3),
     )
 
 

@@ -7,7 +7,10 @@ process). ``scene`` is one browser's client-scoped scene (``ClientHandle.scene``
 
 Labels: one short label per mounting position ("P1".."P5", "home" and "next" added where the
 device stays and where to mount next), lifted apart so that none overlaps another at the
-default camera (app/viewer/labels.py; tests/dashboard/test_viewer.py projects them).
+view's default camera (app/viewer/labels.py; tests/dashboard/test_viewer.py projects them).
+Errors: the measured error points and vectors (``/errors``), a check's device offset
+(``/device_offset``) and the model error map over the work volume (``/error_map/grid``), all
+on the one colour scale drawn as ``/legend`` (app/viewer/colours.py).
 """
 
 from __future__ import annotations
@@ -35,7 +38,6 @@ COLOR_PLATE = (170, 175, 185)
 COLOR_DEVICE = (200, 40, 60)
 COLOR_POSITION = (90, 95, 110)
 COLOR_NEXT = (250, 200, 0)
-GREEN, AMBER, RED = (40, 170, 60), (240, 170, 20), (210, 40, 40)
 
 
 @dataclass
@@ -69,18 +71,6 @@ def _z_to(direction: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.concatenate([[np.cos(half)], np.sin(half) * axis / s])
 
 
-def error_colors(
-    error_mm: NDArray[np.float64], warning_mm: float, alarm_mm: float
-) -> NDArray[np.uint8]:
-    """(m, 3) colours of errors (m,) in mm: green below the warning level, amber up to the
-    alarm level, red at or above it (the levels the pages draw)."""
-    out = np.empty((len(error_mm), 3), dtype=np.uint8)
-    out[:] = GREEN
-    out[error_mm >= warning_mm] = AMBER
-    out[error_mm >= alarm_mm] = RED
-    return out
-
-
 def position_labels(data: SceneData) -> list[tuple[int, str, NDArray[np.float64]]]:
     """(position, text, anchor in W, m) for each mounting position's label, lifted apart so
     that none overlaps another at the default camera (:mod:`app.viewer.labels`)."""
@@ -95,7 +85,7 @@ def position_labels(data: SceneData) -> list[tuple[int, str, NDArray[np.float64]
         texts.append(text)
     T = data.T_base_W
     datums_base = p @ T[:3, :3].T + T[:3, 3] * M_PER_MM
-    offsets_W = labels.layout(texts, datums_base, T[:3, 2]) @ T[:3, :3]  # R^T per row
+    offsets_W = labels.layout(texts, datums_base, T[:3, 2], data.camera) @ T[:3, :3]  # R^T
     return [
         (j, text, datum + offset)
         for j, (text, datum, offset) in enumerate(zip(texts, p, offsets_W, strict=True), start=1)
@@ -228,21 +218,119 @@ def clouds(scene: Any, reg: Registry, data: SceneData) -> None:
 
 
 def error_map(scene: Any, reg: Registry, data: SceneData, scale: float) -> None:
-    """Error points coloured on the robot's levels, error vectors drawn ``scale`` times their
-    length."""
+    """The measured error points and vectors (the page's quantity) on the colour scale, the
+    vectors drawn ``scale`` times their length; a check's device offset as a vector at the
+    device."""
     e = data.errors
     pts = (e.points_mm * M_PER_MM).astype(np.float32)
+    colours = data.scale.colours(e.error_mm)
     scene.add_point_cloud(
         "/errors/points",
         points=pts,
-        colors=error_colors(e.error_mm, e.warning_mm, e.alarm_mm),
+        colors=colours,
         point_size=0.016,
         point_shape="circle",
         precision="float32",
     )
-    reg.add("/errors/points", "point_cloud", len(pts))
+    reg.add("/errors/points", "point_cloud", len(pts), max_mm=_max(e.error_mm))
     tips = pts + (e.vectors_mm * M_PER_MM * scale).astype(np.float32)
     segments = np.stack([pts, tips], axis=1).astype(np.float32)  # (m, 2, 3)
     if len(segments):
-        scene.add_line_segments("/errors/vectors", points=segments, colors=RED, thickness=0.002)
+        scene.add_line_segments(
+            "/errors/vectors", points=segments, colors=np.repeat(colours[:, None], 2, axis=1),
+            thickness=0.003,
+        )  # fmt: skip
         reg.add("/errors/vectors", "line_segments", len(segments))
+    device_offset(scene, reg, data, scale)
+
+
+def _max(values: NDArray[np.float64]) -> float | None:
+    return float(values.max()) if len(values) else None
+
+
+def device_offset(scene: Any, reg: Registry, data: SceneData, scale: float) -> None:
+    """A check's device translation (how far the device moved since the baseline), drawn from
+    the device at the home position, ``scale`` times its length, with its value in mm."""
+    reg.drop_prefix("/device_offset")
+    v = data.errors.device_vector_mm
+    if v is None or not len(data.fixture_W_mm):
+        return
+    T = data.T_base_W
+    home = data.fixture_W_mm[min(max(data.home_position, 1), len(data.fixture_W_mm)) - 1]
+    start = (T[:3, :3] @ home.astype(float) + T[:3, 3]) * M_PER_MM + np.array([0, 0, 0.03])
+    end = start + v * M_PER_MM * scale
+    offset_mm = float(np.linalg.norm(v))
+    scene.add_line_segments(
+        "/device_offset/vector", points=np.array([[start, end]], dtype=np.float32),
+        colors=COLOR_DEVICE, thickness=0.004,
+    )  # fmt: skip
+    scene.add_label(
+        "/device_offset/label", f"device offset {offset_mm:.3f} mm",
+        position=end + np.array([0, 0, 0.02]), anchor="bottom-center",
+    )  # fmt: skip
+    reg.add("/device_offset/vector", "line_segments", 1, offset_mm=offset_mm)
+    reg.add("/device_offset/label", "annotation", text=f"device offset {offset_mm:.3f} mm")
+
+
+def model_map(scene: Any, reg: Registry, data: SceneData) -> None:
+    """The active version's predicted error against the nominal model over the work volume:
+    a point per grid configuration at the predicted ball centre, on the colour scale."""
+    m = data.model_map
+    if m is None:
+        return
+    scene.add_point_cloud(
+        "/error_map/grid",
+        points=(m.points_mm * M_PER_MM).astype(np.float32),
+        colors=data.scale.colours(m.error_mm),
+        point_size=0.014,
+        point_shape="circle",
+        precision="float32",
+    )
+    reg.add(
+        "/error_map/grid", "point_cloud", len(m.points_mm), version=m.version,
+        max_mm=m.max_mm, median_mm=m.median_mm,
+    )  # fmt: skip
+
+
+LEGEND_SEGMENTS = 24
+
+
+def legend(scene: Any, reg: Registry, data: SceneData) -> None:
+    """The colour scale as a bar standing left of the framed points (the panel is on the
+    right), with its values in mm and the robot's warning and alarm levels marked (the
+    panel's legend says the same)."""
+    sc, cam = data.scale, data.camera
+    target, eye = np.array(cam.look_at_m), np.array(cam.position_m)
+    radius = float(np.linalg.norm(eye - target)) * np.tan(np.deg2rad(labels.FOV_DEG) / 2)
+    radius /= labels.FRAME_MARGIN
+    right = labels.right_of(cam)
+    height = 2.0 * radius
+    bottom = target - right * 1.8 * radius - np.array([0.0, 0.0, height / 2])
+    step = height / LEGEND_SEGMENTS
+    values = (np.arange(LEGEND_SEGMENTS) + 0.5) / LEGEND_SEGMENTS * sc.max_mm
+    width = max(0.04 * radius, 0.006)
+    for k, colour in enumerate(sc.colours(values)):
+        rgb = (int(colour[0]), int(colour[1]), int(colour[2]))
+        scene.add_box(
+            f"/legend/bar_{k}", dimensions=(width, width, step), color=rgb,
+            position=bottom + np.array([0.0, 0.0, (k + 0.5) * step]),
+        )  # fmt: skip
+    reg.add("/legend/bar", "legend", LEGEND_SEGMENTS, max_mm=sc.max_mm,
+            ticks_mm=list(sc.ticks_mm), warning_mm=sc.warning_mm, alarm_mm=sc.alarm_mm)  # fmt: skip
+    for tick in sc.ticks_mm:
+        at = bottom + np.array([0.0, 0.0, tick / sc.max_mm * height]) + right * width
+        scene.add_label(f"/legend/tick_{tick:g}", f"{tick:g} mm", position=at,
+                        anchor="center-left")  # fmt: skip
+        reg.add(f"/legend/tick_{tick:g}", "legend_label", text=f"{tick:g} mm")
+    for name, level in (("warning", sc.warning_mm), ("alarm", sc.alarm_mm)):
+        if level <= sc.max_mm:
+            at = bottom + np.array([0.0, 0.0, level / sc.max_mm * height])
+            scene.add_line_segments(
+                f"/legend/{name}", points=np.array([[at - right * width, at + right * width * 1.5]],
+                dtype=np.float32), colors=(210, 40, 40) if name == "alarm" else (240, 170, 20),
+                thickness=0.003,
+            )  # fmt: skip
+            reg.add(f"/legend/{name}", "legend_mark", level_mm=level)
+    title = bottom + np.array([0.0, 0.0, height + 0.02])
+    scene.add_label("/legend/title", "TCP error, mm", position=title, anchor="bottom-center")
+    reg.add("/legend/title", "legend_label", text="TCP error, mm")

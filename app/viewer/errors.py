@@ -13,6 +13,7 @@ the alarm level, red at or above it. Points and vectors are in the base frame, m
 
 from __future__ import annotations
 
+import datetime as dt
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,7 +34,11 @@ class ErrorMap:
     """points_mm : (m, 3) measured ball centres, base frame, mm; vectors_mm : (m, 3) the error
     at each (model minus measured for a validation, the robot's part of the deviation for a
     check), base frame, mm; error_mm : (m,) the value coloured, mm; quantity : what it is, for
-    the legend; warning_mm, alarm_mm : the robot's levels (the colour scale)."""
+    the legend; warning_mm, alarm_mm : the robot's levels (marked on the colour scale);
+    numbers : (label, mm) the page's own numbers for the same measurement (the robot page's
+    check row, the job page's errors after calibration), shown in the view's table;
+    device_vector_mm : (3,) a check's device translation in the base frame, mm, drawn at
+    the device (None: not a check, or a baseline)."""
 
     points_mm: F64
     vectors_mm: F64
@@ -41,6 +46,8 @@ class ErrorMap:
     quantity: str
     warning_mm: float
     alarm_mm: float
+    numbers: tuple[tuple[str, float | None], ...] = ()
+    device_vector_mm: F64 | None = None
 
 
 NO_FIXTURE = "no fixture recorded for this cell: no measured points to place"
@@ -79,9 +86,17 @@ def validation_map(
         f"absolute TCP error of the candidate parameters at the {len(errors)} validation "
         f"targets of recalibration {recal.id} (the job page's errors after calibration)"
     )
+    e = np.asarray(errors, dtype=float)
+    rms = v.get("after_rms_mm", float(np.sqrt(np.mean(e**2))) if len(e) else None)
+    numbers = (
+        ("errors after calibration: RMS", rms),
+        (
+            "errors after calibration: max",
+            v.get("after_max_mm", float(e.max()) if len(e) else None),
+        ),
+    )
     return ErrorMap(
-        measured, vectors, np.asarray(errors, dtype=float), quantity,
-        robot.warning_level_mm, robot.alarm_level_mm,
+        measured, vectors, e, quantity, robot.warning_level_mm, robot.alarm_level_mm, numbers,
     )  # fmt: skip
 
 
@@ -109,7 +124,15 @@ def check_map(db: Session, robot: Robot, T_base_W: F64, positions_W_mm: F64) -> 
         f"robot drift at each of the {len(error)} targets of the latest check ({found.id}): "
         "the change of the TCP error since the baseline (the robot page's drift)"
     )
+    at = found.measured_at.astimezone(dt.UTC).strftime("%Y-%m-%d %H:%M:%S UTC")
+    numbers = (
+        (f"check {found.id} ({at}): robot drift", found.robot_drift_mm),
+        (f"check {found.id}: TCP error max", found.tcp_error_max_mm),
+        (f"check {found.id}: device offset", found.device_offset_mm),
+    )
+    t_W = np.asarray(found.evaluation.get("device_translation_mm") or [], dtype=float)
+    device = t_W @ T_base_W[:3, :3].T if t_W.shape == (3,) else None
     return ErrorMap(
         measured, deviation_W @ T_base_W[:3, :3].T, error, quantity,
-        robot.warning_level_mm, robot.alarm_level_mm,
+        robot.warning_level_mm, robot.alarm_level_mm, numbers, device,
     )  # fmt: skip

@@ -4,6 +4,11 @@ browser picks never changes what another sees.
 
 GUI callbacks run on viser's thread pool and refreshes on the viewer's watcher thread: every
 scene and GUI update of one view holds that view's lock.
+
+The camera frames the fixture and the measured points when the view opens and whenever the
+robot or the session shown changes (never on a live redraw: a person may have moved it).
+viser's "Software WebGL rendering detected" notice (a browser without a GPU, as many plant
+PCs are) would sit over the scene until closed: the view hides it once it has drawn.
 """
 
 from __future__ import annotations
@@ -12,10 +17,14 @@ import threading
 from dataclasses import dataclass
 from typing import Any
 
+from viser._messages import RemoveNotificationMessage  # viser 1.1.1: no public way
+
 from app.db import Database
 from app.viewer import data, draw
 
 NONE = "(none)"
+# the id viser's client gives its software-rendering notice (client/src/BrowserWarning.tsx)
+SOFTWARE_WEBGL_NOTICE = "webgl-software-rendering"
 
 
 @dataclass(frozen=True)
@@ -47,6 +56,8 @@ class ClientView:
         self.config_index = 0
         self.vector_scale = 100.0
         self.stamp: tuple[object, ...] | None = None
+        self._session_ids: dict[str, int] = {}
+        self._framed: tuple[int | None, int | None] | None = None  # what the camera framed
         self._data: data.SceneData | None = None
         self._gui: dict[str, Any] = {}
         self._build_gui()
@@ -69,6 +80,7 @@ class ClientView:
             step=1.0, hint="error vectors drawn this many times their length",
         )  # fmt: skip
         g["legend"] = gui.add_markdown("")
+        g["numbers"] = gui.add_markdown("")
 
         def on(name: str, action: Any) -> None:
             @g[name].on_update
@@ -77,7 +89,7 @@ class ClientView:
                     action(g[name].value)
 
         on("robot", lambda v: self.select(_id_of(v), None))
-        on("session", lambda v: self.pick_session(_id_of(v)))
+        on("session", lambda v: self.pick_session(self._session_ids.get(v)))
         on("config", lambda v: self.show_configuration(int(v)))
         on("scale", lambda v: self.set_vector_scale(float(v)))
 
@@ -88,6 +100,7 @@ class ClientView:
             robot_opts = [c.label for c in robots] or [NONE]
             g["robot"].options = robot_opts
             g["robot"].value = next((c.label for c in robots if c.id == self.robot_id), NONE)
+            self._session_ids = {c.label: c.id for c in sessions}
             session_opts = [c.label for c in sessions] or [NONE]
             g["session"].options = session_opts
             g["session"].value = next(
@@ -97,6 +110,7 @@ class ClientView:
             g["config"].max = max(n - 1, 1)
             g["config"].value = min(self.config_index, max(n - 1, 0))
             g["legend"].content = self.legend()
+            g["numbers"].content = self.numbers_table()
         finally:
             self._syncing = False
 
@@ -104,7 +118,7 @@ class ClientView:
         d = self._data
         if d is None:
             return "No robot yet."
-        e = d.errors
+        e, sc = d.errors, d.scale
         model = "calibrated (active version)" if d.calibrated else "nominal (no active version)"
         fixture = (
             "P1-P5: the fixture's mounting positions; home: where the device (red box) stays "
@@ -113,6 +127,22 @@ class ClientView:
             else "No fixture is recorded for this cell: none is drawn (add one on the Plant page)."
         )
         mount = f" **Mount next: P{d.next_position}** (yellow, 'next')." if d.next_position else ""
+        bar = " ".join(f"<span style='color:{sc.hex(t)}'>&#9632;</span> {t:g}" for t in sc.ticks_mm)
+        m = d.model_map
+        grid = (
+            f"**Error map** (the large dots): what the active version v{m.version} predicts the "
+            f"nominal model gets wrong over the work volume, |TCP(v{m.version}) - TCP(nominal)| "
+            f"at {len(m.error_mm)} configurations (joints 1-3 on a grid, the wrist upright), "
+            f"median {m.median_mm:.3f} mm, max {m.max_mm:.3f} mm."
+            if m is not None
+            else "**Error map**: none without an active version (nothing calibrated to compare)."
+        )
+        device = (
+            " The red vector at the device: its offset since the baseline, drawn "
+            f"x{self.vector_scale:g}."
+            if e.device_vector_mm is not None
+            else ""
+        )
         return (
             "**Point clouds** (TCP, base frame): "
             "<span style='color:#1e6ee6'>measured</span> (W mapped by T_base_W), "
@@ -120,12 +150,34 @@ class ClientView:
             "<span style='color:#28aa5a'>calibrated</span>; "
             f"robot drawn with the {model} model. {fixture}"
             f"{mount}\n\n"
-            f"**Error map**: {e.quantity}; {len(e.error_mm)} points, in mm: "
-            f"<span style='color:#28aa3c'>green</span> below the warning level "
-            f"{e.warning_mm:.3f} mm, <span style='color:#f0aa14'>amber</span> up to the alarm "
-            f"level {e.alarm_mm:.3f} mm, <span style='color:#d22828'>red</span> at or above; "
-            f"vectors drawn x{self.vector_scale:g}. Scene units: metres."
+            f"{grid}\n\n"
+            f"**Measured errors** (the small dots and vectors): {e.quantity}; "
+            f"{len(e.error_mm)} points, vectors drawn x{self.vector_scale:g}.{device}\n\n"
+            f"**Colour scale, mm** (both): {bar} mm; the robot's warning level "
+            f"{sc.warning_mm:.3f} mm and alarm level {sc.alarm_mm:.3f} mm are marked on the "
+            "bar. Times in UTC. Scene units: metres."
         )
+
+    def numbers(self) -> list[tuple[str, float | None]]:
+        """The table beside the legend: the page's own numbers for what the view shows (mm)."""
+        d = self._data
+        if d is None:
+            return []
+        rows: list[tuple[str, float | None]] = list(d.errors.numbers)
+        if len(d.errors.error_mm):
+            rows.append(("measured points drawn: max", float(d.errors.error_mm.max())))
+        if d.model_map is not None:
+            m = d.model_map
+            rows.append((f"error map v{m.version} vs nominal: median", m.median_mm))
+            rows.append((f"error map v{m.version} vs nominal: max", m.max_mm))
+        return rows
+
+    def numbers_table(self) -> str:
+        rows = self.numbers()
+        if not rows:
+            return ""
+        body = "\n".join(f"| {label} | {'-' if v is None else f'{v:.3f}'} |" for label, v in rows)
+        return f"| what | mm |\n|---|---:|\n{body}"
 
     # --- scene -------------------------------------------------------------------------
 
@@ -147,6 +199,21 @@ class ClientView:
             self.robot_id, self.session_id, self._data = robot_id, session_id, scene
             self._redraw()
             self._sync_gui(robots, sessions)
+            if scene is not None and self._framed != (robot_id, session_id):
+                self._frame_camera(scene)
+                self._framed = (robot_id, session_id)
+            self._hide_software_notice()
+
+    def _frame_camera(self, scene: data.SceneData) -> None:
+        """Look at the fixture and the measured points (``SceneData.camera``)."""
+        camera = self.client.camera
+        camera.position = scene.camera.position_m
+        camera.look_at = scene.camera.look_at_m
+
+    def _hide_software_notice(self) -> None:
+        self.client._websock_connection.queue_message(
+            RemoveNotificationMessage(SOFTWARE_WEBGL_NOTICE)
+        )
 
     def pick_session(self, session_id: int | None) -> None:
         self.pinned_session = session_id is not None
@@ -178,7 +245,9 @@ class ClientView:
         draw.fixture(scene, self.registry, d)
         draw.robot(scene, self.registry, d, self._index())
         draw.clouds(scene, self.registry, d)
+        draw.model_map(scene, self.registry, d)
         draw.error_map(scene, self.registry, d, self.vector_scale)
+        draw.legend(scene, self.registry, d)
 
     def _index(self) -> int:
         n = len(self._data.joints_rad) if self._data is not None else 0
@@ -218,6 +287,25 @@ class ClientView:
                 "error_max_mm": float(e.error_mm.max())
                 if e is not None and len(e.error_mm)
                 else None,
+                "error_map": None
+                if d is None or d.model_map is None
+                else {
+                    "version_id": d.model_map.version_id,
+                    "version": d.model_map.version,
+                    "points": len(d.model_map.error_mm),
+                    "median_mm": d.model_map.median_mm,
+                    "max_mm": d.model_map.max_mm,
+                },
+                "colour_scale": None
+                if d is None
+                else {"max_mm": d.scale.max_mm, "ticks_mm": list(d.scale.ticks_mm)},
+                "numbers": [{"what": k, "mm": v} for k, v in self.numbers()],
+                "camera": None
+                if d is None
+                else {
+                    "position_m": list(d.camera.position_m),
+                    "look_at_m": list(d.camera.look_at_m),
+                },
                 "recalibration_id": d.recalibration_id if d is not None else None,
                 "next_position": d.next_position if d is not None else None,
                 "legend": self.legend(),

@@ -37,7 +37,7 @@ def browser() -> Iterator[object]:
     # No GPU on the test machines: chromium's WebGL is SwiftShader with these flags and with
     # --use-angle=swiftshader --enable-unsafe-swiftshader or --use-gl=angle
     # --ignore-gpu-blocklist alike (the same renderer; the 3D view looks the same), so viser's
-    # "Software WebGL rendering detected" is true here; dashhelp.shot closes it for a picture
+    # "Software WebGL rendering detected" is true here; the view hides it (dashhelp.shot checks)
     with sync_playwright() as p:
         b = p.chromium.launch(
             executable_path=CHROMIUM,

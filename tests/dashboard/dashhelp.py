@@ -146,17 +146,17 @@ def login(page: Any, username: str = ADMIN, password: str = PASSWORD, next_path:
 
 
 def shot(page: Any, name: str) -> Path:
-    """A picture of the page as a person with a GPU sees it: every 3D view on it has drawn
-    its scene (``settle_views``), viser's software-WebGL notice is closed as a user closes it
-    (``close_software_webgl_notice``), and no other notice is up (one would be news the
-    picture must not hide: the test fails instead)."""
+    """A picture of the page as a person sees it: every 3D view on it has drawn its scene
+    (``settle_views``), viser's software-WebGL notice is gone (the view hides it:
+    ``software_webgl_notice_gone``), and no other notice is up (one would be news the picture
+    must not hide: the test fails instead)."""
     IMG_DIR.mkdir(parents=True, exist_ok=True)
     path = IMG_DIR / f"{name}.png"
     scroll = page.evaluate("[window.scrollX, window.scrollY]")
     frames = viewer_frames(page)  # before anything scrolls
     settle_views(page, frames)
     for frame in frames:
-        close_software_webgl_notice(frame)
+        software_webgl_notice_gone(frame)
         notices = frame.locator(NOTICE)
         shown = [notices.nth(i).inner_text() for i in range(notices.count())]
         assert not [n for n in shown if n.strip()], (name, frame.url, shown)
@@ -168,8 +168,16 @@ def shot(page: Any, name: str) -> Path:
 
 NOTICE = ".mantine-Notification-root"
 SOFTWARE_NOTICE = "Software WebGL rendering detected"
+
+
 # viser's own test (viser/client/src/BrowserWarning.tsx): the notice is shown when the WebGL
 # renderer's name says software; the same test here says whether this browser gets it
+def uses_software_webgl(frame: Any) -> bool:
+    """Whether this browser's WebGL renderer is one viser calls software (its notice then
+    shows when a view mounts)."""
+    return bool(frame.evaluate(_SOFTWARE_WEBGL_JS))
+
+
 _SOFTWARE_WEBGL_JS = """() => {
   const gl = document.createElement('canvas').getContext('webgl2')
           || document.createElement('canvas').getContext('webgl');
@@ -203,21 +211,19 @@ def viewer_frames(page: Any) -> list[Any]:
     return frames
 
 
-def close_software_webgl_notice(frame: Any) -> None:
-    """Close viser's "Software WebGL rendering detected" notice the way a user does (its close
-    button), once it is up, and wait until it is gone. Headless chromium has no GPU here:
-    WebGL is SwiftShader with any launch flags (``--disable-gpu``, ``--use-angle=swiftshader
-    --enable-unsafe-swiftshader``, ``--use-gl=angle --ignore-gpu-blocklist`` all report
-    "ANGLE (Google, Vulkan 1.3.0 (SwiftShader Device ...))"), so the notice is true for this
-    browser and says nothing about the scene; viser shows it without a timeout
-    (autoClose: false), so waiting does not close it. Only when this browser's renderer is
-    one viser calls software: with a GPU there is none to wait for."""
-    if not frame.evaluate(_SOFTWARE_WEBGL_JS):
-        return
+def software_webgl_notice_gone(frame: Any) -> None:
+    """Wait until viser's "Software WebGL rendering detected" notice is not up: the 3D view
+    hides it once it has drawn (app/viewer/view.py), so it never covers the scene. Headless
+    chromium has no GPU here: WebGL is SwiftShader with any launch flags (``--disable-gpu``,
+    ``--use-angle=swiftshader --enable-unsafe-swiftshader``, ``--use-gl=angle
+    --ignore-gpu-blocklist`` all report "ANGLE (Google, Vulkan 1.3.0 (SwiftShader Device
+    ...))"), so viser shows the notice (without a timeout) when the page mounts; with a GPU
+    there is none. The test fails if it stays."""
     notice = frame.locator(NOTICE).filter(has_text=SOFTWARE_NOTICE)
-    notice.first.wait_for(state="visible")  # shown when the view's page mounts
-    notice.first.locator("button").click()
-    notice.first.wait_for(state="detached")  # after its closing animation
+    deadline = time.monotonic() + 120.0
+    while notice.count() and time.monotonic() < deadline:
+        frame.page.wait_for_timeout(200)  # the closing animation, then it is detached
+    assert notice.count() == 0, f"the software-WebGL notice still covers {frame.url}"
 
 
 def settle_views(page: Any, frames: list[Any]) -> None:

@@ -20,7 +20,18 @@ import numpy as np
 import pytest
 import viser
 from aiorun import run_async
-from dashhelp import ADMIN, FIXTURE_MM, PASSWORD, Fleet, login, shot
+from dashhelp import (
+    ADMIN,
+    FIXTURE_MM,
+    NOTICE,
+    PASSWORD,
+    Fleet,
+    login,
+    settle_views,
+    shot,
+    uses_software_webgl,
+    viewer_frames,
+)
 from gatewayhelp import Gateway
 from liveserver import LiveServer, free_port
 from PIL import Image
@@ -28,6 +39,7 @@ from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 
 from app.viewer.access import KEY_HEADER
+from app.viewer.colours import STOPS
 from app.viewer.draw import COLOR_POSITION
 from multical.simulate.session import default_T_base_W
 
@@ -163,10 +175,49 @@ def test_the_3d_view_draws_the_scene(page: Any, fleet: Fleet) -> None:
     )
 
 
-def _project(points_m: np.ndarray, width: float, height: float) -> np.ndarray:
-    """Screen pixels (n, 2) of world points (n, 3) at the viewer's default camera (its
-    initial position and look-at, +z up, viser's 75 degree vertical field of view)."""
-    eye, target, up = np.array([1.6, -1.5, 1.2]), np.array([0.35, 0.0, 0.35]), np.eye(3)[2]
+def test_the_error_map_with_its_legend_and_no_notice_over_it(page: Any, fleet: Fleet) -> None:
+    """The calibrated robot's view: the active version's error map over the work volume with
+    its colour bar in mm, the panel's table with the same numbers as the scene summary, and
+    nothing over the scene (viser's software-WebGL notice, shown on this GPU-less machine,
+    hidden by the view)."""
+    rid, sid = fleet.robots["cell-1"], fleet.sessions["calibration"]
+    login(page, next_path="/")
+    _open_view(page, f"/viser/?robot_id={rid}&session_id={sid}")
+    page.get_by_text("Colour scale, mm").first.wait_for()
+    view = _view_of(fleet, rid, session_id=sid, embedded=False)
+    nodes = _nodes(view)
+    em = view["error_map"]
+    assert (em["version_id"], em["version"]) == (fleet.versions["cell-1"], 1)
+    assert nodes["/error_map/grid"]["points"] == em["points"] and 100 <= em["points"] <= 400
+    bar = nodes["/legend/bar"]
+    assert bar["max_mm"] == view["colour_scale"]["max_mm"] >= em["max_mm"]
+    assert {n["text"] for n in view["nodes"] if n["kind"] == "legend_label"} >= {
+        "TCP error, mm",
+        f"{bar['max_mm']:g} mm",
+    }
+    # the panel's table: the summary's numbers, mm, to the micrometre
+    numbers = {n["what"]: n["mm"] for n in view["numbers"]}
+    assert numbers["error map v1 vs nominal: max"] == pytest.approx(em["max_mm"])
+    row = page.get_by_role("row").filter(has_text="error map v1 vs nominal: max")
+    assert row.inner_text().split()[-1] == f"{em['max_mm']:.3f}"
+    # no notice over the scene, though this browser renders in software
+    settle_views(page, viewer_frames(page))
+    if uses_software_webgl(page.main_frame):
+        assert page.locator(NOTICE).count() == 0
+    png = shot(page, "viewer-error-map").read_bytes()
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=float)
+    # the map's colours are on the screen (the grid and the bar), not only the robot's
+    near = [(np.abs(img - c).sum(axis=2) < 40).mean() for c in STOPS[1:]]
+    assert sum(near) > 0.002, near
+
+
+def _project(
+    points_m: np.ndarray, width: float, height: float, camera: dict[str, Any]
+) -> np.ndarray:
+    """Screen pixels (n, 2) of world points (n, 3) at the view's default camera (the position
+    and look-at its scene summary reports, +z up, viser's 75 degree vertical field of view)."""
+    eye, target = np.array(camera["position_m"]), np.array(camera["look_at_m"])
+    up = np.eye(3)[2]
     forward = (target - eye) / np.linalg.norm(target - eye)
     right = np.cross(forward, up) / np.linalg.norm(np.cross(forward, up))
     true_up = np.cross(right, forward)
@@ -182,7 +233,7 @@ def _label_boxes(view: dict[str, Any], width: float, height: float) -> dict[str,
     with a 12 px em; a box of 0.62 em per character plus 0.5 em padding, 1.6 em tall,
     anchored at its bottom centre, is larger than the text drawn."""
     labels = [n for n in view["nodes"] if n["kind"] == "label"]
-    centres = _project(np.array([n["position_m"] for n in labels]), width, height)
+    centres = _project(np.array([n["position_m"] for n in labels]), width, height, view["camera"])
     boxes = {}
     for n, (x, y) in zip(labels, centres, strict=True):
         w, h = 12 * (0.62 * len(n["text"]) + 0.5), 12 * 1.6
@@ -219,7 +270,9 @@ def test_labels_do_not_overlap_at_the_default_camera(page: Any, fleet: Fleet) ->
         assert len(boxes) == 5 and not _overlaps(boxes), (size, boxes)
     # the check itself finds the overlap the issue saw: the old layout, a long device label
     # 0.1 m above position 1 and the position labels 0.06 m above theirs
-    old = dict(view, nodes=[dict(n) for n in view["nodes"]])
+    # at the server's fixed camera of that time (the view now frames the fixture closer)
+    old_camera = {"position_m": [1.6, -1.5, 1.2], "look_at_m": [0.35, 0.0, 0.35]}
+    old = dict(view, nodes=[dict(n) for n in view["nodes"]], camera=old_camera)
     for n in old["nodes"]:
         if n["kind"] == "label":
             j = int(n["name"].rsplit("_", 1)[1])

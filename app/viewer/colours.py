@@ -1,0 +1,57 @@
+"""One colour scale, in mm, for every error the 3D view draws: the model error map over the
+work volume and the measured error points (a check's drift per target, a validation's errors
+after calibration), so the same colour means the same number of millimetres everywhere. It
+runs from 0 to a round value at or above the largest error shown and the robot's alarm level
+(viridis' stops: dark violet at 0, through blue and green, to yellow at the top); the legend
+marks the robot's warning and alarm levels on it."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+# viridis at 0, 1/4, 1/2, 3/4 and 1 (matplotlib's table), linearly interpolated
+STOPS = np.array(
+    [[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]], dtype=float
+)
+
+
+def nice_ticks(hi: float, n: int = 5) -> list[float]:
+    """0 and round steps (1, 2, 2.5, 5 x 10^k) up to at least ``hi``, about ``n`` of them."""
+    raw = max(hi, 1e-6) / (n - 1)
+    mag = 10 ** math.floor(math.log10(raw))
+    step = next(m * mag for m in (1, 2, 2.5, 5, 10) if m * mag >= raw - 1e-12)
+    count = math.ceil(hi / step - 1e-9)
+    return [round(k * step, 9) for k in range(max(count, 1) + 1)]
+
+
+@dataclass(frozen=True)
+class ColourScale:
+    """max_mm : the value drawn at the top (yellow); ticks_mm : the legend's labelled values;
+    warning_mm, alarm_mm : the robot's levels, marked on the legend."""
+
+    max_mm: float
+    ticks_mm: tuple[float, ...]
+    warning_mm: float
+    alarm_mm: float
+
+    @classmethod
+    def covering(cls, values_mm: list[float], warning_mm: float, alarm_mm: float) -> ColourScale:
+        ticks = nice_ticks(max([*values_mm, alarm_mm, 1e-3]))
+        return cls(float(ticks[-1]), tuple(ticks), warning_mm, alarm_mm)
+
+    def colours(self, error_mm: NDArray[np.float64]) -> NDArray[np.uint8]:
+        """(m, 3) RGB of errors (m,) in mm."""
+        t = np.clip(np.asarray(error_mm, dtype=float) / self.max_mm, 0.0, 1.0)
+        x = t * (len(STOPS) - 1)
+        i = np.minimum(x.astype(int), len(STOPS) - 2)
+        f = (x - i)[:, None]
+        rgb = STOPS[i] * (1 - f) + STOPS[i + 1] * f
+        return np.asarray(np.rint(rgb), dtype=np.uint8).reshape(-1, 3)
+
+    def hex(self, value_mm: float) -> str:
+        r, g, b = (int(c) for c in self.colours(np.array([value_mm]))[0])
+        return f"#{r:02x}{g:02x}{b:02x}"
