@@ -28,7 +28,7 @@ from pathlib import Path
 from types import ModuleType
 
 BASELINE_COMMIT = "25326dea7b5650ce20b0fe151f6e45a9f3ea5c8d"
-"""main before the core speed-ups of issue 20 item 4 and issue 15's start-up work."""
+"""main before the core speed-ups (FK, solver) and the start-up work."""
 BASELINE_PACKAGE = "multical_baseline"
 REPO = Path(__file__).resolve().parent.parent
 

@@ -1,4 +1,4 @@
-"""Another cell's heartbeat latency while large requests arrive (issue 17 item 7), today's
+"""Another cell's heartbeat latency while large requests arrive, today's
 code against this tree's, in the same run on the same machine.
 
 For each code tree: a real ``multical serve`` (SQLite, the embedded default) on a fresh

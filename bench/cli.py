@@ -14,7 +14,7 @@ The children run with the caller's environment less ``PYTHONDONTWRITEBYTECODE`` 
 machine these numbers come from), so that the warm-up writes both trees' ``.pyc`` files as any
 normal install has them; ``--no-bytecode`` keeps it (every run compiles every module).
 
-Goals (issue 15): ``--help`` < 0.3 s, ``calibrate`` < 0.5 s.
+Goals: ``--help`` < 0.3 s, ``calibrate`` < 0.5 s.
 
 Run: ``.venv/bin/python bench/cli.py [--rounds N]``.
 """

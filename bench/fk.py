@@ -9,7 +9,7 @@ The results must agree to 1e-9 (mm for positions, unitless for the rotation part
 Also today's code (``bench/baseline.py``: the library at its pinned commit, from the git
 object store) on the same configurations, interleaved: ``fk_tcp`` against the baseline's
 ``fk_tcp`` (with the default BLAS threads and with one thread: the baseline's per-link GEMM is
-threaded), answers identical to 1e-9 mm; the goal is >= 4 M configurations/s (issue 20).
+threaded), answers identical to 1e-9 mm; the goal is >= 4 M configurations/s.
 
 Run: ``.venv/bin/python bench/fk.py [--quick]`` (or everything via ``bench/run.py``).
 """

@@ -1,4 +1,4 @@
-"""Fleet load (issue 9): 200 virtual cells against one server, on the embedded topology
+"""Fleet load: 200 virtual cells against one server, on the embedded topology
 (SQLite, the task consumer inside ``multical serve``) and on the plant topology (PostgreSQL,
 a Redis queue and two ``multical worker`` processes), in the same run, side by side.
 

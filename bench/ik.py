@@ -1,4 +1,4 @@
-"""IK for any 6R (issue 18): the closed form against the general solver, per configuration.
+"""IK for any 6R: the closed form against the general solver, per configuration.
 
     .venv/bin/python bench/ik.py            # prints the markdown tables
     .venv/bin/python bench/ik.py --quick    # fewer rounds (smoke run)

@@ -1,4 +1,4 @@
-"""Check evaluation latency and check-job throughput (issue 7), each beside a baseline
+"""Check evaluation latency and check-job throughput, each beside a baseline
 measured in the same run.
 
 1. Evaluation latency, in process (interleaved rounds, ``_harness.run_rounds``):

@@ -1,4 +1,4 @@
-"""Benchmark and evidence for measurement planning (issue 3). Standalone:
+"""Benchmark and evidence for measurement planning. Standalone:
 
     .venv/bin/python bench/plan.py            # prints the markdown tables
     .venv/bin/python bench/plan.py --quick    # fewer rounds and seeds (smoke run)

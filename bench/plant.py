@@ -1,4 +1,4 @@
-"""A plant at real cadence (issue 20 item 3): up to thousands of cells against 1, 2 or 4 API
+"""A plant at real cadence: up to thousands of cells against 1, 2 or 4 API
 processes on PostgreSQL + Redis (+ 2 task workers), and against the embedded SQLite default,
 ramping the cells until the heartbeat p99 passes 1 s (or the cadence breaks).
 

@@ -1,4 +1,4 @@
-"""Evidence and timing for task-space planning and adaptive recalibration (issue 21). Standalone:
+"""Evidence and timing for task-space planning and adaptive recalibration. Standalone:
 
     .venv/bin/python bench/taskspace.py               # the markdown tables (docs/planning.md)
     .venv/bin/python bench/taskspace.py --quick       # fewer robots and rounds (smoke run)
@@ -24,7 +24,7 @@ I-optimal plan's predicted mean error at 10-40 configurations when the per-mount
 errors (mounting repeatability, the fixture table's error) are smaller than the paper's, the
 first count that reaches today's 40-configuration accuracy and its estimated cell time (with
 the documented time model, and with one alignment correction per configuration instead of
-three: issue 21 item 4), and, for the variants that reach it, the realised mean over the
+three), and, for the variants that reach it, the realised mean over the
 simulated robots with that noise (the prediction checked).
 """
 

@@ -1,6 +1,6 @@
 """Queries of the gateway routes.
 
-The hot path (issue 20 item 1): each of the frequent requests is a fixed, small number of
+The hot path: each of the frequent requests is a fixed, small number of
 statements whatever the job's size (``tests/app/test_query_counts.py`` counts them), in Core,
 no ORM object: the heartbeat one UPDATE ... RETURNING; next-job one SELECT of the cell's
 state, its job and whether a check is due, then the targets still to measure; a readings post

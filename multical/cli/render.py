@@ -83,7 +83,7 @@ def calibration_summary(result: CalibrationResult, session: Session, output: str
 
 
 def _left_out(result: CalibrationResult, session: Session) -> None:
-    """The errors not identified and why (from the model's structure, issue 18)."""
+    """The errors not identified and why (from the model's structure)."""
     from multical.identify.identifiability import structural_error_set
 
     identified = set(result.names)

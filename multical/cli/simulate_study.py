@@ -44,7 +44,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     )
     from multical.cli.plan import _robot, default_fixture
 
-    robot = _robot(args.robot)  # a preset, robot file or URDF (issue 18)
+    robot = _robot(args.robot)  # a preset, robot file or URDF
     other = robot.model != "staubli_tx90"
     if args.realistic and other:
         raise InputError("--realistic", "models the TX90's compliance; use it with --robot tx90")

@@ -1,4 +1,4 @@
-"""Accounts (issue 17 items 5 and 9), in process, on both databases: a password change ends
+"""Accounts, in process, on both databases: a password change ends
 the user's login sessions (API tokens stay unless revoked with it), guessable passwords are
 refused naming the field, and the last active admin can be neither demoted nor deactivated."""
 

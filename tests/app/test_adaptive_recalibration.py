@@ -1,4 +1,4 @@
-"""An adaptive recalibration in the real service (issue 21, Must show): ``multical serve`` as a
+"""An adaptive recalibration in the real service: ``multical serve`` as a
 subprocess (its embedded task worker), a virtual cell from ``multical.cell`` as the cell's
 gateway, and an operator over the REST API. The service predicts the TCP error after every
 batch and stops at the target (the robot's warning level / 5); the identified model then

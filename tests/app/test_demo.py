@@ -94,7 +94,7 @@ def test_demo_plant_alarms_and_recalibrates(tmp_path: Path) -> None:
     assert set(cells) == {"slow-drift", "fast-drift", "bumped"}
     assert all(c["error"] is None and c["checks_run"] > 0 for c in cells.values())
     # every planned target's path was checked against the true cell (a UR5e, a TX90, a KR16),
-    # and none would have collided (the service hands on the plan's via points, issue 18)
+    # and none would have collided (the service hands on the plan's via points)
     assert all(c["moves"]["checked"] > 0 and c["moves"]["refused"] == 0 for c in cells.values())
     assert s["checks_run"] == sum(c["checks_run"] for c in cells.values())
     for c in cells.values():

@@ -1,4 +1,4 @@
-"""The gateway's job routes after their statement cuts (issue 20 item 1, docs/benchmarks.md
+"""The gateway's job routes after their statement cuts (docs/benchmarks.md
 "fourth step"): what each answers is what it answered before, on both backends."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The gateway's cached token lookup (app.auth.gateway_cache, issue 20 item 1): a revoked
+"""The gateway's cached token lookup (app.auth.gateway_cache): a revoked
 token stops working at the next request of the process that revoked it, on every gateway
 route; elsewhere (another API process revoking in the database) within the TTL, on the
 cache's clock (simulated here); nothing but valid tokens' digests is kept."""

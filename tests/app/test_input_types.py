@@ -1,4 +1,4 @@
-"""Strict input types (issue 17 items 2 and 9), in process, on both databases: every
+"""Strict input types, in process, on both databases: every
 timestamp the API takes needs its zone (a naive one was a 500), ids in bodies are JSON
 integers, joints and timestamps are physically plausible; an empty batch does not use up its
 Idempotency-Key, and a key that is not ASCII is refused clearly rather than echoed garbled."""

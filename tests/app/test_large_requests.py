@@ -1,4 +1,4 @@
-"""Issue 17 item 7 against a real ``multical serve``, over raw sockets so the test decides
+"""Large requests against a real ``multical serve``, over raw sockets so the test decides
 which bytes of a body are ever sent: a refusal that arrives while the body is still unsent
 was made without reading it. (The latency another cell sees meanwhile is measured in
 bench/bigbody.py, not here: no timing thresholds in tests.)"""

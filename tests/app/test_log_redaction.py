@@ -1,4 +1,4 @@
-"""Issue 17 item 4: no credential in any log. A real ``multical serve`` at ``--log-level
+"""No credential in any log. A real ``multical serve`` at ``--log-level
 debug`` is sent WebSocket handshakes (where the headers were logged) and HTTP requests that
 carry an API token, a session cookie, a CSRF token and a password; its log shows the
 handshake's header lines, each scrubbed. And every logger at every level is scrubbed."""

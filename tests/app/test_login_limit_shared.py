@@ -1,4 +1,4 @@
-"""Issue 20: two API processes (real ``multical serve``) on one database share the login
+"""Two API processes (real ``multical serve``) on one database share the login
 limit through Redis (``limits``), and honour X-Forwarded-For only from a trusted proxy."""
 
 from __future__ import annotations

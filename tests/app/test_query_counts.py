@@ -260,7 +260,7 @@ def test_an_alarm_acted_on_answers_who_and_every_comment(
     assert [c["text"] for c in r.json()["comments"]][-1] == "done"
 
 
-# The gateway's hot path (issue 20 item 1): each frequent request is a fixed number of
+# The gateway's hot path: each frequent request is a fixed number of
 # statements, whatever the job's size, on both backends. The test's wrapping transaction
 # turns the request's BEGIN and COMMIT into a SAVEPOINT and its RELEASE: two statements more
 # than the request's own (WRAP).

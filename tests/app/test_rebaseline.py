@@ -1,4 +1,4 @@
-"""Issue 16 item 11: after a device alarm is cleared with ``rebaseline`` (the device re-seated
+"""After a device alarm is cleared with ``rebaseline`` (the device re-seated
 where it now is), a check's ``evaluation.model_error_mm`` is the robot's absolute error with
 the device's move removed (docs/monitoring.md), not the move itself. Real calibration (the
 library on a simulated TX90 session), the service's evaluation on both databases."""

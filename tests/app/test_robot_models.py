@@ -1,4 +1,4 @@
-"""Robot models in the service (issue 18 item 6): stored, versioned robot descriptions from a
+"""Robot models in the service: stored, versioned robot descriptions from a
 preset, a robot file or a URDF, validated with the CLI's errors (a 422 naming the field and
 the fix; nothing is stored then, and nothing stored is replaced); robots refer to their
 model and the service's kinematics (planning, checks, the 3D view) are that model's. On

@@ -1,4 +1,4 @@
-"""The service hands every planned target's path to the gateway (issue 18: a UR's service
+"""The service hands every planned target's path to the gateway (a UR's service
 recalibration moved straight where its plan went via home, and two of those moves collide):
 a recalibration's offer carries its plan's via_joints_deg and approach_joints_deg, a check's
 offer the check set's (the pool's retreat points, 60 mm up the rod's end axis), and a

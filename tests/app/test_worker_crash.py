@@ -1,4 +1,4 @@
-"""Crash safety of the task workers (issue 10): a worker killed alone, the server kept up.
+"""Crash safety of the task workers: a worker killed alone, the server kept up.
 
 Under sustained ingest from three virtual cells (commissioning recalibrations, then checks at
 every intermission, then a second recalibration of one robot while the others are checked),
@@ -376,7 +376,7 @@ def _assert_consistent(
         recals = _rows(db, "SELECT id, state, reason, candidate_version_id FROM recalibrations")
         assert {r[0] for r in recals} == set(ends)
         for rid, state, reason, candidate in recals:
-            # approved ones end active, or superseded by the robot's next approval (issue 16)
+            # approved ones end active, or superseded by the robot's next approval
             assert state in ("active", "superseded") or (state == "failed" and reason), (
                 rid,
                 state,

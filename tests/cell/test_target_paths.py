@@ -1,6 +1,6 @@
 """A target's path (the gateway contract's via_joints_deg / approach_joints_deg): the virtual
 cell moves along it and refuses a joint move that would collide with its true cell, as a
-controller's collision monitor would stop the robot (issue 18: a service recalibration of a
+controller's collision monitor would stop the robot (a service recalibration of a
 UR moved straight where its plan went via home)."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Robot models on the admin plant page in a real chromium (issue 18 item 6): an admin stores
+"""Robot models on the admin plant page in a real chromium: an admin stores
 a URDF the code exported (``multical robot export ur5e --format urdf``) and sees it listed
 as version 1; a broken URDF and a broken robot file are refused with the API's sentence next
 to the form, naming the field in words, and nothing stored changes; a robot is then made

@@ -1,5 +1,5 @@
 """A person at a human pace in real chromium against ``multical demo`` without
-``--auto-operator`` (issue 16, "Must show"): log in, follow the dashboard from the fleet to the
+``--auto-operator``: log in, follow the dashboard from the fleet to the
 recalibration an alarm proposed, wait 30 s before each mount confirmation and 30 s before
 approving, and the validation passes and the approval lands.
 

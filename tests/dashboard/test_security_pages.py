@@ -1,5 +1,5 @@
-"""Issue 17 items 1 and 6 in a real chromium against a real server: after logging in the
-browser stays on this origin whatever ``next`` says (the server's check and the page
+"""Open redirects and security headers in a real chromium against a real server: after
+logging in the browser stays on this origin whatever ``next`` says (the server's check and the page
 script's check, each on its own), and every page, API answer, static file and error carries
 the security headers, with the dashboard working under its Content-Security-Policy."""
 

@@ -1,4 +1,4 @@
-"""The 3D view draws each robot from its own kinematics (issue 18 item 6): a UR5e, created
+"""The 3D view draws each robot from its own kinematics: a UR5e, created
 from its stored robot model, with a simulated UR session, is drawn with its own links (its
 wrist-1 and wrist-2 offsets are bodies of its own, not the TX90's stick), and the view has
 pixels. With MULTICAL_UPDATE_SCREENSHOTS=1 it writes docs/img/viewer-ur.png."""

@@ -1,4 +1,4 @@
-"""Identifiability from the structure (issue 18 item 5): the error set found from each
+"""Identifiability from the structure: the error set found from each
 preset's identification Jacobian (rank, dependent columns named) is the calibration's default
 set; a noise-free simulated calibration of every preset recovers the true TCP model."""
 

@@ -1,5 +1,5 @@
-"""``multical cell --robot``: the virtual cell simulates any preset or robot file (issue 18
-item 5): readings of a perfect robot are the noise, the alignment brings an uncalibrated UR /
+"""``multical cell --robot``: the virtual cell simulates any preset or robot file:
+readings of a perfect robot are the noise, the alignment brings an uncalibrated UR /
 KUKA onto the datum, calibrating on its readings recovers its truth, and the device stands
 where the robot's reach puts it."""
 
