@@ -28,8 +28,11 @@ distances are exact: the distance from a point moving along a segment to a conve
 convex function of the segment parameter, minimised by golden-section search to 1e-9 of the
 segment length.
 
-Dynamic checks are sampled: a move is checked at ``samples`` evenly spaced joint (or
-Cartesian) positions; the sample spacing is documented by the caller (``DEFAULT_SAMPLES``).
+A joint move is certified, not only sampled (:func:`joint_move_free`): between two checked
+positions no body surface point travels farther than :func:`move_bound_mm` allows, so a
+stretch whose end clearances exceed that travel cannot touch anything, and any other
+stretch is split until it is certified or found to collide. Cartesian moves are checked at
+``samples`` evenly spaced positions (``DEFAULT_SAMPLES``).
 """
 
 from __future__ import annotations
@@ -52,6 +55,11 @@ SENSOR_TIP_MM = 15.0
 """Length of a sensor's tip region beyond the ball surface that touches the ball by design."""
 BALL_RADIUS_MM = 15.0
 DEFAULT_SAMPLES = 16
+CHUNK = 4096
+"""Configurations per clearance evaluation in a move check (bounds its scratch memory)."""
+CERTIFY_FLOOR_MM = 1e-3
+"""A stretch of a move still uncertified when its bodies travel less than this along it
+grazes an obstacle: the move counts as colliding (the split would not end at a touch)."""
 OBSTACLE_NAMES = ("fixture", "device block", "sensors", "table", "robot base", "robot itself")
 MIN_SEGMENT_MM = 5.0
 """Link parts (d or a) shorter than this are inside the joint housings: no capsule of their own."""
@@ -422,6 +430,22 @@ def collision_free(
     return np.asarray(c.reshape(len(c), -1).min(axis=1) >= cell.margin_mm)
 
 
+def move_bound_mm(
+    tcp_mdh: Array, rod: Rod, q_from_rad: Array, q_to_rad: Array, cell: Cell
+) -> Array:
+    """(n,) how far any body surface point can travel along each joint move (n, 6), mm.
+
+    Turning joint i by dq moves a point at distance r from its axis by at most r |dq|; every
+    body after joint i lies within ``r_i`` of that axis: the link lengths (|d|, |a|) from link
+    i on, the rod (l1 + l2) and the largest capsule radius."""
+    m = np.asarray(tcp_mdh, dtype=float)
+    radii = body_layout(m, rod, cell).radii_mm
+    lengths = np.abs(m[:, 1]) + np.abs(m[:, 2])
+    r_mm = np.cumsum(lengths[::-1])[::-1] + rod.l1_mm + rod.l2_mm + float(np.max(radii))
+    dq = np.abs(np.atleast_2d(q_to_rad) - np.atleast_2d(q_from_rad))
+    return np.asarray(dq @ r_mm)
+
+
 def joint_move_free(
     tcp_mdh: Array,
     rod: Rod,
@@ -431,13 +455,55 @@ def joint_move_free(
     cell: Cell,
     samples: int = DEFAULT_SAMPLES,
 ) -> NDArray[np.bool_]:
-    """(n,) True where the joint-interpolated moves q_from -> q_to (n, 6) stay collision-free
-    at ``samples`` interior points (the end points are checked too)."""
-    qa = np.atleast_2d(q_from_rad)
-    qb = np.atleast_2d(q_to_rad)
+    """(n,) True where the joint-interpolated moves q_from -> q_to (n, 6) are collision-free:
+    every body keeps ``cell.margin_mm`` at ``samples`` evenly spaced interior points and the
+    end points, and touches nothing between them.
+
+    Between two checked points a body moves at most ``D * ds`` (:func:`move_bound_mm` D of
+    the whole move, ds the fraction of it between the points), so a clearance changes by at
+    most that much (two moving bodies: each half-way to the nearer point). A stretch whose
+    smaller end clearance is at least ``D * ds`` is certified; any other is split at its
+    midpoint, which must keep the margin too, until it is certified (once ``D * ds`` is
+    below the margin, every stretch whose ends keep it is). The plain sampled check missed
+    real collisions of a home move between two of its 16 samples."""
+    qa = np.atleast_2d(np.asarray(q_from_rad, dtype=float))
+    qb = np.atleast_2d(np.asarray(q_to_rad, dtype=float))
     n = len(qa)
+    pos_all = np.broadcast_to(np.asarray(position, np.int64), (n,))
+    if n == 0:
+        return np.zeros(0, dtype=bool)
+    D = move_bound_mm(tcp_mdh, rod, qa, qb, cell)
+
+    def clearance(move: NDArray[np.int64], s: Array) -> Array:
+        qs = qa[move] + s[:, None] * (qb - qa)[move]
+        out = np.empty(len(move))
+        for k in range(0, len(move), CHUNK):
+            c = clearances(tcp_mdh, rod, qs[k : k + CHUNK], pos_all[move[k : k + CHUNK]], cell)
+            out[k : k + CHUNK] = c.reshape(len(c), -1).min(axis=1)
+        return out
+
     s = np.linspace(0.0, 1.0, samples + 2)
-    qs = qa[:, None, :] + s[None, :, None] * (qb - qa)[:, None, :]  # (n, k, 6)
-    pos = np.repeat(np.broadcast_to(np.asarray(position, np.int64), (n,)), len(s))
-    ok = collision_free(tcp_mdh, rod, qs.reshape(-1, 6), pos, cell)
-    return np.asarray(ok.reshape(n, len(s)).all(axis=1))
+    move = np.repeat(np.arange(n), len(s))
+    c = clearance(move, np.tile(s, n)).reshape(n, len(s))
+    free = (c >= cell.margin_mm).all(axis=1)
+    # the stretches between consecutive points of the moves that kept the margin
+    seg_move = np.repeat(np.flatnonzero(free), len(s) - 1)
+    s0 = np.tile(s[:-1], int(free.sum()))
+    s1 = np.tile(s[1:], int(free.sum()))
+    c0 = c[free, :-1].ravel()
+    c1 = c[free, 1:].ravel()
+    while len(seg_move):
+        travel_mm = D[seg_move] * (s1 - s0)
+        open_ = (np.minimum(c0, c1) < travel_mm) & free[seg_move]
+        free[seg_move[open_ & (travel_mm < CERTIFY_FLOOR_MM)]] = False
+        open_ &= free[seg_move]
+        seg_move, s0, s1, c0, c1 = (x[open_] for x in (seg_move, s0, s1, c0, c1))
+        if not len(seg_move):
+            break
+        mid = 0.5 * (s0 + s1)
+        cm = clearance(seg_move, mid)
+        free[seg_move[cm < cell.margin_mm]] = False
+        seg_move = np.concatenate([seg_move, seg_move])
+        s0, s1 = np.concatenate([s0, mid]), np.concatenate([mid, s1])
+        c0, c1 = np.concatenate([c0, cm]), np.concatenate([cm, c1])
+    return free

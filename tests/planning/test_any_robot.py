@@ -1,4 +1,4 @@
-"""Planning for robots other than the TX90 (issue 18 item 4): the pool, DETMAX and the ordered
+"""Planning for robots other than the TX90: the pool, DETMAX and the ordered
 path for a KUKA KR 16 (spherical wrist: closed form) and a UR5e (general IK solver): every
 planned configuration puts the ball on its datum within the limits; the whole ordered path
 (home, every joint move between retreat points, direct or via home as the plan file says,
@@ -19,6 +19,7 @@ from multical.kinematics.mdh import fk_pose, fk_tcp
 from multical.planning.collision import Cell, body_layout, collision_free, joint_move_free
 from multical.planning.design import design_rows
 from multical.planning.detmax import detmax, random_selection
+from multical.planning.ik6r import upright_home_rad
 from multical.planning.plan import make_plan
 from multical.planning.pool import generate_pool
 from multical.robots.presets import preset
@@ -71,7 +72,14 @@ def test_capsules_follow_each_robots_links() -> None:
 def test_the_whole_ordered_path_is_collision_free(name: str) -> None:
     robot, cell, pool = _setup(name)
     assert len(pool) >= 60
-    assert pool.rejected["home move collision"] >= 0
+    # every kept configuration's retreat point goes home without collision, checked here at
+    # the path check's finer sampling (the pool's own filter samples coarser)
+    tcp = ROD.tcp_mdh(robot.mdh)
+    qh = np.broadcast_to(upright_home_rad(tcp), pool.q_retreat_rad.shape)
+    home_free = joint_move_free(
+        tcp, ROD, pool.q_retreat_rad, qh, pool.position_index, cell, samples=FINE
+    )
+    assert home_free.all(), np.flatnonzero(~home_free)
     plan = make_plan(robot, ROD, cell, 30, pool=pool, restarts=2)
     tcp = ROD.tcp_mdh(robot.mdh)
     assert plan.schedule.blocked_moves == 0
