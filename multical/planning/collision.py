@@ -485,19 +485,20 @@ def joint_move_free(
     s = np.linspace(0.0, 1.0, samples + 2)
     move = np.repeat(np.arange(n), len(s))
     c = clearance(move, np.tile(s, n)).reshape(n, len(s))
-    free = (c >= cell.margin_mm).all(axis=1)
+    free: NDArray[np.bool_] = np.asarray((c >= cell.margin_mm).all(axis=1), dtype=bool)
     # the stretches between consecutive points of the moves that kept the margin
-    seg_move = np.repeat(np.flatnonzero(free), len(s) - 1)
-    s0 = np.tile(s[:-1], int(free.sum()))
-    s1 = np.tile(s[1:], int(free.sum()))
-    c0 = c[free, :-1].ravel()
-    c1 = c[free, 1:].ravel()
+    seg_move: NDArray[np.int64] = np.repeat(np.flatnonzero(free), len(s) - 1)
+    s0: Array = np.tile(s[:-1], int(free.sum()))
+    s1: Array = np.tile(s[1:], int(free.sum()))
+    c0: Array = c[free, :-1].ravel()
+    c1: Array = c[free, 1:].ravel()
     while len(seg_move):
         travel_mm = D[seg_move] * (s1 - s0)
         open_ = (np.minimum(c0, c1) < travel_mm) & free[seg_move]
         free[seg_move[open_ & (travel_mm < CERTIFY_FLOOR_MM)]] = False
         open_ &= free[seg_move]
-        seg_move, s0, s1, c0, c1 = (x[open_] for x in (seg_move, s0, s1, c0, c1))
+        seg_move = seg_move[open_]
+        s0, s1, c0, c1 = s0[open_], s1[open_], c0[open_], c1[open_]
         if not len(seg_move):
             break
         mid = 0.5 * (s0 + s1)
