@@ -15,6 +15,7 @@ import hashlib
 import os
 import platform
 import shlex
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -25,6 +26,7 @@ import fk
 import numpy as np
 import scipy
 from _harness import console, openblas
+from baseline import BASELINE_COMMIT
 
 ROOT = Path(__file__).resolve().parent.parent
 DOC = ROOT / "docs" / "benchmarks.md"
@@ -33,33 +35,10 @@ END = "<!-- END bench/run.py -->"
 
 INTRO = """# Benchmarks
 
-Each benchmark times our code against a baseline measured side by side in the same run: the
-machines are shared and noisy, so only ratios taken within one run mean anything. Every round
-runs every contender on every case back to back, in a shuffled order, with the garbage
-collector off; a contender's time for a round is its median over the cases, times are the
-medians over rounds, and a speed-up is the median (with the 10th-90th percentile) of the
-per-round ratios baseline / ours. Medians throughout, because on a loaded machine a call is
-now and then preempted for a scheduler slice of several ms, which inflates a 1 ms solve far
-more than a 15 ms one. One untimed warm-up round comes first. Every benchmark also checks
-that both sides give the same answer.
-
-- `bench/calibrate.py`: the 40-configuration Staubli TX90 identification (5 mounting
-  positions x 8 readings, 3 um sensor noise, 10 seeds): `multical.calibrate(session)` against
-  a textbook `scipy.optimize.least_squares` solution of Eq. 10 over the 21 default MDH errors
-  and the 6D device pose (rotation vector + translation), numeric Jacobian (`2-point`),
-  methods `trf` (SciPy's default) and `lm`, residual on the library's `fk_tcp`, started from
-  e = 0 and the Kabsch pose like ours, `ftol = xtol = gtol = 1e-12`. Same answer: TCP
-  predictions over 100 whole-workspace configurations agree to < 1e-6 mm and the parameters
-  to < 1e-7 (mm, rad).
-- `bench/fk.py`: batch FK of 100 000 random TX90 configurations (rod folded in):
-  `fk_pose` (n, 4, 4) and `fk_tcp` (n, 3) against roboticstoolbox-python `ETS.eval(q)` of the
-  same MDH chain; results agree to 1e-9. Ours is also timed with OpenBLAS held to one
-  thread, since its per-link GEMM is threaded and suffers on a loaded machine.
-
-`make bench` (`.venv/bin/python bench/run.py`) prints the tables without writing anything;
-`.venv/bin/python bench/run.py --write`, from the repository root, regenerates the section
-below (the text above it is kept); `--quick` is a shorter smoke run. Nothing in the tests
-asserts a timing.
+Every benchmark in `bench/` times our code against a baseline measured side by side in the
+same run, and reports the ratio; only ratios taken within one run are compared. The section
+below is written by `.venv/bin/python bench/run.py --write` (the identification and the batch
+FK); the text above it is kept.
 
 """
 
@@ -86,6 +65,28 @@ def _source_fingerprint() -> str:
     return h.hexdigest()[:12]
 
 
+def _commit() -> str:
+    """The commit the run was made at, and whether the library's sources differ from it."""
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "--short=7", "HEAD"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--", "multical"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown (no git checkout)"
+    return f"{head}" + (" with uncommitted changes in multical/" if dirty else "")
+
+
 def machine() -> dict[str, Any]:
     import roboticstoolbox
 
@@ -106,6 +107,7 @@ def machine() -> dict[str, Any]:
         },
         "loadavg": os.getloadavg(),
         "source": _source_fingerprint(),
+        "commit": _commit(),
     }
 
 
@@ -136,16 +138,15 @@ def _yes(ok: bool) -> str:
 
 def tables(cal: dict[str, Any], fkr: dict[str, Any]) -> str:
     c_ms, f_ms = cal["ms"], fkr["ms"]
-    t = cal["targets"]
     lines = [
-        "| benchmark | ours | baseline | speed-up, median (p10-p90) | target | same answer |",
-        "| --- | ---: | ---: | ---: | --- | --- |",
+        "| benchmark | ours | baseline | speed-up, median (p10-p90) | same answer |",
+        "| --- | ---: | ---: | ---: | --- |",
     ]
     for m in ("trf", "lm"):
         lines.append(
             f"| TX90 identification, {cal['readings']} readings: `calibrate` vs "
             f"`least_squares` {m} | {_ms(c_ms['ours'])} | {_ms(c_ms[m])} | "
-            f"{_ratio(cal['speedup'][m])} | >= {t['speedup']:g}x, ours <= {t['ours_ms']:g} ms | "
+            f"{_ratio(cal['speedup'][m])} | "
             f"{_yes(all(c[m]['agree'] for c in cal['checks']))} "
             f"(dTCP <= {cal['max_pred_diff_mm'][m]:.0e} mm, dx <= {cal['max_param_diff'][m]:.0e}) |"
         )
@@ -154,8 +155,7 @@ def tables(cal: dict[str, Any], fkr: dict[str, Any]) -> str:
             lines.append(
                 f"| same, ours without the report (`identify.solver.solve`: identification only, "
                 f"as `least_squares` returns) vs `least_squares` {m} | {_ms(c_ms['ours_solve'])} | "
-                f"{_ms(c_ms[m])} | {_ratio(cal['speedup_solve_only'][m])} | >= {t['speedup']:g}x | "
-                f"(same solver) |"
+                f"{_ms(c_ms[m])} | {_ratio(cal['speedup_solve_only'][m])} | (same solver) |"
             )
     if "speedup_plain_lm" in cal:
         pl = cal["speedup_plain_lm"]
@@ -163,14 +163,13 @@ def tables(cal: dict[str, Any], fkr: dict[str, Any]) -> str:
             f"| yardstick: a plain analytic-Jacobian numpy LM (fresh Jacobian per iteration, no "
             f"report) vs `least_squares` trf / trf with a textbook FK | "
             f"{_ms(c_ms['plain_lm'])} | {_ms(c_ms['trf'])} / {_ms(c_ms['trf_textbook_fk'])} | "
-            f"{_ratio(pl['trf'])} / {_ratio(pl['trf_textbook_fk'])} | (context: the issue says "
-            f"about 20x) | - |"
+            f"{_ratio(pl['trf'])} / {_ratio(pl['trf_textbook_fk'])} | - |"
         )
     if "trf_textbook_fk" in cal["speedup"]:
         lines.append(
             f"| same, baseline with a textbook FK (five elementary 4x4 per link): `calibrate` vs "
             f"`least_squares` trf | {_ms(c_ms['ours'])} | {_ms(c_ms['trf_textbook_fk'])} | "
-            f"{_ratio(cal['speedup']['trf_textbook_fk'])} | (context) | "
+            f"{_ratio(cal['speedup']['trf_textbook_fk'])} | "
             f"{_yes(cal['textbook_fk_agree'])} "
             f"(dTCP <= {cal['textbook_fk_max_pred_diff_mm']:.0e} mm) |"
         )
@@ -185,27 +184,28 @@ def tables(cal: dict[str, Any], fkr: dict[str, Any]) -> str:
         lines.append(
             f"| FK, {fkr['n_configs']:,} configurations ({what}): `{name}` vs `ETS.eval` | "
             f"{_ms(f_ms[ours])} | {_ms(f_ms[base])} | {_ratio(fkr['speedup'][ours])} | "
-            f">= {fkr['targets']['speedup']:g}x | {_yes(diff < fk.AGREE_TOL)} (<= {diff:.0e}) |"
+            f"{_yes(diff < fk.AGREE_TOL)} (<= {diff:.0e}) |"
         )
-    if "over_baseline" in fkr:  # today's fk_tcp (bench/baseline.py), same run
+    pinned = f"`{BASELINE_COMMIT[:7]}`"
+    if "over_baseline" in fkr:  # fk_tcp of the pinned commit (bench/baseline.py), same run
         for key, what in (("fk_tcp", "default BLAS threads"), ("fk_tcp_vs_1t", "1 BLAS thread")):
             if key in fkr["over_baseline"]:
                 base = "baseline_fk_tcp" + ("_1t" if key.endswith("1t") else "")
                 lines.append(
-                    f"| FK, {fkr['n_configs']:,} configurations (positions): `fk_tcp` vs today's "
-                    f"code ({what}) | {_ms(f_ms['fk_tcp'])} | {_ms(f_ms[base])} | "
-                    f"{_ratio(fkr['over_baseline'][key])} | >= 4 M/s | "
+                    f"| FK, {fkr['n_configs']:,} configurations (positions): `fk_tcp` vs "
+                    f"{pinned}'s ({what}) | {_ms(f_ms['fk_tcp'])} | {_ms(f_ms[base])} | "
+                    f"{_ratio(fkr['over_baseline'][key])} | "
                     f"{_yes(d['fk_tcp_vs_baseline_mm'] < fk.AGREE_TOL)} |"
                 )
-    if "over_today" in cal:  # today's calibrate / solve (bench/baseline.py), same rounds
+    if "over_today" in cal:  # the pinned commit's calibrate / solve (bench/baseline.py)
         for key, ours, base in (
             ("calibrate", "ours", "today"),
             ("solve", "ours_solve", "today_solve"),
         ):
             lines.append(
-                f"| TX90 identification, 40 readings: `{key}` vs today's code | "
+                f"| TX90 identification, 40 readings: `{key}` vs {pinned}'s | "
                 f"{_ms(c_ms[ours])} | {_ms(c_ms[base])} | {_ratio(cal['over_today'][key])} | "
-                f"ours <= 0.5 ms | {_yes(cal['same_as_today_ok'])} |"
+                f"{_yes(cal['same_as_today_ok'])} |"
             )
     lines += [
         "",
@@ -215,7 +215,8 @@ def tables(cal: dict[str, Any], fkr: dict[str, Any]) -> str:
         "run ours with OpenBLAS limited to one thread (the per-link (4, 4) @ (4, 3n) product "
         "is a threaded GEMM; roboticstoolbox is single-threaded C): on a loaded 2-core machine "
         "the threaded "
-        "default can be several times slower. Today's code: bench/baseline.py.",
+        "default can be several times slower. "
+        f"{pinned}: the library at that commit, loaded by bench/baseline.py.",
         "",
         "Work per solve (median over sessions):",
         "",
@@ -302,7 +303,7 @@ def machine_block(m: dict[str, Any], cmd: str, when: str, seconds: float) -> str
     core = m["openblas_coretype_env"]
     return "\n".join(
         [
-            f"- date: {when}",
+            f"- commit: {m['commit']}; date: {when}",
             f"- command (from the repository root): `{cmd}` ({seconds:.0f} s)",
             f"- machine: {m['nproc']} CPUs (nproc), {m['cpu']}; load average (1, 5, 15 min) "
             f"at start {_load(m['loadavg'])}, at the end {_load(m['loadavg_end'])}",
