@@ -125,7 +125,7 @@ def test_predictions_meet_the_paper_accuracy(pipeline: dict[str, Any]) -> None:
     _, measured = read_validation()
     T = kabsch(predicted, measured)
     err = np.linalg.norm(apply_T(T, predicted) - measured, axis=1)
-    # README: textbook least_squares gives 0.216 mean / 0.395 max; nominal 3.52 / 8.22
+    # docs/usage.md: textbook least_squares gives 0.216 mean / 0.395 max; nominal 3.52 / 8.22
     assert err.mean() < 0.25, err.mean()
     assert err.max() < 0.45, err.max()
 
