@@ -88,6 +88,21 @@ def current_admin(principal: PrincipalDep) -> User:
     return require_user(principal, "admin")
 
 
+async def operator_apart(request: Request) -> User:
+    """The operator calling, checked as ``CurrentOperator`` checks, in a read session of its
+    own that is closed before the route runs: for a route that does slow work first (parsing
+    an upload) and then opens its own write unit, so that no session, connection or write
+    lock is held meanwhile."""
+    database: Database = request.app.state.database
+    async with database.turn(write=False):
+        return await run_in_threadpool(_operator_apart, database, request)
+
+
+def _operator_apart(database: Database, request: Request) -> User:
+    with database.session(write=False) as db:  # closed unwritten (identify stamps nothing
+        return require_user(identify(request, db), "operator")  # for an operator's token)
+
+
 async def gateway_cell(request: Request) -> GatewayCaller:
     """The gateway routes' caller, refused as ``require_gateway`` refuses (401, 403), before
     anything else of the request is looked at. The token's lookup (and the stamp of its last
@@ -127,6 +142,7 @@ def _refuse_as_gateway(request: Request) -> None:
 CurrentViewer = Annotated[User, Depends(current_viewer)]
 CurrentOperator = Annotated[User, Depends(current_operator)]
 CurrentAdmin = Annotated[User, Depends(current_admin)]
+CurrentOperatorApart = Annotated[User, Depends(operator_apart)]
 GatewayCell = Annotated[GatewayCaller, Depends(gateway_cell)]
 
 

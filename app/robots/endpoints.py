@@ -4,12 +4,22 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Query, status
+from fastapi import APIRouter, Query, Request, status
 from fastapi.responses import JSONResponse
 from sqlalchemy import select
+from starlette.concurrency import run_in_threadpool
 
 from app import reactions
-from app.deps import CurrentAdmin, CurrentOperator, CurrentViewer, PageDep, QueueDep, SessionDep
+from app.db import Database, unit_of_work
+from app.deps import (
+    CurrentAdmin,
+    CurrentOperator,
+    CurrentOperatorApart,
+    CurrentViewer,
+    PageDep,
+    QueueDep,
+    SessionDep,
+)
 from app.errors import ProblemError, not_found
 from app.models import Cell, Fixture, ParameterVersion, Robot, RobotModel, Rod
 from app.pagination import Page, paginate
@@ -77,12 +87,24 @@ def list_robot_models(
 @router.post(
     "/robot-models", tags=["robots"], response_model=schemas.RobotModelOut, status_code=201
 )
-def create_robot_model(
-    body: schemas.RobotModelCreate, db: SessionDep, user: CurrentOperator
+async def create_robot_model(
+    request: Request, body: schemas.RobotModelCreate, user: CurrentOperatorApart
 ) -> schemas.RobotModelOut:
     """Store a robot description (a preset, a multical.robot/1 file or a URDF) as the next
-    version of its name; a 422 names the field (for a URDF: the joint) and the fix."""
-    return service.robot_model_out(service.create_robot_model(db, body))
+    version of its name; a 422 names the field (for a URDF: the joint) and the fix. The
+    description is parsed and checked first, in a worker thread and holding no database
+    session; the write session is opened only to store it."""
+    parsed = await run_in_threadpool(service.parse_robot_model, body)
+    database: Database = request.app.state.database
+    async with database.turn(write=True):
+        return await run_in_threadpool(_store_robot_model, database, body.name, parsed)
+
+
+def _store_robot_model(
+    database: Database, name: str, parsed: service.ParsedModel
+) -> schemas.RobotModelOut:
+    with unit_of_work(database) as db:
+        return service.robot_model_out(service.store_robot_model(db, name, parsed))
 
 
 @router.get("/robot-models/{model_id}", tags=["robots"], response_model=schemas.RobotModelOut)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import cast
 
 import numpy as np
@@ -125,8 +126,20 @@ def _store_model(
     return row
 
 
-def create_robot_model(db: Session, body: schemas.RobotModelCreate) -> RobotModel:
-    """Validate and store a robot description as the next version of ``body.name``."""
+@dataclass(frozen=True)
+class ParsedModel:
+    """A robot description validated for storing (``parse_robot_model``): the model, how it
+    was given and, for a URDF, the text as it came."""
+
+    robot: LibraryRobot
+    kind: str
+    text: str | None
+
+
+def parse_robot_model(body: schemas.RobotModelCreate) -> ParsedModel:
+    """Validate a robot description without the database: a URDF's parse is the slow part
+    of an upload, so the route does this before it opens its write session (a 422 names the
+    field and the fix)."""
     given = [k for k in ("preset", "robot_file", "urdf") if getattr(body, k) is not None]
     if len(given) != 1:
         raise ProblemError(
@@ -164,7 +177,12 @@ def create_robot_model(db: Session, body: schemas.RobotModelCreate) -> RobotMode
             raise ProblemError(422, exc.reason, field=where) from None
         raise ProblemError(422, str(exc), field=f"body.{kind}") from None
     _planable(robot, f"body.{kind}")
-    return _store_model(db, body.name, robot, "robot_file" if kind == "robot_file" else kind, text)
+    return ParsedModel(robot, kind, text)
+
+
+def store_robot_model(db: Session, name: str, parsed: ParsedModel) -> RobotModel:
+    """Store a parsed description as the next version of ``name``."""
+    return _store_model(db, name, parsed.robot, parsed.kind, parsed.text)
 
 
 def get_robot_model(db: Session, model_id: int, field: str = "path.model_id") -> RobotModel:

@@ -11,6 +11,13 @@ mimic joints on it, movable joints branching off it (a gripper finger: choose ``
 or remove them), a link that is the child of two joints (a closed chain), and joint origins
 or axes that are not numbers. Parsed with the standard library (the URDF kinematics are a few
 tags; the tests check the result against yourdfpy, an independent reader).
+
+A document is counted as it is parsed, before any joint is built: one with more than
+``MAX_MOVABLE_JOINTS`` movable joints, ``MAX_JOINTS`` joints, ``MAX_LINKS`` links or
+``MAX_ELEMENTS`` elements is refused at the element that passes the cap (the rest is not
+read). The caps are far above a robot arm with its tools and cell frames; building a model
+costs time per joint, so a document of tens of thousands of joints is refused in the time
+it takes to read its first part.
 """
 
 from __future__ import annotations
@@ -32,6 +39,11 @@ Array = NDArray[np.float64]
 
 MOVABLE = {"revolute", "continuous", "prismatic", "planar", "floating"}
 FLANGE_NAMES = ("tool0", "flange")
+MAX_MOVABLE_JOINTS = 128
+MAX_JOINTS = 1024
+MAX_LINKS = 1024
+MAX_ELEMENTS = 100_000
+FEED_CHARS = 65_536  # the document is parsed (and counted) in pieces of this many characters
 
 
 @dataclass(frozen=True)
@@ -93,14 +105,61 @@ def _joint(el: ET.Element) -> Joint:
     )
 
 
-def parse(text: str) -> tuple[str, list[str], list[Joint]]:
-    """Robot name, link names and joints of a URDF document."""
+class _Counts:
+    """Elements of a document as they are parsed, refused past the caps (module doc)."""
+
+    def __init__(self) -> None:
+        self.depth = self.elements = self.links = self.joints = self.movable = 0
+
+    def start(self, el: ET.Element) -> None:
+        self.depth += 1
+        self.elements += 1
+        if self.depth == 1 and el.tag != "robot":
+            raise URDFError(f"not a URDF: the root element is <{el.tag}>, expected <robot>")
+        if self.depth == 2 and el.tag == "link":
+            self.links += 1
+        elif self.depth == 2 and el.tag == "joint":
+            self.joints += 1
+            self.movable += el.get("type") in MOVABLE
+        for count, cap, what in (
+            (self.movable, MAX_MOVABLE_JOINTS, "movable joints (revolute, continuous, ...)"),
+            (self.joints, MAX_JOINTS, "joints"),
+            (self.links, MAX_LINKS, "links"),
+            (self.elements, MAX_ELEMENTS, "XML elements"),
+        ):
+            if count > cap:
+                raise URDFError(
+                    f"the URDF has more than {cap} {what}; MultiCal imports one robot arm: "
+                    "export a URDF of the arm alone (without the rest of the cell or plant)"
+                )
+
+
+def _root(text: str) -> ET.Element:
+    """The document's root element, parsed in pieces and counted as it goes (module doc)."""
+    parser: ET.XMLPullParser[ET.Element] = ET.XMLPullParser(events=("start", "end"))
+    counts = _Counts()
+    root: ET.Element | None = None
     try:
-        root = ET.fromstring(text)
+        for at in range(0, len(text), FEED_CHARS):
+            parser.feed(text[at : at + FEED_CHARS])
+            for event in parser.read_events():  # ("start" | "end", element): no others asked
+                el = event[-1]
+                if event[0] == "end":
+                    counts.depth -= 1
+                    continue
+                assert isinstance(el, ET.Element)
+                root = el if root is None else root
+                counts.start(el)
+        parser.close()
     except ET.ParseError as exc:
         raise URDFError(f"not a URDF: {exc}") from None
-    if root.tag != "robot":
-        raise URDFError(f"not a URDF: the root element is <{root.tag}>, expected <robot>")
+    assert root is not None  # close() raised for a document without an element
+    return root
+
+
+def parse(text: str) -> tuple[str, list[str], list[Joint]]:
+    """Robot name, link names and joints of a URDF document (refused past the caps)."""
+    root = _root(text)
     links = [el.get("name", "") for el in root.findall("link")]
     joints = [_joint(el) for el in root.findall("joint")]
     return root.get("name", "robot"), links, joints
@@ -108,6 +167,7 @@ def parse(text: str) -> tuple[str, list[str], list[Joint]]:
 
 def _parents(links: list[str], joints: list[Joint]) -> dict[str, Joint]:
     by_child: dict[str, Joint] = {}
+    names = set(links)
     for j in joints:
         if j.child in by_child:
             raise URDFError(
@@ -115,7 +175,7 @@ def _parents(links: list[str], joints: list[Joint]) -> dict[str, Joint]:
                 f"{by_child[j.child].name!r}; closed chains cannot be modelled"
             )
         for link in (j.parent, j.child):
-            if link not in links:
+            if link not in names:
                 raise URDFError(f"joint {j.name!r} names link {link!r}, which is not defined")
         by_child[j.child] = j
     return by_child

@@ -13,12 +13,13 @@ from fastapi.routing import APIRoute, iter_route_contexts
 from fastapi.testclient import TestClient
 
 from app.auth import service as auth
-from app.deps import current_admin, current_operator, current_viewer, gateway_cell
+from app.deps import current_admin, current_operator, current_viewer, gateway_cell, operator_apart
 from app.main import OPEN_PATHS
 
 NEEDS: dict[Callable[..., Any], str] = {
     current_viewer: "viewer",
     current_operator: "operator",
+    operator_apart: "operator",
     current_admin: "admin",
     gateway_cell: "gateway",
 }

@@ -19,9 +19,17 @@ from multical.cli.main import main
 from multical.cli.robot import robot_urdf
 from multical.robots.axes import PARALLEL_DEG
 from multical.robots.files import read_robot
-from multical.robots.urdf_import import URDFError, robot_from_urdf
+from multical.robots.urdf_import import (
+    MAX_ELEMENTS,
+    MAX_JOINTS,
+    MAX_LINKS,
+    MAX_MOVABLE_JOINTS,
+    URDFError,
+    robot_from_urdf,
+)
 
 pytest.importorskip("yourdfpy", reason="yourdfpy is in the dev extra")
+from urdfchains import HUGE_N_JOINTS, chain
 from urdfcheck import max_fk_difference, yourdfpy_fk
 
 UR_URDFS = ["ur3_robot.urdf", "ur5_robot.urdf", "ur10_robot.urdf"]
@@ -224,6 +232,59 @@ def test_a_movable_branch_is_refused_naming_it() -> None:
     )
     with pytest.raises(URDFError, match=r"joint 'finger' .* branches off the chain"):
         robot_from_urdf(text, flange="c")
+
+
+def test_a_huge_chain_is_refused_by_its_count_before_the_rest_is_read() -> None:
+    """The 19,586-joint chain is refused for its movable joints; so is one whose end is not
+    even XML, or whose joints past the cap have no numbers: the parse stopped at the cap."""
+    expected = rf"more than {MAX_MOVABLE_JOINTS} movable joints .* export a URDF of the arm alone"
+    with pytest.raises(URDFError, match=expected):
+        robot_from_urdf(chain())
+    with pytest.raises(URDFError, match=expected):
+        robot_from_urdf(chain(tail="<broken"))
+    beyond = chain(MAX_MOVABLE_JOINTS, tail="") + (
+        '<link name="x"/><joint name="x" type="continuous"><parent link="0"/>'
+        '<child link="x"/><origin xyz="a b c"/></joint></robot>'
+    )
+    with pytest.raises(URDFError, match=expected):
+        robot_from_urdf(beyond)
+    assert HUGE_N_JOINTS > MAX_MOVABLE_JOINTS
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (
+            '<robot name="r"><link name="l"/>'
+            + '<joint name="f" type="fixed"><parent link="l"/><child link="l"/></joint>'
+            * (MAX_JOINTS + 1)
+            + "</robot>",
+            f"more than {MAX_JOINTS} joints",
+        ),
+        (
+            '<robot name="r">' + '<link name="l"/>' * (MAX_LINKS + 1) + "</robot>",
+            f"more than {MAX_LINKS} links",
+        ),
+        (
+            '<robot name="r"><link name="l">' + "<visual/>" * MAX_ELEMENTS + "</link></robot>",
+            f"more than {MAX_ELEMENTS} XML elements",
+        ),
+    ],
+    ids=["joints", "links", "elements"],
+)
+def test_every_cap_refuses_naming_what_it_counts(text: str, message: str) -> None:
+    with pytest.raises(URDFError, match=message):
+        robot_from_urdf(text)
+
+
+def test_a_chain_at_the_caps_is_imported() -> None:
+    robot = robot_from_urdf(chain(MAX_MOVABLE_JOINTS))
+    assert robot.n_joints == MAX_MOVABLE_JOINTS
+    # joints inside <transmission> (ros_control) are not the robot's joints
+    many = chain(6, tail="") + '<transmission name="t"><joint name="1"/></transmission>' * (
+        MAX_JOINTS + 1
+    )
+    assert robot_from_urdf(many + "</robot>").n_joints == 6
 
 
 def test_flipped_first_axis_keeps_joint_values_with_a_base_frame() -> None:
