@@ -11,6 +11,12 @@ from multical.kinematics.mdh import fk_pose, mdh_from_rows, mdh_to_rows
 
 Array = NDArray[np.float64]
 
+# bounds of a robot description's numbers (robot files, DH tables, URDFs): far beyond any
+# robot, and small enough that everything computed from them stays finite
+MAX_LENGTH_MM = 1e6  # 1 km
+MAX_ANGLE_DEG = 3600.0  # ten turns, as the service's joint angles
+MAX_SPEED_DEG_S = 36_000.0  # a hundred turns a second
+
 
 @dataclass(frozen=True)
 class Robot:

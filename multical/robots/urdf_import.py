@@ -8,9 +8,12 @@ ROS-Industrial ``base`` beside ``base_link``) is reached through fixed joints up
 
 Refused with one line naming the joint: prismatic, planar or floating joints on the chain,
 mimic joints on it, movable joints branching off it (a gripper finger: choose ``--flange``
-or remove them), a link that is the child of two joints (a closed chain), and joint origins
-or axes that are not numbers. Parsed with the standard library (the URDF kinematics are a few
-tags; the tests check the result against yourdfpy, an independent reader).
+or remove them), a link that is the child of two joints (a closed chain), and a joint's
+numbers (``origin/@xyz``, ``origin/@rpy``, ``axis/@xyz``, ``limit/@lower``, ``@upper``,
+``@velocity``) that are not numbers, not finite or beyond the ``MAX_*`` bounds below (the
+message names the joint, the attribute and what to give). Parsed with the standard library
+(the URDF kinematics are a few tags; the tests check the result against yourdfpy, an
+independent reader).
 
 A document is counted as it is parsed, before any joint is built: one with more than
 ``MAX_MOVABLE_JOINTS`` movable joints, ``MAX_JOINTS`` joints, ``MAX_LINKS`` links or
@@ -33,7 +36,7 @@ from multical.kinematics.transforms import make_T, rot_x, rot_y, rot_z
 from multical.robots.axes import AxisChain, mdh_from_axes
 from multical.robots.axes import snap_identity as _snap
 from multical.robots.errors import URDFError
-from multical.robots.model import Robot
+from multical.robots.model import MAX_ANGLE_DEG, MAX_LENGTH_MM, MAX_SPEED_DEG_S, Robot
 
 Array = NDArray[np.float64]
 
@@ -44,6 +47,12 @@ MAX_JOINTS = 1024
 MAX_LINKS = 1024
 MAX_ELEMENTS = 100_000
 FEED_CHARS = 65_536  # the document is parsed (and counted) in pieces of this many characters
+# bounds of a joint's numbers (module doc; multical.robots.model): 1e308 m is no offset, and
+# in mm it is infinite
+MAX_OFFSET_M = MAX_LENGTH_MM / 1000.0
+MAX_ANGLE_RAD = float(np.deg2rad(MAX_ANGLE_DEG))
+MAX_AXIS = 1000.0
+MAX_SPEED_RAD_S = float(np.deg2rad(MAX_SPEED_DEG_S))
 
 
 @dataclass(frozen=True)
@@ -59,22 +68,41 @@ class Joint:
     mimic: bool
 
 
-def _floats(text: str | None, default: str, what: str) -> Array:
+def _numbers(
+    joint: str, where: str, text: str | None, default: str, n: int, bound: float, fix: str
+) -> Array:
+    """The ``n`` numbers of attribute ``where`` (``origin/@xyz``) of a joint, each finite and
+    within +-``bound``; anything else (not a number, NaN, inf, 1e308) is refused naming the
+    joint, the attribute and ``fix``."""
+    raw = text or default
     try:
-        v = np.array([float(s) for s in (text or default).split()])
+        v = np.array([float(s) for s in raw.split()])
     except ValueError:
-        raise URDFError(f"{what}: {text!r} is not three numbers") from None
-    if v.shape != (3,):
-        raise URDFError(f"{what}: {text!r} is not three numbers")
+        v = np.empty(0)
+    if v.shape != (n,) or not np.all(np.isfinite(v)) or np.any(np.abs(v) > bound):
+        raise URDFError(f"joint {joint!r}: {where} is {raw!r}; {fix}")
     return v
+
+
+_XYZ_FIX = f"give three numbers in m, each within +-{MAX_OFFSET_M:g}"
+_RPY_FIX = f"give three angles in rad, each within +-{MAX_ANGLE_RAD:.1f} (ten turns)"
+_AXIS_FIX = f"give a direction as three numbers, each within +-{MAX_AXIS:g}, such as '0 0 1'"
+_LIMIT_FIX = f"give a number in rad within +-{MAX_ANGLE_RAD:.1f} (ten turns)"
+_SPEED_FIX = f"give the joint's top speed in rad/s, a number up to {MAX_SPEED_RAD_S:.1f}"
 
 
 def _origin(el: ET.Element | None, name: str) -> Array:
     if el is None:
         return np.eye(4)
-    xyz = _floats(el.get("xyz"), "0 0 0", f"joint {name!r} origin xyz")
-    r, p, y = _floats(el.get("rpy"), "0 0 0", f"joint {name!r} origin rpy")
+    xyz = _numbers(name, "origin/@xyz", el.get("xyz"), "0 0 0", 3, MAX_OFFSET_M, _XYZ_FIX)
+    rpy = _numbers(name, "origin/@rpy", el.get("rpy"), "0 0 0", 3, MAX_ANGLE_RAD, _RPY_FIX)
+    r, p, y = rpy
     return make_T(rot_z(y) @ rot_y(p) @ rot_x(r), xyz * 1000.0)
+
+
+def _limit(lim_el: ET.Element, name: str, key: str) -> float:
+    text = lim_el.get(key)
+    return float(_numbers(name, f"limit/@{key}", text, "0", 1, MAX_ANGLE_RAD, _LIMIT_FIX)[0])
 
 
 def _joint(el: ET.Element) -> Joint:
@@ -84,14 +112,17 @@ def _joint(el: ET.Element) -> Joint:
     if parent is None or child is None:
         raise URDFError(f"joint {name!r} needs a <parent link=...> and a <child link=...>")
     axis_el = el.find("axis")
-    axis = _floats(None if axis_el is None else axis_el.get("xyz"), "1 0 0", f"joint {name!r} axis")
+    axis_text = None if axis_el is None else axis_el.get("xyz")
+    axis = _numbers(name, "axis/@xyz", axis_text, "1 0 0", 3, MAX_AXIS, _AXIS_FIX)
     lim_el = el.find("limit")
     limits = velocity = None
     if lim_el is not None:
         if kind == "revolute" and lim_el.get("lower") is not None:
-            limits = (float(lim_el.get("lower", 0)), float(lim_el.get("upper", 0)))
+            limits = (_limit(lim_el, name, "lower"), _limit(lim_el, name, "upper"))
         v = lim_el.get("velocity")
-        velocity = float(v) if v is not None and float(v) > 0 else None
+        if v is not None:
+            speed = _numbers(name, "limit/@velocity", v, "", 1, MAX_SPEED_RAD_S, _SPEED_FIX)[0]
+            velocity = float(speed) if speed > 0 else None  # 0: not given
     return Joint(
         name,
         kind,
@@ -285,23 +316,37 @@ def robot_from_urdf(
     base = base or roots[0]
     flange = flange or _default_flange(links, joints, by_child)
     T, path = _chain_joints(links, joints, base, flange)
-    points, dirs, limits, speeds = [], [], [], []
+    points, dirs, limits, speeds, names = [], [], [], [], []
     for j in path:
         T = T @ j.T_parent_joint
         if j.type == "fixed":
             continue
         if not np.linalg.norm(j.axis) > 0:
-            raise URDFError(f"joint {j.name!r} has a zero axis")
+            raise URDFError(f"joint {j.name!r}: axis/@xyz is a zero vector; {_AXIS_FIX}")
         points.append(T[:3, 3].copy())
         dirs.append(T[:3, :3] @ (j.axis / np.linalg.norm(j.axis)))
         lo, hi = j.limits_rad if j.limits_rad else (-2 * np.pi, 2 * np.pi)
         if lo >= hi:
-            raise URDFError(f"joint {j.name!r}: limit lower {lo} is not below upper {hi}")
+            raise URDFError(
+                f"joint {j.name!r}: limit/@lower {lo:g} is not below limit/@upper {hi:g}; "
+                "give lower < upper in rad"
+            )
         limits.append((lo, hi))
         speeds.append(j.velocity_rad_s)
+        names.append(j.name)
     if not points:
         raise URDFError(f"no revolute joint between {base!r} and {flange!r}")
     model = mdh_from_axes(AxisChain(np.array(points), np.array(dirs), T))
+    for i, row in enumerate(model.mdh):  # bounded numbers give finite rows: a last guard
+        if not np.all(np.isfinite(row)):
+            raise URDFError(
+                f"joint {names[i]!r}: its origin and axis give no finite MDH row; check "
+                "origin/@xyz, origin/@rpy and axis/@xyz"
+            )
+    if not (
+        np.all(np.isfinite(model.T_base_frame0)) and np.all(np.isfinite(model.T_frameN_flange))
+    ):
+        raise URDFError(f"the flange {flange!r} has no finite pose; check the joint origins")
     known = all(v is not None for v in speeds)
     return Robot(
         name,

@@ -23,7 +23,7 @@ from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from livehelp import LiveWorld, arrange
 from sqlalchemy.engine import make_url
-from urdfchains import chain
+from urdfdocs import chain
 
 from app.main import create_app
 from app.migrate import upgrade

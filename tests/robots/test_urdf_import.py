@@ -18,7 +18,8 @@ from hypothesis import strategies as st
 from multical.cli.main import main
 from multical.cli.robot import robot_urdf
 from multical.robots.axes import PARALLEL_DEG
-from multical.robots.files import read_robot
+from multical.robots.files import read_robot, robot_to_dict
+from multical.robots.presets import preset
 from multical.robots.urdf_import import (
     MAX_ELEMENTS,
     MAX_JOINTS,
@@ -29,8 +30,8 @@ from multical.robots.urdf_import import (
 )
 
 pytest.importorskip("yourdfpy", reason="yourdfpy is in the dev extra")
-from urdfchains import HUGE_N_JOINTS, chain
 from urdfcheck import max_fk_difference, yourdfpy_fk
+from urdfdocs import BAD_NUMBERS, HUGE_N_JOINTS, chain, with_attribute
 
 UR_URDFS = ["ur3_robot.urdf", "ur5_robot.urdf", "ur10_robot.urdf"]
 
@@ -285,6 +286,43 @@ def test_a_chain_at_the_caps_is_imported() -> None:
         MAX_JOINTS + 1
     )
     assert robot_from_urdf(many + "</robot>").n_joints == 6
+
+
+@pytest.mark.parametrize(("element", "attribute", "value", "words"), BAD_NUMBERS)
+def test_a_joints_bad_numbers_are_refused_naming_joint_and_attribute(
+    element: str, attribute: str, value: str, words: str
+) -> None:
+    text = with_attribute(robot_urdf(preset("ur5e")), "joint_2", element, attribute, value)
+    with pytest.raises(URDFError) as caught:
+        robot_from_urdf(text)
+    assert str(caught.value).startswith(f"joint 'joint_2': {words}"), str(caught.value)
+
+
+def test_bounded_numbers_give_a_finite_model() -> None:
+    """At the bounds (1 km offsets, ten-turn angles and limits, a long axis vector, a hundred
+    turns a second), the model and its robot file are finite."""
+    text = robot_urdf(preset("ur5e"))
+    for element, attribute, value in [
+        ("origin", "xyz", "1000 -1000 1000"),
+        ("origin", "rpy", "62.8 -62.8 0"),
+        ("axis", "xyz", "1000 0 -1000"),
+        ("limit", "lower", "-62.8"),
+        ("limit", "upper", "62.8"),
+        ("limit", "velocity", "628"),
+    ]:
+        text = with_attribute(text, "joint_2", element, attribute, value)
+    doc = robot_to_dict(robot_from_urdf(text))
+    assert math.isfinite(max(abs(v) for v in _numbers_in(doc)))
+
+
+def _numbers_in(value: object) -> list[float]:
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        return [float(value)]
+    if isinstance(value, dict):
+        return [v for item in value.values() for v in _numbers_in(item)]
+    if isinstance(value, list | tuple):
+        return [v for item in value for v in _numbers_in(item)]
+    return []
 
 
 def test_flipped_first_axis_keeps_joint_values_with_a_base_frame() -> None:
