@@ -228,7 +228,15 @@ def create_robot(db: Session, body: schemas.RobotCreate) -> Robot:
                 field="body.nominal_mdh",
             )
         model_row = get_robot_model(db, body.robot_model_id, "body.robot_model_id")
-        lib = robot_from_dict(model_row.description)
+        try:
+            lib = robot_from_dict(model_row.description)
+        except RobotError as exc:  # stored before the checks it now fails were made
+            raise ProblemError(
+                422,
+                f"robot model {model_row.id} ({model_row.name!r} version {model_row.version}) "
+                f"does not validate: {exc}; store a corrected version and give its id",
+                field="body.robot_model_id",
+            ) from None
         rows = [{k: float(r[k]) for k in MDH_KEYS} for r in lib.mdh_rows()]
         limits = np.rad2deg(lib.joint_limits_rad).tolist()
         if "model" not in body.model_fields_set:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import csv
 import io
+import math
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +28,7 @@ from numpy.typing import NDArray
 from multical.kinematics.transforms import make_T, rot_x, rot_z
 from multical.robots.axes import AxisChain, mdh_from_axes, snap_identity
 from multical.robots.errors import DHError
-from multical.robots.model import Robot
+from multical.robots.model import MAX_ANGLE_DEG, MAX_LENGTH_MM, MAX_SPEED_DEG_S, Robot
 
 Array = NDArray[np.float64]
 
@@ -35,6 +36,13 @@ COLUMNS = {
     "standard": ("theta_deg", "d_mm", "a_mm", "alpha_deg"),
     "modified": ("alpha_deg", "a_mm", "theta_deg", "d_mm"),
 }
+
+
+def _bound(column: str) -> float:
+    """The largest magnitude a column's numbers may have (``multical.robots.model``)."""
+    if column.endswith("_deg_s"):
+        return MAX_SPEED_DEG_S
+    return MAX_LENGTH_MM if column.endswith("_mm") else MAX_ANGLE_DEG
 
 
 def _table(text: str, convention: str) -> list[dict[str, float]]:
@@ -55,6 +63,12 @@ def _table(text: str, convention: str) -> list[dict[str, float]]:
                 parsed[key] = float(value)
             except ValueError:
                 raise DHError(f"DH table row {i + 1}, {key}: {value!r} is not a number") from None
+            bound = _bound(key)
+            if not (math.isfinite(parsed[key]) and abs(parsed[key]) <= bound):
+                raise DHError(
+                    f"DH table row {i + 1} (joint {i + 1}), {key}: {value!r}; give a finite "
+                    f"number within +-{bound:g}"
+                )
         rows.append(parsed)
     if not rows:
         raise DHError("DH table: no rows")

@@ -8,6 +8,7 @@ name (``ur5e``, an alias such as ``tx90``) or the path of a robot file (``.json`
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -16,13 +17,18 @@ from numpy.typing import NDArray
 
 from multical.kinematics.mdh import mdh_from_rows, mdh_to_rows
 from multical.robots.errors import RobotFileError
-from multical.robots.model import Robot
+from multical.robots.model import MAX_ANGLE_DEG, MAX_LENGTH_MM, MAX_SPEED_DEG_S, Robot
 from multical.robots.presets import ALIASES, PRESETS, preset
 from multical.robots.urdf_import import load_urdf
 
 Array = NDArray[np.float64]
 
 FORMAT = "multical.robot/1"
+_UNITS = {"theta_deg": "deg", "d_mm": "mm", "a_mm": "mm", "alpha_deg": "deg", "beta_deg": "deg"}
+
+
+def _finite(value: float, bound: float) -> bool:
+    return math.isfinite(value) and abs(value) <= bound
 
 
 def robot_to_dict(robot: Robot) -> dict[str, Any]:
@@ -58,6 +64,10 @@ def _matrix(doc: dict[str, Any], key: str) -> Array | None:
         raise RobotFileError(key, "expected a 4 x 4 list of numbers (mm)") from None
     if T.shape != (4, 4):
         raise RobotFileError(key, f"has shape {T.shape}; expected 4 x 4 (mm)")
+    if not np.all(np.isfinite(T)) or np.abs(T).max() > MAX_LENGTH_MM:
+        raise RobotFileError(
+            key, f"expected a 4 x 4 transform of finite numbers (mm, within +-{MAX_LENGTH_MM:g})"
+        )
     return T
 
 
@@ -66,10 +76,69 @@ def _rows(doc: dict[str, Any]) -> Array:
     if not isinstance(rows, list) or not rows:
         raise RobotFileError("mdh", "expected a non-empty list of MDH rows")
     for i, row in enumerate(rows):
-        for key in ("theta_deg", "d_mm", "a_mm", "alpha_deg"):
-            if not isinstance(row, dict) or not isinstance(row.get(key), int | float):
+        if not isinstance(row, dict):
+            raise RobotFileError(f"mdh[{i}]", "expected an object of MDH parameters")
+        for key, unit in _UNITS.items():
+            value = row.get(key, 0.0 if key == "beta_deg" else None)  # beta_deg is optional
+            if not isinstance(value, int | float):
                 raise RobotFileError(f"mdh[{i}].{key}", "is missing or not a number")
+            bound = MAX_ANGLE_DEG if unit == "deg" else MAX_LENGTH_MM
+            if not _finite(value, bound):
+                raise RobotFileError(
+                    f"mdh[{i}].{key}",
+                    f"joint {i + 1}: {key} is {value}; give a finite number of {unit} "
+                    f"within +-{bound:g}",
+                )
     return mdh_from_rows(rows)
+
+
+def _check_limits(limits_deg: Array) -> None:
+    for i, (lo, hi) in enumerate(limits_deg):
+        for what, value in (("lower", lo), ("upper", hi)):
+            if not _finite(float(value), MAX_ANGLE_DEG):
+                raise RobotFileError(
+                    f"joint_limits_deg[{i}]",
+                    f"joint {i + 1}: the {what} limit is {value}; give a finite number of "
+                    f"degrees within +-{MAX_ANGLE_DEG:g} (ten turns)",
+                )
+        if lo >= hi:
+            raise RobotFileError(
+                f"joint_limits_deg[{i}]",
+                f"joint {i + 1}: the lower limit {lo} is not below the upper limit {hi} (deg)",
+            )
+
+
+def _speeds(doc: dict[str, Any], N: int) -> Array | None:
+    speeds = doc.get("speed_limits_deg_s")
+    if speeds is None:
+        return None
+    try:
+        v = np.array(speeds, dtype=float)
+    except (TypeError, ValueError):
+        raise RobotFileError(
+            "speed_limits_deg_s", f"expected {N} positive joint speeds in deg/s"
+        ) from None
+    if v.shape == (N,):  # another shape is refused by Robot, naming both shapes
+        for i, value in enumerate(v):
+            if not (_finite(value, MAX_SPEED_DEG_S) and value > 0):
+                raise RobotFileError(
+                    f"speed_limits_deg_s[{i}]",
+                    f"joint {i + 1}: the top speed is {value}; give a positive number of "
+                    f"deg/s up to {MAX_SPEED_DEG_S:g}",
+                )
+    return np.deg2rad(v)
+
+
+def _lengths_mm(doc: dict[str, Any], key: str) -> tuple[float, ...]:
+    values = doc.get(key, ())
+    if not isinstance(values, list | tuple) or not all(isinstance(v, int | float) for v in values):
+        raise RobotFileError(key, "expected a list of lengths in mm")
+    for i, value in enumerate(values):
+        if not _finite(value, MAX_LENGTH_MM):
+            raise RobotFileError(
+                f"{key}[{i}]", f"is {value}; give a finite length in mm within {MAX_LENGTH_MM:g}"
+            )
+    return tuple(float(v) for v in values)
 
 
 def robot_from_dict(doc: Any) -> Robot:
@@ -81,31 +150,43 @@ def robot_from_dict(doc: Any) -> Robot:
     mdh = _rows(doc)
     N = len(mdh)
     try:
-        limits = np.deg2rad(np.array(doc.get("joint_limits_deg"), dtype=float))
-        if limits.shape != (N, 2):
+        limits_deg = np.array(doc.get("joint_limits_deg"), dtype=float)
+        if limits_deg.shape != (N, 2):
             raise ValueError
     except (TypeError, ValueError):
         raise RobotFileError("joint_limits_deg", f"expected {N} [lower, upper] pairs") from None
-    speeds = doc.get("speed_limits_deg_s")
+    _check_limits(limits_deg)
+    limits = np.deg2rad(limits_deg)
+    speeds = _speeds(doc, N)
     capsules = doc.get("capsule_radii_mm")
     if capsules is not None and not (
         isinstance(capsules, list)
         and len(capsules) == 4
-        and all(isinstance(v, int | float) and v > 0 for v in capsules)
+        and all(
+            isinstance(v, int | float) and _finite(v, MAX_LENGTH_MM) and v > 0 for v in capsules
+        )
     ):
         raise RobotFileError(
             "capsule_radii_mm", "expected 4 positive radii in mm: upper arm, forearm, wrist, base"
         )
-    try:
+    reach = doc.get("reach_mm")
+    if reach is not None and not (
+        isinstance(reach, int | float) and _finite(reach, MAX_LENGTH_MM) and reach > 0
+    ):
+        raise RobotFileError("reach_mm", f"is {reach!r}; give the arm's reach in mm (positive)")
+    lengths = _lengths_mm(doc, "link_lengths_mm")
+    T_base_frame0 = _matrix(doc, "T_base_frame0_mm")
+    T_frameN_flange = _matrix(doc, "T_frameN_flange_mm")
+    try:  # what is left to check is the Robot's (shapes, homogeneous frames)
         return Robot(
             str(doc.get("name", "robot")),
             mdh,
             limits,
-            tuple(float(v) for v in doc.get("link_lengths_mm", ())),
-            speed_limits_rad_s=None if speeds is None else np.deg2rad(np.array(speeds, float)),
-            reach_mm=None if doc.get("reach_mm") is None else float(doc["reach_mm"]),
-            T_base_frame0=_matrix(doc, "T_base_frame0_mm"),
-            T_frameN_flange=_matrix(doc, "T_frameN_flange_mm"),
+            lengths,
+            speed_limits_rad_s=speeds,
+            reach_mm=None if reach is None else float(reach),
+            T_base_frame0=T_base_frame0,
+            T_frameN_flange=T_frameN_flange,
             source=str(doc.get("source", "")),
             capsule_radii_mm=None if capsules is None else tuple(float(v) for v in capsules),  # type: ignore[arg-type]
         )
