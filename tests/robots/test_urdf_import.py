@@ -18,11 +18,20 @@ from hypothesis import strategies as st
 from multical.cli.main import main
 from multical.cli.robot import robot_urdf
 from multical.robots.axes import PARALLEL_DEG
-from multical.robots.files import read_robot
-from multical.robots.urdf_import import URDFError, robot_from_urdf
+from multical.robots.files import read_robot, robot_to_dict
+from multical.robots.presets import preset
+from multical.robots.urdf_import import (
+    MAX_ELEMENTS,
+    MAX_JOINTS,
+    MAX_LINKS,
+    MAX_MOVABLE_JOINTS,
+    URDFError,
+    robot_from_urdf,
+)
 
 pytest.importorskip("yourdfpy", reason="yourdfpy is in the dev extra")
 from urdfcheck import max_fk_difference, yourdfpy_fk
+from urdfdocs import BAD_NUMBERS, HUGE_N_JOINTS, chain, with_attribute
 
 UR_URDFS = ["ur3_robot.urdf", "ur5_robot.urdf", "ur10_robot.urdf"]
 
@@ -224,6 +233,96 @@ def test_a_movable_branch_is_refused_naming_it() -> None:
     )
     with pytest.raises(URDFError, match=r"joint 'finger' .* branches off the chain"):
         robot_from_urdf(text, flange="c")
+
+
+def test_a_huge_chain_is_refused_by_its_count_before_the_rest_is_read() -> None:
+    """The 19,586-joint chain is refused for its movable joints; so is one whose end is not
+    even XML, or whose joints past the cap have no numbers: the parse stopped at the cap."""
+    expected = rf"more than {MAX_MOVABLE_JOINTS} movable joints .* export a URDF of the arm alone"
+    with pytest.raises(URDFError, match=expected):
+        robot_from_urdf(chain())
+    with pytest.raises(URDFError, match=expected):
+        robot_from_urdf(chain(tail="<broken"))
+    beyond = chain(MAX_MOVABLE_JOINTS, tail="") + (
+        '<link name="x"/><joint name="x" type="continuous"><parent link="0"/>'
+        '<child link="x"/><origin xyz="a b c"/></joint></robot>'
+    )
+    with pytest.raises(URDFError, match=expected):
+        robot_from_urdf(beyond)
+    assert HUGE_N_JOINTS > MAX_MOVABLE_JOINTS
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (
+            '<robot name="r"><link name="l"/>'
+            + '<joint name="f" type="fixed"><parent link="l"/><child link="l"/></joint>'
+            * (MAX_JOINTS + 1)
+            + "</robot>",
+            f"more than {MAX_JOINTS} joints",
+        ),
+        (
+            '<robot name="r">' + '<link name="l"/>' * (MAX_LINKS + 1) + "</robot>",
+            f"more than {MAX_LINKS} links",
+        ),
+        (
+            '<robot name="r"><link name="l">' + "<visual/>" * MAX_ELEMENTS + "</link></robot>",
+            f"more than {MAX_ELEMENTS} XML elements",
+        ),
+    ],
+    ids=["joints", "links", "elements"],
+)
+def test_every_cap_refuses_naming_what_it_counts(text: str, message: str) -> None:
+    with pytest.raises(URDFError, match=message):
+        robot_from_urdf(text)
+
+
+def test_a_chain_at_the_caps_is_imported() -> None:
+    robot = robot_from_urdf(chain(MAX_MOVABLE_JOINTS))
+    assert robot.n_joints == MAX_MOVABLE_JOINTS
+    # joints inside <transmission> (ros_control) are not the robot's joints
+    many = chain(6, tail="") + '<transmission name="t"><joint name="1"/></transmission>' * (
+        MAX_JOINTS + 1
+    )
+    assert robot_from_urdf(many + "</robot>").n_joints == 6
+
+
+@pytest.mark.parametrize(("element", "attribute", "value", "words"), BAD_NUMBERS)
+def test_a_joints_bad_numbers_are_refused_naming_joint_and_attribute(
+    element: str, attribute: str, value: str, words: str
+) -> None:
+    text = with_attribute(robot_urdf(preset("ur5e")), "joint_2", element, attribute, value)
+    with pytest.raises(URDFError) as caught:
+        robot_from_urdf(text)
+    assert str(caught.value).startswith(f"joint 'joint_2': {words}"), str(caught.value)
+
+
+def test_bounded_numbers_give_a_finite_model() -> None:
+    """At the bounds (1 km offsets, ten-turn angles and limits, a long axis vector, a hundred
+    turns a second), the model and its robot file are finite."""
+    text = robot_urdf(preset("ur5e"))
+    for element, attribute, value in [
+        ("origin", "xyz", "1000 -1000 1000"),
+        ("origin", "rpy", "62.8 -62.8 0"),
+        ("axis", "xyz", "1000 0 -1000"),
+        ("limit", "lower", "-62.8"),
+        ("limit", "upper", "62.8"),
+        ("limit", "velocity", "628"),
+    ]:
+        text = with_attribute(text, "joint_2", element, attribute, value)
+    doc = robot_to_dict(robot_from_urdf(text))
+    assert math.isfinite(max(abs(v) for v in _numbers_in(doc)))
+
+
+def _numbers_in(value: object) -> list[float]:
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        return [float(value)]
+    if isinstance(value, dict):
+        return [v for item in value.values() for v in _numbers_in(item)]
+    if isinstance(value, list | tuple):
+        return [v for item in value for v in _numbers_in(item)]
+    return []
 
 
 def test_flipped_first_axis_keeps_joint_values_with_a_base_frame() -> None:
