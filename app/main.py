@@ -17,7 +17,6 @@ from app.auth.endpoints import router as auth_router
 from app.auth.gateway_cache import GatewayPrincipals, RevocationListener
 from app.dashboard.mount import install as install_dashboard  # dashboard
 from app.db import Database, make_engine
-from app.gateway.endpoints import GatewayRoutes
 from app.gateway.endpoints import router as gateway_router
 from app.jobs.endpoints import router as jobs_router
 from app.monitoring.endpoints import router as monitoring_router
@@ -109,7 +108,6 @@ def create_app(
     )
     app.state.queue = Queue(settings)
     errors.install(app)
-    app.add_middleware(GatewayRoutes)  # innermost: the gateway's routes, in front of the router
     limits.install(app, settings.max_body_bytes, settings.max_readings_per_post, OPEN_PATHS)
     metrics_mod.install(app, app.state.metrics)
     if settings.trusted_proxies:  # the client address from X-Forwarded-For, theirs only
