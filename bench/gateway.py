@@ -1,14 +1,16 @@
-"""Server CPU per gateway request, by route, today's code against this tree's, in one run
-(issue 20 item 1).
+"""Server CPU per gateway request, by route: this tree against a bare FastAPI app (and any
+``--baseline`` commits), in one run.
 
-For each code tree (``--baseline`` commits, extracted with ``git archive``, and this working
-tree) a real ``multical serve`` (one uvicorn process, ``MULTICAL_WORKER=external`` so no task
-consumer shares its CPU) on a fresh database of its own, migrated and arranged by this tree's
-code (the same rows for every server). Then, in rounds, the trees in a shuffled order, each
-route's phase is timed on each server: ``--clients`` threads of keep-alive httpx clients, one
-cell each at a time, send the phase's requests; the server's CPU time (user + system of its
-process tree, psutil) over the phase divided by the requests is its CPU per request. The
-phases of a round, in the gateway's order:
+The bare app (``bench/bare_app.py``: one route that does nothing) runs under the same uvicorn
+as ``multical serve``; it is the floor any FastAPI route pays (the HTTP parsing, the ASGI
+layers, the answer). For this tree (and each ``--baseline`` commit, extracted with ``git
+archive``) a real ``multical serve`` (one uvicorn process, ``MULTICAL_WORKER=external`` so no
+task consumer shares its CPU) on a fresh database of its own, migrated and arranged by this
+tree's code (the same rows for every server). Then, in rounds, the servers in a shuffled
+order, each route's phase is timed on each server: ``--clients`` threads of keep-alive httpx
+clients, one cell each at a time, send the phase's requests; the server's CPU time (user +
+system of its process tree, psutil) over the phase divided by the requests is its CPU per
+request. The phases of a round, in the gateway's order:
 
 - ``next-job (offer)``: an operator made a check job of 6 targets for every cell, and each cell
   asked its status (untimed, so its token is in the cache as a heartbeating cell's is);
@@ -18,27 +20,27 @@ phases of a round, in the gateway's order:
 - ``next-job (204)``: nothing due, every cell polls ``--per-cell`` times;
 - ``heartbeat`` (idle) and ``status``: ``--per-cell`` times per cell.
 
-Every answer is checked (status code, and for readings the stored count). Reported per route:
-the median over rounds of each tree's ms of CPU per request and the median (p10-p90) of the
-per-round ratios today / ours.
+The bare app gets the last three phases' requests (the same bytes, token included). Every
+answer is checked (status code, and for readings the stored count). Reported per route: the
+median over rounds of each server's ms of CPU per request and the median (p10-p90) of the
+per-round ratios ours / bare (and baseline / ours).
 
-    .venv/bin/python bench/gateway.py                       # SQLite, today = 25326de
+    .venv/bin/python bench/gateway.py                       # SQLite: bare and ours
     .venv/bin/python bench/gateway.py --backends sqlite postgresql --rounds 7
-    .venv/bin/python bench/gateway.py --baseline 25326de --baseline main
+    .venv/bin/python bench/gateway.py --baseline main       # and main's code
     .venv/bin/python bench/gateway.py --profile /tmp/gwprof --rounds 20 --cells 64
 
 ``--profile DIR``: this tree only, each phase of each round sampled by ``py-spy record
 --rate 200 --format raw --gil`` (attached to the server for that phase alone, so every
-sample is of one route; ``--gil``: the thread holding the GIL only, as py-spy's idle
-detection counts waiting threads on this machine); the samples merged by route into
-``DIR/<backend>/<route>.txt`` (flame-graph input) and summarised: the share of each route's
-samples by the layer of its innermost frame (the first known one from the inside out).
+sample is of one route; ``--gil``: the thread holding the GIL only); the samples merged by
+route into ``DIR/<backend>/<route>.txt`` (flame-graph input) and summarised: the share of
+each route's samples by the layer of its innermost frame (the first known one from the
+inside out).
 """
 
 from __future__ import annotations
 
 import argparse
-import itertools
 import os
 import random
 import re
@@ -62,9 +64,9 @@ import psutil
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "tests" / "app")]
 
-from baseline import BASELINE_COMMIT  # noqa: E402
-
 ROUTES = ("next-job (offer)", "readings", "complete", "next-job (204)", "heartbeat", "status")
+IDLE_ROUTES = ROUTES[3:]  # what the bare app is asked too
+BARE = "bare FastAPI"
 N_TARGETS = 6  # a check's targets (the robots' default check_targets_k)
 
 
@@ -95,9 +97,10 @@ def cpu_s(pid: int) -> float:
 class Server:
     name: str
     tree: Path
-    url: str  # the database
+    url: str  # the database ("": the bare app, none)
     folder: Path
     world: Any = None
+    bare: bool = False
     proc: subprocess.Popen[bytes] | None = None
     base: str = ""
     clients: dict[str, httpx.Client] = field(default_factory=dict)
@@ -107,15 +110,21 @@ class Server:
 
         port = free_port()
         self.base = f"http://127.0.0.1:{port}"
-        env = service_env(self.url, self.folder) | {
-            "MULTICAL_VIEWER_ENABLED": "false",
-            "MULTICAL_WORKER": "external",
-            "PYTHONPATH": str(self.tree),
-        }
         log = open(self.folder / "server.log", "w")  # noqa: SIM115 (closed with the process)
-        serve = ["serve", "--port", str(port), "--no-migrate", "--log-level", "warning"]
+        if self.bare:  # uvicorn's defaults, as ``multical serve`` runs it
+            env = dict(os.environ)
+            command = ["uvicorn", "bare_app:app", "--app-dir", str(ROOT / "bench")]
+            command += ["--port", str(port), "--log-level", "warning", "--no-proxy-headers"]
+        else:
+            env = service_env(self.url, self.folder) | {
+                "MULTICAL_VIEWER_ENABLED": "false",
+                "MULTICAL_WORKER": "external",
+                "PYTHONPATH": str(self.tree),
+            }
+            command = ["multical.cli", "serve", "--port", str(port), "--no-migrate"]
+            command += ["--log-level", "warning"]
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "multical.cli", *serve],
+            [sys.executable, "-m", *command],
             cwd=self.tree,
             env=env,
             stdout=log,
@@ -126,7 +135,7 @@ class Server:
             if self.proc.poll() is not None:
                 raise RuntimeError((self.folder / "server.log").read_text()[-3000:])
             try:
-                if httpx.get(self.base + "/healthz", timeout=1).status_code == 200:
+                if httpx.get(self.base + "/healthz", timeout=1).status_code in (200, 204):
                     return
             except httpx.HTTPError:
                 pass
@@ -255,12 +264,7 @@ def phase(
 def one_round(
     s: Server, cells: list[str], args: argparse.Namespace, profiler: Profiler | None = None
 ) -> dict[str, float]:
-    make_jobs(s, cells)
-    # untimed, a status per cell first: a real cell's heartbeat every 5 s keeps its token in
-    # the gateway's cache (30 s), but a round here takes longer than that, so the offer, each
-    # cell's first request of the round, would also pay the token's lookup through FastAPI
-    for cell in cells:
-        _expect(_send(s.client(cell), "GET", "/api/v1/gateway/status"), 200)
+    ok = 204 if s.bare else 200  # the bare app's answer to everything
     offers: dict[str, dict[str, Any]] = {}
 
     def offer(c: httpx.Client, cell: str) -> None:
@@ -282,24 +286,43 @@ def one_round(
         _expect(_send(c, "GET", "/api/v1/gateway/next-job"), 204)
 
     def heartbeat(c: httpx.Client, cell: str) -> None:
-        _expect(_send(c, "POST", "/api/v1/gateway/heartbeat", json={"state": "idle"}), 200)
+        _expect(_send(c, "POST", "/api/v1/gateway/heartbeat", json={"state": "idle"}), ok)
 
     def status(c: httpx.Client, cell: str) -> None:
-        _expect(_send(c, "GET", "/api/v1/gateway/status"), 200)
+        _expect(_send(c, "GET", "/api/v1/gateway/status"), ok)
 
     n, k = args.clients, args.per_cell
-    phases = (
+    phases = [
         ("next-job (offer)", 1, offer),
         ("readings", 1, post),
         ("complete", 1, complete),
         ("next-job (204)", k, idle_poll),
         ("heartbeat", k, heartbeat),
         ("status", k, status),
-    )
+    ]
+    if s.bare:
+        phases = phases[3:]
+    else:
+        make_jobs(s, cells)
+    # untimed, a status per cell first: a real cell's heartbeat every 5 s keeps its token in
+    # the gateway's cache (30 s), but a round here takes longer than that, so the offer, each
+    # cell's first request of the round, would also pay the token's lookup
+    for cell in cells:
+        _expect(_send(s.client(cell), "GET", "/api/v1/gateway/status"), ok)
     return {
         route: phase(s, cells, per, call, n, (profiler, route) if profiler else None)
         for route, per, call in phases
     }
+
+
+def _ratios(a: list[float], b: list[float]) -> str:
+    ratios = [x / y for x, y in zip(a, b, strict=True) if y > 0]  # 0: below the CPU clock's tick
+    if not ratios:
+        return "-"
+    return (
+        f"**{statistics.median(ratios):.2f}x** "
+        f"({quantile(ratios, 0.1):.2f}-{quantile(ratios, 0.9):.2f})"
+    )
 
 
 def quantile(xs: list[float], q: float) -> float:
@@ -422,6 +445,10 @@ def run_backend(backend: str, trees: dict[str, Path], args: argparse.Namespace) 
             s.world = arrange(url, cell_names)
             s.start()
             servers.append(s)
+        folder = Path(tempfile.mkdtemp(prefix="multical-gwbench-bare-"))
+        bare = Server(BARE, ROOT, "", folder, world=servers[-1].world, bare=True)
+        bare.start()
+        servers.insert(0, bare)
         cells = list(cell_names)
         for s in servers:  # warm-up, untimed
             one_round(s, cells, args)
@@ -433,51 +460,37 @@ def run_backend(backend: str, trees: dict[str, Path], args: argparse.Namespace) 
                 for route, ms in one_round(s, cells, args).items():
                     per[s.name][route].append(ms)
             print(f"  {backend} round {i + 1}/{args.rounds}", file=sys.stderr, flush=True)
-        ours = servers[-1].name
+        ours, baselines = servers[-1].name, servers[1:-1]
         print(
             f"\n{backend}: server CPU per request, ms (median of {args.rounds} rounds; "
             f"{args.cells} cells, {args.clients} client threads)\n"
         )
-        head = ["route", *[f"{s.name}" for s in servers]]
-        head += [f"{s.name} / {ours}" for s in servers[:-1]]
+        head = ["route", *[s.name for s in servers], f"{ours} / {BARE}"]
+        head += [f"{s.name} / {ours}" for s in baselines]
         print("| " + " | ".join(head) + " |")
         print("| --- | " + " | ".join("---:" for _ in head[1:]) + " |")
         for route in ROUTES:
-            row = [route] + [f"{statistics.median(per[s.name][route]):.2f}" for s in servers]
-            for s in servers[:-1]:
-                ratios = [a / b for a, b in zip(per[s.name][route], per[ours][route], strict=True)]
-                row.append(
-                    f"**{statistics.median(ratios):.1f}x** "
-                    f"({quantile(ratios, 0.1):.1f}-{quantile(ratios, 0.9):.1f})"
-                )
+            row = [route]
+            row += [
+                f"{statistics.median(per[s.name][route]):.2f}" if per[s.name][route] else "-"
+                for s in servers
+            ]
+            bare_ms = per[BARE][route]
+            row.append(_ratios(per[ours][route], bare_ms) if bare_ms else "-")
+            row += [_ratios(per[s.name][route], per[ours][route]) for s in baselines]
             print("| " + " | ".join(row) + " |")
-        if len(servers) > 2:  # each step: a tree against the one before it (in --baseline order)
-            steps = list(itertools.pairwise(servers))
-            print("\n| route | " + " | ".join(f"{a.name} / {b.name}" for a, b in steps) + " |")
-            print("| --- | " + " | ".join("---:" for _ in steps) + " |")
-            for route in ROUTES:
-                cells_ = []
-                for a, b in steps:
-                    pairs = zip(per[a.name][route], per[b.name][route], strict=True)
-                    ratios = [x / y for x, y in pairs]
-                    cells_.append(
-                        f"{statistics.median(ratios):.2f}x "
-                        f"({quantile(ratios, 0.1):.2f}-{quantile(ratios, 0.9):.2f})"
-                    )
-                print(f"| {route} | " + " | ".join(cells_) + " |")
         print()
     finally:
         for s in servers:
             s.stop()
-            drop_database(s.url)
+            if s.url:
+                drop_database(s.url)
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
-        "--baseline",
-        action="append",
-        help=f"today's code, a commit (default {BASELINE_COMMIT[:7]})",
+        "--baseline", action="append", default=[], help="also this commit's code (repeatable)"
     )
     parser.add_argument("--backends", nargs="+", default=["sqlite"])
     parser.add_argument("--cells", type=int, default=16)
@@ -490,15 +503,19 @@ def main() -> int:
         profile(args)
         return 0
     trees: dict[str, Path] = {}
-    for commit in args.baseline or [BASELINE_COMMIT]:
-        trees[f"today ({commit[:7]})"] = tree_of(commit)
+    for commit in args.baseline:
+        trees[commit[:12]] = tree_of(commit)
     trees["ours"] = ROOT
     t0 = time.time()
     for backend in args.backends:
         run_backend(backend, trees, args)
+    head = subprocess.run(
+        ["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+    ).stdout.strip()
+    dirty = subprocess.run(["git", "-C", str(ROOT), "diff", "--quiet", "HEAD"]).returncode != 0
     print(
-        f"- {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {time.time() - t0:.0f} s, "
-        f"load average at the end {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; "
+        f"- at {head}{' (with uncommitted changes)' if dirty else ''}, "
+        f"{time.strftime('%Y-%m-%d', time.gmtime())}, {time.time() - t0:.0f} s; "
         f"command: {' '.join(['bench/gateway.py', *sys.argv[1:]])}"
     )
     return 0
