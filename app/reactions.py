@@ -13,6 +13,7 @@ the reaction is written here, and called by the route or task where the change h
     operator activates a version ──> activate_version ──> robots.activate (the gate)
                                                      ├──> recalibration.supersede_others
                                                      └──> monitoring.make_check_set (task)
+    admin deletes a cell ──> cell_deleted ──> auth: every process forgets cached gateway tokens
 
 Every reaction is idempotent (the state machines' compare-and-set, unique results), so a
 retried gateway call or a re-enqueued task reacts again harmlessly. Never commits.
@@ -23,6 +24,7 @@ from __future__ import annotations
 from sqlalchemy.orm import Session
 
 from app.alarms import service as alarms
+from app.auth.gateway_cache import GatewayPrincipals
 from app.db import unit_of_work
 from app.models import Job, ParameterVersion, Recalibration, User
 from app.models.jobs import JobKind, RecalibrationState
@@ -46,6 +48,14 @@ def job_completed(db: Session, queue: Queue | None, job: Job) -> None:
         recalibration.job_completed(db, queue, job)
     elif job.kind == JobKind.CHECK:
         after_commit(db, queue, EVALUATE_CHECK, job.id)
+
+
+def cell_deleted(db: Session, principals: GatewayPrincipals) -> None:
+    """A cell is being deleted in ``db``'s transaction, its gateway tokens with it: once that
+    commits, this process and (through Redis) every other API process forget their cached
+    gateway tokens, as for a revoked token (``app.auth.gateway_cache``), so a token of the
+    deleted cell is looked up again, and refused, at its next request."""
+    principals.forget_when_committed(db)
 
 
 def job_failed(db: Session, job: Job, reason: str) -> None:

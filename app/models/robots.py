@@ -33,6 +33,9 @@ class Cell(Base):
     __table_args__ = (
         CheckConstraint("alarm_level IN ('ok', 'warning', 'alarm')", name="alarm_level"),
         CheckConstraint("robot_state IN ('unknown', 'idle', 'busy', 'fault')", name="robot_state"),
+        # an id is never given again (SQLite would reuse the largest after a deletion): what
+        # still names a deleted cell by id never names another (migration 0007)
+        {"sqlite_autoincrement": True},
     )
 
     id: Mapped[int] = mapped_column(primary_key=True)

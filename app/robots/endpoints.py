@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Query, status
+from fastapi import APIRouter, Query, Request, status
 from fastapi.responses import JSONResponse
 from sqlalchemy import select
 
@@ -53,9 +53,10 @@ def update_cell(
 
 
 @router.delete("/cells/{cell_id}", tags=["cells"], status_code=status.HTTP_204_NO_CONTENT)
-def delete_cell(cell_id: Id, db: SessionDep, user: CurrentAdmin) -> None:
-    """Admins: deletes the cell with everything recorded for it."""
+def delete_cell(cell_id: Id, db: SessionDep, user: CurrentAdmin, request: Request) -> None:
+    """Admins: deletes the cell with everything recorded for it, its gateway tokens too."""
     db.delete(service.get_cell(db, cell_id))
+    reactions.cell_deleted(db, request.app.state.gateway_principals)
 
 
 @router.get("/robot-models", tags=["robots"], response_model=Page[schemas.RobotModelOut])

@@ -1,0 +1,175 @@
+"""Holes found by attacking the gateway from outside, closed, on both databases: a deleted
+cell's token on the cell made after it, huge integer literals, loose types and ids in
+other than canonical form."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+import redis
+from appdbs import BACKENDS, drop_database, new_database
+from apphelp import assert_problem, readings_for
+from appworld import World
+from fastapi.testclient import TestClient
+from livehelp import arrange
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from app.auth.gateway_cache import GatewayPrincipals, channel
+from app.auth.security import token_hash
+from app.db import make_engine
+from app.migrate import upgrade
+from app.models import Cell, GatewayToken, Job, Reading, Robot
+
+G = "/api/v1/gateway"
+REDIS = "redis://127.0.0.1:6379/15"  # this module's own Redis database (pub/sub only)
+
+
+def _cell_with_token(client: TestClient, world: World, name: str) -> tuple[int, str]:
+    admin = world.auth("admin")
+    r = client.post("/api/v1/cells", json={"name": name}, headers=admin)
+    assert r.status_code == 201, r.text
+    cell_id = r.json()["id"]
+    r = client.post(f"/api/v1/cells/{cell_id}/gateway-tokens", json={"name": "plc"}, headers=admin)
+    assert r.status_code == 201, r.text
+    return cell_id, r.json()["token"]
+
+
+def _job(client: TestClient, world: World, cell_id: int) -> dict[str, Any]:
+    """A check job of two targets for a cell given a robot now."""
+    robot = {"cell_id": cell_id, "name": f"tx90-{cell_id}"}
+    r = client.post("/api/v1/robots", json=robot, headers=world.auth("operator"))
+    assert r.status_code == 201, r.text
+    body = {
+        "cell_id": cell_id,
+        "kind": "check",
+        "targets": [{"joints_deg": [float(i), 10.0, 80.0, 0.0, 30.0, 0.0]} for i in range(2)],
+    }
+    r = client.post("/api/v1/jobs", json=body, headers=world.auth("operator"))
+    assert r.status_code == 201, r.text
+    return dict(r.json())
+
+
+def _old_token_calls(client: TestClient, gw: dict[str, str], job: dict[str, Any]) -> list[Any]:
+    offer = {
+        "targets": [{"target_id": t["id"], "joints_deg": t["joints_deg"]} for t in job["targets"]]
+    }
+    url = f"{G}/jobs/{job['id']}"
+    return [
+        client.get(f"{G}/status", headers=gw),
+        client.get(f"{G}/next-job", headers=gw),
+        client.post(
+            f"{url}/readings", json=readings_for(offer), headers=gw | {"Idempotency-Key": "old-1"}
+        ),
+        client.post(f"{url}/complete", headers=gw),
+        client.post(f"{url}/fail", json={"reason": "not mine"}, headers=gw),
+        client.post(f"{G}/heartbeat", json={"state": "idle"}, headers=gw),
+    ]
+
+
+def _untouched(db: Session, job_id: int) -> None:
+    db.expire_all()
+    assert db.scalar(select(func.count()).select_from(Reading).where(Reading.job_id == job_id)) == 0
+    job = db.get(Job, job_id)
+    assert job is not None and job.state == "pending", job
+
+
+def test_a_deleted_cells_token_is_refused_on_the_next_cell(
+    client: TestClient, world: World, db: Session
+) -> None:
+    old_id, old_secret = _cell_with_token(client, world, "cell-old")
+    gw = {"Authorization": f"Bearer {old_secret}"}
+    assert client.get(f"{G}/status", headers=gw).status_code == 200  # in the cache now
+    r = client.delete(f"/api/v1/cells/{old_id}", headers=world.auth("admin"))
+    assert r.status_code == 204, r.text
+    new_id, _ = _cell_with_token(client, world, "cell-new")
+    job = _job(client, world, new_id)
+    for answer in _old_token_calls(client, gw, job):
+        assert_problem(answer, 401, "header.Authorization")
+    _untouched(db, job["id"])
+    assert new_id != old_id  # ids are never given again (SQLite: AUTOINCREMENT)
+
+
+def test_a_process_that_missed_the_deletion_cannot_reach_the_next_cell(
+    client: TestClient, world: World, db: Session
+) -> None:
+    """Another API process without Redis keeps the old token cached for its TTL: the cell it
+    names is gone for good, so nothing reaches the cell made after it."""
+    old_id, old_secret = _cell_with_token(client, world, "cell-old")
+    gw = {"Authorization": f"Bearer {old_secret}"}
+    assert client.get(f"{G}/status", headers=gw).status_code == 200
+    entry = client.app.state.gateway_principals.get(token_hash(old_secret))  # type: ignore[attr-defined]
+    assert entry is not None
+    assert client.delete(f"/api/v1/cells/{old_id}", headers=world.auth("admin")).status_code == 204
+    new_id, _ = _cell_with_token(client, world, "cell-new")
+    job = _job(client, world, new_id)
+    stale = GatewayPrincipals(300.0)  # the other process: it never heard
+    stale.put(token_hash(old_secret), entry.cell_id, entry.token_id, stale.generation)
+    client.app.state.gateway_principals = stale  # type: ignore[attr-defined]
+    for answer in _old_token_calls(client, gw, job):
+        assert answer.status_code in (401, 404), answer.text  # the old cell, or not its job
+        assert answer.headers["content-type"].startswith("application/problem+json")
+    _untouched(db, job["id"])
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_the_migration_keeps_every_cell_and_never_gives_an_id_again(
+    backend: str, tmp_path: Path
+) -> None:
+    """0007 on a database with cells and what refers to them: every row and reference kept
+    (the migration checks the references on SQLite), and the id of a cell deleted after it
+    is not given to the next cell."""
+    url = new_database(backend, tmp_path)
+    try:
+        upgrade(url, "0006")
+        live = arrange(url, ("A", "B", "C"))
+        engine = make_engine(url, pool_size=1)
+        counted = (Cell, Robot, GatewayToken)
+
+        def counts() -> list[int]:
+            with Session(engine) as db:
+                return [db.scalar(select(func.count()).select_from(m)) or 0 for m in counted]
+
+        before = counts()
+        upgrade(url)
+        assert counts() == before == [3, 3, 3]
+        with Session(engine) as db:
+            newest = db.get(Cell, live.cells["C"])
+            assert newest is not None and db.get(Cell, live.cells["A"]) is not None
+            db.delete(newest)
+            db.commit()
+            cell = Cell(name="cell-D")
+            db.add(cell)
+            db.commit()
+            assert cell.id > live.cells["C"]
+        engine.dispose()
+    finally:
+        drop_database(url)
+
+
+def test_a_cell_deletion_is_published_to_the_other_processes(
+    client: TestClient, world: World
+) -> None:
+    """The deletion's commit is published on the revocation channel, which every other API
+    process's listener hears (tests/app/test_gateway_token_cache.py) and drops its cache."""
+    here = GatewayPrincipals(300.0, redis_url=REDIS)
+    client.app.state.gateway_principals = here  # type: ignore[attr-defined]
+    old_id, old_secret = _cell_with_token(client, world, "cell-old")
+    assert client.get(f"{G}/status", headers={"Authorization": f"Bearer {old_secret}"}).is_success
+    assert len(here) == 1
+    listening = redis.Redis.from_url(REDIS, socket_timeout=300)
+    sub = listening.pubsub()
+    try:
+        sub.subscribe(channel(REDIS))
+        assert sub.get_message(timeout=300)["type"] == "subscribe"
+        assert client.get(f"{G}/status", headers=world.auth("A")).is_success  # nothing said
+        r = client.delete(f"/api/v1/cells/{old_id}", headers=world.auth("admin"))
+        assert r.status_code == 204, r.text
+        assert len(here) == 0
+        message = sub.get_message(timeout=300)  # the safety net; it comes at the commit
+        assert message is not None and message["type"] == "message", message
+    finally:
+        sub.close()
+        listening.close()
