@@ -19,7 +19,20 @@ Name = Annotated[str, Field(min_length=1, max_length=100)]
 # an id in a path, query or body: within the databases' INTEGER (PostgreSQL: 32 bits), so a
 # larger number is a 422 naming the field rather than an overflow in the driver (a 500)
 MAX_ID = 2**31 - 1
-Id = Annotated[int, Ge(1), Le(MAX_ID)]
+_CANONICAL_INT = re.compile(r"0|-?[1-9][0-9]*")  # the bounds below name 0 and negatives
+
+
+def _canonical_id(value: Any) -> Any:
+    # a path or query id arrives as text, which int() would take as "0001", "+5" or "5 "
+    if isinstance(value, str) and not _CANONICAL_INT.fullmatch(value):
+        raise ValueError(
+            f"{value!r} is not an id: send its digits alone, without leading zeros, a sign or "
+            "spaces, e.g. 5"
+        )
+    return value
+
+
+Id = Annotated[int, BeforeValidator(_canonical_id), Ge(1), Le(MAX_ID)]
 # an id in a JSON body: a JSON integer only (not "1", not 1.0)
 BodyId = Annotated[int, StrictType(), Ge(1), Le(MAX_ID)]
 # a joint angle a robot can reach: finite, within ten turns either way (1e308 is no angle)

@@ -11,13 +11,15 @@ and a read (no SQLite write lock); heartbeat one UPDATE ... RETURNING that row; 
 SELECT of the cell's state, its job and whether a check is due (and, handing out, the UPDATE
 and the open targets); readings five. Answers are serialised once, by their own model
 (``_json``): the routes return a ``Response``, so FastAPI does not validate them again
-against ``response_model`` (kept for the OpenAPI document). Bodies are parsed in the unit,
-after the credentials are checked.
+against ``response_model`` (kept for the OpenAPI document). Bodies are parsed by
+:func:`_parse` (a refusal names the body) in the unit, after the credentials are checked.
 """
 
 from __future__ import annotations
 
 import json
+import re
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Annotated, Any, TypeVar
@@ -68,6 +70,11 @@ _HEARTBEAT_BODY = {
     "content": {"application/json": {"schema": HeartbeatIn.model_json_schema()}},
 }
 _HEARTBEAT = TypeAdapter(HeartbeatIn)
+_FAIL_BODY = {
+    "required": True,
+    "content": {"application/json": {"schema": FailIn.model_json_schema()}},
+}
+_FAIL = TypeAdapter(FailIn)
 T = TypeVar("T")
 
 
@@ -88,10 +95,30 @@ def _parse(raw: bytes) -> Any:
         raise RequestValidationError(
             [{"type": "json_invalid", "loc": ("body", exc.pos), "msg": f"JSON: {exc.msg}"}]
         ) from None
+    except ValueError as exc:  # an integer literal longer than Python converts (4300 digits)
+        digits = re.search(r"has (\d+) digits", str(exc))
+        raise ProblemError(
+            422,
+            f"a number of {digits.group(1) if digits else 'too many'} digits; no field of a "
+            f"gateway message takes more than {sys.get_int_max_str_digits()}: send each number "
+            "within its field's range",
+            field="body",
+        ) from None
     except RecursionError:  # "[[[[..." thousands deep: the parser's recursion limit
         raise ProblemError(
             400, "the body is nested too deeply to be a gateway message", field="body"
         ) from None
+
+
+def _json_content(request: Request) -> None:
+    """422 unless the body is declared JSON (``application/json`` or ``application/*+json``,
+    as FastAPI takes a model body)."""
+    kind = request.headers.get("content-type", "").split(";", 1)[0].strip().lower()
+    main, _, sub = kind.partition("/")
+    if main != "application" or not (sub == "json" or sub.endswith("+json")):
+        raise ProblemError(
+            422, "send the body as JSON, with 'Content-Type: application/json'", field="body"
+        )
 
 
 def _validate(data: Any, adapter: TypeAdapter[Any] = _READINGS) -> Any:
@@ -285,9 +312,15 @@ async def complete(job_id: Id, request: Request, caller: GatewayCell) -> Respons
     return await _gateway(request, caller.cell_id, work)
 
 
-@router.post("/jobs/{job_id}/fail", response_model=JobState)
-async def fail(job_id: Id, body: FailIn, request: Request, caller: GatewayCell) -> Response:
+@router.post(
+    "/jobs/{job_id}/fail", response_model=JobState, openapi_extra={"requestBody": _FAIL_BODY}
+)
+async def fail(job_id: Id, request: Request, caller: GatewayCell) -> Response:
+    raw = await request.body()
+
     def work(db: Session, me: Caller) -> Response:
+        _json_content(request)  # after the credentials, as the body
+        body: FailIn = _validate(_parse(raw), _FAIL)
         job, n = service.fail(db, me, job_id, body.reason)
         reactions.job_failed(db, job, body.reason)
         return _json(JobState(job_id=job.id, state=job.state, n_readings=n))

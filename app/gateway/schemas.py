@@ -6,6 +6,7 @@ import datetime as dt
 from typing import Annotated, Literal
 
 from pydantic import Field
+from pydantic import Strict as StrictType
 
 from app.models.jobs import JobKind
 from app.models.monitoring import Level
@@ -13,6 +14,9 @@ from app.models.robots import RobotState as CellRobotState
 from app.schemas import BodyId, Finite, JointDeg, Strict, Timestamp
 
 RobotState = Literal["idle", "busy", "fault"]
+# a gateway's numbers are JSON numbers: "10", true or "0.5" are refused, not coerced
+GatewayJointDeg = Annotated[JointDeg, StrictType()]
+GatewayMm = Annotated[Finite, StrictType()]
 
 
 class Target(Strict):
@@ -42,10 +46,10 @@ class JobOffer(Strict):
 
 class ReadingIn(Strict):
     target_id: BodyId
-    joints_deg: Annotated[list[JointDeg], Field(min_length=1, max_length=12)] = Field(
+    joints_deg: Annotated[list[GatewayJointDeg], Field(min_length=1, max_length=12)] = Field(
         description="as reached"
     )
-    displacement_mm: Annotated[list[Finite], Field(min_length=3, max_length=3)] = Field(
+    displacement_mm: Annotated[list[GatewayMm], Field(min_length=3, max_length=3)] = Field(
         description="the three sensors about their datum, along W"
     )
     measured_at: Timestamp

@@ -37,11 +37,12 @@ def _cell_with_token(client: TestClient, world: World, name: str) -> tuple[int, 
     return cell_id, r.json()["token"]
 
 
-def _job(client: TestClient, world: World, cell_id: int) -> dict[str, Any]:
-    """A check job of two targets for a cell given a robot now."""
-    robot = {"cell_id": cell_id, "name": f"tx90-{cell_id}"}
-    r = client.post("/api/v1/robots", json=robot, headers=world.auth("operator"))
-    assert r.status_code == 201, r.text
+def _job(client: TestClient, world: World, cell_id: int, robot: bool = True) -> dict[str, Any]:
+    """A check job of two targets for a cell (given a robot first unless it has one)."""
+    if robot:
+        body = {"cell_id": cell_id, "name": f"tx90-{cell_id}"}
+        r = client.post("/api/v1/robots", json=body, headers=world.auth("operator"))
+        assert r.status_code == 201, r.text
     body = {
         "cell_id": cell_id,
         "kind": "check",
@@ -74,6 +75,13 @@ def _untouched(db: Session, job_id: int) -> None:
     assert db.scalar(select(func.count()).select_from(Reading).where(Reading.job_id == job_id)) == 0
     job = db.get(Job, job_id)
     assert job is not None and job.state == "pending", job
+
+
+def _running(db: Session, job_id: int) -> None:
+    db.expire_all()
+    assert db.scalar(select(func.count()).select_from(Reading).where(Reading.job_id == job_id)) == 0
+    job = db.get(Job, job_id)
+    assert job is not None and job.state == "running", job
 
 
 def test_a_deleted_cells_token_is_refused_on_the_next_cell(
@@ -173,3 +181,90 @@ def test_a_cell_deletion_is_published_to_the_other_processes(
     finally:
         sub.close()
         listening.close()
+
+
+HUGE = b"1" * 4301  # more digits than Python turns into an int (sys.get_int_max_str_digits)
+
+
+def test_an_integer_of_too_many_digits_is_refused_naming_the_body(
+    client: TestClient, world: World, db: Session
+) -> None:
+    job = _job(client, world, world.cells["A"].id, robot=False)
+    a = world.auth("A")
+    assert client.get(f"{G}/next-job", headers=a).json()["job_id"] == job["id"]
+    target = job["targets"][0]["id"]
+    reading = (
+        b'[{"target_id": %d, "joints_deg": [HUGE, 0, 0, 0, 0, 0], "displacement_mm": [0, 0, 0],'
+        b' "measured_at": "2026-12-12T05:00:00Z"}]' % target
+    )
+    url = f"{G}/jobs/{job['id']}"
+    js = {"Content-Type": "application/json"}
+    for path, body, headers in [
+        (f"{G}/heartbeat", b'{"state": "idle", "detail": HUGE}', js),
+        (f"{G}/heartbeat", b'{"state": "idle", "x": -HUGE}', js),
+        (f"{url}/readings", reading, js | {"Idempotency-Key": "huge-1"}),
+        (
+            f"{url}/readings",
+            reading.replace(b"%d" % target, b"HUGE"),
+            js | {"Idempotency-Key": "k"},
+        ),
+        (f"{url}/fail", b'{"reason": HUGE}', js),
+    ]:
+        r = client.post(path, content=body.replace(b"HUGE", HUGE), headers=a | headers)
+        problem = assert_problem(r, 422, "body")
+        assert "4301 digits" in problem["detail"], problem
+    _running(db, job["id"])
+
+
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [
+        ({"joints_deg": ["10", 10.0, 80.0, 0.0, 30.0, 0.0]}, "body[0].joints_deg[0]"),
+        ({"joints_deg": [0.0, True, 80.0, 0.0, 30.0, 0.0]}, "body[0].joints_deg[1]"),
+        ({"displacement_mm": [0.01, "-0.02", 0.0]}, "body[0].displacement_mm[1]"),
+        ({"displacement_mm": [False, 0.0, 0.0]}, "body[0].displacement_mm[0]"),
+        ({"target_id": "1"}, "body[0].target_id"),
+    ],
+)
+def test_a_reading_of_strings_or_booleans_for_numbers_is_refused(
+    client: TestClient, world: World, db: Session, change: dict[str, Any], field: str
+) -> None:
+    """Numbers are JSON numbers: "10", true and "-0.02" were stored as 10, 1 and -0.02."""
+    job = _job(client, world, world.cells["A"].id, robot=False)
+    a = world.auth("A")
+    offer = client.get(f"{G}/next-job", headers=a).json()
+    assert offer["job_id"] == job["id"]
+    body = readings_for(offer)
+    body[0] = {**body[0], **change}
+    r = client.post(
+        f"{G}/jobs/{job['id']}/readings", json=body, headers=a | {"Idempotency-Key": "loose"}
+    )
+    assert field in [e["field"] for e in assert_problem(r, 422)["errors"]], r.text
+    _running(db, job["id"])
+    # the same reading of numbers is stored: the refusal was for the types alone
+    good = readings_for(offer)
+    r = client.post(
+        f"{G}/jobs/{job['id']}/readings", json=good, headers=a | {"Idempotency-Key": "typed"}
+    )
+    assert r.status_code == 201, r.text
+
+
+@pytest.mark.parametrize("spelled", ["{:04d}", "+{}", "{}%20", "%20{}", "{}.0", "0x{:x}"])
+def test_a_job_id_other_than_its_digits_is_refused(
+    client: TestClient, world: World, db: Session, spelled: str
+) -> None:
+    """``0001``, ``+5`` and ``5%20`` named job 5 (int() of the path); only ``5`` does now."""
+    job = _job(client, world, world.cells["A"].id, robot=False)
+    a = world.auth("A")
+    offer = client.get(f"{G}/next-job", headers=a).json()
+    path = f"{G}/jobs/{spelled.format(job['id'])}"
+    for answer in [
+        client.post(
+            f"{path}/readings", json=readings_for(offer), headers=a | {"Idempotency-Key": "id"}
+        ),
+        client.post(f"{path}/complete", headers=a),
+        client.post(f"{path}/fail", json={"reason": "not this spelling"}, headers=a),
+    ]:
+        problem = assert_problem(answer, 422, "path.job_id")
+        assert "send its digits alone" in problem["detail"], problem
+    _running(db, job["id"])

@@ -206,8 +206,9 @@ def test_the_openapi_document_describes_the_gateway_routes(client: TestClient) -
     heartbeat = paths[f"{G}/heartbeat"]["post"]["requestBody"]["content"]["application/json"]
     assert heartbeat["schema"]["properties"]["state"]["enum"] == ["idle", "busy", "fault"]
     fail = paths[f"{G}/jobs/{{job_id}}/fail"]["post"]["requestBody"]["content"]
-    assert fail["application/json"]["schema"]["$ref"].endswith("FailIn")
-    assert "FailIn" in schemas and "CellStatus" in schemas
+    assert fail["application/json"]["schema"]["required"] == ["reason"]
+    assert fail["application/json"]["schema"]["properties"]["reason"]["maxLength"] == 1000
+    assert "CellStatus" in schemas  # the request bodies are inline, as above
     params = {p["name"] for p in paths[f"{G}/jobs/{{job_id}}/readings"]["post"]["parameters"]}
     assert params == {"job_id", "Idempotency-Key"}
     job_id = next(p for p in paths[f"{G}/jobs/{{job_id}}/complete"]["post"]["parameters"])
