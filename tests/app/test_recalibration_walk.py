@@ -1,66 +1,34 @@
-"""The walk from "propose" to "active parameters" (issue 15, docs/conventions.md), measured:
-the service runs in this process (uvicorn in a thread, its embedded task worker), every
-Python call in its threads is recorded by a profiler, and one recalibration is taken from
-its proposal to its approval with a virtual cell as the gateway. The app/ files whose
-functions ran are compared with the table in docs/conventions.md: the domain files exactly,
-the rest by kind (kernel, request plumbing, schemas). The walk starts at the proposal by the
-API (an alarm's proposal adds the check's evaluation, in files of the same table)."""
+"""The walk from "propose" to "active parameters" (docs/conventions.md), run: ``multical
+serve`` as a subprocess (its embedded task worker), a virtual cell as the cell's gateway
+through the gateway routes, and an operator over the REST API take one recalibration from
+``POST /api/v1/recalibrations`` to its approval. Each step is checked by what it left behind:
+the states in their order, a measuring job per position done by the gateway, the session's
+readings, the candidate version and its verdict, and after the approval the robot's active
+parameters."""
 
 from __future__ import annotations
 
-import re
-import socket
-import sys
-import tempfile
+import itertools
 import threading
 import time
 from collections.abc import Iterator
-from concurrent.futures import ThreadPoolExecutor
-from pathlib import Path
-from types import FrameType
 from typing import Any
 
 import httpx
 import numpy as np
 import pytest
-import uvicorn
-from liveserver import multical, service_env
+from appdbs import new_database
+from liveserver import LiveServer, multical
 
-from app.gateway import endpoints
-from app.main import create_app
-from app.migrate import upgrade
-from app.settings import Settings
 from multical.cell import FIXTURE_W_MM, CellConfig, GatewayClient, VirtualCell
 
-pytestmark = pytest.mark.slow  # a recalibration under a profiler: a few minutes
+pytestmark = pytest.mark.slow  # a live server and a recalibration: about a minute
 
-ROOT = Path(__file__).resolve().parents[2]
-APP = str(ROOT / "app") + "/"
-DOC = ROOT / "docs" / "conventions.md"
-DEADLINE_S = 900.0
-SECRET = "test-secret-0123456789abcdef"
+DEADLINE_S = 900.0  # waits end on a state; this only stops a hung test
 PASSWORD = "walker-password-1"
-# what every request or task passes through whatever it does (docs/conventions.md: the kernel)
-KERNEL = re.compile(
-    r"^app/(models/.*|db|queue|audit|errors|deps|clock|schemas|pagination|settings)\.py$"
-)
-# the request plumbing around every route (authentication, limits, metrics, the recovery
-# sweep the embedded worker runs every minute) and the wire types
-PLUMBING = re.compile(r"^app/(main|auth/.*|system/.*|[a-z_]+/schemas)\.py$")
-
-
-class Recorder:
-    """A profiler for every thread: the app/ files (and functions) called while ``on``."""
-
-    def __init__(self) -> None:
-        self.on = False
-        self.calls: dict[str, set[str]] = {}
-
-    def __call__(self, frame: FrameType, event: str, arg: Any) -> None:
-        if event == "call" and self.on:
-            f = frame.f_code.co_filename
-            if f.startswith(APP):
-                self.calls.setdefault(f[len(str(ROOT)) + 1 :], set()).add(frame.f_code.co_name)
+# the walk's states in their order (app/models/jobs.py): mount, measure, solve per position
+ORDER = ["planning", "awaiting_mount", "measuring", "solving", "validating",
+         "awaiting_approval", "active"]  # fmt: skip
 
 
 def _ok(r: httpx.Response) -> Any:
@@ -68,128 +36,143 @@ def _ok(r: httpx.Response) -> Any:
     return r.json()
 
 
-def _doc_walk() -> list[str]:
-    """The files of the table under "The walk from" in docs/conventions.md."""
-    text = DOC.read_text()
-    section = text[text.index("### The walk from") :]
-    section = section[: section.index("\n### ", 5)]
-    return re.findall(r"^\| \d+ \| `([^`]+)` \|", section, flags=re.M)
+def _all(op: httpx.Client, path: str, **params: Any) -> list[dict[str, Any]]:
+    items: list[dict[str, Any]] = []
+    while True:
+        page = _ok(op.get(path, params={**params, "limit": 100, "offset": len(items)}))
+        items += page["items"]
+        if len(items) >= page["total"]:
+            return items
+
+
+class Gateway(threading.Thread):
+    """The cell's gateway: polls next-job and runs every job on the virtual cell."""
+
+    def __init__(self, cell: VirtualCell) -> None:
+        super().__init__(daemon=True)
+        self.cell, self.stop = cell, threading.Event()
+        self.error: BaseException | None = None
+        self.jobs: list[int] = []
+
+    def run(self) -> None:
+        client = self.cell.client
+        assert client is not None
+        try:
+            while not self.stop.is_set():
+                job = client.next_job()
+                if job is None:
+                    self.stop.wait(0.3)  # the gateway's poll period
+                    continue
+                self.jobs.append(int(job["job_id"]))
+                self.cell.run_job(job)
+        except BaseException as exc:  # reported by the test
+            self.error = exc
 
 
 @pytest.fixture(scope="module")
-def server() -> Iterator[tuple[str, dict[str, str], Recorder]]:
-    folder = Path(tempfile.mkdtemp(prefix="multical-walk-"))
-    url = f"sqlite:///{folder / 'walk.sqlite3'}"
-    upgrade(url)
-    settings = Settings(
-        environment="test",
-        secret_key=SECRET,
-        database_url=url,
-        data_dir=folder,
-        worker="embedded",
-        viewer_enabled=False,
-    )
-    rec = Recorder()
-    threading.setprofile(rec)  # every thread started from here on: server, consumer, pool
-    # the gateway's worker pool is the process's: threads an earlier test of this process
-    # started run without the profiler, so the walk gets a pool of its own, started under it
-    pool, endpoints._THREADS = (
-        endpoints._THREADS,
-        ThreadPoolExecutor(max_workers=8, thread_name_prefix="gateway-walk"),
-    )
+def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
+    folder = tmp_path_factory.mktemp("walk-live")
+    server = LiveServer(new_database("sqlite", folder), folder)
     try:
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = int(s.getsockname()[1])
-        config = uvicorn.Config(create_app(settings), host="127.0.0.1", port=port,
-                                log_level="warning")  # fmt: skip
-        srv = uvicorn.Server(config)
-        thread = threading.Thread(target=srv.run, daemon=True)
-        thread.start()
-        base = f"http://127.0.0.1:{port}"
-        end = time.monotonic() + 300
-        while time.monotonic() < end:
-            try:
-                if httpx.get(base + "/healthz", timeout=5).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.2)  # waiting for the server to be up (a state), with a deadline
-        yield base, service_env(url, folder), rec
-        srv.should_exit = True
-        thread.join(timeout=60)
+        env = server.env
+        multical(env, "admin", "create-user", "walker", "--role", "admin", "--password-stdin",
+                 stdin=PASSWORD + "\n")  # fmt: skip
+        token = multical(env, "admin", "create-token", "--user", "walker").split()[-1]
+        with httpx.Client(
+            base_url=server.url, headers={"Authorization": f"Bearer {token}"}, timeout=120
+        ) as op:
+            yield {"server": server, "op": op}
     finally:
-        threading.setprofile(None)
-        endpoints._THREADS.shutdown(wait=False)
-        endpoints._THREADS = pool
+        server.stop()
 
 
-def test_the_walk_from_propose_to_active_is_the_documented_one(
-    server: tuple[str, dict[str, str], Recorder],
-) -> None:
-    base, env, rec = server
-    multical(env, "admin", "create-user", "walker", "--role", "admin", "--password-stdin",
-             stdin=PASSWORD + "\n")  # fmt: skip
-    token = multical(env, "admin", "create-token", "--user", "walker").split()[-1]
+def _provision(op: httpx.Client, config: CellConfig) -> tuple[dict[str, Any], str]:
+    cell = _ok(op.post("/api/v1/cells", json={"name": "walk"}))
+    robot = _ok(op.post("/api/v1/robots", json={"cell_id": cell["id"], "name": "tx90"}))
+    _ok(op.post("/api/v1/rods", json={"cell_id": cell["id"], "l1_mm": 125, "l2_mm": 500,
+                                      "gamma_deg": 90}))  # fmt: skip
+    T = np.asarray(config.T_base_W)
+    _ok(op.post("/api/v1/fixtures", json={
+        "cell_id": cell["id"], "positions_mm": FIXTURE_W_MM.tolist(), "home_position": 1,
+        "base_origin_mm": (T[:3, 3] + [2.0, -1.5, 1.0]).tolist(),
+        "base_yaw_deg": float(np.rad2deg(np.arctan2(T[1, 0], T[0, 0]))) + 0.3,
+    }))  # fmt: skip
+    gw = _ok(op.post(f"/api/v1/cells/{cell['id']}/gateway-tokens", json={"name": "gw"}))
+    return robot, str(gw["token"])
+
+
+def _walk(op: httpx.Client, rid: int) -> tuple[dict[str, Any], list[str], list[int]]:
+    """Mount where asked until the recalibration awaits approval: its last answer, the
+    states seen (each once per stretch) and the positions mounted."""
+    seen: list[str] = []
+    mounted: list[int] = []
+    end = time.monotonic() + DEADLINE_S
+    while time.monotonic() < end:
+        r = _ok(op.get(f"/api/v1/recalibrations/{rid}"))
+        if not seen or seen[-1] != r["state"]:
+            seen.append(r["state"])
+        if r["state"] == "awaiting_mount":
+            mounted.append(r["current_position"])
+            _ok(op.post(f"/api/v1/recalibrations/{rid}/confirm-mount",
+                        json={"position": r["current_position"]}))  # fmt: skip
+        elif r["state"] == "awaiting_approval":
+            return r, seen, mounted
+        assert r["state"] not in ("failed", "cancelled", "rejected", "active"), r
+        time.sleep(0.2)  # a poll period; the loop waits on the state
+    raise AssertionError(f"recalibration {rid} did not reach awaiting_approval: {r}")
+
+
+def test_the_walk_from_propose_to_active_parameters(live: dict[str, Any]) -> None:
+    op: httpx.Client = live["op"]
     config = CellConfig(seed=5, time_scale=1e6, fixture_W_mm=FIXTURE_W_MM.copy())
-    with httpx.Client(base_url=base, headers={"Authorization": f"Bearer {token}"},
-                      timeout=120) as op:  # fmt: skip
-        cell = _ok(op.post("/api/v1/cells", json={"name": "walk"}))
-        robot = _ok(op.post("/api/v1/robots", json={"cell_id": cell["id"], "name": "tx90"}))
-        _ok(op.post("/api/v1/rods", json={"cell_id": cell["id"], "l1_mm": 125, "l2_mm": 500,
-                                          "gamma_deg": 90}))  # fmt: skip
-        T = np.asarray(config.T_base_W)
-        _ok(op.post("/api/v1/fixtures", json={
-            "cell_id": cell["id"], "positions_mm": FIXTURE_W_MM.tolist(), "home_position": 1,
-            "base_origin_mm": (T[:3, 3] + [2.0, -1.5, 1.0]).tolist(),
-            "base_yaw_deg": float(np.rad2deg(np.arctan2(T[1, 0], T[0, 0]))) + 0.3,
-        }))  # fmt: skip
-        gw = _ok(op.post(f"/api/v1/cells/{cell['id']}/gateway-tokens", json={"name": "gw"}))
-        vc = VirtualCell(config, GatewayClient(base, gw["token"]))
-        stop = threading.Event()
+    robot, token = _provision(op, config)
+    assert robot["active_parameter_version_id"] is None  # nominal until the walk's end
+    gateway = Gateway(VirtualCell(config, GatewayClient(live["server"].url, token)))
+    gateway.start()
+    try:
+        proposed = _ok(
+            op.post(
+                "/api/v1/recalibrations", json={"robot_id": robot["id"], "n_configurations": 10}
+            )
+        )
+        rid = proposed["id"]
+        r, seen, mounted = _walk(op, rid)
+        approved = _ok(op.post(f"/api/v1/recalibrations/{rid}/approve"))
+    finally:
+        gateway.stop.set()
+        gateway.join(timeout=60)
+    assert gateway.error is None, gateway.error
 
-        def gateway() -> None:
-            client = vc.client
-            assert client is not None
-            while not stop.is_set():
-                job = client.next_job()
-                if job is None:
-                    stop.wait(0.3)  # the gateway's poll period
-                else:
-                    vc.run_job(job)
-
-        rec.on = True  # from the proposal ...
-        body = {"robot_id": robot["id"], "n_configurations": 10}
-        rid = _ok(op.post("/api/v1/recalibrations", json=body))["id"]
-        t = threading.Thread(target=gateway, daemon=True)
-        t.start()
-        try:
-            end = time.monotonic() + DEADLINE_S
-            while time.monotonic() < end:
-                r = _ok(op.get(f"/api/v1/recalibrations/{rid}"))
-                if r["state"] == "awaiting_mount":
-                    _ok(op.post(f"/api/v1/recalibrations/{rid}/confirm-mount",
-                                json={"position": r["current_position"]}))  # fmt: skip
-                elif r["state"] == "awaiting_approval":
-                    break
-                assert r["state"] not in ("failed", "cancelled", "rejected"), r
-                time.sleep(0.2)  # a poll period; the loop waits on the state
-            assert r["state"] == "awaiting_approval", r
-            assert _ok(op.post(f"/api/v1/recalibrations/{rid}/approve"))["state"] == "active"
-        finally:
-            rec.on = False  # ... to the active parameters
-            stop.set()
-            t.join(timeout=60)
-    ran = set(rec.calls)
-    kernel = {f for f in ran if KERNEL.match(f)}
-    plumbing = {f for f in ran if PLUMBING.match(f)} - kernel
-    domain = ran - kernel - plumbing
-    documented = _doc_walk()
-    for f in sorted(domain):
-        print("walk:", f, sorted(rec.calls[f]), file=sys.stderr)
-    print("kernel:", sorted(kernel), "plumbing:", sorted(plumbing), file=sys.stderr)
-    assert domain == set(documented), {
-        "ran, not documented": sorted(domain - set(documented)),
-        "documented, not run": sorted(set(documented) - domain),
-    }
-    assert len(documented) == len(set(documented)) == 15  # the count the doc states
+    # the states in the walk's order (a poll may miss a short one, never reorder them)
+    assert seen[0] in ("planning", "awaiting_mount") and "awaiting_mount" in seen, seen
+    assert all(ORDER.index(a) <= ORDER.index(b) or b == "awaiting_mount"
+               for a, b in itertools.pairwise(seen)), seen  # fmt: skip
+    assert approved["state"] == "active"
+    # every position mounted once, in the planned order, and measured by the gateway
+    assert mounted == r["position_order"] and r["step"] == len(mounted), (mounted, r)
+    jobs = [j for j in _all(op, "/api/v1/jobs", cell_id=robot["cell_id"])
+            if j["recalibration_id"] == rid]  # fmt: skip
+    measuring = [j for j in jobs if j["kind"] == "calibration"]
+    assert sorted(j["position"] for j in measuring) == sorted(mounted), jobs
+    assert all(j["session_id"] == r["session_id"] for j in measuring), jobs
+    assert [j["kind"] for j in jobs if j not in measuring] == ["check"], jobs  # the validation
+    assert all(j["state"] == "completed" for j in jobs), [(j["id"], j["state"]) for j in jobs]
+    assert {j["id"] for j in jobs} <= set(gateway.jobs)  # each handed out by next-job
+    # the session holds every reading the plan expected, from the gateway's jobs
+    progress = r["progress"]
+    assert progress["positions_done"] == progress["positions_total"] == len(mounted)
+    assert progress["readings"] == progress["readings_expected"] > 0, progress
+    readings = _all(op, f"/api/v1/sessions/{r['session_id']}/readings")
+    assert len(readings) >= progress["readings_expected"]
+    assert {x["position"] for x in readings} == set(mounted)
+    # the solve gave a candidate, validated against the robot's warning level
+    assert r["candidate_version_id"] is not None and r["verdict"] is not None, r
+    assert r["validation"], r
+    # the approval made it the robot's active parameters
+    version = _ok(op.get(f"/api/v1/parameter-versions/{r['candidate_version_id']}"))
+    assert version["status"] == "active" and version["approved_by_id"] is not None, version
+    assert version["session_id"] == r["session_id"]
+    after = _ok(op.get(f"/api/v1/robots/{robot['id']}"))
+    assert after["active_parameter_version_id"] == version["id"]
+    diff = _ok(op.get(f"/api/v1/parameter-versions/{version['id']}/diff"))
+    assert diff["max_abs_length_mm"] > 0 or diff["max_abs_angle_deg"] > 0, diff  # identified
