@@ -63,12 +63,14 @@ def update_cell(
 
 
 @router.delete("/cells/{cell_id}", tags=["cells"], status_code=status.HTTP_204_NO_CONTENT)
-def delete_cell(cell_id: Id, db: SessionDep, user: CurrentAdmin) -> None:
-    """Admins: deletes the cell with everything recorded for it (audited)."""
+def delete_cell(cell_id: Id, db: SessionDep, user: CurrentAdmin, request: Request) -> None:
+    """Admins: deletes the cell with everything recorded for it, its gateway tokens too
+    (audited)."""
     cell = service.get_cell(db, cell_id)
     robot_ids = list(db.scalars(select(Robot.id).where(Robot.cell_id == cell_id)))
     audit.record(db, user, "cell.delete", "cell", cell.id, name=cell.name, robot_ids=robot_ids)
     db.delete(cell)
+    reactions.cell_deleted(db, request.app.state.gateway_principals)
 
 
 @router.get("/robot-models", tags=["robots"], response_model=Page[schemas.RobotModelOut])
