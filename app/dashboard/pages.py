@@ -25,6 +25,7 @@ from app.dashboard.render import templates
 from app.deps import SessionDep
 from app.models import MeasurementSession, Recalibration, Robot, User
 from app.monitoring.service import trend
+from app.recalibration import rollback
 from app.recalibration import service as recalibration
 
 router = APIRouter()
@@ -145,8 +146,8 @@ def job_page(request: Request, recalibration_id: int, db: SessionDep, user: Page
     if rec is None:
         return _not_found(request, user, f"recalibration job {recalibration_id}")
     out = recalibration.describe(db, rec)  # the same words and verdict as the API
-    validation = rec.validation or None
-    errors_after = list((validation or {}).get("errors_after_mm") or [])
+    errors_after = out.verdict.errors_after_mm if out.verdict else []
+    candidate = rec.candidate_version
     return _render(
         request,
         "job.html",
@@ -155,7 +156,8 @@ def job_page(request: Request, recalibration_id: int, db: SessionDep, user: Page
         out=out,
         is_admin=user.role == "admin",
         robot=db.get(Robot, rec.robot_id),
-        validation=validation,
+        rb=rollback.preview(db, candidate) if rec.kind == "rollback" and candidate else None,
+        now=clock.now(),
         histogram=svg.histogram(errors_after),
     )
 

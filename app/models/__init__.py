@@ -14,7 +14,15 @@ from app.models.monitoring import (
     Notification,
     Schedule,
 )
-from app.models.robots import Cell, Fixture, ParameterVersion, Robot, RobotModel, Rod
+from app.models.robots import (
+    Cell,
+    Fixture,
+    ParameterVersion,
+    RecordedVerdict,
+    Robot,
+    RobotModel,
+    Rod,
+)
 
 __all__ = [
     "ROLES",
@@ -38,6 +46,7 @@ __all__ = [
     "ParameterVersion",
     "Reading",
     "Recalibration",
+    "RecordedVerdict",
     "Robot",
     "RobotModel",
     "Rod",

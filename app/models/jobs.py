@@ -16,7 +16,7 @@ from sqlalchemy.orm import Mapped, mapped_column, relationship
 
 from app.models.auth import User
 from app.models.base import Base, str_enum, utcnow
-from app.models.robots import Robot
+from app.models.robots import ParameterVersion, Robot
 
 
 class JobKind(StrEnum):
@@ -114,13 +114,16 @@ class Recalibration(Base):
     planning -> for each position in ``position_order``: awaiting_mount -> measuring ->
     solving -> validating -> awaiting_approval -> active (-> superseded once a later version
     is activated); or rejected / failed / cancelled at any point with ``reason``. ``step``
-    counts the positions done."""
+    counts the positions done. ``kind`` ``rollback``: a superseded version measured again at
+    the home position before it becomes active again (validating -> awaiting_approval ->
+    active; app/recalibration/rollback.py)."""
 
     __tablename__ = "recalibrations"
     __table_args__ = (
         CheckConstraint(
             "state IN (" + ", ".join(f"'{s}'" for s in RECALIBRATION_STATES) + ")", name="state"
         ),
+        CheckConstraint("kind IN ('recalibration', 'rollback')", name="kind"),
         Index("ix_recalibrations_robot_id_state", "robot_id", "state"),
     )
 
@@ -129,6 +132,11 @@ class Recalibration(Base):
     robot_id: Mapped[int] = mapped_column(ForeignKey("robots.id", ondelete="CASCADE"))
     state: Mapped[RecalibrationState] = mapped_column(
         str_enum(RecalibrationState, 32), default=RecalibrationState.PLANNING
+    )
+    # recalibration: the five-position workflow; rollback: a superseded version's fresh
+    # validation check (no positions) before it becomes active again
+    kind: Mapped[str] = mapped_column(
+        String(16), default="recalibration", server_default="recalibration"
     )
     n_configurations: Mapped[int]
     plan: Mapped[dict[str, Any] | None]  # multical.plan/1
@@ -158,6 +166,12 @@ class Recalibration(Base):
     # read paths (viewonly); the list loads them with its page (recalibration.repository)
     robot: Mapped[Robot] = relationship(viewonly=True)
     decided_by: Mapped[User | None] = relationship(foreign_keys=[decided_by_id], viewonly=True)
+    candidate_version: Mapped[ParameterVersion | None] = relationship(
+        foreign_keys=[candidate_version_id], viewonly=True
+    )
+    previous_version: Mapped[ParameterVersion | None] = relationship(
+        foreign_keys=[previous_version_id], viewonly=True
+    )
 
 
 class JobTarget(Base):

@@ -188,3 +188,49 @@ class ParameterVersion(Base):
     approved_by_id: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"))
     approved_at: Mapped[dt.datetime | None]
     activated_at: Mapped[dt.datetime | None]
+    # who made it active the last time (a rollback's operator, not the first approver)
+    activated_by_id: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"))
+
+
+VERDICT_BASES = ("validation", "identification residuals")
+
+
+class RecordedVerdict(Base):
+    """A parameter version judged by the approval gate (app/robots/gate.py), frozen: the
+    levels it was judged against (mm), the numbers it was judged on, when, and an admin's
+    override of a failure. Written once, by a validation (a recalibration's or a rollback's)
+    or, for a version judged by its identification residuals, at its activation; the gate,
+    the job page, the API and the export read it, never the robot's current levels.
+    ``passed`` and the levels are NULL for a validation recorded before verdicts were
+    (``levels not recorded``: it is approved only after a new validation)."""
+
+    __tablename__ = "verdicts"
+    __table_args__ = (
+        CheckConstraint("basis IN ('validation', 'identification residuals')", name="basis"),
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    robot_id: Mapped[int] = mapped_column(ForeignKey("robots.id", ondelete="CASCADE"), index=True)
+    version_id: Mapped[int] = mapped_column(
+        ForeignKey("parameter_versions.id", ondelete="CASCADE"), index=True
+    )
+    recalibration_id: Mapped[int | None] = mapped_column(
+        ForeignKey("recalibrations.id", ondelete="CASCADE"), index=True
+    )
+    job_id: Mapped[int | None]  # the validation check (no FK: jobs refer to recalibrations)
+    basis: Mapped[str] = mapped_column(String(32))
+    passed: Mapped[bool | None]
+    warning_mm: Mapped[float | None]
+    alarm_mm: Mapped[float | None]
+    after_rms_mm: Mapped[float | None]
+    after_max_mm: Mapped[float | None]
+    before_rms_mm: Mapped[float | None]
+    before_max_mm: Mapped[float | None]
+    # errors_after_mm, errors_before_mm (per target), targets_deg, reasons
+    detail: Mapped[dict[str, Any]] = mapped_column(default=dict)
+    judged_at: Mapped[dt.datetime | None] = mapped_column(default=utcnow)
+    overridden_by_id: Mapped[int | None] = mapped_column(
+        ForeignKey("users.id", ondelete="SET NULL")
+    )
+    overridden_at: Mapped[dt.datetime | None]
+    override_reason: Mapped[str | None] = mapped_column(String(1000))

@@ -381,8 +381,9 @@ def _stats(prefix: str, errors: Array | None) -> dict[str, Any]:
 
 def validate(db: Session, recal_id: int) -> None:
     """The candidate's and the previous version's absolute TCP error at the validation
-    targets, judged by the approval gate; then ``awaiting_approval`` (pass or fail: the
-    operator decides, the gate holds the approval)."""
+    targets, judged by the approval gate against the robot's levels now and recorded (the
+    frozen verdict); then ``awaiting_approval`` (pass or fail: the operator decides, the
+    gate holds the approval)."""
     recal = repository.find(db, recal_id)
     if recal is None or recal.state != S.VALIDATING or recal.validation is None:
         return
@@ -399,6 +400,10 @@ def validate(db: Session, recal_id: int) -> None:
     v = dict(recal.validation)
     v.update(_stats("after", model_errors_mm(new, home, q, d)))
     v.update(_stats("before", model_errors_mm(old, home, q, d) if old is not None else None))
-    verdict = gate.judge_validation(robot, v)
+    verdict = gate.judge_validation(gate.Levels.of(robot), v)
     v.update(warning_mm=verdict.warning_mm, alarm_mm=verdict.alarm_mm, passed=verdict.passed)
-    repository.compare_and_set(db, recal, S.VALIDATING, state=S.AWAITING_APPROVAL, validation=v)
+    recal_id, targets = recal.id, v.get("targets_deg")
+    if repository.compare_and_set(
+        db, recal, S.VALIDATING, state=S.AWAITING_APPROVAL, validation=v
+    ):  # recorded once: a duplicate task's compare-and-set fails
+        gate.record(db, new, verdict, recalibration_id=recal_id, job_id=job.id, targets_deg=targets)

@@ -10,16 +10,17 @@ from app import reactions
 from app.deps import CurrentOperator, CurrentViewer, PageDep, QueueDep, SessionDep
 from app.models.jobs import RecalibrationState
 from app.pagination import Page, paginate
-from app.recalibration import repository, service
+from app.recalibration import repository, rollback, service
 from app.recalibration.schemas import (
     ApproveIn,
     MountIn,
     ReasonIn,
     RecalibrationCreate,
     RecalibrationOut,
+    RollbackOut,
 )
 from app.robots import gate
-from app.robots.service import get_robot
+from app.robots.service import get_robot, get_version
 from app.schemas import Id
 
 router = APIRouter(prefix="/api/v1", tags=["recalibrations"])
@@ -54,8 +55,10 @@ def list_recalibrations(
     state: Annotated[RecalibrationState | None, Query()] = None,
 ) -> dict[str, Any]:
     out = paginate(db, repository.listing(robot_id, state), page.limit, page.offset)
-    readings = repository.calibration_readings_of(db, [r.id for r in out["items"]])
-    out["items"] = [service.describe(db, r, readings[r.id]) for r in out["items"]]
+    ids = [r.id for r in out["items"]]
+    readings = repository.calibration_readings_of(db, ids)
+    verdicts = gate.of_recalibrations(db, ids)
+    out["items"] = [service.describe(db, r, readings[r.id], verdicts[r.id]) for r in out["items"]]
     return out
 
 
@@ -78,13 +81,25 @@ def confirm_mount(
 def approve(
     recalibration_id: Id, db: SessionDep, user: CurrentOperator, body: ApproveIn | None = None
 ) -> RecalibrationOut:
-    """Activate the new parameters through the approval gate (``verdict``): a candidate that
-    failed its validation is refused (409) unless an admin sends ``override: true`` with a
-    ``reason`` (audited). The validation readings become the check baseline."""
+    """Activate the new parameters through the approval gate (``verdict``, the recorded one):
+    a candidate that failed its validation is refused (409) unless an admin sends
+    ``override: true`` with a ``reason`` (audited, and shown with the verdict for good); one
+    judged on other levels than the robot's now needs ``revalidate`` first (409). The
+    validation readings become the check baseline."""
     override = gate.Override(body.reason or "") if body is not None and body.override else None
     recal = reactions.approve_recalibration(
         db, repository.get(db, recalibration_id), user, override
     )
+    return service.describe(db, recal)
+
+
+@router.post("/recalibrations/{recalibration_id}/revalidate", response_model=RecalibrationOut)
+def revalidate(recalibration_id: Id, db: SessionDep, user: CurrentOperator) -> RecalibrationOut:
+    """Validate the candidate again (the device at home): a new validation check, judged
+    against the robot's levels then; the earlier verdicts stay as recorded. Approving after
+    a level change needs it."""
+    recal = repository.get(db, recalibration_id)
+    service.revalidate(db, recal, user)
     return service.describe(db, recal)
 
 
@@ -102,3 +117,30 @@ def cancel(
 ) -> RecalibrationOut:
     recal = service.cancel(db, repository.get(db, recalibration_id), user, body.reason)
     return service.describe(db, recal)
+
+
+@router.get(
+    "/parameter-versions/{version_id}/rollback",
+    response_model=RollbackOut,
+    tags=["parameter versions"],
+)
+def rollback_preview(version_id: Id, db: SessionDep, user: CurrentViewer) -> RollbackOut:
+    """What rolling back to this version returns to: the age of its validation and the
+    robot's drift since (mm), and whether a fresh check is needed (a superseded version:
+    always)."""
+    return rollback.preview(db, get_version(db, version_id))
+
+
+@router.post(
+    "/parameter-versions/{version_id}/rollback",
+    response_model=RecalibrationOut,
+    status_code=201,
+    tags=["parameter versions"],
+)
+def start_rollback(version_id: Id, db: SessionDep, user: CurrentOperator) -> RecalibrationOut:
+    """Roll back to a superseded version as an activation like any other: the robot first
+    runs its check targets at the home position (a validation check; the device must be
+    there), the approval gate judges it (recorded), then an operator approves it on the job
+    (``POST /recalibrations/{id}/approve``). The job's ``decided_by`` and the version's
+    ``activated_by_id`` name who rolled back."""
+    return service.describe(db, rollback.start(db, get_version(db, version_id), user))

@@ -10,7 +10,16 @@ from sqlalchemy.engine import CursorResult
 from sqlalchemy.orm import Session, joinedload
 
 from app.errors import not_found
-from app.models import Job, Reading, Recalibration, User, utcnow
+from app.models import (
+    CheckResult,
+    CheckSet,
+    Job,
+    ParameterVersion,
+    Reading,
+    Recalibration,
+    User,
+    utcnow,
+)
 from app.models.jobs import (
     GATEWAY_STATES,
     RECALIBRATION_FINAL,
@@ -40,10 +49,16 @@ def open_for_robot(db: Session, robot_id: int) -> Recalibration | None:
 
 
 def listing(robot_id: int | None, state: RecalibrationState | None) -> Select[Any]:
-    # describe() reads the robot (its verdict) and who decided: loaded with the page
+    # describe() reads the robot (its levels), who decided and the versions' numbers: loaded
+    # with the page (the verdicts in one more statement: app.robots.gate.of_recalibrations)
     stmt = (
         select(Recalibration)
-        .options(joinedload(Recalibration.robot), joinedload(Recalibration.decided_by))
+        .options(
+            joinedload(Recalibration.robot),
+            joinedload(Recalibration.decided_by),
+            joinedload(Recalibration.candidate_version),
+            joinedload(Recalibration.previous_version),
+        )
         .order_by(Recalibration.id.desc())
     )
     if robot_id is not None:
@@ -170,3 +185,43 @@ def calibration_reading_times(
         if at is not None and job_id is not None:
             out.setdefault(int(job_id), []).append(at)
     return list(out.values())
+
+
+def checks_since(
+    db: Session, robot_id: int, since: dt.datetime | None
+) -> list[tuple[int, float, dt.datetime]]:
+    """The robot's evaluated checks measured after ``since`` (all when None), oldest first:
+    (the number of the version whose check set they ran, robot drift mm, measured_at)."""
+    stmt = (
+        select(ParameterVersion.version, CheckResult.robot_drift_mm, CheckResult.measured_at)
+        .join(CheckSet, CheckSet.id == CheckResult.check_set_id)
+        .join(ParameterVersion, ParameterVersion.id == CheckSet.parameter_version_id)
+        .where(
+            CheckResult.robot_id == robot_id,
+            CheckResult.is_baseline.is_(False),
+            CheckResult.robot_drift_mm.is_not(None),
+        )
+        .order_by(CheckResult.measured_at, CheckResult.id)
+    )
+    if since is not None:
+        stmt = stmt.where(CheckResult.measured_at > since)
+    return [(int(v), float(d or 0.0), at) for v, d, at in db.execute(stmt)]
+
+
+def latest_check_set(db: Session, version_id: int) -> CheckSet | None:
+    return db.scalar(
+        select(CheckSet)
+        .where(CheckSet.parameter_version_id == version_id)
+        .order_by(CheckSet.id.desc())
+        .limit(1)
+    )
+
+
+def open_rollback(db: Session, version_id: int) -> Recalibration | None:
+    return db.scalar(
+        select(Recalibration).where(
+            Recalibration.kind == "rollback",
+            Recalibration.candidate_version_id == version_id,
+            Recalibration.state.not_in(RECALIBRATION_FINAL),
+        )
+    )

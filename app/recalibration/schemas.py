@@ -101,6 +101,10 @@ class LearnedTimeOut(ORM):
 
 class RecalibrationOut(ORM):
     id: int
+    kind: Literal["recalibration", "rollback"] = Field(
+        description="recalibration: the five positions; rollback: a superseded version's "
+        "fresh validation check before it is active again"
+    )
     cell_id: int
     robot_id: int
     state: RecalibrationState
@@ -110,12 +114,31 @@ class RecalibrationOut(ORM):
     current_position: int | None
     next_action: str
     busy: bool = Field(description="the service is working (planning, solving, validating)")
+    busy_since: dt.datetime | None = Field(
+        description="while busy: when the current step began (the plant's clock)"
+    )
     progress: RecalibrationProgress
     session_id: int | None
     candidate_version_id: int | None
+    candidate_version: int | None = Field(description="the candidate's number (v5) at its robot")
     previous_version_id: int | None
+    previous_version: int | None = Field(description="the replaced version's number")
     validation: dict[str, Any] | None
-    verdict: VerdictOut | None = Field(description="once the candidate is validated")
+    verdict: VerdictOut | None = Field(
+        description="the current validation's recorded verdict (frozen: the levels and numbers "
+        "it was judged on), once it ran"
+    )
+    verdicts: list[VerdictOut] = Field(
+        description="every recorded verdict of this recalibration, oldest first (a new "
+        "validation adds one; none is changed)"
+    )
+    ever_failed: bool = Field(description="a recorded verdict of it failed (even if approved)")
+    levels_changed: str | None = Field(
+        description="why the robot's levels now differ from the verdict's: approving needs "
+        "a new validation (POST .../revalidate)"
+    )
+    warning_level_mm: float = Field(description="the robot's warning level now")
+    alarm_level_mm: float = Field(description="the robot's alarm level now")
     estimated_cell_time_min: float | None
     learned_time: LearnedTimeOut | None = Field(
         description="the cell's measured time per configuration (after its first calibration)"
@@ -130,3 +153,42 @@ class RecalibrationOut(ORM):
     created_at: dt.datetime
     updated_at: dt.datetime
     finished_at: dt.datetime | None
+
+
+class DriftPeriodOut(ORM):
+    """The robot's checks while one version was active (drift against that version's
+    baseline)."""
+
+    version: int = Field(description="the version active then (its number at the robot)")
+    checks: int
+    first_at: dt.datetime
+    last_at: dt.datetime
+    last_drift_mm: float = Field(description="the last check's robot drift, mm")
+    max_drift_mm: float = Field(description="the largest robot drift of the period, mm")
+
+
+class RollbackOut(ORM):
+    """What a rollback to a version returns to: how old its validation is and how far the
+    robot drifted since (the checks' robot drift, each against the baseline of the version
+    active then), and whether it may be activated without a fresh check (never: a rollback
+    is validated again at the home position, or an admin overrides with a reason)."""
+
+    version_id: int
+    version: int = Field(description="the version's number at its robot (v1)")
+    status: str
+    active_version: int | None = Field(description="the number of the version active now")
+    validated_at: dt.datetime | None = Field(
+        description="when its latest verdict was judged (else approved; None: unknown)"
+    )
+    validated_how: str = Field(description="what validated_at is")
+    age_s: float | None = Field(description="the plant's time since validated_at, s")
+    age: str = Field(description="age_s in words (hours, days)")
+    checks_since: int
+    drift_periods: list[DriftPeriodOut]
+    drift_since_mm: float | None = Field(
+        description="up to this far from the state it was validated in: the sum of each "
+        "period's last robot drift, mm (None: no check since)"
+    )
+    summary: str
+    needs_check: bool = Field(description="a fresh check is required before activation")
+    open_rollback_id: int | None = Field(description="a rollback job already under way")

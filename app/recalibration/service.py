@@ -308,7 +308,9 @@ def reject(db: Session, recal: Recalibration, actor: User, reason: str) -> Recal
     if recal.state != S.AWAITING_APPROVAL:
         raise ProblemError(409, f"the recalibration is {recal.state}", field="path")
     if recal.candidate_version_id:
-        robots.reject(db, robots.get_version(db, recal.candidate_version_id), actor)
+        version = robots.get_version(db, recal.candidate_version_id)
+        if version.status == "candidate":  # a rollback's version stays superseded
+            robots.reject(db, version, actor)
     if not repository.compare_and_set(
         db,
         recal,
@@ -333,8 +335,14 @@ def approve(
         raise ProblemError(409, f"the recalibration is {recal.state}", field="path")
     assert recal.candidate_version_id is not None and recal.validation is not None
     version = robots.get_version(db, recal.candidate_version_id)
-    verdict = gate.verdict(db, version)
-    robots.activate(db, version, actor, override)
+    verdict = gate.verdict(db, version)  # the recorded one: its latest validation's
+    robots.activate(
+        db,
+        version,
+        actor,
+        override,
+        revalidate=f"validating again (POST /api/v1/recalibrations/{recal.id}/revalidate)",
+    )
     cs = db.get(CheckSet, recal.validation["check_set_id"])
     job = db.get(Job, recal.validation["job_id"])
     assert cs is not None and job is not None
@@ -365,6 +373,52 @@ def approve(
     return version
 
 
+def revalidate(db: Session, recal: Recalibration, actor: User) -> Job:
+    """Measure the candidate again at the validation targets (the device at home): a new
+    validation check, judged against the levels then (the earlier verdicts stay recorded).
+    What approving under changed levels needs; also after a disturbed validation."""
+    if recal.state != S.AWAITING_APPROVAL:
+        raise ProblemError(
+            409,
+            f"the recalibration is {recal.state}; only one awaiting approval is validated again",
+            field="path",
+        )
+    assert recal.validation is not None
+    cs = db.get(CheckSet, recal.validation["check_set_id"])
+    assert cs is not None
+    robot = robots.get_robot(db, recal.robot_id)
+    job = monitoring.make_check_job(
+        db,
+        robots.get_cell(db, recal.cell_id),
+        robot,
+        cs,
+        JobPurpose.VALIDATION,
+        recalibration_id=recal.id,
+        created_by_id=actor.id,
+    )
+    kept = ("check_set_id", "targets_deg", "o3_mm", "residual_rms_mm", "n_readings")
+    validation = {k: recal.validation[k] for k in kept if k in recal.validation}
+    if not repository.compare_and_set(
+        db,
+        recal,
+        S.AWAITING_APPROVAL,
+        state=S.VALIDATING,
+        validation={**validation, "job_id": job.id},
+    ):
+        raise _conflict()
+    audit.record(
+        db,
+        actor,
+        "recalibration.revalidate",
+        "recalibration",
+        recal.id,
+        job_id=job.id,
+        warning_mm=robot.warning_level_mm,
+        alarm_mm=robot.alarm_level_mm,
+    )
+    return job
+
+
 def supersede_others(db: Session, version: ParameterVersion) -> list[int]:
     """``version`` is the robot's active one now: its other active recalibrations are not."""
     return repository.supersede_active(db, version.robot_id, version.id)
@@ -373,30 +427,69 @@ def supersede_others(db: Session, version: ParameterVersion) -> list[int]:
 # -- what the operator reads ----------------------------------------------------------------
 
 
-def next_action(recal: Recalibration) -> str:
-    """The operator's next step, in plain words (the API's ``next_action`` and the page)."""
+def next_action(
+    recal: Recalibration, verdict: gate.Verdict | None = None, changed: str | None = None
+) -> str:
+    """The operator's next step, in plain words (the API's ``next_action`` and the page).
+    ``verdict``: the current validation's; ``changed``: why the robot's levels are no longer
+    the ones it was judged on (:func:`app.robots.gate.levels_changed`)."""
     s, pos = recal.state, current_position(recal)
+    rollback = recal.kind == "rollback"
     planning = "Planning the measurement configurations; nothing to do yet."
     if s == S.PLANNING and recal.step:
         planning = (
             f"Predicting the accuracy after batch {recal.step} and choosing the next "
             "configurations; nothing to do yet."
         )
+    if s == S.AWAITING_APPROVAL:
+        return _decision(verdict, changed, rollback)
     text = {
         S.PLANNING: planning,
         S.AWAITING_MOUNT: f"Mount the device at position {pos}, then press Continue.",
         S.MEASURING: f"The robot is measuring at position {pos}; keep the cell clear "
         "(the robot must be idle).",
         S.SOLVING: "Identifying the new parameters; nothing to do yet.",
-        S.VALIDATING: "Leave the device at the home position: the robot runs the validation check.",
-        S.AWAITING_APPROVAL: "Review the verdict and the before/after accuracy, then approve "
-        "or reject the new parameters.",
-        S.ACTIVE: "Done: the new parameters are active.",
+        S.VALIDATING: (
+            "Leave the device at the home position: the robot runs the check targets of the "
+            "version to roll back to (its fresh check)."
+            if rollback
+            else "Leave the device at the home position: the robot runs the validation check."
+        ),
+        S.ACTIVE: (
+            "Done: the version rolled back to is active."
+            if rollback
+            else "Done: the new parameters are active."
+        ),
         S.SUPERSEDED: "Done: these parameters were active; a later version replaced them.",
         S.REJECTED: f"Rejected ({recal.reason or 'no reason given'}): the previous "
         "parameters stay active.",
     }.get(s)
     return text or f"Ended ({s}): {recal.reason or 'no reason given'}."
+
+
+def _decision(verdict: gate.Verdict | None, changed: str | None, rollback: bool) -> str:
+    """The next step of a recalibration (or rollback) awaiting approval."""
+    what = "the rollback" if rollback else "the new parameters"
+    if verdict is None:
+        return f"Waiting for the verdict; then approve or reject {what}."
+    if changed is not None:
+        return (
+            f"{changed[0].upper()}{changed[1:]}. A verdict stays as it was judged: validate "
+            f"again to judge {what} against the levels now, or reject "
+            f"{'it' if rollback else 'them'}."
+        )
+    if verdict.passed:
+        return f"Review the verdict and the before/after accuracy, then approve or reject {what}."
+    if rollback:
+        return (
+            "The version FAILED its fresh check: reject the rollback (the active version "
+            "stays), check it again, or an admin may override with a written reason."
+        )
+    return (
+        "The candidate FAILED its validation and cannot be approved: reject it and measure "
+        "again (a new recalibration), validate again (if the validation was disturbed), or "
+        "an admin may override with a written reason."
+    )
 
 
 def positions_progress(recal: Recalibration) -> dict[str, int]:
@@ -421,12 +514,18 @@ def progress(
     )
 
 
-def verdict_of(db: Session, recal: Recalibration) -> gate.Verdict | None:
-    """The candidate's verdict once its validation ran (None before)."""
-    if recal.validation is None or recal.validation.get("after_max_mm") is None:
+def verdicts_of(db: Session, recal: Recalibration) -> list[gate.Verdict]:
+    """The recalibration's recorded verdicts, oldest first."""
+    return gate.of_recalibrations(db, [recal.id])[recal.id]
+
+
+def current_verdict(recal: Recalibration, verdicts: list[gate.Verdict]) -> gate.Verdict | None:
+    """The verdict of its current validation (None while that one has not run): the latest
+    recorded, unless a new validation is under way."""
+    if not verdicts or recal.validation is None:
         return None
-    robot = robots.get_robot(db, recal.robot_id)
-    return gate.judge_validation(robot, recal.validation)
+    last = verdicts[-1]
+    return last if last.job_id is None or last.job_id == recal.validation.get("job_id") else None
 
 
 def adaptive_of(recal: Recalibration) -> AdaptiveOut | None:
@@ -468,11 +567,22 @@ def adaptive_of(recal: Recalibration) -> AdaptiveOut | None:
     )
 
 
-def describe(db: Session, recal: Recalibration, readings: int | None = None) -> RecalibrationOut:
-    """The recalibration as the API and the job page show it."""
-    v = verdict_of(db, recal)
+def describe(
+    db: Session,
+    recal: Recalibration,
+    readings: int | None = None,
+    verdicts: list[gate.Verdict] | None = None,
+) -> RecalibrationOut:
+    """The recalibration as the API and the job page show it. ``readings`` and ``verdicts``:
+    when the caller has them (a list loads its page's at once)."""
+    history = verdicts_of(db, recal) if verdicts is None else verdicts
+    v = current_verdict(recal, history)
+    robot = recal.robot
+    changed = gate.levels_changed(v, robot) if v is not None else None
+    candidate, previous = recal.candidate_version, recal.previous_version
     return RecalibrationOut(
         id=recal.id,
+        kind="rollback" if recal.kind == "rollback" else "recalibration",
         cell_id=recal.cell_id,
         robot_id=recal.robot_id,
         state=recal.state,
@@ -480,14 +590,22 @@ def describe(db: Session, recal: Recalibration, readings: int | None = None) -> 
         position_order=list(recal.position_order),
         step=recal.step,
         current_position=current_position(recal),
-        next_action=next_action(recal),
+        next_action=next_action(recal, v, changed),
         busy=recal.state in BUSY,
+        busy_since=recal.updated_at if recal.state in BUSY else None,
         progress=progress(db, recal, readings),
         session_id=recal.session_id,
         candidate_version_id=recal.candidate_version_id,
+        candidate_version=candidate.version if candidate is not None else None,
         previous_version_id=recal.previous_version_id,
+        previous_version=previous.version if previous is not None else None,
         validation=recal.validation,
         verdict=VerdictOut(**v.as_dict()) if v is not None else None,
+        verdicts=[VerdictOut(**x.as_dict()) for x in history],
+        ever_failed=any(x.levels_recorded and not x.passed for x in history),
+        levels_changed=changed,
+        warning_level_mm=robot.warning_level_mm,
+        alarm_level_mm=robot.alarm_level_mm,
         estimated_cell_time_min=(recal.plan or {}).get("estimated_cell_time_min"),
         learned_time=(recal.plan or {}).get("learned_time"),
         policy="adaptive" if is_adaptive(recal) else "fixed",

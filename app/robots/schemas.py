@@ -184,6 +184,9 @@ class ParameterVersionOut(ORM):
     approved_by_id: int | None
     approved_at: dt.datetime | None
     activated_at: dt.datetime | None
+    activated_by_id: int | None = Field(
+        description="who activated it last (a rollback's operator, not the first approver)"
+    )
 
 
 class MdhDiffRow(Strict):
@@ -213,14 +216,17 @@ class ActivateIn(Strict):
 
 class VerdictOut(ORM):
     """The candidate against the robot's lines (app/robots/gate.py): absolute, on the largest
-    error at the validation targets, against the warning level."""
+    error at the validation targets, against the warning level. ``recorded``: the frozen
+    record (the levels and numbers it was judged on); else a preview against the levels now
+    (a version no validation measured, before its activation)."""
 
     passed: bool
+    outcome: Literal["PASSED", "FAILED", "LEVELS NOT RECORDED"]
     basis: str
     summary: str
-    warning_mm: float
-    alarm_mm: float
-    limit_mm: float
+    warning_mm: float | None = Field(description="the warning level it was judged against")
+    alarm_mm: float | None
+    limit_mm: float | None
     after_rms_mm: float | None
     after_max_mm: float | None
     before_rms_mm: float | None
@@ -228,3 +234,15 @@ class VerdictOut(ORM):
     errors_after_mm: list[float]
     errors_before_mm: list[float]
     reasons: list[str]
+    recorded: bool
+    levels_recorded: bool = Field(
+        description="false for a validation stored before verdicts were: its levels are unknown"
+    )
+    verdict_id: int | None
+    version_id: int | None
+    recalibration_id: int | None
+    job_id: int | None = Field(description="the validation check it judged")
+    judged_at: dt.datetime | None = Field(description="when (None: not recorded)")
+    overridden_by: str | None = Field(description="the admin who overrode a failure")
+    overridden_at: dt.datetime | None
+    override_reason: str | None

@@ -334,18 +334,26 @@ def activate(
     override: gate.Override | None = None,
     *,
     field: str = "body",
+    revalidate: str = "a new validation",
 ) -> ParameterVersion:
     """Approve and activate through the approval gate (:mod:`app.robots.gate`): a version
-    that fails it needs an admin's override with a reason. The previous active version
-    becomes superseded. Audited with the verdict's numbers. ``field``: where the gate's
-    errors point (the route's body)."""
+    that fails it, or a rollback without a fresh check, needs an admin's override with a
+    reason; a verdict judged on other levels than the robot's now needs ``revalidate``. The
+    previous active version becomes superseded. A version judged by its residuals has its
+    verdict recorded now. Audited with the verdict's numbers and who activated it (a
+    rollback's operator, not the first approver). ``field``: where the gate's errors point."""
     if version.status == "active":
         return version
     if version.status == "rejected":
         raise ProblemError(409, "a rejected version cannot be activated", field="path.version_id")
+    robot = get_robot(db, version.robot_id, "path.version_id")
     verdict = gate.verdict(db, version)
-    gate.require(verdict, actor, override, field)
     previous = active_version(db, version.robot_id)
+    stale = gate.stale_for_rollback(verdict, version, previous)
+    gate.require(verdict, robot, actor, override, field, stale=stale, revalidate=revalidate)
+    if not verdict.recorded:  # judged by its residuals, against the levels now: recorded
+        verdict = gate.read(gate.record(db, version, verdict), {})
+    rollback = version.status == "superseded"
     now = utcnow()
     if previous is not None:
         previous.status = "superseded"
@@ -353,7 +361,9 @@ def activate(
     if version.approved_at is None:
         version.approved_at, version.approved_by_id = now, actor.id
         audit.record(db, actor, "parameter_version.approve", "parameter_version", version.id)
-    if override is not None and not verdict.passed:
+    if override is not None and (not verdict.passed or stale):
+        if not verdict.passed:
+            gate.override(db, verdict, actor, override.reason)
         audit.record(
             db,
             actor,
@@ -364,8 +374,9 @@ def activate(
             verdict=verdict.summary,
             after_max_mm=verdict.after_max_mm,
             limit_mm=verdict.limit_mm,
+            without_fresh_check=stale,
         )
-    version.status, version.activated_at = "active", now
+    version.status, version.activated_at, version.activated_by_id = "active", now, actor.id
     audit.record(
         db,
         actor,
@@ -373,9 +384,11 @@ def activate(
         "parameter_version",
         version.id,
         robot_id=version.robot_id,
+        rollback=rollback,
         previous_id=previous.id if previous else None,
         passed=verdict.passed,
         verdict=verdict.summary,
+        verdict_id=verdict.verdict_id,
     )
     return version
 

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import verdicthelp
 from appdbs import BACKENDS, drop_database, new_database
 from apphelp import assert_problem
 from appworld import World
@@ -27,80 +28,25 @@ from sqlalchemy.orm import Session
 from app.db import make_engine
 from app.migrate import downgrade, upgrade
 from app.models import Alarm, AuditEntry, Cell, MonitorState, ParameterVersion, Recalibration
-from app.models.jobs import JobPurpose, RecalibrationState
+from app.models.jobs import RecalibrationState
 from app.models.monitoring import AlarmKind, AlarmLevel, Level
 from app.monitoring import service as monitoring
-from app.recalibration import compute
 from app.recalibration import service as recalibration
 from app.robots import service as robots
-from app.robots.schemas import ParameterVersionCreate, RobotCreate
-from app.sessions.service import new_gateway_session
-from multical.identify.calibrate import calibrate
+from app.robots.schemas import RobotCreate
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "data" / "examples" / "tx90-session.json"
-OFF_MM = 1.5  # the device's offset in a failing validation (warning level: 0.3 mm)
+OFF_MM = verdicthelp.OFF_MM
 
 
 @pytest.fixture(scope="module")
-def example() -> tuple[dict[str, Any], dict[str, Any]]:
-    session = json.loads(EXAMPLE.read_text())
-    return session, calibrate(session).to_dict()
+def example() -> verdicthelp.Example:
+    return verdicthelp.load_example()
 
 
 def _at_validation(
     db: Session, client: TestClient, world: World, example: Any, off_mm: float
 ) -> Recalibration:
-    """A recalibration of robot A whose validation check ran through the gateway."""
-    session, result = example
-    robot, cell = world.robots["A"], world.cells["A"]
-    home = [m for m in session["measurements"] if m["position"] == 1]
-    ms = new_gateway_session(db, cell, "calibration", None)
-    recal = Recalibration(
-        cell_id=cell.id,
-        robot_id=robot.id,
-        state=RecalibrationState.VALIDATING,
-        n_configurations=len(session["measurements"]),
-        position_order=[2, 3, 4, 5, 1],
-        step=5,
-        session_id=ms.id,
-        previous_version_id=(v.id if (v := robots.active_version(db, robot.id)) else None),
-    )
-    db.add(recal)
-    db.flush()
-    version = robots.create_parameter_version(
-        db, robot, ParameterVersionCreate(result=result, note="candidate"), None
-    )
-    cs = monitoring.new_check_set(
-        db, robot, version, current=False, targets_deg=[m["joints_deg"] for m in home]
-    )
-    job = monitoring.make_check_job(
-        db, cell, robot, cs, JobPurpose.VALIDATION, recalibration_id=recal.id
-    )
-    recal.candidate_version_id = version.id
-    recal.validation = {"job_id": job.id, "check_set_id": cs.id, "targets_deg": cs.targets_deg}
-    db.commit()
-    gw = world.auth("A")
-    offer = client.get("/api/v1/gateway/next-job", headers=gw).json()
-    assert offer["job_id"] == job.id
-    readings = [
-        {
-            "target_id": t["target_id"],
-            "joints_deg": t["joints_deg"],
-            "displacement_mm": [m["displacement_mm"][0] + off_mm, *m["displacement_mm"][1:]],
-            "measured_at": "2026-12-16T20:00:00Z",
-        }
-        for t, m in zip(offer["targets"], home, strict=True)
-    ]
-    headers = gw | {"Idempotency-Key": f"validation-{job.id}"}
-    r = client.post(f"/api/v1/gateway/jobs/{job.id}/readings", json=readings, headers=headers)
-    assert r.status_code == 201, r.text
-    assert client.post(f"/api/v1/gateway/jobs/{job.id}/complete", headers=gw).status_code == 200
-    db.expire_all()  # the gateway's requests changed the job in their own sessions
-    compute.validate(db, recal.id)  # the validate task's body
-    db.commit()
-    db.refresh(recal)
-    assert recal.state == RecalibrationState.AWAITING_APPROVAL
-    return recal
+    return verdicthelp.at_validation(db, client, world, example, off_mm)
 
 
 def _audit(db: Session, action: str) -> list[AuditEntry]:
@@ -238,10 +184,11 @@ def test_the_job_page_states_the_verdict_and_offers_no_approval_of_a_failure(
     html = _page(client, "operator", f"/jobs/{failed.id}")
     assert 'id="verdict-result">FAILED<' in html and f"{after_max:.3f} mm" in html
     assert "Approve and activate" not in html and 'id="override"' not in html
-    assert "Measure again" in html and "cannot be approved" in html
+    assert "Reject and measure again" in html and "cannot be approved" in html
     html = _page(client, "admin", f"/jobs/{failed.id}")
     assert 'id="override"' in html and "Approve and activate" not in html
-    assert f"FAILED validation and activate candidate version {failed.candidate_version_id}" in html
+    number = db.get_one(ParameterVersion, failed.candidate_version_id).version
+    assert f"FAILED validation and activate candidate v{number} " in html
     r = client.post(
         f"/api/v1/recalibrations/{failed.id}/reject",
         json={"reason": "measuring again"},

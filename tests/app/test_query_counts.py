@@ -31,6 +31,7 @@ from app.models import (
     ParameterVersion,
     Reading,
     Recalibration,
+    RecordedVerdict,
     Schedule,
     utcnow,
 )
@@ -154,8 +155,9 @@ def test_jobs_list(client: TestClient, engine: Engine, db: Session, world: World
 def test_recalibrations_list(
     client: TestClient, engine: Engine, db: Session, world: World, op: Any
 ):
-    """Each on a robot of its own, decided by one of three users, validated (so its verdict
-    reads the robot's lines), with calibration readings counted in its progress."""
+    """Each on a robot of its own, decided by one of three users, validated (its recorded
+    verdict, overridden by one of them), with its candidate's number and calibration
+    readings counted in its progress."""
     users = list(world.users.values())
 
     def add(k: int) -> None:
@@ -164,12 +166,22 @@ def test_recalibrations_list(
             db.add(cell)
             db.flush()
             robot = robots.create_robot(db, RobotCreate(cell_id=cell.id, name="tx90"))
+            version = ParameterVersion(robot_id=robot.id, version=1, mdh=robot.nominal_mdh,
+                                       result={})  # fmt: skip
+            db.add(version)
+            db.flush()
             recal = Recalibration(cell_id=cell.id, robot_id=robot.id, n_configurations=20,
                                   state="rejected", position_order=[2, 3, 4, 5, 1], step=1,
                                   validation={"after_max_mm": 0.2, "before_max_mm": 0.9},
+                                  candidate_version_id=version.id,
                                   decided_by_id=users[cell.id % 3].id)  # fmt: skip
             db.add(recal)
             db.flush()
+            db.add(RecordedVerdict(robot_id=robot.id, version_id=version.id,
+                                   recalibration_id=recal.id, basis="validation", passed=False,
+                                   warning_mm=0.1, alarm_mm=0.5, after_max_mm=0.2,
+                                   overridden_by_id=users[cell.id % 3].id,
+                                   override_reason="r"))  # fmt: skip
             ms = MeasurementSession(cell_id=cell.id, robot_id=robot.id, kind="calibration",
                                     setup={})  # fmt: skip
             db.add(ms)
@@ -188,6 +200,8 @@ def test_recalibrations_list(
     assert {r["progress"]["readings"] for r in body["items"]} == {1}
     assert {r["decided_by"] for r in body["items"]} == {"viewer", "operator", "admin"}
     assert all(r["verdict"] is not None for r in body["items"])
+    assert {r["verdict"]["overridden_by"] for r in body["items"]} == {"viewer", "operator", "admin"}
+    assert {r["candidate_version"] for r in body["items"]} == {1}
 
 
 def test_check_history(client: TestClient, engine: Engine, db: Session, world: World, op: Any):

@@ -35,7 +35,8 @@
     try { data = text ? JSON.parse(text) : null; } catch (e) { data = text; }
     if (!r.ok) {
       const detail = data && data.detail ? data.detail : `HTTP ${r.status}`;
-      const err = new Error(data && data.field ? `${detail} (${data.field})` : detail);
+      const words = fieldWords(data && data.field);
+      const err = new Error(words ? `${words}: ${detail}` : detail);
       err.status = r.status;
       err.detail = detail;
       err.field = data && data.field;
@@ -46,6 +47,15 @@
       throw err;
     }
     return data;
+  }
+
+  // a request field in words: "body.warning_level_mm" -> "Warning level (mm)"; "" for the
+  // path, a header or a cookie (the page's own item, the login: the sentence says it)
+  function fieldWords(field) {
+    const m = /^(?:body|query)\.([A-Za-z0-9_]+)/.exec(field || "");
+    if (!m) return "";
+    const name = m[1].replace(/_(mm|deg|s)$/, " ($1)").replace(/_/g, " ");
+    return name.charAt(0).toUpperCase() + name.slice(1);
   }
 
   // the page's message line (#flash, role=alert): errors by default, kind "ok" for feedback

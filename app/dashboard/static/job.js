@@ -23,14 +23,20 @@
     const open = [...root().querySelectorAll("details[open][id]")].map((d) => d.id);
     for (const id of open) { const d = fresh.querySelector(`#${id}`); if (d) d.open = true; }
     root().replaceWith(document.adoptNode(fresh));
+    rendered = performance.now();
     tickElapsed();
   }
 
+  // the time the current step has taken: the server's count at render (its clock, from the
+  // step's stored start: the browser's clock may be another, or a simulation's), on from there
+  let rendered = performance.now();
   function tickElapsed() {
     const el = document.getElementById("job-elapsed");
-    if (!el || el.hidden || !el.dataset.since) return;
-    const s = Math.max(0, Math.round((Date.now() - Date.parse(el.dataset.since)) / 1000));
-    el.textContent = `· working for ${s >= 60 ? `${Math.floor(s / 60)} min ` : ""}${s % 60} s`;
+    if (!el || el.dataset.elapsedS === undefined) return;
+    const s = Number(el.dataset.elapsedS) + Math.floor((performance.now() - rendered) / 1000);
+    const since = el.querySelector("time");
+    el.textContent = `· working for ${s >= 60 ? `${Math.floor(s / 60)} min ` : ""}${s % 60} s `;
+    if (since) { el.append("(since ", since, ")"); }
   }
   setInterval(tickElapsed, 1000);
 
@@ -57,12 +63,13 @@
   // --- actions ----------------------------------------------------------------------------
   const base = () => apiUrl;
 
-  async function act(el, fn) {
+  // what was done, in words (the element's data-done), or the API's sentence
+  async function act(el, fn, done) {
     if (el.dataset.confirm && !window.confirm(el.dataset.confirm)) return;
     el.setAttribute("aria-busy", "true");
     try {
       await fn();
-      flash("Done.", "ok");
+      flash(el.dataset.done || done, "ok");
       await refresh();
     } catch (e) {
       flash(e.message);
@@ -89,11 +96,16 @@
     ev.preventDefault();
     const action = button.dataset.jobAction;
     if (action === "confirm-mount") {
-      act(button, () => api("POST", `${base()}/confirm-mount`, { position: Number(button.dataset.position) }));
+      const position = Number(button.dataset.position);
+      act(button, () => api("POST", `${base()}/confirm-mount`, { position }),
+        `Mount at position ${position} confirmed: the robot measures there now.`);
     } else if (action === "approve") {
-      act(button, () => api("POST", `${base()}/approve`));
+      act(button, () => api("POST", `${base()}/approve`), "Approved: the version is active.");
+    } else if (action === "revalidate") {
+      act(button, () => api("POST", `${base()}/revalidate`),
+        "Validating again: the robot runs the validation targets at the home position.");
     } else if (action === "measure-again") {
-      act(button, measureAgain);
+      act(button, measureAgain, "A new recalibration is planned.");
     }
   });
 
@@ -105,9 +117,10 @@
     const reason = form.elements.reason.value;
     if (kind === "override") {
       act(form, () => api("POST", `${base()}/approve`,
-        { override: form.elements.override.checked, reason }));
+        { override: form.elements.override.checked, reason }), "Overridden: the version is active.");
     } else {
-      act(form, () => api("POST", `${base()}/${kind}`, { reason }));
+      act(form, () => api("POST", `${base()}/${kind}`, { reason }),
+        kind === "reject" ? "Rejected: the active version stays." : "Cancelled: the job is ended.");
     }
   });
 })();
