@@ -17,7 +17,7 @@ from sqlalchemy.orm import Session
 
 from app import clock
 from app.auth.redirects import same_origin_path
-from app.dashboard import context, lists, queries, svg
+from app.dashboard import context, lists, policy, queries, svg
 from app.dashboard.context import PageUser
 from app.dashboard.filters import AlarmQuery, JobQuery, SessionQuery
 from app.dashboard.outlook import outlook
@@ -86,10 +86,18 @@ def robot_page(request: Request, robot_id: int, db: SessionDep, user: PageUser) 
     )
     versions = queries.versions(db, robot_id)
     active = next((v for v in versions if v.status == "active"), None)
+    recalibrations = queries.recalibrations(db, robot_id, limit=10)
+    rolled_back: dict[int | None, Recalibration] = {}
+    for r in recalibrations:  # newest first: a version's latest rollback
+        if r.kind == "rollback" and r.state in ("active", "superseded"):
+            rolled_back.setdefault(r.candidate_version_id, r)
     return _render(
         request,
         "robot.html",
         user,
+        is_admin=user.role == "admin",
+        level_changes=policy.level_changes(db, robot),
+        rollbacks=policy.rollbacks(db, versions),
         **context.robot_status(db, robot),
         chart=chart,
         forecast=forecast,
@@ -101,7 +109,8 @@ def robot_page(request: Request, robot_id: int, db: SessionDep, user: PageUser) 
         std_errors=queries.std_errors(active),
         names=queries.usernames(db),
         schedules=queries.schedules(db, robot_id),
-        recalibrations=queries.recalibrations(db, robot_id, limit=10),
+        recalibrations=recalibrations,
+        rolled_back=rolled_back,
     )
 
 

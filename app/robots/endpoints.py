@@ -8,7 +8,7 @@ from fastapi import APIRouter, Query, status
 from fastapi.responses import JSONResponse
 from sqlalchemy import select
 
-from app import reactions
+from app import audit, reactions
 from app.deps import CurrentAdmin, CurrentOperator, CurrentViewer, PageDep, QueueDep, SessionDep
 from app.errors import ProblemError, not_found
 from app.models import Cell, Fixture, ParameterVersion, Robot, RobotModel, Rod
@@ -19,6 +19,14 @@ from app.schemas import MAX_ID, Id
 
 router = APIRouter(prefix="/api/v1")
 CellFilter = Annotated[Id | None, Query(description="only this cell's")]
+DeleteReason = Annotated[
+    str,
+    Query(
+        min_length=3,
+        max_length=1000,
+        description="why it is deleted (recorded in the audit log with its values)",
+    ),
+]
 
 
 @router.get("/cells", tags=["cells"], response_model=Page[schemas.CellOut])
@@ -106,7 +114,13 @@ def list_robots(
 def create_robot(
     body: schemas.RobotCreate, db: SessionDep, user: CurrentOperator
 ) -> schemas.RobotOut:
-    return service.robot_out(db, service.create_robot(db, body))
+    """A new robot with its first levels (audited; changing them is an admin's PATCH)."""
+    robot = service.create_robot(db, body)
+    audit.record(
+        db, user, "robot.create", "robot", robot.id, cell_id=robot.cell_id, name=robot.name,
+        warning_level_mm=robot.warning_level_mm, alarm_level_mm=robot.alarm_level_mm,
+    )  # fmt: skip
+    return service.robot_out(db, robot)
 
 
 @router.get("/robots/{robot_id}", tags=["robots"], response_model=schemas.RobotOut)
@@ -116,15 +130,12 @@ def get_robot(robot_id: Id, db: SessionDep, user: CurrentViewer) -> schemas.Robo
 
 @router.patch("/robots/{robot_id}", tags=["robots"], response_model=schemas.RobotOut)
 def update_robot(
-    robot_id: Id, body: schemas.RobotUpdate, db: SessionDep, user: CurrentOperator
+    robot_id: Id, body: schemas.RobotUpdate, db: SessionDep, user: CurrentAdmin
 ) -> schemas.RobotOut:
-    robot = service.get_robot(db, robot_id)
-    for key, value in body.model_dump(exclude_unset=True).items():
-        if value is None:
-            raise ProblemError(422, "may not be null", field=f"body.{key}")
-        setattr(robot, key, value)
-    if robot.alarm_level_mm < robot.warning_level_mm:
-        raise ProblemError(422, "must not be below warning_level_mm", field="body.alarm_level_mm")
+    """Admins: the name and the warning and alarm levels (plant policy), with a ``reason``;
+    audited with the old and new values. A verdict already recorded keeps the levels it was
+    judged on: approving it under new levels needs a new validation."""
+    robot = service.update_robot(db, service.get_robot(db, robot_id), body, user)
     return service.robot_out(db, robot)
 
 
@@ -144,9 +155,10 @@ def list_rods(
 
 
 @router.post("/rods", tags=["rods"], response_model=schemas.RodOut, status_code=201)
-def create_rod(body: schemas.RodCreate, db: SessionDep, user: CurrentOperator) -> Rod:
-    """The new rod becomes the cell's current one."""
-    return service.add_rod(db, body)
+def create_rod(body: schemas.RodCreate, db: SessionDep, user: CurrentAdmin) -> Rod:
+    """Admins: the new rod becomes the cell's current one (its lengths set the TCP of every
+    later check and calibration); replacing one needs a ``reason``; audited."""
+    return service.add_rod(db, body, user)
 
 
 @router.get("/rods/{rod_id}", tags=["rods"], response_model=schemas.RodOut)
@@ -158,8 +170,9 @@ def get_rod(rod_id: Id, db: SessionDep, user: CurrentViewer) -> Rod:
 
 
 @router.delete("/rods/{rod_id}", tags=["rods"], status_code=status.HTTP_204_NO_CONTENT)
-def delete_rod(rod_id: Id, db: SessionDep, user: CurrentOperator) -> None:
-    db.delete(get_rod(rod_id, db, user))
+def delete_rod(rod_id: Id, reason: DeleteReason, db: SessionDep, user: CurrentAdmin) -> None:
+    """Admins, with a ``reason`` (audited with the rod's values)."""
+    service.delete_equipment(db, get_rod(rod_id, db, user), user, reason)
 
 
 @router.get("/fixtures", tags=["fixtures"], response_model=Page[schemas.FixtureOut])
@@ -173,9 +186,10 @@ def list_fixtures(
 
 
 @router.post("/fixtures", tags=["fixtures"], response_model=schemas.FixtureOut, status_code=201)
-def create_fixture(body: schemas.FixtureCreate, db: SessionDep, user: CurrentOperator) -> Fixture:
-    """The new fixture (five measured positions) becomes the cell's current one."""
-    return service.add_fixture(db, body)
+def create_fixture(body: schemas.FixtureCreate, db: SessionDep, user: CurrentAdmin) -> Fixture:
+    """Admins: the new fixture (five measured positions) becomes the cell's current one;
+    replacing one needs a ``reason``; audited with the old and new values."""
+    return service.add_fixture(db, body, user)
 
 
 @router.get("/fixtures/{fixture_id}", tags=["fixtures"], response_model=schemas.FixtureOut)
@@ -187,8 +201,11 @@ def get_fixture(fixture_id: Id, db: SessionDep, user: CurrentViewer) -> Fixture:
 
 
 @router.delete("/fixtures/{fixture_id}", tags=["fixtures"], status_code=status.HTTP_204_NO_CONTENT)
-def delete_fixture(fixture_id: Id, db: SessionDep, user: CurrentOperator) -> None:
-    db.delete(get_fixture(fixture_id, db, user))
+def delete_fixture(
+    fixture_id: Id, reason: DeleteReason, db: SessionDep, user: CurrentAdmin
+) -> None:
+    """Admins, with a ``reason`` (audited with the fixture's values)."""
+    service.delete_equipment(db, get_fixture(fixture_id, db, user), user, reason)
 
 
 @router.get(

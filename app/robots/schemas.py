@@ -10,6 +10,15 @@ from pydantic import Field, model_validator
 from app.schemas import ORM, BodyId, Finite, Name, Strict
 
 Vec3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
+# why plant policy changes (levels, schedules, fixtures, rods): recorded in the audit log
+PolicyReason = Annotated[
+    str,
+    Field(
+        min_length=3,
+        max_length=1000,
+        description="why (recorded in the audit log with the old and new values)",
+    ),
+]
 
 
 # how a stored robot model was given (the robot_models table's CHECK constraint)
@@ -99,9 +108,13 @@ class RobotCreate(Strict):
 
 
 class RobotUpdate(Strict):
+    """Admins: the robot's levels are plant policy (a verdict is judged against them). Every
+    change is audited with the old and new values and ``reason``."""
+
     name: Name | None = None
     warning_level_mm: Finite | None = Field(None, gt=0)
     alarm_level_mm: Finite | None = Field(None, gt=0)
+    reason: PolicyReason
 
 
 class RobotOut(ORM):
@@ -119,11 +132,14 @@ class RobotOut(ORM):
 
 
 class RodCreate(Strict):
+    """Admins: the new rod becomes the cell's current one; replacing one needs ``reason``."""
+
     cell_id: BodyId
     name: Name = "rod"
     l1_mm: Finite = Field(gt=0)
     l2_mm: Finite = Field(gt=0)
     gamma_deg: Finite = Field(ge=0, le=180)
+    reason: PolicyReason | None = Field(None, description="required to replace a current rod")
 
 
 class RodOut(ORM):
@@ -138,6 +154,9 @@ class RodOut(ORM):
 
 
 class FixtureCreate(Strict):
+    """Admins: the new fixture becomes the cell's current one; replacing one needs
+    ``reason``."""
+
     cell_id: BodyId
     name: Name = "fixture"
     positions_mm: list[Vec3] = Field(
@@ -150,6 +169,9 @@ class FixtureCreate(Strict):
         "1), mm; the planner's device pose until a calibration identifies it",
     )
     base_yaw_deg: Finite | None = Field(None, description="W's turn about the base z axis, deg")
+    reason: PolicyReason | None = Field(
+        None, description="required to replace a current fixture (audited)"
+    )
 
 
 class FixtureOut(ORM):

@@ -257,22 +257,86 @@ def create_robot(db: Session, body: schemas.RobotCreate) -> Robot:
     return robot
 
 
-def add_rod(db: Session, body: schemas.RodCreate) -> Rod:
+ROD_FIELDS = ("name", "l1_mm", "l2_mm", "gamma_deg")
+FIXTURE_FIELDS = ("name", "positions_mm", "home_position", "base_origin_mm", "base_yaw_deg")
+
+
+def values_of(row: object, names: tuple[str, ...]) -> dict[str, object]:
+    return {n: getattr(row, n) for n in names}
+
+
+def update_robot(db: Session, robot: Robot, body: schemas.RobotUpdate, actor: User) -> Robot:
+    """Admins: name and levels; audited with the old and new values and the reason."""
+    values = body.model_dump(exclude_unset=True, exclude={"reason"})
+    for key, value in values.items():
+        if value is None:
+            raise ProblemError(422, "may not be null", field=f"body.{key}")
+    warning = values.get("warning_level_mm", robot.warning_level_mm)
+    if values.get("alarm_level_mm", robot.alarm_level_mm) < warning:
+        raise ProblemError(422, "must not be below warning_level_mm", field="body.alarm_level_mm")
+    changed = audit.apply_changes(robot, values)
+    if changed:
+        audit.record(
+            db, actor, "robot.update", "robot", robot.id, changes=changed, reason=body.reason
+        )
+    return robot
+
+
+def _replacing(current: Rod | Fixture | None, reason: str | None, what: str) -> None:
+    if current is not None and not reason:
+        raise ProblemError(
+            422,
+            f"replacing the cell's current {what} {current.name!r} (id {current.id}) needs a "
+            "reason (recorded in the audit log with the old and new values)",
+            field="body.reason",
+        )
+
+
+def add_rod(db: Session, body: schemas.RodCreate, actor: User | None = None) -> Rod:
+    """The cell's current rod from now on; replacing one needs a reason; audited."""
     get_cell(db, body.cell_id, "body.cell_id")
+    current = current_rod(db, body.cell_id)
+    _replacing(current, body.reason, "rod")
     db.execute(update(Rod).where(Rod.cell_id == body.cell_id).values(is_current=False))
-    rod = Rod(**body.model_dump(), is_current=True)
+    rod = Rod(**body.model_dump(exclude={"reason"}), is_current=True)
     db.add(rod)
     db.flush()
+    audit.record(
+        db, actor, "rod.create", "rod", rod.id, cell_id=rod.cell_id,
+        old=values_of(current, ROD_FIELDS) if current else None,
+        new=values_of(rod, ROD_FIELDS), replaced_id=current.id if current else None,
+        reason=body.reason,
+    )  # fmt: skip
     return rod
 
 
-def add_fixture(db: Session, body: schemas.FixtureCreate) -> Fixture:
+def add_fixture(db: Session, body: schemas.FixtureCreate, actor: User | None = None) -> Fixture:
+    """The cell's current fixture from now on; replacing one needs a reason; audited."""
     get_cell(db, body.cell_id, "body.cell_id")
+    current = current_fixture(db, body.cell_id)
+    _replacing(current, body.reason, "fixture")
     db.execute(update(Fixture).where(Fixture.cell_id == body.cell_id).values(is_current=False))
-    fixture = Fixture(**body.model_dump(), is_current=True)
+    fixture = Fixture(**body.model_dump(exclude={"reason"}), is_current=True)
     db.add(fixture)
     db.flush()
+    audit.record(
+        db, actor, "fixture.create", "fixture", fixture.id, cell_id=fixture.cell_id,
+        old=values_of(current, FIXTURE_FIELDS) if current else None,
+        new=values_of(fixture, FIXTURE_FIELDS), replaced_id=current.id if current else None,
+        reason=body.reason,
+    )  # fmt: skip
     return fixture
+
+
+def delete_equipment(db: Session, row: Rod | Fixture, actor: User, reason: str) -> None:
+    """Delete a rod or fixture; audited with its values (what it was stays on record)."""
+    kind = "rod" if isinstance(row, Rod) else "fixture"
+    names = ROD_FIELDS if kind == "rod" else FIXTURE_FIELDS
+    audit.record(
+        db, actor, f"{kind}.delete", kind, row.id, cell_id=row.cell_id,
+        old={**values_of(row, names), "is_current": row.is_current}, reason=reason,
+    )  # fmt: skip
+    db.delete(row)
 
 
 def create_parameter_version(

@@ -41,37 +41,42 @@ def test_cell_robot_rod_fixture_crud(client: TestClient, world: World) -> None:
         "/api/v1/robots", json={"cell_id": cid, "name": "x", "model": "ur5"}, headers=op
     )
     assert_problem(r, 422)
-    r = client.patch(f"/api/v1/robots/{robot['id']}", json={"alarm_level_mm": 0.1}, headers=op)
+    admin = world.auth("admin")  # levels, rods and fixtures are plant policy
+    r = client.patch(
+        f"/api/v1/robots/{robot['id']}", json={"alarm_level_mm": 0.1, "reason": "tighter"},
+        headers=admin,
+    )  # fmt: skip
     assert_problem(r, 422, "body.alarm_level_mm")
     rod1 = client.post(
         "/api/v1/rods",
         json={"cell_id": cid, "l1_mm": 125, "l2_mm": 500, "gamma_deg": 90},
-        headers=op,
+        headers=admin,
     ).json()
     rod2 = client.post(
         "/api/v1/rods",
-        json={"cell_id": cid, "l1_mm": 120, "l2_mm": 400, "gamma_deg": 90},
-        headers=op,
+        json={"cell_id": cid, "l1_mm": 120, "l2_mm": 400, "gamma_deg": 90, "reason": "swapped"},
+        headers=admin,
     ).json()
     rods = client.get(f"/api/v1/rods?cell_id={cid}", headers=viewer).json()["items"]
     assert [(r["id"], r["is_current"]) for r in rods] == [(rod1["id"], False), (rod2["id"], True)]
     r = client.post(
         "/api/v1/fixtures",
         json={"cell_id": cid, "positions_mm": FIXTURE_MM[:4], "home_position": 1},
-        headers=op,
+        headers=admin,
     )
     assert_problem(r, 422, "body.positions_mm")
     r = client.post(
         "/api/v1/fixtures",
         json={"cell_id": cid, "positions_mm": FIXTURE_MM, "home_position": 6},
-        headers=op,
+        headers=admin,
     )
     assert_problem(r, 422, "body.home_position")
     fx = client.post(
-        "/api/v1/fixtures", json={"cell_id": cid, "positions_mm": FIXTURE_MM}, headers=op
+        "/api/v1/fixtures", json={"cell_id": cid, "positions_mm": FIXTURE_MM}, headers=admin
     )
     assert fx.status_code == 201 and fx.json()["positions_mm"][1] == FIXTURE_MM[1]
-    assert client.delete(f"/api/v1/rods/{rod1['id']}", headers=op).status_code == 204
+    url = f"/api/v1/rods/{rod1['id']}"
+    assert client.delete(url, params={"reason": "scrapped"}, headers=admin).status_code == 204
     assert_problem(client.get(f"/api/v1/rods/{rod1['id']}", headers=viewer), 404, "path.rod_id")
     assert_problem(client.delete(f"/api/v1/cells/{cid}", headers=op), 403)
     assert client.delete(f"/api/v1/cells/{cid}", headers=world.auth("admin")).status_code == 204
@@ -166,7 +171,7 @@ def test_parameter_versions_list_diff_export_activate(
 
 
 def test_schedules(client: TestClient, world: World) -> None:
-    op = world.auth("operator")
+    op = world.auth("admin")  # schedules are plant policy
     rid = world.robots["A"].id
     r = client.post("/api/v1/schedules", json={"robot_id": rid}, headers=op)
     assert_problem(r, 422, "body")
@@ -174,15 +179,20 @@ def test_schedules(client: TestClient, world: World) -> None:
     assert r.status_code == 201 and r.json()["interval_s"] == 3600
     sid = r.json()["id"]
     r = client.patch(
-        f"/api/v1/schedules/{sid}", json={"interval_s": None, "cron": "0 */4 * * *"}, headers=op
+        f"/api/v1/schedules/{sid}",
+        json={"interval_s": None, "cron": "0 */4 * * *", "reason": "every four hours"},
+        headers=op,
     )
     assert r.json()["cron"] == "0 */4 * * *" and r.json()["interval_s"] is None
-    r = client.patch(f"/api/v1/schedules/{sid}", json={"cron": "bad"}, headers=op)
+    r = client.patch(
+        f"/api/v1/schedules/{sid}", json={"cron": "bad", "reason": "x" * 3}, headers=op
+    )
     assert_problem(r, 422, "body.cron")
     r = client.post("/api/v1/schedules", json={"robot_id": 999999, "interval_s": 1}, headers=op)
     assert_problem(r, 404, "body.robot_id")
     assert client.get(f"/api/v1/schedules?robot_id={rid}", headers=op).json()["total"] == 1
-    assert client.delete(f"/api/v1/schedules/{sid}", headers=op).status_code == 204
+    r = client.delete(f"/api/v1/schedules/{sid}", params={"reason": "moved"}, headers=op)
+    assert r.status_code == 204
 
 
 def test_jobs_operator_side(client: TestClient, world: World) -> None:

@@ -58,7 +58,9 @@ def _ids(client: TestClient, world: World, db: Any) -> dict[str, int]:
     client.get("/api/v1/gateway/next-job", headers=world.auth("A"))
     op = world.auth("operator")
     rid = world.robots["A"].id
-    sched = client.post("/api/v1/schedules", json={"robot_id": rid, "interval_s": 60}, headers=op)
+    sched = client.post(
+        "/api/v1/schedules", json={"robot_id": rid, "interval_s": 60}, headers=world.auth("admin")
+    )
     rods = client.get("/api/v1/rods", headers=op).json()["items"]
     fixtures = client.get("/api/v1/fixtures", headers=op).json()["items"]
     spare_api, _ = auth.create_api_token(db, world.users["viewer"], "spare", None, None)

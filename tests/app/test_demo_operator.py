@@ -31,6 +31,7 @@ FAST: dict[str, Any] = {
     "poll_s": 20.0,
 }
 TOO_STRICT_MM = 0.001  # no candidate's validation gets below this: the gate fails it
+STRICT, BACK = "a gate no candidate passes", "back to the plant's line"  # audited reasons
 
 
 @pytest.fixture
@@ -69,7 +70,7 @@ def test_operator_rejects_a_failed_candidate_measures_again_and_never_spams_appr
     op = api(plant)
     h = arrange_cell(plant, op, "careful", CellConfig(seed=31, **FAST))
     robot_path = f"/api/v1/robots/{h.robot_id}"
-    ok(op.patch(robot_path, json={"warning_level_mm": TOO_STRICT_MM}))
+    ok(op.patch(robot_path, json={"warning_level_mm": TOO_STRICT_MM, "reason": STRICT}))
     h.start()
     sent: list[tuple[str, str]] = []
     lines: list[str] = []
@@ -86,7 +87,7 @@ def test_operator_rejects_a_failed_candidate_measures_again_and_never_spams_appr
             worker.start()
             # the second measurement exists: the gate's line goes back to the robot's default
             wait_for(lambda: again, timeout_s=DEADLINE_S)
-            ok(op.patch(robot_path, json={"warning_level_mm": 0.3}))
+            ok(op.patch(robot_path, json={"warning_level_mm": 0.3, "reason": BACK}))
             worker.join(timeout=DEADLINE_S)
         assert not worker.is_alive(), lines
 
@@ -120,7 +121,7 @@ def test_operator_rejects_a_failed_candidate_measures_again_and_never_spams_appr
             assert len(mounts) == 5, (rid, sent)
 
         # -- 2. out of attempts: a failed candidate is rejected and left, nothing approved ---
-        ok(op.patch(robot_path, json={"warning_level_mm": TOO_STRICT_MM}))
+        ok(op.patch(robot_path, json={"warning_level_mm": TOO_STRICT_MM, "reason": STRICT}))
         third = ok(op.post("/api/v1/recalibrations", json={"robot_id": h.robot_id}))
         sent.clear()
         with _recording_client(op, sent) as client:
@@ -143,7 +144,7 @@ def test_the_demo_operator_registers_a_measurement_again_before_anyone_else_take
     op = api(plant)
     h = arrange_cell(plant, op, "demo-op", CellConfig(seed=32, **FAST))
     robot_path = f"/api/v1/robots/{h.robot_id}"
-    ok(op.patch(robot_path, json={"warning_level_mm": TOO_STRICT_MM}))
+    ok(op.patch(robot_path, json={"warning_level_mm": TOO_STRICT_MM, "reason": STRICT}))
     h.start()
     stop = threading.Event()
     lines: list[str] = []
@@ -162,7 +163,7 @@ def test_the_demo_operator_registers_a_measurement_again_before_anyone_else_take
 
         second_id = wait_for(handed_out, timeout_s=DEADLINE_S)
         assert operator.origin(second_id) == first["id"]
-        ok(op.patch(robot_path, json={"warning_level_mm": 0.3}))
+        ok(op.patch(robot_path, json={"warning_level_mm": 0.3, "reason": BACK}))
         end = wait_for(
             lambda: (
                 (r := ok(op.get(f"/api/v1/recalibrations/{second_id}")))["state"] == "active" and r

@@ -66,7 +66,7 @@ def test_a_loose_reading_is_a_422_naming_its_field(
 
 @pytest.mark.parametrize("route", ["create", "update"])
 def test_a_naive_schedule_time_is_a_422(client: TestClient, world: World, route: str) -> None:
-    op = world.auth("operator")
+    op = world.auth("admin")  # schedules are plant policy
     naive = "2026-12-12T06:00:00"
     body: dict[str, Any] = {"robot_id": world.robots["A"].id, "interval_s": 3600}
     if route == "create":
@@ -75,7 +75,7 @@ def test_a_naive_schedule_time_is_a_422(client: TestClient, world: World, route:
         made = client.post("/api/v1/schedules", json=body, headers=op)
         assert made.status_code == 201, made.text
         url = f"/api/v1/schedules/{made.json()['id']}"
-        r = client.patch(url, json={"next_due_at": naive}, headers=op)
+        r = client.patch(url, json={"next_due_at": naive, "reason": "later"}, headers=op)
     assert_problem(r, 422, "body.next_due_at")
     aware = client.post(
         "/api/v1/schedules", json=body | {"next_due_at": "2026-12-12T06:00:00+01:00"}, headers=op

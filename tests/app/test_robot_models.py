@@ -174,7 +174,7 @@ def test_planning_for_a_stored_model_uses_its_kinematics(
     from multical.planning.plan import default_fixture_pose
     from multical.planning.pool import generate_pool
 
-    op = world.auth("operator")
+    op = world.auth("admin")  # the rod and fixture are plant policy
     cell = client.post("/api/v1/cells", json={"name": "cell-K"}, headers=op).json()
     kr = client.post(
         "/api/v1/robots", json={"cell_id": cell["id"], "name": "kr", "model": "kr16"}, headers=op

@@ -281,7 +281,8 @@ def test_worker_killed_alone_under_ingest(backend: str, tmp_path: Path) -> None:
         # -- settle: no more checks due; the cells finish what they have; the queue drains --
         for h in cells:
             for s in ok(op.get("/api/v1/schedules", params={"robot_id": h.robot_id}))["items"]:
-                ok(op.patch(f"/api/v1/schedules/{s['id']}", json={"enabled": False}))
+                body = {"enabled": False, "reason": "the test pauses checks"}
+                ok(op.patch(f"/api/v1/schedules/{s['id']}", json=body))
         db = database(url)
         try:
             wait_for(

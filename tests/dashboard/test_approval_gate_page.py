@@ -65,7 +65,8 @@ def failed_candidate(live: LiveServer, fleet: Fleet) -> Iterator[dict[str, Any]]
                 if r["progress"]["positions_done"] == 4:  # the last mount: before the solve
                     _ok(
                         c.patch(
-                            f"/api/v1/robots/{rid}", json={"warning_level_mm": STRICT_WARNING_MM}
+                            f"/api/v1/robots/{rid}",
+                            json={"warning_level_mm": STRICT_WARNING_MM, "reason": "a strict gate"},
                         )
                     )
             r = _wait(c, recal["id"], lambda r: r["state"] == "awaiting_approval")
@@ -73,7 +74,9 @@ def failed_candidate(live: LiveServer, fleet: Fleet) -> Iterator[dict[str, Any]]
             yield r
         finally:
             gateway.halt()
-            c.patch(f"/api/v1/robots/{rid}", json={"warning_level_mm": warning_mm})
+            c.patch(
+                f"/api/v1/robots/{rid}", json={"warning_level_mm": warning_mm, "reason": "back"}
+            )
 
 
 def test_an_operator_cannot_approve_a_failed_candidate(
@@ -91,7 +94,7 @@ def test_an_operator_cannot_approve_a_failed_candidate(
     # no normal approval, no override for an operator; measuring again is offered
     assert page.get_by_role("button", name="Approve and activate").count() == 0
     assert page.locator("#override").count() == 0
-    assert page.get_by_role("button", name="Measure again").is_visible()
+    assert page.get_by_role("button", name="Reject and measure again").is_visible()
     assert "cannot be approved" in page.locator("#gate-refusal").inner_text()
     # and the API refuses the operator even when the page is bypassed
     status = page.evaluate(

@@ -151,6 +151,7 @@ def test_thresholds_are_edited_through_the_api(page: Any, fleet: Fleet) -> None:
     login(page, next_path=f"/robots/{rid}")
     page.get_by_label("Warning level (mm)").fill("0.25")
     page.get_by_label("Alarm level (mm)").fill("0.45")
+    page.get_by_label("Why (recorded in the audit log)").fill("the customer's new tolerance")
     # wait for the save's answer and the reload it triggers (data-reload), not for the field
     # the test itself just filled in
     saved = f"/api/v1/robots/{rid}"
@@ -164,6 +165,8 @@ def test_thresholds_are_edited_through_the_api(page: Any, fleet: Fleet) -> None:
     with fleet.client() as c:
         robot = c.get(f"/api/v1/robots/{rid}").json()
     assert (robot["warning_level_mm"], robot["alarm_level_mm"]) == (0.25, 0.45)
+    said = page.locator("#levels-changed-by").inner_text()
+    assert f"Last set by {ADMIN}" in said and "warning 0.300 → 0.250 mm" in said
 
 
 def test_clearing_a_condition_still_present_needs_a_reason(
@@ -276,6 +279,7 @@ def test_an_admin_manages_the_plant_over_the_api(page: Any, fleet: Fleet) -> Non
     submit(card().get_by_role("button", name="Add robot"))
     card().get_by_label("Warning level (mm)").fill("0.2")
     card().get_by_label("Alarm level (mm)").fill("0.4")
+    card().get_by_label("Why (audited)").fill("the cell's tolerance")
     submit(card().get_by_role("button", name="Save robot"))
     card().get_by_label("l2 (mm)").fill("350")
     submit(card().get_by_role("button", name="Add rod"))
