@@ -165,7 +165,7 @@ def job_page(request: Request, recalibration_id: int, db: SessionDep, user: Page
         out=out,
         is_admin=user.role == "admin",
         robot=db.get(Robot, rec.robot_id),
-        rb=rollback.preview(db, candidate) if rec.kind == "rollback" and candidate else None,
+        rb=rollback.preview(db, candidate, rec) if rec.kind == "rollback" and candidate else None,
         now=clock.now(),
         histogram=svg.histogram(errors_after),
     )

@@ -17,6 +17,7 @@ from app.models import (
     ParameterVersion,
     Reading,
     Recalibration,
+    RecordedVerdict,
     User,
     utcnow,
 )
@@ -225,3 +226,16 @@ def open_rollback(db: Session, version_id: int) -> Recalibration | None:
             Recalibration.state.not_in(RECALIBRATION_FINAL),
         )
     )
+
+
+def latest_verdict(
+    db: Session, version_id: int, excluding_recalibration_id: int | None = None
+) -> RecordedVerdict | None:
+    """The version's latest recorded verdict, leaving out one recalibration's."""
+    stmt = select(RecordedVerdict).where(RecordedVerdict.version_id == version_id)
+    if excluding_recalibration_id is not None:
+        stmt = stmt.where(
+            RecordedVerdict.recalibration_id.is_(None)
+            | (RecordedVerdict.recalibration_id != excluding_recalibration_id)
+        )
+    return db.scalar(stmt.order_by(RecordedVerdict.id.desc()).limit(1))

@@ -31,7 +31,6 @@ from app.models.jobs import JobPurpose, RecalibrationState
 from app.monitoring import service as monitoring
 from app.recalibration import repository
 from app.recalibration.schemas import DriftPeriodOut, RollbackOut
-from app.robots import gate
 from app.robots import service as robots
 
 
@@ -45,11 +44,14 @@ def age_words(age_s: float) -> str:
     return f"{h / 24.0:.1f} days ({h:.0f} h)"
 
 
-def preview(db: Session, version: ParameterVersion) -> RollbackOut:
-    """The version's age and the robot's drift since it was validated."""
-    verdict = gate.verdict(db, version)
-    if verdict.recorded and verdict.judged_at is not None:
-        since, how = verdict.judged_at, f"its {verdict.basis} verdict was judged"
+def preview(
+    db: Session, version: ParameterVersion, rollback: Recalibration | None = None
+) -> RollbackOut:
+    """The version's age and the robot's drift since it was validated (before ``rollback``:
+    a rollback job's own fresh check is not what it returns to)."""
+    row = repository.latest_verdict(db, version.id, rollback.id if rollback else None)
+    if row is not None and row.judged_at is not None:
+        since, how = row.judged_at, f"its {row.basis} verdict was judged"
     elif version.approved_at is not None:
         since, how = version.approved_at, "it was approved (no verdict time recorded)"
     else:
@@ -172,6 +174,6 @@ def start(db: Session, version: ParameterVersion, actor: User) -> Recalibration:
         version_id=version.id,
         version=version.version,
         active_version_id=active.id if active else None,
-        summary=preview(db, version).summary,
+        summary=preview(db, version, recal).summary,
     )
     return recal

@@ -8,6 +8,7 @@ the device ``off_mm`` off along x (it fails by what the validation computes)."""
 
 from __future__ import annotations
 
+import datetime as dt
 import json
 from pathlib import Path
 from typing import Any
@@ -16,8 +17,8 @@ from appworld import World
 from fastapi.testclient import TestClient
 from sqlalchemy.orm import Session
 
-from app.models import Recalibration
-from app.models.jobs import JobPurpose, RecalibrationState
+from app.models import CheckResult, Job, Recalibration, Robot
+from app.models.jobs import JobKind, JobPurpose, JobState, RecalibrationState
 from app.monitoring import service as monitoring
 from app.recalibration import compute
 from app.robots import service as robots
@@ -121,3 +122,27 @@ def at_validation(
     recal.validation = {"job_id": job.id, "check_set_id": cs.id, "targets_deg": cs.targets_deg}
     db.commit()
     return validate(db, client, world, example, recal, off_mm)
+
+
+def add_checks(
+    db: Session,
+    robot_id: int,
+    cs_id: int,
+    drifts_mm: list[float],
+    first_at: dt.datetime,
+    step: dt.timedelta,
+) -> None:
+    """Evaluated checks over check set ``cs_id`` with these robot drifts (mm), one ``step``
+    apart from ``first_at`` (what the check evaluation stores; the drift is the arrangement)."""
+    robot = db.get_one(Robot, robot_id)
+    for i, drift in enumerate(drifts_mm):
+        at = first_at + i * step
+        job = Job(cell_id=robot.cell_id, robot_id=robot.id, kind=JobKind.CHECK,
+                  purpose=JobPurpose.CHECK, state=JobState.COMPLETED, check_set_id=cs_id,
+                  finished_at=at)  # fmt: skip
+        db.add(job)
+        db.flush()
+        db.add(CheckResult(robot_id=robot.id, cell_id=robot.cell_id, job_id=job.id,
+                           check_set_id=cs_id, robot_drift_mm=drift, device_offset_mm=0.01,
+                           measured_at=at, evaluated_at=at))  # fmt: skip
+    db.flush()
