@@ -3,7 +3,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test test-slow test-fast test-min test-under-load test-all lint lock bench setup serve bench-ingest bench-fleet fuzz screenshots
+.PHONY: demo test test-slow test-fast test-min test-under-load test-all lint lock bench setup serve bench-ingest bench-fleet fuzz screenshots authorization
 
 # The virtualenv installs the locked versions (requirements/dev.lock, `make lock`), then the
 # package itself without resolving again; pyproject.toml keeps the minimum versions, which
@@ -76,6 +76,10 @@ test-under-load: setup
 ## screenshots: rewrite docs/img/ (every dashboard page, the demo's, the 3D view; docs/dashboard.md)
 screenshots: setup
 	MULTICAL_UPDATE_SCREENSHOTS=1 $(BIN)/pytest -q -m browser tests/dashboard
+
+## authorization: rewrite docs/authorization.md, the API's authorization matrix, from the routes (tests/app/test_authorization.py checks it)
+authorization: setup
+	$(BIN)/python -m app.system.authmatrix > docs/authorization.md
 
 ## test-all: test, then test-slow
 test-all: test test-slow
