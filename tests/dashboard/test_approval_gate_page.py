@@ -3,6 +3,14 @@ approved by an operator; an admin's override needs a written reason, states the 
 in its confirmation and lands in the audit log; the page updates in place (the embedded 3D
 view stays the same element).
 
+A verdict is a recorded fact: an operator cannot change the levels (the form is an admin's,
+the API refuses, nothing is recorded); when the admin changes them, the change is audited
+with the old and new values, the operator's open page says at once that approving needs a
+new validation, and the verdict reads as it was judged, before and after the override.
+A rollback to the superseded v1 states its age, cannot be one click, and runs a fresh check
+that the operator approves (the versions table then names who rolled back). The operator
+and the admin work in two browser contexts at once.
+
 The candidate is real: a recalibration of cell-1 run through the API, with the virtual cell
 as its gateway. It fails because the robot's warning level is set to 1 um (the sensors'
 resolution) before the service validates it, so the largest validation error, whatever it
@@ -79,6 +87,33 @@ def failed_candidate(live: LiveServer, fleet: Fleet) -> Iterator[dict[str, Any]]
             )
 
 
+@pytest.fixture
+def second(browser: Any, live: LiveServer) -> Iterator[Any]:
+    """A second person's page: its own browser context (cookies, session) beside ``page``."""
+    context = browser.new_context(viewport={"width": 1280, "height": 800}, base_url=live.url)
+    context.set_default_timeout(120_000)
+    pg = context.new_page()
+    pg.on("dialog", lambda d: d.accept())
+    yield pg
+    context.close()
+
+
+FETCH_JS = """async ([method, url, body]) => {
+    const csrf = decodeURIComponent(document.cookie.split('; ')
+        .find((x) => x.startsWith('multical_csrf=')).split('=')[1]);
+    const r = await fetch(url, {method, credentials: 'same-origin',
+        headers: {'X-CSRF-Token': csrf, 'Content-Type': 'application/json'},
+        body: JSON.stringify(body)});
+    return [r.status, await r.text()];
+}"""
+
+
+def _audit(fleet: Fleet, action: str) -> list[dict[str, Any]]:
+    with fleet.client() as c:
+        items = _ok(c.get("/api/v1/audit", params={"limit": 500}))["items"]
+    return [e for e in items if e["action"] == action]
+
+
 def test_an_operator_cannot_approve_a_failed_candidate(
     page: Any, fleet: Fleet, failed_candidate: dict[str, Any]
 ) -> None:
@@ -111,6 +146,69 @@ def test_an_operator_cannot_approve_a_failed_candidate(
     assert status == 403
     with fleet.client() as c:
         assert _ok(c.get(f"/api/v1/recalibrations/{recal['id']}"))["state"] == "awaiting_approval"
+
+
+def test_only_the_admin_changes_levels_audited_and_the_verdict_stays(
+    page: Any, second: Any, fleet: Fleet, failed_candidate: dict[str, Any]
+) -> None:
+    """The bypass of the report: set the warning level back up, reload, approve. The
+    operator (``page``) has no form and the API refuses; the admin (``second``) changes the
+    level with a reason; the operator's open page says, without a reload, that approving
+    needs a new validation; the verdict is still FAILED at 0.001 mm."""
+    recal, rid = failed_candidate, fleet.robots["cell-1"]
+    before = len(_audit(fleet, "robot.update"))
+    login(page, OPERATOR, OPERATOR_PASSWORD, next_path=f"/robots/{rid}")
+    assert page.locator("#thresholds-form").count() == 0
+    assert page.locator("#warning-now").inner_text() == f"{STRICT_WARNING_MM:.3f} mm"
+    status, text = page.evaluate(
+        FETCH_JS, ["PATCH", f"/api/v1/robots/{rid}", {"warning_level_mm": 0.3, "reason": "x"}]
+    )
+    assert status == 403, text
+    assert len(_audit(fleet, "robot.update")) == before
+    page.goto(f"/jobs/{recal['id']}")
+    assert page.locator("#verdict-result").inner_text() == "FAILED"
+    assert page.locator("#levels-changed").count() == 0
+
+    # the admin, in another browser, raises the warning level back on the robot page
+    login(second, next_path=f"/robots/{rid}")
+    second.get_by_label("Warning level (mm)").fill("0.3")
+    second.get_by_label("Why (recorded in the audit log)").fill("the line's tolerance again")
+    second.locator("#thresholds-form button[type=submit]").click()
+    second.wait_for_function(
+        "document.getElementById('warning-now').textContent.trim() === '0.300 mm'"
+    )
+    by = second.locator("#levels-changed-by").inner_text()
+    assert "alice" in by and "the line's tolerance again" in by, by
+    updates = _audit(fleet, "robot.update")  # newest first
+    assert len(updates) == before + 1, updates
+    entry = updates[0]
+    assert entry["details"]["changes"]["warning_level_mm"] == {
+        "old": STRICT_WARNING_MM,
+        "new": 0.3,
+    }
+    assert entry["details"]["reason"] == "the line's tolerance again"
+
+    # the operator's page, not reloaded, says approving needs a new validation
+    page.wait_for_selector("#levels-changed")
+    assert "warning 0.001 mm" in page.locator("#levels-changed").inner_text()
+    assert page.locator("#verdict-result").inner_text() == "FAILED"
+    assert page.get_by_role("button", name="Approve and activate").count() == 0
+    assert page.get_by_role("button", name="Validate again").count() >= 1
+    page.reload()
+    assert page.locator("#verdict-result").inner_text() == "FAILED"
+    assert f"{STRICT_WARNING_MM:.3f} mm" in page.locator("#verdict-table").inner_text()
+    assert page.get_by_role("button", name="Approve and activate").count() == 0
+    # and the API refuses the approval the page does not offer
+    status, text = page.evaluate(
+        FETCH_JS, ["POST", f"/api/v1/recalibrations/{recal['id']}/approve", {}]
+    )
+    assert status == 409 and "levels changed" in text, text
+    with fleet.client() as c:
+        r = _ok(c.get(f"/api/v1/recalibrations/{recal['id']}"))
+        assert r["state"] == "awaiting_approval" and r["verdict"]["passed"] is False, r
+        # the levels the verdict was judged on, again: the override below is about the verdict
+        body = {"warning_level_mm": STRICT_WARNING_MM, "reason": "back to the strict gate"}
+        _ok(c.patch(f"/api/v1/robots/{rid}", json=body))
 
 
 def test_an_admin_override_needs_a_reason_and_lands_in_the_audit_log(
@@ -154,3 +252,77 @@ def test_an_admin_override_needs_a_reason_and_lands_in_the_audit_log(
     assert override[0]["details"]["reason"] == reason
     active = [v["id"] for v in versions["items"] if v["status"] == "active"]
     assert active == [recal["candidate_version_id"]]
+
+
+def test_an_overridden_verdict_reads_the_same_after_a_level_change(
+    page: Any, fleet: Fleet, failed_candidate: dict[str, Any]
+) -> None:
+    """After the override, the admin raises the warning level back to 0.3 mm: the job page
+    still reads FAILED at 0.001 mm, overridden, and never PASSED below 0.300 mm."""
+    recal, rid = failed_candidate, fleet.robots["cell-1"]
+    login(page, next_path=f"/robots/{rid}")
+    page.get_by_label("Warning level (mm)").fill("0.3")
+    page.get_by_label("Why (recorded in the audit log)").fill("the override is done")
+    page.locator("#thresholds-form button[type=submit]").click()
+    page.wait_for_function(
+        "document.getElementById('warning-now').textContent.trim() === '0.300 mm'"
+    )
+    page.goto(f"/jobs/{recal['id']}")
+    assert page.locator("#verdict-result").inner_text() == "FAILED"
+    assert page.locator("#verdict-overridden").is_visible()
+    reason = page.locator("#verdict-reason").inner_text()
+    assert f"not below the warning level {STRICT_WARNING_MM:.3f} mm" in reason, reason
+    assert "PASSED" not in reason and "warning level 0.300" not in reason, reason
+    override = page.locator("#verdict-override").inner_text()
+    assert f"warning level {STRICT_WARNING_MM:.3f} mm" in override and "alice" in override
+    assert f"{STRICT_WARNING_MM:.3f} mm" in page.locator("#verdict-table").inner_text()
+    assert "overriding the FAILED validation" in page.locator("#job-approved").inner_text()
+
+
+def test_a_rollback_shows_its_age_and_needs_a_fresh_check(
+    page: Any, second: Any, fleet: Fleet, failed_candidate: dict[str, Any]
+) -> None:
+    """v1 (superseded by the overridden candidate): its panel states its age and the drift
+    since; the operator has no one-click activation (the API refuses it: 409, a fresh check
+    first), starts the rollback, the gateway runs v1's check, the operator approves it and
+    the versions table names the operator; the admin's page shows the same."""
+    rid, v1 = fleet.robots["cell-1"], fleet.versions["cell-1"]
+    login(page, OPERATOR, OPERATOR_PASSWORD, next_path=f"/robots/{rid}")
+    page.locator("#rollback-v1 summary").click()
+    panel = page.locator("#rollback-v1")
+    age = panel.locator(".rollback-age").inner_text()
+    assert re.search(r"v1 was validated \d+(\.\d)? (min|h) ago", age), age
+    assert panel.locator(".rollback-drift-total").is_visible()
+    assert panel.locator(".admin-rollback").count() == 0  # an admin's, with a reason
+    status, text = page.evaluate(
+        FETCH_JS, ["POST", f"/api/v1/parameter-versions/{v1}/activate", {}]
+    )
+    assert status == 409 and "needs a fresh check" in text, text
+    with fleet.client() as c:
+        preview = _ok(c.get(f"/api/v1/parameter-versions/{v1}/rollback"))
+        assert preview["needs_check"] is True, preview
+        statuses = {v["id"]: v["status"] for v in _ok(
+            c.get(f"/api/v1/robots/{rid}/parameter-versions"))["items"]}  # fmt: skip
+    assert statuses[v1] == "superseded"
+
+    panel.get_by_role("button", name=re.compile("Check v1 now")).click()
+    page.wait_for_url(re.compile(r"/jobs/\d+$"))
+    job_id = int(page.url.rsplit("/", 1)[1])
+    assert page.locator("h1").inner_text().startswith(f"Rollback {job_id} to v1")
+    assert re.search(
+        r"validated \d+(\.\d)? (min|h) ago", page.locator(".rollback-age").inner_text()
+    )
+    # the gateway runs v1's check targets; the page shows the fresh check's verdict
+    page.wait_for_selector("#job[data-state='awaiting_approval']", timeout=300_000)
+    assert page.locator("#verdict-title").inner_text().startswith("Fresh check of v1")
+    assert page.locator("#verdict-result").inner_text() == "PASSED"
+    page.get_by_role("button", name="Approve the rollback").click()
+    page.wait_for_selector("#job[data-state='active']")
+    assert "Rolled back by olga" in page.locator("#job-approved").inner_text()
+
+    login(second, next_path=f"/robots/{rid}")
+    row = second.locator("#version-1")
+    activated = row.locator("td.activated").inner_text()
+    assert "rolled back by olga" in activated and f"rollback {job_id}" in activated, activated
+    entries = _audit(fleet, "recalibration.rollback")
+    assert [e["entity_id"] for e in entries] == [job_id], entries

@@ -51,7 +51,9 @@
       // the API writes UTC as "Z", the page as "+00:00": compare the instants
       const moved = r.state !== el.dataset.state
         || Date.parse(r.updated_at) !== Date.parse(el.dataset.updated)
-        || String(r.progress.positions_done) !== el.dataset.positionsDone;
+        || String(r.progress.positions_done) !== el.dataset.positionsDone
+        // an admin changed the robot's levels: the verdict stays, approving needs a new one
+        || (r.levels_changed || "") !== el.dataset.levelsChanged;
       if (moved && !editing()) await refresh();
     } catch (e) {
       if (e.status === 401 || e.status === 404) return; // logged out or gone: stop
