@@ -81,15 +81,16 @@ def test_an_admin_stores_a_urdf_as_a_model_and_makes_a_robot_from_it(
     message.filter(has_text="prismatic").wait_for()
     assert message.inner_text() == (
         "Robot file broken.urdf: joint 'joint_1' is prismatic; only revolute joints can be"
-        " modelled (body.urdf)"
-    )
+        " modelled."
+    )  # a sentence: the form's label, no request field path
     assert "error" in (message.get_attribute("class") or "")
     assert _models(fleet) == stored
     assert rows.all_inner_texts() == listed
     # a robot file (multical.robot/1 JSON) with no joints: the field inside it is named too
     store(bad_file)
-    message.filter(has_text="(body.robot_file.mdh)").wait_for()
-    assert message.inner_text().startswith("Robot file bad.json (at mdh): ")
+    message.filter(has_text="bad.json").wait_for()
+    assert message.inner_text().startswith("Robot file bad.json, at mdh: ")
+    assert "body." not in message.inner_text() and message.inner_text().endswith(".")
     page.reload()  # what is stored is what the page lists
     assert rows.all_inner_texts() == listed
     assert _models(fleet) == stored

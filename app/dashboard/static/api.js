@@ -36,7 +36,7 @@
     if (!r.ok) {
       const detail = data && data.detail ? data.detail : `HTTP ${r.status}`;
       const words = fieldWords(data && data.field);
-      const err = new Error(words ? `${words}: ${detail}` : detail);
+      const err = new Error(sentence(words ? `${words}: ${detail}` : detail));
       err.status = r.status;
       err.detail = detail;
       err.field = data && data.field;
@@ -73,13 +73,19 @@
     return el.dataset.label || (el.labels && el.labels[0] ? el.labels[0].textContent.trim() : otherwise);
   }
 
-  // "body.robot_file.mdh" -> "Robot file ur5e.json (at mdh): <sentence> (body.robot_file.mdh)"
+  // "body.robot_file.mdh" -> "Robot file ur5e.json, at mdh: <sentence>." (a sentence for a
+  // person: the form's label, not the request's field path)
   function inWords(form, field, detail) {
     const m = /^body\.([A-Za-z0-9_]+)\.?(.*)$/.exec(field);
     const el = m && form.elements.namedItem(m[1]);
     const said = detail.startsWith(`${field}: `) ? detail.slice(field.length + 2) : detail;
-    if (!el || !el.dataset) return `${said} (${field})`;
-    return `${labelOf(el, m[1])}${m[2] ? ` (at ${m[2]})` : ""}: ${said} (${field})`;
+    if (!el || !el.dataset) return sentence(said);
+    return sentence(`${labelOf(el, m[1])}${m[2] ? `, at ${m[2]}` : ""}: ${said}`);
+  }
+
+  function sentence(text) {
+    const t = String(text).trim();
+    return /[.!?]$/.test(t) ? t : `${t}.`;
   }
 
   document.addEventListener("submit", (ev) => {  // capture: before app.js posts the form

@@ -39,7 +39,7 @@
           `Token for the gateway (copy it now, it is shown only once): ${out.token}`;
       } else if (el.hasAttribute("data-reload")) location.reload();
       else {
-        flash(el.dataset.done || "Done.", "ok");
+        flash(el.dataset.done || "The change is saved.", "ok");
         const input = el.dataset.with && document.querySelector(el.dataset.with);
         if (input) input.value = "";
         if (window.multicalLive) window.multicalLive.refresh();
