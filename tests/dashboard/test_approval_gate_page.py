@@ -131,6 +131,8 @@ def test_an_operator_cannot_approve_a_failed_candidate(
     assert page.locator("#override").count() == 0
     assert page.get_by_role("button", name="Reject and measure again").is_visible()
     assert "cannot be approved" in page.locator("#gate-refusal").inner_text()
+    step = page.locator("#next-action").inner_text()
+    assert "FAILED" in step and "approve or reject" not in step, step
     # and the API refuses the operator even when the page is bypassed
     status = page.evaluate(
         """async (url) => {
@@ -239,6 +241,8 @@ def test_an_admin_override_needs_a_reason_and_lands_in_the_audit_log(
     assert len(dialogs) == 1, dialogs
     assert f"{verdict['after_max_mm']:.3f} mm" in dialogs[0] and "FAILED" in dialogs[0]
     assert f"warning {STRICT_WARNING_MM:.3f} mm" in dialogs[0]
+    # the version by its number at the robot, as the robot page names it (not its id)
+    assert f"activate candidate v{recal['candidate_version']} (" in dialogs[0], dialogs[0]
     approved = page.locator("#job-approved").inner_text()
     assert "Approved by alice" in approved and reason in approved
     # the page changed in place: the embedded 3D view is the same element
@@ -252,6 +256,9 @@ def test_an_admin_override_needs_a_reason_and_lands_in_the_audit_log(
     assert override[0]["details"]["reason"] == reason
     active = [v["id"] for v in versions["items"] if v["status"] == "active"]
     assert active == [recal["candidate_version_id"]]
+    page.goto(f"/robots/{fleet.robots['cell-1']}")  # the robot page names it so too
+    row = page.locator(f"#version-{recal['candidate_version']}")
+    assert row.locator("td").first.inner_text() == f"v{recal['candidate_version']}"
 
 
 def test_an_overridden_verdict_reads_the_same_after_a_level_change(
@@ -316,8 +323,11 @@ def test_a_rollback_shows_its_age_and_needs_a_fresh_check(
     page.wait_for_selector("#job[data-state='awaiting_approval']", timeout=300_000)
     assert page.locator("#verdict-title").inner_text().startswith("Fresh check of v1")
     assert page.locator("#verdict-result").inner_text() == "PASSED"
+    dialogs: list[str] = []
+    page.on("dialog", lambda d: dialogs.append(d.message))  # the fixture accepts them
     page.get_by_role("button", name="Approve the rollback").click()
     page.wait_for_selector("#job[data-state='active']")
+    assert len(dialogs) == 1 and dialogs[0].startswith("Roll back to v1? Fresh check PASSED")
     assert "Rolled back by olga" in page.locator("#job-approved").inner_text()
 
     login(second, next_path=f"/robots/{rid}")
