@@ -17,7 +17,7 @@ from sqlalchemy.orm import Session
 
 from app import clock
 from app.auth.redirects import same_origin_path
-from app.dashboard import context, lists, queries, svg
+from app.dashboard import context, lists, policy, queries, svg
 from app.dashboard.context import PageUser
 from app.dashboard.filters import AlarmQuery, JobQuery, SessionQuery
 from app.dashboard.outlook import outlook
@@ -25,6 +25,7 @@ from app.dashboard.render import templates
 from app.deps import SessionDep
 from app.models import MeasurementSession, Recalibration, Robot, User
 from app.monitoring.service import trend
+from app.recalibration import rollback
 from app.recalibration import service as recalibration
 
 router = APIRouter()
@@ -85,10 +86,18 @@ def robot_page(request: Request, robot_id: int, db: SessionDep, user: PageUser) 
     )
     versions = queries.versions(db, robot_id)
     active = next((v for v in versions if v.status == "active"), None)
+    recalibrations = queries.recalibrations(db, robot_id, limit=10)
+    rolled_back: dict[int | None, Recalibration] = {}
+    for r in recalibrations:  # newest first: a version's latest rollback
+        if r.kind == "rollback" and r.state in ("active", "superseded"):
+            rolled_back.setdefault(r.candidate_version_id, r)
     return _render(
         request,
         "robot.html",
         user,
+        is_admin=user.role == "admin",
+        level_changes=policy.level_changes(db, robot),
+        rollbacks=policy.rollbacks(db, versions),
         **context.robot_status(db, robot),
         chart=chart,
         forecast=forecast,
@@ -100,7 +109,8 @@ def robot_page(request: Request, robot_id: int, db: SessionDep, user: PageUser) 
         std_errors=queries.std_errors(active),
         names=queries.usernames(db),
         schedules=queries.schedules(db, robot_id),
-        recalibrations=queries.recalibrations(db, robot_id, limit=10),
+        recalibrations=recalibrations,
+        rolled_back=rolled_back,
     )
 
 
@@ -145,8 +155,8 @@ def job_page(request: Request, recalibration_id: int, db: SessionDep, user: Page
     if rec is None:
         return _not_found(request, user, f"recalibration job {recalibration_id}")
     out = recalibration.describe(db, rec)  # the same words and verdict as the API
-    validation = rec.validation or None
-    errors_after = list((validation or {}).get("errors_after_mm") or [])
+    errors_after = out.verdict.errors_after_mm if out.verdict else []
+    candidate = rec.candidate_version
     return _render(
         request,
         "job.html",
@@ -155,7 +165,8 @@ def job_page(request: Request, recalibration_id: int, db: SessionDep, user: Page
         out=out,
         is_admin=user.role == "admin",
         robot=db.get(Robot, rec.robot_id),
-        validation=validation,
+        rb=rollback.preview(db, candidate, rec) if rec.kind == "rollback" and candidate else None,
+        now=clock.now(),
         histogram=svg.histogram(errors_after),
     )
 

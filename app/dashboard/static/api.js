@@ -35,7 +35,8 @@
     try { data = text ? JSON.parse(text) : null; } catch (e) { data = text; }
     if (!r.ok) {
       const detail = data && data.detail ? data.detail : `HTTP ${r.status}`;
-      const err = new Error(data && data.field ? `${detail} (${data.field})` : detail);
+      const words = fieldWords(data && data.field);
+      const err = new Error(sentence(words ? `${words}: ${detail}` : detail));
       err.status = r.status;
       err.detail = detail;
       err.field = data && data.field;
@@ -46,6 +47,15 @@
       throw err;
     }
     return data;
+  }
+
+  // a request field in words: "body.warning_level_mm" -> "Warning level (mm)"; "" for the
+  // path, a header or a cookie (the page's own item, the login: the sentence says it)
+  function fieldWords(field) {
+    const m = /^(?:body|query)\.([A-Za-z0-9_]+)/.exec(field || "");
+    if (!m) return "";
+    const name = m[1].replace(/_(mm|deg|s)$/, " ($1)").replace(/_/g, " ");
+    return name.charAt(0).toUpperCase() + name.slice(1);
   }
 
   // the page's message line (#flash, role=alert): errors by default, kind "ok" for feedback
@@ -63,13 +73,19 @@
     return el.dataset.label || (el.labels && el.labels[0] ? el.labels[0].textContent.trim() : otherwise);
   }
 
-  // "body.robot_file.mdh" -> "Robot file ur5e.json (at mdh): <sentence> (body.robot_file.mdh)"
+  // "body.robot_file.mdh" -> "Robot file ur5e.json, at mdh: <sentence>." (a sentence for a
+  // person: the form's label, not the request's field path)
   function inWords(form, field, detail) {
     const m = /^body\.([A-Za-z0-9_]+)\.?(.*)$/.exec(field);
     const el = m && form.elements.namedItem(m[1]);
     const said = detail.startsWith(`${field}: `) ? detail.slice(field.length + 2) : detail;
-    if (!el || !el.dataset) return `${said} (${field})`;
-    return `${labelOf(el, m[1])}${m[2] ? ` (at ${m[2]})` : ""}: ${said} (${field})`;
+    if (!el || !el.dataset) return sentence(said);
+    return sentence(`${labelOf(el, m[1])}${m[2] ? `, at ${m[2]}` : ""}: ${said}`);
+  }
+
+  function sentence(text) {
+    const t = String(text).trim();
+    return /[.!?]$/.test(t) ? t : `${t}.`;
   }
 
   document.addEventListener("submit", (ev) => {  // capture: before app.js posts the form
