@@ -22,11 +22,12 @@ from fastapi import FastAPI
 from fastapi.routing import APIRoute, iter_route_contexts
 
 from app.auth.principal import ROLE_RANK
-from app.deps import current_admin, current_operator, current_viewer, gateway_cell
+from app.deps import current_admin, current_operator, current_viewer, gateway_cell, operator_apart
 
 NEEDS: dict[Callable[..., Any], str] = {
     current_viewer: "viewer",
     current_operator: "operator",
+    operator_apart: "operator",
     current_admin: "admin",
     gateway_cell: "gateway",
 }
