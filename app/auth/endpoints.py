@@ -7,6 +7,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, Request, Response, status
 from sqlalchemy import select
+from starlette.concurrency import run_in_threadpool
 
 from app.auth import passwords, ratelimit, service
 from app.auth.gateway_cache import GatewayPrincipals
@@ -25,26 +26,45 @@ from app.auth.schemas import (
     UserUpdate,
 )
 from app.clock import wall_now as utcnow  # sessions and tokens expire in real seconds
-from app.deps import CurrentAdmin, CurrentViewer, PageDep, SessionDep, SettingsDep
-from app.errors import not_found
+from app.db import Database, unit_of_work
+from app.deps import CurrentAdmin, CurrentViewer, PageDep, SessionDep
+from app.errors import ProblemError, not_found
 from app.models import ApiToken, Cell, GatewayToken, User
 from app.pagination import Page, paginate
 from app.schemas import Id
+from app.settings import Settings
 
 router = APIRouter(prefix="/api/v1")
 
 
 @router.post("/auth/login", tags=["auth"], response_model=LoginOut)
-def login(
-    body: LoginIn, db: SessionDep, settings: SettingsDep, request: Request, response: Response
-) -> LoginOut:
+async def login(body: LoginIn, request: Request, response: Response) -> LoginOut:
     """Open. Sets an HttpOnly session cookie and a readable CSRF cookie; scripts use tokens.
-    Failed logins are limited per username and client address (429 with Retry-After)."""
+    Failed logins are limited per username and client address (429 with Retry-After).
+
+    Three steps, so that the password hash (argon2: a few hundred ms of CPU) holds neither a
+    connection nor SQLite's write lock, which every gateway call of every cell needs: the
+    user is read in a read session, the password checked on a worker thread outside any
+    session, and only then a writing session records the new login session."""
+    settings: Settings = request.app.state.settings
+    database: Database = request.app.state.database
     limiter = ratelimit.for_app(request.app)
-    with limiter.attempt(body.username, ratelimit.client_address(request)):
-        user, secret, csrf = service.login(
-            db, body.username, body.password, settings.session_lifetime_s
-        )
+    address = ratelimit.client_address(request)
+    await run_in_threadpool(limiter.check, body.username, address)
+    async with database.turn(write=False):
+        candidate = await run_in_threadpool(_login_candidate, database, body.username)
+    try:
+        if not await run_in_threadpool(service.password_matches, candidate, body.password):
+            raise ProblemError(401, "wrong username or password", field="body.password")
+        async with database.turn(write=True):
+            user, secret, csrf = await run_in_threadpool(
+                _start_session, database, candidate, settings.session_lifetime_s
+            )
+    except ProblemError as exc:
+        if exc.status == 401:
+            await run_in_threadpool(limiter.failed, body.username, address)
+        raise
+    await run_in_threadpool(limiter.succeeded, body.username, address)
     common = {
         "max_age": settings.session_lifetime_s,
         "samesite": "lax",
@@ -55,6 +75,18 @@ def login(
     response.set_cookie(CSRF_COOKIE, csrf, httponly=False, **common)  # type: ignore[arg-type]
     expires = utcnow() + dt.timedelta(seconds=settings.session_lifetime_s)
     return LoginOut(user=UserOut.model_validate(user), csrf_token=csrf, expires_at=expires)
+
+
+def _login_candidate(database: Database, username: str) -> service.LoginCandidate:
+    with database.session(write=False) as db:
+        return service.login_candidate(db, username)
+
+
+def _start_session(
+    database: Database, candidate: service.LoginCandidate, lifetime_s: int
+) -> tuple[User, str, str]:
+    with unit_of_work(database) as db:
+        return service.start_session(db, candidate, lifetime_s)
 
 
 @router.post("/auth/logout", tags=["auth"], status_code=status.HTTP_204_NO_CONTENT)

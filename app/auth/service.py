@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime as dt
+from dataclasses import dataclass
 
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
@@ -80,10 +81,35 @@ def update_user(
     return user
 
 
-def login(db: Session, username: str, password: str, lifetime_s: int) -> tuple[User, str, str]:
-    """(user, session secret, csrf secret), or 401 naming the password."""
+@dataclass(frozen=True)
+class LoginCandidate:
+    """Who a login names, read before its password is checked: the user's id and password
+    hash (None and None for a username nobody has)."""
+
+    user_id: int | None
+    password_hash: str | None
+
+
+def login_candidate(db: Session, username: str) -> LoginCandidate:
     user = repository.user_by_name(db, username)
-    if not verify_password(user.password_hash if user else None, password) or user is None:
+    return LoginCandidate(user.id, user.password_hash) if user else LoginCandidate(None, None)
+
+
+def password_matches(candidate: LoginCandidate, password: str) -> bool:
+    """The argon2 verification (a dummy hash for an unknown user: the same cost, so timing
+    does not tell which usernames exist). Needs no session: the caller runs it outside one,
+    so a hash's CPU time never holds a connection or SQLite's write lock."""
+    matches = verify_password(candidate.password_hash, password)
+    return matches and candidate.user_id is not None
+
+
+def start_session(
+    db: Session, candidate: LoginCandidate, lifetime_s: int
+) -> tuple[User, str, str]:
+    """(user, session secret, csrf secret) for a candidate whose password matched, or 401: the
+    user is gone, deactivated, or had its password changed since it was read."""
+    user = db.get(User, candidate.user_id) if candidate.user_id is not None else None
+    if user is None or user.password_hash != candidate.password_hash:
         raise ProblemError(401, "wrong username or password", field="body.password")
     if not user.is_active:
         raise ProblemError(401, "this user is deactivated", field="body.username")
@@ -97,6 +123,15 @@ def login(db: Session, username: str, password: str, lifetime_s: int) -> tuple[U
         )
     )
     return user, secret, csrf
+
+
+def login(db: Session, username: str, password: str, lifetime_s: int) -> tuple[User, str, str]:
+    """The three steps in one session (tools and tests). The API's login runs them apart, the
+    password check outside any session (app.auth.endpoints)."""
+    candidate = login_candidate(db, username)
+    if not password_matches(candidate, password):
+        raise ProblemError(401, "wrong username or password", field="body.password")
+    return start_session(db, candidate, lifetime_s)
 
 
 def logout(db: Session, session_secret: str | None) -> None:

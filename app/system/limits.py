@@ -10,9 +10,13 @@ In this order, each refusal sent before a byte of the body is read:
    are read first and checked by the route as before (cheap either way, and the hot path
    keeps one lookup per request).
 3. A declared ``Content-Length`` above the route's limit: 413 naming it. The limit is
-   ``MULTICAL_MAX_BODY_BYTES`` (16 MiB), and for the gateway's readings route
+   ``MULTICAL_MAX_BODY_BYTES`` (16 MiB); for the gateway's readings route
    ``MULTICAL_MAX_READINGS_PER_POST`` x ``READING_BYTES_MAX`` (10 000 x 1 KiB) when smaller:
-   a batch of at most that many readings never needs more.
+   a batch of at most that many readings never needs more; for the routes open without
+   credentials (the login above all) ``OPEN_BODY_BYTES`` (16 KiB): anyone can send those a
+   body, and a login's is a few hundred bytes (its longest password, every character
+   written as a JSON escape, still fits), so nobody gets the service to read and parse
+   megabytes on their behalf.
 
 Then the body is read, counted as it arrives (a chunked one is refused as soon as it passes
 the limit) and handed on whole. The readings route counts its readings before parsing them
@@ -34,6 +38,7 @@ from app.db import Database
 from app.errors import ProblemError, problem_response
 
 READING_BYTES_MAX = 1024  # one reading's JSON, generously (a typical one is ~200 bytes)
+OPEN_BODY_BYTES = 16 * 1024
 AUTH_FIRST_BYTES = 64 * 1024
 READINGS_PATH = re.compile(r"/api/v1/gateway/jobs/[^/]+/readings")
 _BEARER = {"WWW-Authenticate": "Bearer"}
@@ -47,6 +52,8 @@ class BodyLimit:
         self.max_readings_bytes = min(max_bytes, max_readings * READING_BYTES_MAX)
 
     def limit(self, path: str) -> tuple[int, str]:
+        if path in self.open_paths and OPEN_BODY_BYTES < self.max_bytes:
+            return OPEN_BODY_BYTES, "routes open without credentials, such as the login"
         if READINGS_PATH.fullmatch(path) and self.max_readings_bytes < self.max_bytes:
             return self.max_readings_bytes, (
                 "MULTICAL_MAX_READINGS_PER_POST x 1 KiB per reading, for the readings route"

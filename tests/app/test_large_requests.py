@@ -155,3 +155,44 @@ def test_chunked_over_the_route_limit_is_refused_as_it_arrives(
         sent += len(piece)
     status, problem = _answer(sock)
     assert status == 413 and "MULTICAL_MAX_READINGS_PER_POST" in problem["detail"], problem
+
+
+def _heartbeat(server: LiveServer, world: LiveWorld, cell: str) -> int:
+    body = b'{"state": "idle"}'
+    headers = world.auth(cell) | {"Content-Length": str(len(body))}
+    sock = _head(server, "/api/v1/gateway/heartbeat", headers)
+    sock.sendall(body)
+    status, _ = _answer(sock)
+    return status
+
+
+def test_a_large_login_body_is_refused_unread(served: tuple[LiveServer, LiveWorld]) -> None:
+    """The login is open to anyone: a 16 MiB body is refused on its declared length with not
+    one byte read, and another cell's heartbeat is answered meanwhile."""
+    server, world = served
+    sock = _head(server, "/api/v1/auth/login", {"Content-Length": str(16 * 1024 * 1024)})
+    assert _heartbeat(server, world, "B") == 200
+    status, problem = _answer(sock)  # and the body was never sent
+    assert status == 413 and problem["field"] == "body", problem
+    assert "the limit is 16384 bytes (routes open without credentials" in problem["detail"]
+
+
+def test_a_slowly_streamed_login_body_is_refused_as_it_passes_the_limit(
+    served: tuple[LiveServer, LiveWorld],
+) -> None:
+    """A chunked login body, sent 4 KiB at a time by the test with another cell's heartbeat
+    answered after each piece: the 413 comes once the body passes 16 KiB, while the rest of
+    the 16 MiB the client could go on sending is still unsent."""
+    server, world = served
+    sock = _head(server, "/api/v1/auth/login", {"Transfer-Encoding": "chunked"})
+    piece = b'{"username": "admin", "password": "' + b"x" * (4096 - 35)
+    events = []
+    for k in range(5):  # 20 KiB: past the limit
+        sock.sendall(f"{len(piece):x}\r\n".encode() + piece + b"\r\n")
+        events.append(f"sent {k}")
+        events.append(f"heartbeat {_heartbeat(server, world, 'B')}")
+    status, problem = _answer(sock)
+    events.append(f"login {status}")
+    assert events[-3:] == ["sent 4", "heartbeat 200", "login 413"], events
+    assert set(events[1:-1:2]) == {"heartbeat 200"}, events
+    assert "16384 bytes" in problem["detail"], problem
