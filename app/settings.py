@@ -35,15 +35,17 @@ class Settings(BaseSettings):
     # a revocation holds at once in the revoking process, in others when they hear it through
     # Redis, else within this (app.auth.gateway_cache)
     auth_cache_ttl_s: float = Field(default=30.0, ge=0, le=300)
-    # request bodies above this get 413 (app.system.limits); login failures of
-    # the pair username + client address within the window get 429 (app.auth.ratelimit)
+    # request bodies above this get 413 (app.system.limits)
     max_body_bytes: int = Field(default=16 * 1024 * 1024, ge=1)
-    login_max_failures: int = Field(default=10, ge=1)
-    login_window_s: float = Field(default=300.0, gt=0)
-    # per address and per username from unknown addresses (app.auth.ratelimit); its store:
-    # this URL, else MULTICAL_QUEUE_URL's Redis, else memory (per process)
-    login_max_failures_shared: int = Field(default=50, ge=1)
-    login_known_for_s: float = Field(default=30 * 86400.0, gt=0)
+    # login throttling (app.auth.ratelimit): failures free per user (and per address) before
+    # the next attempt waits first_delay_s, doubling per failure up to max_delay_s; counts
+    # start again every forget_after_s. Its store: login_limit_url, else MULTICAL_QUEUE_URL's
+    # Redis, else memory (per process)
+    login_free_failures: int = Field(default=3, ge=1)
+    login_free_failures_per_address: int = Field(default=15, ge=1)
+    login_first_delay_s: float = Field(default=1.0, gt=0)
+    login_max_delay_s: float = Field(default=30.0, gt=0, le=3600)
+    login_forget_after_s: float = Field(default=900.0, gt=0)
     login_limit_url: str = ""
     # proxies whose X-Forwarded-For gives the client address (comma-separated IPs or CIDRs)
     trusted_proxies: str = ""

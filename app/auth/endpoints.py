@@ -40,7 +40,9 @@ router = APIRouter(prefix="/api/v1")
 @router.post("/auth/login", tags=["auth"], response_model=LoginOut)
 async def login(body: LoginIn, request: Request, response: Response) -> LoginOut:
     """Open. Sets an HttpOnly session cookie and a readable CSRF cookie; scripts use tokens.
-    Failed logins are limited per username and client address (429 with Retry-After).
+    Failed logins slow the next attempts (429 with Retry-After, at most
+    MULTICAL_LOGIN_MAX_DELAY_S), never lock anyone out; a browser the user logged in from
+    before is slowed by its own failures only (the device cookie: app.auth.ratelimit).
 
     Three steps, so that the password hash (argon2: a few hundred ms of CPU) holds neither a
     connection nor SQLite's write lock, which every gateway call of every cell needs: the
@@ -48,9 +50,13 @@ async def login(body: LoginIn, request: Request, response: Response) -> LoginOut
     session, and only then a writing session records the new login session."""
     settings: Settings = request.app.state.settings
     database: Database = request.app.state.database
-    limiter = ratelimit.for_app(request.app)
-    address = ratelimit.client_address(request)
-    await run_in_threadpool(limiter.check, body.username, address)
+    throttle = ratelimit.for_app(request.app)
+    attempt = throttle.attempt(
+        body.username,
+        ratelimit.client_address(request),
+        request.cookies.get(ratelimit.DEVICE_COOKIE),
+    )
+    await run_in_threadpool(throttle.check, attempt)
     async with database.turn(write=False):
         candidate = await run_in_threadpool(_login_candidate, database, body.username)
     try:
@@ -62,9 +68,18 @@ async def login(body: LoginIn, request: Request, response: Response) -> LoginOut
             )
     except ProblemError as exc:
         if exc.status == 401:
-            await run_in_threadpool(limiter.failed, body.username, address)
+            await run_in_threadpool(throttle.failed, attempt)
         raise
-    await run_in_threadpool(limiter.succeeded, body.username, address)
+    device = await run_in_threadpool(throttle.succeeded, attempt)
+    response.set_cookie(
+        ratelimit.DEVICE_COOKIE,
+        device,
+        max_age=ratelimit.DEVICE_COOKIE_MAX_AGE_S,
+        path=ratelimit.DEVICE_COOKIE_PATH,
+        secure=settings.session_cookie_secure,
+        httponly=True,
+        samesite="strict",
+    )
     common = {
         "max_age": settings.session_lifetime_s,
         "samesite": "lax",

@@ -103,9 +103,7 @@ def password_matches(candidate: LoginCandidate, password: str) -> bool:
     return matches and candidate.user_id is not None
 
 
-def start_session(
-    db: Session, candidate: LoginCandidate, lifetime_s: int
-) -> tuple[User, str, str]:
+def start_session(db: Session, candidate: LoginCandidate, lifetime_s: int) -> tuple[User, str, str]:
     """(user, session secret, csrf secret) for a candidate whose password matched, or 401: the
     user is gone, deactivated, or had its password changed since it was read."""
     user = db.get(User, candidate.user_id) if candidate.user_id is not None else None

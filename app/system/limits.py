@@ -52,7 +52,7 @@ class BodyLimit:
         self.max_readings_bytes = min(max_bytes, max_readings * READING_BYTES_MAX)
 
     def limit(self, path: str) -> tuple[int, str]:
-        if path in self.open_paths and OPEN_BODY_BYTES < self.max_bytes:
+        if path in self.open_paths and self.max_bytes > OPEN_BODY_BYTES:
             return OPEN_BODY_BYTES, "routes open without credentials, such as the login"
         if READINGS_PATH.fullmatch(path) and self.max_readings_bytes < self.max_bytes:
             return self.max_readings_bytes, (

@@ -1,5 +1,5 @@
-"""Issue 20: two API processes (real ``multical serve``) on one database share the login
-limit through Redis (``limits``), and honour X-Forwarded-For only from a trusted proxy."""
+"""Two API processes (real ``multical serve``) on one database share the login throttle's
+counts through Redis (``limits``), and honour X-Forwarded-For only from a trusted proxy."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import httpx
 import pytest
 from liveserver import LiveServer, multical
 
-REDIS = "redis://127.0.0.1:6379/13"  # this test's own Redis database; keys expire by window
+REDIS = "redis://127.0.0.1:6379/13"  # this test's own Redis database; keys expire
 PASSWORD = "Quartz-Falcon-93"
 
 
@@ -24,11 +24,14 @@ def _login(url: str, user: str, password: str, forwarded_for: str) -> httpx.Resp
 
 
 @pytest.mark.slow  # 18 s of the default run (CI runs it in test-slow)
-def test_two_api_processes_share_the_login_limit(tmp_path: Path) -> None:
+def test_two_api_processes_share_the_login_throttle(tmp_path: Path) -> None:
     url = f"sqlite:///{tmp_path / 'multical.sqlite3'}"
     env = {
         "MULTICAL_LOGIN_LIMIT_URL": REDIS,
-        "MULTICAL_LOGIN_MAX_FAILURES": "6",
+        "MULTICAL_LOGIN_FREE_FAILURES_PER_ADDRESS": "6",
+        # a first delay longer than the test: a refusal cannot have passed when it is checked
+        "MULTICAL_LOGIN_FIRST_DELAY_S": "600",
+        "MULTICAL_LOGIN_MAX_DELAY_S": "600",
         "MULTICAL_TRUSTED_PROXIES": "127.0.0.1",
         "MULTICAL_VIEWER_ENABLED": "false",
     }
@@ -38,15 +41,18 @@ def test_two_api_processes_share_the_login_limit(tmp_path: Path) -> None:
     try:
         two = LiveServer(url, tmp_path / "two", extra_env=env)
         try:
-            user = "u" + secrets.token_hex(6)  # no other run's counts in the shared Redis
+            user = "u" + secrets.token_hex(6)
             multical(one.env, "admin", "create-user", user, "--password-stdin", stdin=PASSWORD)
-            # three failures on each process: six for the pair (user, 198.51.100.7) in all
-            for server in (one, two, one, two, one, two):
-                r = _login(server.url, user, "wrong", "198.51.100.7")
+            # an address of this run only (no other run's counts in the shared Redis)
+            guesser = "10." + ".".join(str(b) for b in secrets.token_bytes(3))
+            # three failures on each process, each for another username: six for the address
+            for k, server in enumerate((one, two, one, two, one, two)):
+                r = _login(server.url, f"{user}-guess{k}", "wrong", guesser)
                 assert r.status_code == 401, r.text
             for server in (one, two):  # each process counted the other's failures
-                r = _login(server.url, user, PASSWORD, "198.51.100.7")
-                assert r.status_code == 429 and "6 failed logins" in r.json()["detail"], r.text
+                r = _login(server.url, user, PASSWORD, guesser)
+                assert r.status_code == 429, r.text
+                assert f"address {guesser} are slowed after 6 failures" in r.json()["detail"]
             # the address is the one the trusted proxy forwarded: another client gets in
             assert _login(two.url, user, PASSWORD, "198.51.100.8").status_code == 200
         finally:

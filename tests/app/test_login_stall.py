@@ -104,7 +104,7 @@ def test_a_password_changed_during_the_hash_refuses_the_login(
 ) -> None:
     """The hash is checked outside the session that records the login: a password changed
     (or the user deactivated) in between is seen when the session is recorded."""
-    app, database, world = served
+    app, _, world = served
     held = HeldHash()
     monkeypatch.setattr(service, "verify_password", held)
 

@@ -1,7 +1,7 @@
-"""Login rate limiting (the lockout-resistant scheme of app/auth/ratelimit.py), cookie
-attributes, secrets kept out of the server's log, and the audit
-trail of token and user changes and of rejections. (Every route refusing missing and wrong
-credentials, CSRF on every unsafe route and gateway scoping: test_authorization.py.)"""
+"""The login throttle's store, cookie attributes, secrets kept out of the server's log, and
+the audit trail of token and user changes and of rejections. (The throttle itself:
+test_login_throttle.py; every route refusing missing and wrong credentials, CSRF on every
+unsafe route and gateway scoping: test_authorization.py.)"""
 
 from __future__ import annotations
 
@@ -12,17 +12,14 @@ from typing import Any
 
 import httpx
 import pytest
-from apphelp import assert_problem
 from appworld import World, test_settings
 from fastapi.testclient import TestClient
-from limits.storage import MemoryStorage
 from livehelp import Server, arrange, reading, running_job
 from sqlalchemy import Connection, Engine, select
 from sqlalchemy.orm import Session, sessionmaker
 
 import multical
-from app.auth.ratelimit import LoginLimiter, storage_url
-from app.errors import ProblemError
+from app.auth.ratelimit import storage_url
 from app.models import AuditEntry
 from app.settings import Settings
 from multical.simulate import simulate_session
@@ -31,67 +28,6 @@ from multical.simulate import simulate_session
 def _login(client: Any, user: str, password: str, headers: dict[str, str] | None = None) -> Any:
     body = {"username": user, "password": password}
     return client.post("/api/v1/auth/login", json=body, headers=headers)
-
-
-def test_a_pair_is_limited_before_the_password(client: TestClient, world: World) -> None:
-    for _ in range(10):
-        assert_problem(_login(client, "operator", "wrong"), 401, "body.password")
-    # the right password no longer helps from here: 429 with Retry-After, no hash computed
-    r = _login(client, "operator", "password-operator")
-    problem = assert_problem(r, 429, "body.username")
-    assert 1 <= int(r.headers["Retry-After"]) <= 300
-    assert "10 failed logins for user 'operator' from testclient" in problem["detail"]
-    # only that pair: another user from this address is not affected
-    assert _login(client, "viewer", "password-viewer").status_code == 200
-    # bearer tokens are not affected
-    assert client.get("/api/v1/auth/me", headers=world.auth("operator")).status_code == 200
-    # X-Forwarded-For is not trusted by default: it does not make a new pair
-    r = _login(client, "operator", "password-operator", {"X-Forwarded-For": "10.9.9.9"})
-    assert_problem(r, 429, "body.username")
-
-
-def _limiter(**kw: Any) -> LoginLimiter:
-    return LoginLimiter(MemoryStorage(), max_failures=3, max_shared=6, **kw)
-
-
-def _refused(limiter: LoginLimiter, user: str, address: str) -> str | None:
-    try:
-        limiter.check(user, address)
-    except ProblemError as exc:
-        assert exc.status == 429 and int((exc.headers or {})["Retry-After"]) >= 1
-        return exc.field
-    return None
-
-
-def test_guessing_a_username_does_not_lock_its_user_out() -> None:
-    limiter = _limiter()
-    limiter.succeeded("admin", "10.0.0.5")  # the admin's own workstation: known
-    for i in range(6):  # an attacker spread over addresses, 2 guesses each
-        for _ in range(2):
-            limiter.failed("Admin", f"192.0.2.{i}")
-    assert _refused(limiter, "admin", "192.0.2.77") == "body.username"  # unknown address
-    assert _refused(limiter, "admin", "10.0.0.5") is None  # known: gets to the password
-    assert _refused(limiter, "bob", "192.0.2.77") is None  # other users untouched
-
-
-def test_failures_behind_one_address_do_not_lock_out_its_known_users() -> None:
-    limiter = _limiter()
-    limiter.succeeded("carol", "203.0.113.1")  # carol works behind this NAT address
-    for i in range(6):
-        limiter.failed(f"user{i}", "203.0.113.1")  # someone there sprays usernames
-    assert _refused(limiter, "dave", "203.0.113.1") == "request"  # unknown here: limited
-    assert _refused(limiter, "carol", "203.0.113.1") is None
-    assert _refused(limiter, "dave", "198.51.100.1") is None  # elsewhere: not limited
-
-
-def test_a_known_address_keeps_its_own_pair_limit() -> None:
-    limiter = _limiter()
-    limiter.succeeded("carol", "203.0.113.1")
-    for _ in range(3):
-        limiter.failed("carol", "203.0.113.1")
-    assert _refused(limiter, "carol", "203.0.113.1") == "body.username"
-    limiter.succeeded("carol", "203.0.113.2")  # a success elsewhere clears only that pair
-    assert _refused(limiter, "carol", "203.0.113.1") == "body.username"
 
 
 def test_the_store_is_the_queues_redis_when_there_is_one() -> None:
@@ -129,6 +65,8 @@ def test_login_cookies_are_httponly_and_samesite(client: TestClient, world: Worl
     assert not _set_cookies(_login(client, "viewer", "wrong"))  # a refusal sets no cookie
     cookies = _set_cookies(_login(client, "viewer", "password-viewer"))
     session, csrf = cookies["multical_session"], cookies["multical_csrf"]
+    device = cookies["multical_device"]  # the login throttle's (test_login_throttle.py)
+    assert re.search(r"(?i); httponly", device) and re.search(r"(?i)samesite=strict", device)
     assert re.search(r"(?i); httponly", session) and re.search(r"(?i)samesite=lax", session)
     assert not re.search(r"(?i)httponly", csrf) and re.search(r"(?i)samesite=lax", csrf)
     assert not re.search(r"(?i); secure", session)  # the default: plain HTTP
@@ -136,7 +74,7 @@ def test_login_cookies_are_httponly_and_samesite(client: TestClient, world: Worl
 
 def test_cookies_are_secure_when_set(secure_client: TestClient, world: World) -> None:
     cookies = _set_cookies(_login(secure_client, "viewer", "password-viewer"))
-    assert all(re.search(r"(?i); secure", c) for c in cookies.values()) and len(cookies) == 2
+    assert all(re.search(r"(?i); secure", c) for c in cookies.values()) and len(cookies) == 3
 
 
 @pytest.fixture(scope="module")
