@@ -1,12 +1,22 @@
 """CSV exports of what the lists show (the same filters, every row, not one page): alarms and
-a robot's check history. Times are ISO 8601 UTC; lengths in mm, named in the header."""
+a robot's check history. Times are ISO 8601 UTC; lengths in mm, named in the header.
+
+Spreadsheets run a cell that starts with ``=``, ``+``, ``-`` or ``@`` (or a tab or CR) as a
+formula, and names and messages come from users: text cells are written as OWASP's CSV
+injection page recommends, quoted, with a single quote put before such a first character
+(``'=1+1`` shows as the text ``=1+1``). Numbers stay numbers (``-0.012`` is written as it is).
+The file name carries the robot's name: ``content_disposition`` writes it per RFC 6266, an
+ASCII ``filename`` and the exact name in ``filename*`` (RFC 5987), control characters dropped.
+"""
 
 from __future__ import annotations
 
 import csv
 import io
+import unicodedata
 from collections.abc import Iterable, Sequence
 from typing import Any
+from urllib.parse import quote
 
 from fastapi import APIRouter, Request
 from fastapi.responses import FileResponse, Response
@@ -23,15 +33,35 @@ router = APIRouter()
 MAX_ROWS = 100_000
 
 
+# OWASP's list, and the full-width forms some spreadsheets read as the same characters
+FORMULA_FIRST = ("=", "+", "-", "@", "\t", "\r", "\uff1d", "\uff0b", "\uff0d", "\uff20")
+_ATTR_CHARS = "!#$&+-.^_`|~"  # RFC 5987 attr-char besides letters and digits
+
+
+def text_cell(value: Any) -> Any:
+    """A text value a spreadsheet reads as text; anything else (numbers) unchanged."""
+    if isinstance(value, str) and value.startswith(FORMULA_FIRST):
+        return "'" + value
+    return value
+
+
+def content_disposition(filename: str) -> str:
+    """``attachment`` with an ASCII fallback and the UTF-8 name (RFC 6266, RFC 5987)."""
+    name = "".join(ch for ch in filename if unicodedata.category(ch)[0] not in "CZ" or ch == " ")
+    name = name.strip() or "download"
+    fallback = "".join(ch if " " <= ch <= "~" and ch not in '"\\' else "_" for ch in name)
+    return f"attachment; filename=\"{fallback}\"; filename*=UTF-8''{quote(name, safe=_ATTR_CHARS)}"
+
+
 def _csv(name: str, header: Sequence[str], rows: Iterable[Sequence[Any]]) -> Response:
     out = io.StringIO()
-    w = csv.writer(out, lineterminator="\n")
+    w = csv.writer(out, lineterminator="\n", quoting=csv.QUOTE_NONNUMERIC)
     w.writerow(header)
-    w.writerows(rows)
+    w.writerows([text_cell(v) for v in row] for row in rows)
     return Response(
         out.getvalue(),
         media_type="text/csv; charset=utf-8",
-        headers={"Content-Disposition": f'attachment; filename="{name}"'},
+        headers={"Content-Disposition": content_disposition(name)},
     )
 
 

@@ -3,13 +3,29 @@
 from __future__ import annotations
 
 import datetime as dt
+import unicodedata
 from typing import Annotated, Any, Literal
 
-from pydantic import Field, model_validator
+from pydantic import AfterValidator, Field, model_validator
 
 from app.schemas import ORM, BodyId, Finite, Name, Strict
 
 Vec3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
+
+
+def _printable(name: str) -> str:
+    """Cell and robot names are shown in pages, file names and CSV files: no control
+    characters (line breaks, tabs, escapes)."""
+    for i, ch in enumerate(name):
+        if unicodedata.category(ch) == "Cc" or ch in "\u2028\u2029":
+            raise ValueError(
+                f"a name cannot hold control characters such as line breaks or tabs "
+                f"(U+{ord(ch):04X} at position {i}); use printable characters"
+            )
+    return name
+
+
+ShownName = Annotated[Name, AfterValidator(_printable)]
 
 
 # how a stored robot model was given (the robot_models table's CHECK constraint)
@@ -17,12 +33,12 @@ SourceKind = Literal["preset", "robot_file", "urdf"]
 
 
 class CellCreate(Strict):
-    name: Name
+    name: ShownName
     description: str = Field("", max_length=1000)
 
 
 class CellUpdate(Strict):
-    name: Name | None = None
+    name: ShownName | None = None
     description: str | None = Field(None, max_length=1000)
     stop_flag: bool | None = Field(None, description="the flag the PLC reads from status")
 
@@ -75,7 +91,7 @@ class RobotModelOut(ORM):
 
 class RobotCreate(Strict):
     cell_id: BodyId
-    name: Name
+    name: ShownName
     model: Name = "staubli_tx90"
     robot_model_id: BodyId | None = Field(
         None,
@@ -99,7 +115,7 @@ class RobotCreate(Strict):
 
 
 class RobotUpdate(Strict):
-    name: Name | None = None
+    name: ShownName | None = None
     warning_level_mm: Finite | None = Field(None, gt=0)
     alarm_level_mm: Finite | None = Field(None, gt=0)
 
