@@ -137,9 +137,14 @@ def cmd_viewer(args: argparse.Namespace) -> int:
     if args.parent_pid is not None:  # serve's child: let the server start first on a busy host
         os.nice(5)
     # here, not at the top: a command loads only the part of the service it runs
-    from app.viewer.process import run
+    from app.viewer.access import development_key_refusal
 
     settings = _settings()
+    refusal = development_key_refusal(settings, os.environ)
+    if refusal is not None:
+        raise SystemExit(f"multical: error: {refusal}")
+    from app.viewer.process import run  # viser: only for a viewer that runs
+
     host = args.host or settings.viewer_host
     port = settings.viewer_port if args.port is None else args.port
     return run(settings, host, port, args.parent_pid)

@@ -16,10 +16,11 @@ from __future__ import annotations
 import hashlib
 import hmac
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass
 from http.cookies import CookieError, SimpleCookie
 
-from app.settings import Settings
+from app.settings import DEVELOPMENT_SECRET, Settings
 
 KEY_HEADER = "X-Multical-Viewer-Key"
 VIEW_RE = re.compile(r"^/?view/(\d+|any)/(\d+|latest)/(embed|full)/?")
@@ -31,6 +32,23 @@ def viewer_key(settings: Settings) -> str:
     if settings.viewer_secret:
         return settings.viewer_secret
     return hmac.new(settings.secret_key.encode(), b"multical-viewer/1", hashlib.sha256).hexdigest()
+
+
+def development_key_refusal(settings: Settings, environ: Mapping[str, str]) -> str | None:
+    """Why a standalone viewer must not start (None: it may): with no MULTICAL_VIEWER_SECRET
+    and the development MULTICAL_SECRET_KEY its key is one anyone can compute from the
+    published source. Allowed only where the environment says development in so many words
+    (MULTICAL_ENVIRONMENT=development set, not merely the default)."""
+    if settings.viewer_secret or settings.secret_key != DEVELOPMENT_SECRET:
+        return None
+    if environ.get("MULTICAL_ENVIRONMENT", "").strip().lower() == "development":
+        return None
+    return (
+        "the viewer's key would be derived from the development MULTICAL_SECRET_KEY, which "
+        "anyone can compute: set MULTICAL_SECRET_KEY (the API's) or MULTICAL_VIEWER_SECRET "
+        "to a secret of your own, or set MULTICAL_ENVIRONMENT=development to run it on a "
+        "development machine"
+    )
 
 
 def key_ok(given: str | None, key: str) -> bool:

@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import posixpath
 from typing import Annotated, Any
+from urllib.parse import quote
 
 import httpx
 from fastapi import APIRouter, FastAPI, Query, Request, WebSocket
@@ -124,6 +126,18 @@ def _same_origin(ws: WebSocket) -> bool:
     return origin.split("://", 1)[-1].rstrip("/") == ws.headers.get("host", "")
 
 
+def client_path(rest: str) -> str | None:
+    """The viewer path to fetch for the rest of a view page's path, quoted (a ``?`` or ``#``
+    in it stays part of the path); None for the viewer's own ``_multical/`` routes, which
+    answer the proxy's key only and are not the browser's to reach (the scene summary of
+    every user's views is there). Checked on the path as the viewer resolves it: ``..``,
+    empty segments and letter case do not hide one."""
+    resolved = posixpath.normpath("/" + rest)
+    if any(part.lower().startswith("_multical") for part in resolved.split("/")):
+        return None
+    return quote(rest, safe="/")
+
+
 def _not_logged_in(request: Request) -> Response:
     if "text/html" in request.headers.get("accept", ""):
         return RedirectResponse("/login?next=/viser/", status_code=303)
@@ -156,7 +170,19 @@ async def viser_page(
             embed = request.headers.get("sec-fetch-dest") == "iframe"
         view = ViewPath(robot_id, session_id, embed)
         return RedirectResponse(f"/viser/{view.path()}/", status_code=307)
-    got = await _get(_upstream(request.app), parsed[1])
+    rest = client_path(parsed[1])
+    if rest is None:
+        return JSONResponse(
+            {
+                "title": "Not Found",
+                "status": 404,
+                "detail": "the viewer's own routes are not served under /viser/; "
+                "your views' scene is GET /api/v1/viewer/scene",
+            },
+            status_code=404,
+            media_type="application/problem+json",
+        )
+    got = await _get(_upstream(request.app), rest)
     headers = {k: v for k, v in got.headers.items() if k.lower() not in _HOP_HEADERS}
     headers["Cache-Control"] = "no-store"
     return Response(got.content, status_code=got.status_code, headers=headers)

@@ -10,8 +10,9 @@ API's authenticated proxy.
   changed: closed with code 4401) and redraws a view whose data changed.
 - Each browser gets its own view (:class:`app.viewer.view.ClientView`), listed only while
   viser lists its client (:meth:`ViewerProcess._register`; the watcher drops any other).
-- ``/_multical/healthz`` answers without the key (no data); ``/_multical/scene`` lists the
-  views (the API's GET /api/v1/viewer/scene).
+- ``/_multical/healthz`` answers without the key (no data); ``/_multical/scene?user_id=N`` lists
+  that user's views (the API's GET /api/v1/viewer/scene); the proxy never forwards a
+  browser's request for a ``_multical/`` path.
 """
 
 from __future__ import annotations
@@ -109,7 +110,9 @@ class ViewerProcess:
                 return _text(HTTPStatus.FORBIDDEN, f"only through the proxy ({KEY_HEADER})\n")
             if url.path == "/_multical/scene":
                 user = parse_qs(url.query).get("user_id", [""])[0]
-                return _json(HTTPStatus.OK, self.summaries(int(user) if user.isdigit() else None))
+                if not (user.isascii() and user.isdigit()):  # only one user's views, ever
+                    return _text(HTTPStatus.BAD_REQUEST, "user_id: the user whose views\n")
+                return _json(HTTPStatus.OK, self.summaries(int(user)))
             if request.headers.get("Upgrade", "").lower() == "websocket":
                 return self._admit(connection, request, url.path)
             return viser_request(connection, request) if viser_request is not None else None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -71,3 +72,67 @@ class _Lines:
 
     def readline(self) -> str:
         return self.lines.pop(0) if self.lines else ""
+
+
+def _viewer(tmp_path: Path, **env: str) -> subprocess.Popen[str]:
+    """``multical viewer`` on its own, on a fresh SQLite file, with only ``env`` of ours."""
+    clean = {k: v for k, v in os.environ.items() if not k.startswith("MULTICAL_")}
+    clean |= {"MULTICAL_DATABASE_URL": f"sqlite:///{tmp_path / 'viewer.sqlite3'}", **env}
+    return subprocess.Popen(
+        [sys.executable, "-m", "multical.cli", "viewer", "--port", "0"],
+        env=clean, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+
+
+def _listening(proc: subprocess.Popen[str]) -> str:
+    """What the viewer printed up to its "listening" line (or all of it, when it stopped)."""
+    assert proc.stdout is not None
+    seen = ""
+    for line in proc.stdout:
+        seen += line
+        if "multical: viewer on " in line:
+            break
+    return seen
+
+
+@pytest.mark.parametrize("environment", [None, "test", "production"])
+def test_a_standalone_viewer_refuses_a_key_anyone_can_compute(
+    tmp_path: Path, environment: str | None
+) -> None:
+    """With no secret of its own and the development secret key (outside an environment set
+    to development), the viewer's key is the published HMAC of a published string: refused
+    before it listens, the error naming the settings that fix it."""
+    env = {} if environment is None else {"MULTICAL_ENVIRONMENT": environment}
+    proc = _viewer(tmp_path, **env)
+    out = _listening(proc)  # to its end (refused) or to the line saying it listens
+    proc.terminate()
+    proc.communicate(timeout=60)
+    assert proc.returncode not in (0, -15), out
+    assert "multical: viewer on" not in out, out
+    if environment is None:  # the default environment: the viewer's own refusal
+        assert "development MULTICAL_SECRET_KEY" in out, out
+        assert "MULTICAL_VIEWER_SECRET" in out and "MULTICAL_ENVIRONMENT=development" in out
+    else:  # test / production: the settings refuse the development secret already
+        assert "MULTICAL_SECRET_KEY" in out, out
+
+
+@pytest.mark.parametrize(
+    "env",
+    [
+        {"MULTICAL_ENVIRONMENT": "development"},  # said in so many words
+        {"MULTICAL_VIEWER_SECRET": "a-viewer-key-of-this-test-0123456789"},
+        {"MULTICAL_SECRET_KEY": "a-secret-key-of-this-test-0123456789"},
+    ],
+)
+def test_a_standalone_viewer_starts_with_a_key_of_its_own(
+    tmp_path: Path, env: dict[str, str]
+) -> None:
+    proc = _viewer(tmp_path, **env)
+    try:
+        line = _listening(proc)
+        assert "viewer on http://127.0.0.1:" in line, line + (
+            proc.stdout.read() if proc.stdout else ""
+        )
+    finally:
+        proc.terminate()
+        proc.communicate(timeout=60)
