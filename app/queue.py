@@ -29,7 +29,7 @@ from huey.storage import SqliteStorage
 from sqlalchemy import event
 from sqlalchemy.orm import Session
 
-from app.db import Database, make_engine
+from app.db import Database, create_private_file, make_engine
 from app.settings import Settings
 
 log = logging.getLogger("multical.queue")
@@ -108,6 +108,7 @@ def make_huey(settings: Settings) -> Any:
         )
     path = Path(url.removeprefix("sqlite:///")) if url else settings.data_dir / "queue.sqlite3"
     path.parent.mkdir(parents=True, exist_ok=True)
+    create_private_file(path)  # tasks carry ids and payloads: 0600 like the database
     return _SqliteHuey("multical", filename=str(path), timeout=30)
 
 

@@ -3,7 +3,9 @@
 SQLite backup uses the online backup API (``sqlite3.Connection.backup``) in one step: one
 read transaction, so the copy is a consistent snapshot while the server goes on writing (WAL
 readers do not block writers). The copy is written next to the target, checked with
-``PRAGMA integrity_check`` and renamed into place.
+``PRAGMA integrity_check`` and renamed into place. Backups, like the database, are created
+with mode 0600; pg_dump gets the password in its environment (PGPASSWORD), never on its
+command line.
 
 Restore checks the backup (integrity, an Alembic revision these migrations know), refuses
 while another process has the target database open (a server: stop it first; ``--force``
@@ -22,6 +24,7 @@ from pathlib import Path
 
 from sqlalchemy.engine import make_url
 
+from app.db import create_private_file
 from app.migrate import alembic_config
 
 
@@ -38,9 +41,14 @@ def sqlite_file(url: str) -> Path | None:
     return Path(parsed.database)
 
 
-def libpq_url(url: str) -> str:
-    """``postgresql+psycopg://...`` -> ``postgresql://...`` (what pg_dump understands)."""
-    return make_url(url).set(drivername="postgresql").render_as_string(hide_password=False)
+def libpq_url(url: str) -> tuple[str, dict[str, str]]:
+    """``postgresql+psycopg://...`` -> ``postgresql://...`` (what pg_dump understands) without
+    its password, and the environment that gives libpq the password (PGPASSWORD): a
+    command line is visible to every user of the host (``ps``), a process's environment
+    only to its owner."""
+    parsed = make_url(url).set(drivername="postgresql")
+    env = {} if parsed.password is None else {"PGPASSWORD": str(parsed.password)}
+    return parsed._replace(password=None).render_as_string(hide_password=False), env
 
 
 def check_file(path: Path) -> str:
@@ -76,6 +84,7 @@ def check_file(path: Path) -> str:
 
 
 def _copy(source: Path, target: Path) -> None:
+    create_private_file(target)  # 0600 when new (a copy of the database)
     src = sqlite3.connect(source, timeout=30)
     dst = sqlite3.connect(target)
     try:
@@ -139,14 +148,21 @@ def restore_sqlite(backup: Path, database: Path, *, force: bool = False) -> str:
 
 def backup_postgres(url: str, out: Path, *, force: bool = False) -> None:
     """pg_dump --format=custom, if pg_dump is installed; else BackupError with the command."""
-    command = ["pg_dump", "--format=custom", "--file", str(out), libpq_url(url)]
+    dsn, password_env = libpq_url(url)
+    command = ["pg_dump", "--format=custom", "--file", str(out), dsn]
     shown = f"pg_dump --format=custom --file {out} '{make_url(url).set(drivername='postgresql')}'"
     if shutil.which("pg_dump") is None:
         raise BackupError(f"PostgreSQL: pg_dump is not installed; run on a host with it: {shown}")
     if out.exists() and not force:
         raise BackupError(f"{out} exists; choose another path or pass --force")
-    done = subprocess.run(command, capture_output=True, text=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.unlink(missing_ok=True)  # pg_dump keeps an existing file's mode: a new one, 0600
+    create_private_file(out)
+    done = subprocess.run(
+        command, capture_output=True, text=True, env={**os.environ, **password_env}
+    )
     if done.returncode != 0:
+        out.unlink(missing_ok=True)
         raise BackupError(f"pg_dump failed: {done.stderr.strip()[-500:]}")
 
 

@@ -5,8 +5,10 @@ file and an unknown revision; PostgreSQL goes through pg_dump."""
 
 from __future__ import annotations
 
+import os
 import shutil
 import sqlite3
+import stat
 import subprocess
 import sys
 import threading
@@ -21,8 +23,12 @@ from appdbs import drop_database, new_database, postgres_available
 from livehelp import Server, arrange, database, reading, running_job
 from liveserver import service_env
 from sqlalchemy import text
+from sqlalchemy.engine import make_url
 
 from app.migrate import upgrade
+from app.queue import make_huey
+from app.settings import Settings
+from app.system import backup
 
 
 def _multical(env: dict[str, str], *args: str) -> subprocess.CompletedProcess[str]:
@@ -169,5 +175,79 @@ def test_postgres_backup_uses_pg_dump_and_restore_explains(tmp_path: Path) -> No
         assert listing.returncode == 0 and "TABLE DATA public readings" in listing.stdout
         r = _multical(env, "db", "restore", str(out))
         assert r.returncode == 2 and "pg_restore" in r.stderr
+    finally:
+        drop_database(url)
+
+
+def _mode(path: Path) -> int:
+    return stat.S_IMODE(path.stat().st_mode)
+
+
+def test_database_queue_and_backups_are_created_private(tmp_path: Path) -> None:
+    """The database holds password and token hashes: it, the files SQLite makes beside it,
+    the task queue, a backup and the copy kept by a restore are 0600, whatever the umask
+    lets through (022: files readable by every user of the host)."""
+    old = os.umask(0o022)
+    try:
+        url = f"sqlite:///{tmp_path / 'data' / 'multical.sqlite3'}"
+        upgrade(url)
+        arrange(url, cells=("P",))
+        data = tmp_path / "data"
+        made = [p for p in data.iterdir() if p.name.startswith("multical.sqlite3")]
+        assert data / "multical.sqlite3" in made
+        assert {p.name: _mode(p) for p in made} == {p.name: 0o600 for p in made}
+        make_huey(Settings(data_dir=data))
+        assert _mode(data / "queue.sqlite3") == 0o600
+        out = tmp_path / "backups" / "b.sqlite3"
+        backup.backup_sqlite(data / "multical.sqlite3", out)
+        assert _mode(out) == 0o600
+        restored = tmp_path / "restored" / "multical.sqlite3"
+        backup.restore_sqlite(out, restored)
+        backup.restore_sqlite(out, restored)  # over an idle one: the old kept aside
+        assert _mode(restored) == 0o600
+        assert _mode(restored.with_name("multical.sqlite3.pre-restore")) == 0o600
+    finally:
+        os.umask(old)
+
+
+PG_PASSWORD = "pg-password-of-this-test-7"
+# pg_dump as installed, run through a shim that notes its command line and its PGPASSWORD
+SHIM = """#!/bin/sh
+printf '%s\\n' "$@" > "$SHIM_ARGV"
+printf '%s' "${PGPASSWORD-}" > "$SHIM_PGPASSWORD"
+exec REAL "$@"
+"""
+
+
+def test_pg_dump_gets_the_password_in_its_environment_not_its_argv(tmp_path: Path) -> None:
+    real = shutil.which("pg_dump")
+    if not postgres_available() or real is None:
+        pytest.skip("needs PostgreSQL and pg_dump")
+    url = new_database("postgresql", tmp_path)
+    try:
+        upgrade(url)
+        arrange(url, cells=("Q",))
+        bin_dir = tmp_path / "bin"
+        bin_dir.mkdir()
+        shim = bin_dir / "pg_dump"
+        shim.write_text(SHIM.replace("REAL", real))
+        shim.chmod(0o755)
+        with_password = make_url(url).set(password=PG_PASSWORD)  # the local server trusts
+        env = service_env(with_password.render_as_string(hide_password=False), tmp_path)
+        env |= {
+            "PATH": f"{bin_dir}{os.pathsep}{env['PATH']}",
+            "SHIM_ARGV": str(tmp_path / "argv"),
+            "SHIM_PGPASSWORD": str(tmp_path / "pgpassword"),
+        }
+        out = tmp_path / "pg.dump"
+        r = _multical(env, "db", "backup", str(out))
+        assert r.returncode == 0, r.stderr
+        argv = (tmp_path / "argv").read_text()
+        assert PG_PASSWORD not in argv and "--format=custom" in argv, argv
+        assert (tmp_path / "pgpassword").read_text() == PG_PASSWORD
+        assert PG_PASSWORD not in r.stdout + r.stderr
+        assert _mode(out) == 0o600
+        listing = subprocess.run(["pg_restore", "--list", str(out)], capture_output=True, text=True)
+        assert listing.returncode == 0 and "TABLE DATA public readings" in listing.stdout
     finally:
         drop_database(url)
