@@ -1,7 +1,7 @@
-"""Issue 17 item 7 against a real ``multical serve``, over raw sockets so the test decides
-which bytes of a body are ever sent: a refusal that arrives while the body is still unsent
-was made without reading it. (The latency another cell sees meanwhile is measured in
-bench/bigbody.py, not here: no timing thresholds in tests.)"""
+"""Request body limits against a real ``multical serve`` on SQLite and PostgreSQL, over raw
+sockets so the test decides which bytes of a body are ever sent: a refusal that arrives
+while the body is still unsent was made without reading it. (The latency another cell sees
+meanwhile is measured in bench/bigbody.py, not here: no timing thresholds in tests.)"""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from collections.abc import Iterator
 from typing import Any
 
 import pytest
-from appdbs import new_database
+from appdbs import BACKENDS, drop_database, new_database
 from livehelp import LiveWorld, arrange, reading, running_job
 from liveserver import LiveServer
 
@@ -20,16 +20,22 @@ from app.migrate import upgrade
 MAX_READINGS = 100  # the server's MULTICAL_MAX_READINGS_PER_POST here: small bodies suffice
 
 
-@pytest.fixture(scope="module")
-def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[LiveServer, LiveWorld]]:
+@pytest.fixture(scope="module", params=BACKENDS)
+def served(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[tuple[LiveServer, LiveWorld]]:
+    """A live server on each database (another cell's heartbeat writes to it)."""
     folder = tmp_path_factory.mktemp("large")
-    url = new_database("sqlite", folder)
+    url = new_database(str(request.param), folder)
     upgrade(url)
     world = arrange(url)
     env = {"MULTICAL_MAX_READINGS_PER_POST": str(MAX_READINGS), "MULTICAL_VIEWER_ENABLED": "0"}
     server = LiveServer(url, folder, extra_env=env)
-    yield server, world
-    server.stop()
+    try:
+        yield server, world
+    finally:
+        server.stop()
+        drop_database(url)
 
 
 def _head(server: LiveServer, path: str, headers: dict[str, str]) -> socket.socket:
