@@ -1,7 +1,7 @@
-"""Large requests against a real ``multical serve``, over raw sockets so the test decides
-which bytes of a body are ever sent: a refusal that arrives while the body is still unsent
-was made without reading it. (The latency another cell sees meanwhile is measured in
-bench/bigbody.py, not here: no timing thresholds in tests.)"""
+"""Request body limits against a real ``multical serve`` on SQLite and PostgreSQL, over raw
+sockets so the test decides which bytes of a body are ever sent: a refusal that arrives
+while the body is still unsent was made without reading it. (The latency another cell sees
+meanwhile is measured in bench/bigbody.py, not here: no timing thresholds in tests.)"""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from collections.abc import Iterator
 from typing import Any
 
 import pytest
-from appdbs import new_database
+from appdbs import BACKENDS, drop_database, new_database
 from livehelp import LiveWorld, arrange, reading, running_job
 from liveserver import LiveServer
 
@@ -20,16 +20,22 @@ from app.migrate import upgrade
 MAX_READINGS = 100  # the server's MULTICAL_MAX_READINGS_PER_POST here: small bodies suffice
 
 
-@pytest.fixture(scope="module")
-def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[LiveServer, LiveWorld]]:
+@pytest.fixture(scope="module", params=BACKENDS)
+def served(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[tuple[LiveServer, LiveWorld]]:
+    """A live server on each database (another cell's heartbeat writes to it)."""
     folder = tmp_path_factory.mktemp("large")
-    url = new_database("sqlite", folder)
+    url = new_database(str(request.param), folder)
     upgrade(url)
     world = arrange(url)
     env = {"MULTICAL_MAX_READINGS_PER_POST": str(MAX_READINGS), "MULTICAL_VIEWER_ENABLED": "0"}
     server = LiveServer(url, folder, extra_env=env)
-    yield server, world
-    server.stop()
+    try:
+        yield server, world
+    finally:
+        server.stop()
+        drop_database(url)
 
 
 def _head(server: LiveServer, path: str, headers: dict[str, str]) -> socket.socket:
@@ -155,3 +161,44 @@ def test_chunked_over_the_route_limit_is_refused_as_it_arrives(
         sent += len(piece)
     status, problem = _answer(sock)
     assert status == 413 and "MULTICAL_MAX_READINGS_PER_POST" in problem["detail"], problem
+
+
+def _heartbeat(server: LiveServer, world: LiveWorld, cell: str) -> int:
+    body = b'{"state": "idle"}'
+    headers = world.auth(cell) | {"Content-Length": str(len(body))}
+    sock = _head(server, "/api/v1/gateway/heartbeat", headers)
+    sock.sendall(body)
+    status, _ = _answer(sock)
+    return status
+
+
+def test_a_large_login_body_is_refused_unread(served: tuple[LiveServer, LiveWorld]) -> None:
+    """The login is open to anyone: a 16 MiB body is refused on its declared length with not
+    one byte read, and another cell's heartbeat is answered meanwhile."""
+    server, world = served
+    sock = _head(server, "/api/v1/auth/login", {"Content-Length": str(16 * 1024 * 1024)})
+    assert _heartbeat(server, world, "B") == 200
+    status, problem = _answer(sock)  # and the body was never sent
+    assert status == 413 and problem["field"] == "body", problem
+    assert "the limit is 16384 bytes (routes open without credentials" in problem["detail"]
+
+
+def test_a_slowly_streamed_login_body_is_refused_as_it_passes_the_limit(
+    served: tuple[LiveServer, LiveWorld],
+) -> None:
+    """A chunked login body, sent 4 KiB at a time by the test with another cell's heartbeat
+    answered after each piece: the 413 comes once the body passes 16 KiB, while the rest of
+    the 16 MiB the client could go on sending is still unsent."""
+    server, world = served
+    sock = _head(server, "/api/v1/auth/login", {"Transfer-Encoding": "chunked"})
+    piece = b'{"username": "admin", "password": "' + b"x" * (4096 - 35)
+    events = []
+    for k in range(5):  # 20 KiB: past the limit
+        sock.sendall(f"{len(piece):x}\r\n".encode() + piece + b"\r\n")
+        events.append(f"sent {k}")
+        events.append(f"heartbeat {_heartbeat(server, world, 'B')}")
+    status, problem = _answer(sock)
+    events.append(f"login {status}")
+    assert events[-3:] == ["sent 4", "heartbeat 200", "login 413"], events
+    assert set(events[1:-1:2]) == {"heartbeat 200"}, events
+    assert "16384 bytes" in problem["detail"], problem
