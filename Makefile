@@ -3,7 +3,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test test-slow test-fast test-min test-under-load test-all lint lock bench setup serve bench-ingest bench-fleet fuzz screenshots
+.PHONY: demo chromium test test-slow test-fast test-min test-under-load test-all lint lock bench setup serve bench-ingest bench-fleet fuzz screenshots
 
 # The virtualenv installs the locked versions (requirements/dev.lock, `make lock`), then the
 # package itself without resolving again; pyproject.toml keeps the minimum versions, which
@@ -44,8 +44,26 @@ lint: setup
 # runs in one process.
 PYTEST_WORKERS ?= 2
 XDIST = $(if $(filter 0,$(PYTEST_WORKERS)),,-n $(PYTEST_WORKERS) --dist loadfile)
-test: lint
+test: lint chromium
 	$(BIN)/pytest -q $(XDIST) -m "not slow"
+
+## chromium: the browser tests' Chromium (Debian's): installed when missing if run as root with apt-get, else a stop with the command that installs it
+# MULTICAL_SKIP_BROWSER=1 lets a run go on without it; the browser tests then skip (tests/browsers.py)
+CHROMIUM ?= /usr/bin/chromium
+CHROMIUM_INSTALL := sudo apt-get update && sudo apt-get install -y chromium
+chromium:
+	@if [ -x "$(CHROMIUM)" ] || command -v chromium >/dev/null 2>&1; then exit 0; fi; \
+	if [ -n "$$MULTICAL_SKIP_BROWSER" ]; then \
+	    echo "chromium: not installed; MULTICAL_SKIP_BROWSER is set, the browser tests skip"; \
+	elif [ "$$(id -u 2>/dev/null)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    echo "chromium: not installed; installing Debian's (apt-get install chromium)"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; \
+	else \
+	    echo "chromium: not installed; the browser tests need it. Install it with:" >&2; \
+	    echo "    $(CHROMIUM_INSTALL)" >&2; \
+	    echo "(or MULTICAL_SKIP_BROWSER=1 make test to skip the browser tests)" >&2; \
+	    exit 1; \
+	fi
 
 ## test-slow: the `slow` tests (statistics, the PostgreSQL+Redis plant, the demo, crash runs), on two workers by file like test
 test-slow: setup

@@ -11,6 +11,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "app"))
 
+from browsers import require_chromium
 from dashhelp import CHROMIUM, Fleet, arrange
 from liveserver import LiveServer
 
@@ -30,8 +31,7 @@ def fleet(live: LiveServer) -> Fleet:
 
 @pytest.fixture(scope="session")
 def browser() -> Iterator[object]:
-    if not Path(CHROMIUM).exists():
-        pytest.skip(f"no chromium at {CHROMIUM}")
+    require_chromium(CHROMIUM)
     from playwright.sync_api import sync_playwright
 
     # No GPU on the test machines: chromium's WebGL is SwiftShader with these flags and with

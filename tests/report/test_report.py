@@ -4,15 +4,14 @@ whose screenshot must not be blank."""
 
 from __future__ import annotations
 
-import os
 import re
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from browsers import require_chromium
 
 import multical
 from multical.io.csvfiles import write_validation_csv
@@ -60,16 +59,8 @@ def test_cli_report(calibrated: tuple[Path, Path, str], tmp_path: Path) -> None:
     assert p.returncode == 0 and "No validation set" in out.read_text()
 
 
-def _chromium() -> str | None:
-    return shutil.which("chromium") or shutil.which("chromium-browser")
-
-
 def test_renders_in_headless_chromium(calibrated: tuple[Path, Path, str], tmp_path: Path) -> None:
-    exe = _chromium()
-    if exe is None:
-        if os.environ.get("CI"):
-            pytest.fail("chromium is not installed in CI (.ci/run installs it)")
-        pytest.skip("chromium is not installed (apt-get install chromium); CI runs this test")
+    exe = require_chromium()
     page = tmp_path / "report.html"
     page.write_text(calibrated[2], encoding="utf-8")
     shot = tmp_path / "shot.png"
