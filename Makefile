@@ -3,7 +3,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo chromium test test-slow test-fast test-min test-under-load test-all lint lock bench setup serve bench-ingest bench-fleet fuzz screenshots
+.PHONY: demo chromium test test-slow test-fast test-min test-under-load test-all lint format lock bench setup serve bench-ingest bench-fleet fuzz screenshots
 
 # The virtualenv installs the locked versions (requirements/dev.lock, `make lock`), then the
 # package itself without resolving again; pyproject.toml keeps the minimum versions, which
@@ -37,6 +37,11 @@ lint: setup
 	$(BIN)/mypy --config-file bench/mypy.ini bench
 	$(BIN)/mypy --config-file tests/mypy.ini tests
 	$(BIN)/lint-imports
+
+## format: ruff's fixes (imports sorted, upgrades, ...), then ruff format; it prints what it cannot fix, which `make lint` fails on
+format: setup
+	$(BIN)/ruff check --fix --exit-zero multical app tests bench
+	$(BIN)/ruff format multical app tests bench
 
 ## test: lint, then every test but the `slow` ones on two workers (CI runs this, then test-slow: .ci/run)
 # pytest-xdist: a test file runs whole on one worker (its module fixtures start once); every
