@@ -9,6 +9,7 @@ from __future__ import annotations
 import datetime as dt
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Any, cast
 
 import numpy as np
 import pytest
@@ -216,7 +217,7 @@ def test_the_scene_has_the_error_map_grid_and_its_legend(
     grid = nodes["/error_map/grid"]
     assert (grid["kind"], grid["points"], grid["version"]) == ("point_cloud", len(m.q_rad), 1)
     assert grid["max_mm"] == pytest.approx(m.max_mm)
-    bar = nodes["/legend/bar"]
+    bar = cast(dict[str, Any], nodes["/legend/bar"])
     assert bar["kind"] == "legend"
     # one scale for the grid and the measured points, covering both and the alarm level
     assert bar["max_mm"] >= max(m.max_mm, scene.errors.alarm_mm)
@@ -328,7 +329,8 @@ def test_a_checks_numbers_and_device_offset_are_the_pages(
         assert nodes["/device_offset/vector"]["offset_mm"] == pytest.approx(row[2])
         assert nodes["/device_offset/label"]["text"] == f"device offset {row[2]:.3f} mm"
         # the check's points and the model map share the scale: it covers both
-        assert scene.scale.max_mm >= max(row[1], scene.model_map.max_mm)  # type: ignore[union-attr]
+        assert row[1] is not None and scene.model_map is not None
+        assert scene.scale.max_mm >= max(row[1], scene.model_map.max_mm)
     finally:
         with Database(plant.engine).session(write=True) as db:
             db.delete(db.get(CheckResult, check_id))
