@@ -18,10 +18,15 @@ $(BIN)/multical: pyproject.toml $(LOCK)
 
 setup: $(BIN)/multical
 
-## lock: regenerate requirements/dev.lock from pyproject.toml (uv; keeps the locked versions that still fit, `UPGRADE=1` takes the newest)
+## lock: regenerate requirements/dev.lock and requirements/service.lock from pyproject.toml (uv; keeps the locked versions that still fit, `UPGRADE=1` takes the newest)
+# service.lock is the Docker image's runtime (the service extra, with hashes: pip
+# --require-hashes), at dev.lock's versions, so the image runs what the tests ran
+SERVICE_LOCK := requirements/service.lock
 UPGRADE ?=
 lock: setup
 	$(BIN)/uv pip compile pyproject.toml --extra dev --python-version 3.11 $(if $(UPGRADE),--upgrade) -o $(LOCK)
+	$(BIN)/uv pip compile pyproject.toml --extra service --generate-hashes --python-version 3.11 \
+	    -c $(LOCK) -o $(SERVICE_LOCK)
 
 ## demo: a live demo plant: the service on :8000, three virtual cells, alarms and recalibrations (ARGS="--duration 60")
 ARGS ?=
