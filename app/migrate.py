@@ -6,6 +6,7 @@ one after the other (the later ones find the schema at head and do nothing).
 
 from __future__ import annotations
 
+import sysconfig
 from pathlib import Path
 
 from alembic import command
@@ -14,7 +15,25 @@ from sqlalchemy import text
 
 from app.db import is_sqlite, make_engine
 
-ROOT = Path(__file__).resolve().parents[1]
+
+def alembic_home() -> Path:
+    """The folder holding alembic.ini and migrations/: the source tree (a checkout or an
+    editable install), else ``<prefix>/share/multical``, where a built wheel installs them
+    (pyproject.toml's data-files)."""
+    homes = (
+        Path(__file__).resolve().parents[1],
+        Path(sysconfig.get_path("data")) / "share" / "multical",
+    )
+    for home in homes:
+        if (home / "alembic.ini").is_file() and (home / "migrations" / "env.py").is_file():
+            return home
+    raise RuntimeError(
+        f"no alembic.ini with migrations/ in {' or '.join(map(str, homes))}: reinstall "
+        "multical (its wheel installs them) or run it from its source tree"
+    )
+
+
+ROOT = alembic_home()
 MIGRATION_LOCK_ID = 0x6D63_6C01  # "mcl" 1: any fixed number shared by all replicas
 
 

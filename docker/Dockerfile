@@ -10,23 +10,27 @@ ARG PYTHON_VERSION=3.11
 FROM python:${PYTHON_VERSION}-slim AS build
 ENV PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
 RUN python -m venv /opt/venv
-WORKDIR /opt/multical
-# the code and what it reads at run time (migrations, alembic.ini, templates, static assets)
+WORKDIR /src
+# the service's runtime at the locked versions, every file checked against the lock's hashes
+# (requirements/service.lock, `make lock`); its own layer, rebuilt only when the lock changes
+COPY requirements/service.lock ./requirements/
+RUN /opt/venv/bin/pip install --require-hashes -r requirements/service.lock
+# the project as a built wheel, not editable: the wheel carries the dashboard's templates and
+# static assets, the migrations and alembic.ini (pyproject.toml's package-data and
+# data-files; app/migrate.py finds them in /opt/venv/share/multical); --no-deps: the lock
+# above is the whole runtime
 COPY pyproject.toml README.md alembic.ini ./
 COPY multical ./multical
 COPY app ./app
 COPY migrations ./migrations
-# editable: the migrations and alembic.ini stay beside the packages (app/migrate.py finds
-# them there), and the entry points (`multical`, its `serve`/`worker` plugin) are installed
-RUN /opt/venv/bin/pip install -e '.[service]' \
- && /opt/venv/bin/python -m compileall -q /opt/multical/multical /opt/multical/app
+RUN /opt/venv/bin/pip wheel --no-deps . -w /tmp/wheels \
+ && /opt/venv/bin/pip install --no-deps /tmp/wheels/*.whl
 
 FROM python:${PYTHON_VERSION}-slim
 RUN groupadd --system --gid 10001 multical \
  && useradd --system --uid 10001 --gid multical --home-dir /var/lib/multical --create-home \
       --shell /usr/sbin/nologin multical
 COPY --from=build /opt/venv /opt/venv
-COPY --from=build /opt/multical /opt/multical
 ENV PATH=/opt/venv/bin:$PATH \
     PYTHONUNBUFFERED=1 \
     PYTHONDONTWRITEBYTECODE=1 \

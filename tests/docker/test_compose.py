@@ -9,10 +9,12 @@ two virtual cells drive through commissioning and checks, with the tasks run by 
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import threading
 import time
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -133,6 +135,60 @@ def test_the_build_context_holds_what_the_service_reads() -> None:
             for source in rest.split()[:-1]:
                 inside = [p for p in tracked if p == source or p.startswith(source + "/")]
                 assert inside and not [p for p in inside if ignored(p)], source
+
+
+def _pins(lock: str) -> dict[str, str]:
+    return dict(
+        line.split(" ")[0].split("==") for line in lock.splitlines() if "==" in line.split(" ")[0]
+    )
+
+
+def test_the_image_installs_the_hashed_lock_then_a_built_wheel() -> None:
+    pips = [rest for word, rest in dockerfile_instructions() if word == "RUN" and "pip " in rest]
+    assert "/opt/venv/bin/pip install --require-hashes -r requirements/service.lock" in pips
+    assert (
+        "/opt/venv/bin/pip wheel --no-deps . -w /tmp/wheels"
+        " && /opt/venv/bin/pip install --no-deps /tmp/wheels/*.whl"
+    ) in pips
+    assert not [r for r in pips if " -e " in f" {r} " or "--editable" in r]
+    final = [rest for word, rest in final_stage() if word == "COPY"]
+    assert final == ["--from=build /opt/venv /opt/venv"]  # the venv alone, no source tree
+    # the lock: every requirement pinned and hashed, the service's runtime without the dev
+    # tools, at the versions the tests run (requirements/dev.lock)
+    lock = (ROOT / "requirements" / "service.lock").read_text()
+    entries = [b for b in lock.split("\n") if b and not b.startswith((" ", "#"))]
+    assert entries and all(e.endswith(" \\") and "==" in e for e in entries), entries[:3]
+    service, dev = _pins(lock), _pins((ROOT / "requirements" / "dev.lock").read_text())
+    assert lock.count("--hash=sha256:") >= len(service)
+    assert {"fastapi", "uvicorn", "sqlalchemy", "alembic", "numpy", "scipy"} <= set(service)
+    assert not {"pytest", "mypy", "ruff", "playwright", "asyncua"} & set(service)
+    assert {k: v for k, v in dev.items() if k in service} == service
+
+
+def test_the_wheel_carries_what_the_service_reads(tmp_path: Path) -> None:
+    """The image installs a built wheel, so the wheel must hold the files besides the modules:
+    templates, static assets, and the migrations with alembic.ini (where app/migrate.py looks
+    outside a source tree: <prefix>/share/multical)."""
+    src = tmp_path / "src"
+    kept = copy_build_context(src)
+    build = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", ".", "-w", str(tmp_path)],
+        cwd=src, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert build.returncode == 0, build.stderr[-3000:]
+    (wheel,) = tmp_path.glob("multical-*.whl")
+    with zipfile.ZipFile(wheel) as z:
+        names = set(z.namelist())
+    data = f"multical-{wheel.name.split('-')[1]}.data/data/share/multical/"
+    wanted = {
+        p if p.startswith("app/") else data + p
+        for p in kept
+        if p.startswith(("app/dashboard/templates/", "app/dashboard/static/", "migrations/"))
+        or p == "alembic.ini"
+    }
+    assert any(p.endswith("login.html") for p in wanted)
+    assert any(p.startswith(data + "migrations/versions/") for p in wanted)
+    assert sorted(wanted - names) == []
 
 
 @pytest.mark.parametrize("name", ["migrate", "api", "viewer", "worker"])
@@ -301,16 +357,27 @@ def _the_viewer_is_behind_the_api(plant: Topology, robot_id: int) -> None:
 @pytest.mark.slow
 def test_the_image_install_serves_from_its_build_context_alone(tmp_path: Path) -> None:
     """The Dockerfile's steps minus the base image: only the build context, a fresh venv with
-    the ``service`` extra (no dev packages), the image's ENV, WORKDIR, CMD and HEALTHCHECK."""
-    src, venv, data = tmp_path / "opt-multical", tmp_path / "opt-venv", tmp_path / "var-lib"
+    the service's locked runtime (hash-checked, no dev packages), the project as a built wheel
+    (the source folder gone afterwards, as in the image's final stage), the image's ENV,
+    WORKDIR, CMD and HEALTHCHECK."""
+    src, venv, data = tmp_path / "src", tmp_path / "opt-venv", tmp_path / "var-lib"
+    wheels = tmp_path / "wheels"
     kept = copy_build_context(src)
     assert "alembic.ini" in kept and not any(p.startswith("tests/") for p in kept)
+    assert "requirements/service.lock" in kept and "requirements/dev.lock" not in kept
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
-    pip = subprocess.run(
-        [str(venv / "bin" / "pip"), "install", "-q", "-e", f"{src}[service]"],
-        capture_output=True, text=True, timeout=900,
-    )  # fmt: skip
-    assert pip.returncode == 0, pip.stderr[-3000:]
+    pip = str(venv / "bin" / "pip")
+
+    def run(*argv: str) -> None:  # one of the Dockerfile's RUN lines, in the build folder
+        done = subprocess.run([pip, *argv], cwd=src, capture_output=True, text=True, timeout=900)
+        assert done.returncode == 0, (argv, done.stderr[-3000:])
+
+    run("install", "-q", "--require-hashes", "-r", "requirements/service.lock")
+    run("wheel", "-q", "--no-deps", ".", "-w", str(wheels))
+    built = [str(w) for w in wheels.glob("*.whl")]
+    assert len(built) == 1 and Path(built[0]).name.startswith("multical-"), built
+    run("install", "-q", "--no-deps", *built)
+    shutil.rmtree(src)  # the final stage copies /opt/venv alone
     data.mkdir()
     port = free_port()
     env = {k: v for k, v in os.environ.items() if not k.startswith(("MULTICAL_", "VIRTUAL_ENV"))}
