@@ -3,7 +3,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test test-slow test-fast test-min test-under-load test-all lint lock bench setup serve bench-ingest bench-fleet fuzz screenshots authorization
+.PHONY: demo chromium test test-slow test-fast test-min test-under-load test-all lint format lock bench setup serve bench-ingest bench-fleet fuzz screenshots authorization
 
 # The virtualenv installs the locked versions (requirements/dev.lock, `make lock`), then the
 # package itself without resolving again; pyproject.toml keeps the minimum versions, which
@@ -18,10 +18,15 @@ $(BIN)/multical: pyproject.toml $(LOCK)
 
 setup: $(BIN)/multical
 
-## lock: regenerate requirements/dev.lock from pyproject.toml (uv; keeps the locked versions that still fit, `UPGRADE=1` takes the newest)
+## lock: regenerate requirements/dev.lock and requirements/service.lock from pyproject.toml (uv; keeps the locked versions that still fit, `UPGRADE=1` takes the newest)
+# service.lock is the Docker image's runtime (the service extra, with hashes: pip
+# --require-hashes), at dev.lock's versions, so the image runs what the tests ran
+SERVICE_LOCK := requirements/service.lock
 UPGRADE ?=
 lock: setup
 	$(BIN)/uv pip compile pyproject.toml --extra dev --python-version 3.11 $(if $(UPGRADE),--upgrade) -o $(LOCK)
+	$(BIN)/uv pip compile pyproject.toml --extra service --generate-hashes --python-version 3.11 \
+	    -c $(LOCK) -o $(SERVICE_LOCK)
 
 ## demo: a live demo plant: the service on :8000, three virtual cells, alarms and recalibrations (ARGS="--duration 60")
 ARGS ?=
@@ -38,14 +43,37 @@ lint: setup
 	$(BIN)/mypy --config-file tests/mypy.ini tests
 	$(BIN)/lint-imports
 
+## format: ruff's fixes (imports sorted, upgrades, ...), then ruff format; it prints what it cannot fix, which `make lint` fails on
+format: setup
+	$(BIN)/ruff check --fix --exit-zero multical app tests bench
+	$(BIN)/ruff format multical app tests bench
+
 ## test: lint, then every test but the `slow` ones on two workers (CI runs this, then test-slow: .ci/run)
 # pytest-xdist: a test file runs whole on one worker (its module fixtures start once); every
 # run has its own databases (tests/app/appdbs.py), ports and Redis databases. PYTEST_WORKERS=0
 # runs in one process.
 PYTEST_WORKERS ?= 2
 XDIST = $(if $(filter 0,$(PYTEST_WORKERS)),,-n $(PYTEST_WORKERS) --dist loadfile)
-test: lint
+test: lint chromium
 	$(BIN)/pytest -q $(XDIST) -m "not slow"
+
+## chromium: the browser tests' Chromium (Debian's): installed when missing if run as root with apt-get, else a stop with the command that installs it
+# MULTICAL_SKIP_BROWSER=1 lets a run go on without it; the browser tests then skip (tests/browsers.py)
+CHROMIUM ?= /usr/bin/chromium
+CHROMIUM_INSTALL := sudo apt-get update && sudo apt-get install -y chromium
+chromium:
+	@if [ -x "$(CHROMIUM)" ] || command -v chromium >/dev/null 2>&1; then exit 0; fi; \
+	if [ -n "$$MULTICAL_SKIP_BROWSER" ]; then \
+	    echo "chromium: not installed; MULTICAL_SKIP_BROWSER is set, the browser tests skip"; \
+	elif [ "$$(id -u 2>/dev/null)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    echo "chromium: not installed; installing Debian's (apt-get install chromium)"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; \
+	else \
+	    echo "chromium: not installed; the browser tests need it. Install it with:" >&2; \
+	    echo "    $(CHROMIUM_INSTALL)" >&2; \
+	    echo "(or MULTICAL_SKIP_BROWSER=1 make test to skip the browser tests)" >&2; \
+	    exit 1; \
+	fi
 
 ## test-slow: the `slow` tests (statistics, the PostgreSQL+Redis plant, the demo, crash runs), on two workers by file like test
 test-slow: setup
