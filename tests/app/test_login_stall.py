@@ -79,7 +79,7 @@ def test_a_heartbeat_is_answered_while_a_login_hashes(
             assert await asyncio.to_thread(held.entered.wait, SAFETY_S), "no password check"
             events.append("hash running")
             try:
-                out = database.engine.pool.checkedout()
+                out = database.engine.pool.checkedout()  # type: ignore[attr-defined]
                 assert out == 0, f"the login holds {out} database connection(s) during its hash"
                 beat = await asyncio.wait_for(
                     c.post(

@@ -52,7 +52,9 @@ def _fail_when_heard(throttle: LoginThrottle, clock: SimulatedClock, attempt: At
 
 @pytest.mark.parametrize("store", ["memory", "redis"])
 def test_the_delay_doubles_per_failure_and_stops_at_its_cap(store: str) -> None:
-    throttle, clock = _throttle(storage_from_string(REDIS) if store == "redis" else None)
+    redis = storage_from_string(REDIS) if store == "redis" else None
+    assert redis is None or isinstance(redis, Storage)  # the synchronous storage
+    throttle, clock = _throttle(redis)
     attempt = throttle.attempt("carol", "192.0.2.1", None)
     waits = [_fail_when_heard(throttle, clock, attempt) for _ in range(12)]
     assert waits == [0, 0, 0, 1, 2, 4, 8, 16, 30, 30, 30, 30]
