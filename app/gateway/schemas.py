@@ -74,6 +74,7 @@ class JobState(Strict):
 class HeartbeatIn(Strict):
     state: RobotState
     detail: str = Field("", max_length=1000)
+    plc_link: Literal["connected", "unreachable"] | None = None
 
 
 class CellStatus(Strict):

@@ -20,11 +20,14 @@ def cmd_opcua(args: argparse.Namespace) -> int:
 
     config = load_config(args.config)
     out = console()
-    bridge = Bridge(config, log=lambda line: out.print(line, markup=False))
-    out.print(
-        f"OPC UA gateway: PLC {config.plc.endpoint} ({config.plc.security}) <-> {config.url}",
-        markup=False,
-    )
+
+    def log(line: str) -> None:  # one event, one line: never wrapped (a log file has no width)
+        out.print(line, markup=False, soft_wrap=True)
+
+    bridge = Bridge(config, log=log)
+    log(f"OPC UA gateway: PLC {config.plc.endpoint} ({config.plc.security}) <-> {config.url}")
+    if config.health_file is not None:
+        log(f"health: {config.health_file} (multical gateway health --config {args.config})")
 
     async def main() -> None:
         stop = asyncio.Event()
@@ -40,12 +43,27 @@ def cmd_opcua(args: argparse.Namespace) -> int:
             raise InputError("service.token", f"refused by the service: {exc.detail}") from None
         raise RuntimeError(str(exc)) from None
     c = bridge.counters
-    out.print(
+    log(
         f"stopped: {c.checks_run} checks, {c.calibration_jobs_run} calibration jobs, "
-        f"{c.readings_posted} readings posted, {bridge.client.stats.retries} retries",
-        markup=False,
+        f"{c.readings_posted} readings posted, {bridge.client.stats.retries} retries"
     )
     return 0
+
+
+def cmd_health(args: argparse.Namespace) -> int:
+    from multical.gateway.config import load_config
+    from multical.gateway.health import health_lines, read_health
+
+    config = load_config(args.config)
+    path = config.health_file
+    if path is None or not path.exists():
+        raise InputError("bridge.health_file", f"{path} does not exist: is the bridge running?")
+    try:
+        doc = read_health(path)
+    except ValueError as exc:
+        raise InputError("bridge.health_file", str(exc)) from None
+    print("\n".join(health_lines(doc)))
+    return 0 if doc.get("ok") else 1
 
 
 def cmd_make_cert(args: argparse.Namespace) -> int:
@@ -64,12 +82,26 @@ def cmd_make_cert(args: argparse.Namespace) -> int:
 
 
 def register(sub: Any) -> None:
-    """Add ``gateway`` (``opcua``, ``make-cert``) to the CLI's subparsers."""
+    """Add ``gateway`` (``opcua``, ``health``, ``make-cert``) to the CLI's subparsers."""
     p = sub.add_parser("gateway", help="the OPC UA bridge between a cell's PLC and the service")
     gsub = p.add_subparsers(dest="gateway_command", required=True)
-    o = gsub.add_parser("opcua", help="run the gateway contract for a PLC on OPC UA")
+    o = gsub.add_parser(
+        "opcua",
+        help="run the gateway contract for a PLC on OPC UA",
+        description="Run the gateway contract for a cell's PLC on OPC UA. The config file, the "
+        "node map, the handshake the PLC program implements and the commissioning steps: "
+        "docs/integration-opcua.md.",
+    )
     o.add_argument("--config", required=True, type=Path, help="the cell's TOML config")
     o.set_defaults(func=cmd_opcua)
+    h = gsub.add_parser(
+        "health",
+        help="print the running bridge's health file (exit 1 when not OK)",
+        description="Print the health file of the bridge run with this config: the PLC "
+        "session, its last refusal, the service, the waivers in force.",
+    )
+    h.add_argument("--config", required=True, type=Path, help="the cell's TOML config")
+    h.set_defaults(func=cmd_health)
     c = gsub.add_parser("make-cert", help="make the bridge's client certificate and key")
     c.add_argument("folder", type=Path, help="where client.der and client.key.pem go")
     c.add_argument(

@@ -3,17 +3,24 @@
 Two tasks on one event loop, beside the PLC session (:class:`~multical.gateway.plc.PlcLink`):
 
 - **status**: on every robot state change (a subscription) and every ``heartbeat_s``, a
-  heartbeat with the PLC's state (``producing`` -> ``busy``, ``idle``, ``fault``); its answer's
-  stop flag and alarm level are written to the PLC, with ``LastContact`` and the clock skew
-  (the PLC's clock against the service's ``server_time``). While the service does not answer,
-  the client retries (:class:`~multical.cell.client.RetryPolicy`) and the PLC keeps the last
-  known stop flag, with ``Service.Unreachable`` true until an answer comes.
+  heartbeat with the PLC's state (``producing`` -> ``busy``, ``idle``, ``fault``) and
+  ``plc_link`` ``connected``; its answer's stop flag and alarm level are written to the PLC,
+  with ``LastContact`` and the clock skew (the PLC's clock against the service's
+  ``server_time``). While the PLC session is down the heartbeat says ``fault`` with
+  ``plc_link`` ``unreachable`` and why in its detail (the refusal line when the PLC refuses
+  the session). While the service does not answer, the client retries
+  (:class:`~multical.cell.client.RetryPolicy`) and the PLC keeps the last known stop flag,
+  with ``Service.Unreachable`` true until an answer comes.
 - **jobs**: while the PLC is ``idle``, ``next-job`` every ``poll_s`` (and on the change to
   idle); a job runs through :class:`~multical.cell.jobs.JobRunner` (the client, the on-disk
   journal and the idempotency keys of :mod:`multical.cell`) in a worker thread, each target
   measured by the move handshake (:class:`OpcuaInstrument`), with ``JobActive`` set on the PLC
   meanwhile. A reading outside the sensors' range, a handshake timeout or a PLC fault fails the
   job with that reason; nothing of it is posted after.
+
+What the config waives (``security = "None"``, ``insecure_accept_any_server_certificate``) is
+logged at start and kept in the health file (:mod:`multical.gateway.health`), beside the PLC
+session's state and its last refusal.
 
 Timestamps: ``measured_at`` is the PLC's ``MeasuredAt``. Within ``clock_tolerance_s`` of the
 service's clock it is posted as it is; beyond, it is moved onto the service's clock by the
@@ -28,6 +35,7 @@ import datetime as dt
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import asdict
 from typing import Any
 
 from multical.cell.client import GatewayClient, GatewayUnavailable, RetryPolicy
@@ -42,9 +50,32 @@ from multical.cell.jobs import (
 from multical.cell.journal import BatchJournal
 from multical.cell.truth import out_of_range_reason
 from multical.gateway.config import BridgeConfig
+from multical.gateway.health import write_health
 from multical.gateway.plc import LOST, PlcLink
 
 STATE_TO_HEARTBEAT = {"producing": "busy", "idle": "idle", "fault": "fault"}
+
+
+def heartbeat_body(state: str, detail: str, plc_link: str | None) -> dict[str, Any]:
+    """The heartbeat's body: the robot's state, its detail, the bridge's view of its PLC
+    session (``connected`` | ``unreachable``; omitted when None)."""
+    body: dict[str, Any] = {"state": state}
+    if detail:
+        body["detail"] = detail[:1000]
+    if plc_link is not None:
+        body["plc_link"] = plc_link
+    return body
+
+
+class BridgeClient(GatewayClient):
+    """The gateway client with the bridge's heartbeat (``plc_link`` beside the state)."""
+
+    def heartbeat(
+        self, state: str, detail: str = "", plc_link: str | None = None
+    ) -> dict[str, Any]:
+        return self._json(
+            "POST", "/api/v1/gateway/heartbeat", heartbeat_body(state, detail, plc_link)
+        )
 
 
 class OpcuaInstrument:
@@ -85,7 +116,10 @@ class Bridge:
         self.status: dict[str, Any] = {}
         self.skew_s: float | None = None
         self.unreachable = False
-        self.client = GatewayClient(
+        self.last_answer_at: dt.datetime | None = None
+        self.job: dict[str, Any] | None = None
+        self.link_since = dt.datetime.now(dt.UTC)
+        self.client = BridgeClient(
             config.url,
             config.token,
             timeout_s=10.0,
@@ -110,6 +144,9 @@ class Bridge:
     async def run(self, stop: asyncio.Event) -> CellCounters:
         """Until ``stop`` is set: the PLC session, the status and the jobs tasks."""
         self._loop = asyncio.get_running_loop()
+        for line in self.config.plc.warnings():
+            self._log(f"WARNING: {line}")
+        self.write_health()
         tasks = [
             asyncio.create_task(c)
             for c in (self.plc.run(stop), self._status_loop(stop), self._jobs_loop(stop))
@@ -130,23 +167,68 @@ class Bridge:
         return self.counters
 
     def _changed(self, name: str, value: Any) -> None:
-        if name == "robot_state":
+        if name in ("robot_state", "link"):
             self._wake.set()
+        if name == "link":
+            self.link_since = dt.datetime.now(dt.UTC)
+            self.write_health()
 
     def _retry_sleep(self, seconds: float) -> None:
-        """The client's wait between attempts (a worker thread): the service is unreachable."""
+        """The client's wait between attempts (a worker thread): the service is unreachable.
+        Ends early when the bridge stops (the call then raises GatewayUnavailable)."""
         if not self.unreachable and self._loop is not None:
             self.unreachable = True
             self._log("service unreachable; retrying (the PLC keeps the last stop flag)")
             asyncio.run_coroutine_threadsafe(self._publish_unreachable(True), self._loop)
-        time.sleep(seconds)
+        if self.stop_thread.wait(seconds):
+            raise GatewayUnavailable("the bridge is stopping")
 
     async def _publish_unreachable(self, value: bool) -> None:
+        self.write_health()
         with contextlib.suppress(*LOST):  # written again with the next status
             await self.plc.write(service_unreachable=value)
 
+    # -- health ----------------------------------------------------------------------------
+    def health(self) -> dict[str, Any]:
+        """The health document (:mod:`multical.gateway.health`)."""
+        p, link = self.config.plc, self.plc.connected.is_set()
+        pin = "not needed (security None)"
+        if p.security != "None":
+            pin = f"pinned {p.server_certificate}" if p.server_certificate else "NOT PINNED"
+        st = self.status
+        return {
+            "updated_at": dt.datetime.now(dt.UTC).isoformat(),
+            "ok": link and not self.unreachable and bool(st),
+            "warnings": p.warnings(),
+            "plc": {
+                "endpoint": p.endpoint,
+                "security": p.security,
+                "link": "connected" if link else "unreachable",
+                "since": self.link_since.isoformat(),
+                "refusal": self.plc.refusal,
+                "last_error": self.plc.last_error,
+                "server_certificate": pin,
+                "connects": self.plc.connects,
+            },
+            "service": {
+                "url": self.config.url,
+                "link": "unreachable" if self.unreachable or not st else "reachable",
+                "last_answer_at": self.last_answer_at.isoformat() if self.last_answer_at else None,
+                "stop_flag": st.get("stop_flag"),
+                "alarm_level": st.get("alarm_level"),
+            },
+            "job": self.job,
+            "counters": asdict(self.counters),
+        }
+
+    def write_health(self) -> None:
+        if self.config.health_file is not None:
+            with contextlib.suppress(OSError):  # a full disk must not stop the cell
+                write_health(self.config.health_file, self.health())
+
     async def _http(self, fn: Callable[..., Any], *args: Any) -> Any:
         out = await asyncio.to_thread(fn, *args)
+        self.last_answer_at = dt.datetime.now(dt.UTC)
         if self.unreachable:
             self.unreachable = False
             self._log("service reachable again")
@@ -158,17 +240,32 @@ class Bridge:
     # -- status ----------------------------------------------------------------------------
     async def _status_loop(self, stop: asyncio.Event) -> None:
         while not stop.is_set():
-            await self.plc.connected.wait()
             self._wake.clear()
             try:
-                await self.heartbeat()
+                if self.plc.connected.is_set():
+                    await self.heartbeat()
+                else:
+                    await self.heartbeat_plc_down()
             except GatewayUnavailable as exc:
                 self.counters.gave_up += 1
                 self._log(f"service unreachable ({exc}); carrying on")
             except LOST:
-                continue  # the PLC went away: wait for it
+                pass  # the PLC went away: the next heartbeat says so
+            self.write_health()
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._wake.wait(), self.config.timing.heartbeat_s)
+
+    async def heartbeat_plc_down(self) -> dict[str, Any]:
+        """While the PLC session is down: ``fault`` with ``plc_link`` ``unreachable``, the
+        reason in the detail (nothing is written to the PLC)."""
+        why = (
+            self.plc.refusal or self.plc.last_error or f"PLC {self.config.plc.endpoint}: connecting"
+        )
+        st: dict[str, Any] = await self._http(
+            self.client.heartbeat, "fault", f"PLC unreachable: {why}", "unreachable"
+        )
+        self.status = st
+        return st
 
     async def heartbeat(self) -> dict[str, Any]:
         """Report the PLC's state, write the answer's stop flag, alarm level, contact time
@@ -179,7 +276,7 @@ class Bridge:
         if self.skew_s is not None and abs(self.skew_s) > tol:
             detail = f"PLC clock {self.skew_s:+.1f} s off the service's (tolerance {tol:g} s)"
         t0 = time.time()
-        st: dict[str, Any] = await self._http(self.client.heartbeat, state, detail)
+        st: dict[str, Any] = await self._http(self.client.heartbeat, state, detail, "connected")
         t1 = time.time()
         plc_now = await self.plc.read_signal("plc_clock")
         t2 = time.time()
@@ -230,12 +327,17 @@ class Bridge:
         """Run one offered job on the PLC (JobActive set meanwhile)."""
         assert self._loop is not None
         job_id = int(job["job_id"])
+        self.job = {k: job.get(k) for k in ("job_id", "kind", "position")}
+        self.job["targets"] = len(job.get("targets") or [])
+        self.write_health()
         await self.plc.write(job_active=True, job_id=job_id)
         try:
             rep: JobReport = await asyncio.to_thread(
                 self.runner.run, job, OpcuaInstrument(self, self._loop)
             )
         finally:
+            self.job = None
+            self.write_health()
             with contextlib.suppress(*LOST):
                 await self.plc.write(job_active=False, job_id=0)
         self.counters.readings_measured += rep.measured

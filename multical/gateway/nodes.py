@@ -77,21 +77,20 @@ class NodeMap:
     clock_skew_exceeded: str = f"{APP}.Service.ClockSkewExceeded"
 
     @classmethod
-    def from_table(cls, table: dict[str, Any], n_axes: int = 6) -> NodeMap:
-        """The defaults with ``table``'s entries (the config's ``[nodes]``) put in."""
+    def from_table(
+        cls, table: dict[str, Any], n_axes: int = 6, errors: list[InputError] | None = None
+    ) -> NodeMap:
+        """The defaults with ``table``'s entries (the config's ``[nodes]``) put in. A bad
+        entry raises InputError, or is appended to ``errors`` (and left at its default)."""
         known = {f.name for f in fields(cls)}
         out = replace(cls(), actual_position=tuple(_axes(n_axes)))
         for name, value in table.items():
-            if name not in known:
-                raise InputError(f"nodes.{name}", f"unknown signal; use one of {sorted(known)}")
-            if name in ("actual_position", "displacement"):
-                want = n_axes if name == "actual_position" else 3
-                if not (isinstance(value, list) and len(value) == want):
-                    raise InputError(f"nodes.{name}", f"give a list of {want} node paths")
-                value = tuple(str(v) for v in value)
-            elif not isinstance(value, str) or not value:
-                raise InputError(f"nodes.{name}", "give a node path or NodeId as a string")
-            out = replace(out, **{name: value})
+            try:
+                out = replace(out, **{name: _entry(name, value, known, n_axes)})
+            except InputError as exc:
+                if errors is None:
+                    raise
+                errors.append(exc)
         return out
 
     def node_id(self, path: str, ns: int) -> ua.NodeId:
@@ -99,6 +98,19 @@ class NodeMap:
         if path.startswith(("ns=", "nsu=", "i=")):
             return ua.NodeId.from_string(path)
         return string_id(path, ns)
+
+
+def _entry(name: str, value: Any, known: set[str], n_axes: int) -> Any:
+    if name not in known:
+        raise InputError(f"nodes.{name}", f"unknown signal; use one of {sorted(known)}")
+    if name in ("actual_position", "displacement"):
+        want = n_axes if name == "actual_position" else 3
+        if not (isinstance(value, list) and len(value) == want):
+            raise InputError(f"nodes.{name}", f"give a list of {want} node paths")
+        return tuple(str(v) for v in value)
+    if not isinstance(value, str) or not value:
+        raise InputError(f"nodes.{name}", "give a node path or NodeId as a string")
+    return value
 
 
 def string_id(path: str, ns: int) -> ua.NodeId:

@@ -18,6 +18,11 @@ The handshake of one target (:meth:`PlcLink.move_and_read`), docs/integration-op
 
 A connection lost mid-handshake repeats that target's handshake once the PLC is back (nothing
 of it was posted); a PLC away longer than ``plc_lost_timeout_s`` fails the target.
+
+Before each session the endpoint is checked (:func:`~multical.gateway.endpoint.preflight`:
+the policy offered, the pinned certificate) and no credential is sent to a server that fails
+it; a session refused for a reason a setting fixes is one line naming it (``refusal``, logged
+once per change and kept for the health file), and is tried again every ``reconnect_s``.
 """
 
 from __future__ import annotations
@@ -26,7 +31,7 @@ import asyncio
 import contextlib
 import datetime as dt
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 from asyncua import Client, Node, ua
@@ -34,6 +39,14 @@ from asyncua.crypto import security_policies
 
 from multical.cell.jobs import NO_PATH, TargetFailed, TargetPath
 from multical.gateway.config import PlcConfig, Timing
+from multical.gateway.endpoint import (
+    Refused,
+    no_namespace_line,
+    preflight,
+    refusal,
+    unknown_nodes_line,
+    wanted,
+)
 from multical.gateway.nodes import NodeMap, signal_types
 
 LOST = (ConnectionError, OSError, asyncio.TimeoutError, ua.UaError)
@@ -51,6 +64,28 @@ class Latch:
     measured_at: dt.datetime
 
 
+class _StagedClient(Client):
+    """asyncua's client, knowing which step of opening a session it is at (``stage``), so a
+    failure can be told apart: no secure channel, session refused, user refused."""
+
+    stage = "connect"
+
+    async def open_secure_channel(self, renew: bool = False) -> None:
+        if not renew:
+            self.stage = "secure channel"
+        await super().open_secure_channel(renew)
+
+    async def create_session(self) -> ua.CreateSessionResult:
+        self.stage = "create session"
+        return await super().create_session()
+
+    async def activate_session(
+        self, username: str | None = None, password: str | None = None, certificate: Any = None
+    ) -> ua.ActivateSessionResult:
+        self.stage = "activate session"
+        return await super().activate_session(username, password, certificate)
+
+
 class _Handler:
     def __init__(self, link: PlcLink) -> None:
         self.link = link
@@ -65,7 +100,9 @@ class _Handler:
 class PlcLink:
     """One PLC session. ``connected`` is set while the session is up; ``values`` are the
     subscribed signals' latest values by NodeMap name; ``on_change(name, value)`` is called
-    for each notification (the bridge wakes on robot state changes)."""
+    for each notification (the bridge wakes on robot state changes) and with ``link`` when the
+    session comes up or goes down; ``refusal`` is the line of a refused session (None once
+    connected), ``last_error`` the last reason the session went down or did not come up."""
 
     SUBSCRIBED = ("robot_state", "in_position", "move_fault")
 
@@ -89,6 +126,9 @@ class PlcLink:
         self._ns = 0
         self._names: dict[ua.NodeId, str] = {}
         self._types = signal_types(nodes)
+        self.refusal: str | None = None
+        self.last_error = ""
+        self._logged = ""
 
     # -- the session -----------------------------------------------------------------------
     async def run(self, stop: asyncio.Event) -> None:
@@ -96,16 +136,36 @@ class PlcLink:
         while not stop.is_set():
             try:
                 await self._session(stop)
+            except Refused as exc:
+                self.refusal = exc.line
+                self._down(f"{exc.line}; trying again every {self.timing.reconnect_s:g} s")
             except LOST as exc:
-                self._log(f"PLC {self.plc.endpoint}: {type(exc).__name__}: {exc}; reconnecting")
+                self._down(
+                    f"PLC {self.plc.endpoint}: {type(exc).__name__}: {exc}; reconnecting every "
+                    f"{self.timing.reconnect_s:g} s"
+                )
             finally:
+                was = self.connected.is_set()
                 self.connected.clear()
                 await self._close()
+                if was:
+                    self._on_change("link", False)
             if not stop.is_set():
                 await _wait(stop, self.timing.reconnect_s)
 
+    def _down(self, line: str) -> None:
+        """Log why the session is down, once per change of reason (a refused session is
+        tried again every reconnect_s; the same line each time says nothing new)."""
+        self.last_error = line
+        if line != self._logged:
+            self._log(line)
+            self._logged = line
+        self._on_change("link", False)
+
     async def _session(self, stop: asyncio.Event) -> None:
-        client = Client(
+        # who the server is, before any credential goes to it
+        server_der = await preflight(self.plc, self.timing.handshake_timeout_s)
+        client = _StagedClient(
             self.plc.endpoint,
             timeout=self.timing.handshake_timeout_s,
             watchdog_intervall=self.timing.watchdog_s,
@@ -113,16 +173,26 @@ class PlcLink:
         client.application_uri = self.plc.application_uri
         client.session_timeout = 600_000  # ms; what servers commonly grant (asyncua's 1 h is cut)
         client.name = client.description = "MultiCal OPC UA gateway"
-        await self._secure(client)
+        await self._secure(client, server_der)
         self._lost.clear()
 
         async def lost(exc: Exception) -> None:
             self._lose(f"{type(exc).__name__}: {exc}")
 
         client.connection_lost_callback = lost
-        await client.connect()
+        try:
+            await client.connect()
+        except Exception as exc:
+            line = refusal(exc, client.stage, self.plc)
+            if line is not None:
+                raise Refused(line) from exc
+            raise
         self._client = client
-        self._ns = await client.get_namespace_index(self.plc.namespace_uri)
+        namespaces = [str(u) for u in await client.get_namespace_array()]
+        if self.plc.namespace_uri not in namespaces:
+            raise Refused(no_namespace_line(self.plc, namespaces))
+        self._ns = namespaces.index(self.plc.namespace_uri)
+        await self._check_nodes(client)
         params = ua.CreateSubscriptionParameters()
         params.RequestedPublishingInterval = self.timing.publish_ms
         params.RequestedLifetimeCount = 3000  # >= 3 keep-alives, as Part 4 asks
@@ -134,8 +204,11 @@ class PlcLink:
         self._names = {node.nodeid: name for node, name in zip(nodes, self.SUBSCRIBED, strict=True)}
         await sub.subscribe_data_change(nodes)
         self.connects += 1
+        self.refusal = None
+        self.last_error = self._logged = ""
         self.connected.set()
         self._log(f"PLC {self.plc.endpoint}: connected ({self.plc.security})")
+        self._on_change("link", True)
         stopper = asyncio.create_task(stop.wait())
         loser = asyncio.create_task(self._lost.wait())
         await asyncio.wait({stopper, loser}, return_when=asyncio.FIRST_COMPLETED)
@@ -144,24 +217,42 @@ class PlcLink:
         if self._lost.is_set():
             raise ConnectionError(self._lost_reason)
 
-    async def _secure(self, client: Client) -> None:
+    async def _secure(self, client: Client, server_der: bytes | None) -> None:
+        """The user and, unless security None, the policy with the server certificate the
+        preflight checked (the pin; with the waiver, the one offered)."""
         p = self.plc
         if p.user is not None:
             client.set_user(p.user)
             client.set_password(p.password or "")
         if p.security == "None":
             return
-        mode = ua.MessageSecurityMode.SignAndEncrypt
-        if p.security.endswith("_Sign"):
-            mode = ua.MessageSecurityMode.Sign
         assert p.certificate is not None and p.private_key is not None  # checked by the config
+        assert server_der is not None  # the preflight returns it for a secured policy
         await client.set_security(
             security_policies.SecurityPolicyBasic256Sha256,
             str(p.certificate),
             str(p.private_key),
-            server_certificate=str(p.server_certificate) if p.server_certificate else None,
-            mode=mode,
+            server_certificate=server_der,
+            mode=wanted(p.security)[1],
         )
+
+    async def _check_nodes(self, client: Client) -> None:
+        """Every node of the map exists on the PLC (one Read); else one line naming them."""
+        names = [f.name for f in fields(NodeMap)]
+        keys: list[tuple[str, str]] = []
+        for name in names:
+            value = getattr(self.nodes, name)
+            for path in value if isinstance(value, tuple) else (value,):
+                keys.append((name, path))
+        ids = [self.nodes.node_id(path, self._ns) for _, path in keys]
+        results = await client.read_attributes([client.get_node(i) for i in ids])
+        missing = [
+            (name, i.to_string())
+            for (name, _), i, dv in zip(keys, ids, results, strict=True)
+            if dv.StatusCode is not None and dv.StatusCode.name == "BadNodeIdUnknown"
+        ]
+        if missing:
+            raise Refused(unknown_nodes_line(self.plc, missing))
 
     async def _close(self) -> None:
         client, self._client = self._client, None

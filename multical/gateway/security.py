@@ -63,10 +63,12 @@ def make_certificate(
 
 
 class PasswordUsers:
-    """The PLC's user manager: one user name and password (asyncua's ``UserManager``)."""
+    """The PLC's user manager: one user name and password (asyncua's ``UserManager``).
+    ``attempts`` lists every (user name, password) a client activated a session with."""
 
     def __init__(self, users: dict[str, str]) -> None:
         self._users = dict(users)
+        self.attempts: list[tuple[str | None, str | None]] = []
 
     def get_user(
         self,
@@ -75,6 +77,7 @@ class PasswordUsers:
         password: str | None = None,
         certificate: Any = None,
     ) -> User | None:
+        self.attempts.append((username, password))
         if username is not None and self._users.get(username) == password:
             return User(role=UserRole.User, name=username)
         return None

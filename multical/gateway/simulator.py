@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from asyncua import Server, ua
+from asyncua.common.utils import ServiceError
 from asyncua.crypto.truststore import TrustStore
 from asyncua.crypto.validator import CertificateValidator, CertificateValidatorOptions
 
@@ -51,12 +52,14 @@ class SimulatorConfig:
     """endpoint : ``opc.tcp://HOST:PORT``; cert_dir : the server's certificate (made there when
     missing) and ``trusted/`` (client certificates, DER or PEM, trusted on start);
     users : user name -> password; allow_none : also serve SecurityPolicy None (and anonymous);
-    clock_offset_s : the PLC's clock minus the true time; scan_wall_s : the scan cycle."""
+    secure : serve Basic256Sha256 Sign & Encrypt (False with allow_none: a PLC offering only
+    None); clock_offset_s : the PLC's clock minus the true time; scan_wall_s : the scan cycle."""
 
     endpoint: str = "opc.tcp://127.0.0.1:4840"
     cert_dir: Path = Path("plc-certs")
     users: dict[str, str] = field(default_factory=lambda: {"multical": "multical"})
     allow_none: bool = False
+    secure: bool = True
     clock_offset_s: float = 0.0
     scan_wall_s: float = 0.005
     nodes: NodeMap = field(default_factory=NodeMap)
@@ -82,6 +85,8 @@ class PlcSimulator:
         self.sim = SimulatedCell(cell)
         self.nodes = config.nodes
         self.latched: list[Latched] = []
+        self.users = PasswordUsers(config.users)
+        """Its user check; ``users.attempts``: every user name and password a client gave."""
         self.hold_moves = False  # tests: a PLC that stops answering the handshake
         self.job_times: dict[int, float] = {}  # job id -> simulated time it started, s
         self.clock_offset_s = config.clock_offset_s
@@ -102,12 +107,12 @@ class PlcSimulator:
         cert, key = cert_dir / "server.der", cert_dir / "server.key.pem"
         if not cert.exists():
             make_certificate(cert_dir, SIMULATOR_URI, "MultiCal PLC simulator", server=True)
-        server = Server(user_manager=PasswordUsers(cfg.users))  # type: ignore[arg-type]
+        server = Server(user_manager=self.users)  # type: ignore[arg-type]
         await server.init()
         server.set_endpoint(cfg.endpoint)
         server.set_server_name("MultiCal PLC simulator")
         await server.set_application_uri(SIMULATOR_URI)
-        policies = [ua.SecurityPolicyType.Basic256Sha256_SignAndEncrypt]
+        policies = [ua.SecurityPolicyType.Basic256Sha256_SignAndEncrypt] if cfg.secure else []
         tokens: list[type] = [ua.UserNameIdentityToken]
         if cfg.allow_none:
             policies.append(ua.SecurityPolicyType.NoSecurity)
@@ -118,12 +123,16 @@ class PlcSimulator:
         await server.load_private_key(str(key))
         trusted = cert_dir / "trusted"
         trusted.mkdir(parents=True, exist_ok=True)
-        store = TrustStore([trusted], [])
-        await store.load()
-        options = (
-            CertificateValidatorOptions.TRUSTED_VALIDATION | CertificateValidatorOptions.PEER_CLIENT
-        )
-        server.set_certificate_validator(CertificateValidator(options, store))
+        if any(trusted.iterdir()):
+            store = TrustStore([trusted], [])
+            await store.load()
+            options = (
+                CertificateValidatorOptions.TRUSTED_VALIDATION
+                | CertificateValidatorOptions.PEER_CLIENT
+            )
+            server.set_certificate_validator(CertificateValidator(options, store))
+        else:  # nothing trusted: every client certificate is refused
+            server.set_certificate_validator(_trust_nobody)
         self._ns = await server.register_namespace(NAMESPACE_URI)
         await self._build(server)
         await server.start()
@@ -291,6 +300,10 @@ class PlcSimulator:
             )
         finally:
             self._move = None
+
+
+async def _trust_nobody(cert: Any, app: Any) -> None:
+    raise ServiceError(ua.StatusCodes.BadCertificateUntrusted)
 
 
 class SimulatorThread:

@@ -1,4 +1,5 @@
-"""The bridge's config file: a bad entry names its key and the fix; None security only when
+"""The bridge's config file: a bad entry names its key and the fix, every bad entry of a file
+at once; the PLC's certificate pinned unless waived in so many words; None security only when
 said; the node map's defaults and overrides."""
 
 from __future__ import annotations
@@ -10,9 +11,8 @@ from cryptography import x509
 from cryptography.x509.oid import ExtendedKeyUsageOID
 
 from multical.cli.main import main
-from multical.gateway.config import load_config
+from multical.gateway.config import ConfigErrors, load_config
 from multical.gateway.nodes import NodeMap
-from multical.measurement.errors import InputError
 
 GOOD = """
 [service]
@@ -22,6 +22,7 @@ token = "mcg_x"
 endpoint = "opc.tcp://127.0.0.1:4840"
 certificate = "c.der"
 private_key = "k.pem"
+server_certificate = "p.der"
 user = "multical"
 password = "pw"
 """
@@ -31,6 +32,7 @@ password = "pw"
 def folder(tmp_path: Path) -> Path:
     (tmp_path / "c.der").write_bytes(b"x")
     (tmp_path / "k.pem").write_bytes(b"x")
+    (tmp_path / "p.der").write_bytes(b"x")
     return tmp_path
 
 
@@ -43,6 +45,9 @@ def test_a_good_config_resolves_paths_and_defaults(folder: Path) -> None:
     cfg = _load(folder, GOOD)
     assert cfg.plc.security == "Basic256Sha256_SignAndEncrypt"  # type: ignore[attr-defined]
     assert cfg.plc.certificate == folder / "c.der"  # type: ignore[attr-defined]
+    assert cfg.plc.server_certificate == folder / "p.der"  # type: ignore[attr-defined]
+    assert cfg.plc.warnings() == []  # type: ignore[attr-defined]
+    assert cfg.health_file == folder / "cell.health.json"  # type: ignore[attr-defined]
     assert cfg.timing.clock_tolerance_s == 2.0  # type: ignore[attr-defined]
     assert cfg.nodes == NodeMap()  # type: ignore[attr-defined]
 
@@ -64,9 +69,66 @@ def test_bad_entries_name_the_key(
 ) -> None:
     old, new = edit
     text = GOOD.replace(old, new, 1)
-    with pytest.raises(InputError) as info:
+    with pytest.raises(ConfigErrors) as info:
         _load(folder, text)
-    assert info.value.field == field and message in str(info.value)
+    assert [e.field for e in info.value.errors] == [field]
+    assert message in str(info.value.errors[0])
+
+
+def test_a_secured_session_without_a_pinned_certificate_is_refused(folder: Path) -> None:
+    text = GOOD.replace('server_certificate = "p.der"\n', "")
+    with pytest.raises(ConfigErrors) as info:
+        _load(folder, text)
+    (err,) = info.value.errors
+    assert err.field == "plc.server_certificate"
+    assert "would give the PLC password to any server at the endpoint" in str(err)
+    assert "plc.insecure_accept_any_server_certificate = true" in str(err)
+
+
+def test_the_waiver_must_be_said_and_is_said_back(folder: Path) -> None:
+    no_pin = GOOD.replace('server_certificate = "p.der"\n', "")
+    waived = no_pin.replace("[plc]\n", "[plc]\ninsecure_accept_any_server_certificate = true\n")
+    plc = _load(folder, waived).plc  # type: ignore[attr-defined]
+    assert plc.server_certificate is None and plc.insecure_accept_any_server_certificate
+    (warning,) = plc.warnings()
+    assert warning.startswith("plc.insecure_accept_any_server_certificate = true: the PLC's")
+    assert "any server at opc.tcp://127.0.0.1:4840 is accepted and given the PLC password" in (
+        warning
+    )
+    for text, message in [
+        (no_pin.replace("[plc]\n", '[plc]\ninsecure_accept_any_server_certificate = "yes"\n'),
+         "give true or false"),
+        (GOOD.replace("[plc]\n", "[plc]\ninsecure_accept_any_server_certificate = true\n"),
+         "remove one of them"),
+    ]:  # fmt: skip
+        with pytest.raises(ConfigErrors) as info:
+            _load(folder, text)
+        fields = [e.field for e in info.value.errors]
+        assert "plc.insecure_accept_any_server_certificate" in fields, fields
+        assert message in str(info.value)
+
+
+def test_every_error_of_a_file_is_reported_at_once(folder: Path) -> None:
+    text = (
+        GOOD.replace('url = "http://127.0.0.1:8000"', 'url = "127.0.0.1"')
+        .replace('"p.der"', '"missing.der"')
+        .replace("[plc]\n", '[plc]\nsecurity = "Basic128"\n')
+        + "[timing]\npoll_s = 0\nheartbeat = 1\n[job]\nbatch_size = 0\n[nodes]\nstop = 'x'\n"
+    )
+    with pytest.raises(ConfigErrors) as info:
+        _load(folder, text)
+    assert sorted(e.field for e in info.value.errors) == [
+        "job.batch_size",
+        "nodes.stop",
+        "plc.security",
+        "plc.server_certificate",
+        "service.url",
+        "timing.heartbeat",
+        "timing.poll_s",
+    ]
+    message = str(info.value)
+    assert message.startswith(f"--config: {folder / 'cell.toml'}: 7 errors:\n  ")
+    assert f"plc.server_certificate: {folder / 'missing.der'} does not exist" in message
 
 
 def test_security_none_must_be_said_and_needs_no_certificate(folder: Path) -> None:
