@@ -32,6 +32,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import datetime as dt
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -49,6 +50,7 @@ from multical.cell.jobs import (
 )
 from multical.cell.journal import BatchJournal
 from multical.cell.truth import out_of_range_reason
+from multical.gateway import values
 from multical.gateway.config import BridgeConfig
 from multical.gateway.health import write_health
 from multical.gateway.plc import LOST, PlcLink
@@ -94,9 +96,17 @@ class OpcuaInstrument:
         fut = asyncio.run_coroutine_threadsafe(
             b.plc.move_and_read(target_id, joints, position, align, path), self.loop
         )
-        latch = fut.result()
+        try:
+            latch = fut.result()
+        except TargetFailed:
+            raise
+        except Exception as exc:  # whatever it was, it fails this target, not the bridge
+            raise TargetFailed(
+                f"target {target_id}: the bridge could not use the PLC's answer: "
+                f"{type(exc).__name__}: {exc}"
+            ) from exc
         half = b.config.sensor_half_range_mm
-        if any(abs(v) > half for v in latch.displacement_mm):
+        if not all(math.isfinite(v) and abs(v) <= half for v in latch.displacement_mm):
             raise TargetFailed(
                 out_of_range_reason(target_id, latch.displacement_mm, half, position)
             )
@@ -115,6 +125,8 @@ class Bridge:
         self.counters = CellCounters()
         self.status: dict[str, Any] = {}
         self.skew_s: float | None = None
+        self.clock_problem = ""
+        self._noted = ""
         self.unreachable = False
         self.last_answer_at: dt.datetime | None = None
         self.job: dict[str, Any] | None = None
@@ -142,21 +154,26 @@ class Bridge:
 
     # -- running ---------------------------------------------------------------------------
     async def run(self, stop: asyncio.Event) -> CellCounters:
-        """Until ``stop`` is set: the PLC session, the status and the jobs tasks."""
+        """Until ``stop`` is set: the PLC session, the status and the jobs tasks. However it
+        ends (``stop``, or an error it cannot go on from), the PLC is told first
+        (:meth:`farewell`)."""
         self._loop = asyncio.get_running_loop()
         for line in self.config.plc.warnings():
             self._log(f"WARNING: {line}")
         self.write_health()
-        tasks = [
-            asyncio.create_task(c)
-            for c in (self.plc.run(stop), self._status_loop(stop), self._jobs_loop(stop))
-        ]
+        plc_stop = asyncio.Event()  # the session outlives the other tasks: the farewell
+        session = asyncio.create_task(self.plc.run(plc_stop))
+        tasks = [asyncio.create_task(c) for c in (self._status_loop(stop), self._jobs_loop(stop))]
         stopper = asyncio.create_task(stop.wait())
+        error: BaseException | None = None
         try:
-            done, _ = await asyncio.wait({*tasks, stopper}, return_when=asyncio.FIRST_COMPLETED)
+            done, _ = await asyncio.wait(
+                {session, *tasks, stopper}, return_when=asyncio.FIRST_COMPLETED
+            )
             for t in done:
                 if t is not stopper and t.exception() is not None:
-                    raise t.exception()  # type: ignore[misc]
+                    error = t.exception()
+                    raise error  # type: ignore[misc]
         finally:
             stop.set()
             self.stop_thread.set()
@@ -164,7 +181,36 @@ class Bridge:
             for t in (*tasks, stopper):
                 t.cancel()
             await asyncio.gather(*tasks, return_exceptions=True)
+            await self.farewell(error)
+            plc_stop.set()
+            await asyncio.gather(session, return_exceptions=True)
         return self.counters
+
+    async def farewell(self, error: BaseException | None = None) -> None:
+        """The bridge stops: a job it ran fails with the error, if there was one (a stop
+        leaves it running for the next run); the PLC is told that no request stands, no job
+        runs and the service is not relayed any more (``Service.Unreachable``)."""
+        job, self.job = self.job, None
+        if error is not None and job is not None:
+            reason = f"the bridge stopped on an error: {type(error).__name__}: {error}"
+            with contextlib.suppress(Exception):
+                await asyncio.to_thread(self.client.fail, int(job["job_id"]), reason[:1000])
+        self.unreachable = True
+        self.write_health()
+        try:
+            await asyncio.wait_for(
+                self.plc.write(
+                    request=False, done=False, job_active=False, job_id=0, service_unreachable=True
+                ),
+                self.config.timing.handshake_timeout_s,
+            )
+        except (*LOST, TimeoutError) as exc:
+            self._log(f"stopping: could not tell the PLC ({type(exc).__name__}: {exc})")
+        else:
+            self._log(
+                "stopping: told the PLC: Service.Unreachable = true, JobActive = false, "
+                "Request = false"
+            )
 
     def _changed(self, name: str, value: Any) -> None:
         if name in ("robot_state", "link"):
@@ -269,39 +315,68 @@ class Bridge:
 
     async def heartbeat(self) -> dict[str, Any]:
         """Report the PLC's state, write the answer's stop flag, alarm level, contact time
-        and clock skew to the PLC."""
-        state = STATE_TO_HEARTBEAT.get(self.robot_state(), "fault")
-        detail = ""
+        and clock skew to the PLC. A robot state or a clock node holding what it cannot be is
+        said in the heartbeat's detail (the state is then ``fault``, the skew unknown)."""
+        raw = self.plc.values.get("robot_state")
+        state = STATE_TO_HEARTBEAT.get(raw if isinstance(raw, str) else "", "fault")
+        problems = []
+        if raw is not None and (not isinstance(raw, str) or raw not in STATE_TO_HEARTBEAT):
+            problems.append(
+                f"{self.config.nodes.robot_state} (nodes.robot_state) holds {raw!r}, not "
+                "producing | idle | fault"
+            )
+        if self.clock_problem:
+            problems.append(f"PLC clock unknown: {self.clock_problem}")
+        self._note("; ".join(problems))  # logged once; the skew changes at every heartbeat
         tol = self.config.timing.clock_tolerance_s
         if self.skew_s is not None and abs(self.skew_s) > tol:
-            detail = f"PLC clock {self.skew_s:+.1f} s off the service's (tolerance {tol:g} s)"
+            problems.append(
+                f"PLC clock {self.skew_s:+.1f} s off the service's (tolerance {tol:g} s)"
+            )
         t0 = time.time()
-        st: dict[str, Any] = await self._http(self.client.heartbeat, state, detail, "connected")
+        st: dict[str, Any] = await self._http(
+            self.client.heartbeat, state, "; ".join(problems), "connected"
+        )
         t1 = time.time()
         plc_now = await self.plc.read_signal("plc_clock")
         t2 = time.time()
         self.status = st
         server = dt.datetime.fromisoformat(str(st["server_time"]))
-        # both clocks against this host's, each at the middle of its round trip
-        service_off = server.timestamp() - (t0 + t1) / 2
-        plc_off = _aware(plc_now).timestamp() - (t1 + t2) / 2
-        self.skew_s = plc_off - service_off
+        clock: dict[str, Any] = {}
+        try:
+            plc_t = values.datetime(plc_now, self.config.nodes.plc_clock, "plc_clock")
+        except values.BadValue as exc:
+            self.skew_s, self.clock_problem = None, str(exc)
+        else:
+            # both clocks against this host's, each at the middle of its round trip
+            service_off = server.timestamp() - (t0 + t1) / 2
+            self.skew_s = plc_t.timestamp() - (t1 + t2) / 2 - service_off
+            self.clock_problem = ""
+            clock = {
+                "clock_skew_s": float(self.skew_s),
+                "clock_skew_exceeded": abs(self.skew_s) > tol,
+            }
         await self.plc.write(
             stop_flag=bool(st.get("stop_flag", False)),
             alarm_level=str(st.get("alarm_level", "ok")),
             service_unreachable=False,
             last_contact=server,
-            clock_skew_s=float(self.skew_s),
-            clock_skew_exceeded=abs(self.skew_s) > tol,
+            **clock,
         )
         self.counters.stop_flag = bool(st.get("stop_flag", False))
         self.counters.alarm_level = str(st.get("alarm_level", "ok"))
         return st
 
+    def _note(self, problem: str) -> None:
+        """Log a problem with the PLC's data once, when it appears or changes."""
+        if problem != self._noted:
+            self._log(f"PLC data: {problem}" if problem else "PLC data: as expected again")
+            self._noted = problem
+
     def service_time(self, plc_time: dt.datetime) -> dt.datetime:
         """A PLC timestamp as posted: as it is within the tolerance, else on the service's
         clock (the measured skew taken off)."""
-        t = _aware(plc_time)
+        t = plc_time if plc_time.tzinfo is not None else plc_time.replace(tzinfo=dt.UTC)
         if self.skew_s is None or abs(self.skew_s) <= self.config.timing.clock_tolerance_s:
             return t
         return t - dt.timedelta(seconds=self.skew_s)
@@ -317,6 +392,7 @@ class Bridge:
                         await self.run_job(job)
                         continue
             except GatewayUnavailable as exc:
+                self.job = None
                 self.counters.gave_up += 1
                 self._log(f"service unreachable ({exc}); carrying on")
             except LOST:
@@ -331,24 +407,16 @@ class Bridge:
         self.job["targets"] = len(job.get("targets") or [])
         self.write_health()
         await self.plc.write(job_active=True, job_id=job_id)
-        try:
-            rep: JobReport = await asyncio.to_thread(
-                self.runner.run, job, OpcuaInstrument(self, self._loop)
-            )
-        finally:
-            self.job = None
-            self.write_health()
-            with contextlib.suppress(*LOST):
-                await self.plc.write(job_active=False, job_id=0)
+        rep: JobReport = await asyncio.to_thread(
+            self.runner.run, job, OpcuaInstrument(self, self._loop)
+        )  # an error escaping it stops the bridge: the farewell fails the job
+        self.job = None
+        self.write_health()
+        with contextlib.suppress(*LOST):
+            await self.plc.write(job_active=False, job_id=0)
         self.counters.readings_measured += rep.measured
         self._log(rep.line())
         return rep
-
-
-def _aware(t: Any) -> dt.datetime:
-    if not isinstance(t, dt.datetime):
-        raise TypeError(f"expected a DateTime from the PLC, got {t!r}")
-    return t if t.tzinfo is not None else t.replace(tzinfo=dt.UTC)
 
 
 async def _sleep(stop: asyncio.Event, seconds: float) -> None:

@@ -38,6 +38,7 @@ from asyncua import Client, Node, ua
 from asyncua.crypto import security_policies
 
 from multical.cell.jobs import NO_PATH, TargetFailed, TargetPath
+from multical.gateway import values
 from multical.gateway.config import PlcConfig, Timing
 from multical.gateway.endpoint import (
     Refused,
@@ -327,6 +328,21 @@ class PlcLink:
             raise ConnectionError("the PLC session was lost")
         return False
 
+    def _latch(self, target_id: int, got: list[Any]) -> Latch:
+        """The axes, displacements and MeasuredAt as read, each checked (BadValue)."""
+        n, k = self.nodes, len(self.nodes.actual_position)
+        joints = [
+            values.number(v, node, "actual_position")
+            for v, node in zip(got[:k], n.actual_position, strict=True)
+        ]
+        disp = [
+            values.number(v, node, "displacement")
+            for v, node in zip(got[k : k + 3], n.displacement, strict=True)
+        ]
+        return Latch(
+            target_id, joints, disp, values.datetime(got[k + 3], n.measured_at, "measured_at")
+        )
+
     # -- the handshake ---------------------------------------------------------------------
     async def move_and_read(
         self,
@@ -403,16 +419,15 @@ class PlcLink:
                     f"target {target_id}: the PLC reports: {self.values['move_fault']}"
                 )
             got = await self.read(*paths)
-            if int(got[-1]) == int(target_id):
-                break
+            try:
+                echo = values.integer(got[-1], n.reached_target_id, "reached_target_id")
+                if echo == int(target_id):
+                    latch = self._latch(int(target_id), got[:-1])
+                    break
+            except values.BadValue as exc:  # the PLC's data, not the bridge, fails the target
+                await self.write(request=False, done=False)
+                raise TargetFailed(f"target {target_id}: bad data from the PLC: {exc}") from None
             await asyncio.sleep(t.publish_ms / 1000.0)  # InPosition of an older target: wait
-        k = len(n.actual_position)
-        latch = Latch(
-            int(target_id),
-            [float(v) for v in got[:k]],
-            [float(v) for v in got[k : k + 3]],
-            _aware(got[k + 3]),
-        )
         await self.write(done=True, request=False)
         if not await self._until(lambda: not self.values.get("in_position"), t.handshake_timeout_s):
             raise TargetFailed(
@@ -422,10 +437,6 @@ class PlcLink:
         await self.write(done=False)
         self._clean_on = self.connects  # ended cleanly on this session: no reset next time
         return latch
-
-
-def _aware(t: dt.datetime) -> dt.datetime:
-    return t if t.tzinfo is not None else t.replace(tzinfo=dt.UTC)
 
 
 async def _wait(stop: asyncio.Event, seconds: float) -> None:

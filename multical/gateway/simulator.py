@@ -88,6 +88,14 @@ class PlcSimulator:
         self.users = PasswordUsers(config.users)
         """Its user check; ``users.attempts``: every user name and password a client gave."""
         self.hold_moves = False  # tests: a PLC that stops answering the handshake
+        self.corrupt: dict[str, ua.Variant] = {}
+        """Tests: node path -> what the PLC program puts there instead when it latches (an
+        array in a scalar, NaN: a PLC program's bug)."""
+        self.clock_variant: ua.Variant | None = None
+        """Tests: what the clock node answers instead of the PLC's DateTime."""
+        self.declared: dict[str, ua.Variant] = {}
+        """Tests: node path -> its initial value in a type other than the node map's (a PLC
+        program that declared MeasuredAt a String); taken on :meth:`start`."""
         self.job_times: dict[int, float] = {}  # job id -> simulated time it started, s
         self.clock_offset_s = config.clock_offset_s
         self.clock_rate = cell.time_scale
@@ -164,6 +172,8 @@ class PlcSimulator:
     async def _build(self, server: Server) -> None:
         made: dict[str, Any] = {"": server.nodes.objects}
         for path, (vtype, value) in signal_types(self.nodes).items():
+            if path in self.declared:
+                vtype, value = self.declared[path].VariantType, self.declared[path].Value
             if path.startswith(("ns=", "nsu=", "i=")):
                 raise ValueError(f"the simulator serves dotted paths only, not {path!r}")
             parts = path.split(".")
@@ -184,6 +194,8 @@ class PlcSimulator:
         )
 
     def _clock_value(self, nodeid: ua.NodeId, attr: ua.AttributeIds) -> ua.DataValue:
+        if self.clock_variant is not None:
+            return ua.DataValue(self.clock_variant)
         return ua.DataValue(ua.Variant(self.plc_now(), ua.VariantType.DateTime))
 
     def plc_now(self) -> dt.datetime:
@@ -286,6 +298,10 @@ class PlcSimulator:
             for path, v in zip(n.displacement, m.displacement_mm, strict=True):
                 await self._set(path, float(v))
             await self._set(n.measured_at, now)
+            for path, variant in self.corrupt.items():
+                await self._server.write_attribute_value(  # type: ignore[union-attr]
+                    string_id(path, self._ns), ua.DataValue(variant)
+                )
             await self._set(n.move_fault, "")
             await self._set(n.reached_target_id, target_id)
             await self._set(n.in_position, True)

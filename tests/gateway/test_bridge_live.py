@@ -6,6 +6,7 @@ every target ending with exactly one reading."""
 from __future__ import annotations
 
 import datetime as dt
+import math
 from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
@@ -15,6 +16,7 @@ import httpx
 import numpy as np
 import pytest
 from appdbs import new_database
+from asyncua import ua
 from liveserver import LiveServer, multical
 from opcuahelp import PatientServer, Rig, readings, wait_until
 
@@ -276,3 +278,48 @@ def test_clock_skew_within_the_tolerance_is_kept_beyond_it_is_corrected(
             assert abs((posted - (plc - dt.timedelta(seconds=offset_s))).total_seconds()) < 2.0
         else:
             assert posted == plc
+
+
+def test_bad_plc_data_fails_the_job_not_the_bridge_and_a_stop_tells_the_plc(
+    live: dict[str, Any], rig_factory: Any
+) -> None:
+    """An array in a scalar ActualPosition, NaN in a displacement: the job fails with the
+    reason (stored by /fail), the bridge goes on; a String clock node: heartbeats go on with
+    the skew unknown. Stopped, the bridge tells the PLC (Unreachable, no job, no request)."""
+    rig, cell = rig_factory("opc-bad")
+    op: httpx.Client = live["op"]
+    n = rig.plc.nodes
+    rig.plc.corrupt = {n.actual_position[0]: ua.Variant([1.0, 2.0], ua.VariantType.Double)}
+    rig.plc.clock_variant = ua.Variant("noon", ua.VariantType.String)
+    first = _job(op, cell["cell_id"], 3, seed=7)
+    rig.start_bridge()
+    wait_until(lambda: _state(op, first["id"])["state"] == "failed", "job 1 failed",
+               rig.bridge_dead)  # fmt: skip
+    assert _state(op, first["id"])["failure_reason"] == (
+        f"target {first['targets'][0]['id']}: bad data from the PLC: {n.actual_position[0]} "
+        "(nodes.actual_position) holds [1.0, 2.0], not a number"
+    )
+    assert rig.plc.read("job_active") is False
+    rig.plc.corrupt = {n.displacement[1]: ua.Variant(math.nan, ua.VariantType.Double)}
+    second = _job(op, cell["cell_id"], 3, seed=8)
+    wait_until(lambda: _state(op, second["id"])["state"] == "failed", "job 2 failed",
+               rig.bridge_dead)  # fmt: skip
+    assert (
+        "(nodes.displacement) holds nan, not a finite number"
+        in (_state(op, second["id"])["failure_reason"])
+    )
+    log = rig.log.read_text()
+    assert (
+        f"PLC data: PLC clock unknown: {n.plc_clock} (nodes.plc_clock) holds 'noon', not a DateTime"
+    ) in log
+    rig.plc.corrupt, rig.plc.clock_variant = {}, None
+    third = _job(op, cell["cell_id"], 3, seed=9)
+    wait_until(lambda: _state(op, third["id"])["state"] == "completed", "job 3 done",
+               rig.bridge_dead)  # fmt: skip
+    wait_until(lambda: "PLC data: as expected again" in rig.log.read_text(), "clock back",
+               rig.bridge_dead)  # fmt: skip
+    assert rig.plc.read("service_unreachable") is False
+    assert rig.stop_bridge() == 0
+    assert rig.plc.read("service_unreachable") is True  # the PLC knows nobody relays
+    assert rig.plc.read("job_active") is False and rig.plc.read("request") is False
+    assert "stopping: told the PLC: Service.Unreachable = true" in rig.log.read_text()
