@@ -52,6 +52,7 @@ from multical.cell.journal import BatchJournal
 from multical.cell.truth import out_of_range_reason
 from multical.gateway import values
 from multical.gateway.config import BridgeConfig
+from multical.gateway.handshake import move_and_read
 from multical.gateway.health import write_health
 from multical.gateway.plc import LOST, PlcLink
 
@@ -94,7 +95,7 @@ class OpcuaInstrument:
         align = kind == "calibration"
         joints = [float(v) for v in joints_deg]
         fut = asyncio.run_coroutine_threadsafe(
-            b.plc.move_and_read(target_id, joints, position, align, path), self.loop
+            move_and_read(b.plc, target_id, joints, position, align, path, b._log), self.loop
         )
         try:
             latch = fut.result()

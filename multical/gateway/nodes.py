@@ -34,8 +34,12 @@ class NodeMap:
     PLC -> bridge: robot_state (String ``producing`` | ``idle`` | ``fault``), actual_position
     (Double per axis, deg), displacement (3 Double, mm, the sensors along W), measured_at
     (DateTime, the PLC's clock when it latched the readings), in_position (Boolean),
-    reached_target_id (Int64), move_fault (String, empty when none), plc_clock (DateTime).
-    Bridge -> PLC: target_id (Int64), target_joints_deg (Double array), the target's path
+    reached_target_id (Int64), reached_sequence (Int64: the Sequence of the request the latch
+    answers), accepted_sequence (Int64: the Sequence of the request the PLC holds, 0 for
+    none: its acknowledgement of a withdrawal), move_fault (String, empty when none),
+    plc_clock (DateTime).
+    Bridge -> PLC: sequence (Int64 > 0, new for every request), target_id (Int64),
+    target_joints_deg (Double array), the target's path
     (docs/gateway.md "Moving to a target"): via_joints_deg (Double array, the waypoints' joints
     one after the other, n_axes values each; empty for a direct move), approach_joints_deg
     (Double array; empty when the job gave none: move to the target directly), from_home
@@ -56,8 +60,11 @@ class NodeMap:
     measured_at: str = f"{APP}.Device.MeasuredAt"
     in_position: str = f"{APP}.Move.InPosition"
     reached_target_id: str = f"{APP}.Move.ReachedTargetId"
+    reached_sequence: str = f"{APP}.Move.ReachedSequence"
+    accepted_sequence: str = f"{APP}.Move.AcceptedSequence"
     move_fault: str = f"{APP}.Move.Fault"
     plc_clock: str = f"{APP}.Clock"
+    sequence: str = f"{APP}.Move.Sequence"
     target_id: str = f"{APP}.Move.TargetId"
     target_joints_deg: str = f"{APP}.Move.TargetJoints_deg"
     via_joints_deg: str = f"{APP}.Move.ViaJoints_deg"
@@ -128,6 +135,9 @@ def signal_types(nodes: NodeMap) -> dict[str, tuple[ua.VariantType, Any]]:
         nodes.measured_at: (V.DateTime, epoch),
         nodes.in_position: (V.Boolean, False),
         nodes.reached_target_id: (V.Int64, 0),
+        nodes.reached_sequence: (V.Int64, 0),
+        nodes.accepted_sequence: (V.Int64, 0),
+        nodes.sequence: (V.Int64, 0),
         nodes.move_fault: (V.String, ""),
         nodes.plc_clock: (V.DateTime, epoch),
         nodes.target_id: (V.Int64, 0),

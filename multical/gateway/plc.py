@@ -1,23 +1,17 @@
-"""The bridge's OPC UA session with the PLC: security, subscriptions, the move handshake.
+"""The bridge's OPC UA session with the PLC: security, subscriptions, resynchronisation.
 
 :class:`PlcLink` keeps one session open (:meth:`PlcLink.run`: connect, subscribe, and after a
 lost connection connect again, every ``reconnect_s``). The PLC's signals that change on their
-own (robot state, ``InPosition``, the move fault) arrive by subscription (data change
-notifications, ``publish_ms``), never by polling; the readings are read in one Read call after
-``InPosition``, so they are the values the PLC latched together.
+own (robot state, ``InPosition``, the move fault, the sequence echoes) arrive by subscription
+(data change notifications, ``publish_ms``), never by polling; their values are read once when
+the session opens, so none is assumed. The move handshake on top of it is
+:mod:`multical.gateway.handshake`.
 
-The handshake of one target (:meth:`PlcLink.move_and_read`), docs/integration-opcua.md:
-
-1. reset (on a new session, or after a handshake that did not end): ``Request`` and
-   ``Done`` false; wait until ``InPosition`` is false;
-2. write ``TargetId``, ``TargetJoints_deg``, ``Position``, ``Align``; then ``Request`` true;
-3. wait for ``InPosition`` true with ``ReachedTargetId`` = ``TargetId`` (``move_timeout_s``),
-   or a ``Fault`` text: read the axes, the displacements and ``MeasuredAt``;
-4. ``Done`` true, ``Request`` false; wait for ``InPosition`` false (``handshake_timeout_s``);
-   ``Done`` false.
-
-A connection lost mid-handshake repeats that target's handshake once the PLC is back (nothing
-of it was posted); a PLC away longer than ``plc_lost_timeout_s`` fails the target.
+On every (re)connect, before the session counts as up, the bridge's nodes are written again
+(:meth:`PlcLink.resync`): ``Request`` and ``Done`` false (any standing request withdrawn),
+``Sequence`` (the highest the bridge or the PLC has seen), and whatever ``resync`` returns
+(the bridge: ``JobActive`` / ``JobId``, the last stop flag and alarm level): a restarted PLC,
+a restarted bridge and a cut network all start from the same state.
 
 Before each session the endpoint is checked (:func:`~multical.gateway.endpoint.preflight`:
 the policy offered, the pinned certificate) and no credential is sent to a server that fails
@@ -29,15 +23,13 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import datetime as dt
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import fields
 from typing import Any
 
 from asyncua import Client, Node, ua
 from asyncua.crypto import security_policies
 
-from multical.cell.jobs import NO_PATH, TargetFailed, TargetPath
 from multical.gateway import values
 from multical.gateway.config import PlcConfig, Timing
 from multical.gateway.endpoint import (
@@ -52,17 +44,6 @@ from multical.gateway.nodes import NodeMap, signal_types
 
 LOST = (ConnectionError, OSError, asyncio.TimeoutError, ua.UaError)
 """What a lost or broken session raises (a timeout of a request included)."""
-
-
-@dataclass(frozen=True)
-class Latch:
-    """What the PLC latched for one target: joints_deg (as reached), displacement_mm (3),
-    measured_at (the PLC's clock)."""
-
-    target_id: int
-    joints_deg: list[float]
-    displacement_mm: list[float]
-    measured_at: dt.datetime
 
 
 class _StagedClient(Client):
@@ -95,7 +76,7 @@ class _Handler:
         await self.link._changed(node.nodeid, val)
 
     async def status_change_notification(self, status: Any) -> None:
-        self.link._lose(f"subscription status {status}")
+        self.link.lose(f"subscription status {status}")
 
 
 class PlcLink:
@@ -105,7 +86,13 @@ class PlcLink:
     session comes up or goes down; ``refusal`` is the line of a refused session (None once
     connected), ``last_error`` the last reason the session went down or did not come up."""
 
-    SUBSCRIBED = ("robot_state", "in_position", "move_fault")
+    SUBSCRIBED = (
+        "robot_state",
+        "in_position",
+        "move_fault",
+        "accepted_sequence",
+        "reached_sequence",
+    )
 
     def __init__(
         self,
@@ -114,13 +101,17 @@ class PlcLink:
         timing: Timing,
         log: Callable[[str], None] = lambda line: None,
         on_change: Callable[[str, Any], None] = lambda name, value: None,
+        resync: Callable[[], dict[str, Any]] = dict,
     ) -> None:
         self.plc, self.nodes, self.timing = plc, nodes, timing
-        self._log, self._on_change = log, on_change
+        self._log, self._on_change, self._resync = log, on_change, resync
+        self.sequence = 0
+        """The last Sequence the bridge wrote (or the PLC echoed): a new request takes the next."""
+        self.clean_on = -1
+        """The session a handshake last ended cleanly on (nothing standing on the PLC)."""
         self.connected = asyncio.Event()
         self.values: dict[str, Any] = {}
         self.connects = 0
-        self._clean_on = -1
         self._cond = asyncio.Condition()
         self._lost = asyncio.Event()
         self._client: Client | None = None
@@ -178,7 +169,7 @@ class PlcLink:
         self._lost.clear()
 
         async def lost(exc: Exception) -> None:
-            self._lose(f"{type(exc).__name__}: {exc}")
+            self.lose(f"{type(exc).__name__}: {exc}")
 
         client.connection_lost_callback = lost
         try:
@@ -203,7 +194,19 @@ class PlcLink:
         sub = await client.create_subscription(params, _Handler(self))
         nodes = [client.get_node(self._id(n)) for n in self.SUBSCRIBED]
         self._names = {node.nodeid: name for node, name in zip(nodes, self.SUBSCRIBED, strict=True)}
+        self.values = {}
         await sub.subscribe_data_change(nodes)
+        # what they hold now (the notifications that follow only update them)
+        for name, value in zip(self.SUBSCRIBED, await client.read_values(nodes), strict=True):
+            self.values[name] = value
+        try:
+            await self.resync(client)
+        except ua.UaStatusCodeError as exc:
+            raise Refused(
+                f"PLC {self.plc.endpoint}: writing the bridge's nodes was refused "
+                f"({ua.StatusCode(exc.code).name}): give plc.user = {self.plc.user!r} write "
+                "access to the Move and Service nodes (docs/integration-opcua.md, the node map)"
+            ) from exc
         self.connects += 1
         self.refusal = None
         self.last_error = self._logged = ""
@@ -261,7 +264,7 @@ class PlcLink:
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(client.disconnect(), self.timing.handshake_timeout_s)
 
-    def _lose(self, reason: str) -> None:
+    def lose(self, reason: str) -> None:
         self._lost_reason = reason
         self._lost.set()
         self.connected.clear()
@@ -276,6 +279,21 @@ class PlcLink:
             self._cond.notify_all()
 
     # -- reading and writing ---------------------------------------------------------------
+    async def resync(self, client: Client) -> None:
+        """Write the bridge's nodes again (module doc); the sequence continues from the
+        highest the bridge or the PLC has seen."""
+        names = ("sequence", "accepted_sequence", "reached_sequence")
+        got = await client.read_values([client.get_node(self._id(n)) for n in names])
+        for name, v in zip(names, got, strict=True):
+            try:
+                self.sequence = max(
+                    self.sequence, values.integer(v, getattr(self.nodes, name), name)
+                )
+            except values.BadValue as exc:
+                self._log(f"PLC data: {exc}")
+        signals = {"request": False, "done": False, "sequence": self.sequence, **self._resync()}
+        await self._write(client, signals)
+
     def _id(self, name: str) -> ua.NodeId:
         return self.nodes.node_id(getattr(self.nodes, name), self._ns)
 
@@ -285,14 +303,17 @@ class PlcLink:
         return self._client
 
     async def write(self, **signals: Any) -> None:
-        """Write signals by NodeMap name in one Write call (``stop_flag=True, ...``)."""
-        client = self._live()
-        nodes, values = [], []
+        """Write signals by NodeMap name in one Write call (``stop_flag=True, ...``), in
+        the order given (the PLC's server applies them in that order)."""
+        await self._write(self._live(), signals)
+
+    async def _write(self, client: Client, signals: dict[str, Any]) -> None:
+        nodes, variants = [], []
         for name, value in signals.items():
             path = getattr(self.nodes, name)
             nodes.append(client.get_node(self.nodes.node_id(path, self._ns)))
-            values.append(ua.Variant(value, self._types[path][0]))
-        await client.write_values(nodes, values)
+            variants.append(ua.Variant(value, self._types[path][0]))
+        await client.write_values(nodes, variants)
 
     async def read(self, *paths: str) -> list[Any]:
         """Read node paths (or NodeIds) in one Read call."""
@@ -304,7 +325,7 @@ class PlcLink:
     async def read_signal(self, name: str) -> Any:
         return (await self.read(getattr(self.nodes, name)))[0]
 
-    async def _until(self, pred: Callable[[], bool], timeout_s: float) -> bool:
+    async def until(self, pred: Callable[[], bool], timeout_s: float) -> bool:
         """Wait for pred() over the subscribed values; False on timeout; a lost session
         raises ConnectionError."""
 
@@ -327,116 +348,6 @@ class PlcLink:
         if lost in done or (waiter in done and waiter.exception() is not None):
             raise ConnectionError("the PLC session was lost")
         return False
-
-    def _latch(self, target_id: int, got: list[Any]) -> Latch:
-        """The axes, displacements and MeasuredAt as read, each checked (BadValue)."""
-        n, k = self.nodes, len(self.nodes.actual_position)
-        joints = [
-            values.number(v, node, "actual_position")
-            for v, node in zip(got[:k], n.actual_position, strict=True)
-        ]
-        disp = [
-            values.number(v, node, "displacement")
-            for v, node in zip(got[k : k + 3], n.displacement, strict=True)
-        ]
-        return Latch(
-            target_id, joints, disp, values.datetime(got[k + 3], n.measured_at, "measured_at")
-        )
-
-    # -- the handshake ---------------------------------------------------------------------
-    async def move_and_read(
-        self,
-        target_id: int,
-        joints_deg: list[float],
-        position: int,
-        align: bool,
-        path: TargetPath = NO_PATH,
-    ) -> Latch:
-        """Move to one target and read it (module doc); repeats the handshake after a lost
-        session, raises :class:`TargetFailed` on a timeout, a PLC fault or a PLC away for
-        longer than ``plc_lost_timeout_s``."""
-        while True:
-            try:
-                await asyncio.wait_for(self.connected.wait(), self.timing.plc_lost_timeout_s)
-            except TimeoutError:
-                raise TargetFailed(
-                    f"target {target_id}: the PLC at {self.plc.endpoint} was unreachable for "
-                    f"{self.timing.plc_lost_timeout_s:g} s (timing.plc_lost_timeout_s)"
-                ) from None
-            try:
-                return await self._handshake(target_id, joints_deg, position, align, path)
-            except LOST as exc:
-                self._log(f"target {target_id}: PLC session lost mid-handshake ({exc}); again")
-                self._lose(str(exc))
-                await asyncio.sleep(0)
-
-    async def reset(self) -> None:
-        """Withdraw any request (a restarted bridge, a reconnected PLC) and wait for the PLC
-        to drop InPosition."""
-        await self.write(request=False, done=False)
-        idle = lambda: not self.values.get("in_position") and not self.values.get("move_fault")  # noqa: E731
-        if not await self._until(idle, self.timing.handshake_timeout_s):
-            raise TargetFailed(
-                "handshake timeout: the PLC kept InPosition (or its Fault) after Request was "
-                "withdrawn for "
-                f"{self.timing.handshake_timeout_s:g} s (timing.handshake_timeout_s)"
-            )
-
-    async def _handshake(
-        self, target_id: int, joints_deg: list[float], position: int, align: bool, path: TargetPath
-    ) -> Latch:
-        t, n = self.timing, self.nodes
-        if self._clean_on != self.connects or self.values.get("in_position"):
-            await self.reset()  # a new session, or a handshake that did not end: start clean
-        self._clean_on = -1
-        await self.write(
-            target_id=int(target_id),
-            target_joints_deg=[float(v) for v in joints_deg],
-            via_joints_deg=[float(v) for q in path.via_deg for v in q],
-            approach_joints_deg=[float(v) for v in path.approach_deg or ()],
-            from_home=bool(path.from_home),
-            position=int(position),
-            align=bool(align),
-        )
-        await self.write(request=True)
-        paths = (*n.actual_position, *n.displacement, n.measured_at, n.reached_target_id)
-        deadline = asyncio.get_running_loop().time() + t.move_timeout_s
-        while True:
-            left = deadline - asyncio.get_running_loop().time()
-            reached = left > 0 and await self._until(
-                lambda: bool(self.values.get("in_position") or self.values.get("move_fault")),
-                left,
-            )
-            if not reached:
-                await self.write(request=False)
-                raise TargetFailed(
-                    f"target {target_id}: handshake timeout: the PLC did not report InPosition "
-                    f"within {t.move_timeout_s:g} s (timing.move_timeout_s)"
-                )
-            if self.values.get("move_fault"):
-                await self.write(request=False)
-                raise TargetFailed(
-                    f"target {target_id}: the PLC reports: {self.values['move_fault']}"
-                )
-            got = await self.read(*paths)
-            try:
-                echo = values.integer(got[-1], n.reached_target_id, "reached_target_id")
-                if echo == int(target_id):
-                    latch = self._latch(int(target_id), got[:-1])
-                    break
-            except values.BadValue as exc:  # the PLC's data, not the bridge, fails the target
-                await self.write(request=False, done=False)
-                raise TargetFailed(f"target {target_id}: bad data from the PLC: {exc}") from None
-            await asyncio.sleep(t.publish_ms / 1000.0)  # InPosition of an older target: wait
-        await self.write(done=True, request=False)
-        if not await self._until(lambda: not self.values.get("in_position"), t.handshake_timeout_s):
-            raise TargetFailed(
-                f"target {target_id}: handshake timeout: InPosition not cleared "
-                f"{t.handshake_timeout_s:g} s after Done (timing.handshake_timeout_s)"
-            )
-        await self.write(done=False)
-        self._clean_on = self.connects  # ended cleanly on this session: no reset next time
-        return latch
 
 
 async def _wait(stop: asyncio.Event, seconds: float) -> None:

@@ -12,11 +12,14 @@ scan cycle of ``scan_wall_s``:
   the truth a job measures does not depend on how fast this machine runs the handshake, and
   while the stop flag is set it stands still (a stopped cell neither produces nor drifts:
   the recalibration an alarm asks for measures the robot the alarm saw);
-- the move handshake: on ``Request`` it moves to ``TargetJoints_deg`` (``target_s``
-  simulated seconds), aligns on the sensors if ``Align``, latches the axes' actual positions,
-  the three displacements and ``MeasuredAt`` (its own clock, ``clock_offset_s`` off the true
-  time), echoes ``ReachedTargetId`` and sets ``InPosition``; ``Done`` or a dropped
-  ``Request`` clears ``InPosition``.
+- the move handshake (:mod:`multical.gateway.program`, the guide's state machine, its
+  inputs read at the start of a scan and its outputs written at its end): on ``Request`` with
+  a new ``Sequence`` it takes the request up (``AcceptedSequence``), moves to
+  ``TargetJoints_deg`` (``target_s`` simulated seconds), aligns on the sensors if ``Align``,
+  latches the axes' actual positions, the three displacements and ``MeasuredAt`` (its own
+  clock, ``clock_offset_s`` off the true time), echoes ``ReachedTargetId`` and
+  ``ReachedSequence`` and sets ``InPosition``; ``Done``, a dropped ``Request`` or a changed
+  ``Sequence`` ends it (``AcceptedSequence`` 0).
 
 Security as a real PLC is set up: Basic256Sha256 Sign & Encrypt only (``allow_none`` adds the
 None endpoint), client certificates trusted only from ``trusted`` files, user name and password.
@@ -26,6 +29,7 @@ from __future__ import annotations
 
 import asyncio
 import datetime as dt
+import random
 import threading
 import time
 from collections.abc import Iterable
@@ -39,9 +43,10 @@ from asyncua.crypto.truststore import TrustStore
 from asyncua.crypto.validator import CertificateValidator, CertificateValidatorOptions
 
 from multical.cell.config import CellConfig
-from multical.cell.jobs import TargetFailed, TargetPath
+from multical.cell.jobs import TargetFailed
 from multical.cell.truth import SimulatedCell
 from multical.gateway.nodes import NAMESPACE_URI, NodeMap, signal_types, string_id
+from multical.gateway.program import HandshakeProgram, Request
 from multical.gateway.security import PasswordUsers, make_certificate
 
 SIMULATOR_URI = "urn:multical:plc-simulator"
@@ -53,7 +58,9 @@ class SimulatorConfig:
     missing) and ``trusted/`` (client certificates, DER or PEM, trusted on start);
     users : user name -> password; allow_none : also serve SecurityPolicy None (and anonymous);
     secure : serve Basic256Sha256 Sign & Encrypt (False with allow_none: a PLC offering only
-    None); clock_offset_s : the PLC's clock minus the true time; scan_wall_s : the scan cycle."""
+    None); clock_offset_s : the PLC's clock minus the true time; scan_wall_s : the scan cycle,
+    each scan ``scan_jitter`` (a fraction) longer or shorter at random; broken : rules of the
+    handshake the program breaks on purpose (:data:`multical.gateway.program.BROKEN`)."""
 
     endpoint: str = "opc.tcp://127.0.0.1:4840"
     cert_dir: Path = Path("plc-certs")
@@ -62,6 +69,8 @@ class SimulatorConfig:
     secure: bool = True
     clock_offset_s: float = 0.0
     scan_wall_s: float = 0.005
+    scan_jitter: float = 0.0
+    broken: frozenset[str] = frozenset()
     nodes: NodeMap = field(default_factory=NodeMap)
 
 
@@ -88,6 +97,17 @@ class PlcSimulator:
         self.users = PasswordUsers(config.users)
         """Its user check; ``users.attempts``: every user name and password a client gave."""
         self.hold_moves = False  # tests: a PLC that stops answering the handshake
+        self.hold_after: int | None = None  # tests: moves stop settling after this many latches
+        self.paused = False  # tests: the scan does not run (a long scan)
+        self.scans = 0
+        self.program = HandshakeProgram(
+            config.nodes,
+            self._get,
+            self._measure,
+            cell.target_s / cell.time_scale,
+            frozenset(config.broken),
+        )
+        self._rng = random.Random(cell.seed)
         self.corrupt: dict[str, ua.Variant] = {}
         """Tests: node path -> what the PLC program puts there instead when it latches (an
         array in a scalar, NaN: a PLC program's bug)."""
@@ -104,7 +124,6 @@ class PlcSimulator:
         self._server: Server | None = None
         self._scan: asyncio.Task[None] | None = None
         self._ns = 0
-        self._move: asyncio.Task[None] | None = None
         self._cycle_t0_s = 0.0
 
     # -- life ------------------------------------------------------------------------------
@@ -145,14 +164,14 @@ class PlcSimulator:
         await self._build(server)
         await server.start()
         self._server = server
+        self.program.reset()  # a restarted PLC program starts from its initial state
         self._scan = asyncio.create_task(self._scan_loop())
 
     async def stop(self) -> None:
         """Stop serving (clients see the connection drop); the truth is kept."""
-        for task in (self._scan, self._move):
-            if task is not None:
-                task.cancel()
-        self._scan = self._move = None
+        if self._scan is not None:
+            self._scan.cancel()
+        self._scan = None
         if self._server is not None:
             await self._server.stop()
             self._server = None
@@ -221,21 +240,26 @@ class PlcSimulator:
     # -- the PLC program -------------------------------------------------------------------
     async def _scan_loop(self) -> None:
         last = time.monotonic()
+        cfg = self.config
         while True:
-            await asyncio.sleep(self.config.scan_wall_s)
+            jitter = cfg.scan_jitter * self._rng.uniform(-1.0, 1.0)
+            await asyncio.sleep(cfg.scan_wall_s * (1.0 + jitter))
             now = time.monotonic()
             n = self.nodes
             if not (self._get(n.job_active) or self._get(n.stop_flag)):
                 self.sim.t_s += (now - last) * self.clock_rate
             last = now
-            await self._scan_once()
+            if not self.paused:
+                await self._scan_once()
 
     def robot_state(self) -> str:
         """``producing`` | ``idle`` at the simulated time now (the cycle, the stop flag, an
         active job)."""
-        n = self.nodes
+        n, broken = self.nodes, self.config.broken
         held = self.clock_rate <= 0 or self.cell.production_s <= 0
-        if held or self._get(n.stop_flag) or self._get(n.job_active):
+        stopped = self._get(n.stop_flag) and "ignores_stop_flag" not in broken
+        in_job = self._get(n.job_active) and "ignores_job_active" not in broken
+        if held or stopped or in_job:
             self._cycle_t0_s = self.sim.t_s  # production starts afresh when released
             return "idle"
         period = self.cell.production_s + self.cell.intermission_s
@@ -244,78 +268,41 @@ class PlcSimulator:
 
     async def _scan_once(self) -> None:
         n = self.nodes
+        self.scans += 1
         if self._get(n.job_active):
             self.job_times.setdefault(int(self._get(n.job_id)), self.sim.t_s)
         state = self.robot_state()
         if self._get(n.robot_state) != state:
             await self._set(n.robot_state, state)
-        request, in_position = self._get(n.request), self._get(n.in_position)
-        if not request and self._get(n.move_fault):
-            await self._set(n.move_fault, "")  # a fault is cleared with the request
-        if in_position and (self._get(n.done) or not request):
-            await self._set(n.in_position, False)
-        elif request and not in_position and self._move is None:
-            self._move = asyncio.create_task(self._do_move())
-
-    def _path(self) -> TargetPath:
-        """The requested target's path from the Move nodes (the waypoints' joints flattened,
-        n_axes values each)."""
-        n, k = self.nodes, len(self.nodes.actual_position)
-        via = [float(v) for v in self._get(n.via_joints_deg) or ()]
-        approach = [float(v) for v in self._get(n.approach_joints_deg) or ()]
-        if len(via) % k:
-            raise TargetFailed(f"{n.via_joints_deg} holds {len(via)} values, not {k} per waypoint")
-        return TargetPath(
-            tuple(tuple(via[i : i + k]) for i in range(0, len(via), k)),
-            tuple(approach) or None,
-            bool(self._get(n.from_home)),
+        self.program.hold = self.hold_moves or (
+            self.hold_after is not None and len(self.latched) >= self.hold_after
         )
-
-    async def _do_move(self) -> None:
-        n = self.nodes
-        try:
-            target_id = int(self._get(n.target_id))
-            joints = [float(v) for v in self._get(n.target_joints_deg)]
-            position, align = int(self._get(n.position)), bool(self._get(n.align))
-            await asyncio.sleep(self.cell.target_s / self.cell.time_scale)
-            while self.hold_moves:
-                await asyncio.sleep(self.config.scan_wall_s)
-            if not self._get(n.request) or int(self._get(n.target_id)) != target_id:
-                return  # the request was withdrawn while moving
-            try:
-                self.sim.check_path(target_id, joints, position, self._path())
-                m = self.sim.measure_target(joints, position, align)
-            except TargetFailed as exc:  # the path would collide: the robot does not move
-                await self._set(n.move_fault, exc.reason)
-                return
-            except ValueError as exc:  # e.g. a position the fixture does not have
-                await self._set(n.move_fault, f"target {target_id}: {exc}")
-                return
-            self.sim.t_s += self.cell.target_s
-            now = self.plc_now()
-            for path, v in zip(n.actual_position, m.joints_deg, strict=True):
-                await self._set(path, float(v))
-            for path, v in zip(n.displacement, m.displacement_mm, strict=True):
-                await self._set(path, float(v))
-            await self._set(n.measured_at, now)
-            for path, variant in self.corrupt.items():
+        for path, value in (await self.program.scan()).items():
+            if path in self.corrupt:
                 await self._server.write_attribute_value(  # type: ignore[union-attr]
-                    string_id(path, self._ns), ua.DataValue(variant)
+                    string_id(path, self._ns), ua.DataValue(self.corrupt[path])
                 )
-            await self._set(n.move_fault, "")
-            await self._set(n.reached_target_id, target_id)
-            await self._set(n.in_position, True)
-            self.latched.append(
-                Latched(
-                    target_id,
-                    [float(v) for v in m.joints_deg],
-                    [float(v) for v in m.displacement_mm],
-                    now,
-                    self.sim.t_s,
-                )
-            )
-        finally:
-            self._move = None
+            else:
+                await self._set(path, value)
+
+    async def _measure(self, req: Request) -> dict[str, Any]:
+        """Move along the request's path and read the sensors: the latched outputs by node
+        path (TargetFailed: the path would collide, or the position is not the fixture's)."""
+        n = self.nodes
+        self.sim.check_path(req.target_id, req.joints_deg, req.position, req.path)
+        try:
+            m = self.sim.measure_target(req.joints_deg, req.position, req.align)
+        except ValueError as exc:  # e.g. a position the fixture does not have
+            raise TargetFailed(f"target {req.target_id}: {exc}") from None
+        self.sim.t_s += self.cell.target_s
+        now = self.plc_now()
+        joints = [float(v) for v in m.joints_deg]
+        disp = [float(v) for v in m.displacement_mm]
+        self.latched.append(Latched(req.target_id, joints, disp, now, self.sim.t_s))
+        out: dict[str, Any] = dict(zip(n.actual_position, joints, strict=True))
+        out.update(zip(n.displacement, disp, strict=True))
+        out[n.measured_at] = now
+        return out
 
 
 async def _trust_nobody(cert: Any, app: Any) -> None:

@@ -59,7 +59,8 @@ def wait_until(cond: Callable[[], Any], what: str, alive: Callable[[], str] | No
 
 
 class Rig:
-    """One cell: the PLC simulator and the bridge's certificates and config in ``folder``."""
+    """One cell: the PLC simulator and the bridge's certificates and config in ``folder``
+    (``simulator``: more SimulatorConfig fields, e.g. its scan time)."""
 
     def __init__(
         self,
@@ -72,6 +73,7 @@ class Rig:
         clock_offset_s: float = 0.0,
         batch_size: int = 3,
         timing: dict[str, float] | None = None,
+        simulator: dict[str, Any] | None = None,
     ) -> None:
         self.folder = folder
         self.port = free_port()
@@ -83,6 +85,7 @@ class Rig:
             users={"multical": PASSWORD},
             allow_none=security == "None",
             clock_offset_s=clock_offset_s,
+            **(simulator or {}),
         )
         self.plc = PlcSimulator(cell, sim_config)
         self.plc.trust([bridge_certs.certificate])

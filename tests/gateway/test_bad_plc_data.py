@@ -1,7 +1,7 @@
 """Bad data from the PLC fails the target, not the bridge: the PLC simulator (a real asyncua
 server) latches an array into a scalar axis node, NaN into a displacement, a string into
-MeasuredAt (declared a String); the handshake raises TargetFailed naming the node and its ``[nodes]`` key, and
-withdraws the request."""
+MeasuredAt (declared a String); the handshake raises TargetFailed naming the node and its
+``[nodes]`` key, and withdraws the request."""
 
 from __future__ import annotations
 
@@ -18,6 +18,7 @@ from liveserver import free_port
 from multical.cell import CellConfig
 from multical.cell.jobs import TargetFailed
 from multical.gateway.config import PlcConfig, Timing
+from multical.gateway.handshake import move_and_read
 from multical.gateway.nodes import NodeMap
 from multical.gateway.plc import PlcLink
 from multical.gateway.simulator import PlcSimulator, SimulatorConfig, SimulatorThread
@@ -63,7 +64,7 @@ def _move(sim: PlcSimulator, target_id: int) -> tuple[str, Any]:
         task = asyncio.create_task(link.run(stop))
         try:
             await asyncio.wait_for(link.connected.wait(), 60)
-            await link.move_and_read(target_id, JOINTS_DEG, 1, False)
+            await move_and_read(link, target_id, JOINTS_DEG, 1, False)
             return ""
         except TargetFailed as exc:
             return exc.reason

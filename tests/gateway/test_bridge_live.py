@@ -323,3 +323,59 @@ def test_bad_plc_data_fails_the_job_not_the_bridge_and_a_stop_tells_the_plc(
     assert rig.plc.read("service_unreachable") is True  # the PLC knows nobody relays
     assert rig.plc.read("job_active") is False and rig.plc.read("request") is False
     assert "stopping: told the PLC: Service.Unreachable = true" in rig.log.read_text()
+
+
+def _matched_to_latches(stored: list[dict[str, Any]], rig: Rig) -> None:
+    """Every stored reading is one the PLC latched for that very target (the PLC's own
+    record of what it measured), joints, displacements and time."""
+    latched = {(x.target_id, x.measured_at): x for x in rig.plc.latched}
+    for r in stored:
+        at = dt.datetime.fromisoformat(r["measured_at"])
+        x = latched.get((r["target_id"], at))
+        assert x is not None, f"target {r['target_id']}: stored, but never latched for it"
+        assert r["joints_deg"] == pytest.approx(x.joints_deg)
+        assert r["displacement_mm"] == pytest.approx(x.displacement_mm)
+
+
+@pytest.mark.parametrize("scan_ms", [1, 20, 100])
+def test_the_restart_withdrawal_race_stores_no_reading_under_the_wrong_target(
+    live: dict[str, Any], rig_factory: Any, scan_ms: int
+) -> None:
+    """The bridge is killed while the PLC moves to target 5 (4 measured, 3 posted); its
+    successor offers target 4 while the PLC, in a long scan, has not seen the withdrawal:
+    the move to 5 settles under the new offer. The bridge offers 4 only once the PLC has
+    acknowledged the withdrawal, and takes a reading only for the sequence it asked, so
+    every stored reading is what the PLC latched for that target. PLC scans of 1, 20 and
+    100 ms, each +-50 % at random."""
+    rig, cell = rig_factory(
+        f"opc-race{scan_ms}", simulator={"scan_wall_s": scan_ms / 1000, "scan_jitter": 0.5}
+    )
+    op: httpx.Client = live["op"]
+    plc = rig.plc
+    plc.hold_after = 4  # the fifth move does not settle
+    job = _job(op, cell["cell_id"], 9, seed=11)
+    rig.start_bridge()
+    wait_until(
+        lambda: plc.program.step == "MOVING" and len(plc.latched) == 4 and _n(op, job["id"]) == 3,
+        "moving to target 5",
+        rig.bridge_dead,
+    )
+    fifth = plc.program.accepted
+    plc.paused = True  # a long scan: the PLC sees no input until it ends
+    rig.kill_bridge()
+    plc.hold_after = None  # the move to 5 has settled: the next scan latches it
+    fourth = plc.latched[3].target_id
+    rig.start_bridge()
+    # the successor either offered 4 while the PLC still moves to 5, or waits for the ack
+    wait_until(
+        lambda: (
+            (plc.read("request") is True and plc.read("target_id") == fourth)
+            or "withdrawing the PLC's request" in rig.log.read_text()
+        ),
+        "the successor's offer",
+        rig.bridge_dead,
+    )
+    plc.paused = False
+    wait_until(lambda: _state(op, job["id"])["state"] == "completed", "job done", rig.bridge_dead)
+    assert fifth is not None and fifth.target_id != fourth
+    _matched_to_latches(_exactly_once(op, job), rig)

@@ -17,6 +17,7 @@ from opcuahelp import wait_until
 
 from multical.cli.main import main
 from multical.gateway.config import PlcConfig, Timing
+from multical.gateway.handshake import move_and_read
 from multical.gateway.nodes import NodeMap
 from multical.gateway.plc import PlcLink
 from multical.gateway.security import make_certificate
@@ -76,7 +77,7 @@ def test_the_simulator_command_serves_the_handshake(tmp_path: Path) -> None:
             task = asyncio.create_task(link.run(stop))
             await asyncio.wait_for(link.connected.wait(), 60)
             await asyncio.wait_for(_state_known(link), 60)
-            latch = await link.move_and_read(7, [0.0, 10.0, 90.0, 0.0, 45.0, 0.0], 1, False)
+            latch = await move_and_read(link, 7, [0.0, 10.0, 90.0, 0.0, 45.0, 0.0], 1, False)
             stop.set()
             await task
             return str(link.values["robot_state"]), latch.joints_deg, latch.displacement_mm

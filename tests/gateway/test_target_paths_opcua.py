@@ -16,6 +16,7 @@ from liveserver import free_port
 from multical.cell import CellConfig
 from multical.cell.jobs import TargetFailed, TargetPath
 from multical.gateway.config import PlcConfig, Timing
+from multical.gateway.handshake import move_and_read
 from multical.gateway.nodes import NodeMap
 from multical.gateway.plc import PlcLink
 from multical.gateway.security import make_certificate
@@ -61,16 +62,16 @@ def test_the_plc_moves_along_the_path_and_refuses_a_colliding_move(tmp_path: Pat
             try:
                 await asyncio.wait_for(link.connected.wait(), 120)
                 first = TargetPath((), _deg(qa[a]), from_home=True)
-                await link.move_and_read(1, list(_deg(pool.q_rad[a])), 1, True, first)
+                await move_and_read(link, 1, list(_deg(pool.q_rad[a])), 1, True, first)
                 reason = ""
                 try:
-                    await link.move_and_read(
-                        2, list(_deg(pool.q_rad[b])), 1, True, TargetPath((), _deg(qa[b]))
+                    await move_and_read(
+                        link, 2, list(_deg(pool.q_rad[b])), 1, True, TargetPath((), _deg(qa[b]))
                     )
                 except TargetFailed as exc:
                     reason = exc.reason
                 around = TargetPath((_deg(sim.home_rad),), _deg(qa[b]))
-                latch = await link.move_and_read(3, list(_deg(pool.q_rad[b])), 1, True, around)
+                latch = await move_and_read(link, 3, list(_deg(pool.q_rad[b])), 1, True, around)
                 return reason, latch.displacement_mm
             finally:
                 stop.set()
