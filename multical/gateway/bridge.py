@@ -150,7 +150,11 @@ class Bridge:
             log=self._log,
         )
         self._wake = asyncio.Event()
-        self.plc = PlcLink(config.plc, config.nodes, config.timing, self._log, self._changed)
+        self.plc = PlcLink(
+            config.plc, config.nodes, config.timing, self._log, self._changed, self._resync
+        )
+        self._job_on_plc: tuple[bool, int] | None = None  # what JobActive / JobId hold, if known
+        self._job_known = False  # the service said whether a job runs (an offer, or none)
         self._loop: asyncio.AbstractEventLoop | None = None
 
     # -- running ---------------------------------------------------------------------------
@@ -218,7 +222,34 @@ class Bridge:
             self._wake.set()
         if name == "link":
             self.link_since = dt.datetime.now(dt.UTC)
+            if not value:
+                self._job_on_plc = None  # unknown until the next resync
             self.write_health()
+
+    def _resync(self) -> dict[str, Any]:
+        """What a (re)connected PLC is told at once, before anything else: whether a job
+        runs (when the service has said), the last stop flag, alarm level and contact."""
+        out: dict[str, Any] = {}
+        if self._job_known:
+            job_id = int(self.job["job_id"]) if self.job else 0
+            out.update(job_active=self.job is not None, job_id=job_id)
+            self._job_on_plc = (self.job is not None, job_id)
+        st = self.status
+        if st:
+            out.update(
+                stop_flag=bool(st.get("stop_flag", False)),
+                alarm_level=str(st.get("alarm_level", "ok")),
+                service_unreachable=self.unreachable,
+            )
+            with contextlib.suppress(KeyError, ValueError):
+                out["last_contact"] = dt.datetime.fromisoformat(str(st["server_time"]))
+        return out
+
+    async def _job_to_plc(self, active: bool, job_id: int) -> None:
+        """Write JobActive / JobId unless the PLC holds them already."""
+        if self._job_on_plc != (active, job_id):
+            await self.plc.write(job_active=active, job_id=job_id)
+            self._job_on_plc = (active, job_id)
 
     def _retry_sleep(self, seconds: float) -> None:
         """The client's wait between attempts (a worker thread): the service is unreachable.
@@ -389,9 +420,11 @@ class Bridge:
             try:
                 if self.robot_state() == "idle" and self.status:
                     job = await self._http(self.client.next_job)
+                    self._job_known = True
                     if job is not None:
                         await self.run_job(job)
                         continue
+                    await self._job_to_plc(False, 0)  # none runs: a stale JobActive goes
             except GatewayUnavailable as exc:
                 self.job = None
                 self.counters.gave_up += 1
@@ -407,14 +440,14 @@ class Bridge:
         self.job = {k: job.get(k) for k in ("job_id", "kind", "position")}
         self.job["targets"] = len(job.get("targets") or [])
         self.write_health()
-        await self.plc.write(job_active=True, job_id=job_id)
+        await self._job_to_plc(True, job_id)
         rep: JobReport = await asyncio.to_thread(
             self.runner.run, job, OpcuaInstrument(self, self._loop)
         )  # an error escaping it stops the bridge: the farewell fails the job
         self.job = None
         self.write_health()
         with contextlib.suppress(*LOST):
-            await self.plc.write(job_active=False, job_id=0)
+            await self._job_to_plc(False, 0)
         self.counters.readings_measured += rep.measured
         self._log(rep.line())
         return rep

@@ -325,6 +325,45 @@ def test_bad_plc_data_fails_the_job_not_the_bridge_and_a_stop_tells_the_plc(
     assert "stopping: told the PLC: Service.Unreachable = true" in rig.log.read_text()
 
 
+def test_a_restarted_plc_is_told_at_once_that_the_job_runs(
+    live: dict[str, Any], rig_factory: Any
+) -> None:
+    """The PLC restarts mid-job (its nodes back at their initial values, its program at
+    IDLE): on reconnect, before any handshake, the bridge writes JobActive, JobId, the stop
+    flag and the sequence again; the job then ends with every target read once."""
+    rig, cell = rig_factory("opc-resync")
+    op: httpx.Client = live["op"]
+    assert op.patch(f"/api/v1/cells/{cell['cell_id']}", json={"stop_flag": True}).is_success
+    try:
+        job = _job(op, cell["cell_id"], 6, seed=10)
+        rig.start_bridge()
+        wait_until(lambda: rig.plc.read("job_active") is True and len(rig.plc.latched) >= 2,
+                   "job under way", rig.bridge_dead)  # fmt: skip
+        rig.plc.hold_moves = True  # no handshake ends now: what follows is the resync's
+        rig.thread.stop()  # the PLC restarts
+        wait_until(lambda: "reconnecting" in rig.log.read_text(), "bridge notices",
+                   rig.bridge_dead)  # fmt: skip
+        before = rig.log.read_text().count("connected (Basic256Sha256_SignAndEncrypt)")
+        rig.thread.start()
+        wait_until(
+            lambda: rig.log.read_text().count("connected (Basic256") > before,
+            "reconnected",
+            rig.bridge_dead,
+        )
+        # written in the session's first Write: nothing else had to happen first
+        assert rig.plc.read("job_active") is True
+        assert rig.plc.read("job_id") == job["id"]
+        assert rig.plc.read("stop_flag") is True
+        assert rig.plc.read("sequence") >= len(rig.plc.latched)
+        rig.plc.hold_moves = False
+        wait_until(lambda: _state(op, job["id"])["state"] == "completed", "job done",
+                   rig.bridge_dead)  # fmt: skip
+        _exactly_once(op, job)
+        wait_until(lambda: rig.plc.read("job_active") is False, "job over", rig.bridge_dead)
+    finally:
+        op.patch(f"/api/v1/cells/{cell['cell_id']}", json={"stop_flag": False})
+
+
 def _matched_to_latches(stored: list[dict[str, Any]], rig: Rig) -> None:
     """Every stored reading is one the PLC latched for that very target (the PLC's own
     record of what it measured), joints, displacements and time."""
