@@ -9,11 +9,18 @@ before their first attempt, then complete. A target that cannot be measured
 reason, and the readings not posted yet are dropped: nothing of a failed job is posted after
 its failure. A 404/409 abandons the job (cancelled or finished elsewhere); a 422 on a batch
 fails it with the service's reason.
+
+With ``post_in_background`` the batches are posted by a sender thread, in order, while the
+next targets are measured: a service that does not answer holds up the posts (they wait in the
+journal, retried under their keys) but not the job, which measures to its last target; it
+completes once every batch is answered. A failure waits for the batches recorded before it.
 """
 
 from __future__ import annotations
 
 import datetime as dt
+import queue
+import threading
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass
 from typing import Any, Protocol
@@ -158,12 +165,48 @@ class _Tally:
         self.replayed += stored_replayed[1]
 
 
+class _Sender:
+    """Posts recorded batches in order in a thread of its own; ``error`` is the first call
+    that raised (the batches after it are not posted); :meth:`drain` waits for the queue and
+    raises that error."""
+
+    def __init__(self, send: Callable[[BatchRecord], tuple[int, int]], tally: _Tally) -> None:
+        self._send, self._tally = send, tally
+        self._queue: queue.Queue[BatchRecord | None] = queue.Queue()
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="readings-sender", daemon=True)
+        self._thread.start()
+
+    def put(self, rec: BatchRecord) -> None:
+        self._queue.put(rec)
+
+    def _run(self) -> None:
+        while (rec := self._queue.get()) is not None:
+            if self.error is not None:
+                continue  # stays in the journal: the next run posts it
+            try:
+                self._tally.add(self._send(rec))
+            except BaseException as exc:  # handed to the job's thread by drain()
+                self.error = exc
+
+    def close(self) -> None:
+        """No more batches: the thread ends after the queued ones."""
+        self._queue.put(None)
+
+    def drain(self) -> None:
+        self.close()
+        self._thread.join()
+        if self.error is not None:
+            raise self.error
+
+
 class JobRunner:
     """Runs offered jobs through ``client`` with ``journal``, counting into ``counters``.
 
     batch_size : readings per post (None: one batch per job); should_stop : asked before each
     target (True: post what was measured, leave the job running); after_target : called after
-    each target is measured (a simulated cell lets its time pass there); log : event lines.
+    each target is measured (a simulated cell lets its time pass there); log : event lines;
+    post_in_background : post the batches while the next targets are measured (module doc).
     """
 
     def __init__(
@@ -176,8 +219,10 @@ class JobRunner:
         should_stop: Callable[[], bool] = lambda: False,
         after_target: Callable[[], None] = lambda: None,
         log: Callable[[str], None] = lambda line: None,
+        post_in_background: bool = False,
     ) -> None:
         self.client, self.journal = client, journal
+        self.post_in_background = post_in_background
         self.counters = counters if counters is not None else CellCounters()
         self.batch_size = batch_size
         self._should_stop, self._after_target, self._log = should_stop, after_target, log
@@ -200,6 +245,15 @@ class JobRunner:
                 reason, None if n_server is None else int(n_server),
             ))  # fmt: skip
 
+        sender = _Sender(self._send, tally) if self.post_in_background else None
+
+        def post(body: list[dict[str, Any]]) -> None:
+            if sender is None:
+                tally.add(self._post(job_id, body))
+            else:
+                key = batch_key(job_id, [int(r["target_id"]) for r in body])
+                sender.put(self.journal.begin(key, job_id, body))
+
         try:
             for rec in self.journal.pending(job_id):
                 tally.add(self._send(rec))
@@ -208,7 +262,7 @@ class JobRunner:
             size = self.batch_size or max(len(todo), 1)
             batch: list[dict[str, Any]] = []
             for i, t in enumerate(todo):
-                if self._should_stop():
+                if self._should_stop() or (sender is not None and sender.error is not None):
                     break  # asked to stop: post what was measured, leave the job running
                 path = TargetPath.of(t, from_home=i == 0)
                 try:
@@ -216,6 +270,8 @@ class JobRunner:
                         int(t["target_id"]), t["joints_deg"], position, kind, path
                     )
                 except TargetFailed as exc:
+                    if sender is not None:
+                        sender.drain()  # what was recorded before the failure is posted
                     out = self.client.fail(job_id, exc.reason[:1000])
                     return finish("failed", exc.reason, out.get("n_readings"))
                 finally:
@@ -223,10 +279,12 @@ class JobRunner:
                     self._after_target()
                 batch.append(r.body())
                 if len(batch) >= size:
-                    tally.add(self._post(job_id, batch))
+                    post(batch)
                     batch = []
             if batch:
-                tally.add(self._post(job_id, batch))
+                post(batch)
+            if sender is not None:
+                sender.drain()
             if tally.measured < len(todo):
                 return finish(
                     "interrupted", "stopped before its last targets; the job stays running"
@@ -240,6 +298,9 @@ class JobRunner:
             if exc.status not in (404, 409):
                 raise
             return finish("abandoned", exc.detail)
+        finally:
+            if sender is not None:
+                sender.close()
         return finish("completed", "", out.get("n_readings"))
 
     def _post(self, job_id: int, body: list[dict[str, Any]]) -> tuple[int, int]:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -36,6 +37,7 @@ class BatchJournal:
     def __init__(self, path: str | Path | None = None) -> None:
         self.path = Path(path) if path is not None else None
         self.batches: dict[str, BatchRecord] = {}
+        self._lock = threading.Lock()  # a sender thread acks while the next batch is recorded
         if self.path is not None and self.path.exists():
             self._load(self.path)
 
@@ -63,33 +65,40 @@ class BatchJournal:
 
     def begin(self, key: str, job_id: int, body: list[dict[str, Any]]) -> BatchRecord:
         """Record a batch before its first post (kept as is if the key is known already)."""
-        if key in self.batches:
-            return self.batches[key]
-        rec = BatchRecord(key, int(job_id), [int(r["target_id"]) for r in body], body)
-        self._write(
-            {
-                "event": "begin",
-                "key": key,
-                "job_id": rec.job_id,
-                "target_ids": rec.target_ids,
-                "body": body,
-            }
-        )
-        self.batches[key] = rec
-        return rec
+        with self._lock:
+            if key in self.batches:
+                return self.batches[key]
+            rec = BatchRecord(key, int(job_id), [int(r["target_id"]) for r in body], body)
+            self._write(
+                {
+                    "event": "begin",
+                    "key": key,
+                    "job_id": rec.job_id,
+                    "target_ids": rec.target_ids,
+                    "body": body,
+                }
+            )
+            self.batches[key] = rec
+            return rec
 
     def ack(self, key: str, reading_ids: list[int]) -> None:
         """The server answered this batch (stored now, or replayed)."""
-        rec = self.batches[key]
-        rec.acked, rec.reading_ids = True, list(reading_ids)
-        self._write({"event": "ack", "key": key, "reading_ids": rec.reading_ids})
+        with self._lock:
+            rec = self.batches[key]
+            rec.acked, rec.reading_ids = True, list(reading_ids)
+            self._write({"event": "ack", "key": key, "reading_ids": rec.reading_ids})
 
     def pending(self, job_id: int) -> list[BatchRecord]:
         """Batches of job_id recorded but not answered yet: post these again, same key."""
-        return [b for b in self.batches.values() if b.job_id == job_id and not b.acked]
+        with self._lock:
+            return [b for b in self.batches.values() if b.job_id == job_id and not b.acked]
 
     def posted_targets(self, job_id: int) -> set[int]:
         """Targets of job_id whose batch the server answered."""
-        return {
-            t for b in self.batches.values() if b.job_id == job_id and b.acked for t in b.target_ids
-        }
+        with self._lock:
+            return {
+                t
+                for b in self.batches.values()
+                if b.job_id == job_id and b.acked
+                for t in b.target_ids
+            }

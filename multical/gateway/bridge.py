@@ -15,8 +15,11 @@ Two tasks on one event loop, beside the PLC session (:class:`~multical.gateway.p
   idle); a job runs through :class:`~multical.cell.jobs.JobRunner` (the client, the on-disk
   journal and the idempotency keys of :mod:`multical.cell`) in a worker thread, each target
   measured by the move handshake (:class:`OpcuaInstrument`), with ``JobActive`` set on the PLC
-  meanwhile. A reading outside the sensors' range, a handshake timeout or a PLC fault fails the
-  job with that reason; nothing of it is posted after.
+  meanwhile. The readings' batches are posted while the next targets are measured: a service
+  that does not answer holds up the posts (they wait in the journal) but not the job, which
+  measures to its last target and completes once the service has answered every batch. A
+  reading outside the sensors' range, a handshake timeout or a PLC fault fails the job with
+  that reason; nothing of it is posted after.
 
 What the config waives (``security = "None"``, ``insecure_accept_any_server_certificate``) is
 logged at start and kept in the health file (:mod:`multical.gateway.health`), beside the PLC
@@ -148,6 +151,7 @@ class Bridge:
             batch_size=config.batch_size,
             should_stop=self.stop_thread.is_set,
             log=self._log,
+            post_in_background=True,  # the job measures on while the service is away
         )
         self._wake = asyncio.Event()
         self.plc = PlcLink(

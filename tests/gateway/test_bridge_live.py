@@ -6,6 +6,7 @@ every target ending with exactly one reading."""
 from __future__ import annotations
 
 import datetime as dt
+import json
 import math
 from collections import Counter
 from collections.abc import Iterator
@@ -223,9 +224,13 @@ def test_a_handshake_timeout_fails_the_job_with_that_reason(
 
 
 @pytest.mark.slow
-def test_the_service_down_mid_job_the_plc_keeps_the_stop_flag_and_sees_unreachable(
+def test_the_service_down_mid_job_the_job_measures_on_and_the_posts_catch_up(
     live: dict[str, Any], rig_factory: Any
 ) -> None:
+    """The service is killed after the first batch: the PLC keeps the last stop flag and sees
+    Service.Unreachable; the job measures every remaining target meanwhile (its batches wait
+    in the journal, unanswered); once the service is back they are posted under their keys,
+    the job completes, and every stored reading is what the PLC latched for that target."""
     rig, cell = rig_factory("opc-down")
     op: httpx.Client = live["op"]
     assert op.patch(f"/api/v1/cells/{cell['cell_id']}", json={"stop_flag": True}).is_success
@@ -240,14 +245,23 @@ def test_the_service_down_mid_job_the_plc_keeps_the_stop_flag_and_sees_unreachab
     wait_until(lambda: rig.plc.read("service_unreachable") is True, "unreachable on the PLC",
                rig.bridge_dead)  # fmt: skip
     assert rig.plc.read("stop_flag") is True  # the last known value, not a guess
-    wait_until(lambda: len(rig.plc.latched) >= 6, "the PLC still measures", rig.bridge_dead)
+    wait_until(lambda: len(rig.plc.latched) == k, "every target measured, the service down",
+               rig.bridge_dead)  # fmt: skip
+
+    def journal(event: str) -> set[str]:
+        lines = rig.journal.read_text().splitlines()
+        return {e["key"] for e in map(json.loads, lines) if e["event"] == event}
+
+    wait_until(lambda: len(journal("begin")) == k // 3, "every batch recorded", rig.bridge_dead)
+    assert len(journal("begin") - journal("ack")) >= 2  # recorded, waiting for the service
     live["server"] = PatientServer(live["url"], live["folder"], port=server.port)
     try:
         wait_until(lambda: _state(op, job["id"])["state"] == "completed", "job done",
                    rig.bridge_dead)  # fmt: skip
         wait_until(lambda: rig.plc.read("service_unreachable") is False, "reachable again",
                    rig.bridge_dead)  # fmt: skip
-        _exactly_once(op, job)
+        _matched_to_latches(_exactly_once(op, job), rig)
+        assert len(rig.plc.latched) == k  # nothing measured twice
         assert "service unreachable" in rig.log.read_text()
     finally:
         op.patch(f"/api/v1/cells/{cell['cell_id']}", json={"stop_flag": False})
