@@ -66,6 +66,37 @@ def cmd_health(args: argparse.Namespace) -> int:
     return 0 if doc.get("ok") else 1
 
 
+def cmd_plc_test(args: argparse.Namespace) -> int:
+    from multical.cli.render import console
+    from multical.gateway.config import load_config
+    from multical.gateway.conformance import plc_test
+    from multical.gateway.plc import PlcLink
+
+    config = load_config(args.config)
+    try:
+        joints = [float(v) for v in args.joints_deg.split(",")]
+    except ValueError:
+        raise InputError(
+            "--joints-deg", f"{args.joints_deg!r}: give degrees, comma-separated"
+        ) from None
+    if len(joints) != len(config.nodes.actual_position):
+        raise InputError(
+            "--joints-deg",
+            f"{len(joints)} values; the robot has {len(config.nodes.actual_position)} axes",
+        )
+    out = console()
+
+    def log(line: str) -> None:
+        out.print(line, markup=False, soft_wrap=True)
+
+    link = PlcLink(config.plc, config.nodes, config.timing, log)
+    log(f"PLC conformance test: {config.plc.endpoint} ({config.plc.security}); the robot moves")
+    report = asyncio.run(plc_test(link, joints, args.position))
+    for line in report.lines(config.timing.handshake_timeout_s):
+        log(line)
+    return 0 if report.ok else 1
+
+
 def cmd_make_cert(args: argparse.Namespace) -> int:
     from multical.gateway.security import make_certificate
 
@@ -102,6 +133,22 @@ def register(sub: Any) -> None:
     )
     h.add_argument("--config", required=True, type=Path, help="the cell's TOML config")
     h.set_defaults(func=cmd_health)
+    t = gsub.add_parser(
+        "plc-test",
+        help="test a PLC program against the contract before commissioning (pass/fail per clause)",
+        description="Play the bridge's side of the contract against the PLC of this config: the "
+        "handshake, Done, withdrawal, the echo of the request taken up, a replaced request, the "
+        "stop flag and JobActive; each clause PASS or FAIL with what was seen and the fix; exit "
+        "1 on a failure. The robot moves to --joints-deg. docs/integration-opcua.md.",
+    )
+    t.add_argument("--config", required=True, type=Path, help="the cell's TOML config")
+    t.add_argument(
+        "--joints-deg",
+        default="0,10,90,0,45,0",
+        help="a safe pose the robot is moved to, deg, comma-separated (default 0,10,90,0,45,0)",
+    )
+    t.add_argument("--position", type=int, default=1, help="the fixture position sent")
+    t.set_defaults(func=cmd_plc_test)
     c = gsub.add_parser("make-cert", help="make the bridge's client certificate and key")
     c.add_argument("folder", type=Path, help="where client.der and client.key.pem go")
     c.add_argument(

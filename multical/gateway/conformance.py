@@ -1,0 +1,273 @@
+"""``multical gateway plc-test``: the bridge's side of the PLC contract, played clause by clause
+against a PLC program before commissioning (docs/integration-opcua.md, "Testing a PLC program").
+
+Over the bridge's own session (:class:`~multical.gateway.plc.PlcLink`, the config's security,
+user and node map) each clause drives the nodes the bridge writes and waits (on the
+subscription) for what the PLC must answer; a clause that does not hold fails with what was
+seen and the rule to fix. The robot moves: ``target_joints_deg`` must be a safe pose. The
+time the PLC took to take each request up is reported against ``timing.handshake_timeout_s``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from multical.gateway.plc import PlcLink
+
+
+@dataclass
+class Clause:
+    """One clause: ``name``, the rule, whether it held, what was seen when not, the fix."""
+
+    name: str
+    rule: str
+    fix: str
+    ok: bool = False
+    seen: str = ""
+
+    def line(self) -> str:
+        head = f"{'PASS' if self.ok else 'FAIL'}  {self.name}: {self.rule}"
+        return head if self.ok else f"{head}\n      seen: {self.seen}\n      fix: {self.fix}"
+
+
+@dataclass
+class Report:
+    clauses: list[Clause] = field(default_factory=list)
+    take_up_s: list[float] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return all(c.ok for c in self.clauses)
+
+    def lines(self, handshake_timeout_s: float) -> list[str]:
+        out = [c.line() for c in self.clauses]
+        if self.take_up_s:
+            worst = max(self.take_up_s)
+            out.append(
+                f"scan margin: requests taken up within {worst * 1000:.0f} ms (worst of "
+                f"{len(self.take_up_s)}); timing.handshake_timeout_s = "
+                f"{handshake_timeout_s:g} s"
+            )
+        n_ok = sum(c.ok for c in self.clauses)
+        out.append(f"{'PASS' if self.ok else 'FAIL'}: {n_ok} of {len(self.clauses)} clauses")
+        return out
+
+
+class _Seen(Exception):
+    pass
+
+
+class Conformance:
+    """The clauses over a connected ``link``; ``joints_deg`` the pose moved to, ``position``
+    the fixture position sent."""
+
+    def __init__(self, link: PlcLink, joints_deg: list[float], position: int = 1) -> None:
+        self.link, self.joints, self.position = link, joints_deg, position
+        self.report = Report()
+        self._target = 900_000
+
+    # -- helpers ---------------------------------------------------------------------------
+    def _v(self, name: str) -> Any:
+        return self.link.values.get(name)
+
+    async def _until(self, pred: Callable[[], bool], timeout_s: float, what: str) -> None:
+        if not await self.link.until(pred, timeout_s):
+            v = self.link.values
+            raise _Seen(
+                f"{what} not seen within {timeout_s:g} s: AcceptedSequence = "
+                f"{v.get('accepted_sequence')!r}, InPosition = {v.get('in_position')!r}, "
+                f"ReachedSequence = {v.get('reached_sequence')!r}, Fault = "
+                f"{v.get('move_fault')!r}, State = {v.get('robot_state')!r}"
+            )
+
+    async def _offer(self) -> tuple[int, int]:
+        """Write a new request (target, sequence last, then Request); wait until taken up."""
+        link, t = self.link, self.link.timing
+        link.sequence += 1
+        self._target += 1
+        seq, target = link.sequence, self._target
+        await link.write(
+            target_id=target,
+            target_joints_deg=[float(v) for v in self.joints],
+            via_joints_deg=[],
+            approach_joints_deg=[],
+            from_home=False,
+            position=int(self.position),
+            align=False,
+            sequence=seq,
+        )
+        t0 = time.monotonic()
+        await link.write(request=True)
+        await self._until(
+            lambda: self._v("accepted_sequence") == seq,
+            t.handshake_timeout_s,
+            f"AcceptedSequence = {seq}",
+        )
+        self.report.take_up_s.append(time.monotonic() - t0)
+        return seq, target
+
+    async def _idle(self) -> None:
+        """Withdraw and wait until the PLC holds nothing (between clauses)."""
+        await self.link.write(request=False, done=False)
+        await self._until(
+            lambda: (
+                self._v("accepted_sequence") == 0
+                and not self._v("in_position")
+                and not self._v("move_fault")
+            ),
+            self.link.timing.handshake_timeout_s,
+            "AcceptedSequence = 0, InPosition false, no Fault",
+        )
+
+    async def _reached(self, seq: int, target: int) -> None:
+        n = self.link.nodes
+        await self._until(
+            lambda: bool(self._v("in_position")) and self._v("reached_sequence") == seq,
+            self.link.timing.move_timeout_s,
+            f"InPosition with ReachedSequence = {seq}",
+        )
+        echo = (await self.link.read(n.reached_target_id))[0]
+        if echo != target:
+            raise _Seen(f"ReachedTargetId = {echo!r} for request {seq}, which asked {target}")
+
+    async def _clause(
+        self, name: str, rule: str, fix: str, body: Callable[[], Awaitable[None]]
+    ) -> None:
+        c = Clause(name, rule, fix)
+        try:
+            await body()
+            c.ok = True
+        except _Seen as exc:
+            c.seen = str(exc)
+        self.report.clauses.append(c)
+        if not c.ok:
+            with contextlib.suppress(_Seen):
+                await self._idle()
+
+    # -- the clauses -----------------------------------------------------------------------
+    async def run(self) -> Report:
+        await self._clause(
+            "withdrawal at start",
+            "with Request false the PLC holds nothing (AcceptedSequence 0, InPosition false, "
+            "Fault cleared)",
+            "in every state, Request false: stop, InPosition := FALSE, Fault := '', "
+            "AcceptedSequence := 0",
+            self._idle,
+        )
+        await self._clause(
+            "handshake",
+            "a request is taken up (AcceptedSequence := Sequence) and answered: "
+            "ReachedSequence, ReachedTargetId of that request, then InPosition",
+            "IDLE: on Request with a new Sequence, AcceptedSequence := Sequence; on settling "
+            "write ReachedTargetId and ReachedSequence of the request taken up, InPosition last",
+            self._handshake,
+        )
+        await self._clause(
+            "done",
+            "Done clears InPosition and AcceptedSequence (Request still true)",
+            "IN_POSITION: on Done, InPosition := FALSE, AcceptedSequence := 0",
+            self._done,
+        )
+        await self._clause(
+            "withdrawal acknowledged",
+            "a request withdrawn mid-move is acknowledged: AcceptedSequence back to 0",
+            "MOVING: on Request false, stop the move and write AcceptedSequence := 0",
+            self._withdrawal,
+        )
+        await self._clause(
+            "echo of the request taken up",
+            "a TargetId written mid-move under the same Sequence does not change the answer",
+            "copy the request when taking it up; echo the copy (not the inputs now) when latching",
+            self._echo,
+        )
+        await self._clause(
+            "replaced request",
+            "a new Sequence mid-move ends the old request; the new one is answered",
+            "MOVING: when Sequence differs from the one taken up, abort, AcceptedSequence := 0, "
+            "then take the new request up",
+            self._replaced,
+        )
+        await self._clause(
+            "stop flag",
+            "the robot does not produce while Service.StopFlag is true",
+            "ProductionEnable := NOT Service.StopFlag; publish Robot.State = 'idle' when stopped",
+            lambda: self._holds("stop_flag", True),
+        )
+        await self._clause(
+            "job active",
+            "the robot does not produce while Service.JobActive is true",
+            "hold the intermission while Service.JobActive",
+            lambda: self._holds("job_active", True),
+        )
+        return self.report
+
+    async def _handshake(self) -> None:
+        await self._idle()
+        seq, target = await self._offer()
+        await self._reached(seq, target)
+        await self.link.write(done=True, request=False)
+        await self._idle()
+
+    async def _done(self) -> None:
+        seq, target = await self._offer()
+        await self._reached(seq, target)
+        await self.link.write(done=True)
+        await self._until(
+            lambda: not self._v("in_position") and self._v("accepted_sequence") == 0,
+            self.link.timing.handshake_timeout_s,
+            "InPosition false and AcceptedSequence = 0 after Done",
+        )
+        await self._idle()
+
+    async def _withdrawal(self) -> None:
+        await self._offer()
+        await self.link.write(request=False)
+        await self._idle()
+
+    async def _echo(self) -> None:
+        seq, target = await self._offer()
+        await self.link.write(target_id=target + 50_000)
+        await self._reached(seq, target)
+        await self._idle()
+
+    async def _replaced(self) -> None:
+        await self._offer()
+        seq, target = await self._offer()  # Request stays true: only the Sequence changes
+        await self._reached(seq, target)
+        await self._idle()
+
+    async def _holds(self, signal: str, value: Any) -> None:
+        link, t = self.link, self.link.timing
+        try:
+            await link.write(**{signal: value})
+            await self._until(
+                lambda: self._v("robot_state") != "producing",
+                t.move_timeout_s,
+                f"Robot.State other than 'producing' with {signal} = {value}",
+            )
+        finally:
+            await link.write(**{signal: not value})
+
+
+async def plc_test(link: PlcLink, joints_deg: list[float], position: int = 1) -> Report:
+    """Connect ``link`` (its own task) and run every clause."""
+    stop = asyncio.Event()
+    task = asyncio.create_task(link.run(stop))
+    try:
+        waiter = asyncio.create_task(link.connected.wait())
+        done, _ = await asyncio.wait(
+            {waiter, task}, timeout=link.timing.plc_lost_timeout_s, return_when="FIRST_COMPLETED"
+        )
+        if waiter not in done:
+            waiter.cancel()
+            why = link.refusal or link.last_error or "no answer"
+            raise ConnectionError(f"PLC {link.plc.endpoint}: no session: {why}")
+        return await Conformance(link, joints_deg, position).run()
+    finally:
+        stop.set()
+        await asyncio.gather(task, return_exceptions=True)

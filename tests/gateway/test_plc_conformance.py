@@ -1,0 +1,112 @@
+"""``multical gateway plc-test`` against the PLC simulator (a real asyncua server): our PLC
+program passes every clause; a program breaking one rule of the contract on purpose fails
+that clause, and only it, with the fix."""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+
+import pytest
+from liveserver import free_port
+
+from multical.cell import CellConfig
+from multical.cli.main import main
+from multical.gateway.config import PlcConfig, Timing
+from multical.gateway.conformance import Report, plc_test
+from multical.gateway.nodes import NodeMap
+from multical.gateway.plc import PlcLink
+from multical.gateway.simulator import PlcSimulator, SimulatorConfig, SimulatorThread
+
+PASSWORD = "plc-password-0123"
+JOINTS_DEG = [0.0, 10.0, 90.0, 0.0, 45.0, 0.0]
+# always producing unless stopped; a move takes 0.5 s wall: a withdrawal lands mid-move
+CELL = {"production_s": 1e9, "intermission_s": 1.0, "time_scale": 2.0, "target_s": 1.0}
+
+
+def _simulator(folder: Path, broken: frozenset[str] = frozenset()) -> SimulatorThread:
+    sim = PlcSimulator(
+        CellConfig(seed=3, **CELL),
+        SimulatorConfig(
+            endpoint=f"opc.tcp://127.0.0.1:{free_port()}",
+            cert_dir=folder,
+            users={"multical": PASSWORD},
+            allow_none=True,
+            scan_wall_s=0.01,
+            scan_jitter=0.5,
+            broken=broken,
+        ),
+    )
+    thread = SimulatorThread(sim)
+    thread.start()
+    return thread
+
+
+def _run(endpoint: str) -> Report:
+    config = PlcConfig(endpoint, "None", user="multical", password=PASSWORD)
+    timing = Timing(reconnect_s=0.2, publish_ms=10.0, move_timeout_s=20.0, handshake_timeout_s=3.0)
+    return asyncio.run(plc_test(PlcLink(config, NodeMap(), timing), JOINTS_DEG))
+
+
+@pytest.mark.parametrize(
+    ("broken", "clause"),
+    [
+        ("v1", "handshake"),
+        ("no_withdrawal_ack", "withdrawal acknowledged"),
+        ("echo_at_latch", "echo of the request taken up"),
+        ("keeps_in_position", "done"),
+        ("ignores_stop_flag", "stop flag"),
+        ("ignores_job_active", "job active"),
+    ],
+)
+def test_a_program_breaking_one_rule_fails_that_clause(
+    tmp_path: Path, broken: str, clause: str
+) -> None:
+    thread = _simulator(tmp_path, frozenset({broken}))
+    try:
+        report = _run(thread.simulator.config.endpoint)
+    finally:
+        thread.close()
+    failed = [c for c in report.clauses if not c.ok]
+    assert failed and failed[0].name == clause, report.lines(3.0)
+    if broken != "v1":  # the old program has no sequence at all: everything after fails too
+        assert [c.name for c in failed] == [clause], report.lines(3.0)
+    assert not report.ok and failed[0].fix and failed[0].seen
+
+
+def test_our_simulator_passes_every_clause_through_the_command(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    thread = _simulator(tmp_path / "plc")
+    config = tmp_path / "cell.toml"
+    config.write_text(
+        "\n".join(
+            [
+                "[service]",
+                'url = "http://127.0.0.1:9"',
+                'token_env = "MULTICAL_GATEWAY_TOKEN"',
+                "[plc]",
+                f'endpoint = "{thread.simulator.config.endpoint}"',
+                'security = "None"',
+                'user = "multical"',
+                'password_env = "MULTICAL_OPCUA_PASSWORD"',
+                "[timing]",
+                "reconnect_s = 0.2",
+                "publish_ms = 10",
+                "move_timeout_s = 20",
+                "handshake_timeout_s = 3",
+            ]
+        )
+        + "\n"
+    )
+    monkeypatch.setenv("MULTICAL_GATEWAY_TOKEN", "mcg_unused")
+    monkeypatch.setenv("MULTICAL_OPCUA_PASSWORD", PASSWORD)
+    try:
+        code = main(["gateway", "plc-test", "--config", str(config)])
+    finally:
+        thread.close()
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert "FAIL" not in out
+    assert "PASS: 8 of 8 clauses" in out
+    assert "PASS  withdrawal acknowledged:" in out and "scan margin: requests taken up" in out
