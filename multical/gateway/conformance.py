@@ -29,8 +29,11 @@ class Clause:
     fix: str
     ok: bool = False
     seen: str = ""
+    skipped: str = ""  # why the clause could not be checked (it does not fail the test)
 
     def line(self) -> str:
+        if self.skipped:
+            return f"SKIP  {self.name}: {self.rule}\n      not checked: {self.skipped}"
         head = f"{'PASS' if self.ok else 'FAIL'}  {self.name}: {self.rule}"
         return head if self.ok else f"{head}\n      seen: {self.seen}\n      fix: {self.fix}"
 
@@ -59,6 +62,10 @@ class Report:
 
 
 class _Seen(Exception):
+    pass
+
+
+class _Skip(Exception):
     pass
 
 
@@ -144,6 +151,8 @@ class Conformance:
             c.ok = True
         except _Seen as exc:
             c.seen = str(exc)
+        except _Skip as exc:
+            c.ok, c.skipped = True, str(exc)
         self.report.clauses.append(c)
         if not c.ok:
             with contextlib.suppress(_Seen):
@@ -243,6 +252,13 @@ class Conformance:
 
     async def _holds(self, signal: str, value: Any) -> None:
         link, t = self.link, self.link.timing
+        if not await link.until(
+            lambda: self._v("robot_state") == "producing", t.handshake_timeout_s
+        ):
+            raise _Skip(
+                f"Robot.State is {self._v('robot_state')!r}, not 'producing', for "
+                f"{t.handshake_timeout_s:g} s: run it again while the robot produces"
+            )
         try:
             await link.write(**{signal: value})
             await self._until(

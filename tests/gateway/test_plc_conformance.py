@@ -20,13 +20,16 @@ from multical.gateway.simulator import PlcSimulator, SimulatorConfig, SimulatorT
 
 PASSWORD = "plc-password-0123"
 JOINTS_DEG = [0.0, 10.0, 90.0, 0.0, 45.0, 0.0]
+
+
 # always producing unless stopped; a move takes 0.5 s wall: a withdrawal lands mid-move
-CELL = {"production_s": 1e9, "intermission_s": 1.0, "time_scale": 2.0, "target_s": 1.0}
+def _cell() -> CellConfig:
+    return CellConfig(seed=3, production_s=1e9, intermission_s=1.0, time_scale=2.0, target_s=1.0)
 
 
 def _simulator(folder: Path, broken: frozenset[str] = frozenset()) -> SimulatorThread:
     sim = PlcSimulator(
-        CellConfig(seed=3, **CELL),
+        _cell(),
         SimulatorConfig(
             endpoint=f"opc.tcp://127.0.0.1:{free_port()}",
             cert_dir=folder,
@@ -107,6 +110,6 @@ def test_our_simulator_passes_every_clause_through_the_command(
         thread.close()
     out = capsys.readouterr().out
     assert code == 0, out
-    assert "FAIL" not in out
+    assert "FAIL" not in out and "SKIP" not in out
     assert "PASS: 8 of 8 clauses" in out
     assert "PASS  withdrawal acknowledged:" in out and "scan margin: requests taken up" in out
