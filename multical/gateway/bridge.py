@@ -3,17 +3,27 @@
 Two tasks on one event loop, beside the PLC session (:class:`~multical.gateway.plc.PlcLink`):
 
 - **status**: on every robot state change (a subscription) and every ``heartbeat_s``, a
-  heartbeat with the PLC's state (``producing`` -> ``busy``, ``idle``, ``fault``); its answer's
-  stop flag and alarm level are written to the PLC, with ``LastContact`` and the clock skew
-  (the PLC's clock against the service's ``server_time``). While the service does not answer,
-  the client retries (:class:`~multical.cell.client.RetryPolicy`) and the PLC keeps the last
-  known stop flag, with ``Service.Unreachable`` true until an answer comes.
+  heartbeat with the PLC's state (``producing`` -> ``busy``, ``idle``, ``fault``) and
+  ``plc_link`` ``connected``; its answer's stop flag and alarm level are written to the PLC,
+  with ``LastContact`` and the clock skew (the PLC's clock against the service's
+  ``server_time``). While the PLC session is down the heartbeat says ``fault`` with
+  ``plc_link`` ``unreachable`` and why in its detail (the refusal line when the PLC refuses
+  the session). While the service does not answer, the client retries
+  (:class:`~multical.cell.client.RetryPolicy`) and the PLC keeps the last known stop flag,
+  with ``Service.Unreachable`` true until an answer comes.
 - **jobs**: while the PLC is ``idle``, ``next-job`` every ``poll_s`` (and on the change to
   idle); a job runs through :class:`~multical.cell.jobs.JobRunner` (the client, the on-disk
   journal and the idempotency keys of :mod:`multical.cell`) in a worker thread, each target
   measured by the move handshake (:class:`OpcuaInstrument`), with ``JobActive`` set on the PLC
-  meanwhile. A reading outside the sensors' range, a handshake timeout or a PLC fault fails the
-  job with that reason; nothing of it is posted after.
+  meanwhile. The readings' batches are posted while the next targets are measured: a service
+  that does not answer holds up the posts (they wait in the journal) but not the job, which
+  measures to its last target and completes once the service has answered every batch. A
+  reading outside the sensors' range, a handshake timeout or a PLC fault fails the job with
+  that reason; nothing of it is posted after.
+
+What the config waives (``security = "None"``, ``insecure_accept_any_server_certificate``) is
+logged at start and kept in the health file (:mod:`multical.gateway.health`), beside the PLC
+session's state and its last refusal.
 
 Timestamps: ``measured_at`` is the PLC's ``MeasuredAt``. Within ``clock_tolerance_s`` of the
 service's clock it is posted as it is; beyond, it is moved onto the service's clock by the
@@ -25,9 +35,11 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import datetime as dt
+import math
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import asdict
 from typing import Any
 
 from multical.cell.client import GatewayClient, GatewayUnavailable, RetryPolicy
@@ -41,10 +53,35 @@ from multical.cell.jobs import (
 )
 from multical.cell.journal import BatchJournal
 from multical.cell.truth import out_of_range_reason
+from multical.gateway import values
 from multical.gateway.config import BridgeConfig
+from multical.gateway.handshake import move_and_read
+from multical.gateway.health import write_health
 from multical.gateway.plc import LOST, PlcLink
 
 STATE_TO_HEARTBEAT = {"producing": "busy", "idle": "idle", "fault": "fault"}
+
+
+def heartbeat_body(state: str, detail: str, plc_link: str | None) -> dict[str, Any]:
+    """The heartbeat's body: the robot's state, its detail, the bridge's view of its PLC
+    session (``connected`` | ``unreachable``; omitted when None)."""
+    body: dict[str, Any] = {"state": state}
+    if detail:
+        body["detail"] = detail[:1000]
+    if plc_link is not None:
+        body["plc_link"] = plc_link
+    return body
+
+
+class BridgeClient(GatewayClient):
+    """The gateway client with the bridge's heartbeat (``plc_link`` beside the state)."""
+
+    def heartbeat(
+        self, state: str, detail: str = "", plc_link: str | None = None
+    ) -> dict[str, Any]:
+        return self._json(
+            "POST", "/api/v1/gateway/heartbeat", heartbeat_body(state, detail, plc_link)
+        )
 
 
 class OpcuaInstrument:
@@ -61,11 +98,19 @@ class OpcuaInstrument:
         align = kind == "calibration"
         joints = [float(v) for v in joints_deg]
         fut = asyncio.run_coroutine_threadsafe(
-            b.plc.move_and_read(target_id, joints, position, align, path), self.loop
+            move_and_read(b.plc, target_id, joints, position, align, path, b._log), self.loop
         )
-        latch = fut.result()
+        try:
+            latch = fut.result()
+        except TargetFailed:
+            raise
+        except Exception as exc:  # whatever it was, it fails this target, not the bridge
+            raise TargetFailed(
+                f"target {target_id}: the bridge could not use the PLC's answer: "
+                f"{type(exc).__name__}: {exc}"
+            ) from exc
         half = b.config.sensor_half_range_mm
-        if any(abs(v) > half for v in latch.displacement_mm):
+        if not all(math.isfinite(v) and abs(v) <= half for v in latch.displacement_mm):
             raise TargetFailed(
                 out_of_range_reason(target_id, latch.displacement_mm, half, position)
             )
@@ -84,8 +129,13 @@ class Bridge:
         self.counters = CellCounters()
         self.status: dict[str, Any] = {}
         self.skew_s: float | None = None
+        self.clock_problem = ""
+        self._noted = ""
         self.unreachable = False
-        self.client = GatewayClient(
+        self.last_answer_at: dt.datetime | None = None
+        self.job: dict[str, Any] | None = None
+        self.link_since = dt.datetime.now(dt.UTC)
+        self.client = BridgeClient(
             config.url,
             config.token,
             timeout_s=10.0,
@@ -101,25 +151,38 @@ class Bridge:
             batch_size=config.batch_size,
             should_stop=self.stop_thread.is_set,
             log=self._log,
+            post_in_background=True,  # the job measures on while the service is away
         )
         self._wake = asyncio.Event()
-        self.plc = PlcLink(config.plc, config.nodes, config.timing, self._log, self._changed)
+        self.plc = PlcLink(
+            config.plc, config.nodes, config.timing, self._log, self._changed, self._resync
+        )
+        self._job_on_plc: tuple[bool, int] | None = None  # what JobActive / JobId hold, if known
+        self._job_known = False  # the service said whether a job runs (an offer, or none)
         self._loop: asyncio.AbstractEventLoop | None = None
 
     # -- running ---------------------------------------------------------------------------
     async def run(self, stop: asyncio.Event) -> CellCounters:
-        """Until ``stop`` is set: the PLC session, the status and the jobs tasks."""
+        """Until ``stop`` is set: the PLC session, the status and the jobs tasks. However it
+        ends (``stop``, or an error it cannot go on from), the PLC is told first
+        (:meth:`farewell`)."""
         self._loop = asyncio.get_running_loop()
-        tasks = [
-            asyncio.create_task(c)
-            for c in (self.plc.run(stop), self._status_loop(stop), self._jobs_loop(stop))
-        ]
+        for line in self.config.plc.warnings():
+            self._log(f"WARNING: {line}")
+        self.write_health()
+        plc_stop = asyncio.Event()  # the session outlives the other tasks: the farewell
+        session = asyncio.create_task(self.plc.run(plc_stop))
+        tasks = [asyncio.create_task(c) for c in (self._status_loop(stop), self._jobs_loop(stop))]
         stopper = asyncio.create_task(stop.wait())
+        error: BaseException | None = None
         try:
-            done, _ = await asyncio.wait({*tasks, stopper}, return_when=asyncio.FIRST_COMPLETED)
+            done, _ = await asyncio.wait(
+                {session, *tasks, stopper}, return_when=asyncio.FIRST_COMPLETED
+            )
             for t in done:
                 if t is not stopper and t.exception() is not None:
-                    raise t.exception()  # type: ignore[misc]
+                    error = t.exception()
+                    raise error  # type: ignore[misc]
         finally:
             stop.set()
             self.stop_thread.set()
@@ -127,26 +190,127 @@ class Bridge:
             for t in (*tasks, stopper):
                 t.cancel()
             await asyncio.gather(*tasks, return_exceptions=True)
+            await self.farewell(error)
+            plc_stop.set()
+            await asyncio.gather(session, return_exceptions=True)
         return self.counters
 
+    async def farewell(self, error: BaseException | None = None) -> None:
+        """The bridge stops: a job it ran fails with the error, if there was one (a stop
+        leaves it running for the next run); the PLC is told that no request stands, no job
+        runs and the service is not relayed any more (``Service.Unreachable``)."""
+        job, self.job = self.job, None
+        if error is not None and job is not None:
+            reason = f"the bridge stopped on an error: {type(error).__name__}: {error}"
+            with contextlib.suppress(Exception):
+                await asyncio.to_thread(self.client.fail, int(job["job_id"]), reason[:1000])
+        self.unreachable = True
+        self.write_health()
+        try:
+            await asyncio.wait_for(
+                self.plc.write(
+                    request=False, done=False, job_active=False, job_id=0, service_unreachable=True
+                ),
+                self.config.timing.handshake_timeout_s,
+            )
+        except (*LOST, TimeoutError) as exc:
+            self._log(f"stopping: could not tell the PLC ({type(exc).__name__}: {exc})")
+        else:
+            self._log(
+                "stopping: told the PLC: Service.Unreachable = true, JobActive = false, "
+                "Request = false"
+            )
+
     def _changed(self, name: str, value: Any) -> None:
-        if name == "robot_state":
+        if name in ("robot_state", "link"):
             self._wake.set()
+        if name == "link":
+            self.link_since = dt.datetime.now(dt.UTC)
+            if not value:
+                self._job_on_plc = None  # unknown until the next resync
+            self.write_health()
+
+    def _resync(self) -> dict[str, Any]:
+        """What a (re)connected PLC is told at once, before anything else: whether a job
+        runs (when the service has said), the last stop flag, alarm level and contact."""
+        out: dict[str, Any] = {}
+        if self._job_known:
+            job_id = int(self.job["job_id"]) if self.job else 0
+            out.update(job_active=self.job is not None, job_id=job_id)
+            self._job_on_plc = (self.job is not None, job_id)
+        st = self.status
+        if st:
+            out.update(
+                stop_flag=bool(st.get("stop_flag", False)),
+                alarm_level=str(st.get("alarm_level", "ok")),
+                service_unreachable=self.unreachable,
+            )
+            with contextlib.suppress(KeyError, ValueError):
+                out["last_contact"] = dt.datetime.fromisoformat(str(st["server_time"]))
+        return out
+
+    async def _job_to_plc(self, active: bool, job_id: int) -> None:
+        """Write JobActive / JobId unless the PLC holds them already."""
+        if self._job_on_plc != (active, job_id):
+            await self.plc.write(job_active=active, job_id=job_id)
+            self._job_on_plc = (active, job_id)
 
     def _retry_sleep(self, seconds: float) -> None:
-        """The client's wait between attempts (a worker thread): the service is unreachable."""
+        """The client's wait between attempts (a worker thread): the service is unreachable.
+        Ends early when the bridge stops (the call then raises GatewayUnavailable)."""
         if not self.unreachable and self._loop is not None:
             self.unreachable = True
             self._log("service unreachable; retrying (the PLC keeps the last stop flag)")
             asyncio.run_coroutine_threadsafe(self._publish_unreachable(True), self._loop)
-        time.sleep(seconds)
+        if self.stop_thread.wait(seconds):
+            raise GatewayUnavailable("the bridge is stopping")
 
     async def _publish_unreachable(self, value: bool) -> None:
+        self.write_health()
         with contextlib.suppress(*LOST):  # written again with the next status
             await self.plc.write(service_unreachable=value)
 
+    # -- health ----------------------------------------------------------------------------
+    def health(self) -> dict[str, Any]:
+        """The health document (:mod:`multical.gateway.health`)."""
+        p, link = self.config.plc, self.plc.connected.is_set()
+        pin = "not needed (security None)"
+        if p.security != "None":
+            pin = f"pinned {p.server_certificate}" if p.server_certificate else "NOT PINNED"
+        st = self.status
+        return {
+            "updated_at": dt.datetime.now(dt.UTC).isoformat(),
+            "ok": link and not self.unreachable and bool(st),
+            "warnings": p.warnings(),
+            "plc": {
+                "endpoint": p.endpoint,
+                "security": p.security,
+                "link": "connected" if link else "unreachable",
+                "since": self.link_since.isoformat(),
+                "refusal": self.plc.refusal,
+                "last_error": self.plc.last_error,
+                "server_certificate": pin,
+                "connects": self.plc.connects,
+            },
+            "service": {
+                "url": self.config.url,
+                "link": "unreachable" if self.unreachable or not st else "reachable",
+                "last_answer_at": self.last_answer_at.isoformat() if self.last_answer_at else None,
+                "stop_flag": st.get("stop_flag"),
+                "alarm_level": st.get("alarm_level"),
+            },
+            "job": self.job,
+            "counters": asdict(self.counters),
+        }
+
+    def write_health(self) -> None:
+        if self.config.health_file is not None:
+            with contextlib.suppress(OSError):  # a full disk must not stop the cell
+                write_health(self.config.health_file, self.health())
+
     async def _http(self, fn: Callable[..., Any], *args: Any) -> Any:
         out = await asyncio.to_thread(fn, *args)
+        self.last_answer_at = dt.datetime.now(dt.UTC)
         if self.unreachable:
             self.unreachable = False
             self._log("service reachable again")
@@ -158,53 +322,97 @@ class Bridge:
     # -- status ----------------------------------------------------------------------------
     async def _status_loop(self, stop: asyncio.Event) -> None:
         while not stop.is_set():
-            await self.plc.connected.wait()
             self._wake.clear()
             try:
-                await self.heartbeat()
+                if self.plc.connected.is_set():
+                    await self.heartbeat()
+                else:
+                    await self.heartbeat_plc_down()
             except GatewayUnavailable as exc:
                 self.counters.gave_up += 1
                 self._log(f"service unreachable ({exc}); carrying on")
             except LOST:
-                continue  # the PLC went away: wait for it
+                pass  # the PLC went away: the next heartbeat says so
+            self.write_health()
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._wake.wait(), self.config.timing.heartbeat_s)
 
+    async def heartbeat_plc_down(self) -> dict[str, Any]:
+        """While the PLC session is down: ``fault`` with ``plc_link`` ``unreachable``, the
+        reason in the detail (nothing is written to the PLC)."""
+        why = (
+            self.plc.refusal or self.plc.last_error or f"PLC {self.config.plc.endpoint}: connecting"
+        )
+        st: dict[str, Any] = await self._http(
+            self.client.heartbeat, "fault", f"PLC unreachable: {why}", "unreachable"
+        )
+        self.status = st
+        return st
+
     async def heartbeat(self) -> dict[str, Any]:
         """Report the PLC's state, write the answer's stop flag, alarm level, contact time
-        and clock skew to the PLC."""
-        state = STATE_TO_HEARTBEAT.get(self.robot_state(), "fault")
-        detail = ""
+        and clock skew to the PLC. A robot state or a clock node holding what it cannot be is
+        said in the heartbeat's detail (the state is then ``fault``, the skew unknown)."""
+        raw = self.plc.values.get("robot_state")
+        state = STATE_TO_HEARTBEAT.get(raw if isinstance(raw, str) else "", "fault")
+        problems = []
+        if raw is not None and (not isinstance(raw, str) or raw not in STATE_TO_HEARTBEAT):
+            problems.append(
+                f"{self.config.nodes.robot_state} (nodes.robot_state) holds {raw!r}, not "
+                "producing | idle | fault"
+            )
+        if self.clock_problem:
+            problems.append(f"PLC clock unknown: {self.clock_problem}")
+        self._note("; ".join(problems))  # logged once; the skew changes at every heartbeat
         tol = self.config.timing.clock_tolerance_s
         if self.skew_s is not None and abs(self.skew_s) > tol:
-            detail = f"PLC clock {self.skew_s:+.1f} s off the service's (tolerance {tol:g} s)"
+            problems.append(
+                f"PLC clock {self.skew_s:+.1f} s off the service's (tolerance {tol:g} s)"
+            )
         t0 = time.time()
-        st: dict[str, Any] = await self._http(self.client.heartbeat, state, detail)
+        st: dict[str, Any] = await self._http(
+            self.client.heartbeat, state, "; ".join(problems), "connected"
+        )
         t1 = time.time()
         plc_now = await self.plc.read_signal("plc_clock")
         t2 = time.time()
         self.status = st
         server = dt.datetime.fromisoformat(str(st["server_time"]))
-        # both clocks against this host's, each at the middle of its round trip
-        service_off = server.timestamp() - (t0 + t1) / 2
-        plc_off = _aware(plc_now).timestamp() - (t1 + t2) / 2
-        self.skew_s = plc_off - service_off
+        clock: dict[str, Any] = {}
+        try:
+            plc_t = values.datetime(plc_now, self.config.nodes.plc_clock, "plc_clock")
+        except values.BadValue as exc:
+            self.skew_s, self.clock_problem = None, str(exc)
+        else:
+            # both clocks against this host's, each at the middle of its round trip
+            service_off = server.timestamp() - (t0 + t1) / 2
+            self.skew_s = plc_t.timestamp() - (t1 + t2) / 2 - service_off
+            self.clock_problem = ""
+            clock = {
+                "clock_skew_s": float(self.skew_s),
+                "clock_skew_exceeded": abs(self.skew_s) > tol,
+            }
         await self.plc.write(
             stop_flag=bool(st.get("stop_flag", False)),
             alarm_level=str(st.get("alarm_level", "ok")),
             service_unreachable=False,
             last_contact=server,
-            clock_skew_s=float(self.skew_s),
-            clock_skew_exceeded=abs(self.skew_s) > tol,
+            **clock,
         )
         self.counters.stop_flag = bool(st.get("stop_flag", False))
         self.counters.alarm_level = str(st.get("alarm_level", "ok"))
         return st
 
+    def _note(self, problem: str) -> None:
+        """Log a problem with the PLC's data once, when it appears or changes."""
+        if problem != self._noted:
+            self._log(f"PLC data: {problem}" if problem else "PLC data: as expected again")
+            self._noted = problem
+
     def service_time(self, plc_time: dt.datetime) -> dt.datetime:
         """A PLC timestamp as posted: as it is within the tolerance, else on the service's
         clock (the measured skew taken off)."""
-        t = _aware(plc_time)
+        t = plc_time if plc_time.tzinfo is not None else plc_time.replace(tzinfo=dt.UTC)
         if self.skew_s is None or abs(self.skew_s) <= self.config.timing.clock_tolerance_s:
             return t
         return t - dt.timedelta(seconds=self.skew_s)
@@ -216,10 +424,13 @@ class Bridge:
             try:
                 if self.robot_state() == "idle" and self.status:
                     job = await self._http(self.client.next_job)
+                    self._job_known = True
                     if job is not None:
                         await self.run_job(job)
                         continue
+                    await self._job_to_plc(False, 0)  # none runs: a stale JobActive goes
             except GatewayUnavailable as exc:
+                self.job = None
                 self.counters.gave_up += 1
                 self._log(f"service unreachable ({exc}); carrying on")
             except LOST:
@@ -230,23 +441,20 @@ class Bridge:
         """Run one offered job on the PLC (JobActive set meanwhile)."""
         assert self._loop is not None
         job_id = int(job["job_id"])
-        await self.plc.write(job_active=True, job_id=job_id)
-        try:
-            rep: JobReport = await asyncio.to_thread(
-                self.runner.run, job, OpcuaInstrument(self, self._loop)
-            )
-        finally:
-            with contextlib.suppress(*LOST):
-                await self.plc.write(job_active=False, job_id=0)
+        self.job = {k: job.get(k) for k in ("job_id", "kind", "position")}
+        self.job["targets"] = len(job.get("targets") or [])
+        self.write_health()
+        await self._job_to_plc(True, job_id)
+        rep: JobReport = await asyncio.to_thread(
+            self.runner.run, job, OpcuaInstrument(self, self._loop)
+        )  # an error escaping it stops the bridge: the farewell fails the job
+        self.job = None
+        self.write_health()
+        with contextlib.suppress(*LOST):
+            await self._job_to_plc(False, 0)
         self.counters.readings_measured += rep.measured
         self._log(rep.line())
         return rep
-
-
-def _aware(t: Any) -> dt.datetime:
-    if not isinstance(t, dt.datetime):
-        raise TypeError(f"expected a DateTime from the PLC, got {t!r}")
-    return t if t.tzinfo is not None else t.replace(tzinfo=dt.UTC)
 
 
 async def _sleep(stop: asyncio.Event, seconds: float) -> None:

@@ -6,6 +6,8 @@ every target ending with exactly one reading."""
 from __future__ import annotations
 
 import datetime as dt
+import json
+import math
 from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
@@ -15,6 +17,7 @@ import httpx
 import numpy as np
 import pytest
 from appdbs import new_database
+from asyncua import ua
 from liveserver import LiveServer, multical
 from opcuahelp import PatientServer, Rig, readings, wait_until
 
@@ -221,9 +224,13 @@ def test_a_handshake_timeout_fails_the_job_with_that_reason(
 
 
 @pytest.mark.slow
-def test_the_service_down_mid_job_the_plc_keeps_the_stop_flag_and_sees_unreachable(
+def test_the_service_down_mid_job_the_job_measures_on_and_the_posts_catch_up(
     live: dict[str, Any], rig_factory: Any
 ) -> None:
+    """The service is killed after the first batch: the PLC keeps the last stop flag and sees
+    Service.Unreachable; the job measures every remaining target meanwhile (its batches wait
+    in the journal, unanswered); once the service is back they are posted under their keys,
+    the job completes, and every stored reading is what the PLC latched for that target."""
     rig, cell = rig_factory("opc-down")
     op: httpx.Client = live["op"]
     assert op.patch(f"/api/v1/cells/{cell['cell_id']}", json={"stop_flag": True}).is_success
@@ -238,14 +245,23 @@ def test_the_service_down_mid_job_the_plc_keeps_the_stop_flag_and_sees_unreachab
     wait_until(lambda: rig.plc.read("service_unreachable") is True, "unreachable on the PLC",
                rig.bridge_dead)  # fmt: skip
     assert rig.plc.read("stop_flag") is True  # the last known value, not a guess
-    wait_until(lambda: len(rig.plc.latched) >= 6, "the PLC still measures", rig.bridge_dead)
+    wait_until(lambda: len(rig.plc.latched) == k, "every target measured, the service down",
+               rig.bridge_dead)  # fmt: skip
+
+    def journal(event: str) -> set[str]:
+        lines = rig.journal.read_text().splitlines()
+        return {e["key"] for e in map(json.loads, lines) if e["event"] == event}
+
+    wait_until(lambda: len(journal("begin")) == k // 3, "every batch recorded", rig.bridge_dead)
+    assert len(journal("begin") - journal("ack")) >= 2  # recorded, waiting for the service
     live["server"] = PatientServer(live["url"], live["folder"], port=server.port)
     try:
         wait_until(lambda: _state(op, job["id"])["state"] == "completed", "job done",
                    rig.bridge_dead)  # fmt: skip
         wait_until(lambda: rig.plc.read("service_unreachable") is False, "reachable again",
                    rig.bridge_dead)  # fmt: skip
-        _exactly_once(op, job)
+        _matched_to_latches(_exactly_once(op, job), rig)
+        assert len(rig.plc.latched) == k  # nothing measured twice
         assert "service unreachable" in rig.log.read_text()
     finally:
         op.patch(f"/api/v1/cells/{cell['cell_id']}", json={"stop_flag": False})
@@ -276,3 +292,143 @@ def test_clock_skew_within_the_tolerance_is_kept_beyond_it_is_corrected(
             assert abs((posted - (plc - dt.timedelta(seconds=offset_s))).total_seconds()) < 2.0
         else:
             assert posted == plc
+
+
+def test_bad_plc_data_fails_the_job_not_the_bridge_and_a_stop_tells_the_plc(
+    live: dict[str, Any], rig_factory: Any
+) -> None:
+    """An array in a scalar ActualPosition, NaN in a displacement: the job fails with the
+    reason (stored by /fail), the bridge goes on; a String clock node: heartbeats go on with
+    the skew unknown. Stopped, the bridge tells the PLC (Unreachable, no job, no request)."""
+    rig, cell = rig_factory("opc-bad")
+    op: httpx.Client = live["op"]
+    n = rig.plc.nodes
+    rig.plc.corrupt = {n.actual_position[0]: ua.Variant([1.0, 2.0], ua.VariantType.Double)}
+    rig.plc.clock_variant = ua.Variant("noon", ua.VariantType.String)
+    first = _job(op, cell["cell_id"], 3, seed=7)
+    rig.start_bridge()
+    wait_until(lambda: _state(op, first["id"])["state"] == "failed", "job 1 failed",
+               rig.bridge_dead)  # fmt: skip
+    assert _state(op, first["id"])["failure_reason"] == (
+        f"target {first['targets'][0]['id']}: bad data from the PLC: {n.actual_position[0]} "
+        "(nodes.actual_position) holds [1.0, 2.0], not a number"
+    )
+    assert rig.plc.read("job_active") is False
+    rig.plc.corrupt = {n.displacement[1]: ua.Variant(math.nan, ua.VariantType.Double)}
+    second = _job(op, cell["cell_id"], 3, seed=8)
+    wait_until(lambda: _state(op, second["id"])["state"] == "failed", "job 2 failed",
+               rig.bridge_dead)  # fmt: skip
+    assert (
+        "(nodes.displacement) holds nan, not a finite number"
+        in (_state(op, second["id"])["failure_reason"])
+    )
+    log = rig.log.read_text()
+    assert (
+        f"PLC data: PLC clock unknown: {n.plc_clock} (nodes.plc_clock) holds 'noon', not a DateTime"
+    ) in log
+    rig.plc.corrupt, rig.plc.clock_variant = {}, None
+    third = _job(op, cell["cell_id"], 3, seed=9)
+    wait_until(lambda: _state(op, third["id"])["state"] == "completed", "job 3 done",
+               rig.bridge_dead)  # fmt: skip
+    wait_until(lambda: "PLC data: as expected again" in rig.log.read_text(), "clock back",
+               rig.bridge_dead)  # fmt: skip
+    assert rig.plc.read("service_unreachable") is False
+    assert rig.stop_bridge() == 0
+    assert rig.plc.read("service_unreachable") is True  # the PLC knows nobody relays
+    assert rig.plc.read("job_active") is False and rig.plc.read("request") is False
+    assert "stopping: told the PLC: Service.Unreachable = true" in rig.log.read_text()
+
+
+def test_a_restarted_plc_is_told_at_once_that_the_job_runs(
+    live: dict[str, Any], rig_factory: Any
+) -> None:
+    """The PLC restarts mid-job (its nodes back at their initial values, its program at
+    IDLE): on reconnect, before any handshake, the bridge writes JobActive, JobId, the stop
+    flag and the sequence again; the job then ends with every target read once."""
+    rig, cell = rig_factory("opc-resync")
+    op: httpx.Client = live["op"]
+    assert op.patch(f"/api/v1/cells/{cell['cell_id']}", json={"stop_flag": True}).is_success
+    try:
+        job = _job(op, cell["cell_id"], 6, seed=10)
+        rig.start_bridge()
+        wait_until(lambda: rig.plc.read("job_active") is True and len(rig.plc.latched) >= 2,
+                   "job under way", rig.bridge_dead)  # fmt: skip
+        rig.plc.hold_moves = True  # no handshake ends now: what follows is the resync's
+        rig.thread.stop()  # the PLC restarts
+        wait_until(lambda: "reconnecting" in rig.log.read_text(), "bridge notices",
+                   rig.bridge_dead)  # fmt: skip
+        before = rig.log.read_text().count("connected (Basic256Sha256_SignAndEncrypt)")
+        rig.thread.start()
+        wait_until(
+            lambda: rig.log.read_text().count("connected (Basic256") > before,
+            "reconnected",
+            rig.bridge_dead,
+        )
+        # written in the session's first Write: nothing else had to happen first
+        assert rig.plc.read("job_active") is True
+        assert rig.plc.read("job_id") == job["id"]
+        assert rig.plc.read("stop_flag") is True
+        assert rig.plc.read("sequence") >= len(rig.plc.latched)
+        rig.plc.hold_moves = False
+        wait_until(lambda: _state(op, job["id"])["state"] == "completed", "job done",
+                   rig.bridge_dead)  # fmt: skip
+        _exactly_once(op, job)
+        wait_until(lambda: rig.plc.read("job_active") is False, "job over", rig.bridge_dead)
+    finally:
+        op.patch(f"/api/v1/cells/{cell['cell_id']}", json={"stop_flag": False})
+
+
+def _matched_to_latches(stored: list[dict[str, Any]], rig: Rig) -> None:
+    """Every stored reading is one the PLC latched for that very target (the PLC's own
+    record of what it measured), joints, displacements and time."""
+    latched = {(x.target_id, x.measured_at): x for x in rig.plc.latched}
+    for r in stored:
+        at = dt.datetime.fromisoformat(r["measured_at"])
+        x = latched.get((r["target_id"], at))
+        assert x is not None, f"target {r['target_id']}: stored, but never latched for it"
+        assert r["joints_deg"] == pytest.approx(x.joints_deg)
+        assert r["displacement_mm"] == pytest.approx(x.displacement_mm)
+
+
+@pytest.mark.parametrize("scan_ms", [1, 20, 100])
+def test_the_restart_withdrawal_race_stores_no_reading_under_the_wrong_target(
+    live: dict[str, Any], rig_factory: Any, scan_ms: int
+) -> None:
+    """The bridge is killed while the PLC moves to target 5 (4 measured, 3 posted); its
+    successor offers target 4 while the PLC, in a long scan, has not seen the withdrawal:
+    the move to 5 settles under the new offer. The bridge offers 4 only once the PLC has
+    acknowledged the withdrawal, and takes a reading only for the sequence it asked, so
+    every stored reading is what the PLC latched for that target. PLC scans of 1, 20 and
+    100 ms, each +-50 % at random."""
+    rig, cell = rig_factory(
+        f"opc-race{scan_ms}", simulator={"scan_wall_s": scan_ms / 1000, "scan_jitter": 0.5}
+    )
+    op: httpx.Client = live["op"]
+    plc = rig.plc
+    plc.hold_after = 4  # the fifth move does not settle
+    job = _job(op, cell["cell_id"], 9, seed=11)
+    rig.start_bridge()
+    wait_until(
+        lambda: plc.program.step == "MOVING" and len(plc.latched) == 4 and _n(op, job["id"]) == 3,
+        "moving to target 5",
+        rig.bridge_dead,
+    )
+    fifth = plc.program.accepted
+    plc.paused = True  # a long scan: the PLC sees no input until it ends
+    rig.kill_bridge()
+    plc.hold_after = None  # the move to 5 has settled: the next scan latches it
+    fourth = plc.latched[3].target_id
+    rig.start_bridge()
+    # the successor either offered 4 while the PLC still moves to 5, or waits for the ack
+    wait_until(
+        lambda: (
+            (plc.read("request") is True and plc.read("target_id") == fourth)
+            or "withdrawing the PLC's request" in rig.log.read_text()
+        ),
+        "the successor's offer",
+        rig.bridge_dead,
+    )
+    plc.paused = False
+    wait_until(lambda: _state(op, job["id"])["state"] == "completed", "job done", rig.bridge_dead)
+    assert fifth is not None and fifth.target_id != fourth
+    _matched_to_latches(_exactly_once(op, job), rig)
