@@ -1,7 +1,8 @@
 """The OPC UA bridge against a real ``multical serve`` (SQLite) and the PLC simulator (a real
 asyncua server), Basic256Sha256 Sign & Encrypt with a client certificate and a password:
-a check job end to end, the stop flag reaching the PLC, and the faults of issue 19 with
-every target ending with exactly one reading."""
+a check job end to end, the stop flag reaching the PLC, and its faults (restarts of
+the bridge, the PLC and the service; a service outage) with every
+target ending with exactly one reading."""
 
 from __future__ import annotations
 
