@@ -8,14 +8,15 @@ raises an alarm (or escalates the open one); falling back to ok marks the open a
 condition cleared, but the alarm stays until an operator clears it (raised -> acknowledged ->
 cleared, each with who and when). Only a robot alarm at the alarm level sets the cell's stop
 flag (if the robot's ``stop_on_alarm``): a moved device makes the check wrong, not the robot.
-The flag stays until the alarms that set it are cleared. Never commits.
+The flag stays until the alarms that set it are cleared, and while a recalibration has the
+cell (:func:`refresh_cell`). Never commits.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from sqlalchemy import func, select
+from sqlalchemy import and_, func, or_, select
 from sqlalchemy.orm import Session
 
 from app import audit
@@ -32,6 +33,7 @@ from app.models import (
     User,
     utcnow,
 )
+from app.models.jobs import RECALIBRATION_HOLDS_CELL, RecalibrationState
 from app.models.monitoring import ALARM_OPEN_STATES, AlarmKind, AlarmLevel, AlarmState, Level
 from app.monitoring.service import current_check_set
 from app.queue import Queue, after_commit
@@ -143,8 +145,21 @@ def _raise(
     return alarm
 
 
+def holding_recalibration(db: Session, cell_id: int) -> Recalibration | None:
+    """The recalibration that has the cell stopped for it (``RECALIBRATION_HOLDS_CELL``: a
+    mount awaited or a position measured, or an adaptive one planning its next batch)."""
+    holds = or_(
+        Recalibration.state.in_(RECALIBRATION_HOLDS_CELL),
+        and_(Recalibration.state == RecalibrationState.PLANNING, Recalibration.step > 0),
+    )
+    return db.scalar(select(Recalibration).where(Recalibration.cell_id == cell_id, holds).limit(1))
+
+
 def refresh_cell(db: Session, cell_id: int) -> Cell:
-    """The cell's alarm level and stop flag from its open alarms."""
+    """The cell's alarm level from its open alarms, and its stop flag: set while an open alarm
+    set it or a recalibration has the cell (:func:`holding_recalibration`: the person mounting
+    the device, and the robot measuring it, need production stopped). Called on every change of
+    either (app.recalibration.repository.compare_and_set)."""
     cell = db.get(Cell, cell_id)
     if cell is None:  # pragma: no cover - alarms cascade with their cell
         raise not_found(f"cell {cell_id}", "cell_id")
@@ -153,7 +168,8 @@ def refresh_cell(db: Session, cell_id: int) -> Cell:
     ).all()
     levels = [RANK[Level(a.level)] for a in alarms]
     cell.alarm_level = (Level.OK, Level.WARNING, Level.ALARM)[max(levels, default=0)]
-    cell.stop_flag = any(a.sets_stop_flag for a in alarms)
+    held = holding_recalibration(db, cell_id) is not None
+    cell.stop_flag = any(a.sets_stop_flag for a in alarms) or held
     return cell
 
 

@@ -1,7 +1,8 @@
 """The virtual operator (the demo's ``--auto-operator``, its commissioning, and the monitoring
 end-to-end tests): over the REST API, what a careful person does in the dashboard.
 
-- **Mount**: confirm the mount at the position the recalibration asks for, once per step.
+- **Mount**: confirm the mount at the position the recalibration asks for, once per step,
+  once the cell is stopped for it (``mount_waiting`` empty).
 - **Decide on the verdict**: read the candidate's ``verdict`` (the approval gate, against the
   robot's warning level). Approve a candidate that passed, once: a refusal is never retried.
   Reject one that failed, with its numbers as the reason, and **measure again**: a new
@@ -94,8 +95,9 @@ def operate(
         try:
             r = ok(op.get(f"/api/v1/recalibrations/{recal_id}"))
             state = r["state"]
-            seen = (recal_id, state, r["step"], r["updated_at"])
-            if state == "awaiting_mount" and seen not in done:
+            # a mount waits until the cell is stopped for it (mount_waiting says why)
+            seen = (recal_id, state, r["step"], r["updated_at"], r.get("mount_waiting"))
+            if state == "awaiting_mount" and not r.get("mount_waiting") and seen not in done:
                 done.add(action := seen)
                 _act(op, f"/api/v1/recalibrations/{recal_id}/confirm-mount",
                      {"position": r["current_position"]})  # fmt: skip

@@ -340,7 +340,7 @@ async def heartbeat_answer(
 
     def work(db: Session, me: Caller) -> Response:
         body = heartbeat()  # after the credentials
-        out = service.heartbeat(db, me.id, body.state, timeout_s)
+        out = service.heartbeat(db, me.id, body.state, timeout_s, body.plc_link)
         if out is None:  # the cell was deleted, and its tokens with it
             raise _gone()
         return _json(out)

@@ -412,12 +412,22 @@ StatusRow = Row[int, bool, Level, RobotState, dt.datetime | None, bool]
 
 _STATUS_ROW = _inline(select(*_STATUS).where(Cell.id == bindparam("cell_id")))
 _CELLS = cast(Table, Cell.__table__)
+_HB_PLANT_AT = bindparam("hb_plant_at", type_=_CELLS.c.last_heard_at.type)
+_HB_PLC_LINK = bindparam("hb_plc_link", type_=_CELLS.c.plc_link.type)
 _HEARTBEAT = _inline(
     update(_CELLS)
     .where(_CELLS.c.id == bindparam("cell_id"))
     .values(
         robot_state=bindparam("hb_state", type_=_CELLS.c.robot_state.type),
         last_heartbeat_at=bindparam("hb_at", type_=_CELLS.c.last_heartbeat_at.type),
+        # the flag this heartbeat's answer carries (the row's, which this UPDATE leaves)
+        stop_flag_heard=_CELLS.c.stop_flag,
+        last_heard_at=_HB_PLANT_AT,
+        plc_link=_HB_PLC_LINK,
+        plc_link_since=case(
+            (_CELLS.c.plc_link.is_not_distinct_from(_HB_PLC_LINK), _CELLS.c.plc_link_since),
+            else_=_HB_PLANT_AT,
+        ),
     )
     .returning(*_STATUS)
 )
@@ -430,9 +440,16 @@ def status_row(db: Session, cell_id: int) -> StatusRow | None:
 
 
 def record_heartbeat(
-    db: Session, cell_id: int, state: RobotState, at: dt.datetime
+    db: Session,
+    cell_id: int,
+    state: RobotState,
+    at: dt.datetime,
+    plant_at: dt.datetime,
+    plc_link: str | None = None,
 ) -> StatusRow | None:
-    """The cell's reported state and its time, by one UPDATE that answers the status row
-    (RETURNING); None if there is no such cell."""
-    params = {"cell_id": cell_id, "hb_state": state, "hb_at": at}
+    """The cell's reported state and its time (``at`` on the wall clock, ``plant_at`` on the
+    plant's), the stop flag the answer carries, and the PLC link (and since when it holds),
+    by one UPDATE that answers the status row (RETURNING); None if there is no such cell."""
+    params = {"cell_id": cell_id, "hb_state": state, "hb_at": at, "hb_plant_at": plant_at,
+              "hb_plc_link": plc_link}  # fmt: skip
     return _conn(db).execute(_HEARTBEAT, params).first()

@@ -74,6 +74,7 @@ class JobState(Strict):
 class HeartbeatIn(Strict):
     state: RobotState
     detail: str = Field("", max_length=1000)
+    plc_link: Literal["connected", "unreachable"] | None = None  # a bridge's link to its PLC
 
 
 class CellStatus(Strict):

@@ -377,10 +377,13 @@ def fail(
 
 
 def heartbeat(
-    db: Session, cell_id: int, state: str, heartbeat_timeout_s: float
+    db: Session, cell_id: int, state: str, heartbeat_timeout_s: float, plc_link: str | None = None
 ) -> CellStatus | None:
-    """Record the robot's state; the status answer (one statement), None if there is no such
-    cell."""
-    # liveness in real seconds (app.clock): a heartbeat's age is about the connection
-    row = repository.record_heartbeat(db, cell_id, RobotState(state), wall_now())
+    """Record the robot's state (and the bridge's PLC link, if it reports one); the status
+    answer (one statement), None if there is no such cell."""
+    # the gateway's liveness in real seconds (app.clock): a heartbeat's age is about the
+    # connection; the plant-clock time is what the fleet page shows ages in
+    row = repository.record_heartbeat(
+        db, cell_id, RobotState(state), wall_now(), utcnow(), plc_link
+    )
     return None if row is None else _status_of(row, heartbeat_timeout_s)

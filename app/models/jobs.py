@@ -99,6 +99,10 @@ class RecalibrationState(StrEnum):
 
 
 RECALIBRATION_STATES = tuple(RecalibrationState)
+# from the first mount to the last position measured the recalibration has the cell: its
+# stop flag stays set (app.alarms.service.refresh_cell), also while an adaptive one plans its
+# next batch (``planning`` with ``step`` > 0)
+RECALIBRATION_HOLDS_CELL = (RecalibrationState.AWAITING_MOUNT, RecalibrationState.MEASURING)
 RECALIBRATION_FINAL = (
     RecalibrationState.ACTIVE,
     RecalibrationState.SUPERSEDED,

@@ -78,6 +78,8 @@ class Alarm(Base):
     level: Mapped[AlarmLevel] = mapped_column(str_enum(AlarmLevel, 16))
     state: Mapped[AlarmState] = mapped_column(str_enum(AlarmState, 16), default=AlarmState.RAISED)
     message: Mapped[str] = mapped_column(String(1000), default="")
+    # the value when raised, and the latest check's (updated by every check while open)
+    raised_value_mm: Mapped[float | None]
     value_mm: Mapped[float | None]
     sets_stop_flag: Mapped[bool] = mapped_column(default=False)
     raised_at: Mapped[dt.datetime] = mapped_column(default=utcnow)

@@ -6,7 +6,16 @@ import datetime as dt
 from enum import StrEnum
 from typing import Any
 
-from sqlalchemy import CheckConstraint, ForeignKey, Index, String, Text, UniqueConstraint, text
+from sqlalchemy import (
+    CheckConstraint,
+    ForeignKey,
+    Index,
+    String,
+    Text,
+    UniqueConstraint,
+    false,
+    text,
+)
 from sqlalchemy.orm import Mapped, mapped_column
 
 from app.models.base import Base, str_enum, utcnow
@@ -33,6 +42,9 @@ class Cell(Base):
     __table_args__ = (
         CheckConstraint("alarm_level IN ('ok', 'warning', 'alarm')", name="alarm_level"),
         CheckConstraint("robot_state IN ('unknown', 'idle', 'busy', 'fault')", name="robot_state"),
+        CheckConstraint(
+            "plc_link IS NULL OR plc_link IN ('connected', 'unreachable')", name="plc_link"
+        ),
     )
 
     id: Mapped[int] = mapped_column(primary_key=True)
@@ -43,7 +55,13 @@ class Cell(Base):
     robot_state: Mapped[RobotState] = mapped_column(
         str_enum(RobotState, 16), default=RobotState.UNKNOWN
     )
-    last_heartbeat_at: Mapped[dt.datetime | None]
+    last_heartbeat_at: Mapped[dt.datetime | None]  # wall clock: the gateway's freshness
+    # what the last heartbeat told: the stop flag its answer carried (the PLC has it), its
+    # plant-clock time (app.clock: the fleet page's staleness), the bridge's PLC link
+    stop_flag_heard: Mapped[bool] = mapped_column(default=False, server_default=false())
+    last_heard_at: Mapped[dt.datetime | None]
+    plc_link: Mapped[str | None] = mapped_column(String(16))
+    plc_link_since: Mapped[dt.datetime | None]
     # alarm notifications are POSTed here (JSON) besides MULTICAL_WEBHOOK_URLS
     webhook_url: Mapped[str | None] = mapped_column(String(500))
     created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)

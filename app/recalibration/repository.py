@@ -9,6 +9,7 @@ from sqlalchemy import Select, func, select, update
 from sqlalchemy.engine import CursorResult
 from sqlalchemy.orm import Session, joinedload
 
+from app.alarms import service as alarms
 from app.errors import not_found
 from app.models import Job, Reading, Recalibration, User, utcnow
 from app.models.jobs import (
@@ -58,6 +59,7 @@ def compare_and_set(
 ) -> bool:
     """Move ``recal`` from ``expect`` (at its current attempt) to ``values``; False when
     another transaction moved it first (a duplicate task, a second click)."""
+    cell_id = recal.cell_id
     res = db.execute(
         update(Recalibration)
         .where(
@@ -70,7 +72,10 @@ def compare_and_set(
     )
     db.expire(recal)
     assert isinstance(res, CursorResult)
-    return bool(res.rowcount)
+    moved = bool(res.rowcount)
+    if moved and "state" in values:  # the cell's stop flag follows the recalibration
+        alarms.refresh_cell(db, cell_id)
+    return moved
 
 
 def cancel_open_jobs(db: Session, recal_id: int) -> None:

@@ -109,6 +109,11 @@ class RecalibrationOut(ORM):
     step: int
     current_position: int | None
     next_action: str
+    mount_waiting: str | None = Field(
+        None,
+        description="awaiting a mount: why it waits (the cell is not stopped for it yet; "
+        "confirm-mount answers 409 until it is); null when the device may be mounted",
+    )
     busy: bool = Field(description="the service is working (planning, solving, validating)")
     progress: RecalibrationProgress
     session_id: int | None

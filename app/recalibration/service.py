@@ -62,7 +62,7 @@ from app.models.jobs import (
 )
 from app.monitoring import service as monitoring
 from app.queue import Queue, after_commit
-from app.recalibration import repository
+from app.recalibration import interlock, repository
 from app.recalibration.schemas import (
     AdaptiveBatchOut,
     AdaptiveOut,
@@ -201,6 +201,7 @@ def confirm_mount(db: Session, recal: Recalibration, position: int, actor: User 
             f"{len(recal.position_order)}), not {position}",
             field="body.position",
         )
+    interlock.require_stopped(db, recal)  # a person in the cell: production must be stopped
     assert recal.plan is not None
     if is_adaptive(recal):  # this batch's targets
         targets = recal.plan["positions"][recal.step]["targets"]
@@ -384,7 +385,8 @@ def next_action(recal: Recalibration) -> str:
         )
     text = {
         S.PLANNING: planning,
-        S.AWAITING_MOUNT: f"Mount the device at position {pos}, then press Continue.",
+        S.AWAITING_MOUNT: "The cell is stopped for the mount (stop flag set, robot idle). "
+        f"Mount the device at position {pos}, then press Continue.",
         S.MEASURING: f"The robot is measuring at position {pos}; keep the cell clear "
         "(the robot must be idle).",
         S.SOLVING: "Identifying the new parameters; nothing to do yet.",
@@ -471,6 +473,10 @@ def adaptive_of(recal: Recalibration) -> AdaptiveOut | None:
 def describe(db: Session, recal: Recalibration, readings: int | None = None) -> RecalibrationOut:
     """The recalibration as the API and the job page show it."""
     v = verdict_of(db, recal)
+    position = current_position(recal)
+    waiting = (
+        interlock.mount_waiting(db, recal, position) if recal.state == S.AWAITING_MOUNT else None
+    )
     return RecalibrationOut(
         id=recal.id,
         cell_id=recal.cell_id,
@@ -479,8 +485,9 @@ def describe(db: Session, recal: Recalibration, readings: int | None = None) -> 
         n_configurations=recal.n_configurations,
         position_order=list(recal.position_order),
         step=recal.step,
-        current_position=current_position(recal),
-        next_action=next_action(recal),
+        current_position=position,
+        next_action=waiting or next_action(recal),
+        mount_waiting=waiting,
         busy=recal.state in BUSY,
         progress=progress(db, recal, readings),
         session_id=recal.session_id,

@@ -51,6 +51,7 @@ class Gateway(threading.Thread):
         assert client is not None
         try:
             while not self.stop.is_set():
+                client.heartbeat("idle")  # a cell standing still: mounts wait for its report
                 job = client.next_job()
                 if job is None:
                     self.stop.wait(0.3)  # the gateway's poll period
@@ -105,7 +106,7 @@ def _operate(op: httpx.Client, recal_id: int) -> tuple[dict[str, Any], list[str]
         r = _ok(op.get(f"/api/v1/recalibrations/{recal_id}"))
         if not seen or seen[-1] != r["state"]:
             seen.append(r["state"])
-        if r["state"] == "awaiting_mount":
+        if r["state"] == "awaiting_mount" and not r["mount_waiting"]:  # the cell stopped
             _ok(op.post(f"/api/v1/recalibrations/{recal_id}/confirm-mount",
                         json={"position": r["current_position"]}))  # fmt: skip
         elif r["state"] == "awaiting_approval":

@@ -152,6 +152,7 @@ def test_the_walk_from_propose_to_active_is_the_documented_one(
             client = vc.client
             assert client is not None
             while not stop.is_set():
+                client.heartbeat("idle")  # a cell standing still: mounts wait for its report
                 job = client.next_job()
                 if job is None:
                     stop.wait(0.3)  # the gateway's poll period
@@ -167,7 +168,7 @@ def test_the_walk_from_propose_to_active_is_the_documented_one(
             end = time.monotonic() + DEADLINE_S
             while time.monotonic() < end:
                 r = _ok(op.get(f"/api/v1/recalibrations/{rid}"))
-                if r["state"] == "awaiting_mount":
+                if r["state"] == "awaiting_mount" and not r["mount_waiting"]:
                     _ok(op.post(f"/api/v1/recalibrations/{rid}/confirm-mount",
                                 json={"position": r["current_position"]}))  # fmt: skip
                 elif r["state"] == "awaiting_approval":
@@ -192,4 +193,4 @@ def test_the_walk_from_propose_to_active_is_the_documented_one(
         "ran, not documented": sorted(domain - set(documented)),
         "documented, not run": sorted(set(documented) - domain),
     }
-    assert len(documented) == len(set(documented)) == 15  # the count the doc states
+    assert len(documented) == len(set(documented)) == 16  # the count the doc states

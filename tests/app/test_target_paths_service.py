@@ -56,6 +56,8 @@ def test_a_recalibrations_offer_carries_its_plans_paths(
     db.commit()
     recal = client.get(f"/api/v1/recalibrations/{out['id']}", headers=world.auth("operator"))
     position = recal.json()["position_order"][0]
+    # the robot reports idle with the stop flag the plan set: the cell is stopped for the mount
+    client.post("/api/v1/gateway/heartbeat", json={"state": "idle"}, headers=world.auth("A"))
     r = client.post(f"/api/v1/recalibrations/{out['id']}/confirm-mount",
                     json={"position": position}, headers=world.auth("operator"))  # fmt: skip
     assert r.status_code == 200, r.text

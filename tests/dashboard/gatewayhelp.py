@@ -1,4 +1,6 @@
-"""A virtual cell playing a cell's PLC gateway against a live server, in a thread."""
+"""A virtual cell playing a cell's PLC gateway against a live server, in a thread: a cell
+standing still (no production), reporting the robot idle at every poll, so a recalibration's
+mount is confirmed once the cell has heard its stop flag (app.recalibration.interlock)."""
 
 from __future__ import annotations
 
@@ -21,6 +23,7 @@ class Gateway(threading.Thread):
         client = self.cell.client
         assert client is not None
         while not self.stop_event.is_set():
+            client.heartbeat("idle")
             job = client.next_job()
             if job is None:
                 time.sleep(0.3)  # the gateway's poll period, not a synchronisation

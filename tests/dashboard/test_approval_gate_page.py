@@ -45,6 +45,11 @@ def _wait(c: httpx.Client, recal_id: int, done: Any, deadline_s: float = 300) ->
     raise AssertionError(f"recalibration {recal_id} did not get there: {r}")
 
 
+def _mount_asked(r: dict[str, Any]) -> bool:
+    """Awaiting a mount with the cell stopped for it (the page shows the mount button)."""
+    return bool(r["state"] == "awaiting_mount" and not r["mount_waiting"])
+
+
 @pytest.fixture(scope="module")
 def failed_candidate(live: LiveServer, fleet: Fleet) -> Iterator[dict[str, Any]]:
     create_user(live, OPERATOR, OPERATOR_PASSWORD, "operator")
@@ -59,7 +64,7 @@ def failed_candidate(live: LiveServer, fleet: Fleet) -> Iterator[dict[str, Any]]
                 c.post("/api/v1/recalibrations", json={"robot_id": rid, "n_configurations": 20})
             )
             for _ in range(5):
-                r = _wait(c, recal["id"], lambda r: r["state"] == "awaiting_mount")
+                r = _wait(c, recal["id"], _mount_asked)
                 body = {"position": r["current_position"]}
                 _ok(c.post(f"/api/v1/recalibrations/{recal['id']}/confirm-mount", json=body))
                 if r["progress"]["positions_done"] == 4:  # the last mount: before the solve

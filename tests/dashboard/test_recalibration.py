@@ -33,7 +33,12 @@ def test_recalibration_from_mount_to_approval(page: Any, live: LiveServer, fleet
         deadline = time.monotonic() + 240
         while time.monotonic() < deadline:
             state = page.locator("#job").get_attribute("data-state")
-            if state == "awaiting_mount":
+            if state == "awaiting_mount" and page.locator("#next-action").inner_text().startswith(
+                "Waiting"
+            ):  # the cell is not stopped for the mount yet: no prompt, the page says why
+                assert page.get_by_role("button", name=re.compile("Continue")).count() == 0
+                page.wait_for_timeout(1000)  # the page updates #job in place
+            elif state == "awaiting_mount":
                 step = page.locator("#next-action").inner_text()
                 m = re.search(r"Mount the device at position (\d)", step)
                 assert m, step

@@ -471,7 +471,10 @@ def test_a_logged_in_websocket_gets_the_scene(live: LiveServer, fleet: Fleet) ->
 
 
 def _mounted_after(done: int, r: dict[str, Any]) -> bool:
-    """The recalibration counts more than ``done`` positions and waits for the next step."""
+    """The recalibration counts more than ``done`` positions and waits for the next step (a
+    mount once the cell is stopped for it)."""
+    if r["state"] == "awaiting_mount" and r["mount_waiting"]:
+        return False
     return r["progress"]["positions_done"] > done and r["state"] in (
         "awaiting_mount",
         "awaiting_approval",
@@ -514,7 +517,9 @@ def test_a_recalibration_in_the_job_page(page: Any, live: LiveServer, fleet: Fle
         assert recal.status_code == 201, recal.text
         rec_id = recal.json()["id"]
         try:
-            r = _recal(c, rec_id, lambda r: r["state"] == "awaiting_mount")
+            r = _recal(
+                c, rec_id, lambda r: r["state"] == "awaiting_mount" and not r["mount_waiting"]
+            )
             sid = r["session_id"]
             login(page, next_path=f"/jobs/{rec_id}")
             page.frame_locator("iframe.viewer").locator("canvas").first.wait_for()

@@ -195,7 +195,7 @@ def _commission(op: httpx.Client, robot_id: int) -> dict[str, Any]:
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline:
         r = _ok(op.get(f"/api/v1/recalibrations/{recal['id']}"))
-        if r["state"] == "awaiting_mount":
+        if r["state"] == "awaiting_mount" and not r["mount_waiting"]:  # the cell stopped
             _ok(op.post(f"/api/v1/recalibrations/{recal['id']}/confirm-mount",
                         json={"position": r["current_position"]}))  # fmt: skip
         elif r["state"] == "awaiting_approval":
