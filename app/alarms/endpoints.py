@@ -42,6 +42,7 @@ def alarm_out(alarm: Alarm, recalibration_id: int | None = None) -> AlarmOut:
         level=alarm.level,
         state=alarm.state,
         message=alarm.message,
+        raised_value_mm=alarm.raised_value_mm,
         value_mm=alarm.value_mm,
         sets_stop_flag=alarm.sets_stop_flag,
         raised_at=alarm.raised_at,

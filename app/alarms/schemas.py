@@ -25,7 +25,11 @@ class AlarmOut(BaseModel):
     level: AlarmLevel
     state: AlarmState
     message: str
-    value_mm: float | None
+    raised_value_mm: float | None = Field(
+        description="the value (mm) when the alarm was raised, or last escalated: what its "
+        "message states"
+    )
+    value_mm: float | None = Field(description="the latest check's value (mm) while open")
     sets_stop_flag: bool
     raised_at: dt.datetime
     acknowledged_at: dt.datetime | None
@@ -48,7 +52,9 @@ class AlarmAction(Strict):
 class AlarmClear(AlarmAction):
     rebaseline: bool = Field(
         False,
-        description="the device was re-seated: the next check becomes the new baseline",
+        description="the device was re-seated (device alarms only): the next check becomes "
+        "the new check baseline, taken with the device where it is now; later checks measure "
+        "drift from it and take the device's move out of the model error",
     )
 
 

@@ -130,14 +130,17 @@ def _raise(
             level=level,
             state=AlarmState.RAISED,
             message=message,
+            raised_value_mm=value_mm,
             value_mm=value_mm,
             sets_stop_flag=stop,
             check_id=result.id,
             last_check_id=result.id,
         )
         db.add(alarm)
-    else:  # escalate the open alarm (it is raised again if it was acknowledged)
+    else:  # escalate the open alarm (it is raised again if it was acknowledged): its value
+        # when raised is the escalating check's, the one its new message states
         alarm.level, alarm.message, alarm.value_mm = level, message, value_mm
+        alarm.raised_value_mm = value_mm
         alarm.sets_stop_flag = alarm.sets_stop_flag or stop
         alarm.state, alarm.last_check_id = AlarmState.RAISED, result.id
         alarm.condition_cleared_at = None
@@ -192,6 +195,7 @@ def alarm_payload(db: Session, alarm: Alarm, event: str) -> dict[str, Any]:
         "level": alarm.level,
         "state": alarm.state,
         "message": alarm.message,
+        "raised_value_mm": alarm.raised_value_mm,
         "value_mm": alarm.value_mm,
         "stop_flag": bool(cell.stop_flag) if cell else None,
         "at": utcnow().isoformat(),
@@ -264,7 +268,15 @@ def clear(
     rebaseline: bool = False,
 ) -> Alarm:
     """Clear (releases the stop flag it set). ``rebaseline``: the device was re-seated, the next
-    check becomes the new baseline (device alarms)."""
+    check becomes the new baseline (device alarms only: a robot's drift is answered by a
+    recalibration, never taken into a baseline)."""
+    if rebaseline and alarm.kind != AlarmKind.DEVICE:
+        raise ProblemError(
+            422,
+            f"alarm {alarm.id} is a robot alarm: rebaseline is for a device alarm (the device "
+            "re-seated); the robot's drift is answered by a recalibration",
+            field="body.rebaseline",
+        )
     if alarm.state == AlarmState.CLEARED:
         return alarm
     alarm.state, alarm.cleared_at = AlarmState.CLEARED, utcnow()
@@ -278,7 +290,8 @@ def clear(
         cs = current_check_set(db, alarm.robot_id)
         if cs is not None:  # the old baseline stays until the next check, to measure the move
             cs.baseline = {**cs.baseline, "rebaseline": True} if cs.baseline else None
-    audit.record(db, user, "alarm.clear", "alarm", alarm.id, comment=note or None)
+    audit.record(db, user, "alarm.clear", "alarm", alarm.id, comment=note or None,
+                 rebaseline=rebaseline)  # fmt: skip
     refresh_cell(db, alarm.cell_id)
     _notify(db, queue, settings, alarm, "cleared")
     return alarm

@@ -52,9 +52,10 @@ def alarms_csv(request: Request, db: SessionDep, user: PageUser) -> Response:
     names = queries.usernames(db)
     proposed = lists.proposed_recalibrations(db, [a.id for a in alarms])
     header = (
-        "alarm_id", "cell", "robot_id", "kind", "level", "state", "value_what", "value_mm",
-        "sets_stop_flag", "raised_at", "acknowledged_at", "acknowledged_by", "cleared_at",
-        "cleared_by", "condition_cleared_at", "recalibration_id", "message",
+        "alarm_id", "cell", "robot_id", "kind", "level", "state", "value_what",
+        "raised_value_mm", "value_mm", "sets_stop_flag", "raised_at", "acknowledged_at",
+        "acknowledged_by", "cleared_at", "cleared_by", "condition_cleared_at",
+        "recalibration_id", "message",
     )  # fmt: skip
     rows = (
         (
@@ -65,6 +66,7 @@ def alarms_csv(request: Request, db: SessionDep, user: PageUser) -> Response:
             a.level,
             a.state,
             VALUE_LABEL.get(a.kind, ""),
+            "" if a.raised_value_mm is None else a.raised_value_mm,
             "" if a.value_mm is None else a.value_mm,
             a.sets_stop_flag,
             _iso(a.raised_at),

@@ -358,15 +358,47 @@ def store_solution(db: Session, inputs: SolveInputs, outcome: Solved | Failed) -
 # -- validation -----------------------------------------------------------------------------
 
 
+def model_error_vectors_W_mm(
+    version: ParameterVersion, home_W_mm: Array, q_deg: Array, d_mm: Array
+) -> Array:
+    """(n, 3) T_W_base f(q_i) - (P_home + d_i) per reading: the version's TCP error at the
+    validation targets (W, mm), in the version's own identified device frame."""
+    model = kinematics.check_model(version)
+    T = np.asarray(model.T_base_W)
+    tcp_W = (fk_tcp(np.asarray(model.tcp_mdh), np.deg2rad(q_deg)) - T[:3, 3]) @ T[:3, :3]
+    return np.asarray(tcp_W - (home_W_mm + d_mm))
+
+
 def model_errors_mm(
     version: ParameterVersion, home_W_mm: Array, q_deg: Array, d_mm: Array
 ) -> Array:
     """|T_W_base f(q_i) - (P_home + d_i)| per reading: the version's absolute TCP error at
     the validation targets (mm), in the version's own identified device frame."""
-    model = kinematics.check_model(version)
-    T = np.asarray(model.T_base_W)
-    tcp_W = (fk_tcp(np.asarray(model.tcp_mdh), np.deg2rad(q_deg)) - T[:3, 3]) @ T[:3, :3]
-    return np.asarray(np.linalg.norm(tcp_W - (home_W_mm + d_mm), axis=1))
+    return np.asarray(
+        np.linalg.norm(model_error_vectors_W_mm(version, home_W_mm, q_deg, d_mm), axis=1)
+    )
+
+
+def device_split(errors_W_mm: Array | None) -> dict[str, Any]:
+    """The active version's errors at the validation targets, (n, 3) W mm, split as a check
+    splits them (multical.monitoring.check): their common translation is the **device
+    offset** (the device or fixture moved since that version was calibrated: not the robot's
+    error), what remains per target the **robot error** (``before_robot_*``). A device that
+    was knocked shows as a large offset over a small robot error, where the absolute
+    ``before_*`` numbers mix the two."""
+    if errors_W_mm is None:
+        return {"device_offset_mm": None, "device_offset_W_mm": None,
+                "before_robot_rms_mm": None, "before_robot_max_mm": None,
+                "errors_before_robot_mm": None}  # fmt: skip
+    offset = errors_W_mm.mean(axis=0)
+    robot = np.linalg.norm(errors_W_mm - offset, axis=1)
+    return {
+        "device_offset_mm": float(np.linalg.norm(offset)),
+        "device_offset_W_mm": offset.round(6).tolist(),
+        "before_robot_rms_mm": float(np.sqrt(np.mean(robot**2))),
+        "before_robot_max_mm": float(robot.max()),
+        "errors_before_robot_mm": robot.round(6).tolist(),
+    }
 
 
 def _stats(prefix: str, errors: Array | None) -> dict[str, Any]:
@@ -381,8 +413,9 @@ def _stats(prefix: str, errors: Array | None) -> dict[str, Any]:
 
 def validate(db: Session, recal_id: int) -> None:
     """The candidate's and the previous version's absolute TCP error at the validation
-    targets, judged by the approval gate; then ``awaiting_approval`` (pass or fail: the
-    operator decides, the gate holds the approval)."""
+    targets, judged by the approval gate, the previous one's split into the device's offset
+    and the robot's error (:func:`device_split`); then ``awaiting_approval`` (pass or fail:
+    the operator decides, the gate holds the approval)."""
     recal = repository.find(db, recal_id)
     if recal is None or recal.state != S.VALIDATING or recal.validation is None:
         return
@@ -398,7 +431,9 @@ def validate(db: Session, recal_id: int) -> None:
     home = np.asarray(fixture.positions_mm[int(job.position or 1) - 1], float)
     v = dict(recal.validation)
     v.update(_stats("after", model_errors_mm(new, home, q, d)))
-    v.update(_stats("before", model_errors_mm(old, home, q, d) if old is not None else None))
+    before = model_error_vectors_W_mm(old, home, q, d) if old is not None else None
+    v.update(_stats("before", np.linalg.norm(before, axis=1) if before is not None else None))
+    v.update(device_split(before))
     verdict = gate.judge_validation(robot, v)
     v.update(warning_mm=verdict.warning_mm, alarm_mm=verdict.alarm_mm, passed=verdict.passed)
     repository.compare_and_set(db, recal, S.VALIDATING, state=S.AWAITING_APPROVAL, validation=v)
