@@ -12,7 +12,7 @@ from fastapi.responses import HTMLResponse, Response
 from app.dashboard import context
 from app.dashboard.filters import AlarmQuery
 from app.dashboard.render import templates
-from app.deps import SessionDep
+from app.deps import SessionDep, get_settings
 from app.models import Robot
 
 router = APIRouter(prefix="/live")
@@ -30,7 +30,7 @@ def _part(request: Request, name: str, ctx: dict[str, object]) -> Response:
 def fleet(request: Request, db: SessionDep, user: context.PageUser) -> Response:
     if user is None:
         return Response(status_code=401)
-    return _part(request, "_fleet.html", context.fleet(db))
+    return _part(request, "_fleet.html", context.fleet(db, get_settings(request)))
 
 
 @router.get("/robots/{robot_id}/status", response_class=HTMLResponse)
@@ -42,7 +42,8 @@ def robot_status(
         return Response(status_code=401)
     if robot is None:
         return Response(status_code=404)
-    return _part(request, "_robot_status.html", context.robot_status(db, robot))
+    status = context.robot_status(db, robot, get_settings(request))
+    return _part(request, "_robot_status.html", status)
 
 
 @router.get("/alarms", response_class=HTMLResponse)

@@ -22,7 +22,7 @@ from app.dashboard.context import PageUser
 from app.dashboard.filters import AlarmQuery, JobQuery, SessionQuery
 from app.dashboard.outlook import outlook
 from app.dashboard.render import templates
-from app.deps import SessionDep
+from app.deps import SessionDep, get_settings
 from app.models import MeasurementSession, Recalibration, Robot, User
 from app.monitoring.service import trend
 from app.recalibration import service as recalibration
@@ -59,7 +59,7 @@ def login_page(request: Request, user: PageUser, next: str = "/") -> Response:
 def fleet_page(request: Request, db: SessionDep, user: PageUser) -> Response:
     if user is None:
         return _login(request)
-    return _render(request, "fleet.html", user, **context.fleet(db))
+    return _render(request, "fleet.html", user, **context.fleet(db, get_settings(request)))
 
 
 @router.get("/robots/{robot_id}", response_class=HTMLResponse)
@@ -89,7 +89,7 @@ def robot_page(request: Request, robot_id: int, db: SessionDep, user: PageUser) 
         request,
         "robot.html",
         user,
-        **context.robot_status(db, robot),
+        **context.robot_status(db, robot, get_settings(request)),
         chart=chart,
         forecast=forecast,
         outlook=outlook(forecast, t["robot_drift_mm"], robot, now),
@@ -157,6 +157,7 @@ def job_page(request: Request, recalibration_id: int, db: SessionDep, user: Page
         robot=db.get(Robot, rec.robot_id),
         validation=validation,
         histogram=svg.histogram(errors_after),
+        device_alarms=context.device_alarms(db, rec.robot_id),
     )
 
 

@@ -40,6 +40,44 @@ class LastCheck(NamedTuple):
 
 
 @dataclass
+class Liveness:
+    """What the fleet page judges a cell's connection by: its last heartbeat's age on the wall
+    clock (the gateway's own liveness, ``heartbeat_timeout_s``) and on the plant's clock (a
+    cell that does not keep pace with the plant), and the PLC link its bridge last reported."""
+
+    stale: bool
+    age_s: float | None  # the larger of the two ages; None: never heard
+    link: str  # connected | PLC unreachable | service unreachable | not reported
+
+
+def liveness(cell: Cell, wall: dt.datetime, plant: dt.datetime, timeout_s: float) -> Liveness:
+    """Stale (shown as "service unreachable": the service has not heard the bridge or cell)
+    when its last heartbeat is older than the timeout on either clock: the wall clock's is the
+    gateway's own liveness, the plant clock's also catches a cell that does not keep pace with
+    a simulated plant."""
+    ages = [
+        (now - at).total_seconds()
+        for at, now in ((cell.last_heartbeat_at, wall), (cell.last_heard_at, plant))
+        if at is not None
+    ]
+    age = max(ages) if ages else None
+    stale = age is None or age > timeout_s
+    if stale:
+        link = "service unreachable"
+    elif cell.plc_link == "unreachable":
+        link = "PLC unreachable"
+    elif cell.plc_link == "connected":
+        link = "connected"
+    else:
+        link = "not reported"
+    return Liveness(stale, age, link)
+
+
+# a row's status, worst first: what the pill says; "ok" only with a check and a live cell
+STATUSES = ("alarm", "warning", "stale", "unchecked", "overdue", "ok")
+
+
+@dataclass
 class FleetRow:
     cell: Cell
     robot: Robot | None
@@ -47,16 +85,43 @@ class FleetRow:
     drift_mm: list[float] = field(default_factory=list)
     open_alarms: int = 0
     worst_open: str | None = None
+    checked_at: dt.datetime | None = None  # the last check of any kind (a baseline too)
+    overdue_since: dt.datetime | None = None  # the earliest overdue schedule's due time
+    overdue_s: float | None = None  # how long past it, on the plant's clock
+    live: Liveness | None = None
 
     @property
-    def status(self) -> str:
+    def level(self) -> str:
         """ok | warning | alarm: the cell's level, raised by any open alarm's level."""
         levels = ["ok", "warning", "alarm"]
         worst = max(levels.index(self.cell.alarm_level), levels.index(self.worst_open or "ok"))
         return levels[worst]
 
+    @property
+    def status(self) -> str:
+        """The alarm level, else what keeps the cell from being ok: its heartbeat is stale,
+        its robot was never checked, or a check schedule is overdue (:data:`STATUSES`). A cell
+        without a robot has nothing to check: its level and liveness only."""
+        if self.level != "ok":
+            return self.level
+        if self.live is not None and self.live.stale:
+            return "stale"
+        if self.robot is not None and self.checked_at is None:
+            return "unchecked"
+        if self.overdue_since is not None:
+            return "overdue"
+        return "ok"
 
-def fleet(db: Session) -> list[FleetRow]:
+
+def fleet(
+    db: Session,
+    wall: dt.datetime,
+    plant: dt.datetime,
+    heartbeat_timeout_s: float,
+    overdue_grace_s: float,
+) -> list[FleetRow]:
+    """The fleet's rows: ``wall`` and ``plant`` are the two clocks' now, the heartbeat
+    timeout and the schedules' overdue grace the service's settings."""
     cells = db.execute(
         select(Cell, Robot).outerjoin(Robot, Robot.cell_id == Cell.id).order_by(Cell.name)
     ).all()
@@ -92,7 +157,47 @@ def fleet(db: Session) -> list[FleetRow]:
             row.open_alarms += int(n)
             if row.worst_open != "alarm":
                 row.worst_open = level
+    evidence(db, list(rows.values()), wall, plant, heartbeat_timeout_s, overdue_grace_s)
     return list(rows.values())
+
+
+def evidence(
+    db: Session,
+    rows: list[FleetRow],
+    wall: dt.datetime,
+    plant: dt.datetime,
+    heartbeat_timeout_s: float,
+    overdue_grace_s: float,
+) -> None:
+    """What a row's "ok" needs besides its level: each robot's last check of any kind, its
+    earliest overdue check schedule, and the cell's liveness (two statements whatever the
+    number of rows)."""
+    by_robot = {r.robot.id: r for r in rows if r.robot is not None}
+    ids = list(by_robot)
+    for robot_id, at in db.execute(
+        select(CheckResult.robot_id, func.max(CheckResult.evaluated_at))
+        .where(CheckResult.robot_id.in_(ids))
+        .group_by(CheckResult.robot_id)
+    ):
+        by_robot[robot_id].checked_at = _aware(at)
+    late = plant - dt.timedelta(seconds=overdue_grace_s)
+    due_at = func.coalesce(Schedule.next_due_at, Schedule.created_at)  # none yet: due at once
+    for robot_id, due in db.execute(
+        select(Schedule.robot_id, func.min(due_at))
+        .where(Schedule.robot_id.in_(ids), Schedule.enabled.is_(True), Schedule.kind == "check")
+        .where(due_at < late)
+        .group_by(Schedule.robot_id)
+    ):
+        row = by_robot[robot_id]
+        row.overdue_since = _aware(due)
+        row.overdue_s = (plant - row.overdue_since).total_seconds()
+    for row in rows:
+        row.live = liveness(row.cell, wall, plant, heartbeat_timeout_s)
+
+
+def _aware(t: dt.datetime) -> dt.datetime:
+    """SQLite hands an aggregate's datetime back without its zone: UTC."""
+    return t if t.tzinfo else t.replace(tzinfo=dt.UTC)
 
 
 def checks(db: Session, robot_id: int, limit: int = 50) -> list[CheckResult]:

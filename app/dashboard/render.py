@@ -28,6 +28,20 @@ def ts(t: dt.datetime | None) -> Markup | str:
     return Markup(f'<time datetime="{iso}" title="{iso}">{t:%Y-%m-%d %H:%M:%S} UTC</time>')
 
 
+def age(seconds: float | None) -> str:
+    """A duration for people: 45 s, 25 min, 3.2 h, 2.1 d."""
+    if seconds is None:
+        return DASH
+    s = max(seconds, 0.0)
+    if s < 90:
+        return f"{s:.0f} s"
+    if s < 5400:
+        return f"{s / 60:.0f} min"
+    if s < 172800:
+        return f"{s / 3600:.1f} h"
+    return f"{s / 86400:.1f} d"
+
+
 def with_query(params: dict[str, object], **changes: object) -> str:
     """``?a=1&b=2`` from params with changes applied (None drops a key): paging, filter links."""
     merged = {**params, **changes}
@@ -37,3 +51,4 @@ def with_query(params: dict[str, object], **changes: object) -> str:
 templates.env.globals.update(sparkline=svg.sparkline, quote=quote, with_query=with_query)
 templates.env.filters["mm"] = mm
 templates.env.filters["ts"] = ts
+templates.env.filters["age"] = age

@@ -83,6 +83,14 @@ def _stamp(t: float) -> str:
     return _utc(t).strftime("%Y-%m-%d %H:%M:%S UTC")
 
 
+def _tip(t: float, before: str = "", after: str = "") -> str:
+    """A tooltip with a time: UTC here, rewritten in the page's zone by static/times.js
+    (``data-ts``, the text around it in ``data-pre`` / ``data-post``)."""
+    iso = _utc(t).isoformat(timespec="seconds")
+    return (f'<title data-ts="{iso}" data-pre="{before}" data-post="{after}">'
+            f"{before}{_stamp(t)}{after}</title>")  # fmt: skip
+
+
 def trend(times: Sequence[dt.datetime], drift_mm: Sequence[float | None], *, warning_mm: float,
           alarm_mm: float, now: dt.datetime, device_mm: Sequence[float | None] = (),
           forecast_slope_mm_per_day: float | None = None,
@@ -138,7 +146,7 @@ def trend(times: Sequence[dt.datetime], drift_mm: Sequence[float | None], *, war
     if t_now > t0:
         parts.append(
             f'<line x1="{x(t_now):.1f}" x2="{x(t_now):.1f}" y1="{top}" y2="{height - bottom}" '
-            f'class="now"><title>now: {_stamp(t_now)}</title></line>'
+            f'class="now">{_tip(t_now, "now: ")}</line>'
         )
     for label, series, cls in (("robot drift", drift_mm, "line"),
                                ("device offset", device_mm, "line-device")):  # fmt: skip
@@ -149,7 +157,7 @@ def trend(times: Sequence[dt.datetime], drift_mm: Sequence[float | None], *, war
         parts.append(f'<polyline points="{line}" class="{cls}"/>')
         parts.extend(
             f'<circle cx="{x(t):.1f}" cy="{y(v):.1f}" r="2.6" class="pt {cls}">'
-            f"<title>{_stamp(t)}: {label} {v:.4f} mm</title></circle>"
+            f"{_tip(t, after=f': {label} {v:.4f} mm')}</circle>"
             for t, v in pts
         )
     last = next((v for v in reversed(drift_mm) if v is not None), None)

@@ -151,11 +151,17 @@ class GatewayClient:
         self._rng = random.Random()
 
     # -- the contract ----------------------------------------------------------------------
-    def heartbeat(self, state: str, detail: str = "") -> dict[str, Any]:
-        """Report ``idle`` | ``busy`` | ``fault``; answers with the status (stop flag ...)."""
+    def heartbeat(
+        self, state: str, detail: str = "", plc_link: str | None = None
+    ) -> dict[str, Any]:
+        """Report ``idle`` | ``busy`` | ``fault``; answers with the status (stop flag ...).
+        ``plc_link``: a bridge's connection to its PLC, ``connected`` | ``unreachable`` (the
+        fleet page shows it; None: not a bridge, nothing reported)."""
         body: dict[str, Any] = {"state": state}
         if detail:
             body["detail"] = detail
+        if plc_link is not None:
+            body["plc_link"] = plc_link
         return self._json("POST", "/api/v1/gateway/heartbeat", body)
 
     def status(self) -> dict[str, Any]:

@@ -158,17 +158,28 @@ class Bridge:
     # -- status ----------------------------------------------------------------------------
     async def _status_loop(self, stop: asyncio.Event) -> None:
         while not stop.is_set():
-            await self.plc.connected.wait()
             self._wake.clear()
             try:
-                await self.heartbeat()
+                if self.plc.connected.is_set():
+                    await self.heartbeat()
+                else:
+                    await self.heartbeat_plc_lost()
             except GatewayUnavailable as exc:
                 self.counters.gave_up += 1
                 self._log(f"service unreachable ({exc}); carrying on")
             except LOST:
-                continue  # the PLC went away: wait for it
+                pass  # the PLC went away mid-heartbeat: the next one says so
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._wake.wait(), self.config.timing.heartbeat_s)
+
+    async def heartbeat_plc_lost(self) -> dict[str, Any]:
+        """While the PLC is unreachable: a ``fault`` heartbeat with ``plc_link`` unreachable,
+        so the service shows the bridge alive and its PLC gone (no job is offered to a faulted
+        cell); nothing is written to the PLC."""
+        st: dict[str, Any] = await self._http(
+            self.client.heartbeat, "fault", "PLC unreachable", "unreachable"
+        )
+        return st
 
     async def heartbeat(self) -> dict[str, Any]:
         """Report the PLC's state, write the answer's stop flag, alarm level, contact time
@@ -179,7 +190,7 @@ class Bridge:
         if self.skew_s is not None and abs(self.skew_s) > tol:
             detail = f"PLC clock {self.skew_s:+.1f} s off the service's (tolerance {tol:g} s)"
         t0 = time.time()
-        st: dict[str, Any] = await self._http(self.client.heartbeat, state, detail)
+        st: dict[str, Any] = await self._http(self.client.heartbeat, state, detail, "connected")
         t1 = time.time()
         plc_now = await self.plc.read_signal("plc_clock")
         t2 = time.time()

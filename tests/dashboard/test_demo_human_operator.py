@@ -45,7 +45,7 @@ def test_a_person_at_human_pace_takes_a_demo_alarm_through_recalibration_and_app
             )
             stopped.first.wait_for()
             cell = stopped.first.get_attribute("data-cell")
-            stopped.first.locator("td").nth(7).get_by_role("link").click()
+            stopped.first.locator("td.open-alarms").get_by_role("link").click()
             page.wait_for_url(re.compile(r"/alarms"))
             proposal = (
                 page.locator("article.alarm-card")

@@ -49,6 +49,10 @@
     for (const el of root.querySelectorAll("svg text[data-ts]")) {
       el.textContent = strftime(new Date(el.dataset.ts), tz, el.dataset.fmt);
     }
+    for (const el of root.querySelectorAll("svg title[data-ts]")) {  // the trend's tooltips
+      const f = full(new Date(el.dataset.ts), tz);
+      el.textContent = `${el.dataset.pre || ""}${f.text}${el.dataset.post || ""}`;
+    }
     const note = document.getElementById("tz-note");
     if (note) note.textContent = `times in ${tz}`;
   }
