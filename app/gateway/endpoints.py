@@ -353,7 +353,7 @@ async def heartbeat(request: Request, caller: GatewayCell) -> Response:
 
     def work(db: Session, me: Caller) -> Response:
         body = _validate(_parse(raw), _HEARTBEAT)  # after the credentials
-        out = service.heartbeat(db, me.id, body.state, timeout_s)
+        out = service.heartbeat(db, me.id, body.state, timeout_s, body.plc_link)
         if out is None:  # the cell was deleted, and its tokens with it
             raise _gone()
         return _json(out)

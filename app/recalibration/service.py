@@ -62,7 +62,7 @@ from app.models.jobs import (
 )
 from app.monitoring import service as monitoring
 from app.queue import Queue, after_commit
-from app.recalibration import repository
+from app.recalibration import interlock, repository
 from app.recalibration.schemas import (
     AdaptiveBatchOut,
     AdaptiveOut,
@@ -201,6 +201,7 @@ def confirm_mount(db: Session, recal: Recalibration, position: int, actor: User 
             f"{len(recal.position_order)}), not {position}",
             field="body.position",
         )
+    interlock.require_stopped(db, recal)  # a person in the cell: production must be stopped
     assert recal.plan is not None
     if is_adaptive(recal):  # this batch's targets
         targets = recal.plan["positions"][recal.step]["targets"]
@@ -445,7 +446,8 @@ def next_action(
         return _decision(verdict, changed, rollback)
     text = {
         S.PLANNING: planning,
-        S.AWAITING_MOUNT: f"Mount the device at position {pos}, then press Continue.",
+        S.AWAITING_MOUNT: "The cell is stopped for the mount (stop flag set, robot idle). "
+        f"Mount the device at position {pos}, then press Continue.",
         S.MEASURING: f"The robot is measuring at position {pos}; keep the cell clear "
         "(the robot must be idle).",
         S.SOLVING: "Identifying the new parameters; nothing to do yet.",
@@ -580,6 +582,10 @@ def describe(
     robot = recal.robot
     changed = gate.levels_changed(v, robot) if v is not None else None
     candidate, previous = recal.candidate_version, recal.previous_version
+    position = current_position(recal)
+    waiting = (
+        interlock.mount_waiting(db, recal, position) if recal.state == S.AWAITING_MOUNT else None
+    )
     return RecalibrationOut(
         id=recal.id,
         kind="rollback" if recal.kind == "rollback" else "recalibration",
@@ -589,8 +595,9 @@ def describe(
         n_configurations=recal.n_configurations,
         position_order=list(recal.position_order),
         step=recal.step,
-        current_position=current_position(recal),
-        next_action=next_action(recal, v, changed),
+        current_position=position,
+        next_action=waiting or next_action(recal, v, changed),
+        mount_waiting=waiting,
         busy=recal.state in BUSY,
         busy_since=recal.updated_at if recal.state in BUSY else None,
         progress=progress(db, recal, readings),

@@ -13,7 +13,7 @@ recalibration's decider at its end. ``activated_by_id`` starts as the approver. 
 keeps rollbacks as recalibrations without positions.
 
 Revision ID: 0008
-Revises: 0006
+Revises: 0007
 Create Date: 2026-12-24 12:00:00
 """
 

@@ -46,7 +46,8 @@ def _all(op: httpx.Client, path: str, **params: Any) -> list[dict[str, Any]]:
 
 
 class Gateway(threading.Thread):
-    """The cell's gateway: polls next-job and runs every job on the virtual cell."""
+    """The cell's gateway: reports the robot idle, polls next-job and runs every job on the
+    virtual cell (a mount waits for a heartbeat that reports the robot idle)."""
 
     def __init__(self, cell: VirtualCell) -> None:
         super().__init__(daemon=True)
@@ -59,6 +60,7 @@ class Gateway(threading.Thread):
         assert client is not None
         try:
             while not self.stop.is_set():
+                client.heartbeat("idle")  # a cell standing still: mounts wait for its report
                 job = client.next_job()
                 if job is None:
                     self.stop.wait(0.3)  # the gateway's poll period
@@ -111,7 +113,7 @@ def _walk(op: httpx.Client, rid: int) -> tuple[dict[str, Any], list[str], list[i
         r = _ok(op.get(f"/api/v1/recalibrations/{rid}"))
         if not seen or seen[-1] != r["state"]:
             seen.append(r["state"])
-        if r["state"] == "awaiting_mount":
+        if r["state"] == "awaiting_mount" and not r["mount_waiting"]:
             mounted.append(r["current_position"])
             _ok(op.post(f"/api/v1/recalibrations/{rid}/confirm-mount",
                         json={"position": r["current_position"]}))  # fmt: skip
