@@ -101,7 +101,10 @@ def test_names_with_control_characters_are_refused(
     assert_problem(r, 422, "body.name")
     body: dict[str, Any] = {"cell_id": cell_id, "name": bad}
     assert_problem(client.post("/api/v1/robots", json=body, headers=op), 422, "body.name")
-    r = client.patch(f"/api/v1/robots/{world.robots['A'].id}", json={"name": bad}, headers=op)
+    rename = {"name": bad, "reason": "renamed on the plant's list"}
+    r = client.patch(
+        f"/api/v1/robots/{world.robots['A'].id}", json=rename, headers=world.auth("admin")
+    )  # a robot's settings are an admin's
     assert_problem(r, 422, "body.name")
     # printable names of any script are fine
     r = client.post("/api/v1/cells", json={"name": "Zelle Süd 東京"}, headers=op)

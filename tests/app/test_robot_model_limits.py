@@ -107,8 +107,9 @@ def test_a_robot_file_frame_of_nan_is_a_422_naming_it(
 
 
 def _sent(client: TestClient, world: World) -> list[tuple[str, str, dict[str, Any], str]]:
-    """(method, path, body with one NaN or infinity, the field of its 422) for the operator
-    routes that store numbers: robots (rows, limits, thresholds), rods and fixtures."""
+    """(method, path, body with one NaN or infinity, the field of its 422) for the routes
+    that store numbers: robots (rows, limits, thresholds), rods and fixtures (the levels,
+    rods and fixtures are an admin's: the admin sends them all)."""
     cell = world.cells["A"].id
     robot = world.robots["A"].id
     rows = [dict(r) for r in robot_to_dict(preset("tx90"))["mdh"]]
@@ -152,10 +153,10 @@ def _sent(client: TestClient, world: World) -> list[tuple[str, str, dict[str, An
     ]
 
 
-def test_every_operator_route_storing_numbers_refuses_nan_and_infinity(
+def test_every_route_storing_numbers_refuses_nan_and_infinity(
     client: TestClient, world: World, db: Session
 ) -> None:
-    op = world.auth("operator")
+    op = world.auth("admin")
     before = {
         path: client.get(path, headers=op).json()["total"]
         for path in ("/api/v1/robots", "/api/v1/rods", "/api/v1/fixtures")

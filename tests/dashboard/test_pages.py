@@ -283,6 +283,11 @@ def test_an_admin_manages_the_plant_over_the_api(page: Any, fleet: Fleet) -> Non
     submit(card().get_by_role("button", name="Save robot"))
     card().get_by_label("l2 (mm)").fill("350")
     submit(card().get_by_role("button", name="Add rod"))
+    # a cell without a fixture gets an empty form (nothing of another cell's prefilled)
+    positions = card().get_by_label("Positions in W (mm): five [x, y, z] rows, JSON")
+    assert positions.input_value() == ""
+    positions.fill("[[0, 0, 0], [164.796, -1.234, -0.295], [82.1, 142.3, 0], "
+                   "[-82.4, 142.0, 0], [-164.9, 0, 0]]")  # fmt: skip
     submit(card().get_by_role("button", name="Add fixture"))
     assert card().get_by_role("button", name="Replace fixture").is_visible()
     with fleet.client() as c:
