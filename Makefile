@@ -106,7 +106,7 @@ screenshots: setup
 
 ## authorization: rewrite docs/authorization.md, the API's authorization matrix, from the routes (tests/app/test_authorization.py checks it)
 authorization: setup
-	$(BIN)/python -m app.system.authmatrix > docs/authorization.md
+	$(BIN)/python -m app.authmatrix > docs/authorization.md
 
 ## test-all: test, then test-slow
 test-all: test test-slow

@@ -154,10 +154,16 @@ def run(rounds: int) -> list[tuple[str, float, str]]:
     settings = Settings(database_url=url, data_dir=tmp, worker="external", viewer_enabled=False)
     database = Database(make_engine(url))
     out: list[tuple[str, float, str]] = []
+
+    def page_fleet(db: Any) -> list[Any]:  # the fleet page's call, with the settings' times
+        now = dt.datetime.now(dt.UTC)
+        timeout_s, grace_s = settings.heartbeat_timeout_s, settings.check_overdue_grace_s
+        return queries.fleet(db, now, now, timeout_s, grace_s)
+
     with database.read_sessions() as db:
-        fast = median_ms(lambda: queries.fleet(db), rounds)
+        fast = median_ms(lambda: page_fleet(db), rounds)
         slow = median_ms(lambda: fleet_naive(db), rounds)
-        assert [r.drift_mm for r in queries.fleet(db)] == [r.drift_mm for r in fleet_naive(db)]
+        assert [r.drift_mm for r in page_fleet(db)] == [r.drift_mm for r in fleet_naive(db)]
     out.append(("fleet data, one statement of per-robot LIMITs (the page's)", fast, ""))
     out.append(("fleet data, per-cell queries (baseline)", slow, f"{slow / fast:.1f}x slower"))
     with TestClient(create_app(settings, database)) as client:

@@ -3,7 +3,7 @@ generated from the app's routes and the dependencies each route declares (``curr
 ``current_operator``, ``current_admin``, ``gateway_cell``), and the finer rules a route
 applies inside (``RULES_INSIDE``).
 
-    python -m app.system.authmatrix > docs/authorization.md      (make authorization)
+    python -m app.authmatrix > docs/authorization.md      (make authorization)
 
 tests/app/test_authorization.py fails when the document and this output differ, and checks
 every cell of the table with a real request carrying that caller's credentials.
@@ -125,7 +125,7 @@ def render(ops: list[Operation]) -> str:
     head = [
         "# Authorization matrix",
         "",
-        "Generated from the code by `python -m app.system.authmatrix` (`make authorization`);",
+        "Generated from the code by `python -m app.authmatrix` (`make authorization`);",
         "do not edit by hand: `tests/app/test_authorization.py` fails when this file and the",
         "code disagree, and sends a real request for every cell of the table with that",
         "caller's credentials.",
