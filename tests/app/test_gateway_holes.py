@@ -20,7 +20,7 @@ from sqlalchemy.orm import Session
 from app.auth.gateway_cache import GatewayPrincipals, channel
 from app.auth.security import token_hash
 from app.db import make_engine
-from app.migrate import upgrade
+from app.migrate import downgrade, upgrade
 from app.models import Cell, GatewayToken, Job, Reading, Robot
 
 G = "/api/v1/gateway"
@@ -128,11 +128,13 @@ def test_the_migration_keeps_every_cell_and_never_gives_an_id_again(
 ) -> None:
     """0007 on a database with cells and what refers to them: every row and reference kept
     (the migration checks the references on SQLite), and the id of a cell deleted after it
-    is not given to the next cell."""
+    is not given to the next cell. The rows are arranged at head (the models' columns) and
+    the schema taken down to 0006 under them, which runs the later downgrades with data."""
     url = new_database(backend, tmp_path)
     try:
-        upgrade(url, "0006")
+        upgrade(url)
         live = arrange(url, ("A", "B", "C"))
+        downgrade(url, "0006")
         engine = make_engine(url, pool_size=1)
         counted = (Cell, Robot, GatewayToken)
 
