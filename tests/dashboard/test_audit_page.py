@@ -73,7 +73,10 @@ def test_an_admin_reads_and_filters_the_audit_log(
         page.get_by_role("navigation", name="main").get_by_role("link", name="Audit").click()
         page.wait_for_url("**/admin/audit")
         rows = _rows(page)
-        deletions = {r["action"]: r for r in rows if r["action"].endswith(".delete")}
+        deletions: dict[str, dict[str, str]] = {}
+        for r in rows:  # newest first: this test's, before other tests' of the same server
+            if r["action"].endswith(".delete"):
+                deletions.setdefault(r["action"], r)
         assert deletions["robot.delete"]["row"] == f"robot {robot_id}"
         assert deletions["robot.delete"]["robot"] == f"robot {robot_id} (deleted)"
         robot_row = page.locator("tr[data-action='robot.delete'] td").nth(3)

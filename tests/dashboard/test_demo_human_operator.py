@@ -39,19 +39,16 @@ def test_a_person_at_human_pace_takes_a_demo_alarm_through_recalibration_and_app
         page.on("dialog", on_dialog)
         try:
             login(page)
-            # -- the fleet page goes to STOP by itself (live rows); its alarms, the proposal --
+            # -- the fleet page goes to STOP by itself (live rows); the alarms, the proposal --
             stopped = page.locator("table.fleet tbody tr").filter(
                 has=page.locator(".pill.alarm", has_text="STOP")
             )
             stopped.first.wait_for()
-            cell = stopped.first.get_attribute("data-cell")
             stopped.first.locator("td.open-alarms").get_by_role("link").click()
             page.wait_for_url(re.compile(r"/alarms"))
-            proposal = (
-                page.locator("article.alarm-card")
-                .filter(has_text=str(cell))
-                .locator("a[href^='/jobs/']")
-            )
+            # a robot alarm proposes a recalibration (the knocked device's alarm does not: it
+            # ends by a rebaseline), so the first proposal may come from another cell
+            proposal = page.locator("article.alarm-card a[href^='/jobs/']")
             proposal.first.wait_for()
             proposal.first.click()
             page.wait_for_url(re.compile(r"/jobs/\d+$"))

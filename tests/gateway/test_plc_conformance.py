@@ -4,10 +4,11 @@ that clause, and only it, with the fix."""
 
 from __future__ import annotations
 
-import asyncio
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
+from aiorun import run_async
 from liveserver import free_port
 
 from multical.cell import CellConfig
@@ -48,7 +49,8 @@ def _simulator(folder: Path, broken: frozenset[str] = frozenset()) -> SimulatorT
 def _run(endpoint: str) -> Report:
     config = PlcConfig(endpoint, "None", user="multical", password=PASSWORD)
     timing = Timing(reconnect_s=0.2, publish_ms=10.0, move_timeout_s=20.0, handshake_timeout_s=3.0)
-    return asyncio.run(plc_test(PlcLink(config, NodeMap(), timing), JOINTS_DEG))
+    # on a thread of its own: a browser test of the same worker may hold this thread's loop
+    return run_async(plc_test(PlcLink(config, NodeMap(), timing), JOINTS_DEG))
 
 
 @pytest.mark.parametrize(
@@ -105,7 +107,10 @@ def test_our_simulator_passes_every_clause_through_the_command(
     monkeypatch.setenv("MULTICAL_GATEWAY_TOKEN", "mcg_unused")
     monkeypatch.setenv("MULTICAL_OPCUA_PASSWORD", PASSWORD)
     try:
-        code = main(["gateway", "plc-test", "--config", str(config)])
+        # on a thread of its own, as in a process of its own: a browser test of the same
+        # worker may hold this thread's event loop
+        with ThreadPoolExecutor(1) as pool:
+            code = pool.submit(main, ["gateway", "plc-test", "--config", str(config)]).result()
     finally:
         thread.close()
     out = capsys.readouterr().out
