@@ -26,7 +26,7 @@ from typing import Any
 
 import httpx
 import pytest
-from dashhelp import Fleet, create_user, login
+from dashhelp import Fleet, create_user, login, shot
 from gatewayhelp import Gateway
 from liveserver import LiveServer
 
@@ -138,6 +138,7 @@ def test_an_operator_cannot_approve_a_failed_candidate(
     assert "cannot be approved" in page.locator("#gate-refusal").inner_text()
     step = page.locator("#next-action").inner_text()
     assert "FAILED" in step and "approve or reject" not in step, step
+    shot(page, "job-failed-verdict")
     # and the API refuses the operator even when the page is bypassed
     status = page.evaluate(
         """async (url) => {

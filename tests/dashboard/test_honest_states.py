@@ -26,7 +26,7 @@ from typing import Any
 
 import httpx
 import pytest
-from dashhelp import ADMIN, FIXTURE_MM, PASSWORD, create_user, login, simulated
+from dashhelp import ADMIN, FIXTURE_MM, PASSWORD, create_user, login, shot, simulated
 from liveserver import LiveServer, multical
 from playwright.sync_api import expect
 
@@ -288,6 +288,7 @@ def test_a_silent_cell_is_shown_stale_with_its_age_and_its_overdue_check(
     assert _status(page, "talking") == "unchecked"
     assert "PLC unreachable" in talking.locator("td.link").inner_text()
     assert "stale" in page.locator("p.summary").inner_text()
+    shot(page, "fleet-stale")
 
 
 def test_a_heartbeat_with_a_misspelt_plc_link_is_a_422_naming_it(plant: Plant) -> None:

@@ -560,6 +560,7 @@ def test_a_recalibration_in_the_job_page(page: Any, live: LiveServer, fleet: Fle
                 "cell_id": cid, "positions_mm": FIXTURE_MM, "home_position": 1,
                 "base_origin_mm": T[:3, 3].tolist(),
                 "base_yaw_deg": float(np.degrees(np.arctan2(T[1, 0], T[0, 0]))),
+                "reason": "the installed pose, for the planner",  # replaces one: audited
             },
         )  # fmt: skip
         assert fixture.status_code == 201, fixture.text
