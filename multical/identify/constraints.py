@@ -38,6 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from multical.identify.identifiability import Identifiability, analyse
+from multical.identify.levenberg import levenberg_marquardt
 from multical.identify.parameters import ANGLE_SCALE_MM, default_error_mask, error_names
 from multical.identify.tracker import CHI3_MEDIAN, HUBER_K, MIN_LEVER_MM, RobustReport
 from multical.identify.tracker import target_in_base_mm as ball_in_base_mm
@@ -211,42 +212,20 @@ def _lm(
         prior[:k] = 1.0 / ridge_mm  # on the scaled errors e * scale
     sw = np.sqrt(w)[:, None]
 
-    def weighted(s: _State) -> tuple[Array, Array, Array, float]:
+    def weighted(s: _State) -> tuple[Array, Array, Array]:
         r, J = model.evaluate(s)
         rw = np.concatenate([(r * sw).ravel(), prior[:k] * s.e * scale[:k]])
         Jz = (J * sw[:, :, None]).reshape(3 * model.n, model.n_x) / scale
-        Jz = np.vstack([Jz, np.diag(prior)[:k]])
-        return r, rw, Jz, float(rw @ rw)
+        return r, rw, np.vstack([Jz, np.diag(prior)[:k]])
 
-    r, rw, Jz, cost = weighted(s)
-    lam = 1e-4
-    success, message, it = False, "iteration limit reached", 0
-    for it in range(1, max_it + 1):  # noqa: B007 (reported)
-        A, g = Jz.T @ Jz, Jz.T @ rw
-        diag = np.maximum(A.diagonal(), 1e-12 * max(A.diagonal().max(), 1e-300))
-        try:
-            z = -np.linalg.solve(A + lam * np.diag(diag), g)
-        except np.linalg.LinAlgError:
-            lam *= 10
-            continue
-        trial = _retract(s, z / scale, k)
-        r_t, rw_t, Jz_t, cost_t = weighted(trial)
-        step_mm = float(np.max(np.abs(z)))
-        if cost_t <= cost:
-            decrease = cost - cost_t
-            s, r, rw, Jz, cost = trial, r_t, rw_t, Jz_t, cost_t
-            lam = max(lam / 3, 1e-12)
-            if step_mm < 1e-10 or decrease <= 1e-15 * max(cost, 1e-300):
-                success, message = True, "converged: step below tolerance"
-                break
-        else:
-            lam *= 4
-            if step_mm < 1e-10 or lam > 1e12:
-                success, message = True, "converged: no further decrease possible"
-                break
+    def step(s: _State, z: Array) -> tuple[_State, float]:
+        return _retract(s, z / scale, k), float(np.max(np.abs(z)))
+
+    out = levenberg_marquardt(weighted, step, s, max_it)
+    s, r, Jz = out.state, out.extra, out.jacobian
     JtJ = (Jz.T @ Jz) * np.outer(scale, scale)  # Jz = J / scale
     rss = float(np.sum(w[:, None] * r**2))
-    return _Fit(s, r, JtJ, rss, it, success, message)
+    return _Fit(s, r, JtJ, rss, out.iterations, out.success, out.message)
 
 
 @dataclass

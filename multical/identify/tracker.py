@@ -57,6 +57,7 @@ from numpy.typing import NDArray
 
 from multical.identify.compliance import TrackerCompliance, tracker_compliance_from_dict
 from multical.identify.identifiability import Identifiability, analyse
+from multical.identify.levenberg import levenberg_marquardt
 from multical.identify.parameters import ANGLE_SCALE_MM, default_error_mask, error_names
 from multical.kinematics.mdh import ALPHA, BETA, THETA, chain, jacobian_from_chain
 from multical.kinematics.transforms import exp_so3, inv_T, kabsch, make_T, nearest_rotation
@@ -299,39 +300,15 @@ def _lm(
         Jw = (J * white[:, :, None]).reshape(rows, model.n_unknowns) / scale
         return r, rw, Jw if P is None else Jw @ P
 
-    r, rw, Jr = weighted(s)
-    cost = float(rw @ rw)
-    lam = 1e-4
-    success, message, it = False, "iteration limit reached", 0
-    for it in range(1, max_iterations + 1):  # noqa: B007 (reported)
-        A = Jr.T @ Jr
-        g = Jr.T @ rw
-        diag = np.maximum(A.diagonal(), 1e-300)
-        try:
-            z = -np.linalg.solve(A + lam * np.diag(diag), g)
-        except np.linalg.LinAlgError:
-            lam *= 10
-            continue
-        dx = (z if P is None else P @ z) / scale
-        trial = _retract(s, dx, model)
-        r_t, rw_t, Jr_t = weighted(trial)
-        cost_t = float(rw_t @ rw_t)
-        step_mm = float(np.max(np.abs(dx * scale)))
-        if cost_t <= cost:
-            decrease = cost - cost_t
-            s, r, rw, Jr, cost = trial, r_t, rw_t, Jr_t, cost_t
-            lam = max(lam / 3, 1e-12)
-            if step_mm < 1e-10 or decrease <= 1e-14 * max(cost, 1e-300):
-                success, message = True, "converged: step below tolerance"
-                break
-        else:
-            lam *= 4
-            if step_mm < 1e-10 or lam > 1e12:
-                success, message = True, "converged: no further decrease possible"
-                break
+    def step(s: _State, z: Array) -> tuple[_State, float]:
+        scaled = z if P is None else P @ z
+        return _retract(s, scaled / scale, model), float(np.max(np.abs(scaled)))
+
+    out = levenberg_marquardt(weighted, step, s, max_iterations)
+    s, r, rw = out.state, out.extra, out.residual
     _, Jfull = model.evaluate(s)
     Jw = (Jfull * white[:, :, None]).reshape(rows, model.n_unknowns)
-    return _Fit(s, r, Jw, rw, it, success, message)
+    return _Fit(s, r, Jw, rw, out.iterations, out.success, out.message)
 
 
 @dataclass
