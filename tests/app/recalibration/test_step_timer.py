@@ -16,14 +16,12 @@ from sqlalchemy import text
 from sqlalchemy.orm import Session
 
 from app import clock
-from app.db import make_engine
 from app.migrate import downgrade, upgrade
-from app.models import Cell, Recalibration
+from app.models import Recalibration
 from app.models.jobs import RecalibrationState as S
 from app.recalibration import repository
-from app.robots import service as robots
-from app.robots.schemas import RobotCreate
-from tests.support.databases import BACKENDS, drop_database, new_database
+from tests.support.databases import BACKENDS
+from tests.support.migrations import migrated_cell
 from tests.support.world import World
 
 START = dt.datetime(2026, 12, 24, 8, 0, tzinfo=dt.UTC)
@@ -116,17 +114,8 @@ def test_every_state_change_stamps_state_since(
 def test_migration_0010_takes_state_since_from_updated_at(backend: str, tmp_path: Path) -> None:
     """Rows stored before 0010 take their updated_at as the time of their state; down and up
     again keeps the rows."""
-    url = new_database(backend, tmp_path)
-    engine = make_engine(url, pool_size=1)
-    try:
-        upgrade(url)
-        with Session(engine) as db:
-            cell = Cell(name="cell")
-            db.add(cell)
-            db.flush()
-            robot = robots.create_robot(db, RobotCreate(cell_id=cell.id, name="tx90"))
-            db.commit()
-            robot_id, cell_id = robot.id, cell.id
+    with migrated_cell(backend, tmp_path) as at:
+        url, engine, robot_id, cell_id = at.url, at.engine, at.robot_id, at.cell_id
         downgrade(url, "0009")
 
         def stored(t: dt.datetime) -> dt.datetime:  # as the app stores it (app.models.base)
@@ -155,6 +144,3 @@ def test_migration_0010_takes_state_since_from_updated_at(backend: str, tmp_path
         upgrade(url)
         with Session(engine) as db:
             assert db.get_one(Recalibration, 1).state_since == START + dt.timedelta(minutes=7)
-    finally:
-        engine.dispose()
-        drop_database(url)

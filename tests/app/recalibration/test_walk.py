@@ -9,19 +9,21 @@ parameters."""
 from __future__ import annotations
 
 import itertools
-import threading
-import time
 from collections.abc import Iterator
 from typing import Any
 
 import httpx
-import numpy as np
 import pytest
 
 from multical.cell import FIXTURE_W_MM, CellConfig, GatewayClient, VirtualCell
 from tests.support.api import ok
-from tests.support.databases import new_database
-from tests.support.liveserver import LiveServer, multical
+from tests.support.recalibration import (
+    CellGateway,
+    LiveAdmin,
+    live_admin,
+    operate_until_approval,
+    provision,
+)
 
 pytestmark = pytest.mark.slow  # a live server and a recalibration: about a minute
 
@@ -41,91 +43,18 @@ def _all(op: httpx.Client, path: str, **params: Any) -> list[dict[str, Any]]:
             return items
 
 
-class Gateway(threading.Thread):
-    """The cell's gateway: reports the robot idle, polls next-job and runs every job on the
-    virtual cell (a mount waits for a heartbeat that reports the robot idle)."""
-
-    def __init__(self, cell: VirtualCell) -> None:
-        super().__init__(daemon=True)
-        self.cell, self.stop = cell, threading.Event()
-        self.error: BaseException | None = None
-        self.jobs: list[int] = []
-
-    def run(self) -> None:
-        client = self.cell.client
-        assert client is not None
-        try:
-            while not self.stop.is_set():
-                client.heartbeat("idle")  # a cell standing still: mounts wait for its report
-                job = client.next_job()
-                if job is None:
-                    self.stop.wait(0.3)  # the gateway's poll period
-                    continue
-                self.jobs.append(int(job["job_id"]))
-                self.cell.run_job(job)
-        except BaseException as exc:  # reported by the test
-            self.error = exc
-
-
 @pytest.fixture(scope="module")
-def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
-    folder = tmp_path_factory.mktemp("walk-live")
-    server = LiveServer(new_database("sqlite", folder), folder)
-    try:
-        env = server.env
-        multical(env, "admin", "create-user", "walker", "--role", "admin", "--password-stdin",
-                 stdin=PASSWORD + "\n")  # fmt: skip
-        token = multical(env, "admin", "create-token", "--user", "walker").split()[-1]
-        with httpx.Client(
-            base_url=server.url, headers={"Authorization": f"Bearer {token}"}, timeout=120
-        ) as op:
-            yield {"server": server, "op": op}
-    finally:
-        server.stop()
+def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveAdmin]:
+    with live_admin(tmp_path_factory.mktemp("walk-live"), "walker", PASSWORD) as admin:
+        yield admin
 
 
-def _provision(op: httpx.Client, config: CellConfig) -> tuple[dict[str, Any], str]:
-    cell = ok(op.post("/api/v1/cells", json={"name": "walk"}))
-    robot = ok(op.post("/api/v1/robots", json={"cell_id": cell["id"], "name": "tx90"}))
-    ok(op.post("/api/v1/rods", json={"cell_id": cell["id"], "l1_mm": 125, "l2_mm": 500,
-                                      "gamma_deg": 90}))  # fmt: skip
-    T = np.asarray(config.T_base_W)
-    ok(op.post("/api/v1/fixtures", json={
-        "cell_id": cell["id"], "positions_mm": FIXTURE_W_MM.tolist(), "home_position": 1,
-        "base_origin_mm": (T[:3, 3] + [2.0, -1.5, 1.0]).tolist(),
-        "base_yaw_deg": float(np.rad2deg(np.arctan2(T[1, 0], T[0, 0]))) + 0.3,
-    }))  # fmt: skip
-    gw = ok(op.post(f"/api/v1/cells/{cell['id']}/gateway-tokens", json={"name": "gw"}))
-    return robot, str(gw["token"])
-
-
-def _walk(op: httpx.Client, rid: int) -> tuple[dict[str, Any], list[str], list[int]]:
-    """Mount where asked until the recalibration awaits approval: its last answer, the
-    states seen (each once per stretch) and the positions mounted."""
-    seen: list[str] = []
-    mounted: list[int] = []
-    end = time.monotonic() + DEADLINE_S
-    while time.monotonic() < end:
-        r = ok(op.get(f"/api/v1/recalibrations/{rid}"))
-        if not seen or seen[-1] != r["state"]:
-            seen.append(r["state"])
-        if r["state"] == "awaiting_mount" and not r["mount_waiting"]:
-            mounted.append(r["current_position"])
-            ok(op.post(f"/api/v1/recalibrations/{rid}/confirm-mount",
-                        json={"position": r["current_position"]}))  # fmt: skip
-        elif r["state"] == "awaiting_approval":
-            return r, seen, mounted
-        assert r["state"] not in ("failed", "cancelled", "rejected", "active"), r
-        time.sleep(0.2)  # a poll period; the loop waits on the state
-    raise AssertionError(f"recalibration {rid} did not reach awaiting_approval: {r}")
-
-
-def test_the_walk_from_propose_to_active_parameters(live: dict[str, Any]) -> None:
-    op: httpx.Client = live["op"]
+def test_the_walk_from_propose_to_active_parameters(live: LiveAdmin) -> None:
+    op = live.op
     config = CellConfig(seed=5, time_scale=1e6, fixture_W_mm=FIXTURE_W_MM.copy())
-    robot, token = _provision(op, config)
+    robot, token = provision(op, config, "walk")
     assert robot["active_parameter_version_id"] is None  # nominal until the walk's end
-    gateway = Gateway(VirtualCell(config, GatewayClient(live["server"].url, token)))
+    gateway = CellGateway(VirtualCell(config, GatewayClient(live.server.url, token)))
     gateway.start()
     try:
         proposed = ok(
@@ -134,12 +63,10 @@ def test_the_walk_from_propose_to_active_parameters(live: dict[str, Any]) -> Non
             )
         )
         rid = proposed["id"]
-        r, seen, mounted = _walk(op, rid)
+        r, seen, mounted = operate_until_approval(op, rid, DEADLINE_S)
         approved = ok(op.post(f"/api/v1/recalibrations/{rid}/approve"))
     finally:
-        gateway.stop.set()
-        gateway.join(timeout=60)
-    assert gateway.error is None, gateway.error
+        gateway.halt()
 
     # the states in the walk's order (a poll may miss a short one, never reorder them)
     assert seen[0] in ("planning", "awaiting_mount") and "awaiting_mount" in seen, seen

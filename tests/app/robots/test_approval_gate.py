@@ -21,18 +21,17 @@ from fastapi.testclient import TestClient
 from sqlalchemy import func, select, text
 from sqlalchemy.orm import Session
 
-from app.db import make_engine
 from app.migrate import downgrade, upgrade
-from app.models import Alarm, AuditEntry, Cell, MonitorState, ParameterVersion, Recalibration
+from app.models import Alarm, AuditEntry, MonitorState, ParameterVersion, Recalibration
 from app.models.jobs import RecalibrationState
 from app.models.monitoring import AlarmKind, AlarmLevel, Level
 from app.monitoring import service as monitoring
 from app.recalibration import service as recalibration
 from app.robots import service as robots
-from app.robots.schemas import RobotCreate
 from tests.support import verdicts
 from tests.support.api import assert_problem
-from tests.support.databases import BACKENDS, drop_database, new_database
+from tests.support.databases import BACKENDS
+from tests.support.migrations import migrated_cell
 from tests.support.world import World
 
 OFF_MM = verdicts.OFF_MM
@@ -241,25 +240,19 @@ def test_migration_0004_supersedes_active_recalibrations_whose_version_is_not(
     """Before 0004 an approved recalibration stayed ``active`` for good; the upgrade marks
     those whose version is no longer the robot's active one ``superseded`` (a downgrade
     turns them back), and keeps the one whose version is active."""
-    url = new_database(backend, tmp_path)
-    engine = make_engine(url, pool_size=1)
-    try:
-        upgrade(url)
+    with migrated_cell(backend, tmp_path) as at:
+        url, engine = at.url, at.engine
         with Session(engine) as db:
-            cell = Cell(name="cell")
-            db.add(cell)
-            db.flush()
-            robot = robots.create_robot(db, RobotCreate(cell_id=cell.id, name="tx90"))
             old, new = (
-                ParameterVersion(robot_id=robot.id, version=n, status=s, mdh=[], result={})
+                ParameterVersion(robot_id=at.robot_id, version=n, status=s, mdh=[], result={})
                 for n, s in ((1, "superseded"), (2, "active"))
             )
             db.add_all([old, new])
             db.flush()
             recals = [
                 Recalibration(
-                    cell_id=cell.id,
-                    robot_id=robot.id,
+                    cell_id=at.cell_id,
+                    robot_id=at.robot_id,
                     state=RecalibrationState.ACTIVE,
                     n_configurations=20,
                     candidate_version_id=v.id,
@@ -275,9 +268,6 @@ def test_migration_0004_supersedes_active_recalibrations_whose_version_is_not(
             rows = conn.execute(text("SELECT id, state FROM recalibrations")).all()
             states: dict[int, str] = {id_: state for id_, state in rows}
         assert states == {ids[0]: "superseded", ids[1]: "active"}
-    finally:
-        engine.dispose()
-        drop_database(url)
 
 
 def test_the_monitoring_status_reads_the_conditions_without_writing(

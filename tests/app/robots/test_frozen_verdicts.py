@@ -20,16 +20,14 @@ from fastapi.testclient import TestClient
 from sqlalchemy import select, text
 from sqlalchemy.orm import Session
 
-from app.db import make_engine
 from app.errors import ProblemError
 from app.migrate import downgrade, upgrade
-from app.models import AuditEntry, Cell, ParameterVersion, Robot, User
+from app.models import AuditEntry, ParameterVersion, Robot, User
 from app.robots import gate
-from app.robots import service as robots
-from app.robots.schemas import RobotCreate
 from tests.support import verdicts
 from tests.support.api import assert_problem
-from tests.support.databases import BACKENDS, drop_database, new_database
+from tests.support.databases import BACKENDS
+from tests.support.migrations import migrated_cell
 from tests.support.world import World
 
 RAISED_WARNING_MM, RAISED_ALARM_MM = 2.0, 2.5  # above the 1.5 mm the failing device is off
@@ -156,19 +154,13 @@ def test_migration_0008_records_the_verdicts_stored_before(backend: str, tmp_pat
     """Rows validated before 0008: a validation that wrote its levels keeps them (and its
     admin's override); one without levels reads "levels not recorded" and is approved only
     after a new validation."""
-    url = new_database(backend, tmp_path)
-    engine = make_engine(url, pool_size=1)
-    try:
-        upgrade(url)
+    with migrated_cell(backend, tmp_path) as at:
+        url, engine, robot_id, cell_id = at.url, at.engine, at.robot_id, at.cell_id
         with Session(engine) as db:
-            cell = Cell(name="cell")
-            db.add(cell)
-            db.flush()
-            robot = robots.create_robot(db, RobotCreate(cell_id=cell.id, name="tx90"))
             admin = User(username="boss", password_hash="x", role="admin")
             db.add(admin)
             db.commit()
-            robot_id, cell_id, admin_id = robot.id, cell.id, admin.id
+            admin_id = admin.id
         downgrade(url, "0006")
         numbers: dict[str, Any] = {"after_max_mm": 0.42, "after_rms_mm": 0.3, "job_id": 7}
         with engine.begin() as conn:
@@ -217,6 +209,3 @@ def test_migration_0008_records_the_verdicts_stored_before(backend: str, tmp_pat
             assert refused.value.status == 409 and "not recorded" in refused.value.detail
             kinds = set(db.scalars(text("SELECT kind FROM recalibrations")))
             assert kinds == {"recalibration"}
-    finally:
-        engine.dispose()
-        drop_database(url)
