@@ -7,7 +7,6 @@ number) while the robot produces, as the gateway status says it.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -19,9 +18,7 @@ from multical.cell import CellConfig
 from multical.gateway.nodes import NAMESPACE_URI, NodeMap, string_id
 from tests.app.programs.targets import calibrations
 from tests.support.api import ok
-from tests.support.databases import new_database
-from tests.support.liveserver import multical
-from tests.support.opcua import PASSWORD, PatientServer, Rig
+from tests.support.opcua import PASSWORD, Rig
 from tests.support.waits import wait_until
 
 pytestmark = pytest.mark.slow  # the bridge against a live `multical serve`
@@ -31,29 +28,8 @@ NODES = NodeMap()
 
 
 @pytest.fixture(scope="module")
-def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
-    folder = tmp_path_factory.mktemp("opcua-version-id")
-    server = PatientServer(new_database("sqlite", folder), folder)
-    try:
-        env = server.env
-        multical(env, "admin", "create-user", "boss", "--role", "admin", "--password-stdin",
-                 stdin="correct horse battery\n")  # fmt: skip
-        admin = multical(env, "admin", "create-token", "--user", "boss")
-        op = httpx.Client(
-            base_url=server.url, headers={"Authorization": f"Bearer {admin}"}, timeout=120
-        )
-        yield {"server": server, "op": op}
-        op.close()
-    finally:
-        server.stop()
-
-
-@pytest.fixture
-def rigs() -> Iterator[list[Rig]]:
-    made: list[Rig] = []
-    yield made
-    for r in made:
-        r.close()
+def live(admin_service: dict[str, Any]) -> dict[str, Any]:
+    return admin_service
 
 
 class PlcClient:

@@ -13,7 +13,6 @@ Sign & Encrypt):
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -26,9 +25,7 @@ from multical.kinematics.transforms import apply_T
 from multical.robots import Rod, staubli_tx90
 from multical.simulate.session import default_T_base_W, reach_datum
 from tests.support.api import ok
-from tests.support.databases import new_database
-from tests.support.liveserver import multical
-from tests.support.opcua import PatientServer, Rig, readings
+from tests.support.opcua import Rig, readings
 from tests.support.waits import wait_until
 
 pytestmark = pytest.mark.slow  # each runs the bridge against a live `multical serve`
@@ -37,22 +34,8 @@ CELL = CellConfig(seed=5, time_scale=50.0, production_s=0.0, target_s=1.0)
 
 
 @pytest.fixture(scope="module")
-def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
-    folder = tmp_path_factory.mktemp("opcua-mount")
-    url = new_database("sqlite", folder)
-    server = PatientServer(url, folder)
-    try:
-        env = server.env
-        multical(env, "admin", "create-user", "boss", "--role", "admin", "--password-stdin",
-                 stdin="correct horse battery\n")  # fmt: skip
-        admin = multical(env, "admin", "create-token", "--user", "boss")
-        op = httpx.Client(
-            base_url=server.url, headers={"Authorization": f"Bearer {admin}"}, timeout=30
-        )
-        yield {"server": server, "op": op}
-        op.close()
-    finally:
-        server.stop()
+def live(admin_service: dict[str, Any]) -> dict[str, Any]:
+    return admin_service
 
 
 def _targets_deg(k: int) -> list[list[float]]:
@@ -79,14 +62,6 @@ def _cell(live: dict[str, Any], name: str) -> dict[str, Any]:
     }))  # fmt: skip
     token = ok(op.post(f"/api/v1/cells/{cell['id']}/gateway-tokens", json={"name": "gw"}))
     return {"cell": cell, "robot": robot, "token": token["token"]}
-
-
-@pytest.fixture
-def rigs(tmp_path: Path) -> Iterator[list[Rig]]:
-    made: list[Rig] = []
-    yield made
-    for r in made:
-        r.close()
 
 
 def _gateway(live: dict[str, Any], token: str) -> httpx.Client:
