@@ -15,7 +15,7 @@ from app.downloads import content_disposition
 from app.errors import ProblemError
 from app.models import User
 from app.pagination import Page
-from app.programs import repository, service
+from app.programs import compute, parsing, repository, service
 from app.programs.schemas import (
     CompensateIn,
     CompensationOut,
@@ -68,7 +68,7 @@ async def compensate(
     raw = await request.body()
     media = _media(request)
     if media == "text/csv":
-        targets = await run_in_threadpool(service.parse_csv, raw)
+        targets = await run_in_threadpool(parsing.parse_csv, raw)
         body = CompensateIn.model_construct(
             targets=targets, version_id=version_id, store=store, name=name
         )
@@ -80,7 +80,7 @@ async def compensate(
                 "with a JSON body, give version_id, store and name in the body",
                 field="query.version_id" if version_id is not None else "query.store",
             )
-        body = await run_in_threadpool(service.parse_json, raw)
+        body = await run_in_threadpool(parsing.parse_json, raw)
         field = "body.version_id"
     else:
         raise ProblemError(
@@ -92,7 +92,7 @@ async def compensate(
     database: Database = request.app.state.database
     async with database.turn(write=False):
         basis = await run_in_threadpool(_basis, database, robot_id, body.version_id, field)
-    out = await run_in_threadpool(service.compute, basis, body.targets)
+    out = await run_in_threadpool(compute.compute, basis, body.targets)
     if body.store:
         async with database.turn(write=True):
             out.program_id = await run_in_threadpool(
@@ -103,7 +103,7 @@ async def compensate(
 
 def _basis(database: Database, robot_id: int, version_id: int | None, field: str) -> Any:
     with database.session(write=False) as db:
-        return service.basis(db, robot_id, version_id, field)
+        return compute.basis(db, robot_id, version_id, field)
 
 
 def _store(
@@ -164,8 +164,8 @@ async def upload_program(
             raise ProblemError(
                 422, "give the program's file name, e.g. ?name=seam.mod", field="query.name"
             )
-        text = await run_in_threadpool(service.decode_program, raw)
-        fmt = service.program_format(format, name, "query.format")
+        text = await run_in_threadpool(parsing.decode_program, raw)
+        fmt = parsing.program_format(format, name, "query.format")
         field, version_field = "body", "query.version_id"
     elif media == "application/json" or media.endswith("+json"):
         if name is not None or format is not None or version_id is not None:
@@ -175,9 +175,9 @@ async def upload_program(
                 field="query.name" if name is not None else "query.format"
                 if format is not None else "query.version_id",
             )  # fmt: skip
-        body: ProgramIn = await run_in_threadpool(service.parse_program_json, raw)
+        body: ProgramIn = await run_in_threadpool(parsing.parse_program_json, raw)
         text, name, version_id = body.text, body.name, body.version_id
-        fmt = service.program_format(body.format, name, "body.format")
+        fmt = parsing.program_format(body.format, name, "body.format")
         field, version_field = "body.text", "body.version_id"
     else:
         raise ProblemError(
@@ -189,7 +189,7 @@ async def upload_program(
     database: Database = request.app.state.database
     async with database.turn(write=False):
         basis = await run_in_threadpool(_basis, database, robot_id, version_id, version_field)
-    comp = await run_in_threadpool(service.compute_program, basis, text, fmt, field)
+    comp = await run_in_threadpool(compute.compute_program, basis, text, fmt, field)
     async with database.turn(write=True):
         stored = await run_in_threadpool(_store_program, database, comp, text, fmt, name, user.id)
     return ProgramUploadOut(**stored.model_dump(), targets=comp.targets)
@@ -197,7 +197,7 @@ async def upload_program(
 
 def _store_program(
     database: Database,
-    comp: service.ProgramComputation,
+    comp: compute.ProgramComputation,
     text: str,
     fmt: ProgramFormat,
     name: str,
@@ -263,22 +263,22 @@ async def recompensate(
     async with database.turn(write=False):
         plan = await run_in_threadpool(_plan, database, program_id)
     if plan is not None:
-        out = await run_in_threadpool(service.recompute, plan)
+        out = await run_in_threadpool(compute.recompute, plan)
         async with database.turn(write=True):
             await run_in_threadpool(_apply, database, plan, out, user.id)
     async with database.turn(write=False):
         return await run_in_threadpool(_read, database, program_id)
 
 
-def _plan(database: Database, program_id: int) -> service.Recompensation | None:
+def _plan(database: Database, program_id: int) -> compute.Recompensation | None:
     with database.session(write=False) as db:
         return service.plan_recompensation(db, repository.get(db, program_id))
 
 
 def _apply(
     database: Database,
-    plan: service.Recompensation,
-    out: CompensationOut | service.ProgramComputation,
+    plan: compute.Recompensation,
+    out: CompensationOut | compute.ProgramComputation,
     uid: int,
 ) -> None:
     with unit_of_work(database) as db:

@@ -24,7 +24,7 @@ from sqlalchemy.orm import Session
 import multical
 from app.errors import ProblemError
 from app.models import AuditEntry, CompensatedProgram
-from app.programs import service
+from app.programs import compute, service
 from app.programs.schemas import MAX_TARGETS
 from multical.compensation.targets import target_frames
 from multical.export.urdf import rpy_from_R
@@ -265,7 +265,7 @@ def test_an_activation_during_a_recompensation_is_refused(
     _version(client, world, results[1], activate=True)
     plan = service.plan_recompensation(db, db.get_one(CompensatedProgram, pid))
     assert plan is not None
-    out = service.compute(plan.basis, plan.targets)
+    out = compute.compute(plan.basis, plan.targets)
     _version(client, world, results[0], activate=True)  # version 3, while it was computed
     with pytest.raises(ProblemError, match="recompensate it again") as refused:
         service.apply_recompensation(db, plan, out, world.users["operator"])
