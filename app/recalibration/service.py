@@ -201,8 +201,12 @@ def current_position(recal: Recalibration) -> int | None:
     return None
 
 
-def confirm_mount(db: Session, recal: Recalibration, position: int, actor: User | None) -> Job:
-    """The operator mounted the device at ``position``: hand its targets to the gateway."""
+def confirm_mount(
+    db: Session, recal: Recalibration, position: int, actor: User | None, by: str = "operator"
+) -> Job:
+    """The device is mounted at ``position`` (``by`` the operator, or the cell's PLC through
+    its gateway): hand its targets to the gateway. Audited: a confirmation says a person
+    left the cell with the device in place, and lets the robot move again."""
     if recal.state != S.AWAITING_MOUNT:
         raise ProblemError(
             409, f"the recalibration is {recal.state}, not awaiting a mount", field="path"
@@ -223,6 +227,10 @@ def confirm_mount(db: Session, recal: Recalibration, position: int, actor: User 
         targets = next(p["targets"] for p in recal.plan["positions"] if p["position"] == position)
     if not repository.compare_and_set(db, recal, S.AWAITING_MOUNT, state=S.MEASURING):
         raise _conflict()
+    audit.record(
+        db, actor, "recalibration.confirm_mount", "recalibration", recal.id, position=position,
+        step=recal.step + 1, steps=len(recal.position_order), by=by, cell_id=recal.cell_id,
+    )  # fmt: skip
     return position_job(db, recal, position, targets, actor.id if actor else None)
 
 
@@ -258,7 +266,7 @@ def confirm_mount_of_cell(
         raise not_found(f"recalibration {recal_id}", "body.recalibration_id")
     if recal.state == S.MEASURING and current_position(recal) == position:
         return recal, True
-    confirm_mount(db, recal, position, None)
+    confirm_mount(db, recal, position, None, by="plc")
     return recal, False
 
 

@@ -10,9 +10,10 @@ from __future__ import annotations
 from typing import Any
 
 from fastapi.testclient import TestClient
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from app.models import Recalibration
+from app.models import AuditEntry, Recalibration
 from app.recalibration import compute
 from tests.support.api import assert_problem, make_job
 from tests.support.world import TX90_LIMITS_OK_JOINTS, World
@@ -90,11 +91,38 @@ def test_no_mount_while_the_robot_is_busy_then_one_once_it_is_stopped_and_idle(
     assert out["mount_waiting"] is None
     assert out["next_action"].startswith("The cell is stopped for the mount")
     assert "Mount the device at position 2" in out["next_action"]
+    assert _confirmations(db, rid) == []  # the refused confirmation left no entry
     r = _mount(client, world, rid)
     assert r.status_code == 200, r.text
     assert r.json()["state"] == "measuring"
     offer = client.get("/api/v1/gateway/next-job", headers=world.auth("A"))
     assert offer.status_code == 200 and offer.json()["position"] == 2
+    [entry] = _confirmations(db, rid)  # who let the robot move again, and where
+    assert entry.actor_user_id == world.users["operator"].id
+    assert entry.details == {"position": 2, "step": 1, "steps": 2, "by": "operator",
+                             "cell_id": world.robots["A"].cell_id}  # fmt: skip
+
+
+def test_a_mount_confirmed_by_the_plc_is_audited_as_the_plc(
+    client: TestClient, db: Session, world: World
+) -> None:
+    rid = _planned(db, world)
+    _heartbeat(client, world, "idle")
+    body = {"recalibration_id": rid, "position": 2}
+    for _ in range(2):  # a retried confirmation changes nothing and writes no second entry
+        r = client.post("/api/v1/gateway/mount", json=body, headers=world.auth("A"))
+        assert r.status_code == 200, r.text
+    [entry] = _confirmations(db, rid)
+    assert entry.actor_user_id is None and entry.details["by"] == "plc"
+    assert entry.details["position"] == 2
+
+
+def _confirmations(db: Session, rid: int) -> list[AuditEntry]:
+    db.expire_all()
+    stmt = select(AuditEntry).where(
+        AuditEntry.action == "recalibration.confirm_mount", AuditEntry.entity_id == rid
+    )
+    return list(db.scalars(stmt.order_by(AuditEntry.id)))
 
 
 def test_idle_before_the_stop_flag_was_set_is_not_stopped(
