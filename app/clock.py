@@ -223,3 +223,10 @@ def current() -> Clock:
 def now() -> dt.datetime:
     """The plant's time now, on the installed clock."""
     return _current.now()
+
+
+def rate() -> float:
+    """Plant seconds per wall second on the installed clock now (1 for the system clock; a
+    simulation's scale): a page that counts on from the server's time counts at this rate."""
+    scale = getattr(_current, "scale", None)
+    return 1.0 if scale is None else float(scale)

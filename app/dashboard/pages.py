@@ -174,6 +174,7 @@ def job_page(request: Request, recalibration_id: int, db: SessionDep, user: Page
         robot=db.get(Robot, rec.robot_id),
         rb=rollback.preview(db, candidate, rec) if rec.kind == "rollback" and candidate else None,
         now=clock.now(),
+        clock_rate=clock.rate(),
         histogram=svg.histogram(errors_after),
         device_alarms=context.device_alarms(db, rec.robot_id),
     )

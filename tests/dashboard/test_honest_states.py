@@ -265,7 +265,10 @@ def test_the_step_timer_counts_on_across_a_write_during_validation(page: Any, pl
             plant.clock.advance(300)  # five plant minutes into the validation
             page.reload()
             assert elapsed.get_attribute("data-elapsed-s") == "300"
-            assert _working_s(elapsed.inner_text()) >= 300  # and on by the browser's seconds
+            # the page counts on at the plant clock's rate: this one stands still until the
+            # test advances it, so the page's count stays the server's
+            assert elapsed.get_attribute("data-clock-rate") == str(plant.clock.scale)
+            assert _working_s(elapsed.inner_text()) == 300
             plant.clock.advance(120)
             written = _touch(plant, recal["id"])
             assert ok(c.get(url))["updated_at"] != recal["updated_at"]
@@ -273,7 +276,7 @@ def test_the_step_timer_counts_on_across_a_write_during_validation(page: Any, pl
             page.wait_for_selector(f"#job[data-updated='{written.isoformat()}']")
             assert page.locator("#job").get_attribute("data-state") == "validating"
             assert elapsed.get_attribute("data-elapsed-s") == "420"
-            assert _working_s(elapsed.inner_text()) >= 420, elapsed.inner_text()
+            assert _working_s(elapsed.inner_text()) == 420, elapsed.inner_text()
             out = ok(c.get(url))
             assert out["busy_since"] == recal["busy_since"] and out["busy_for_s"] == 420.0
         finally:

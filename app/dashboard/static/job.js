@@ -29,11 +29,14 @@
 
   // the time the current step has taken: the server's count at render (its clock, from the
   // step's stored start: the browser's clock may be another, or a simulation's), on from there
+  // at the server clock's rate (plant seconds per wall second: a demo's simulation runs faster)
   let rendered = performance.now();
   function tickElapsed() {
     const el = document.getElementById("job-elapsed");
     if (!el || el.dataset.elapsedS === undefined) return;
-    const s = Number(el.dataset.elapsedS) + Math.floor((performance.now() - rendered) / 1000);
+    const rate = Number(el.dataset.clockRate ?? "1");
+    const wall = (performance.now() - rendered) / 1000;
+    const s = Number(el.dataset.elapsedS) + Math.floor(wall * (Number.isFinite(rate) ? rate : 1));
     const since = el.querySelector("time");
     el.textContent = `· working for ${s >= 60 ? `${Math.floor(s / 60)} min ` : ""}${s % 60} s `;
     if (since) { el.append("(since ", since, ")"); }
