@@ -17,7 +17,7 @@ import ctypes
 import gc
 import glob
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -52,7 +52,7 @@ class Rounds:
 
 
 def run_rounds(
-    contenders: dict[str, Callable[[Any], object]],
+    contenders: Mapping[str, Callable[[Any], object]],
     cases: Sequence[Any],
     rounds: int,
     *,
