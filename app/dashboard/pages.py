@@ -29,6 +29,7 @@ from app.monitoring.service import trend
 from app.programs import service as programs
 from app.recalibration import rollback, tracker
 from app.recalibration import service as recalibration
+from app.viewer import program_targets
 
 router = APIRouter()
 
@@ -116,6 +117,7 @@ def robot_page(request: Request, robot_id: int, db: SessionDep, user: PageUser) 
         recalibrations=recalibrations,
         rolled_back=rolled_back,
         programs=program_rows,
+        corrections=program_targets.summaries(db, [p.id for p in program_rows]),
         programs_total=programs_total,
     )
 

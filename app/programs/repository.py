@@ -57,3 +57,56 @@ def page(db: Session, robot_id: int, limit: int, offset: int) -> tuple[int, list
     """One page of ``listing`` and the count of all the robot's programs."""
     total = db.scalar(select(func.count()).where(CompensatedProgram.robot_id == robot_id)) or 0
     return total, list(db.execute(listing(robot_id).limit(limit).offset(offset)).all())
+
+
+def of_robot(db: Session, robot_id: int, program_id: int) -> tuple[CompensatedProgram, int] | None:
+    """The robot's program ``program_id`` with the number of the version it was made for
+    (None: no such program, or another robot's)."""
+    row = db.execute(
+        select(CompensatedProgram, ParameterVersion.version)
+        .join(ParameterVersion, ParameterVersion.id == CompensatedProgram.parameter_version_id)
+        .where(CompensatedProgram.id == program_id, CompensatedProgram.robot_id == robot_id)
+    ).one_or_none()
+    return None if row is None else (row[0], int(row[1]))
+
+
+def choices(db: Session, robot_id: int, limit: int = 200) -> list[tuple[int, str, str, int]]:
+    """The robot's newest programs as (id, name, kind, the made-for version's number)."""
+    rows = db.execute(
+        select(
+            CompensatedProgram.id,
+            CompensatedProgram.name,
+            CompensatedProgram.kind,
+            ParameterVersion.version,
+        )
+        .join(ParameterVersion, ParameterVersion.id == CompensatedProgram.parameter_version_id)
+        .where(CompensatedProgram.robot_id == robot_id)
+        .order_by(CompensatedProgram.id.desc())
+        .limit(limit)
+    ).all()
+    return [(int(i), str(n), str(k), int(v)) for i, n, k, v in rows]
+
+
+def texts(db: Session, program_ids: list[int]) -> dict[int, tuple[str, str, str]]:
+    """Per program id its (kind, source, compensated)."""
+    if not program_ids:
+        return {}
+    rows = db.execute(
+        select(
+            CompensatedProgram.id,
+            CompensatedProgram.kind,
+            CompensatedProgram.source,
+            CompensatedProgram.compensated,
+        ).where(CompensatedProgram.id.in_(program_ids))
+    ).all()
+    return {int(i): (str(k), str(s), str(c)) for i, k, s, c in rows}
+
+
+def stamp(db: Session, program_id: int) -> tuple[int, int] | None:
+    """Changes when the program is recompensated (its version) or deleted (None)."""
+    row = db.execute(
+        select(CompensatedProgram.parameter_version_id, CompensatedProgram.n_targets).where(
+            CompensatedProgram.id == program_id
+        )
+    ).one_or_none()
+    return None if row is None else (int(row[0]), int(row[1]))

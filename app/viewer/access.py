@@ -8,7 +8,9 @@ cookie), and the viewer closes it when that session ends.
 A page asks for its view in the query (``/viser/?robot_id=3&session_id=7``, the embedding
 contract of the dashboard pages); the viser client drops the query when it derives its
 WebSocket URL from the page's, so the proxy redirects to a path that carries the view
-(``/viser/view/3/7/embed/``): the WebSocket then opens ``/viser/view/3/7/embed``.
+(``/viser/view/3/7/embed/``): the WebSocket then opens ``/viser/view/3/7/embed``. A
+compensated program to show is one more part, ``/viser/?robot_id=3&program_id=9`` ->
+``/viser/view/3/latest/embed/program/9/`` (WebSocket ``/viser/view/3/latest/embed/program/9``).
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from http.cookies import CookieError, SimpleCookie
 from app.settings import DEVELOPMENT_SECRET, Settings
 
 KEY_HEADER = "X-Multical-Viewer-Key"
-VIEW_RE = re.compile(r"^/?view/(\d+|any)/(\d+|latest)/(embed|full)/?")
+VIEW_RE = re.compile(r"^/?view/(\d+|any)/(\d+|latest)/(embed|full)(?:/program/(\d+))?/?")
 
 
 def viewer_key(settings: Settings) -> str:
@@ -60,11 +62,13 @@ class ViewPath:
     robot_id: int | None
     session_id: int | None
     embedded: bool
+    program_id: int | None = None
 
     def path(self) -> str:
         robot = "any" if self.robot_id is None else str(self.robot_id)
         session = "latest" if self.session_id is None else str(self.session_id)
-        return f"view/{robot}/{session}/{'embed' if self.embedded else 'full'}"
+        program = "" if self.program_id is None else f"/program/{self.program_id}"
+        return f"view/{robot}/{session}/{'embed' if self.embedded else 'full'}{program}"
 
 
 def parse_view(path: str) -> tuple[ViewPath, str] | None:
@@ -72,11 +76,12 @@ def parse_view(path: str) -> tuple[ViewPath, str] | None:
     m = VIEW_RE.match(path)
     if m is None:
         return None
-    robot, session, mode = m.groups()
+    robot, session, mode, program = m.groups()
     view = ViewPath(
         None if robot == "any" else int(robot),
         None if session == "latest" else int(session),
         mode == "embed",
+        None if program is None else int(program),
     )
     return view, path[m.end() :]
 

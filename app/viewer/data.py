@@ -7,6 +7,8 @@ nominal TCPs, so a never-calibrated robot still shows something sensible). The m
 map is :mod:`app.viewer.errors`'s, the model error map over the work volume
 :mod:`app.viewer.workspace`'s, both on one colour scale (:mod:`app.viewer.colours`); the
 default camera frames the fixture and the measured points (:func:`app.viewer.labels.frame`).
+A stored compensated program picked for the view adds its targets
+(:mod:`app.viewer.program_targets`), their corrections on the same colour scale.
 """
 
 from __future__ import annotations
@@ -29,13 +31,15 @@ from app.models import (
     Robot,
 )
 from app.models.jobs import RECALIBRATION_FINAL
+from app.programs import repository as programs
 from app.robots.kinematics import library_robot
-from app.viewer import labels, workspace
+from app.viewer import labels, program_targets, workspace
 from app.viewer.colours import ColourScale
 from app.viewer.errors import ErrorMap, check_map, validation_map
 from multical.identify import load_result
 from multical.kinematics.mdh import fk_tcp, mdh_from_rows
 from multical.kinematics.transforms import apply_T, kabsch
+from multical.measurement.errors import InputError
 from multical.planning.ik import upright_home_rad
 from multical.robots.rod import Rod
 
@@ -64,7 +68,8 @@ class SceneData:
     without a session (the arm upright); model_map : the active version's predicted error
     against the nominal model over the work volume (None: no active version); scale : the
     colour scale of both error maps; camera : the default camera (the fixture and the
-    measured points framed)."""
+    measured points framed); program : the compensated program shown (None: none picked);
+    program_problem : why a picked program is not drawn (its texts cannot be read)."""
 
     robot_id: int
     session_id: int | None
@@ -87,6 +92,8 @@ class SceneData:
     model_map: workspace.ModelErrorMap | None = None
     scale: ColourScale = field(default_factory=lambda: ColourScale(1.0, (0.0, 1.0), 0.3, 0.5))
     camera: labels.Camera = labels.DEFAULT_CAMERA
+    program: program_targets.ProgramTargets | None = None
+    program_problem: str | None = None
 
 
 def robot_choices(db: Session) -> list[Choice]:
@@ -124,6 +131,14 @@ def session_choices(db: Session, robot_id: int) -> list[Choice]:
     return out
 
 
+def program_choices(db: Session, robot_id: int) -> list[Choice]:
+    """The robot's newest compensated programs, "7: seam.mod (rapid, v2)"."""
+    return [
+        Choice(pid, f"{pid}: {name} ({kind}, v{version})")
+        for pid, name, kind, version in programs.choices(db, robot_id)
+    ]
+
+
 def default_session(db: Session, robot_id: int) -> int | None:
     """The robot's newest session that has readings (None: none has)."""
     has_readings = exists(select(Reading.id).where(Reading.session_id == MeasurementSession.id))
@@ -159,9 +174,11 @@ def next_position(recal: Recalibration | None) -> int | None:
     return int(recal.position_order[recal.step])
 
 
-def stamp(db: Session, robot_id: int, session_id: int | None) -> tuple[object, ...]:
+def stamp(
+    db: Session, robot_id: int, session_id: int | None, program_id: int | None = None
+) -> tuple[object, ...]:
     """Changes whenever what :func:`load` would draw may have changed: new readings, a new
-    active version, a new check, a recalibration's step."""
+    active version, a new check, a recalibration's step, the program recompensated."""
     readings = db.execute(
         select(func.count(Reading.id), func.max(Reading.id)).where(Reading.session_id == session_id)
     ).one()
@@ -173,7 +190,8 @@ def stamp(db: Session, robot_id: int, session_id: int | None) -> tuple[object, .
     check = db.scalar(select(func.max(CheckResult.id)).where(CheckResult.robot_id == robot_id))
     recal = recalibration_for(db, robot_id, session_id)
     recal_state = (recal.id, recal.state, recal.step) if recal is not None else None
-    return (tuple(readings), active, check, recal_state, default_session(db, robot_id))
+    shown = programs.stamp(db, program_id) if program_id is not None else None
+    return (tuple(readings), active, check, recal_state, default_session(db, robot_id), shown)
 
 
 def _readings(db: Session, session_ids: list[int], limit: int | None = None) -> list[Reading]:
@@ -195,8 +213,22 @@ def _arrays(readings: list[Reading]) -> tuple[F64, F64, NDArray[np.int64]]:
     return q, d, j
 
 
-def load(db: Session, robot_id: int, session_id: int | None) -> SceneData:
-    """The scene for a robot and one of its sessions (None: no session; fixture and robot)."""
+def _program(
+    db: Session, robot_id: int, program_id: int | None
+) -> tuple[program_targets.ProgramTargets | None, str | None]:
+    if program_id is None:
+        return None, None
+    try:
+        return program_targets.load(db, robot_id, program_id), None
+    except InputError as exc:
+        return None, f"program {program_id} cannot be read: {exc}"
+
+
+def load(
+    db: Session, robot_id: int, session_id: int | None, program_id: int | None = None
+) -> SceneData:
+    """The scene for a robot and one of its sessions (None: no session; fixture and robot),
+    with one of its compensated programs' targets (None: none)."""
     robot = db.get(Robot, robot_id)
     if robot is None:
         raise LookupError(f"robot {robot_id}")
@@ -257,12 +289,17 @@ def load(db: Session, robot_id: int, session_id: int | None) -> SceneData:
     shown_mm = [float(errors.error_mm.max())] if len(errors.error_mm) else []
     if model_map is not None:
         shown_mm.append(model_map.max_mm)
+    program, program_problem = _program(db, robot_id, program_id)
+    if program is not None and program.points.max_correction_mm is not None:
+        shown_mm.append(program.points.max_correction_mm)
     scale = ColourScale.covering(shown_mm, robot.warning_level_mm, robot.alarm_level_mm)
     home_rad = _home(np.asarray(drawn_mdh, dtype=float))
     framed = np.vstack([fixture_base, measured]) if len(fixture_base) else measured
     if not len(framed):  # nothing measured: the robot's base and its ball, upright
         q_home = home_rad if home_rad is not None else np.zeros(len(drawn_mdh))
         framed = np.vstack([np.zeros(3), fk_tcp(np.asarray(drawn_mdh, float), q_home[None])])
+    if program is not None and len(program.points.nominal_base_mm):  # its targets in view too
+        framed = np.vstack([framed, program.points.nominal_base_mm])
     return SceneData(
         robot_id=robot_id,
         session_id=ms.id if ms is not None else None,
@@ -285,6 +322,8 @@ def load(db: Session, robot_id: int, session_id: int | None) -> SceneData:
         model_map=model_map,
         scale=scale,
         camera=labels.frame(np.asarray(framed, dtype=float).reshape(-1, 3) * 1e-3),
+        program=program,
+        program_problem=program_problem,
     )
 
 

@@ -334,5 +334,6 @@ def legend(scene: Any, reg: Registry, data: SceneData) -> None:
             )  # fmt: skip
             reg.add(f"/legend/{name}", "legend_mark", level_mm=level)
     title = bottom + np.array([0.0, 0.0, height + 0.02])
-    scene.add_label("/legend/title", "TCP error, mm", position=title, anchor="bottom-center")
-    reg.add("/legend/title", "legend_label", text="TCP error, mm")
+    text = "TCP error and correction, mm" if data.program is not None else "TCP error, mm"
+    scene.add_label("/legend/title", text, position=title, anchor="bottom-center")
+    reg.add("/legend/title", "legend_label", text=text)

@@ -4,12 +4,13 @@
 embedded default, a service of its own in a plant. This module imports no viser.
 
 The embedding contract of the pages: ``/viser/?robot_id=R&session_id=S`` (both optional;
-``embed=1|0``, default: embedded when the browser loads it in an iframe). It answers with a
-redirect to ``/viser/view/R/S/embed|full/`` (:mod:`app.viewer.access` says why), whose
-WebSocket is ``/viser/view/R/S/MODE``. Without a live login session the page answers 401
-(a browser asking for HTML is sent to /login) and the WebSocket upgrade is refused before it
-is accepted (HTTP 403 to the browser). The viewer process closes an open WebSocket when its
-login session ends; the proxy passes the close on.
+``embed=1|0``, default: embedded when the browser loads it in an iframe; ``program_id=P``:
+that compensated program's targets drawn too). It answers with a redirect to
+``/viser/view/R/S/embed|full/`` (``.../program/P/``; :mod:`app.viewer.access` says why),
+whose WebSocket is ``/viser/view/R/S/MODE`` (``.../program/P``). Without a live login
+session the page answers 401 (a browser asking for HTML is sent to /login) and the WebSocket
+upgrade is refused before it is accepted (HTTP 403 to the browser). The viewer process closes
+an open WebSocket when its login session ends; the proxy passes the close on.
 """
 
 from __future__ import annotations
@@ -160,6 +161,7 @@ async def viser_page(
     robot_id: Annotated[int | None, Query()] = None,
     session_id: Annotated[int | None, Query()] = None,
     embed: Annotated[bool | None, Query()] = None,
+    program_id: Annotated[int | None, Query()] = None,
 ) -> Response:
     """The viser client (one self-contained page) for one browser's own view."""
     if not await run_in_threadpool(_logged_in, request):
@@ -168,7 +170,7 @@ async def viser_page(
     if parsed is None:
         if embed is None:
             embed = request.headers.get("sec-fetch-dest") == "iframe"
-        view = ViewPath(robot_id, session_id, embed)
+        view = ViewPath(robot_id, session_id, embed, program_id)
         return RedirectResponse(f"/viser/{view.path()}/", status_code=307)
     rest = client_path(parsed[1])
     if rest is None:
@@ -241,6 +243,19 @@ async def viser_view_socket(ws: WebSocket, robot: str, session: str, mode: str) 
     """The WebSocket of a view page; refused (before accepting) without a live login."""
     parsed = parse_view(f"view/{robot}/{session}/{mode}")
     if parsed is None:
+        await ws.close(code=1008)
+        return
+    await _proxy(ws, parsed[0])
+
+
+@router.websocket("/viser/view/{robot}/{session}/{mode}/program/{program}")
+async def viser_program_socket(
+    ws: WebSocket, robot: str, session: str, mode: str, program: str
+) -> None:
+    """The WebSocket of a view page showing a compensated program; refused (before
+    accepting) without a live login."""
+    parsed = parse_view(f"view/{robot}/{session}/{mode}/program/{program}")
+    if parsed is None or parsed[1]:
         await ws.close(code=1008)
         return
     await _proxy(ws, parsed[0])

@@ -132,7 +132,7 @@ class ViewerProcess:
             return _text(HTTPStatus.UNAUTHORIZED, "log in first\n")
         view = parsed[0]
         connection.multical_viewer = Viewer(
-            user_id, cookie, view.robot_id, view.session_id, view.embedded
+            user_id, cookie, view.robot_id, view.session_id, view.embedded, view.program_id
         )
         return None
 

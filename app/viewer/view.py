@@ -20,7 +20,7 @@ from typing import Any
 from viser._messages import RemoveNotificationMessage  # viser 1.1.1: no public way
 
 from app.db import Database
-from app.viewer import data, draw
+from app.viewer import colours, data, draw, program_draw
 from app.viewer.colours import hex_rgb
 
 NONE = "(none)"
@@ -31,13 +31,14 @@ SOFTWARE_WEBGL_NOTICE = "webgl-software-rendering"
 @dataclass(frozen=True)
 class Viewer:
     """Who is looking: the login user, the login-session cookie (re-checked while the view is
-    open) and what the page asked to show."""
+    open) and what the page asked to show (a robot, a session, a compensated program)."""
 
     user_id: int
     cookie: str
     robot_id: int | None
     session_id: int | None
     embedded: bool
+    program_id: int | None = None
 
 
 def _id_of(option: str) -> int | None:
@@ -53,12 +54,13 @@ class ClientView:
         self.registry = draw.Registry()
         self.robot_id: int | None = None
         self.session_id: int | None = None
+        self.program_id: int | None = who.program_id
         self.pinned_session = who.session_id is not None  # else follow the newest
         self.config_index = 0
         self.vector_scale = 100.0
         self.stamp: tuple[object, ...] | None = None
         self._session_ids: dict[str, int] = {}
-        self._framed: tuple[int | None, int | None] | None = None  # what the camera framed
+        self._framed: tuple[int | None, ...] | None = None  # what the camera framed
         self._data: data.SceneData | None = None
         self._gui: dict[str, Any] = {}
         self._build_gui()
@@ -72,6 +74,9 @@ class ClientView:
         gui, g = self.client.gui, self._gui
         g["robot"] = gui.add_dropdown("Robot", (NONE,), hint="the robot shown")
         g["session"] = gui.add_dropdown("Session", (NONE,), hint="its measurement session")
+        g["program"] = gui.add_dropdown(
+            "Program", (NONE,), hint="a compensated program whose targets to draw"
+        )
         g["config"] = gui.add_slider(
             "Configuration", min=0, max=1, step=1, initial_value=0,
             hint="which reading's joint configuration the robot is drawn at",
@@ -91,10 +96,16 @@ class ClientView:
 
         on("robot", lambda v: self.select(_id_of(v), None))
         on("session", lambda v: self.pick_session(self._session_ids.get(v)))
+        on("program", lambda v: self.pick_program(_id_of(v)))
         on("config", lambda v: self.show_configuration(int(v)))
         on("scale", lambda v: self.set_vector_scale(float(v)))
 
-    def _sync_gui(self, robots: list[data.Choice], sessions: list[data.Choice]) -> None:
+    def _sync_gui(
+        self,
+        robots: list[data.Choice],
+        sessions: list[data.Choice],
+        programs: list[data.Choice],
+    ) -> None:
         g = self._gui
         self._syncing = True
         try:
@@ -107,6 +118,8 @@ class ClientView:
             g["session"].value = next(
                 (c.label for c in sessions if c.id == self.session_id), session_opts[0]
             )
+            g["program"].options = [NONE, *(c.label for c in programs)]
+            g["program"].value = next((c.label for c in programs if c.id == self.program_id), NONE)
             n = len(self._data.joints_rad) if self._data is not None else 0
             g["config"].max = max(n - 1, 1)
             g["config"].value = min(self.config_index, max(n - 1, 0))
@@ -145,6 +158,7 @@ class ClientView:
             else ""
         )
         return (
+            f"{self.program_legend()}"
             "**Point clouds** (TCP, base frame; their colours are not on the error scale): "
             f"<span style='color:{hex_rgb(draw.COLOR_MEASURED)}'>measured</span> (diamonds, "
             f"W mapped by T_base_W), <span style='color:{hex_rgb(draw.COLOR_NOMINAL)}'>"
@@ -155,9 +169,36 @@ class ClientView:
             f"{grid}\n\n"
             f"**Measured errors** (the small dots and vectors): {e.quantity}; "
             f"{len(e.error_mm)} points, vectors drawn x{self.vector_scale:g}.{device}\n\n"
-            f"**Colour scale, mm** (both): {bar} mm; the robot's warning level "
+            f"**Colour scale, mm** ({'all three' if d.program else 'both'}): {bar} mm; "
+            "the robot's warning level "
             f"{sc.warning_mm:.3f} mm and alarm level {sc.alarm_mm:.3f} mm are marked on the "
             "bar. Times in UTC. Scene units: metres."
+        )
+
+    def program_legend(self) -> str:
+        """The program's paragraph of the legend (empty: none picked)."""
+        d = self._data
+        if d is None or (d.program is None and d.program_problem is None):
+            return ""
+        if d.program is None:
+            return f"**Program**: {d.program_problem}\n\n"
+        p, pts = d.program, d.program.points
+        top, mean = pts.max_correction_mm, pts.mean_correction_mm
+        numbers = (
+            f"max {top:.3f} mm, mean {mean:.3f} mm"
+            if top is not None and mean is not None
+            else "no reachable target"
+        )
+        return (
+            f"**Program {p.name}** ({p.kind}, made for v{p.version}): {len(pts.reachable)} "
+            "targets, base frame. <span style='color:"
+            f"{hex_rgb(colours.PROGRAM_NOMINAL)}'>nominal</span> (white circles: where the "
+            "program meant to go), compensated (squares: what it now commands) and the line "
+            f"from one along the correction, drawn x{self.vector_scale:g}, coloured by the "
+            f"**correction, mm** (|compensated - nominal| of the position): {numbers}; "
+            f"{pts.n_unreachable} unreachable (<span style='color:"
+            f"{hex_rgb(colours.PROGRAM_UNREACHABLE)}'>red stars</span> at their nominal "
+            "point). The robot page's programs panel has the same numbers.\n\n"
         )
 
     def numbers(self) -> list[tuple[str, float | None]]:
@@ -172,6 +213,10 @@ class ClientView:
             m = d.model_map
             rows.append((f"error map v{m.version} vs nominal: median", m.median_mm))
             rows.append((f"error map v{m.version} vs nominal: max", m.max_mm))
+        if d.program is not None:
+            pts = d.program.points
+            rows.append((f"program {d.program.name}: correction max", pts.max_correction_mm))
+            rows.append((f"program {d.program.name}: correction mean", pts.mean_correction_mm))
         return rows
 
     def numbers_table(self) -> str:
@@ -194,16 +239,23 @@ class ClientView:
             sessions = data.session_choices(db, robot_id) if robot_id is not None else []
             if session_id not in [c.id for c in sessions]:
                 session_id = data.default_session(db, robot_id) if robot_id is not None else None
+            programs = data.program_choices(db, robot_id) if robot_id is not None else []
+            program_id = self.program_id if self.program_id in [c.id for c in programs] else None
             if (robot_id, session_id) != (self.robot_id, self.session_id):
                 self.config_index = 0
-            scene = data.load(db, robot_id, session_id) if robot_id is not None else None
-            self.stamp = data.stamp(db, robot_id, session_id) if robot_id is not None else None
+            scene = (
+                data.load(db, robot_id, session_id, program_id) if robot_id is not None else None
+            )
+            self.stamp = (
+                data.stamp(db, robot_id, session_id, program_id) if robot_id is not None else None
+            )
             self.robot_id, self.session_id, self._data = robot_id, session_id, scene
+            self.program_id = program_id
             self._redraw()
-            self._sync_gui(robots, sessions)
-            if scene is not None and self._framed != (robot_id, session_id):
+            self._sync_gui(robots, sessions, programs)
+            if scene is not None and self._framed != (robot_id, session_id, program_id):
                 self._frame_camera(scene)
-                self._framed = (robot_id, session_id)
+                self._framed = (robot_id, session_id, program_id)
             self._hide_software_notice()
 
     def _frame_camera(self, scene: data.SceneData) -> None:
@@ -221,6 +273,10 @@ class ClientView:
         self.pinned_session = session_id is not None
         self.select(self.robot_id, session_id)
 
+    def pick_program(self, program_id: int | None) -> None:
+        self.program_id = program_id
+        self.select(self.robot_id, self.session_id)
+
     def refresh_if_changed(self) -> bool:
         """Redraw when the data behind the view changed (readings arrived, a version was
         activated, a recalibration moved on); follow the newest session unless one was picked.
@@ -229,7 +285,7 @@ class ClientView:
             return False
         with self._lock:
             with self._database.session(write=False) as db:
-                now = data.stamp(db, self.robot_id, self.session_id)
+                now = data.stamp(db, self.robot_id, self.session_id, self.program_id)
             if now == self.stamp:
                 return False
             self.select(self.robot_id, self.session_id if self.pinned_session else None)
@@ -249,6 +305,7 @@ class ClientView:
         draw.clouds(scene, self.registry, d)
         draw.model_map(scene, self.registry, d)
         draw.error_map(scene, self.registry, d, self.vector_scale)
+        program_draw.program(scene, self.registry, d, self.vector_scale)
         draw.legend(scene, self.registry, d)
 
     def _index(self) -> int:
@@ -266,6 +323,7 @@ class ClientView:
             self.vector_scale = scale
             if self._data is not None:
                 draw.error_map(self.client.scene, self.registry, self._data, scale)
+                program_draw.program(self.client.scene, self.registry, self._data, scale)
                 self._gui["legend"].content = self.legend()
 
     def summary(self) -> dict[str, Any]:
@@ -310,6 +368,27 @@ class ClientView:
                 },
                 "recalibration_id": d.recalibration_id if d is not None else None,
                 "next_position": d.next_position if d is not None else None,
+                "program": self._program_summary(),
                 "legend": self.legend(),
                 "nodes": sorted(self.registry.nodes.values(), key=lambda n: n["name"]),
             }
+
+    def _program_summary(self) -> dict[str, Any] | None:
+        """The program shown (GET /api/v1/viewer/scene), None without one."""
+        d = self._data
+        if d is None or d.program is None:
+            return (
+                None if d is None or d.program_problem is None else {"problem": d.program_problem}
+            )
+        p, pts = d.program, d.program.points
+        return {
+            "program_id": p.program_id,
+            "name": p.name,
+            "kind": p.kind,
+            "version": p.version,
+            "n_targets": len(pts.reachable),
+            "n_unreachable": pts.n_unreachable,
+            "max_correction_mm": pts.max_correction_mm,
+            "mean_correction_mm": pts.mean_correction_mm,
+            "label": program_draw.label(d),
+        }
