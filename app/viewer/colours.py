@@ -26,9 +26,10 @@ STOPS = np.array(
 SESSION_MEASURED = (215, 40, 160)  # magenta
 SESSION_NOMINAL = (150, 150, 150)  # grey
 SESSION_CALIBRATED = (240, 120, 200)  # pink
-# A compensated program's targets: the nominal point white, an unreachable target red (hue 0,
-# which viridis never reaches either); the compensated point and the correction on the scale.
-PROGRAM_NOMINAL = (245, 245, 245)  # white
+# A compensated program's targets: the nominal point brown (hue 25, darker than the robot's
+# orange links), an unreachable target red (hue 0): viridis reaches neither; the compensated
+# point and the correction are on the scale.
+PROGRAM_NOMINAL = (150, 75, 20)  # brown
 PROGRAM_UNREACHABLE = (225, 30, 30)  # red
 
 

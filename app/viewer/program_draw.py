@@ -1,5 +1,5 @@
 """Draw a compensated program's targets (:mod:`app.viewer.program_targets`) onto one
-browser's scene, metres, base frame: the nominal points (white circles), the compensated
+browser's scene, metres, base frame: the nominal points (brown circles), the compensated
 points (squares) and the corrections (lines from the nominal point along the correction,
 drawn ``scale`` times their length like the error vectors), both coloured by the correction
 in mm on the view's colour scale; unreachable targets as red stars at their nominal point;
@@ -40,12 +40,12 @@ def program(scene: Any, reg: Registry, data: SceneData, scale: float) -> None:
     extra = {"program_id": p.program_id, "program_kind": p.kind, "version": p.version}
     scene.add_point_cloud(
         "/program/nominal", points=nominal_m[ok], colors=colours.PROGRAM_NOMINAL,
-        point_size=0.010, point_shape="circle", precision="float32",
+        point_size=0.02, point_shape="circle", precision="float32",
     )  # fmt: skip
     reg.add("/program/nominal", "point_cloud", int(ok.sum()), **extra)
     scene.add_point_cloud(
         "/program/compensated", points=compensated_m, colors=rgb,
-        point_size=0.010, point_shape="square", precision="float32",
+        point_size=0.02, point_shape="square", precision="float32",
     )  # fmt: skip
     reg.add(
         "/program/compensated", "point_cloud", len(compensated_m),
@@ -56,13 +56,13 @@ def program(scene: Any, reg: Registry, data: SceneData, scale: float) -> None:
         segments = np.stack([nominal_m[ok], tips], axis=1).astype(np.float32)
         scene.add_line_segments(
             "/program/corrections", points=segments,
-            colors=np.repeat(rgb[:, None], 2, axis=1), thickness=0.003,
+            colors=np.repeat(rgb[:, None], 2, axis=1), thickness=0.004,
         )  # fmt: skip
         reg.add("/program/corrections", "line_segments", len(segments), scale=scale)
     if (~ok).any():
         scene.add_point_cloud(
             "/program/unreachable", points=nominal_m[~ok], colors=colours.PROGRAM_UNREACHABLE,
-            point_size=0.018, point_shape="sparkle", precision="float32",
+            point_size=0.026, point_shape="sparkle", precision="float32",
         )  # fmt: skip
         reg.add("/program/unreachable", "point_cloud", int((~ok).sum()), **extra)
     text = label(data)

@@ -192,7 +192,7 @@ class ClientView:
         return (
             f"**Program {p.name}** ({p.kind}, made for v{p.version}): {len(pts.reachable)} "
             "targets, base frame. <span style='color:"
-            f"{hex_rgb(colours.PROGRAM_NOMINAL)}'>nominal</span> (white circles: where the "
+            f"{hex_rgb(colours.PROGRAM_NOMINAL)}'>nominal</span> (brown circles: where the "
             "program meant to go), compensated (squares: what it now commands) and the line "
             f"from one along the correction, drawn x{self.vector_scale:g}, coloured by the "
             f"**correction, mm** (|compensated - nominal| of the position): {numbers}; "
