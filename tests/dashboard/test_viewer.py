@@ -346,7 +346,9 @@ def test_two_browsers_each_keep_their_own_robot(
 def test_no_page_no_data_no_scene_without_login(page: Any, live: LiveServer) -> None:
     r = httpx.get(live.url + "/viser/", timeout=10)
     assert r.status_code == 401 and b"<canvas" not in r.content and len(r.content) < 1000
-    assert httpx.get(live.url + "/viser/view/any/latest/full/", timeout=10).status_code == 401
+    for view in ("/viser/view/any/latest/full/", "/viser/view/any/latest/full/program/1/"):
+        assert httpx.get(live.url + view, timeout=10).status_code == 401, view
+    assert httpx.get(live.url + "/viser/?program_id=1", timeout=10).status_code == 401
     assert httpx.get(live.url + "/api/v1/viewer/scene", timeout=10).status_code == 401
     page.goto("/viser/")
     assert "/login" in page.url
@@ -371,7 +373,7 @@ def test_no_page_no_data_no_scene_without_login(page: Any, live: LiveServer) -> 
             return f"refused {exc.response.status_code}"
         return "accepted"
 
-    for path in ("/viser", "/viser/view/any/latest/full"):
+    for path in ("/viser", "/viser/view/any/latest/full", "/viser/view/1/latest/full/program/1"):
         assert run_async(bare(path)) == "refused 403", path
 
 

@@ -26,6 +26,7 @@ from app.programs.schemas import TargetIn
 from app.robots import service as robots
 from app.robots.schemas import ParameterVersionCreate, RobotCreate
 from app.viewer import data, draw, program_draw, program_targets
+from app.viewer.access import ViewPath, parse_view
 from multical.compensation import compensate, compensate_program, target_frames
 from multical.kinematics.mdh import fk_pose
 from multical.simulate import simulate_session
@@ -169,3 +170,13 @@ def test_the_view_draws_every_target_on_the_scale(
     label = nodes["/program/label"]["text"]
     assert label == f"three targets (v1): correction, mm, max {top:.3f}", label
     assert nodes["/legend/title"]["text"] == "TCP error and correction, mm"
+
+
+def test_the_view_path_carries_the_program() -> None:
+    view = ViewPath(3, None, True, 9)
+    assert view.path() == "view/3/latest/embed/program/9"
+    assert parse_view(view.path() + "/assets/index.js") == (view, "assets/index.js")
+    assert parse_view(view.path()) == (view, "")
+    # without one, as before; a file named like the part is the client's, not a program
+    assert parse_view("view/3/7/full/") == (ViewPath(3, 7, False), "")
+    assert parse_view("view/3/7/full/program/x.js") == (ViewPath(3, 7, False), "program/x.js")
