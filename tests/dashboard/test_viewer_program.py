@@ -125,6 +125,9 @@ def test_a_program_in_the_3d_view_has_the_pages_and_the_apis_numbers(
                 assert row.locator(".correction-mean").inner_text() == f"{mean:.3f} mm"
                 n = listed[pid]["n_targets"] - listed[pid]["n_reachable"]
                 assert row.locator(".unreachable").inner_text() == str(unreachable) == str(n)
+            page.set_viewport_size({"width": 768, "height": 1024})  # the column fits a tablet
+            overflow = page.evaluate("() => document.documentElement.scrollWidth - innerWidth")
+            assert overflow <= 0, f"the robot page is {overflow} px wider than 768 px"
 
             with context.expect_page() as opened:
                 page.locator(f"#program-{seam['id']}").get_by_role(
