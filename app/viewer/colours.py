@@ -26,6 +26,11 @@ STOPS = np.array(
 SESSION_MEASURED = (215, 40, 160)  # magenta
 SESSION_NOMINAL = (150, 150, 150)  # grey
 SESSION_CALIBRATED = (240, 120, 200)  # pink
+# A compensated program's targets: the nominal point brown (hue 25, darker than the robot's
+# orange links), an unreachable target red (hue 0): viridis reaches neither; the compensated
+# point and the correction are on the scale.
+PROGRAM_NOMINAL = (150, 75, 20)  # brown
+PROGRAM_UNREACHABLE = (225, 30, 30)  # red
 
 
 def hex_rgb(rgb: tuple[int, int, int]) -> str:
