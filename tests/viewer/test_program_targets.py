@@ -21,6 +21,7 @@ from app.auth import service as auth
 from app.db import Database, make_engine
 from app.migrate import upgrade
 from app.models import Cell, User
+from app.programs import compute
 from app.programs import service as programs
 from app.programs.schemas import TargetIn
 from app.robots import service as robots
@@ -97,7 +98,7 @@ def stored(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stored]:
         )
         version.status = "active"  # arranged: the approval gate is not under test here
         db.flush()
-        out = programs.compute(programs.basis(db, robot.id, None, "version_id"), targets)
+        out = compute.compute(compute.basis(db, robot.id, None, "version_id"), targets)
         actor = db.get(User, admin.id)
         assert actor is not None
         kept = programs.store(db, out, targets, "three targets", actor)
