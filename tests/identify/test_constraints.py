@@ -1,4 +1,5 @@
-"""Point constraints over several placements: known-truth recovery, the Jacobian, validation."""
+"""Point constraints over several placements: known-truth recovery, the Jacobian, validation,
+the choice of a setting by cross-validation."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import numpy as np
 import pytest
 
 from multical.identify import constraints as C
+from multical.identify.constraint_selection import joint_space_folds, select_setting
 from multical.identify.constraints import ball_in_base_mm, calibrate_constraints, mukca_spread_mm
 from multical.identify.parameters import error_names
 from multical.kinematics.mdh import tcp_jacobian
@@ -241,3 +243,114 @@ def test_a_device_reading_loader_names_the_constraint_loader() -> None:
 
     with pytest.raises(InputError, match="load_constraints"):
         load_measurements(simulate({}, n_per_socket=2).to_dict())
+
+
+def _one_placement(
+    errors: dict[str, float], qc: list[float], n_per_socket: int, noise_rad: float, seed: int
+) -> ConstraintSession:
+    """One placement of the fixture reached around ``qc`` by the TX90 with ``errors``, the
+    recorded joints with Gaussian noise of ``noise_rad`` (an encoder's or backlash's)."""
+    robot = preset("staubli_tx90")
+    names = error_names(robot.n_joints)
+    flat = robot.mdh.ravel().copy()
+    for name, v in errors.items():
+        flat[names.index(name)] += v
+    truth = flat.reshape(robot.mdh.shape)
+    rng = np.random.default_rng(seed)
+    c = ball_in_base_mm(truth, TOOL_TRUE_MM, np.array(qc)[None])[0]
+    u = rng.normal(size=3)
+    u /= np.linalg.norm(u)
+    q_all, socket = [], []
+    for k, x in enumerate(SOCKETS_X_MM):
+        for _ in range(n_per_socket):
+            q = _ik(truth, TOOL_TRUE_MM, np.array(qc) + rng.uniform(-0.5, 0.5, 6), c + x * u)
+            q_all.append(q + rng.normal(scale=noise_rad, size=6))
+            socket.append(k)
+    n = len(q_all)
+    return ConstraintSession(
+        robot,
+        np.array(q_all),
+        np.zeros(n, dtype=np.int64),
+        np.array(socket, dtype=np.int64),
+        ("a",),
+        SOCKETS_X_MM,
+        TOOL_START_MM,
+    )
+
+
+SETTINGS: dict[str, dict[str, Any]] = {"plain": {}, "ridge 3 mm": {"ridge_mm": 3.0}}
+
+
+def test_joint_space_folds_hold_out_a_region_of_every_socket() -> None:
+    session = simulate({}, n_per_socket=6)
+    folds = joint_space_folds(session, 3, seed=0)
+    every = np.sort(np.concatenate(folds))
+    np.testing.assert_array_equal(every, np.arange(session.n_readings))  # a partition
+    for test in folds:
+        train = np.setdiff1d(np.arange(session.n_readings), test)
+        for j in range(3):
+            for k in (0, 1):
+                group = (session.placement_index == j) & (session.socket_index == k)
+                assert 0 < np.count_nonzero(group[test]) < 6
+                assert np.count_nonzero(group[train]) > 0
+    # the held-out readings of a group are nearer each other in joint space than random ones
+    rows = np.flatnonzero((session.placement_index == 0) & (session.socket_index == 0))
+    q = session.joints_rad[rows]
+    labels = np.array([next(f for f, t in enumerate(folds) if i in t) for i in rows])
+    within = np.mean([np.linalg.norm(q[a] - q[b]) for a in range(6) for b in range(6)
+                      if a != b and labels[a] == labels[b]])  # fmt: skip
+    between = np.mean([np.linalg.norm(q[a] - q[b]) for a in range(6) for b in range(6)
+                       if labels[a] != labels[b]])  # fmt: skip
+    assert within < between
+
+
+def test_selection_keeps_the_free_fit_noise_free_and_it_recovers_the_truth(
+    identified: list[str],
+) -> None:
+    rng = np.random.default_rng(7)
+    truth = {
+        n: float(rng.normal(scale=1e-3 if n.startswith(("dtheta", "dalpha", "dbeta")) else 0.5))
+        for n in identified
+    }
+    session = simulate(truth, n_per_socket=6)
+    sel = select_setting(session, SETTINGS, n_folds=3, seeds=(0,))
+    assert sel.chosen == "plain"
+    assert sel.scores_mm["plain"] < 1e-6 < sel.scores_mm["ridge 3 mm"]
+    res = calibrate_constraints(session, **SETTINGS[sel.chosen])
+    for n, v in truth.items():
+        assert res.errors[n] == pytest.approx(v, abs=1e-6), n
+
+
+def test_joint_space_selection_picks_a_ridge_that_extrapolates_better() -> None:
+    """One placement, noisy joints, small true errors: the free fit bends poorly observed
+    errors to the placement; held-out regions show it, and the ridge chosen predicts another
+    placement (never seen by the choice) far better."""
+    rng = np.random.default_rng(3)
+    names = list(calibrate_constraints(simulate({}, n_per_socket=3)).errors)
+    truth = {
+        n: float(rng.normal(scale=2e-4 if n.startswith(("dtheta", "dalpha", "dbeta")) else 0.2))
+        for n in names
+    }
+    train = _one_placement(truth, [0.3, -0.6, 1.2, 0.2, 0.8, 0.1], 10, 2e-3, seed=0)
+    other = _one_placement(truth, [-0.9, -0.2, 0.7, -0.4, 0.6, 0.3], 10, 2e-3, seed=100)
+    sel = select_setting(train, SETTINGS, folds="joint-space", seeds=(0, 1))
+    assert sel.chosen == "ridge 3 mm"
+
+    def spread(setting: dict[str, Any]) -> float:
+        res = calibrate_constraints(train, **setting)
+        return mukca_spread_mm(res.predict_base_mm(other.joints_rad), other.socket_index)
+
+    assert spread(SETTINGS["ridge 3 mm"]) < 0.5 * spread(SETTINGS["plain"])
+
+
+def test_selection_validates_its_inputs() -> None:
+    session = simulate({}, n_per_socket=3)
+    with pytest.raises(InputError) as err:
+        select_setting(session, SETTINGS, n_folds=3)
+    assert err.value.field == "n_folds" and "fewer folds" in err.value.reason
+    with pytest.raises(InputError) as err:
+        select_setting(session, SETTINGS, folds="leave-one-out", n_folds=2)  # type: ignore[arg-type]
+    assert err.value.field == "folds"
+    with pytest.raises(InputError) as err:
+        select_setting(session, {}, n_folds=2)
+    assert err.value.field == "settings"
