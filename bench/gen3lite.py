@@ -7,10 +7,13 @@ socket, the mean distance of the predicted ball centres from their centroid, wei
 count; no outlier removal). The nominal row uses the URDF with its ball offset.
 
 Settings (the ridge on the errors, Huber or not) are chosen per training set by 5-fold
-cross-validation over the training configurations only (folds stratified by placement and
-socket): each fold's model predicts its held-out configurations, scored by their mean
-distance from the fold model's fitted socket; the lowest mean wins. The held-out placements
-never enter the choice. The table also shows every setting's scores, for reading the choice.
+cross-validation over the training configurations only,
+:func:`~multical.identify.constraint_selection.select_setting` with joint-space folds (each
+placement's socket's configurations in five k-means clusters in joint space, one held out per
+fold; mean over fold seeds 0-4): each fold's model predicts its held-out configurations,
+scored by their mean distance from the fold model's fitted socket; the lowest mean wins. The
+held-out placements never enter the choice. The table also shows every setting's scores and
+the random-fold score (the same, with folds drawn at random), for reading the choice.
 
 Run: ``OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/gen3lite.py [--data DIR]`` (the data from
 ``$MULTICAL_REALDATA`` or ``../shared/realdata``). Prints the Markdown tables.
@@ -23,8 +26,7 @@ import subprocess
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
+from multical.identify.constraint_selection import select_setting
 from multical.identify.constraints import (
     ConstraintResult,
     ball_in_base_mm,
@@ -48,37 +50,13 @@ SETTINGS: dict[str, dict[str, Any]] = {
     "huber": {"robust": "huber"},
     "ridge 30 mm": {"ridge_mm": 30.0},
     "ridge 10 mm": {"ridge_mm": 10.0},
+    "ridge 5 mm": {"ridge_mm": 5.0},
     "ridge 3 mm": {"ridge_mm": 3.0},
-    "ridge 10 mm + huber": {"ridge_mm": 10.0, "robust": "huber"},
+    "ridge 1 mm": {"ridge_mm": 1.0},
+    "ridge 5 mm + huber": {"ridge_mm": 5.0, "robust": "huber"},
 }
 FOLDS = 5
-
-
-def folds(session: ConstraintSession, n_folds: int, seed: int = 0) -> list[np.ndarray]:
-    """Held-out index sets, stratified by placement and socket (each fold takes every
-    n_folds-th reading of each group, after a seeded shuffle)."""
-    rng = np.random.default_rng(seed)
-    out: list[list[int]] = [[] for _ in range(n_folds)]
-    for j in range(len(session.placements)):
-        for k in np.unique(session.socket_index):
-            rows = np.flatnonzero((session.placement_index == j) & (session.socket_index == k))
-            for f, i in enumerate(rng.permutation(rows)):
-                out[f % n_folds].append(int(i))
-    return [np.array(sorted(f)) for f in out]
-
-
-def cv_score_mm(session: ConstraintSession, setting: dict[str, Any]) -> float:
-    """Mean distance of held-out configurations' predicted balls from the fitted sockets."""
-    d = []
-    for test in folds(session, FOLDS):
-        train = np.setdiff1d(np.arange(session.n_readings), test)
-        res = calibrate_constraints(session.subset(train), **setting)
-        for j, name in enumerate(session.placements):
-            rows = test[session.placement_index[test] == j]
-            pred = res.predict_base_mm(session.joints_rad[rows])
-            sock = res.socket_base_mm(name, session.socket_index[rows])
-            d.append(np.linalg.norm(pred - sock, axis=1))
-    return float(np.concatenate(d).mean())
+SEEDS = (0, 1, 2, 3, 4)
 
 
 def scores(result: ConstraintResult | None, every: ConstraintSession) -> list[float]:
@@ -114,19 +92,24 @@ def main() -> None:
     nominal = scores(None, every)
     pub = " / ".join(f"{v:g}" for v in PUBLISHED["nominal"])
     rows.append("| nominal | - | " + " | ".join(f"{v:.2f}" for v in nominal) + f" | {pub} |")
-    detail = ["| trained on | setting | CV mm | " + " | ".join(PLACEMENTS) + " |"]
-    detail.append("|---|---|---|" + "---|" * len(PLACEMENTS))
+    detail = [
+        "| trained on | setting | CV mm, joint-space | CV mm, random | "
+        + " | ".join(PLACEMENTS)
+        + " |"
+    ]
+    detail.append("|---|---|---|---|" + "---|" * len(PLACEMENTS))
     for label, train in TRAININGS.items():
         session = every.only(train)
-        cv = {name: cv_score_mm(session, st) for name, st in SETTINGS.items()}
-        chosen = min(cv, key=lambda n: cv[n])
+        sel = select_setting(session, SETTINGS, folds="joint-space", n_folds=FOLDS, seeds=SEEDS)
+        rand = select_setting(session, SETTINGS, folds="random", n_folds=FOLDS, seeds=SEEDS)
+        chosen = sel.chosen
         for name, st in SETTINGS.items():
             sc = scores(calibrate_constraints(session, **st), every)
             mark = " (chosen)" if name == chosen else ""
+            mark_r = " (its choice)" if name == rand.chosen else ""
             detail.append(
-                f"| {label} | {name}{mark} | {cv[name]:.3f} | "
-                + " | ".join(f"{v:.2f}" for v in sc)
-                + " |"
+                f"| {label} | {name}{mark} | {sel.scores_mm[name]:.3f} | "
+                f"{rand.scores_mm[name]:.3f}{mark_r} | " + " | ".join(f"{v:.2f}" for v in sc) + " |"
             )
             if name == chosen:
                 res = calibrate_constraints(session, **st)
@@ -137,7 +120,7 @@ def main() -> None:
                 print(f"{label}: {len(res.errors)} errors identified: {', '.join(res.errors)}")
     print(f"\nMUKCa metric, mm (dinova_2; commit {_commit()}):\n")
     print("\n".join(rows))
-    print("\nEvery setting (CV: training configurations only):\n")
+    print("\nEvery setting (CV: training configurations only, mean over fold seeds 0-4):\n")
     print("\n".join(detail))
 
 
