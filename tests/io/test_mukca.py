@@ -1,4 +1,5 @@
-"""The MUKCa importer on the real files (docs/realdata.md): counts, units, the nominal metric.
+"""The MUKCa importer on the real files (docs/realdata.md): counts, units, the nominal metric,
+the front-only calibration the docs report.
 
 Read from ``$MULTICAL_REALDATA`` or ``../shared/realdata``; skipped, saying where it looked,
 when the folder is absent.
@@ -8,12 +9,14 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
 from multical.cli.main import main
-from multical.identify.constraints import ball_in_base_mm, mukca_spread_mm
+from multical.identify.constraint_selection import select_setting
+from multical.identify.constraints import ball_in_base_mm, calibrate_constraints, mukca_spread_mm
 from multical.io.mukca import import_mukca, placements_of
 from multical.io.realdata import ImportError_, realdata_root
 from multical.measurement.constraints import load_constraints
@@ -72,3 +75,30 @@ def test_cli_writes_a_session_that_loads_back(tmp_path: Path) -> None:
     ball_back = ball_in_base_mm(back.robot.mdh, back.tool_frameN_mm, back.joints_rad)
     ball = ball_in_base_mm(direct.robot.mdh, direct.tool_frameN_mm, direct.joints_rad)
     np.testing.assert_allclose(ball_back, ball, atol=1e-6)
+
+
+def test_front_alone_meets_mukca_with_the_joint_space_choice() -> None:
+    """docs/realdata.md: trained on front, the ridge chosen by joint-space CV over front's
+    configurations meets MUKCa's 2.0 / 3.2 mm on left / right-high; the free fit does not."""
+    every = import_mukca(MUKCA, "dinova_2", ["front", "left", "right-high"])
+    front = every.only(["front"])
+    settings: dict[str, dict[str, Any]] = {
+        "plain": {},
+        "huber": {"robust": "huber"},
+        "ridge 10 mm": {"ridge_mm": 10.0},
+        "ridge 5 mm": {"ridge_mm": 5.0},
+    }
+    sel = select_setting(front, settings, folds="joint-space")
+    assert sel.chosen == "ridge 5 mm"
+
+    def held_out(setting: dict[str, Any]) -> list[float]:
+        res = calibrate_constraints(front, **setting)
+        out = []
+        for name in ("left", "right-high"):
+            s = every.only([name])
+            out.append(mukca_spread_mm(res.predict_base_mm(s.joints_rad), s.socket_index))
+        return out
+
+    left, right_high = held_out(settings[sel.chosen])
+    assert left <= 2.0 and right_high <= 3.2
+    assert held_out(settings["plain"])[1] > 5.0
