@@ -1,6 +1,11 @@
 """The audit log: approvals, activations, plant policy (levels, schedules, fixtures, rods),
 user and token changes (written in the caller's transaction, so an audited change and its
-entry commit together)."""
+entry commit together).
+
+An entry names its actor, the user. A change made with a scoped API token (an
+offline-programming system's "programming" token) also names that token: its session is
+marked with ``by_token`` (app.deps), and every entry it records carries
+``details["api_token"]`` = ``{id, name, scope}``."""
 
 from __future__ import annotations
 
@@ -10,7 +15,23 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from app.models import AuditEntry, User
+from app.models import ApiToken, AuditEntry, User
+
+_TOKEN = "audit.api_token"  # the session's key of the scoped token its entries name
+
+
+def token_of(token: ApiToken | None) -> dict[str, Any] | None:
+    """What an entry records of a scoped API token; None for none or a full one (which acts
+    as its user, named as the actor)."""
+    if token is None or token.scope == "full":
+        return None
+    return {"id": token.id, "name": token.name, "scope": token.scope}
+
+
+def by_token(db: Session, token: dict[str, Any] | None) -> None:
+    """The entries ``db`` records from now on name this token (``token_of``'s answer)."""
+    if token is not None:
+        db.info[_TOKEN] = token
 
 
 def record(
@@ -21,6 +42,8 @@ def record(
     entity_id: int | None,
     **details: Any,
 ) -> None:
+    if _TOKEN in db.info:
+        details = {**details, "api_token": db.info[_TOKEN]}
     db.add(
         AuditEntry(
             actor_user_id=actor.id if actor else None,

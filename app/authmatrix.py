@@ -1,6 +1,7 @@
 """The authorization matrix of the API: every operation (method + path) x every caller,
 generated from the app's routes and the dependencies each route declares (``current_viewer``,
-``current_operator``, ``current_admin``, ``gateway_cell``), and the finer rules a route
+``current_operator``, ``current_admin``, ``gateway_cell``; ``current_reader`` and
+``current_programmer``, which also take a programming token), and the finer rules a route
 applies inside (``RULES_INSIDE``).
 
     python -m app.authmatrix > docs/authorization.md      (make authorization)
@@ -22,21 +23,36 @@ from fastapi import FastAPI
 from fastapi.routing import APIRoute, iter_route_contexts
 
 from app.auth.principal import ROLE_RANK
-from app.deps import current_admin, current_operator, current_viewer, gateway_cell, operator_apart
+from app.deps import (
+    current_admin,
+    current_operator,
+    current_programmer,
+    current_reader,
+    current_viewer,
+    gateway_cell,
+    operator_apart,
+    programmer_apart,
+)
 
 NEEDS: dict[Callable[..., Any], str] = {
     current_viewer: "viewer",
+    current_reader: "viewer",
     current_operator: "operator",
+    current_programmer: "operator",
     operator_apart: "operator",
+    programmer_apart: "operator",
     current_admin: "admin",
     gateway_cell: "gateway",
 }
-CALLERS = ("anonymous", "viewer", "operator", "admin", "gateway", "other gateway")
+# the dependencies that also take a programming-scope API token
+TAKE_PROGRAMMING = {current_reader, current_programmer, programmer_apart}
+CALLERS = ("anonymous", "viewer", "operator", "admin", "programming", "gateway", "other gateway")
 CALLER_TITLES = {
     "anonymous": "no credentials",
     "viewer": "viewer",
     "operator": "operator",
     "admin": "admin",
+    "programming": "programming token (an operator's)",
     "gateway": "gateway token (its cell)",
     "other gateway": "gateway token (another cell)",
 }
@@ -58,8 +74,8 @@ RULES_INSIDE: dict[tuple[str, str], str] = {
     ),
     ("PATCH", "/api/v1/robots/{robot_id}"): "needs a reason; audited with old and new values",
     ("POST", "/api/v1/robots/{robot_id}/compensate"): (
-        "with store: true, the stored program is audited (an offline-programming system "
-        "calls it with an operator user's API token)"
+        "with store: true, the stored program is audited (as the programming token, if "
+        "called with one)"
     ),
     ("POST", "/api/v1/programs/{program_id}/recompensate"): (
         "audited with the version it replaced"
@@ -79,20 +95,32 @@ class Operation:
     method: str
     path: str
     need: str | None  # viewer | operator | admin | gateway | None (open)
+    programming: bool = False  # a programming token is taken (with its user's role)
 
 
-def requirement(route: APIRoute) -> str | None:
-    """The role (or gateway) a route's dependencies require; None when it declares none."""
-    found: set[str] = set()
+def _guards(route: APIRoute) -> set[Callable[..., Any]]:
+    found = set()
     stack = list(route.dependant.dependencies)
     while stack:
         dep = stack.pop()
         if dep.call in NEEDS:
-            found.add(NEEDS[dep.call])
+            found.add(dep.call)
         stack += dep.dependencies
+    return found
+
+
+def requirement(route: APIRoute) -> str | None:
+    """The role (or gateway) a route's dependencies require; None when it declares none."""
+    found = {NEEDS[call] for call in _guards(route)}
     if len(found) > 1:
         raise ValueError(f"{route.path} requires several callers: {sorted(found)}")
     return found.pop() if found else None
+
+
+def takes_programming(route: APIRoute) -> bool:
+    """Whether every guard of the route takes a programming token."""
+    guards = _guards(route)
+    return bool(guards) and guards <= TAKE_PROGRAMMING
 
 
 def operations(app: FastAPI) -> list[Operation]:
@@ -104,10 +132,14 @@ def operations(app: FastAPI) -> list[Operation]:
     for ctx in iter_route_contexts(app.routes):
         if ctx.path is None or not ctx.methods:
             continue
-        need = requirement(ctx.route) if isinstance(ctx.route, APIRoute) else None
+        api = ctx.route if isinstance(ctx.route, APIRoute) else None
+        need = requirement(api) if api else None
         if need is None and ctx.path not in OPEN_PATHS:
             raise ValueError(f"{ctx.path} declares no caller and is not an open path")
-        out += [Operation(m, ctx.path, need) for m in sorted(ctx.methods) if m != "HEAD"]
+        programming = api is not None and takes_programming(api)
+        out += [
+            Operation(m, ctx.path, need, programming) for m in sorted(ctx.methods) if m != "HEAD"
+        ]
     return sorted(out, key=lambda o: (o.path, o.method))
 
 
@@ -125,6 +157,8 @@ def expected(op: Operation, caller: str) -> str:
         return "403"
     if caller in ("gateway", "other gateway"):
         return "403"
+    if caller == "programming":  # an operator's token, on the routes that take one
+        return ALLOWED if op.programming and ROLE_RANK["operator"] >= ROLE_RANK[op.need] else "403"
     return ALLOWED if ROLE_RANK[caller] >= ROLE_RANK[op.need] else "403"
 
 
@@ -147,6 +181,12 @@ def render(ops: list[Operation]) -> str:
         "`/api/v1/gateway/` and, there, only its own cell's jobs (another cell's job is 404:",
         "it does not exist for that token); user credentials reach no gateway route. A",
         "login session's unsafe requests also need its CSRF token (`X-CSRF-Token`).",
+        "An API token of the programming scope (`POST /api/v1/tokens` with",
+        '`"scope": "programming"`, an operator\'s or an admin\'s: for an offline-programming',
+        "system, docs/compensation.md) reaches only compensation, the programs routes and",
+        "the reads of robots and their parameter versions, with its user's role; elsewhere",
+        "it is refused with 403 naming its scope. Its compensations and programs are",
+        "audited as the token (`details.api_token`). The column shows an operator's one.",
         "`yes`: allowed (the request is then judged on its content); a number: refused with",
         "that status (problem+json naming the field). The last column states the rules a",
         "route applies inside, past its credentials.",

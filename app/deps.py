@@ -14,9 +14,11 @@ from fastapi import Depends, Query, Request
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
+from app import audit
 from app.auth.gateway_cache import GatewayCaller, GatewayPrincipals
 from app.auth.principal import (
     SAFE_METHODS,
+    Acting,
     Principal,
     gateway_digest,
     gateway_token,
@@ -70,7 +72,10 @@ SessionDep = Annotated[Session, Depends(get_session, scope="function")]
 
 
 def get_principal(request: Request, db: SessionDep) -> Principal:
-    return identify(request, db)
+    """The caller; the request's audit entries name its API token if that is scoped."""
+    principal = identify(request, db)
+    audit.by_token(db, audit.token_of(principal.api_token))
+    return principal
 
 
 PrincipalDep = Annotated[Principal, Depends(get_principal)]
@@ -88,6 +93,23 @@ def current_admin(principal: PrincipalDep) -> User:
     return require_user(principal, "admin")
 
 
+# The dependencies above refuse a scoped API token (403 naming its scope). The routes an
+# offline-programming system calls declare one of these instead, which also take a
+# "programming" token (whose user needs the role all the same).
+PROGRAMMING = ("full", "programming")
+
+
+def current_reader(principal: PrincipalDep) -> User:
+    """A viewer, or a programming token: the reads an offline-programming system needs to
+    choose a robot and a parameter version, and its programs."""
+    return require_user(principal, "viewer", PROGRAMMING)
+
+
+def current_programmer(principal: PrincipalDep) -> User:
+    """An operator, or a programming token of an operator or admin."""
+    return require_user(principal, "operator", PROGRAMMING)
+
+
 async def operator_apart(request: Request) -> User:
     """The operator calling, checked as ``CurrentOperator`` checks, in a read session of its
     own that is closed before the route runs: for a route that does slow work first (parsing
@@ -101,6 +123,21 @@ async def operator_apart(request: Request) -> User:
 def _operator_apart(database: Database, request: Request) -> User:
     with database.session(write=False) as db:  # closed unwritten (identify stamps nothing
         return require_user(identify(request, db), "operator")  # for an operator's token)
+
+
+async def programmer_apart(request: Request) -> Acting:
+    """``current_programmer``, checked apart as ``operator_apart`` checks: the user and the
+    scoped token its units of work audit (``Acting.user``)."""
+    database: Database = request.app.state.database
+    async with database.turn(write=False):
+        return await run_in_threadpool(_programmer_apart, database, request)
+
+
+def _programmer_apart(database: Database, request: Request) -> Acting:
+    with database.session(write=False) as db:
+        principal = identify(request, db)
+        user = require_user(principal, "operator", PROGRAMMING)
+        return Acting(user.id, audit.token_of(principal.api_token))
 
 
 async def gateway_cell(request: Request) -> GatewayCaller:
@@ -143,6 +180,9 @@ CurrentViewer = Annotated[User, Depends(current_viewer)]
 CurrentOperator = Annotated[User, Depends(current_operator)]
 CurrentAdmin = Annotated[User, Depends(current_admin)]
 CurrentOperatorApart = Annotated[User, Depends(operator_apart)]
+CurrentReader = Annotated[User, Depends(current_reader)]
+CurrentProgrammer = Annotated[User, Depends(current_programmer)]
+CurrentProgrammerApart = Annotated[Acting, Depends(programmer_apart)]
 GatewayCell = Annotated[GatewayCaller, Depends(gateway_cell)]
 
 

@@ -165,8 +165,12 @@ def list_api_tokens(
 
 @router.post("/tokens", tags=["tokens"], response_model=ApiTokenCreated, status_code=201)
 def create_api_token(body: TokenCreate, db: SessionDep, user: CurrentViewer) -> ApiTokenCreated:
-    """A bearer token acting as you (with your role)."""
-    token, secret = service.create_api_token(db, user, body.name, body.expires_in_s, user)
+    """A bearer token acting as you (with your role). ``scope: "programming"`` (operators and
+    admins; 403 for a viewer) makes one for an offline-programming system: it reaches only
+    compensation, the programs routes and the robot reads (docs/authorization.md)."""
+    token, secret = service.create_api_token(
+        db, user, body.name, body.expires_in_s, user, body.scope
+    )
     return ApiTokenCreated(**ApiTokenOut.model_validate(token).model_dump(), token=secret)
 
 

@@ -1,29 +1,39 @@
 """Who is calling: an operator (by bearer token or session cookie) or a cell's gateway.
 
 The role order is viewer < operator < admin. A gateway token is no operator credential and an
-operator credential reaches no gateway route. Cookie-authenticated unsafe requests must carry
-the session's CSRF token in ``X-CSRF-Token`` (bearer requests cannot be forged cross-site).
+operator credential reaches no gateway route. An API token of the "programming" scope reaches
+only the routes whose dependency admits that scope (app.deps: an offline-programming
+system's compensation, programs and robot reads); a "full" one all its user's role may.
+Cookie-authenticated unsafe requests must carry the session's CSRF token in
+``X-CSRF-Token`` (bearer requests cannot be forged cross-site).
 """
 
 from __future__ import annotations
 
 import datetime as dt
 from dataclasses import dataclass
+from typing import Any
 
 from fastapi import Request
 from sqlalchemy.orm import Session
 
+from app import audit
 from app.auth import repository
 from app.auth.security import API_PREFIX, GATEWAY_PREFIX, same, token_hash
 from app.clock import wall_now as utcnow  # sessions and tokens expire in real seconds
 from app.errors import ProblemError
-from app.models import Cell, GatewayToken, User
+from app.models import ApiToken, Cell, GatewayToken, User
 
 SESSION_COOKIE = "multical_session"
 CSRF_COOKIE = "multical_csrf"
 CSRF_HEADER = "X-CSRF-Token"
 ROLE_RANK = {"viewer": 0, "operator": 1, "admin": 2}
 SAFE_METHODS = {"GET", "HEAD", "OPTIONS"}
+FULL = ("full",)
+SCOPE_REACH = {
+    "programming": "compensation (POST /api/v1/robots/{robot_id}/compensate), the compensated "
+    "programs' routes and the reads of robots and their parameter versions",
+}
 _BEARER = {"WWW-Authenticate": "Bearer"}
 
 
@@ -32,6 +42,27 @@ class Principal:
     user: User | None = None
     cell: Cell | None = None
     via: str = "none"  # bearer | cookie | gateway | none
+    api_token: ApiToken | None = None  # the bearer's API token
+
+    @property
+    def scope(self) -> str:
+        """What the credential may call: "full" (a login session, a full token) or the
+        token's scope."""
+        return self.api_token.scope if self.api_token is not None else "full"
+
+
+@dataclass(frozen=True)
+class Acting:
+    """A user calling, as a route that runs its units of work apart from the request's
+    session carries it: the user's id and the scoped API token it called with."""
+
+    user_id: int
+    api_token: dict[str, Any] | None  # audit.token_of's answer
+
+    def user(self, db: Session) -> User:
+        """The user, in ``db``, whose audit entries from now on name the scoped token."""
+        audit.by_token(db, self.api_token)
+        return db.get_one(User, self.user_id)
 
 
 def _bearer(request: Request) -> str | None:
@@ -88,7 +119,7 @@ def identify(request: Request, db: Session) -> Principal:
             raise _unauthenticated("unknown, expired or revoked API token")
         if not found[1].is_active:
             raise _unauthenticated("this user is deactivated")
-        return Principal(user=found[1], via="bearer")
+        return Principal(user=found[1], via="bearer", api_token=found[0])
     cookie = request.cookies.get(SESSION_COOKIE)
     if cookie:
         found_s = repository.user_session(db, token_hash(cookie))
@@ -109,7 +140,8 @@ def identify(request: Request, db: Session) -> Principal:
     return Principal()
 
 
-def require_user(principal: Principal, role: str) -> User:
+def require_user(principal: Principal, role: str, scopes: tuple[str, ...] = FULL) -> User:
+    """The user calling, with at least ``role``, by a credential of one of ``scopes``."""
     if principal.cell is not None:
         raise ProblemError(
             403,
@@ -118,6 +150,13 @@ def require_user(principal: Principal, role: str) -> User:
         )
     if principal.user is None:
         raise _unauthenticated("credentials required: a bearer token or a login session")
+    if principal.scope not in scopes:
+        raise ProblemError(
+            403,
+            f"this API token has the {principal.scope} scope: it may call only "
+            f"{SCOPE_REACH[principal.scope]} (docs/authorization.md)",
+            field="header.Authorization",
+        )
     if ROLE_RANK[principal.user.role] < ROLE_RANK[role]:
         raise ProblemError(
             403,

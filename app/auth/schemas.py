@@ -10,6 +10,7 @@ from pydantic import Field
 from app.schemas import ORM, Name, Strict
 
 Role = Literal["viewer", "operator", "admin"]
+Scope = Literal["full", "programming"]
 
 
 class LoginIn(Strict):
@@ -53,6 +54,12 @@ class TokenCreate(Strict):
     expires_in_s: int | None = Field(
         None, gt=0, le=100 * 366 * 86400, description="lifetime; none: until revoked"
     )
+    scope: Scope = Field(
+        "full",
+        description="full: all you may call; programming (operators and admins): only "
+        "compensation, the programs routes and the robot reads, for an offline-programming "
+        "system (docs/authorization.md)",
+    )
 
 
 class ApiTokenOut(ORM):
@@ -60,6 +67,7 @@ class ApiTokenOut(ORM):
     user_id: int
     name: str
     prefix: str
+    scope: Scope
     created_at: dt.datetime
     expires_at: dt.datetime | None
     revoked_at: dt.datetime | None

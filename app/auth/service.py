@@ -10,6 +10,7 @@ from sqlalchemy.orm import Session
 
 from app import audit
 from app.auth import repository
+from app.auth.principal import ROLE_RANK
 from app.auth.security import (
     API_PREFIX,
     GATEWAY_PREFIX,
@@ -141,8 +142,20 @@ def logout(db: Session, session_secret: str | None) -> None:
 
 
 def create_api_token(
-    db: Session, user: User, name: str, expires_in_s: int | None, actor: User | None
+    db: Session,
+    user: User,
+    name: str,
+    expires_in_s: int | None,
+    actor: User | None,
+    scope: str = "full",
 ) -> tuple[ApiToken, str]:
+    """A programming-scope token is an operator's or an admin's (403 for a viewer's)."""
+    if scope == "programming" and ROLE_RANK[user.role] < ROLE_RANK["operator"]:
+        raise ProblemError(
+            403,
+            f"a programming token acts with the operator role; {user.username} is {user.role}",
+            field="body.scope",
+        )
     secret = new_token(API_PREFIX)
     expires = utcnow() + dt.timedelta(seconds=expires_in_s) if expires_in_s else None
     token = ApiToken(
@@ -150,11 +163,21 @@ def create_api_token(
         name=name,
         token_hash=token_hash(secret),
         prefix=display_prefix(secret),
+        scope=scope,
         expires_at=expires,
     )
     db.add(token)
     db.flush()
-    audit.record(db, actor, "api_token.create", "api_token", token.id, user_id=user.id, name=name)
+    audit.record(
+        db,
+        actor,
+        "api_token.create",
+        "api_token",
+        token.id,
+        user_id=user.id,
+        name=name,
+        scope=scope,
+    )
     return token, secret
 
 

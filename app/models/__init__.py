@@ -1,6 +1,6 @@
 """All tables (imported here so ``Base.metadata`` is complete for Alembic)."""
 
-from app.models.auth import ROLES, ApiToken, GatewayToken, User, UserSession
+from app.models.auth import ROLES, TOKEN_SCOPES, ApiToken, GatewayToken, User, UserSession
 from app.models.base import Base, utcnow
 from app.models.jobs import IngestBatch, Job, JobTarget, Recalibration
 from app.models.measurement import SESSION_KINDS, MeasurementSession, Reading
@@ -29,6 +29,7 @@ __all__ = [
     "PROGRAM_KINDS",
     "ROLES",
     "SESSION_KINDS",
+    "TOKEN_SCOPES",
     "Alarm",
     "AlarmComment",
     "ApiToken",

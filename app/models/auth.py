@@ -13,6 +13,9 @@ from sqlalchemy.orm import Mapped, mapped_column
 from app.models.base import Base, utcnow
 
 ROLES = ("viewer", "operator", "admin")
+# what an API token may call: "full" all its user may; "programming" only what an
+# offline-programming system needs (compensation, programs, the robot reads: app.deps)
+TOKEN_SCOPES = ("full", "programming")
 
 
 class User(Base):
@@ -42,15 +45,17 @@ class UserSession(Base):
 
 
 class ApiToken(Base):
-    """A bearer token for scripts, acting as its user (with the user's role)."""
+    """A bearer token for scripts, acting as its user (with the user's role), within its scope."""
 
     __tablename__ = "api_tokens"
+    __table_args__ = (CheckConstraint("scope IN ('full', 'programming')", name="scope"),)
 
     id: Mapped[int] = mapped_column(primary_key=True)
     user_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="CASCADE"), index=True)
     name: Mapped[str] = mapped_column(String(100))
     token_hash: Mapped[str] = mapped_column(String(64), unique=True)
     prefix: Mapped[str] = mapped_column(String(16))
+    scope: Mapped[str] = mapped_column(String(16), default="full", server_default="full")
     created_at: Mapped[dt.datetime] = mapped_column(default=utcnow)
     expires_at: Mapped[dt.datetime | None]
     revoked_at: Mapped[dt.datetime | None]

@@ -9,11 +9,11 @@ from fastapi import APIRouter, Query, Request
 from fastapi.responses import Response
 from starlette.concurrency import run_in_threadpool
 
+from app.auth.principal import Acting
 from app.db import Database, unit_of_work
-from app.deps import CurrentOperatorApart, CurrentViewer, PageDep, SessionDep
+from app.deps import CurrentProgrammerApart, CurrentReader, PageDep, SessionDep
 from app.downloads import content_disposition
 from app.errors import ProblemError
-from app.models import User
 from app.pagination import Page
 from app.programs import repository, service
 from app.programs.schemas import (
@@ -52,7 +52,7 @@ def _media(request: Request) -> str:
 async def compensate(
     robot_id: Id,
     request: Request,
-    user: CurrentOperatorApart,
+    user: CurrentProgrammerApart,
     version_id: Annotated[Id | None, Query(description="CSV body: the version to use")] = None,
     store: Annotated[bool, Query(description="CSV body: keep it as a program")] = False,
     name: Annotated[str | None, Query(min_length=1, max_length=100)] = None,
@@ -96,7 +96,7 @@ async def compensate(
     if body.store:
         async with database.turn(write=True):
             out.program_id = await run_in_threadpool(
-                _store, database, out, body.targets, body.name, user.id
+                _store, database, out, body.targets, body.name, user
             )
     return out
 
@@ -107,10 +107,10 @@ def _basis(database: Database, robot_id: int, version_id: int | None, field: str
 
 
 def _store(
-    database: Database, out: CompensationOut, targets: list[TargetIn], name: str | None, uid: int
+    database: Database, out: CompensationOut, targets: list[TargetIn], name: str | None, by: Acting
 ) -> int:
     with unit_of_work(database) as db:
-        actor = db.get_one(User, uid)
+        actor = by.user(db)
         return service.store(db, out, targets, name, actor).id
 
 
@@ -138,7 +138,7 @@ _PROGRAM_BODY = {
 async def upload_program(
     robot_id: Id,
     request: Request,
-    user: CurrentOperatorApart,
+    user: CurrentProgrammerApart,
     name: Annotated[
         str | None, Query(min_length=1, max_length=100, description="text body: its file name")
     ] = None,
@@ -191,7 +191,7 @@ async def upload_program(
         basis = await run_in_threadpool(_basis, database, robot_id, version_id, version_field)
     comp = await run_in_threadpool(service.compute_program, basis, text, fmt, field)
     async with database.turn(write=True):
-        stored = await run_in_threadpool(_store_program, database, comp, text, fmt, name, user.id)
+        stored = await run_in_threadpool(_store_program, database, comp, text, fmt, name, user)
     return ProgramUploadOut(**stored.model_dump(), targets=comp.targets)
 
 
@@ -201,10 +201,10 @@ def _store_program(
     text: str,
     fmt: ProgramFormat,
     name: str,
-    uid: int,
+    by: Acting,
 ) -> ProgramOut:
     with unit_of_work(database) as db:
-        actor = db.get_one(User, uid)
+        actor = by.user(db)
         program = service.store_program(db, comp, text, fmt, name, actor)
         return service.describe(repository.one_with_versions(db, program.id))
 
@@ -219,7 +219,7 @@ def _file(text: str, filename: str, kind: str) -> Response:
 
 
 @router.get("/programs/{program_id}/download", response_class=Response)
-def download_program(program_id: Id, db: SessionDep, user: CurrentViewer) -> Response:
+def download_program(program_id: Id, db: SessionDep, user: CurrentReader) -> Response:
     """The compensated program, byte for byte, as a file (a controller program under its
     file name; a target set as the JSON of its answers). Check ``stale`` first: the PLC
     refuses one made for another version than the active one."""
@@ -228,7 +228,7 @@ def download_program(program_id: Id, db: SessionDep, user: CurrentViewer) -> Res
 
 
 @router.get("/programs/{program_id}/source", response_class=Response)
-def download_source(program_id: Id, db: SessionDep, user: CurrentViewer) -> Response:
+def download_source(program_id: Id, db: SessionDep, user: CurrentReader) -> Response:
     """The program as it was uploaded, byte for byte (a target set: the JSON of its targets)."""
     program = repository.get(db, program_id)
     return _file(program.source, service.file_name(program), program.kind)
@@ -236,7 +236,7 @@ def download_source(program_id: Id, db: SessionDep, user: CurrentViewer) -> Resp
 
 @router.get("/robots/{robot_id}/programs", response_model=Page[ProgramOut])
 def list_programs(
-    robot_id: Id, db: SessionDep, user: CurrentViewer, page: PageDep
+    robot_id: Id, db: SessionDep, user: CurrentReader, page: PageDep
 ) -> dict[str, Any]:
     """The robot's compensated programs, newest first; ``stale``: made for a version other
     than the active one (computed now: activating a version makes the others stale)."""
@@ -245,7 +245,7 @@ def list_programs(
 
 
 @router.get("/programs/{program_id}", response_model=ProgramDetail)
-def get_program(program_id: Id, db: SessionDep, user: CurrentViewer) -> ProgramDetail:
+def get_program(program_id: Id, db: SessionDep, user: CurrentReader) -> ProgramDetail:
     """A compensated program with its source and compensated text (for ``targets``, the
     JSON of the targets and of the per-target answers)."""
     return service.program(db, program_id)
@@ -253,7 +253,7 @@ def get_program(program_id: Id, db: SessionDep, user: CurrentViewer) -> ProgramD
 
 @router.post("/programs/{program_id}/recompensate", response_model=ProgramDetail)
 async def recompensate(
-    program_id: Id, request: Request, user: CurrentOperatorApart
+    program_id: Id, request: Request, user: CurrentProgrammerApart
 ) -> ProgramDetail:
     """Compute the program again with the robot's active version (in place, audited with
     the version it replaced); one made for the active version is answered as it is. The
@@ -265,7 +265,7 @@ async def recompensate(
     if plan is not None:
         out = await run_in_threadpool(service.recompute, plan)
         async with database.turn(write=True):
-            await run_in_threadpool(_apply, database, plan, out, user.id)
+            await run_in_threadpool(_apply, database, plan, out, user)
     async with database.turn(write=False):
         return await run_in_threadpool(_read, database, program_id)
 
@@ -279,10 +279,10 @@ def _apply(
     database: Database,
     plan: service.Recompensation,
     out: CompensationOut | service.ProgramComputation,
-    uid: int,
+    by: Acting,
 ) -> None:
     with unit_of_work(database) as db:
-        service.apply_recompensation(db, plan, out, db.get_one(User, uid))
+        service.apply_recompensation(db, plan, out, by.user(db))
 
 
 def _read(database: Database, program_id: int) -> ProgramDetail:

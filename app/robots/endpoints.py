@@ -14,6 +14,7 @@ from app.deps import (
     CurrentAdmin,
     CurrentOperator,
     CurrentOperatorApart,
+    CurrentReader,
     CurrentViewer,
     PageDep,
     QueueDep,
@@ -110,7 +111,7 @@ def get_robot_model(model_id: Id, db: SessionDep, user: CurrentViewer) -> schema
 
 @router.get("/robots", tags=["robots"], response_model=Page[schemas.RobotOut])
 def list_robots(
-    db: SessionDep, user: CurrentViewer, page: PageDep, cell_id: CellFilter = None
+    db: SessionDep, user: CurrentReader, page: PageDep, cell_id: CellFilter = None
 ) -> dict[str, Any]:
     out = paginate(db, repository.robots_listing(cell_id), page.limit, page.offset)
     out["items"] = [service.robot_out(db, r) for r in out["items"]]
@@ -126,7 +127,7 @@ def create_robot(
 
 
 @router.get("/robots/{robot_id}", tags=["robots"], response_model=schemas.RobotOut)
-def get_robot(robot_id: Id, db: SessionDep, user: CurrentViewer) -> schemas.RobotOut:
+def get_robot(robot_id: Id, db: SessionDep, user: CurrentReader) -> schemas.RobotOut:
     return service.robot_out(db, repository.get_robot(db, robot_id))
 
 
@@ -205,7 +206,7 @@ def delete_fixture(
     response_model=Page[schemas.ParameterVersionOut],
 )
 def list_versions(
-    robot_id: Id, db: SessionDep, user: CurrentViewer, page: PageDep
+    robot_id: Id, db: SessionDep, user: CurrentReader, page: PageDep
 ) -> dict[str, Any]:
     repository.get_robot(db, robot_id)
     return paginate(db, repository.versions_listing(robot_id), page.limit, page.offset)

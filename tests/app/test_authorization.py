@@ -15,15 +15,27 @@ from fastapi.testclient import TestClient
 
 from app import authmatrix
 from app.auth import service as auth
-from app.deps import current_admin, current_operator, current_viewer, gateway_cell, operator_apart
+from app.deps import (
+    current_admin,
+    current_operator,
+    current_programmer,
+    current_reader,
+    current_viewer,
+    gateway_cell,
+    operator_apart,
+    programmer_apart,
+)
 from app.main import OPEN_PATHS
 from tests.support.api import make_job
 from tests.support.world import World
 
 NEEDS: dict[Callable[..., Any], str] = {
     current_viewer: "viewer",
+    current_reader: "viewer",
     current_operator: "operator",
+    current_programmer: "operator",
     operator_apart: "operator",
+    programmer_apart: "operator",
     current_admin: "admin",
     gateway_cell: "gateway",
 }
@@ -260,6 +272,8 @@ def test_every_cell_of_the_authorization_matrix_holds(
     matrix = _matrix()
     ids = _ids(client, world, db)
     spare = auth.create_user(db, "spare", "password-spare", "viewer", None)
+    operator = world.users["operator"]
+    _, programming = auth.create_api_token(db, operator, "olp", None, None, "programming")
     db.commit()
     ids["user_id"] = spare.id  # deleted by the admin's call, not a caller of this test
     headers = {
@@ -267,6 +281,7 @@ def test_every_cell_of_the_authorization_matrix_holds(
         "viewer": world.auth("viewer"),
         "operator": world.auth("operator"),
         "admin": world.auth("admin"),
+        "programming": {"Authorization": f"Bearer {programming}"},
         "gateway": world.auth("A") | {"Idempotency-Key": "matrix"},
         "other gateway": world.auth("B") | {"Idempotency-Key": "matrix"},
     }
@@ -288,4 +303,4 @@ def test_every_cell_of_the_authorization_matrix_holds(
             else:
                 assert r.status_code == int(want), (method, path, caller, r.status_code, r.text)
             checked += 1
-    assert checked == len(matrix) * len(authmatrix.CALLERS) > 80 * 6
+    assert checked == len(matrix) * len(authmatrix.CALLERS) > 80 * 7
