@@ -222,6 +222,15 @@ def users_page(request: Request, db: SessionDep, user: PageUser) -> Response:
     return _render(request, "users.html", user, users=queries.users(db))
 
 
+@router.get("/tokens", response_class=HTMLResponse)
+def api_tokens_page(request: Request, db: SessionDep, user: PageUser) -> Response:
+    """The user's own API tokens, and a form for a new one (its scope: full, or for an
+    operator or admin programming, for an offline-programming system)."""
+    if user is None:
+        return _login(request)
+    return _render(request, "api_tokens.html", user, tokens=queries.api_tokens(db, user.id))
+
+
 @router.get("/admin/tokens", response_class=HTMLResponse)
 def tokens_page(request: Request, db: SessionDep, user: PageUser) -> Response:
     if user is None:

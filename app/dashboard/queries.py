@@ -15,9 +15,11 @@ from typing import Any, NamedTuple
 from sqlalchemy import func, select, union_all
 from sqlalchemy.orm import Session
 
+from app.auth import repository as auth_repository
 from app.models import (
     Alarm,
     AlarmComment,
+    ApiToken,
     Cell,
     CheckResult,
     GatewayToken,
@@ -307,6 +309,10 @@ def readings(db: Session, session_id: int, limit: int = 1000) -> list[Reading]:
 
 def users(db: Session) -> list[User]:
     return list(db.scalars(select(User).order_by(User.id)))
+
+
+def api_tokens(db: Session, user_id: int) -> list[ApiToken]:
+    return list(db.scalars(auth_repository.api_tokens_listing(user_id)))
 
 
 def gateway_tokens(db: Session) -> list[tuple[GatewayToken, str]]:

@@ -55,6 +55,7 @@ PAGES = {
     "alarms": "/alarms?state=all",
     "users": "/admin/users",
     "tokens": "/admin/tokens",
+    "api-tokens": "/tokens",
     "plant": "/admin/plant",
 }
 

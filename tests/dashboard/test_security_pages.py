@@ -115,6 +115,7 @@ STRICT_PAGES = [
     "/jobs",
     "/sessions",
     "/sessions/{session}",
+    "/tokens",
     "/admin/users",
     "/admin/tokens",
     "/robots/999999",  # a page's 404

@@ -35,8 +35,9 @@
       const out = await api(method, url, method === "DELETE" ? undefined : body);
       if (el.dataset.redirect) location.href = el.dataset.redirect.replace("{id}", out.id);
       else if (el.hasAttribute("data-show-token")) {
+        const what = el.dataset.showToken || "Token for the gateway";  // data-show-token="..."
         document.getElementById("token-secret").textContent =
-          `Token for the gateway (copy it now, it is shown only once): ${out.token}`;
+          `${what} (copy it now, it is shown only once): ${out.token}`;
       } else if (el.hasAttribute("data-reload")) location.reload();
       else {
         flash(el.dataset.done || "The change is saved.", "ok");
