@@ -24,9 +24,8 @@ from __future__ import annotations
 import argparse
 import subprocess
 from pathlib import Path
-from typing import Any
 
-from multical.identify.constraint_selection import select_setting
+from multical.identify.constraint_selection import SETTINGS, select_setting
 from multical.identify.constraints import (
     ConstraintResult,
     ball_in_base_mm,
@@ -44,16 +43,6 @@ PUBLISHED = {
     "nominal": (4.7, 7.5, 4.5),
     "front": (1.5, 2.0, 3.2),
     "all three": (1.75, 1.4, 1.65),
-}
-SETTINGS: dict[str, dict[str, Any]] = {
-    "plain": {},
-    "huber": {"robust": "huber"},
-    "ridge 30 mm": {"ridge_mm": 30.0},
-    "ridge 10 mm": {"ridge_mm": 10.0},
-    "ridge 5 mm": {"ridge_mm": 5.0},
-    "ridge 3 mm": {"ridge_mm": 3.0},
-    "ridge 1 mm": {"ridge_mm": 1.0},
-    "ridge 5 mm + huber": {"ridge_mm": 5.0, "robust": "huber"},
 }
 FOLDS = 5
 SEEDS = (0, 1, 2, 3, 4)

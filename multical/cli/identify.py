@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -106,7 +107,90 @@ def _calibrate_tracker(args: argparse.Namespace, session: TrackerSession) -> int
     return 0
 
 
+def _ridge_choice(text: str) -> str | float:
+    if text in ("cv", "none"):
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: give cv, none or a ridge in mm (e.g. 5)"
+        ) from None
+    if not (np.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: a ridge is a positive number of mm")
+    return value
+
+
+def _calibrate_constraints(args: argparse.Namespace) -> int:
+    from multical.identify.constraint_selection import SETTINGS, select_setting
+    from multical.identify.constraints import calibrate_constraints, mukca_spread_mm
+    from multical.measurement.constraints import load_constraints
+
+    if args.model != "geometric":
+        raise UsageError("point-constraint sessions take the geometric model only")
+    session = load_constraints(args.session)
+    if args.placements:
+        session = session.only([p.strip() for p in args.placements.split(",") if p.strip()])
+    out = render.console()
+    chosen: dict[str, Any]
+    if args.ridge_mm == "cv":
+        seeds = (0, 1, 2, 3, 4)
+        with render.progress(transient=True) as bar:
+            task = bar.add_task(
+                f"{len(SETTINGS)} settings by joint-space cross-validation",
+                total=len(SETTINGS) * len(seeds),
+            )
+            sel = select_setting(session, SETTINGS, seeds=seeds, on_score=lambda: bar.advance(task))
+        chosen = dict(SETTINGS[sel.chosen])
+        scores = ", ".join(f"{n} {v:.3f}" for n, v in sel.scores_mm.items())
+        out.print(
+            f"setting: {sel.chosen}, chosen by {sel.n_folds}-fold joint-space cross-validation "
+            f"(mean held-out distance from the socket, mm: {scores})"
+        )
+    else:
+        chosen = {} if args.ridge_mm == "none" else {"ridge_mm": float(args.ridge_mm)}
+        if args.robust != "none":
+            chosen["robust"] = args.robust
+    result = calibrate_constraints(
+        session, parameters=args.parameters or "all", huber_k=args.huber_k, **chosen
+    )
+    if args.output:
+        Path(args.output).write_text(json.dumps(result.to_dict(), indent=1))
+    n_known = len(result.identified)
+    out.print(
+        f"point constraints: {session.n_readings} readings at {len(session.placements)} "
+        f"placements ({', '.join(session.placements)}); identified {n_known} unknowns"
+    )
+    out.print(f"identified: {', '.join(result.identified)}")
+    for name, why in result.left_out.items():
+        out.print(f"  held at nominal: {name} ({why})")
+    for j, name in enumerate(session.placements):
+        rows = session.placement_index == j
+        spread = mukca_spread_mm(
+            result.predict_base_mm(session.joints_rad[rows]), session.socket_index[rows]
+        )
+        out.print(f"{name}: ball spread about each socket (MUKCa's metric) {spread:.3f} mm")
+    for w in result.warnings:
+        out.print(f"warning: {w}")
+    if args.output:
+        out.print(f"wrote {args.output}")
+    return 0
+
+
+def _holds_constraints(path: str) -> bool:
+    try:
+        doc = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return False  # the loader below says what is wrong with it
+    return isinstance(doc, dict) and "constraints" in doc and "measurements" not in doc
+
+
 def cmd_calibrate(args: argparse.Namespace) -> int:
+    if _holds_constraints(args.session):
+        return _calibrate_constraints(args)
+    if args.ridge_mm != "cv" or args.placements:
+        raise UsageError("--ridge-mm and --placements apply to point-constraint sessions")
+    args.parameters = args.parameters or "default"
     loaded = load_measurements(args.session)
     if isinstance(loaded, TrackerSession):
         return _calibrate_tracker(args, loaded)
@@ -219,9 +303,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     c.add_argument("-o", "--output", help="write the multical.result/1 JSON here")
     c.add_argument(
         "--parameters",
-        default="default",
+        default=None,
         choices=["default", "all"],
-        help="error set: the minimal complete one (default) or all 5N for diagnosis",
+        help="error set: the minimal complete one (default) or all 5N for diagnosis; "
+        "point-constraint sessions: every error the structure allows (all) unless given",
     )
     c.add_argument("--initial-frame", default="kabsch", choices=["kabsch", "eq4"])
     c.add_argument(
@@ -250,6 +335,17 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         type=float,
         default=100.0,
         help="tracker poses, unweighted: a rad of orientation residual weighs as this many mm",
+    )
+    c.add_argument(
+        "--ridge-mm",
+        type=_ridge_choice,
+        default="cv",
+        help="point-constraint sessions: the ridge toward nominal, mm; cv (default) chooses "
+        "the setting by joint-space cross-validation on the session's own readings; none: "
+        "the free fit",
+    )
+    c.add_argument(
+        "--placements", help="point-constraint sessions: comma-separated placements to use"
     )
     c.add_argument("--sensor-sigma-mm", type=float, default=0.003)
     c.add_argument("--encoder-sigma-deg", type=float, default=0.0)

@@ -26,7 +26,7 @@ reading exactly and any ridge only adds bias, so the free fit is chosen and reco
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -38,6 +38,18 @@ from multical.measurement.constraints import ConstraintSession
 from multical.measurement.errors import InputError
 
 Folds = Literal["random", "joint-space"]
+
+SETTINGS: dict[str, dict[str, Any]] = {
+    "plain": {},
+    "huber": {"robust": "huber"},
+    "ridge 30 mm": {"ridge_mm": 30.0},
+    "ridge 10 mm": {"ridge_mm": 10.0},
+    "ridge 5 mm": {"ridge_mm": 5.0},
+    "ridge 3 mm": {"ridge_mm": 3.0},
+    "ridge 1 mm": {"ridge_mm": 1.0},
+    "ridge 5 mm + huber": {"ridge_mm": 5.0, "robust": "huber"},
+}
+"""The candidate settings ``multical calibrate`` and ``bench/gen3lite.py`` choose among."""
 IntArray = NDArray[np.int64]
 KMEANS_ITERATIONS = 100
 
@@ -160,10 +172,12 @@ def select_setting(
     folds: Folds = "joint-space",
     n_folds: int = 5,
     seeds: Sequence[int] = (0, 1, 2, 3, 4),
+    on_score: Callable[[], None] | None = None,
 ) -> Selection:
     """The setting of ``settings`` ({name: calibrate_constraints keywords}) of lowest
     cross-validation score (module doc), averaged over the fold seeds ``seeds``; ties go to
-    the earlier setting."""
+    the earlier setting. ``on_score`` is called after each setting's score on one seed's
+    folds (``len(settings) * len(seeds)`` calls: a progress bar's steps)."""
     if folds not in ("random", "joint-space"):
         raise InputError("folds", f"is {folds!r}; expected 'random' or 'joint-space'")
     if not settings:
@@ -172,9 +186,15 @@ def select_setting(
         raise InputError("seeds", "is empty; give at least one seed")
     make = joint_space_folds if folds == "joint-space" else random_folds
     fold_sets = [make(session, n_folds, int(s)) for s in seeds]
+
+    def score(setting: Mapping[str, Any], folds_of_seed: list[IntArray]) -> float:
+        value = cv_score_mm(session, setting, folds_of_seed)
+        if on_score is not None:
+            on_score()
+        return value
+
     scores = {
-        name: float(np.mean([cv_score_mm(session, st, f) for f in fold_sets]))
-        for name, st in settings.items()
+        name: float(np.mean([score(st, f) for f in fold_sets])) for name, st in settings.items()
     }
     chosen = min(scores, key=lambda n: scores[n])
     return Selection(chosen, scores, folds, n_folds, tuple(int(s) for s in seeds))

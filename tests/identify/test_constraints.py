@@ -4,7 +4,9 @@ the choice of a setting by cross-validation."""
 from __future__ import annotations
 
 import copy
+import json
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -354,3 +356,32 @@ def test_selection_validates_its_inputs() -> None:
     with pytest.raises(InputError) as err:
         select_setting(session, {}, n_folds=2)
     assert err.value.field == "settings"
+
+
+def test_multical_calibrate_takes_a_point_constraint_session(
+    tmp_path: Path, identified: list[str]
+) -> None:
+    """``multical calibrate`` on a session/2 document with a constraints block: the setting
+    chosen by cross-validation (the free fit, noise-free), the truth recovered in the
+    written result, the identifiable set and each placement's spread printed."""
+    from multical.cli.main import main
+
+    rng = np.random.default_rng(11)
+    truth = {
+        n: float(rng.normal(scale=1e-3 if n.startswith(("dtheta", "dalpha", "dbeta")) else 0.5))
+        for n in identified
+    }
+    path = tmp_path / "constraints.json"
+    path.write_text(json.dumps(simulate(truth, n_per_socket=6).to_dict()))
+    out = tmp_path / "result.json"
+    assert main(["calibrate", str(path), "-o", str(out), "--placements", "a,b,c"]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["format"] == "multical.constraints-result/1" and doc["ridge_mm"] is None
+    # the file's errors: mm, angles in degrees
+    errors = {e["name"]: np.deg2rad(e["value"]) if e["unit"] == "deg" else e["value"]
+              for e in doc["errors"]}  # fmt: skip
+    for n, v in truth.items():
+        assert errors[n] == pytest.approx(v, abs=1e-6), n
+    assert main(["calibrate", str(path), "--ridge-mm", "5", "-o", str(out)]) == 0
+    assert json.loads(out.read_text())["ridge_mm"] == 5.0
+    assert main(["calibrate", str(path), "--model", "compliant"]) == 2  # geometric only
