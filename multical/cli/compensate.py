@@ -18,6 +18,8 @@ target is the nominal table's frame N at the joints carrying the same tool.
 A program (RAPID ``.mod``, KRL ``.dat``, URScript ``.script``; or ``--format``) is written back
 with every Cartesian target corrected for the controller's nominal model, every other byte as
 it was; a target that cannot be compensated stops the command with its line and column.
+``--joint-targets nominal`` compensates its joint targets too, read as the nominal model's
+(computed offline); the default ``as-taught`` leaves them as they are.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from rich.table import Table
 
 from multical.cli import render
 from multical.cli.errors import UsageError
-from multical.compensation.programs import EXTENSIONS, compensate_program
+from multical.compensation.programs import EXTENSIONS, JOINT_MODES, compensate_program
 from multical.compensation.programs.core import Format
 from multical.compensation.targets import (
     Compensation,
@@ -57,8 +59,8 @@ def cmd_compensate(args: argparse.Namespace) -> int:
         raise UsageError("give either TARGETS.csv or --program PROGRAM (one of them)")
     if args.program is not None:
         return _program(args)
-    if args.format is not None:
-        raise UsageError("--format applies to --program only")
+    if args.format is not None or args.joint_targets is not None:
+        raise UsageError("--format and --joint-targets apply to --program only")
     tracker = _tracker_document(args.result)
     if tracker is not None:
         tool = tracker_tool_from_dict(tracker, args.result)
@@ -135,7 +137,9 @@ def _program(args: argparse.Namespace) -> int:
     with open(args.program, encoding="utf-8", newline="") as fh:
         text = fh.read()
     try:
-        out = compensate_program(text, fmt, result, result.nominal)
+        out = compensate_program(
+            text, fmt, result, result.nominal, joint_targets=args.joint_targets or "as-taught"
+        )
     except InputError as exc:
         raise InputError(args.program, str(exc)) from None
     with open(args.output, "w", encoding="utf-8", newline="") as fh:
@@ -171,6 +175,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "--format",
         choices=["rapid", "krl", "urscript"],
         help="the program's language (default: from its extension)",
+    )
+    c.add_argument(
+        "--joint-targets",
+        choices=JOINT_MODES,
+        help="the program's joint targets: as-taught (default) leaves them as they are, "
+        "nominal compensates them as joints computed with the nominal model (offline)",
     )
     c.add_argument(
         "-o",

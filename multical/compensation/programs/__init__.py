@@ -2,18 +2,24 @@
 
 from multical.compensation.programs.core import (
     EXTENSIONS,
+    JOINT_MODES,
+    JointMode,
     ProgramCompensation,
     TargetRecord,
     compensate_program,
+    parse_joint_targets,
     parse_program,
 )
 from multical.compensation.programs.text import ProgramError
 
 __all__ = [
     "EXTENSIONS",
+    "JOINT_MODES",
+    "JointMode",
     "ProgramCompensation",
     "ProgramError",
     "TargetRecord",
     "compensate_program",
+    "parse_joint_targets",
     "parse_program",
 ]

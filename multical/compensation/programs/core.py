@@ -14,10 +14,18 @@ Per target, in the program's order:
 4. the corrected target written back: the nominal model's flange at ``q`` with the same tool,
    in the same program frame, ``inv(T_base_frame) @ fk_nominal(q) @ T_flange_tool``, with the
    configuration data of ``q``: the nominal controller's own IK turns it back into ``q``.
+
+Joint targets are left as they are (``joint_targets="as-taught"``: joints taught on the robot
+are where the operator put them), or read as the nominal model's (``"nominal"``: computed
+offline with it): each ``q_nom``, within the nominal joint limits, means the tool point
+``fk_nominal(q_nom) @ T_flange_tool``; the calibrated IK on the branch nearest ``q_nom`` gives
+the joints ``q`` written back (step 3 on that pose). The IK matches the whole flange pose, so
+``q`` does not depend on the tool; the tool sets only the point the residual is reported at.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -25,8 +33,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from multical.compensation.programs import krl, rapid, urscript
-from multical.compensation.programs.target import PoseTarget
-from multical.compensation.programs.text import ProgramError
+from multical.compensation.programs.target import JointTarget, PoseTarget
+from multical.compensation.programs.text import Atom, ProgramError
 from multical.compensation.targets import compensate
 from multical.identify.result import CalibrationResult
 from multical.kinematics.mdh import fk_pose
@@ -37,7 +45,15 @@ from multical.robots.model import Robot
 
 Array = NDArray[np.float64]
 Format = Literal["rapid", "krl", "urscript"]
+JointMode = Literal["as-taught", "nominal"]
+JOINT_MODES: tuple[JointMode, ...] = ("as-taught", "nominal")
 PARSERS = {"rapid": rapid.parse, "krl": krl.parse, "urscript": urscript.parse}
+JOINT_PARSERS = {
+    "rapid": rapid.parse_joints,
+    "krl": krl.parse_joints,
+    "urscript": urscript.parse_joints,
+}
+Edits = list[tuple[Atom, str]]
 EXTENSIONS: dict[str, Format] = {".mod": "rapid", ".modx": "rapid", ".prg": "rapid", ".dat": "krl",
               ".script": "urscript", ".urscript": "urscript"}  # fmt: skip
 
@@ -70,6 +86,13 @@ def parse_program(text: str, fmt: Format) -> list[PoseTarget]:
     return PARSERS[fmt](text)
 
 
+def parse_joint_targets(text: str, fmt: Format) -> list[JointTarget]:
+    """The program's joint targets (those compensated when read as nominal)."""
+    if fmt not in JOINT_PARSERS:
+        raise InputError("format", f"{fmt!r} is not one of {', '.join(JOINT_PARSERS)}")
+    return JOINT_PARSERS[fmt](text)
+
+
 def program_branches(targets: list[PoseTarget], nominal: Robot) -> list[Array | None]:
     """Step 2: per target the nominal joints (6,) rad of the program's branch (None where the
     nominal model cannot reach the target)."""
@@ -99,15 +122,55 @@ def program_branches(targets: list[PoseTarget], nominal: Robot) -> list[Array | 
 
 
 def compensate_program(
-    text: str, fmt: Format, result: CalibrationResult, nominal: Robot
+    text: str,
+    fmt: Format,
+    result: CalibrationResult,
+    nominal: Robot,
+    *,
+    joint_targets: JointMode = "as-taught",
 ) -> ProgramCompensation:
-    """The program with every Cartesian target compensated (module doc); every other byte
-    unchanged. nominal : the model the controller keeps (its flange table, joint limits)."""
+    """The program with every Cartesian target compensated, and its joint targets left as they
+    are or, ``joint_targets="nominal"``, compensated as the nominal model's (module doc); every
+    other byte unchanged. nominal : the model the controller keeps (flange table, limits)."""
+    if joint_targets not in JOINT_MODES:
+        raise InputError(
+            "joint_targets", f"{joint_targets!r} is not one of {', '.join(JOINT_MODES)}"
+        )
     if result.robot.n_joints != 6 or nominal.n_joints != 6:
         raise InputError("result", "program compensation needs a 6-joint robot")
     targets = parse_program(text, fmt)
-    if not targets:
-        raise InputError("program", f"has no Cartesian targets to compensate ({fmt})")
+    joints = parse_joint_targets(text, fmt) if joint_targets == "nominal" else []
+    if not targets and not joints:
+        what = (
+            "Cartesian targets" if joint_targets == "as-taught" else "targets (nor joint targets)"
+        )
+        raise InputError("program", f"has no {what} to compensate ({fmt})")
+    edits: Edits = []
+    residual = np.zeros(0)
+    if targets:
+        edits, residual = _cartesian_edits(text, targets, result, nominal)
+    if joints:
+        joint_edits, joint_residual = _joint_edits(text, joints, result, nominal)
+        edits += joint_edits
+        residual = np.concatenate([residual, joint_residual])
+    out = text
+    for atom, new in sorted(edits, key=lambda e: e[0].start, reverse=True):
+        out = out[: atom.start] + new + out[atom.end :]
+    items: list[PoseTarget | JointTarget] = [*targets, *joints]
+    order = np.argsort([t.offset for t in items], kind="stable")
+    records = [
+        TargetRecord(
+            items[i].name, text.count("\n", 0, items[i].offset) + 1, float(residual[i]), True
+        )
+        for i in order
+    ]
+    return ProgramCompensation(out, records, float(residual.max()))
+
+
+def _cartesian_edits(
+    text: str, targets: list[PoseTarget], result: CalibrationResult, nominal: Robot
+) -> tuple[Edits, Array]:
+    """Steps 2 to 4 for the Cartesian targets: the edits, and the residuals (n,) mm."""
     seeds = program_branches(targets, nominal)
     prev = np.zeros(6)
     seed = np.zeros((len(targets), 6))
@@ -116,33 +179,94 @@ def compensate_program(
         seed[i] = prev
     T_base_tool = np.array([t.T_base_frame @ t.T_frame_tool for t in targets])
     T_flange_tool = np.array([t.T_flange_tool for t in targets])
+    q, residual = _calibrated(text, targets, "target", result, T_base_tool, T_flange_tool, seed)
+    corrected_T_base_tool = fk_pose(nominal.mdh, q) @ T_flange_tool
+    flags = configuration_flags(structure(nominal.mdh), q)
+    edits: Edits = []
+    for i, t in enumerate(targets):
+        T_frame_tool = inv_T(t.T_base_frame) @ corrected_T_base_tool[i]
+        edits += t.render(T_frame_tool, q[i], flags[i])
+    return edits, residual
+
+
+def _joint_edits(
+    text: str, joints: list[JointTarget], result: CalibrationResult, nominal: Robot
+) -> tuple[Edits, Array]:
+    """The joint targets read as the nominal model's: the edits, and the residuals (m,) mm."""
+    q_nom = np.array([t.q_rad() for t in joints])
+    _check_limits(text, joints, q_nom, nominal)
+    T_flange_tool = np.array([t.T_flange_tool for t in joints])
+    T_base_tool = fk_pose(nominal.mdh, q_nom) @ T_flange_tool
+    q, residual = _calibrated(
+        text, joints, "joint target", result, T_base_tool, T_flange_tool, q_nom
+    )
+    _check_arm_branch(text, joints, q_nom, q, nominal)
+    return [e for t, qi in zip(joints, q, strict=True) for e in t.render(qi)], residual
+
+
+def _check_limits(text: str, joints: list[JointTarget], q_nom: Array, nominal: Robot) -> None:
+    """Refuse the first joint (m, 6) rad outside the nominal joint limits, at its value."""
+    lo, hi = nominal.joint_limits_rad[:, 0], nominal.joint_limits_rad[:, 1]
+    outside = np.argwhere((q_nom < lo) | (q_nom > hi))
+    if len(outside) == 0:
+        return
+    i, k = outside[0]
+    t = joints[i]
+    lim = np.rad2deg([lo[k], hi[k]]) if t.unit == "deg" else np.array([lo[k], hi[k]])
+    raise ProgramError(
+        text,
+        t.atoms[k].start,
+        f"joint target {t.name}: joint {k + 1} = {t.atoms[k].text} {t.unit} is outside the "
+        f"nominal joint limits [{lim[0]:g}, {lim[1]:g}] {t.unit}; a joint target read as "
+        "nominal must be one the nominal model allows",
+    )
+
+
+def _check_arm_branch(
+    text: str, joints: list[JointTarget], q_nom: Array, q: Array, nominal: Robot
+) -> None:
+    """Refuse a joint target whose compensated joints q (m, 6) rad have another shoulder or
+    elbow than q_nom (m, 6): near a wrist singularity (axis 5 near 0) the calibrated IK may find
+    the pose only on another arm branch, which is not the motion the program means."""
+    st = structure(nominal.mdh)
+    flags_nom, flags = configuration_flags(st, q_nom), configuration_flags(st, q)
+    other = np.flatnonzero(np.any(flags_nom[:, :2] != flags[:, :2], axis=1))
+    if len(other) == 0:
+        return
+    t = joints[other[0]]
+    raise ProgramError(
+        text,
+        t.offset,
+        f"joint target {t.name}: the calibrated robot reaches its pose only on another arm "
+        "branch (shoulder or elbow), as at or near a singularity such as axis 5 at 0 deg; move "
+        "it away from the singularity or leave the joint targets as taught",
+    )
+
+
+def _calibrated(
+    text: str,
+    items: Sequence[PoseTarget | JointTarget],
+    what: str,
+    result: CalibrationResult,
+    T_base_tool: Array,
+    T_flange_tool: Array,
+    seed_q_rad: Array,
+) -> tuple[Array, Array]:
+    """Step 3: the joints q (n, 6) rad putting tools T_flange_tool (n, 4, 4) at T_base_tool
+    (n, 4, 4) (base frame, mm) with the calibrated model, on the branch nearest seed_q_rad
+    (n, 6); and the residual (n,) mm of the tool point. One out of reach is refused."""
     # the calibrated TCP model carries the rod; its frame is fixed to the flange
     zero = np.zeros(6)
     T_flange_rod = inv_T(fk_pose(result.robot.mdh, zero)) @ fk_pose(result.tcp_mdh, zero)
     T_base_rod = T_base_tool @ inv_T(T_flange_tool) @ T_flange_rod
-    comp = compensate(result, T_base_rod, seed, ball_sag=False)
-    for t, ok in zip(targets, comp.reachable, strict=True):
+    comp = compensate(result, T_base_rod, seed_q_rad, ball_sag=False)
+    for t, ok in zip(items, comp.reachable, strict=True):
         if not ok:
             raise ProgramError(
                 text,
                 t.offset,
-                f"target {t.name} is out of reach of the calibrated robot within its joint "
+                f"{what} {t.name} is out of reach of the calibrated robot within its joint "
                 "limits; move it or widen the limits",
             )
-    q = comp.q_rad
     reached = fk_pose(result.robot.mdh, comp.q_link_rad) @ T_flange_tool
-    residual = np.linalg.norm(reached[:, :3, 3] - T_base_tool[:, :3, 3], axis=1)
-    corrected_T_base_tool = fk_pose(nominal.mdh, q) @ T_flange_tool
-    flags = configuration_flags(structure(nominal.mdh), q)
-    edits = []
-    for i, t in enumerate(targets):
-        T_frame_tool = inv_T(t.T_base_frame) @ corrected_T_base_tool[i]
-        edits += t.render(T_frame_tool, q[i], flags[i])
-    out = text
-    for atom, new in sorted(edits, key=lambda e: e[0].start, reverse=True):
-        out = out[: atom.start] + new + out[atom.end :]
-    records = [
-        TargetRecord(t.name, text.count("\n", 0, t.offset) + 1, float(r), True)
-        for t, r in zip(targets, residual, strict=True)
-    ]
-    return ProgramCompensation(out, records, float(residual.max()))
+    return comp.q_rad, np.linalg.norm(reached[:, :3, 3] - T_base_tool[:, :3, 3], axis=1)

@@ -9,7 +9,10 @@
   ..,C ..}`` and ``BASE_DATA[b]`` written in the same file (copy them from ``$config.dat``);
   number 0 is the flange / the world (world = robot base, ``$ROBROOT`` null).
 - Refused: a target without its FDAT, an external TCP (``IPO_FRAME #TCP``), a tool or base
-  not in the file, target arrays. E6AXIS / AXIS joint targets and other FRAMEs stay as they are.
+  not in the file, target arrays. Other FRAMEs stay as they are.
+- ``DECL E6AXIS XHOME={A1 0.0,...,A6 0.0,E1 ..}`` and ``DECL AXIS`` (deg): left as they are, or,
+  with joint targets read as nominal (:func:`parse_joints`), every one, with the tool of its
+  FDAT (the flange without one, or where it names a tool not in the file or an external TCP).
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ import re
 import numpy as np
 from numpy.typing import NDArray
 
-from multical.compensation.programs.target import PoseTarget
+from multical.compensation.programs.target import JointTarget, PoseTarget
 from multical.compensation.programs.text import (
     Atom,
     ProgramError,
@@ -35,8 +38,12 @@ Array = NDArray[np.float64]
 DECL = re.compile(
     r"\bDECL\s+(?:GLOBAL\s+)?(E6POS|POS|FDAT)\s+(\w+)\s*(\[[^\]]*\])?\s*(=)?", re.IGNORECASE
 )
+AXIS_DECL = re.compile(r"\bDECL\s+(?:GLOBAL\s+)?(E6AXIS|AXIS)\s+(\w+)\s*(\[[^\]]*\])?\s*(=)?", re.I)
 FRAME_DATA = re.compile(r"(?<!\w)(TOOL_DATA|BASE_DATA)\s*\[\s*(\d+)\s*\]\s*=", re.IGNORECASE)
 CART = ("X", "Y", "Z", "A", "B", "C")
+AXES = ("A1", "A2", "A3", "A4", "A5", "A6")
+Fdats = dict[str, tuple[int, dict[str, Atom]]]
+Frames = dict[tuple[str, int], Array]
 
 
 def _struct(src: str, masked: str, i: int, what: str) -> tuple[dict[str, Atom], int]:
@@ -91,15 +98,17 @@ def _status_like(value: int, atom: Atom) -> str:
     return str(value)
 
 
-def parse(src: str) -> list[PoseTarget]:
-    masked = mask(src, ";")
-    frames: dict[tuple[str, int], Array] = {}
+def _declarations(
+    src: str, masked: str
+) -> tuple[Frames, Fdats, list[tuple[str, int, dict[str, Atom]]]]:
+    """The file's TOOL_DATA / BASE_DATA, its FDATs by upper-case name, its E6POS / POS."""
+    frames: Frames = {}
     for m in FRAME_DATA.finditer(masked):
         kind, k = m.group(1).upper(), int(m.group(2))
         fields, _ = _struct(src, masked, m.end(), f"{kind}[{k}]")
         frames[(kind, k)] = _frame(src, fields, f"{kind}[{k}]", m.start())
     poses: list[tuple[str, int, dict[str, Atom]]] = []
-    fdats: dict[str, tuple[int, dict[str, Atom]]] = {}
+    fdats: Fdats = {}
     for m in DECL.finditer(masked):
         kind, name = m.group(1).upper(), m.group(2)
         if m.group(3):
@@ -113,6 +122,12 @@ def parse(src: str) -> list[PoseTarget]:
             fdats[name.upper()] = (m.start(2), fields)
         else:
             poses.append((name, m.start(2), fields))
+    return frames, fdats, poses
+
+
+def parse(src: str) -> list[PoseTarget]:
+    masked = mask(src, ";")
+    frames, fdats, poses = _declarations(src, masked)
     targets = []
     for name, offset, fields in poses:
         fname = "F" + name[1:] if name.upper().startswith("X") else None
@@ -193,3 +208,39 @@ def status(flags: NDArray[np.int64]) -> int:
 def turn(q_rad: Array) -> int:
     """T: bit k set where axis k+1 is negative."""
     return int(sum(1 << k for k in range(6) if q_rad[k] < 0))
+
+
+def parse_joints(src: str) -> list[JointTarget]:
+    """Every E6AXIS / AXIS with a value, with its FDAT's tool (module doc)."""
+    masked = mask(src, ";")
+    frames, fdats, _ = _declarations(src, masked)
+    out = []
+    for m in AXIS_DECL.finditer(masked):
+        kind, name = m.group(1).upper(), m.group(2)
+        if m.group(3):
+            raise ProgramError(src, m.start(3), f"{kind} array {name}: arrays are not supported")
+        if not m.group(4):
+            continue  # no value written: nothing to compensate
+        fields, _ = _struct(src, masked, m.end(), f"{kind} {name}")
+        missing = [k for k in AXES if k not in fields]
+        if missing:
+            raise ProgramError(src, m.start(2), f"{kind} {name} lacks {', '.join(missing)}")
+        atoms = [fields[k] for k in AXES]
+        for k, a in zip(AXES, atoms, strict=True):
+            a.number(src, f"{kind} {name} {k}")
+        fdat = fdats.get("F" + name[1:].upper()) if name.upper().startswith("X") else None
+        tool = _joint_tool(src, fdat, frames)
+        out.append(JointTarget(name, m.start(2), atoms, "deg", tool))
+    return out
+
+
+def _joint_tool(src: str, fdat: tuple[int, dict[str, Atom]] | None, frames: Frames) -> Array:
+    """The tool of a joint target's FDAT: its TOOL_DATA when in the file and the robot holds it
+    (IPO_FRAME #BASE), else the flange (the joints do not depend on it)."""
+    if fdat is None:
+        return np.eye(4)
+    fd = fdat[1]
+    ipo, no = fd.get("IPO_FRAME"), fd.get("TOOL_NO")
+    if no is None or (ipo is not None and ipo.text.strip().upper() != "#BASE"):
+        return np.eye(4)
+    return frames.get(("TOOL_DATA", no.integer(src, "FDAT TOOL_NO")), np.eye(4))

@@ -11,8 +11,11 @@
   moves to it (``MoveC`` has two). Used with two different ones, used anywhere else (an
   ``Offs`` or ``RelTool`` expression, an assignment, another instruction), or never moved to,
   its frames are unknown: refused. A move with a stationary tool or a work object held by the
-  robot or moved by a mechanical unit, robtarget arrays: refused. jointtargets are left as
-  they are.
+  robot or moved by a mechanical unit, robtarget arrays: refused.
+- ``jointtarget name := [[j1..j6],[eax_a..f]]`` (deg) and jointtargets written inline in a
+  ``MoveAbsJ``: left as they are, or, with joint targets read as nominal
+  (:func:`parse_joints`), every one a ``MoveAbsJ`` of the module moves to, with that move's
+  tool (the flange where it is not declared here or not held by the robot).
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from multical.compensation.programs.target import PoseTarget
+from multical.compensation.programs.target import JointTarget, PoseTarget
 from multical.compensation.programs.text import (
     Atom,
     Node,
@@ -45,6 +48,10 @@ DECL = re.compile(
     re.IGNORECASE,
 )
 MOVE = re.compile(r"(?<![\w.])(Move(?:L|J|C))\b([^;]*);", re.IGNORECASE)
+JOINT_DECL = re.compile(
+    r"\b(?:(?:LOCAL|TASK)\s+)?(?:CONST|PERS|VAR)\s+jointtarget\s+(\w+)\s*", re.IGNORECASE
+)
+MOVE_ABSJ = re.compile(r"(?<![\w.])MoveAbsJ\b([^;]*);", re.IGNORECASE)
 IDENT = re.compile(r"^[A-Za-z_]\w*$")
 
 
@@ -111,11 +118,15 @@ def _positional(masked: str, spans: list[tuple[int, int]]) -> list[tuple[int, in
     return out
 
 
-def parse(src: str) -> list[PoseTarget]:
-    masked = mask(src, "!")
-    # a frame, or the refusal to raise where a target is moved to with it
-    tools: dict[str, Array | ProgramError] = {"tool0": np.eye(4)}
-    wobjs: dict[str, Array | ProgramError] = {"wobj0": np.eye(4)}
+Frames = dict[str, Array | ProgramError]
+"""Declared tools or work objects by lower-case name: the frame, or the refusal to raise where
+a target is moved to with it."""
+
+
+def _declarations(src: str, masked: str) -> tuple[Frames, Frames, dict[str, Robtarget], set[int]]:
+    """The module's tooldata, wobjdata and robtargets, and the offsets of declared names."""
+    tools: Frames = {"tool0": np.eye(4)}
+    wobjs: Frames = {"wobj0": np.eye(4)}
     declared: dict[str, Robtarget] = {}
     decl_names: set[int] = set()
     for m in DECL.finditer(masked):
@@ -166,6 +177,12 @@ def parse(src: str) -> list[PoseTarget]:
                     f"wobjdata {name}: only a fixed work object (robhold FALSE, ufprog TRUE) "
                     "can be compensated",
                 )
+    return tools, wobjs, declared, decl_names
+
+
+def parse(src: str) -> list[PoseTarget]:
+    masked = mask(src, "!")
+    tools, wobjs, declared, decl_names = _declarations(src, masked)
     uses: dict[str, tuple[str, str, int]] = {}
     targets: list[PoseTarget] = []
     used_at: set[int] = set()
@@ -275,3 +292,61 @@ def _branches(flags: NDArray[np.int64]) -> NDArray[np.int64]:
 def branch(flags: NDArray[np.int64]) -> int:
     """cfx of the shoulder, elbow, wrist flags (3,)."""
     return int(_branches(flags)[0])
+
+
+def parse_joints(src: str) -> list[JointTarget]:
+    """The jointtargets ``MoveAbsJ`` moves to, declared in this module or inline, each with the
+    tool of the first ``MoveAbsJ`` to it; a move to anything else is refused."""
+    masked = mask(src, "!")
+    tools = _declarations(src, masked)[0]
+    values: dict[str, tuple[str, int, int | None]] = {}  # name, its offset, its value's '['
+    for m in JOINT_DECL.finditer(masked):
+        name, j = m.group(1), m.end()
+        if masked.startswith("{", j):
+            raise ProgramError(src, j, f"jointtarget array {name}: arrays are not supported")
+        value = None  # no value written here (a VAR set at run time)
+        if masked.startswith(":=", j):
+            value = _after_blanks(masked, j + 2)
+        values[name.lower()] = (name, m.start(1), value)
+    found: dict[int, JointTarget] = {}
+    for m in MOVE_ABSJ.finditer(masked):
+        pos = _positional(masked, split_args(masked, m.start(1), m.end(1)))
+        if len(pos) < 4:
+            raise ProgramError(src, m.start(), "MoveAbsJ: expected target, speed, zone and tool")
+        (s, e), (ts, te) = pos[0], pos[3]
+        held = tools.get(masked[ts:te].strip().lower())
+        tool = held if isinstance(held, np.ndarray) else np.eye(4)
+        arg = masked[s:e]
+        if arg.startswith("["):
+            name, at, value = f"MoveAbsJ@{src.count(chr(10), 0, s) + 1}", s, s
+        elif arg.lower() in values and values[arg.lower()][2] is not None:
+            name, at, value = values[arg.lower()]
+        else:
+            raise ProgramError(
+                src,
+                s,
+                f"MoveAbsJ target {src[s:e]!r} is neither a jointtarget given a value in this "
+                "module nor a literal; joint targets read as nominal cannot be compensated "
+                "without their values",
+            )
+        assert value is not None
+        if at not in found:
+            found[at] = _joint_target(src, masked, value, name, at, tool)
+    return sorted(found.values(), key=lambda t: t.offset)
+
+
+def _after_blanks(masked: str, j: int) -> int:
+    while j < len(masked) and masked[j].isspace():
+        j += 1
+    return j
+
+
+def _joint_target(
+    src: str, masked: str, i: int, name: str, offset: int, T_flange_tool: Array
+) -> JointTarget:
+    tree, _ = parse_list(src, masked, i, f"jointtarget {name}")
+    if len(tree) != 2:
+        raise ProgramError(src, i, f"jointtarget {name} must have 2 parts [robax, extax]")
+    robax = numbers(src, tree[0], 6, f"jointtarget {name} robax", i)
+    numbers(src, tree[1], 6, f"jointtarget {name} extax", i)
+    return JointTarget(name, offset, robax, "deg", T_flange_tool)

@@ -19,9 +19,11 @@ from multical.measurement.errors import InputError
 
 Array = NDArray[np.float64]
 
-MIN_DECIMALS = {"mm": 6, "m": 9, "deg": 9, "rad": 9, "quaternion": 10}
+MIN_DECIMALS = {"mm": 6, "m": 9, "deg": 9, "rad": 9, "joint_rad": 10, "quaternion": 10}
 """Decimals written at least, per unit: a file's own count is kept when it has more. Rounding
-to these moves a tool point by < 1e-6 mm (mm, m), and a rotation by < 1e-9 rad."""
+to these moves a tool point by < 1e-6 mm (mm, m), and a rotation by < 1e-9 rad; a joint in
+rad is rounded to 5e-11 rad, which moves a tool point 2 m from its axis by 1e-7 mm (six of
+them by less than 1e-6 mm)."""
 
 
 def position(text: str, offset: int) -> tuple[int, int]:

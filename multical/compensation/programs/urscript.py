@@ -8,9 +8,13 @@
   No ``set_tcp`` above: the installation's TCP, unknown here, so refused.
 - Refused also: a target that is an expression (``pose_trans(...)``, ``get_inverse_kin``), a
   pose variable assigned twice, used anywhere outside a move target, or moved to with two
-  TCPs. Joint lists (``movej([...])``) stay as they are; URScript has no configuration data,
-  so the branch nearest the joints before the move is taken, as the controller does: those
-  of a joint move just before it, else of the previous pose.
+  TCPs. URScript has no configuration data, so the branch nearest the joints before the move
+  is taken, as the controller does: those of a joint move just before it, else of the
+  previous pose.
+- Joint lists ``[q1, ..., q6]`` (rad) written inline as a move target or assigned to a
+  variable (``home = [...]``) that a move targets: left as they are, or, with joint targets
+  read as nominal (:func:`parse_joints`), every one, with the ``set_tcp`` above its (first)
+  move (the flange without one).
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ import re
 import numpy as np
 from numpy.typing import NDArray
 
-from multical.compensation.programs.target import PoseTarget
+from multical.compensation.programs.target import JointTarget, PoseTarget
 from multical.compensation.programs.text import (
     Atom,
     ProgramError,
@@ -79,44 +83,27 @@ def parse(src: str) -> list[PoseTarget]:
             )
         atoms, T = _pose(src, masked, m.end() - 2, f"pose {name}")
         poses[name] = (m.start(1), atoms, T)
-    tcps: list[tuple[int, Array]] = []
-    for m in SET_TCP.finditer(masked):
-        j = m.end()
-        while masked[j].isspace():
-            j += 1
-        if not masked.startswith("p[", j):
-            raise ProgramError(src, j, "set_tcp needs a p[...] literal to be compensated against")
-        _, T = _pose(src, masked, j, "set_tcp")
-        tcps.append((m.start(), T))
+    tcps = _tcps(src, masked)
 
     def tool_at(offset: int, what: str) -> Array:
-        before = [T for at, T in tcps if at < offset]
-        if not before:
+        tool = _tcp_before(tcps, offset)
+        if tool is None:
             raise ProgramError(
                 src,
                 offset,
                 f"{what}: no set_tcp(p[...]) above it; the installation's TCP is unknown here, "
                 "add a set_tcp before the first move",
             )
-        return before[-1]
+        return tool
 
     targets: list[PoseTarget] = []
     used: dict[str, tuple[int, Array]] = {}
     used_at: set[int] = set()
     last_joints: Array | None = None  # of a joint move after the last pose move
     after_joints: dict[str, Array | None] = {}
-    for m in MOVE.finditer(masked):
-        fn = m.group(1)
-        close = _close(src, masked, m.end() - 1, fn)
-        args = [
-            a
-            for a in split_args(masked, m.end(), close)
-            if not re.match(r"\w+\s*=", masked[a[0] : a[1]])
-        ]
-        n = 2 if fn == "movec" else 1
-        if len(args) < n or any(s == e for s, e in args[:n]):
-            raise ProgramError(src, m.start(), f"{fn}: a target is missing")
-        for k, (s, e) in enumerate(args[:n]):
+    for fn, args in _moves(src, masked):
+        n = len(args)
+        for k, (s, e) in enumerate(args):
             arg = masked[s:e]
             line = src.count("\n", 0, s) + 1
             if arg.startswith("p["):
@@ -162,6 +149,71 @@ def parse(src: str) -> list[PoseTarget]:
             raise ProgramError(src, offset, f"pose {name} is never moved to, so its TCP is unknown")
         targets.append(_target(name, offset, atoms, T, used[name][1], after_joints[name]))
     return sorted(targets, key=lambda t: t.offset)
+
+
+def _tcps(src: str, masked: str) -> list[tuple[int, Array]]:
+    """Every ``set_tcp(p[...])``: its offset and the tool ``T_flange_tool`` (4, 4) mm."""
+    tcps = []
+    for m in SET_TCP.finditer(masked):
+        j = m.end()
+        while masked[j].isspace():
+            j += 1
+        if not masked.startswith("p[", j):
+            raise ProgramError(src, j, "set_tcp needs a p[...] literal to be compensated against")
+        _, T = _pose(src, masked, j, "set_tcp")
+        tcps.append((m.start(), T))
+    return tcps
+
+
+def _tcp_before(tcps: list[tuple[int, Array]], offset: int) -> Array | None:
+    """The tool of the last ``set_tcp`` above ``offset`` (None: none above)."""
+    before = [T for at, T in tcps if at < offset]
+    return before[-1] if before else None
+
+
+def _moves(src: str, masked: str) -> list[tuple[str, list[tuple[int, int]]]]:
+    """Every move: its function and its target spans (two for ``movec``)."""
+    out = []
+    for m in MOVE.finditer(masked):
+        fn = m.group(1)
+        close = _close(src, masked, m.end() - 1, fn)
+        args = [
+            a
+            for a in split_args(masked, m.end(), close)
+            if not re.match(r"\w+\s*=", masked[a[0] : a[1]])
+        ]
+        n = 2 if fn == "movec" else 1
+        if len(args) < n or any(s == e for s, e in args[:n]):
+            raise ProgramError(src, m.start(), f"{fn}: a target is missing")
+        out.append((fn, args[:n]))
+    return out
+
+
+def parse_joints(src: str) -> list[JointTarget]:
+    """The joint lists moves target, inline or through a variable (module doc)."""
+    masked = mask(src, "#")
+    tcps = _tcps(src, masked)
+    lists: dict[str, list[tuple[int, int]]] = {}  # name: its assignments' offsets and '['
+    for m in ASSIGN.finditer(masked):
+        if not m.group(2):
+            lists.setdefault(m.group(1), []).append((m.start(1), m.end() - 1))
+    found: dict[int, JointTarget] = {}
+    for fn, args in _moves(src, masked):
+        for s, e in args:
+            arg = masked[s:e]
+            if arg.startswith("["):
+                values = [(f"{fn}@{src.count(chr(10), 0, s) + 1}", s, s)]
+            else:
+                values = [(arg, at, i) for at, i in lists.get(arg, [])]
+            tool = _tcp_before(tcps, s)
+            for name, at, i in values:
+                if at not in found:
+                    tree, _ = parse_list(src, masked, i, f"joints {name}")
+                    atoms = numbers(src, tree, 6, f"joints {name}", i)
+                    found[at] = JointTarget(
+                        name, at, atoms, "rad", np.eye(4) if tool is None else tool
+                    )
+    return sorted(found.values(), key=lambda t: t.offset)
 
 
 def _joints(src: str, masked: str, i: int) -> Array | None:
