@@ -214,3 +214,76 @@ def ur_program(result: multical.CalibrationResult) -> tuple[str, set[int]]:
 end
 """
     return text, {6, 8, 10, 12}
+
+
+# ---- joint targets --------------------------------------------------------------------
+# Each program above with more joint targets, as an offline-programming system writes them:
+# name -> (joints as written, in the file's unit; the tool in force, T_flange_tool).
+
+Joints = dict[str, tuple[list[float], Array]]
+EXTAX = "[9E+09,9E+09,9E+09,9E+09,9E+09,9E+09]"
+RAPID_JOINTS: Joints = {
+    "jHome": ([0, 0, 0, 0, 30, 0], np.eye(4)),
+    "jWeld": ([-20.0, 30.0, 10.0, -45.0, 60.0, 90.0], RAPID_TOOL),
+    "MoveAbsJ@15": ([15.5, 25.25, -10, 30, 45, -60], RAPID_TOOL),
+}
+KRL_JOINTS: Joints = {
+    "XHOME": ([0.0, -90.0, 90.0, 0.0, 30.0, 0.0], np.eye(4)),
+    "XJ1": ([12.5, -75.0, 95.0, 20.0, -40.0, 15.0], KRL_TOOLS[1]),
+    "XJ2": ([-30, -100, 110, -15, 35, -200], np.eye(4)),
+}
+UR_JOINTS: Joints = {
+    "home": ([0.0, -1.57, 1.57, -1.57, -1.57, 0.0], UR_TOOLS[0]),
+    "movej@6": ([0.2, -1.3, 1.5, -1.6, -1.5, 0.4], UR_TOOLS[0]),
+    "movej@14": ([0.0, -1.57, 1.57, -1.57, -1.57, 0.0], UR_TOOLS[1]),
+}
+
+
+def _joints_text(values: Sequence[float]) -> str:
+    return ",".join(str(v) for v in values)
+
+
+def rapid_joint_program(result: multical.CalibrationResult) -> str:
+    """The RAPID module with a declared jointtarget moved to with tGun (no work object) and an
+    inline one with ``\\NoEOffs`` and a work object, beside jHome (tool0)."""
+    text, _ = rapid_program(result)
+    weld = f"[[{_joints_text(RAPID_JOINTS['jWeld'][0])}],{EXTAX}]"
+    inline = f"[[{_joints_text(RAPID_JOINTS['MoveAbsJ@15'][0])}],{EXTAX}]"
+    text = _insert_after(text, "jHome := ", f"    CONST jointtarget jWeld := {weld}; ! offline\n")
+    moves = (
+        f"        MoveAbsJ {inline}\\NoEOffs, v500, z10, tGun\\WObj:=wTable;\n"
+        "        MoveAbsJ jWeld, v100, fine, tGun;\n"
+    )
+    return _insert_after(text, "MoveAbsJ jHome", moves)
+
+
+def krl_joint_program(result: multical.CalibrationResult) -> str:
+    """The KRL data list with an E6AXIS with its FDAT (tool 1) and an AXIS in integers without
+    one, beside XHOME."""
+    text, _ = krl_program(result)
+    j1, j2 = (_axes(KRL_JOINTS[k][0]) for k in ("XJ1", "XJ2"))
+    ext = "E1 0.0,E2 0.0,E3 0.0,E4 0.0,E5 0.0,E6 0.0"
+    lines = (
+        f"DECL E6AXIS XJ1={{{j1},{ext}}} ; offline\n"
+        "DECL FDAT FJ1={TOOL_NO 1,BASE_NO 3,IPO_FRAME #BASE}\n"
+        f"DECL AXIS XJ2={{{j2}}}\n"
+    )
+    return _insert_after(text, "DECL E6AXIS XHOME", lines)
+
+
+def ur_joint_program(result: multical.CalibrationResult) -> str:
+    """The UR script with an inline joint move under the first TCP, beside ``home`` (a
+    variable) and the last inline ``movej`` (the second TCP)."""
+    text, _ = ur_program(result)
+    q = ", ".join(str(v) for v in UR_JOINTS["movej@6"][0])
+    return _insert_after(text, "movej(home", f"  movej([{q}], a=1.4, v=1.05)  # offline\n")
+
+
+def _axes(values: Sequence[float]) -> str:
+    return ",".join(f"A{k + 1} {v}" for k, v in enumerate(values))
+
+
+def _insert_after(text: str, marker: str, lines: str) -> str:
+    """``lines`` inserted after the line holding ``marker``."""
+    at = text.index("\n", text.index(marker)) + 1
+    return text[:at] + lines + text[at:]

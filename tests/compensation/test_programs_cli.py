@@ -65,3 +65,26 @@ def test_cli_format_flag_and_refusals(tmp_path: Path, ur: multical.CalibrationRe
 def test_cli_needs_exactly_one_input(tmp_path: Path, extra: list[str]) -> None:
     p = _run("r.json", *extra, "-o", str(tmp_path / "o"))
     assert p.returncode == 2 and "either TARGETS.csv or --program" in p.stderr
+
+
+def test_cli_joint_targets_option(tmp_path: Path, abb: multical.CalibrationResult) -> None:
+    r, result = _result_file(tmp_path, abb)
+    text = ps.rapid_joint_program(result)
+    prog = tmp_path / "seam.mod"
+    prog.write_text(text)
+    for argv, mode in (([], "as-taught"), (["--joint-targets", "nominal"], "nominal")):
+        out = tmp_path / f"{mode}.mod"
+        p = _run(str(r), "--program", str(prog), *argv, "-o", str(out))
+        assert p.returncode == 0, p.stderr
+        expected = compensate_program(text, "rapid", result, result.nominal, joint_targets=mode)  # type: ignore[arg-type]
+        assert out.read_text() == expected.text
+    assert (tmp_path / "as-taught.mod").read_text() != (tmp_path / "nominal.mod").read_text()
+    assert "jWeld" in p.stdout and "9 targets" in p.stdout, p.stdout
+    p = _run(str(r), "--program", str(prog), "--joint-targets", "computed", "-o", "x.mod")
+    assert p.returncode == 2 and "invalid choice: 'computed'" in p.stderr
+    p = _run(str(r), "t.csv", "--joint-targets", "nominal", "-o", str(tmp_path / "o.csv"))
+    assert p.returncode == 2 and "apply to --program only" in p.stderr
+    prog.write_text(text.replace("[[-20.0,30.0,", "[[-20.0,170.0,", 1))
+    p = _run(str(r), "--program", str(prog), "--joint-targets", "nominal", "-o", "x.mod")
+    assert p.returncode == 2
+    assert f"{prog}: line 11, column 40: joint target jWeld: joint 2 = 170.0 deg" in p.stderr

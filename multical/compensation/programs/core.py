@@ -226,8 +226,8 @@ def _check_arm_branch(
     text: str, joints: list[JointTarget], q_nom: Array, q: Array, nominal: Robot
 ) -> None:
     """Refuse a joint target whose compensated joints q (m, 6) rad have another shoulder or
-    elbow than q_nom (m, 6): near a wrist singularity (axis 5 near 0) the calibrated IK may find
-    the pose only on another arm branch, which is not the motion the program means."""
+    elbow than q_nom (m, 6): at a joint limit, or near a wrist singularity (axis 5 near 0),
+    the calibrated IK may find the pose only on another arm branch, not the program's motion."""
     st = structure(nominal.mdh)
     flags_nom, flags = configuration_flags(st, q_nom), configuration_flags(st, q)
     other = np.flatnonzero(np.any(flags_nom[:, :2] != flags[:, :2], axis=1))
@@ -237,9 +237,9 @@ def _check_arm_branch(
     raise ProgramError(
         text,
         t.offset,
-        f"joint target {t.name}: the calibrated robot reaches its pose only on another arm "
-        "branch (shoulder or elbow), as at or near a singularity such as axis 5 at 0 deg; move "
-        "it away from the singularity or leave the joint targets as taught",
+        f"joint target {t.name}: within its joint limits the calibrated robot reaches its pose "
+        "only on another arm branch (shoulder or elbow): it is at a joint limit or near a "
+        "singularity (axis 5 at 0 deg); move it, or leave the joint targets as taught",
     )
 
 
