@@ -149,6 +149,18 @@ def test_joint_target_at_a_wrist_singularity_is_refused(kuka: multical.Calibrati
         compensate_program(text, "krl", kuka, kuka.nominal, joint_targets="nominal")
 
 
+def test_joint_target_a_turn_away_is_refused(kuka: multical.CalibrationResult) -> None:
+    """XJ1 with A1 at its upper nominal limit: the calibrated robot reaches that pose within
+    the limits only with A1 a whole turn away (measured: -174.9 deg for 185 deg)."""
+    upper_deg = np.rad2deg(kuka.nominal.joint_limits_rad[0, 1])
+    text = ps.krl_joint_program(kuka).replace("XJ1={A1 12.5", f"XJ1={{A1 {upper_deg:.1f}", 1)
+    line = text[: text.index("DECL E6AXIS XJ1")].count("\n") + 1
+    with pytest.raises(multical.InputError) as err:
+        compensate_program(text, "krl", kuka, kuka.nominal, joint_targets="nominal")
+    assert str(err.value).startswith(f"line {line}, column 13: joint target XJ1: "), err.value
+    assert "only with joint 1 a whole turn from its own" in str(err.value)
+
+
 def test_unknown_mode_and_move_to_a_jointtarget_without_value(
     abb: multical.CalibrationResult,
 ) -> None:
@@ -162,3 +174,12 @@ def test_unknown_mode_and_move_to_a_jointtarget_without_value(
     ):
         compensate_program(bad, "rapid", abb, abb.nominal, joint_targets="nominal")
     compensate_program(bad, "rapid", abb, abb.nominal)  # as taught: not read
+
+
+def test_program_of_joint_targets_only(ur: multical.CalibrationResult) -> None:
+    text = "def moves():\n  movej([0.2, -1.3, 1.5, -1.6, -1.5, 0.4])\nend\n"
+    with pytest.raises(multical.InputError, match="has no Cartesian targets to compensate"):
+        compensate_program(text, "urscript", ur, ur.nominal)
+    out = compensate_program(text, "urscript", ur, ur.nominal, joint_targets="nominal")
+    assert [(r.name, r.line) for r in out.targets] == [("movej@2", 2)]
+    assert changed_lines(text, out.text) == {2}

@@ -141,10 +141,8 @@ def compensate_program(
     targets = parse_program(text, fmt)
     joints = parse_joint_targets(text, fmt) if joint_targets == "nominal" else []
     if not targets and not joints:
-        what = (
-            "Cartesian targets" if joint_targets == "as-taught" else "targets (nor joint targets)"
-        )
-        raise InputError("program", f"has no {what} to compensate ({fmt})")
+        what = "Cartesian" if joint_targets == "as-taught" else "Cartesian or joint"
+        raise InputError("program", f"has no {what} targets to compensate ({fmt})")
     edits: Edits = []
     residual = np.zeros(0)
     if targets:
@@ -200,7 +198,7 @@ def _joint_edits(
     q, residual = _calibrated(
         text, joints, "joint target", result, T_base_tool, T_flange_tool, q_nom
     )
-    _check_arm_branch(text, joints, q_nom, q, nominal)
+    _check_branch(text, joints, q_nom, q, nominal)
     return [e for t, qi in zip(joints, q, strict=True) for e in t.render(qi)], residual
 
 
@@ -222,24 +220,34 @@ def _check_limits(text: str, joints: list[JointTarget], q_nom: Array, nominal: R
     )
 
 
-def _check_arm_branch(
+def _check_branch(
     text: str, joints: list[JointTarget], q_nom: Array, q: Array, nominal: Robot
 ) -> None:
-    """Refuse a joint target whose compensated joints q (m, 6) rad have another shoulder or
-    elbow than q_nom (m, 6): at a joint limit, or near a wrist singularity (axis 5 near 0),
-    the calibrated IK may find the pose only on another arm branch, not the program's motion."""
+    """Refuse a joint target whose compensated joints q (m, 6) rad are not on the branch of
+    q_nom (m, 6): another shoulder or elbow, or a joint a whole turn away. At a joint limit, or
+    near a wrist singularity (axis 5 near 0), the calibrated IK may find the pose only there,
+    which is not the program's motion."""
     st = structure(nominal.mdh)
-    flags_nom, flags = configuration_flags(st, q_nom), configuration_flags(st, q)
-    other = np.flatnonzero(np.any(flags_nom[:, :2] != flags[:, :2], axis=1))
-    if len(other) == 0:
+    other_arm = np.any(
+        configuration_flags(st, q_nom)[:, :2] != configuration_flags(st, q)[:, :2], axis=1
+    )
+    turned = np.abs(q - q_nom) > np.pi
+    bad = np.flatnonzero(other_arm | np.any(turned, axis=1))
+    if len(bad) == 0:
         return
-    t = joints[other[0]]
+    i = bad[0]
+    t = joints[i]
+    if other_arm[i]:
+        where = "only on another arm branch (shoulder or elbow)"
+    else:
+        k = int(np.flatnonzero(turned[i])[0])
+        where = f"only with joint {k + 1} a whole turn from its own"
     raise ProgramError(
         text,
         t.offset,
         f"joint target {t.name}: within its joint limits the calibrated robot reaches its pose "
-        "only on another arm branch (shoulder or elbow): it is at a joint limit or near a "
-        "singularity (axis 5 at 0 deg); move it, or leave the joint targets as taught",
+        f"{where}: it is at a joint limit or near a singularity (axis 5 at 0 deg); move it, or "
+        "leave the joint targets as taught",
     )
 
 
