@@ -191,8 +191,9 @@ def test_the_error_map_with_its_legend_and_no_notice_over_it(page: Any, fleet: F
     }
     # the panel's table: the summary's numbers, mm, to the micrometre
     numbers = {n["what"]: n["mm"] for n in view["numbers"]}
-    assert numbers["error map v1 vs nominal: max"] == pytest.approx(em["max_mm"])
-    row = page.get_by_role("row").filter(has_text="error map v1 vs nominal: max")
+    label = f"error map v{em['version']} vs nominal: max"  # the active version's
+    assert numbers[label] == pytest.approx(em["max_mm"])
+    row = page.get_by_role("row").filter(has_text=label)
     assert row.inner_text().split()[-1] == f"{em['max_mm']:.3f}"
     # no notice over the scene, though this browser renders in software
     settle_views(page, viewer_frames(page))
