@@ -19,11 +19,14 @@ class CompensatedProgram(Base):
     ``targets`` the JSON of the per-target answers, for a controller program its rewritten
     text). It is *stale* when ``parameter_version_id`` is not the robot's active version:
     computed on every read, never stored. A recompensation rewrites ``compensated`` and
-    ``parameter_version_id`` in place (audited with the version it replaced)."""
+    ``parameter_version_id`` in place (audited with the version it replaced), reading the
+    joint targets as ``joint_targets`` says: ``as-taught`` (kept) or ``nominal`` (compensated;
+    docs/compensation.md), as chosen at the upload (a target set: as-taught)."""
 
     __tablename__ = "compensated_programs"
     __table_args__ = (
         CheckConstraint("kind IN ('targets', 'rapid', 'krl', 'urscript')", name="kind"),
+        CheckConstraint("joint_targets IN ('as-taught', 'nominal')", name="joint_targets"),
     )
 
     id: Mapped[int] = mapped_column(primary_key=True)
@@ -33,6 +36,9 @@ class CompensatedProgram(Base):
     # versions are deleted only with their robot, and its programs go with it
     parameter_version_id: Mapped[int] = mapped_column(
         ForeignKey("parameter_versions.id", ondelete="CASCADE"), index=True
+    )
+    joint_targets: Mapped[str] = mapped_column(
+        String(16), default="as-taught", server_default="as-taught"
     )
     source: Mapped[str] = mapped_column(Text)
     compensated: Mapped[str] = mapped_column(Text)

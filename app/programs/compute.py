@@ -16,6 +16,7 @@ from app.programs.schemas import (
     PROGRAM_FORMATS,
     CompensatedTarget,
     CompensationOut,
+    JointTargets,
     ProgramFormat,
     ProgramTarget,
     TargetIn,
@@ -136,13 +137,20 @@ class ProgramComputation:
     text: str
     targets: list[ProgramTarget]
     max_residual_mm: float
+    joint_targets: JointTargets = "as-taught"
 
 
 def compute_program(
-    b: Basis, text: str, fmt: ProgramFormat, field: str, refusal: int = 422
+    b: Basis,
+    text: str,
+    fmt: ProgramFormat,
+    field: str,
+    refusal: int = 422,
+    joint_targets: JointTargets = "as-taught",
 ) -> ProgramComputation:
     """``text`` with every Cartesian target compensated with version ``b`` for the
-    controller's nominal model (docs/compensation.md), every other byte as it was. A program
+    controller's nominal model (docs/compensation.md), its joint targets kept (``as-taught``)
+    or compensated as the nominal model's (``nominal``), every other byte as it was. A program
     the parser or the robot refuses is answered ``refusal`` with the library's sentence
     (``line L, column C: ...``) under ``field``. Pure numbers: holds no session."""
     result = load_result(b.result)
@@ -153,20 +161,21 @@ def compute_program(
             field=field,
         )
     try:
-        out = compensate_program(text, fmt, result, result.nominal)
+        out = compensate_program(text, fmt, result, result.nominal, joint_targets=joint_targets)
     except InputError as exc:
         raise ProblemError(refusal, f"{fmt} program: {exc}", field=field) from None
     targets = [
         ProgramTarget(name=t.name, line=t.line, residual_mm=t.residual_mm, reachable=t.reachable)
         for t in out.targets
     ]
-    return ProgramComputation(b, out.text, targets, out.max_residual_mm)
+    return ProgramComputation(b, out.text, targets, out.max_residual_mm, joint_targets)
 
 
 @dataclass(frozen=True)
 class Recompensation:
     """What recompensating a program needs, read in one short session: the version it was
-    made for, the active one to compute with, and its targets."""
+    made for, the active one to compute with, and its targets (a controller program: its
+    source, and how its joint targets were read when stored)."""
 
     program_id: int
     made_for_id: int
@@ -174,12 +183,16 @@ class Recompensation:
     targets: list[TargetIn]
     kind: str = "targets"
     source: str = ""
+    joint_targets: JointTargets = "as-taught"
 
 
 def recompute(plan: Recompensation) -> CompensationOut | ProgramComputation:
     """A planned recompensation's computation (no session): the stored targets, or the
-    stored program source (a target the new version cannot reach: 409 naming its line)."""
+    stored program source with its stored joint-target mode (a target the new version cannot
+    reach: 409 naming its line)."""
     if plan.kind in PROGRAM_FORMATS:
         fmt: ProgramFormat = plan.kind
-        return compute_program(plan.basis, plan.source, fmt, "path.program_id", refusal=409)
+        return compute_program(
+            plan.basis, plan.source, fmt, "path.program_id", 409, plan.joint_targets
+        )
     return compute(plan.basis, plan.targets, "source.targets")

@@ -19,6 +19,7 @@ from app.programs import compute, parsing, repository, service
 from app.programs.schemas import (
     CompensateIn,
     CompensationOut,
+    JointTargets,
     ProgramDetail,
     ProgramFormat,
     ProgramIn,
@@ -146,15 +147,25 @@ async def upload_program(
         ProgramFormat | None, Query(description="text body: default from the name's extension")
     ] = None,
     version_id: Annotated[Id | None, Query(description="text body: the version to use")] = None,
+    joint_targets: Annotated[
+        JointTargets | None,
+        Query(
+            description="text body: as-taught (default; joint targets kept byte for byte) or "
+            "nominal (computed with the nominal model: compensated)"
+        ),
+    ] = None,
 ) -> ProgramUploadOut:
     """Compensate a controller program (ABB RAPID, KUKA KRL, Universal Robots script) with a
     parameter version of the robot (default: the active one; 409 when none is active) and
     keep it as a compensated program. The body is the program as ``text/plain`` (UTF-8, its
     bytes kept) with ``name`` (its file name), ``format`` (default: from the name's
-    extension: .mod/.modx/.prg rapid, .dat krl, .script/.urscript urscript) and
-    ``version_id`` as query parameters; or JSON ``{text, name, format?, version_id?}``. Every
-    Cartesian target is rewritten for the controller's nominal model, every other byte as it
-    was; the answer has the predicted residual (mm) per target. A program the parser refuses,
+    extension: .mod/.modx/.prg rapid, .dat krl, .script/.urscript urscript), ``version_id``
+    and ``joint_targets`` as query parameters; or JSON ``{text, name, format?, version_id?,
+    joint_targets?}``. Every Cartesian target is rewritten for the controller's nominal model;
+    the joint targets are kept (``joint_targets`` as-taught, the default: taught on the robot)
+    or, nominal (computed offline with the nominal model), compensated too; every other byte
+    as it was. The mode is stored with the program and a recompensation keeps it. The answer
+    has the predicted residual (mm) per target. A program the parser refuses,
     or with a target out of reach, is a 422 naming its line and column; nothing is stored.
     The parse and the computation run holding no database session."""
     raw = await request.body()
@@ -167,16 +178,18 @@ async def upload_program(
         text = await run_in_threadpool(parsing.decode_program, raw)
         fmt = parsing.program_format(format, name, "query.format")
         field, version_field = "body", "query.version_id"
+        mode: JointTargets = joint_targets or "as-taught"
     elif media == "application/json" or media.endswith("+json"):
-        if name is not None or format is not None or version_id is not None:
+        given = {"name": name, "format": format, "version_id": version_id,
+                 "joint_targets": joint_targets}  # fmt: skip
+        if any(v is not None for v in given.values()):
             raise ProblemError(
                 422,
-                "with a JSON body, give name, format and version_id in the body",
-                field="query.name" if name is not None else "query.format"
-                if format is not None else "query.version_id",
-            )  # fmt: skip
+                "with a JSON body, give name, format, version_id and joint_targets in the body",
+                field=f"query.{next(k for k, v in given.items() if v is not None)}",
+            )
         body: ProgramIn = await run_in_threadpool(parsing.parse_program_json, raw)
-        text, name, version_id = body.text, body.name, body.version_id
+        text, name, version_id, mode = body.text, body.name, body.version_id, body.joint_targets
         fmt = parsing.program_format(body.format, name, "body.format")
         field, version_field = "body.text", "body.version_id"
     else:
@@ -189,7 +202,7 @@ async def upload_program(
     database: Database = request.app.state.database
     async with database.turn(write=False):
         basis = await run_in_threadpool(_basis, database, robot_id, version_id, version_field)
-    comp = await run_in_threadpool(compute.compute_program, basis, text, fmt, field)
+    comp = await run_in_threadpool(compute.compute_program, basis, text, fmt, field, 422, mode)
     async with database.turn(write=True):
         stored = await run_in_threadpool(_store_program, database, comp, text, fmt, name, user)
     return ProgramUploadOut(**stored.model_dump(), targets=comp.targets)

@@ -8,6 +8,7 @@ from typing import Literal
 from pydantic import BaseModel, Field, model_validator
 
 from app.schemas import BodyId, Finite, JointDeg, Strict
+from multical.compensation.programs import JointMode
 
 MAX_TARGETS = 10_000
 """Targets per request: a whole offline program's points, and a bounded computation."""
@@ -20,6 +21,11 @@ FORMAT_EXTENSIONS: dict[ProgramFormat, str] = {
     "urscript": ".script",
 }
 """The extension a downloaded program's file gets when its name has none of its format's."""
+
+JointTargets = JointMode
+"""What a controller program's joint targets are (docs/compensation.md, "Joint targets"): joints
+taught on the robot, kept byte for byte, or joints computed with the nominal model, compensated
+(the library's ``joint_targets``). A target set is stored as-taught: it has no joint targets."""
 
 POSITION_FIELDS = ("x_mm", "y_mm", "z_mm")
 ORIENTATION_FIELDS = ("roll_deg", "pitch_deg", "yaw_deg")
@@ -115,6 +121,9 @@ class ProgramOut(BaseModel):
     active_parameter_version: int | None
     stale: bool
     state: str = Field(description="'current', or 'STALE: made for version N, active is M'")
+    joint_targets: JointTargets = Field(
+        description="how its joint targets were read: as-taught (kept) or nominal (compensated)"
+    )
     n_targets: int
     n_reachable: int
     max_residual_mm: float | None = Field(description="predicted, over the reachable targets")
@@ -138,11 +147,17 @@ class ProgramIn(Strict):
     version_id: BodyId | None = Field(
         None, description="the parameter version to compensate with (default: the active one)"
     )
+    joint_targets: JointTargets = Field(
+        "as-taught",
+        description="as-taught: joint targets taught on the robot, left byte for byte; "
+        "nominal: computed with the nominal model (offline programming), compensated",
+    )
 
 
 class ProgramTarget(BaseModel):
-    """One compensated target of a controller program: its name and (1-based) line in the
-    program, the predicted residual (mm) of the calibrated robot at the compensated joints."""
+    """One compensated target of a controller program (a Cartesian one, or a joint target read
+    as nominal): its name and (1-based) line in the program, the predicted residual (mm) of the
+    calibrated robot at the compensated joints."""
 
     name: str
     line: int

@@ -11,7 +11,7 @@ by ``parsing``, the numbers computed by ``compute`` (outside any transaction).
 from __future__ import annotations
 
 import json
-from typing import Any
+from typing import Any, cast
 
 from sqlalchemy.orm import Session
 
@@ -28,6 +28,7 @@ from app.programs.schemas import (
     FORMAT_EXTENSIONS,
     PROGRAM_FORMATS,
     CompensationOut,
+    JointTargets,
     ProgramDetail,
     ProgramFormat,
     ProgramOut,
@@ -73,24 +74,26 @@ def store_program(
     name: str,
     actor: User,
 ) -> CompensatedProgram:
-    """Keep a compensated controller program (its source and compensated text); audited."""
+    """Keep a compensated controller program (its source, compensated text and joint-target
+    mode); audited."""
     b, n = comp.basis, len(comp.targets)
     program = repository.add(db, CompensatedProgram(
         robot_id=b.robot_id, name=name, kind=fmt, parameter_version_id=b.version_id,
-        source=source, compensated=comp.text, n_targets=n, n_reachable=n,
-        max_residual_mm=comp.max_residual_mm, created_by_id=actor.id,
+        joint_targets=comp.joint_targets, source=source, compensated=comp.text, n_targets=n,
+        n_reachable=n, max_residual_mm=comp.max_residual_mm, created_by_id=actor.id,
     ))  # fmt: skip
     audit.record(
         db, actor, "compensated_program.create", "compensated_program", program.id,
         robot_id=program.robot_id, kind=fmt, parameter_version_id=b.version_id,
-        n_targets=n, n_reachable=n,
+        joint_targets=comp.joint_targets, n_targets=n, n_reachable=n,
     )  # fmt: skip
     return program
 
 
 def plan_recompensation(db: Session, program: CompensatedProgram) -> Recompensation | None:
-    """The recompensation of a stale program; None for one made for the active version
-    (nothing to do); 409 when the robot has no active version."""
+    """The recompensation of a stale program (a controller program's joint targets read as
+    when it was stored); None for one made for the active version (nothing to do); 409 when
+    the robot has no active version."""
     active = robots.active_version(db, program.robot_id)
     if active is None:
         raise ProblemError(
@@ -103,10 +106,15 @@ def plan_recompensation(db: Session, program: CompensatedProgram) -> Recompensat
     if program.kind in PROGRAM_FORMATS:
         return Recompensation(
             program.id, program.parameter_version_id, basis_of(active), [], program.kind,
-            program.source,
+            program.source, _joint_targets(program),
         )  # fmt: skip
     targets = [TargetIn.model_validate(t) for t in json.loads(program.source)["targets"]]
     return Recompensation(program.id, program.parameter_version_id, basis_of(active), targets)
+
+
+def _joint_targets(program: CompensatedProgram) -> JointTargets:
+    # one of the two: the column's CHECK constraint holds it to them
+    return cast("JointTargets", program.joint_targets)
 
 
 def _stored(out: CompensationOut | ProgramComputation) -> tuple[str, int, int, float | None]:
@@ -142,8 +150,8 @@ def apply_recompensation(
     audit.record(
         db, actor, "compensated_program.recompensate", "compensated_program", program.id,
         robot_id=program.robot_id, previous_version_id=plan.made_for_id,
-        parameter_version_id=active.id, n_targets=n_targets, n_reachable=n_reachable,
-        max_residual_mm=max_residual_mm,
+        parameter_version_id=active.id, joint_targets=program.joint_targets,
+        n_targets=n_targets, n_reachable=n_reachable, max_residual_mm=max_residual_mm,
     )  # fmt: skip
     return program
 
@@ -175,7 +183,8 @@ def describe(row: Any, detail: bool = False) -> ProgramOut:
     stale = active_id != program.parameter_version_id
     values = {
         "id": program.id, "robot_id": program.robot_id, "name": program.name,
-        "kind": program.kind, "parameter_version_id": program.parameter_version_id,
+        "kind": program.kind, "joint_targets": program.joint_targets,
+        "parameter_version_id": program.parameter_version_id,
         "parameter_version": made_for, "active_parameter_version_id": active_id,
         "active_parameter_version": active,
         "stale": stale, "state": _state(stale, made_for, active),

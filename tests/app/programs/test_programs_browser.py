@@ -8,7 +8,9 @@ A RAPID module the parser refuses is uploaded from the robot page's form: its er
 the line and column, and nothing is stored. The good module is uploaded from the form (a file
 chosen in the file input), shown current with its residual in mm; activating another version
 makes it stale there, the operator recompensates it, and the page's download link gives the
-module compensated with the new version, byte for byte as the library writes it."""
+module compensated with the new version, byte for byte as the library writes it. A module
+with offline joint targets uploaded with the form's "computed with the nominal model" choice
+is stored nominal, shown so in the table, and downloads with its joint targets compensated."""
 
 from __future__ import annotations
 
@@ -23,6 +25,7 @@ import multical
 from multical.compensation import compensate_program
 from tests.app.programs.controllers import calibrated, changed_lines, program
 from tests.app.programs.targets import JOINTS_DEG, calibrations, known_targets
+from tests.compensation import programs_support as ps
 from tests.support.api import ok
 from tests.support.dashboard import ADMIN, FIXTURE_MM, PASSWORD, create_user, login
 from tests.support.liveserver import LiveServer
@@ -174,3 +177,50 @@ def test_a_rapid_module_uploaded_recompensated_and_downloaded_from_the_page(
     expected = compensate_program(text, "rapid", lib, lib.nominal).text
     assert saved.read_bytes() == expected.encode("utf-8")
     assert changed_lines(text, expected) == target_lines
+
+
+def test_a_module_with_offline_joint_targets_uploaded_as_nominal_from_the_page(
+    live: LiveServer, browser: Any, token: str
+) -> None:
+    """The form's joint-target choice, as taught by default, is sent with the upload: chosen
+    "computed with the nominal model", the program is stored nominal, the table says so, and
+    the download has its joint targets compensated as the library writes them."""
+    result = calibrated("abb_irb2600", 3)
+    lib = multical.load_result(result)
+    text = ps.rapid_joint_program(lib)
+    with httpx.Client(
+        base_url=live.url, headers={"Authorization": f"Bearer {token}"}, timeout=120
+    ) as c:
+        cell = ok(c.post("/api/v1/cells", json={"name": "cell-joints"}))["id"]
+        robot = ok(c.post("/api/v1/robots", json={"cell_id": cell, "name": "irb-joints"}))["id"]
+        v1 = ok(c.post(f"/api/v1/robots/{robot}/parameter-versions", json={"result": result}))
+        ok(c.post(f"/api/v1/parameter-versions/{v1['id']}/activate"))
+
+        context = browser.new_context(viewport={"width": 1280, "height": 900}, base_url=live.url)
+        context.set_default_timeout(120_000)  # ends only a hung test: the steps wait on state
+        page = context.new_page()
+        try:
+            login(page, OPERATOR, OPERATOR_PASSWORD, f"/robots/{robot}")
+            form = page.locator("#program-upload")
+            choice = form.get_by_label("Joint targets")
+            assert choice.input_value() == "as-taught"
+            form.get_by_label("Program file").set_input_files(
+                files=[{"name": "Olp.mod", "mimeType": "text/plain",
+                        "buffer": text.encode("utf-8")}]
+            )  # fmt: skip
+            page.wait_for_function("() => document.querySelector('#program-text').name === 'text'")
+            form.get_by_label("File name").fill("Olp.mod")
+            choice.select_option(label="computed with the nominal model (compensate)")
+            with page.expect_navigation():
+                form.get_by_role("button", name="Compensate and store").click()
+            listed = ok(c.get(f"/api/v1/robots/{robot}/programs"))["items"]
+            assert [(p["name"], p["joint_targets"]) for p in listed] == [("Olp.mod", "nominal")]
+            pid = listed[0]["id"]
+            cell_text = page.locator(f"#program-{pid} td.joint-targets").inner_text()
+            assert cell_text == "compensated (nominal)", cell_text
+        finally:
+            context.close()
+        downloaded = c.get(f"/api/v1/programs/{pid}/download").content
+    expected = compensate_program(text, "rapid", lib, lib.nominal, joint_targets="nominal").text
+    assert downloaded == expected.encode("utf-8")
+    assert expected != compensate_program(text, "rapid", lib, lib.nominal).text
