@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from multical.identify.compliance import tracker_compliance
+from multical.identify.compliance import joint_harmonics, tracker_compliance
 from multical.identify.tracker import TrackerResult, calibrate_tracker, target_in_base_mm
 from multical.io.realdata import (
     ipa_ur10_landgraf2021,
@@ -118,13 +118,27 @@ def _cv_text(choice: str, cv: dict[str, float]) -> str:
     return f"{choice} (5-fold CV mean mm: {parts})"
 
 
-MODELS: dict[str, tuple[bool, str | None]] = {
-    "points, geometric": (False, None),
-    "poses, geometric": (True, None),
-    "poses, compliant (preset)": (True, "preset"),
-    "poses, compliant (lumped)": (True, "lumped"),
+MODELS: dict[str, tuple[bool, str | None, int, float | None]] = {
+    "points, geometric": (False, None, 0, None),
+    "poses, geometric": (True, None, 0, None),
+    "poses, compliant (preset)": (True, "preset", 0, None),
+    "poses, compliant (lumped)": (True, "lumped", 0, None),
+    "poses, harmonics 1-20 (prior 0.1 mrad)": (True, None, 20, 1e-4),
+    "poses, harmonics 1-30 (prior 0.1 mrad)": (True, None, 30, 1e-4),
+    "poses, harmonics 1-30 (prior 0.3 mrad)": (True, None, 30, 3e-4),
+    "poses, harmonics 1-40 (prior 0.1 mrad)": (True, None, 40, 1e-4),
+    "poses, harmonics 1-50 (prior 0.1 mrad)": (True, None, 50, 1e-4),
 }
-"""The UR10 candidates: whether the probe's orientation is used, and the compliance."""
+"""The UR10 candidates: whether the probe's orientation is used, the compliance, and the
+periodic joint errors: harmonics 1..K cycles per revolution of every joint's own angle (0: none)
+with a zero-mean prior of that standard deviation on each coefficient (rad). The harmonic
+candidates are cross-validated unweighted only (HARMONIC_SETTINGS: the fits are the slow
+ones)."""
+HARMONIC_SETTINGS = ("unweighted",)
+
+
+def _settings(model: str) -> tuple[str, ...]:
+    return tuple(SETTINGS) if MODELS[model][2] == 0 else HARMONIC_SETTINGS
 
 
 def _points_only(session: TrackerSession) -> TrackerSession:
@@ -139,9 +153,14 @@ def _points_only(session: TrackerSession) -> TrackerSession:
 
 
 def _fit(session: TrackerSession, model: str, setting: str) -> TrackerResult:
-    poses, comp = MODELS[model]
+    poses, comp, K, prior = MODELS[model]
     s = session if poses else _points_only(session)
     compliance = None if comp is None else tracker_compliance(session.robot.model, comp)
+    if K:
+        joints = tuple(range(1, session.robot.n_joints + 1))
+        compliance = joint_harmonics(
+            session.robot.model, joints, tuple(range(1, K + 1)), prior, compliance
+        )
     return calibrate_tracker(s, compliance=compliance, **SETTINGS[setting])
 
 
@@ -152,7 +171,7 @@ def _cv_models(session: TrackerSession, folds: int, seed: int) -> dict[tuple[str
     parts = np.array_split(order, folds)
     cv: dict[tuple[str, str], float] = {}
     for model in MODELS:
-        for setting in SETTINGS:
+        for setting in _settings(model):
             errs = []
             for i in range(folds):
                 train = np.concatenate([parts[j] for j in range(folds) if j != i])
@@ -186,7 +205,10 @@ def ur10(root: Path, seed: int) -> tuple[list[str], dict[int, tuple[float, float
                 f"[{lo:.3f}, {hi:.3f}] | {np.percentile(d, 95):.3f} | {d.max():.3f} | - |"
             )
         cv = _cv_models(cal, 5, seed)
-        geo = min((k for k in cv if MODELS[k[0]][1] is None), key=lambda k: cv[k])
+        geo = min(
+            (k for k in cv if MODELS[k[0]][1] is None and MODELS[k[0]][2] == 0),
+            key=lambda k: cv[k],
+        )
         best = min(cv, key=lambda k: cv[k])
         out = []
         for label, key in (("geometric", geo), ("best", best)):
@@ -210,7 +232,8 @@ def _cv_table(cv: dict[tuple[str, str], float]) -> list[str]:
     head = "| model | " + " | ".join(SETTINGS) + " |"
     rows = [head, "|---" * (len(SETTINGS) + 1) + "|"]
     for model in MODELS:
-        rows.append(f"| {model} | " + " | ".join(f"{cv[model, s]:.3f}" for s in SETTINGS) + " |")
+        cells = [f"{cv[model, s]:.3f}" if (model, s) in cv else "-" for s in SETTINGS]
+        rows.append(f"| {model} | " + " | ".join(cells) + " |")
     return rows
 
 
@@ -266,7 +289,13 @@ def floor(root: Path, seed: int) -> list[str]:
     test, pool = c.subset(order[:1000]), c.subset(order[1000:])
     rows = ["| model on the 1,773 pool poses | test mean mm | training rms mm |", "|---|---|---|"]
     res = _fit(pool, "poses, compliant (lumped)", "unweighted")
-    for model in ("poses, geometric", "poses, compliant (lumped)"):
+    floor_models = (
+        "poses, geometric",
+        "poses, compliant (lumped)",
+        "poses, harmonics 1-30 (prior 0.1 mrad)",
+        "poses, harmonics 1-50 (prior 0.1 mrad)",
+    )
+    for model in floor_models:
         r = _fit(pool, model, "unweighted")
         rows.append(
             f"| {model} | {_errors(r, test).mean():.3f} | {r.residual_stats()['rms_mm']:.3f} |"
@@ -288,8 +317,18 @@ def floor(root: Path, seed: int) -> list[str]:
         f"| {d_t:.3f} | - |"
     )
     # the residual's own smoothness: correct each test pose by the mean pool residual of its
-    # nearest pool poses in joint space
+    # nearest pool poses in joint space, after the lumped model and after the harmonics
     tree = cKDTree(pool.joints_rad)
+    harm = _fit(pool, floor_models[-1], "unweighted")
+    for label, r in (("lumped", res), ("harmonics 1-50", harm)):
+        rows.extend(_knn_rows(label, r, pool, test, tree))
+    return rows
+
+
+def _knn_rows(
+    label: str, res: TrackerResult, pool: TrackerSession, test: TrackerSession, tree: Any
+) -> list[str]:
+    rows = []
     base = res.predict_I_mm(test.joints_rad) - test.points_I_mm
     for kk in (1, 10):
         dist, idx = tree.query(test.joints_rad, k=kk)
@@ -298,7 +337,7 @@ def floor(root: Path, seed: int) -> list[str]:
         d = np.linalg.norm(base - corr, axis=1).mean()
         near = float(np.median(np.asarray(dist).reshape(len(base), -1)[:, 0]))
         rows.append(
-            f"| + the mean residual of the {kk} nearest pool poses in joint space "
+            f"| {label} + the mean residual of the {kk} nearest pool poses in joint space "
             f"(median nearest {near:.3f} rad) | {d:.3f} | - |"
         )
     return rows

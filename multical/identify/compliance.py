@@ -26,6 +26,7 @@ groups whose coefficients are identified; the result's ``mass_source`` says whic
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
@@ -456,51 +457,95 @@ def support_problems(J_scaled: Array, names: list[str], extra: list[str]) -> lis
 # --- tracker sessions ---------------------------------------------------------------------
 
 
+HARMONIC_PRIOR_RESIDUAL_MM = 0.1
+"""With a prior on the harmonic coefficients, the readings' residual is taken to have this
+standard deviation (mm; the UR arms' repeatability) when the prior is weighed against it: a
+coefficient of one prior sigma costs as much as a position coordinate this far off."""
+
+
 @dataclass(frozen=True)
 class TrackerCompliance:
-    """Joint compliance for tracker identification: the compliant joints sit at
-    ``q_j + sum_g c_{j,g} tau_{j,g}(q)``, with ``tau_{j,g}`` the gravity torque of mass group g
-    about joint j (N m, at the nominal model: the deflection changes it by ~1e-4 of itself).
+    """Joint-angle terms for tracker identification: gravity deflection and periodic joint
+    errors. Joint j sits at ``q_j + sum_g c_{j,g} tau_{j,g}(q) + sum_k (a_{j,k} sin(k q_j) +
+    b_{j,k} cos(k q_j))``, with ``tau_{j,g}`` the gravity torque of mass group g about joint j
+    (N m, at the nominal model: the deflection changes it by ~1e-4 of itself) and the
+    harmonics a joint-angle error periodic in that joint's own commanded angle (k cycles per
+    revolution: a strain-wave gear's transmission error, an encoder's eccentricity or its
+    scale's interpolation error). Both enter exactly like a theta offset times a known
+    function of q, so their Jacobian columns are the joint's column times that function.
 
     masses : lumped link masses (frames of the flange model); joints : 1-based compliant
     joints; lumped : one coefficient per joint and mass group it carries (``c{j}_m{g}``, rad
     per N m of that group's torque: the group's mass need not be known) instead of one per
-    joint (``c{j}``, rad per N m, the masses as given).
+    joint (``c{j}``, rad per N m, the masses as given); harmonics : (joint 1-based, k cycles
+    per revolution) pairs, two coefficients each (``h{j}_s{k}``, ``h{j}_c{k}``, rad);
+    harmonic_prior_rad : None (the harmonics are plain unknowns, dropped like the
+    compliances when the data cannot tell them apart) or the standard deviation (rad) of a
+    zero-mean Gaussian prior on each harmonic coefficient (a ridge: the data need not fix
+    them all; :data:`HARMONIC_PRIOR_RESIDUAL_MM` weighs it against the readings).
     """
 
     masses: tuple[LumpedMass, ...]
     joints: tuple[int, ...] = (2, 3, 4)
     lumped: bool = False
     mass_source: str = "given"
+    harmonics: tuple[tuple[int, int], ...] = ()
+    harmonic_prior_rad: float | None = None
 
     def _pairs(self) -> list[tuple[int, int | None]]:
         return _pairs(self.masses, self.joints, self.lumped)
 
     @property
     def names(self) -> list[str]:
-        return [f"c{j}" if g is None else f"c{j}_m{g + 1}" for j, g in self._pairs()]
+        comp = [f"c{j}" if g is None else f"c{j}_m{g + 1}" for j, g in self._pairs()]
+        return comp + [f"h{j}_{f}{k}" for j, k in self.harmonics for f in ("s", "c")]
 
     @property
     def n_params(self) -> int:
-        return len(self._pairs())
+        return len(self._pairs()) + 2 * len(self.harmonics)
+
+    @property
+    def prior_mask(self) -> NDArray[np.bool_]:
+        """(n_params,) True for the coefficients under the harmonic prior."""
+        mask = np.zeros(self.n_params, dtype=bool)
+        if self.harmonic_prior_rad is not None:
+            mask[len(self._pairs()) :] = True
+        return mask
+
+    def without_harmonics(self) -> TrackerCompliance:
+        return replace(self, harmonics=())
 
     def holding(self, held: list[str]) -> TrackerCompliance:
         """The model without the coefficients ``held`` (rigid for them): a joint whose
         coefficients are all held is dropped; a lumped group cannot be dropped alone, so a
-        joint with any held group is dropped whole."""
+        joint with any held group is dropped whole; a harmonic with either coefficient held
+        is dropped."""
         joints = tuple(
             j for j in self.joints
             if not any(n == f"c{j}" or n.startswith(f"c{j}_") for n in held)
         )  # fmt: skip
-        return replace(self, joints=joints)
+        harmonics = tuple(
+            (j, k) for j, k in self.harmonics
+            if f"h{j}_s{k}" not in held and f"h{j}_c{k}" not in held
+        )  # fmt: skip
+        return replace(self, joints=joints, harmonics=harmonics)
 
     def columns(self, mdh: Array, q_rad: Array) -> tuple[Array, NDArray[np.int64]]:
-        """Gravity torques (n, m), N m, of each coefficient at joints q_rad (n, N) of the flange
-        table mdh (N, 5), and the 0-based joint (m,) each coefficient turns."""
+        """The function of q each coefficient multiplies (n, m): gravity torques (N m) at
+        joints q_rad (n, N) of the flange table mdh (N, 5), then sin and cos of each harmonic
+        (1); and the 0-based joint (m,) each coefficient turns."""
         q = np.atleast_2d(np.asarray(q_rad, dtype=float))
         pairs = self._pairs()
         tau = _pair_torques(self.masses, pairs, np.asarray(mdh, dtype=float), q)
-        return tau, np.array([j - 1 for j, _ in pairs], dtype=np.int64)
+        joint = [j - 1 for j, _ in pairs]
+        if self.harmonics:
+            hj = np.array([j - 1 for j, _ in self.harmonics], dtype=np.int64)
+            hk = np.array([k for _, k in self.harmonics], dtype=float)
+            arg = q[:, hj] * hk  # (n, h) rad
+            sc = np.stack([np.sin(arg), np.cos(arg)], axis=2).reshape(len(q), -1)
+            tau = np.hstack([tau, sc])
+            joint += np.repeat(hj, 2).tolist()
+        return tau, np.array(joint, dtype=np.int64)
 
     def deflection_rad(self, mdh: Array, q_rad: Array, c: Array) -> Array:
         """(n, N) joint deflection of coefficients c (m,) at joints q_rad (n, N), rad."""
@@ -511,20 +556,25 @@ class TrackerCompliance:
         return dq
 
     def to_dict(self, c: Array, std: Array) -> dict[str, Any]:
-        """The ``compliance`` block of a tracker result (rad per N m; null = not known)."""
+        """The ``compliance`` block of a tracker result (compliances rad per N m, harmonic
+        coefficients rad; null = not known)."""
+
+        def entry(n: str, v: float, s: float) -> dict[str, Any]:
+            unit = "rad" if n.startswith("h") else "rad_per_Nm"
+            return {
+                "name": n,
+                unit: float(v),
+                f"std_{unit}": float(s) if np.isfinite(s) else None,
+            }
+
         return {
             "model": "lumped" if self.lumped else "preset",
             "mass_source": self.mass_source,
             "joints": list(self.joints),
             "masses": [_mass_dict(m) for m in self.masses],
-            "coefficients": [
-                {
-                    "name": n,
-                    "rad_per_Nm": float(v),
-                    "std_rad_per_Nm": float(s) if np.isfinite(s) else None,
-                }
-                for n, v, s in zip(self.names, c, std, strict=True)
-            ],
+            "harmonics": [{"joint": j, "cycles_per_rev": k} for j, k in self.harmonics],
+            "harmonic_prior_rad": self.harmonic_prior_rad,
+            "coefficients": [entry(n, v, s) for n, v, s in zip(self.names, c, std, strict=True)],
         }
 
 
@@ -532,13 +582,19 @@ def tracker_compliance_from_dict(block: Any, where: str) -> tuple[TrackerComplia
     """A tracker result's ``compliance`` block back as the model and its coefficients."""
     try:
         masses = tuple(_mass_from_dict(m) for m in block["masses"])
+        prior = block.get("harmonic_prior_rad")
         model = TrackerCompliance(
             masses,
             tuple(int(j) for j in block["joints"]),
             block["model"] == "lumped",
             str(block.get("mass_source", "given")),
+            tuple((int(h["joint"]), int(h["cycles_per_rev"])) for h in block.get("harmonics", [])),
+            None if prior is None else float(prior),
         )
-        c = np.array([float(e["rad_per_Nm"]) for e in block["coefficients"]], dtype=float)
+        c = np.array(
+            [float(e["rad"] if "rad" in e else e["rad_per_Nm"]) for e in block["coefficients"]],
+            dtype=float,
+        )
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(f"{where}.compliance", f"is malformed ({exc!r})") from None
     if len(c) != model.n_params:
@@ -547,6 +603,26 @@ def tracker_compliance_from_dict(block: Any, where: str) -> tuple[TrackerComplia
             f"has {len(c)} values; the model has {model.n_params} ({', '.join(model.names)})",
         )
     return model, c
+
+
+def joint_harmonics(
+    robot: Robot | str,
+    joints: tuple[int, ...],
+    cycles_per_rev: tuple[int, ...],
+    prior_rad: float | None = None,
+    base: TrackerCompliance | None = None,
+) -> TrackerCompliance:
+    """Periodic joint errors: harmonics k in ``cycles_per_rev`` of each joint in ``joints``
+    (1-based), with a prior of ``prior_rad`` (None: none), added to the compliance ``base``
+    (None: the geometric model with the harmonics alone)."""
+    if prior_rad is not None and not (math.isfinite(prior_rad) and prior_rad > 0):
+        raise InputError("harmonic_prior_rad", f"is {prior_rad}; expected a positive angle")
+    if any(int(k) != k or k < 1 for k in cycles_per_rev):
+        raise InputError("harmonics", "cycles per revolution must be integers >= 1")
+    pairs = tuple((int(j), int(k)) for j in joints for k in cycles_per_rev)
+    if base is None:
+        base = replace(tracker_compliance(robot, "preset"), joints=())
+    return replace(base, harmonics=base.harmonics + pairs, harmonic_prior_rad=prior_rad)
 
 
 def tracker_compliance(

@@ -55,7 +55,11 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from multical.identify.compliance import TrackerCompliance, tracker_compliance_from_dict
+from multical.identify.compliance import (
+    HARMONIC_PRIOR_RESIDUAL_MM,
+    TrackerCompliance,
+    tracker_compliance_from_dict,
+)
 from multical.identify.identifiability import Identifiability, analyse
 from multical.identify.parameters import ANGLE_SCALE_MM, default_error_mask, error_names
 from multical.kinematics.mdh import ALPHA, BETA, THETA, chain, jacobian_from_chain
@@ -180,6 +184,18 @@ class _Model:
         else:
             self.tau, self.c_joint = np.zeros((self.n, 0)), np.zeros(0, dtype=np.int64)
         self.mc = self.tau.shape[1]
+        prior = (
+            compliance.prior_mask
+            if compliance is not None and compliance.n_params
+            else np.zeros(0, dtype=bool)
+        )
+        self.prior_idx = self.k + np.flatnonzero(prior)
+        """Unknowns under the harmonic prior (indices into the unknown vector)."""
+        self.prior_rad = (
+            compliance.harmonic_prior_rad
+            if compliance is not None and compliance.harmonic_prior_rad is not None
+            else float("nan")
+        )
         self.n_extra = 12 if self.pose else 9
         self.n_unknowns = self.k + self.mc + self.n_extra
 
@@ -289,14 +305,24 @@ def _lm(
     P: Array | None,
     scale: Array,
     max_iterations: int,
+    prior_w: float = 0.0,
 ) -> _Fit:
-    """Levenberg-Marquardt on ``sum |white_i * r_i|^2`` (white (n, rows): weight / sigma)."""
+    """Levenberg-Marquardt on ``sum |white_i * r_i|^2`` (white (n, rows): weight / sigma),
+    plus ``sum (prior_w c_h)^2`` over the coefficients under the harmonic prior."""
     rows = model.rows * model.n
+    n_prior = len(model.prior_idx)
+    J_prior = np.zeros((n_prior, model.n_unknowns))
+    J_prior[np.arange(n_prior), model.prior_idx] = prior_w
 
     def weighted(s: _State) -> tuple[Array, Array, Array]:
         r, J = model.evaluate(s)
+        Jw = (J * white[:, :, None]).reshape(rows, model.n_unknowns)
         rw = (r * white).ravel()
-        Jw = (J * white[:, :, None]).reshape(rows, model.n_unknowns) / scale
+        if n_prior:
+            # the prior's rows: each coefficient over its sigma, in the readings' whitened units
+            rw = np.concatenate([rw, prior_w * s.c[model.prior_idx - model.k]])
+            Jw = np.vstack([Jw, J_prior])
+        Jw = Jw / scale
         return r, rw, Jw if P is None else Jw @ P
 
     r, rw, Jr = weighted(s)
@@ -331,6 +357,8 @@ def _lm(
                 break
     _, Jfull = model.evaluate(s)
     Jw = (Jfull * white[:, :, None]).reshape(rows, model.n_unknowns)
+    if n_prior:
+        Jw = np.vstack([Jw, J_prior])
     return _Fit(s, r, Jw, rw, it, success, message)
 
 
@@ -582,6 +610,15 @@ def _whitening(session: TrackerSession, weighted: bool, lever_mm: float) -> Arra
     return np.hstack([pos, np.repeat(rot[:, None], 3, axis=1)])
 
 
+def _prior_weight(model: _Model, white: Array) -> float:
+    """The harmonic prior's row weight in the readings' whitened units: a coefficient of one
+    prior sigma weighs as a position coordinate HARMONIC_PRIOR_RESIDUAL_MM off (at the
+    readings' median position weight)."""
+    if not len(model.prior_idx):
+        return 0.0
+    return float(np.median(white[:, :3])) * HARMONIC_PRIOR_RESIDUAL_MM / model.prior_rad
+
+
 def _initial_state(model: _Model, session: TrackerSession) -> _State:
     """The nominal errors, rigid joints, the session's target, the frame by a best rigid fit of
     the nominal positions, and (poses) the probe's orientation as the rotation nearest the
@@ -647,6 +684,7 @@ def calibrate_tracker(
     names = _names(model, comp)
     scale = _scale(model)
     P = _free_basis(model, fit.state, scale)
+    pw = _prior_weight(model, white0)
     report: RobustReport | None = None
     if robust == "huber":
         # the robust scale from each reading's whitened residual norm in units of the median
@@ -662,7 +700,7 @@ def calibrate_tracker(
             change = float(np.max(np.abs(new - weights)))
             weights = new
             fit = _lm(
-                model, fit.state, white0 * np.sqrt(weights)[:, None], P, scale, max_iterations
+                model, fit.state, white0 * np.sqrt(weights)[:, None], P, scale, max_iterations, pw
             )
             if change < 1e-6:
                 break
@@ -701,6 +739,11 @@ def _structure(
     """The identified errors among ``cand``, the compliance with the coefficients the data
     support, the analysis, and a function saying why each other one is held (only the final
     analysis's is asked)."""
+    if compliance is not None and compliance.harmonics and compliance.harmonic_prior_rad:
+        # the harmonics under a prior are fixed by it: the structure is that of the rest
+        keep, comp, ident, why = _structure(session, cand, compliance.without_harmonics(), target)
+        base = compliance.without_harmonics() if comp is None else comp
+        return keep, replace(base, harmonics=compliance.harmonics), ident, why
     p = session.target_frameN_mm if target is None else target
     s_a = replace(session, target_frameN_mm=_analysis_target(np.asarray(p, dtype=float)))
     model = _Model(s_a, cand, compliance)
@@ -736,11 +779,18 @@ def _free_basis(model: _Model, s: _State, scale: Array) -> Array | None:
     data leave free is not moved (the minimum-norm step)."""
     _, J = model.evaluate(s)
     Jn = _design(model, J) / scale
+    # the coefficients under a prior are always fixed (by it); the rest by the data
+    cols = np.setdiff1d(np.arange(model.n_unknowns), model.prior_idx)
+    Jn = Jn[:, cols]
     lam, V = np.linalg.eigh(Jn.T @ Jn)  # ascending; singular values are their roots
     sv = np.sqrt(np.maximum(lam, 0.0))
     if sv[0] > 1e-9 * sv[-1]:
         return None
-    return np.asarray(V[:, sv > 1e-9 * sv[-1]])
+    Vk = V[:, sv > 1e-9 * sv[-1]]
+    out = np.zeros((model.n_unknowns, Vk.shape[1] + len(model.prior_idx)))
+    out[cols, : Vk.shape[1]] = Vk
+    out[model.prior_idx, Vk.shape[1] :] = np.eye(len(model.prior_idx))
+    return out
 
 
 def _fit_set(
@@ -759,7 +809,8 @@ def _fit_set(
         ps = previous.state
         s = _State(np.zeros(model.k), np.zeros(model.mc), ps.p.copy(), ps.Rt, ps.R, ps.t)
     scale = _scale(model)
-    return _lm(model, s, white, _free_basis(model, s, scale), scale, max_iterations)
+    P = _free_basis(model, s, scale)
+    return _lm(model, s, white, P, scale, max_iterations, _prior_weight(model, white))
 
 
 def _left_out(Jn: Array, names: list[str], dropped: set[str]) -> dict[str, str]:

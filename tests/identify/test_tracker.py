@@ -427,3 +427,50 @@ def test_compliance_is_identified_with_the_geometry_noise_free():
     assert np.abs(predict(q) - res.predict_I_mm(q)).max() < 1e-9
     # and the geometric model cannot take the deflection up
     assert calibrate_tracker(s).residual_stats()["max_mm"] > 1e-3
+
+
+def test_joint_harmonics_are_identified_with_the_geometry_noise_free():
+    from multical.identify.compliance import joint_harmonics
+
+    # periodic joint errors: 1, 2 and 30 cycles per revolution on joints 1-3 and 5
+    comp = joint_harmonics("ur10_cb", (1, 2, 3, 5), (1, 2, 30))
+    assert comp.n_params == 24 and comp.names[:2] == ["h1_s1", "h1_c1"]
+    c_true = np.random.default_rng(4).normal(0.0, 3e-4, comp.n_params)  # rad
+    target = np.array([35.0, -20.0, 95.0])
+    s, e = _pose_session(120, seed=9, target=target, compliance=comp, c_true=c_true)
+    res = calibrate_tracker(s, compliance=comp)
+    assert res.success
+    assert res.compliance is not None
+    held = set(comp.names) - set(res.compliance.names)
+    # a 1-cycle error of joint 1 is a tilt of its axis with a turn of the base: the frame
+    # takes it up; every other harmonic is identified
+    assert held <= {"h1_s1", "h1_c1"}
+    truth = dict(zip(comp.names, c_true, strict=True))
+    got = dict(zip(res.compliance.names, res.compliance_c, strict=True))
+    assert max(abs(got[n] - truth[n]) for n in got) < 1e-6
+    _check_truth(res, e, target)
+    assert res.residual_stats()["max_orientation_mrad"] < 1e-6
+    # the result file predicts with the harmonics, as the result object does
+    predict = tracker_predictor(json.loads(json.dumps(res.to_dict())))
+    q = np.random.default_rng(1).uniform(-np.pi, np.pi, (10, 6))
+    assert np.abs(predict(q) - res.predict_I_mm(q)).max() < 1e-9
+    # and the geometric model cannot take them up
+    assert calibrate_tracker(s).residual_stats()["max_mm"] > 1e-2
+
+
+def test_a_prior_on_the_harmonics_fixes_more_of_them_than_the_readings_can():
+    from multical.identify.compliance import joint_harmonics
+
+    # 6 joints x 20 harmonics x 2 = 240 coefficients from 20 poses (120 equations)
+    comp = joint_harmonics("ur10_cb", tuple(range(1, 7)), tuple(range(1, 21)), 1e-4)
+    s, _ = _pose_session(20, seed=11, target=np.array([35.0, -20.0, 95.0]))
+    res = calibrate_tracker(s, compliance=comp)
+    assert res.success
+    assert res.compliance is not None and res.compliance.n_params == 240
+    # noise-free geometric readings: the prior keeps the harmonics at zero
+    assert np.abs(res.compliance_c).max() < 1e-9
+    assert res.residual_stats()["max_mm"] < 1e-6
+    with pytest.raises(InputError, match="harmonic_prior_rad"):
+        joint_harmonics("ur10_cb", (2,), (1,), 0.0)
+    with pytest.raises(InputError, match="harmonics"):
+        joint_harmonics("ur10_cb", (2,), (0,))

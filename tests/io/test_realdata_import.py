@@ -204,3 +204,26 @@ def test_multical_calibrate_reports_the_ur10_identifiable_set_and_scores(tmp_pat
     assert "6 compliances" in out and "held at nominal: dtheta6" in out
     assert main(["score", str(result), str(session)]) == 0
     assert "instrument frame" in capsys.readouterr().out
+
+
+@needs_ur10
+def test_ur10_joint_harmonics_take_out_most_of_the_geometric_floor():
+    """Periodic joint errors (1-30 cycles per revolution on every joint, 0.1 mrad prior) on
+    300 series-C poses, scored on 300 other C poses: the geometric model's ~0.44 mm falls
+    by more than a third."""
+    from multical.identify.compliance import joint_harmonics
+
+    c = ipa_ur10_landgraf2021(UR10, "C")
+    order = np.random.default_rng(7).permutation(c.n_readings)
+    cal, held = c.subset(order[:300]), c.subset(order[300:600])
+    comp = joint_harmonics(c.robot.model, tuple(range(1, 7)), tuple(range(1, 31)), 1e-4)
+    harm = calibrate_tracker(cal, compliance=comp)
+    geo = calibrate_tracker(cal)
+    assert harm.success and harm.compliance is not None
+    assert harm.compliance.n_params == 360
+
+    def mean_mm(res):
+        return np.linalg.norm(res.predict_I_mm(held.joints_rad) - held.points_I_mm, axis=1).mean()
+
+    assert mean_mm(geo) > 0.4
+    assert mean_mm(harm) < 0.65 * mean_mm(geo)
