@@ -26,7 +26,12 @@ are never read):
    distribution of the *largest* normalised power over the whole band (family-wise: it
    accounts for the thousands of frequencies looked at); a peak's p-value is the fraction of
    shuffles whose maximum reaches it. Also the amplitude of the best-fitting sinusoid (mrad)
-   and, for a feel, what it moves the probe by (mm, times the joint's median lever).
+   and, for a feel, what it moves the probe by (mm, times the joint's median lever). Then per
+   band (``BANDS``: 0.5-60, 60-150 and 150-250 cycles/rev, the last holding 2 per
+   wave-generator revolution) the largest power against the shuffles' band maximum.
+
+``--harmonics K`` probes what is left after the geometric model with harmonics 1..K of every
+joint (bench/realdata.py's harmonic candidates, prior 0.1 mrad) instead.
 
 Run: ``OPENBLAS_NUM_THREADS=1 .venv/bin/python bench/ur10_periodic.py [--data DIR]`` (a few
 minutes on one core). Prints Markdown tables.
@@ -42,7 +47,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from multical.identify.compliance import tracker_compliance
+from multical.identify.compliance import joint_harmonics, tracker_compliance
 from multical.identify.tracker import TrackerResult, calibrate_tracker
 from multical.io.realdata import ipa_ur10_landgraf2021, realdata_root
 from multical.kinematics.mdh import THETA, chain, jacobian_from_chain
@@ -66,9 +71,20 @@ def pool_session(root: Path, seed: int, series: str = "C") -> TrackerSession:
     return c.subset(order[1000:])
 
 
-def best_fit(pool: TrackerSession) -> TrackerResult:
-    """The best model class on the whole pool (docs/realdata.md's floor table)."""
-    comp = tracker_compliance(pool.robot.model, "lumped")
+HARMONIC_PRIOR_RAD = 1e-4
+"""The prior on the harmonic coefficients with ``--harmonics`` (bench/realdata.py's)."""
+
+
+def best_fit(pool: TrackerSession, harmonics: int = 0) -> TrackerResult:
+    """The best model class of docs/realdata.md's floor table before the harmonics (poses,
+    compliant (lumped)), or with ``harmonics`` > 0 the geometric model with harmonics
+    1..``harmonics`` of every joint (what is left after them)."""
+    if harmonics:
+        joints = tuple(range(1, pool.robot.n_joints + 1))
+        ks = tuple(range(1, harmonics + 1))
+        comp = joint_harmonics(pool.robot.model, joints, ks, HARMONIC_PRIOR_RAD)
+    else:
+        comp = tracker_compliance(pool.robot.model, "lumped")
     return calibrate_tracker(pool, compliance=comp)
 
 
@@ -127,6 +143,12 @@ def sinusoid_mrad(q: Array, y: Array, k: float) -> float:
     return 1e3 * float(np.hypot(c[0], c[1]))
 
 
+BANDS = ((0.5, 60.0), (60.0, 150.0), (150.0, 250.0))
+"""Cycles per revolution: the low band (encoder eccentricity and the gear's 1 and 2 per output
+revolution, and whatever else is slow), a middle band, and the band of 2 per wave-generator
+revolution (about 2 x 101 for a UR joint)."""
+
+
 def probe(
     root: Path,
     seed: int,
@@ -135,9 +157,10 @@ def probe(
     max_cond: float,
     top: int,
     series: str = "C",
+    harmonics: int = 0,
 ) -> list[str]:
     pool = pool_session(root, seed, series)
-    res = best_fit(pool)
+    res = best_fit(pool, harmonics)
     dq, ok = joint_errors_rad(res, pool, max_cond)
     q = pool.joints_rad[ok]
     dq = dq[ok]
@@ -147,11 +170,16 @@ def probe(
     keep = np.all(np.abs(dq - med) <= 6 * mad, axis=1)
     q, dq = q[keep], dq[keep]
     rms = res.residual_stats()["rms_mm"]
+    what = (
+        "poses, compliant (lumped)"
+        if not harmonics
+        else f"poses, harmonics 1-{harmonics} (prior {1e3 * HARMONIC_PRIOR_RAD:g} mrad)"
+    )
     lines = [
         (f"Series C, split {seed}, calibration pool only" if series == "C" else f"Series {series}")
         + f" ({pool.n_readings} poses; "
         f"{int(ok.sum())} with a joint Jacobian of condition <= {max_cond:g}, "
-        f"{len(q)} after a 6-MAD trim). Model: poses, compliant (lumped), unweighted; "
+        f"{len(q)} after a 6-MAD trim). Model: {what}, unweighted; "
         f"training rms {rms:.3f} mm. Frequencies {k_grid[0]:g}..{k_grid[-1]:g} cycles/rev, "
         f"step {k_grid[1] - k_grid[0]:g}; {permutations} permutations.",
         "",
@@ -159,14 +187,23 @@ def probe(
         "| permutation p (band max) | null max power p50 / p95 | next peaks k (power) |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
+    band_rows = [
+        "",
+        "Per band: the largest power, its k, and its permutation p against the band's maximum:",
+        "",
+        "| joint | " + " | ".join(f"{lo:g}-{hi:g} cycles/rev" for lo, hi in BANDS) + " |",
+        "|---" * (len(BANDS) + 1) + "|",
+    ]
     rng = np.random.default_rng(seed)
     J = joint_jacobian_base(res, q)
+    in_band = [(k_grid >= lo) & (k_grid < hi) for lo, hi in BANDS]
     for j in range(q.shape[1]):
         qj, yj = q[:, j], dq[:, j]
         P = periodogram(qj, yj, k_grid)
-        null = np.array(
-            [periodogram(qj, rng.permutation(yj), k_grid).max() for _ in range(permutations)]
-        )
+        null_P = np.array(
+            [periodogram(qj, rng.permutation(yj), k_grid) for _ in range(permutations)]
+        )  # (permutations, len(k))
+        null = null_P.max(axis=1)
         order = np.argsort(-P)
         peaks: list[int] = []
         resolution = 2 * math.pi / max(float(np.ptp(qj)), 1e-9)  # cycles/rev of one period
@@ -186,7 +223,13 @@ def probe(
             f"{lever:.0f} mm) | {pval:.3f} | {np.median(null):.3f} / "
             f"{np.percentile(null, 95):.3f} | {nxt} |"
         )
-    return lines
+        cells = []
+        for band in in_band:
+            ib = np.flatnonzero(band)[np.argmax(P[band])]
+            pb = (1 + int((null_P[:, band].max(axis=1) >= P[ib]).sum())) / (1 + permutations)
+            cells.append(f"{P[ib]:.3f} at {k_grid[ib]:.1f} (p {pb:.3f})")
+        band_rows.append(f"| {j + 1} | " + " | ".join(cells) + " |")
+    return lines + band_rows
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -199,6 +242,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--permutations", type=int, default=100)
     p.add_argument("--max-cond", type=float, default=1e3)
     p.add_argument("--series", default="C", help="C: the split's pool; A, B, D: the series whole")
+    p.add_argument(
+        "--harmonics", type=int, default=0, help="K > 0: the residual after harmonics 1..K"
+    )
     p.add_argument("--top", type=int, default=4, help="peaks listed per joint")
     args = p.parse_args(argv)
     root = Path(args.data) if args.data else realdata_root(REPO)
@@ -206,7 +252,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"no UR10 data at {root}: set --data or $MULTICAL_REALDATA", file=sys.stderr)
         return 2
     k = np.arange(args.k_min, args.k_max + 1e-9, args.k_step)
-    lines = probe(root, args.seed, k, args.permutations, args.max_cond, args.top, args.series)
+    lines = probe(
+        root, args.seed, k, args.permutations, args.max_cond, args.top, args.series, args.harmonics
+    )
     print("\n".join(lines))
     return 0
 

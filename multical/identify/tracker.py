@@ -11,14 +11,17 @@ offset in frame N (a general 3-D offset: three unknowns), ``R_N_probe`` the prob
 orientation on the flange (three unknowns, poses only; with ``p_N`` the tool frame),
 ``T_I_base`` the robot base in the instrument's frame (six unknowns; its inverse ``T_base_I``
 is reported), ``m_i`` and ``R_i`` the measured position and orientation, and ``dq_i`` the
-compliant joints' gravity deflection (:class:`TrackerCompliance`, zero for the geometric
-model). The position residual lives in the instrument's frame so that a per-reading,
-per-coordinate standard deviation of the instrument weighs it exactly: ``r_i / sigma_i``. The
-orientation residual is sin(angle) times the axis of the turn from measured to predicted;
-weighted, it is divided by the pose's sigma (rad); unweighted, it is multiplied by
-``orientation_lever_mm`` so that it counts as the mm the same turn makes at that distance. Its
-Jacobian is exact: a left turn ``delta`` of the prediction changes it by ``(tr(A) I - A) delta
-/ 2`` with ``A`` the rotation inside ``vee(skew(.))``.
+joint-angle terms of :class:`TrackerCompliance` (zero for the geometric model): the compliant
+joints' gravity deflection and the periodic joint errors (harmonics of each joint's own angle;
+under a prior, each coefficient's ``c / sigma`` is a further row of the least squares, weighed
+against ``HARMONIC_PRIOR_RESIDUAL_MM``, and the coefficients are left out of the structure's
+rank analysis: the prior fixes them). The position residual lives in the instrument's frame so
+that a per-reading, per-coordinate standard deviation of the instrument weighs it exactly:
+``r_i / sigma_i``. The orientation residual is sin(angle) times the axis of the turn from
+measured to predicted; weighted, it is divided by the pose's sigma (rad); unweighted, it is
+multiplied by ``orientation_lever_mm`` so that it counts as the mm the same turn makes at that
+distance. Its Jacobian is exact: a left turn ``delta`` of the prediction changes it by ``(tr(A)
+I - A) delta / 2`` with ``A`` the rotation inside ``vee(skew(.))``.
 
 Identifiable set: from the structure, as for device readings (:func:`analyse` on the design
 Jacobian at the nominal model, here over all 5N errors): the frame and the target come first
