@@ -239,8 +239,18 @@ def _cv_table(cv: dict[tuple[str, str], float]) -> list[str]:
 
 def _identifiable(res: TrackerResult) -> list[str]:
     held = ", ".join(f"`{n}` ({why})" for n, why in res.left_out.items())
+    names = [n for n in res.identified if not n.startswith("h")]
+    harm = res.compliance.harmonics if res.compliance is not None else ()
+    text = ", ".join(f"`{n}`" for n in names)
+    if harm:
+        joints = sorted({j for j, _ in harm})
+        ks = sorted({k for _, k in harm})
+        text += (
+            f"; the harmonics `h{{j}}_s{{k}}`, `h{{j}}_c{{k}}` of joints {joints[0]}-{joints[-1]}, "
+            f"k = {ks[0]}-{ks[-1]} ({2 * len(harm)}, under the prior)"
+        )
     return [
-        f"Identified ({res.rank} unknowns): " + ", ".join(f"`{n}`" for n in res.identified) + ".",
+        f"Identified ({res.rank} unknowns): " + text + ".",
         "",
         f"Held at nominal: {held}.",
     ]
