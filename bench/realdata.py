@@ -323,7 +323,7 @@ def floor(root: Path, seed: int) -> list[str]:
     d_t = np.linalg.norm(pred_t - test.points_I_mm, axis=1).mean()
     span = float(pool.temperature_C.max() - pool.temperature_C.min())
     rows.append(
-        f"| + uniform thermal expansion ({k:.2e} per K fitted; the pool spans {span:.2f} K) "
+        f"| lumped + uniform thermal expansion ({k:.2e} per K fitted; the pool spans {span:.2f} K) "
         f"| {d_t:.3f} | - |"
     )
     # the residual's own smoothness: correct each test pose by the mean pool residual of its
