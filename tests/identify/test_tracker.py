@@ -441,10 +441,9 @@ def test_joint_harmonics_are_identified_with_the_geometry_noise_free():
     res = calibrate_tracker(s, compliance=comp)
     assert res.success
     assert res.compliance is not None
-    held = set(comp.names) - set(res.compliance.names)
-    # a 1-cycle error of joint 1 is a tilt of its axis with a turn of the base: the frame
-    # takes it up; every other harmonic is identified
-    assert held <= {"h1_s1", "h1_c1"}
+    # every harmonic is identified, the 1-cycle ones of joint 1 too (the fixed-angle part of
+    # joint 1's error is dtheta1's, which the frame takes; a turn with q1 is not)
+    assert res.compliance.names == comp.names
     truth = dict(zip(comp.names, c_true, strict=True))
     got = dict(zip(res.compliance.names, res.compliance_c, strict=True))
     assert max(abs(got[n] - truth[n]) for n in got) < 1e-6
