@@ -102,6 +102,14 @@ def parse(doc: dict[str, Any], robot: LibraryRobot, model: str) -> TrackerSessio
             "with `multical calibrate` and upload the result as a parameter version",
             field="body.constraints",
         )
+    if "tracker" in doc and "measurements" in doc:
+        raise ProblemError(
+            422,
+            "device readings beside the tracker points would be dropped: the service "
+            "identifies tracker points alone; upload the device readings with POST "
+            "/api/v1/sessions, or identify the mixed session with `multical calibrate`",
+            field="body.measurements",
+        )
     if "tracker" not in doc:
         what = "device readings" if "measurements" in doc else "nothing to identify"
         raise ProblemError(

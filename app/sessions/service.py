@@ -68,9 +68,39 @@ def new_gateway_session(
     return ms
 
 
+# what a device session's upload does not store, and where each goes instead
+OTHER_KINDS = {
+    "tracker": "tracker points go to POST /api/v1/robots/{robot_id}/tracker-sessions",
+    "constraints": (
+        "point constraints are identified by `multical calibrate`; upload its result as a "
+        "parameter version"
+    ),
+}
+
+
+def refuse_other_kinds(doc: Any) -> None:
+    """A device session's document holds device readings only: a tracker or point-constraint
+    section beside them would be dropped without a word, so it is refused naming it."""
+    if not isinstance(doc, dict):
+        return  # the session's own validation names what is wrong
+    for key, where in OTHER_KINDS.items():
+        if key in doc:
+            mixed = (
+                " (a mixed session is identified by `multical calibrate`)"
+                if ("measurements" in doc)
+                else ""
+            )
+            raise ProblemError(
+                422,
+                f"is not stored with device readings{mixed}: {where}",
+                field=f"body.session.{key}",
+            )
+
+
 def upload(db: Session, body: SessionUpload, actor: User) -> MeasurementSession:
     cell = robots.get_cell(db, body.cell_id, "body.cell_id")
     require_finite(body.session, "body.session")
+    refuse_other_kinds(body.session)
     try:
         session_from_dict(body.session, min_readings=1)
     except InputError as exc:

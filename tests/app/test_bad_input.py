@@ -187,6 +187,12 @@ def test_session_upload_refuses_bad_input(
     refused(json.dumps({**body, "session": {**doc, "measurements": []}}), 422, f"{m}")
     refused(json.dumps(body)[:-10], 422, "body")
     refused(b"\x00\x01", 422, "body")
+    # another kind beside the readings would be dropped without a word: refused, named
+    tracker = {"points": [{"joints_deg": [0.0] * 6, "position_mm": [0.0, 0.0, 0.0]}]}
+    refused(json.dumps({**body, "session": {**doc, "tracker": tracker}}), 422,
+            "body.session.tracker")  # fmt: skip
+    refused(json.dumps({**body, "session": {**doc, "constraints": {}}}), 422,
+            "body.session.constraints")  # fmt: skip
     big = {**body, "session": {**doc, "measurements": doc["measurements"] * 2000}}
     r = _raw(small, "/api/v1/sessions", json.dumps(big), op)
     assert str(LIMIT) in assert_problem(r, 413, "body")["detail"]

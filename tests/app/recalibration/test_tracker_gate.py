@@ -191,6 +191,10 @@ def test_a_tracker_session_goes_upload_candidate_gate_approval_active(
         (lambda d: d.update(format="multical.session/1"), "body.format"),
         (lambda d: d.pop("tracker"), "body.tracker"),
         (lambda d: d.update(constraints=d.pop("tracker")), "body.constraints"),
+        # device readings beside the points: a mixed session, not dropped silently
+        (lambda d: d.update(measurements=[{"position": 1, "joints_deg": [0.0] * 6,
+                                           "displacement_mm": [0.0] * 3}]),
+         "body.measurements"),
         (lambda d: d["robot"].update(model="ur5"), "body.robot.model"),
         (lambda d: d["tracker"].update(points=d["tracker"]["points"][:13]), "body.tracker.points"),
     ],
