@@ -45,6 +45,7 @@ from multical.compensation.targets import (
     tracker_tool_from_dict,
 )
 from multical.export.urdf import rpy_from_R
+from multical.identify.mixed import MIXED_RESULT_FORMAT
 from multical.identify.result import load_result
 from multical.identify.tracker import TRACKER_RESULT_FORMAT
 from multical.io.csvfiles import _columns, _numbers, _read, joint_columns
@@ -57,6 +58,12 @@ ORIENTATION = ["roll_deg", "pitch_deg", "yaw_deg"]
 def cmd_compensate(args: argparse.Namespace) -> int:
     if (args.targets is None) == (args.program is None):
         raise UsageError("give either TARGETS.csv or --program PROGRAM (one of them)")
+    if _document(args.result).get("format") == MIXED_RESULT_FORMAT:
+        raise UsageError(
+            f"{args.result}: a mixed result ({MIXED_RESULT_FORMAT}) holds two tools (the rod's "
+            "ball and the tracker target) in two frames, and compensation needs one: calibrate "
+            "the device readings or the tracker points alone for a result to compensate with"
+        )
     if args.program is not None:
         return _program(args)
     if args.format is not None or args.joint_targets is not None:
@@ -110,15 +117,19 @@ def cmd_compensate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _tracker_document(path: str) -> dict[str, Any] | None:
-    """The parsed file when it is a tracker result, else None (load_result reports the rest)."""
+def _document(path: str) -> dict[str, Any]:
+    """The parsed file, or {} when it is not a readable JSON object (load_result says why)."""
     try:
         doc = json.loads(Path(path).read_text())
     except (OSError, ValueError):
-        return None
-    if isinstance(doc, dict) and doc.get("format") == TRACKER_RESULT_FORMAT:
-        return doc
-    return None
+        return {}
+    return doc if isinstance(doc, dict) else {}
+
+
+def _tracker_document(path: str) -> dict[str, Any] | None:
+    """The parsed file when it is a tracker result, else None (load_result reports the rest)."""
+    doc = _document(path)
+    return doc if doc.get("format") == TRACKER_RESULT_FORMAT else None
 
 
 def _program(args: argparse.Namespace) -> int:

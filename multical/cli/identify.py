@@ -25,7 +25,7 @@ from multical.kinematics.mdh import fk_tcp
 from multical.measurement.errors import InputError
 from multical.measurement.session import FORMAT as SESSION_FORMAT
 from multical.measurement.session import FORMATS as SESSION_FORMATS
-from multical.measurement.session import load_measurements, load_session
+from multical.measurement.session import MixedSession, load_measurements, load_session
 from multical.measurement.tracker import TrackerSession
 
 
@@ -100,6 +100,59 @@ def _calibrate_tracker(args: argparse.Namespace, session: TrackerSession) -> int
             f"huber: threshold {rb['threshold']:.4g} (k {rb['k']:g} x scale {rb['scale']:.4g}); "
             f"{rb['n_downweighted']} points down-weighted, smallest weight {rb['min_weight']:.3f}"
         )
+    for w in result.warnings:
+        out.print(f"warning: {w}")
+    if args.output:
+        out.print(f"wrote {args.output}")
+    return 0
+
+
+def _calibrate_mixed(args: argparse.Namespace, session: MixedSession) -> int:
+    """Device readings and tracker points together (multical.identify.mixed): always weighed,
+    the device rows by the sensor noise flags, the tracker rows by the points' sigma_mm."""
+    from multical.identify.mixed import calibrate_mixed
+
+    if args.model != "geometric" or args.identify_rod_sag or args.robust != "none":
+        raise UsageError(
+            "mixed sessions (device readings and tracker points) take the geometric model, "
+            "without --robust or --identify-rod-sag"
+        )
+    if args.parameters != "default":
+        raise UsageError(
+            "mixed sessions identify every error the structure allows: drop --parameters"
+        )
+    noise = NoiseModel(
+        sensor_mm=args.sensor_sigma_mm,
+        encoder_rad=float(np.deg2rad(args.encoder_sigma_deg)),
+        datum_mm=args.datum_sigma_mm,
+    )
+    result = calibrate_mixed(session, noise=noise, orientation_lever_mm=args.orientation_lever_mm)
+    if args.output:
+        result.save(args.output)
+    out = render.console()
+    n_err = len(result.errors)
+    out.print(
+        f"device readings: {session.device.n_readings}, tracker points: "
+        f"{session.tracker.n_readings}; identified {result.rank} of "
+        f"{result.rank + len(result.left_out)} unknowns ({n_err} errors, the device frame, "
+        "the target, the instrument frame)"
+    )
+    out.print(f"identified: {', '.join(result.identified)}")
+    for name, why in result.left_out.items():
+        out.print(f"  held at nominal: {name} ({why})")
+    tracker_w = (
+        "each point's sigma_mm"
+        if result.tracker_sigma_mm is None
+        else f"{result.tracker_sigma_mm:g} mm (the points carry no sigma_mm)"
+    )
+    out.print(f"weights: device {noise.sensor_mm:g} mm sensor sigma; tracker {tracker_w}")
+    for part, st in result.residual_stats().items():
+        frame = "base frame" if part == "device" else "instrument frame"
+        out.print(
+            f"{part} residual ({frame}): rms {st['rms_mm']:.4f} mm, max {st['max_mm']:.4f} mm "
+            f"over {st['n_readings']} readings"
+        )
+    out.print(f"chi-square {result.chi_square:.4g} for {result.dof} degrees of freedom")
     for w in result.warnings:
         out.print(f"warning: {w}")
     if args.output:
@@ -194,6 +247,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     loaded = load_measurements(args.session)
     if isinstance(loaded, TrackerSession):
         return _calibrate_tracker(args, loaded)
+    if isinstance(loaded, MixedSession):
+        return _calibrate_mixed(args, loaded)
     if args.robust != "none":
         raise UsageError("--robust applies to tracker sessions (multical.session/2 tracker points)")
     if args.model == "lumped":

@@ -322,23 +322,53 @@ def _format(doc: dict[str, Any]) -> str:
     return str(fmt)
 
 
-def measurements_from_dict(doc: Any, *, base_dir: Path | None = None) -> Session | TrackerSession:
-    """Validate a session document of either kind: device readings (version 1, or version 2
-    with ``measurements``) or tracker points (version 2 with ``tracker``)."""
+@dataclass(frozen=True)
+class MixedSession:
+    """Device readings and tracker points of one robot (a ``multical.session/2`` document with
+    both ``measurements`` and ``tracker``), identified together
+    (:mod:`multical.identify.mixed`). Both parts hold the same nominal robot."""
+
+    device: Session
+    tracker: TrackerSession
+
+    @property
+    def robot(self) -> Robot:
+        return self.device.robot
+
+    @property
+    def n_readings(self) -> int:
+        return self.device.n_readings + self.tracker.n_readings
+
+    def to_dict(self) -> dict[str, Any]:
+        """The session as a ``multical.session/2`` document with both parts."""
+        doc = self.device.to_dict()
+        doc["format"] = FORMAT_V2
+        doc["tracker"] = self.tracker.to_dict()["tracker"]
+        return doc
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=1))
+
+
+Measurements = Session | TrackerSession | MixedSession
+
+
+def measurements_from_dict(doc: Any, *, base_dir: Path | None = None) -> Measurements:
+    """Validate a session document of any kind: device readings (version 1, or version 2
+    with ``measurements``), tracker points (version 2 with ``tracker``) or both (version 2
+    with both: a :class:`MixedSession`; each part may be small, the mix must hold more
+    equations than unknowns only when identified)."""
     doc = _object(doc, "session")
     fmt = _format(doc)
     if fmt == FORMAT or "tracker" not in doc:
         return session_from_dict(doc, base_dir=base_dir)
     if "measurements" in doc:
-        raise SessionError(
-            "tracker",
-            "a session holding both device readings (measurements) and tracker points cannot "
-            "be calibrated in one identification yet; split it into two sessions",
-        )
+        device = session_from_dict(doc, min_readings=1, base_dir=base_dir)
+        return MixedSession(device, parse_tracker(doc, device.robot, min_points=1))
     return parse_tracker(doc, _parse_robot(doc, base_dir))
 
 
-def load_measurements(source: str | Path | dict[str, Any]) -> Session | TrackerSession:
+def load_measurements(source: str | Path | dict[str, Any]) -> Measurements:
     """Load and validate a session of either kind (:func:`measurements_from_dict`)."""
     if isinstance(source, dict):
         return measurements_from_dict(source)

@@ -121,7 +121,7 @@ P = ("tracker", "points")
         (("tracker", "points"), _DROP, "tracker.points", "is missing"),
         (("tracker", "points"), "x", "tracker.points", "expected a list"),
         (("tracker", "instrument"), "", "tracker.instrument", "non-empty"),
-        (("measurements",), [], "tracker", "split it into two sessions"),
+        (("measurements",), [], "rod", "is missing"),  # a mixed session: the device part
     ],
 )
 def test_bad_tracker_documents_name_the_field_and_the_fix(path, value, field, reason):
