@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from multical.identify import mixed as M
 from multical.identify.calibrate import calibrate
 from multical.identify.mixed import (
     MIXED_RESULT_FORMAT,
@@ -21,6 +22,7 @@ from multical.identify.mixed import (
 from multical.identify.noise import NoiseModel
 from multical.identify.parameters import default_error_mask, error_names
 from multical.identify.tracker import calibrate_tracker, target_in_base_mm
+from multical.kinematics.mdh import chain
 from multical.kinematics.transforms import inv_T
 from multical.measurement.errors import SessionError
 from multical.measurement.session import MixedSession, load_measurements
@@ -31,7 +33,7 @@ from multical.simulate.session import (
     Truth,
     simulate_session,
 )
-from tests.identify.test_tracker import T_I_BASE, TARGET_MM
+from tests.identify.test_tracker import R_N_PROBE, T_I_BASE, TARGET_MM
 
 NAMES = error_names(6)
 
@@ -44,10 +46,11 @@ def _mixed(
     tracker_mm: float = 0.0,
     sigma: bool = False,
     seed: int = 3,
+    poses: bool = False,
 ) -> tuple[MixedSession, Truth]:
     """A TX90 with the simulator's errors: device readings at the paper's first
     ``n_positions`` mountings and ``n_points`` tracker points of TARGET_MM, measured in the
-    instrument frame T_I_BASE."""
+    instrument frame T_I_BASE (``poses``: with the probe's orientation R_N_PROBE)."""
     noise = SimulationNoise(sensor_mm=sensor_mm)
     fixture = PAPER_FIXTURE_W_MM[:n_positions]
     device, truth = simulate_session(
@@ -60,7 +63,11 @@ def _mixed(
     f = target_in_base_mm(truth.flange_mdh, TARGET_MM, q)
     m = f @ T_I_BASE[:3, :3].T + T_I_BASE[:3, 3] + rng.normal(0, tracker_mm, f.shape)
     s = np.full((n_points, 3), tracker_mm) if sigma else None
-    tracker = TrackerSession(robot, q, m, s, np.array([0.0, 0.0, 100.0]))
+    R = None
+    if poses:
+        RN = np.transpose(chain(truth.flange_mdh, q).frames[6, :, :, :3], (1, 0, 2))
+        R = np.einsum("ab,nbc,cd->nad", T_I_BASE[:3, :3], RN, R_N_PROBE)
+    tracker = TrackerSession(robot, q, m, s, np.array([0.0, 0.0, 100.0]), R_I_probe=R)
     return MixedSession(device, tracker), truth
 
 
@@ -85,6 +92,39 @@ def test_noise_free_mixed_session_recovers_the_truth_to_1e_6():
     _assert_truth(res, truth, 1e-6)
     stats = res.residual_stats()
     assert stats["device"]["max_mm"] < 1e-6 and stats["tracker"]["max_mm"] < 1e-6
+
+
+def test_noise_free_mixed_session_with_poses_recovers_the_probe_orientation():
+    session, truth = _mixed(per_position=3, n_positions=5, n_points=10, poses=True)
+    res = calibrate_mixed(session)
+    assert res.success and {"tool_rx", "tool_ry", "tool_rz"} <= set(res.identified)
+    _assert_truth(res, truth, 1e-6)
+    assert res.R_frameN_probe is not None
+    assert np.abs(res.R_frameN_probe - R_N_PROBE).max() < 1e-6
+
+
+@pytest.mark.parametrize("poses", [False, True])
+def test_the_stacked_jacobian_is_the_residuals_derivative(poses: bool):
+    """Each column against central differences of the residual along the retraction."""
+    session, _ = _mixed(per_position=2, n_positions=3, n_points=4, poses=poses)
+    model = M._Mixed(session, np.arange(30), NoiseModel())
+    try:
+        s = model.retract(M._start(model, session), np.full(model.n_unknowns, 1e-4))
+        _, _, Jd, Jt = model.evaluate(s)
+        J = np.vstack([Jd, Jt.reshape(-1, model.n_unknowns)])
+        h = 1e-6 / model.scale  # 1 nm at the TCP per column
+
+        def residual(dx: np.ndarray) -> np.ndarray:
+            rd, rt, _, _ = model.evaluate(model.retract(s, dx))
+            return np.concatenate([rd, rt.ravel()])
+
+        for j in range(model.n_unknowns):
+            dx = np.zeros(model.n_unknowns)
+            dx[j] = h[j]
+            fd = (residual(dx) - residual(-dx)) / (2 * h[j])
+            assert np.abs(fd - J[:, j]).max() < 1e-5 * max(np.abs(J[:, j]).max(), 1.0), j
+    finally:
+        model.close()
 
 
 def test_a_mix_identifies_what_neither_part_does_alone():
