@@ -22,7 +22,10 @@ Identifiable set: :func:`analyse` on the stacked design Jacobian at the nominal 
 (unwhitened, as for each part alone; the device's pose columns at the model TCP): the device
 frame, the instrument frame and the tool first and never dropped, then the default minimal
 errors, then the rest; an error in an unidentifiable combination is held at nominal and
-named with it. A frame combination the data leave free is not moved (the minimum-norm step).
+named with it. The target is judged where the session's initial guess puts it (on the last
+joint axis when within the tracker's ``MIN_LEVER_MM`` of it, as :func:`calibrate_tracker`
+does; the analysis is not repeated at the fitted target). A frame combination the data leave
+free is not moved (the minimum-norm step).
 The solver is :func:`levenberg_marquardt` with the analytic Jacobian.
 """
 
@@ -153,7 +156,8 @@ class MixedResult:
     identified / left_out : as :class:`TrackerResult`;
     residual_W_mm : (n_d, 3) device residual ``f(q, e) - T_base_W p_W``, base frame, mm;
     residual_I_mm : (n_t, 3) tracker position residual in I, mm;
-    sigma_device_mm / tracker_sigma_mm : the weights used (tracker: None = the points' own).
+    noise / tracker_sigma_mm : the weights used (tracker: None = the points' own sigma_mm);
+    chi_square / dof : the whitened residual sum of squares and its degrees of freedom.
     """
 
     robot: Robot
