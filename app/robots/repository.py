@@ -103,6 +103,19 @@ def active_version(db: Session, robot_id: int) -> ParameterVersion | None:
     )
 
 
+def version_of_session(db: Session, session_id: int) -> ParameterVersion | None:
+    """The newest candidate or active parameter version made from the session (None: none)."""
+    return db.scalar(
+        select(ParameterVersion)
+        .where(
+            ParameterVersion.session_id == session_id,
+            ParameterVersion.status.in_(("candidate", "active")),
+        )
+        .order_by(ParameterVersion.id.desc())
+        .limit(1)
+    )
+
+
 def last_version_number(db: Session, robot_id: int) -> int | None:
     return db.scalar(
         select(ParameterVersion.version)

@@ -8,7 +8,9 @@ map is :mod:`app.viewer.errors`'s, the model error map over the work volume
 :mod:`app.viewer.workspace`'s, both on one colour scale (:mod:`app.viewer.colours`); the
 default camera frames the fixture and the measured points (:func:`app.viewer.labels.frame`).
 A stored compensated program picked for the view adds its targets
-(:mod:`app.viewer.program_targets`), their corrections on the same colour scale.
+(:mod:`app.viewer.program_targets`), their corrections on the same colour scale. A tracker
+session shown adds its points and residuals (:mod:`app.viewer.tracker_points`), on the same
+colour scale too.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from app.models import (
 from app.models.jobs import RECALIBRATION_FINAL
 from app.programs import repository as programs
 from app.robots.kinematics import library_robot
-from app.viewer import labels, program_targets, workspace
+from app.viewer import labels, program_targets, tracker_points, workspace
 from app.viewer.colours import ColourScale
 from app.viewer.errors import ErrorMap, check_map, validation_map
 from multical.identify import load_result
@@ -69,7 +71,9 @@ class SceneData:
     against the nominal model over the work volume (None: no active version); scale : the
     colour scale of both error maps; camera : the default camera (the fixture and the
     measured points framed); program : the compensated program shown (None: none picked);
-    program_problem : why a picked program is not drawn (its texts cannot be read)."""
+    program_problem : why a picked program is not drawn (its texts cannot be read); tracker :
+    the tracker session's points and residuals (None: not a tracker session); tracker_problem
+    : why a tracker session's points are not drawn."""
 
     robot_id: int
     session_id: int | None
@@ -94,6 +98,8 @@ class SceneData:
     camera: labels.Camera = labels.DEFAULT_CAMERA
     program: program_targets.ProgramTargets | None = None
     program_problem: str | None = None
+    tracker: tracker_points.TrackerPoints | None = None
+    tracker_problem: str | None = None
 
 
 def robot_choices(db: Session) -> list[Choice]:
@@ -224,6 +230,17 @@ def _program(
         return None, f"program {program_id} cannot be read: {exc}"
 
 
+def _tracker(
+    db: Session, robot: Robot, ms: MeasurementSession | None
+) -> tuple[tracker_points.TrackerPoints | None, str | None]:
+    if ms is None:
+        return None, None
+    try:
+        return tracker_points.load(db, robot, ms), None
+    except InputError as exc:
+        return None, f"tracker session {ms.id} cannot be drawn: {exc}"
+
+
 def load(
     db: Session, robot_id: int, session_id: int | None, program_id: int | None = None
 ) -> SceneData:
@@ -292,9 +309,14 @@ def load(
     program, program_problem = _program(db, robot_id, program_id)
     if program is not None and program.points.max_correction_mm is not None:
         shown_mm.append(program.points.max_correction_mm)
+    tracker, tracker_problem = _tracker(db, robot, ms)
+    if tracker is not None and tracker.max_mm is not None:
+        shown_mm.append(tracker.max_mm)
     scale = ColourScale.covering(shown_mm, robot.warning_level_mm, robot.alarm_level_mm)
     home_rad = _home(np.asarray(drawn_mdh, dtype=float))
     framed = np.vstack([fixture_base, measured]) if len(fixture_base) else measured
+    if tracker is not None:  # its points in view
+        framed = np.vstack([framed, tracker.measured_base_mm])
     if not len(framed):  # nothing measured: the robot's base and its ball, upright
         q_home = home_rad if home_rad is not None else np.zeros(len(drawn_mdh))
         framed = np.vstack([np.zeros(3), fk_tcp(np.asarray(drawn_mdh, float), q_home[None])])
@@ -324,6 +346,8 @@ def load(
         camera=labels.frame(np.asarray(framed, dtype=float).reshape(-1, 3) * 1e-3),
         program=program,
         program_problem=program_problem,
+        tracker=tracker,
+        tracker_problem=tracker_problem,
     )
 
 

@@ -20,7 +20,7 @@ from typing import Any
 from viser._messages import RemoveNotificationMessage  # viser 1.1.1: no public way
 
 from app.db import Database
-from app.viewer import colours, data, draw, program_draw
+from app.viewer import colours, data, draw, program_draw, tracker_draw
 from app.viewer.colours import hex_rgb
 
 NONE = "(none)"
@@ -157,8 +157,9 @@ class ClientView:
             if e.device_vector_mm is not None
             else ""
         )
+        layers = ("both", "all three", "all four")[bool(d.program) + bool(d.tracker)]
         return (
-            f"{self.program_legend()}"
+            f"{self.program_legend()}{self.tracker_legend()}"
             "**Point clouds** (TCP, base frame; their colours are not on the error scale): "
             f"<span style='color:{hex_rgb(draw.COLOR_MEASURED)}'>measured</span> (diamonds, "
             f"W mapped by T_base_W), <span style='color:{hex_rgb(draw.COLOR_NOMINAL)}'>"
@@ -169,7 +170,7 @@ class ClientView:
             f"{grid}\n\n"
             f"**Measured errors** (the small dots and vectors): {e.quantity}; "
             f"{len(e.error_mm)} points, vectors drawn x{self.vector_scale:g}.{device}\n\n"
-            f"**Colour scale, mm** ({'all three' if d.program else 'both'}): {bar} mm; "
+            f"**Colour scale, mm** ({layers}): {bar} mm; "
             "the robot's warning level "
             f"{sc.warning_mm:.3f} mm and alarm level {sc.alarm_mm:.3f} mm are marked on the "
             "bar. Times in UTC. Scene units: metres."
@@ -201,6 +202,24 @@ class ClientView:
             "point). The robot page's programs panel has the same numbers.\n\n"
         )
 
+    def tracker_legend(self) -> str:
+        """The tracker session's paragraph of the legend (empty: not a tracker session)."""
+        d = self._data
+        if d is None or (d.tracker is None and d.tracker_problem is None):
+            return ""
+        if d.tracker is None:
+            return f"**Tracker session**: {d.tracker_problem}\n\n"
+        t = d.tracker
+        return (
+            f"**Tracker session {t.session_id}** ({len(t.held_out)} points, base frame: the "
+            "instrument-frame points mapped by the identified instrument frame), model: "
+            f"{t.model}. {t.n_calibration} calibration points (circles: the model was "
+            f"identified on them) and {t.n_held_out} held-out points (larger diamonds: every "
+            "4th, the validation), each with its residual vector (measured - model "
+            f"prediction) drawn x{self.vector_scale:g}, coloured by the **residual, mm**. The "
+            "session page's held-out numbers are in the table.\n\n"
+        )
+
     def numbers(self) -> list[tuple[str, float | None]]:
         """The table beside the legend: the page's own numbers for what the view shows (mm)."""
         d = self._data
@@ -217,6 +236,13 @@ class ClientView:
             pts = d.program.points
             rows.append((f"program {d.program.name}: correction max", pts.max_correction_mm))
             rows.append((f"program {d.program.name}: correction mean", pts.mean_correction_mm))
+        if d.tracker is not None:
+            t = d.tracker
+            which = f"v{t.version}" if t.version is not None else "nominal"
+            rows.append((f"tracker held out, {which}: mean", t.held_out_mean_mm))
+            rows.append((f"tracker held out, {which}: max", t.held_out_max_mm))
+            rows.append((f"tracker calibration points, {which}: mean", t.calibration_mean_mm))
+            rows.append((f"tracker calibration points, {which}: max", t.calibration_max_mm))
         return rows
 
     def numbers_table(self) -> str:
@@ -306,6 +332,7 @@ class ClientView:
         draw.model_map(scene, self.registry, d)
         draw.error_map(scene, self.registry, d, self.vector_scale)
         program_draw.program(scene, self.registry, d, self.vector_scale)
+        tracker_draw.tracker(scene, self.registry, d, self.vector_scale)
         draw.legend(scene, self.registry, d)
 
     def _index(self) -> int:
@@ -324,6 +351,7 @@ class ClientView:
             if self._data is not None:
                 draw.error_map(self.client.scene, self.registry, self._data, scale)
                 program_draw.program(self.client.scene, self.registry, self._data, scale)
+                tracker_draw.tracker(self.client.scene, self.registry, self._data, scale)
                 self._gui["legend"].content = self.legend()
 
     def summary(self) -> dict[str, Any]:
@@ -369,9 +397,32 @@ class ClientView:
                 "recalibration_id": d.recalibration_id if d is not None else None,
                 "next_position": d.next_position if d is not None else None,
                 "program": self._program_summary(),
+                "tracker": self._tracker_summary(),
                 "legend": self.legend(),
                 "nodes": sorted(self.registry.nodes.values(), key=lambda n: n["name"]),
             }
+
+    def _tracker_summary(self) -> dict[str, Any] | None:
+        """The tracker session shown (GET /api/v1/viewer/scene), None without one."""
+        d = self._data
+        if d is None or d.tracker is None:
+            return (
+                None if d is None or d.tracker_problem is None else {"problem": d.tracker_problem}
+            )
+        t = d.tracker
+        return {
+            "session_id": t.session_id,
+            "version_id": t.version_id,
+            "version": t.version,
+            "model": t.model,
+            "n_calibration": t.n_calibration,
+            "n_held_out": t.n_held_out,
+            "held_out_mean_mm": t.held_out_mean_mm,
+            "held_out_max_mm": t.held_out_max_mm,
+            "calibration_mean_mm": t.calibration_mean_mm,
+            "calibration_max_mm": t.calibration_max_mm,
+            "label": tracker_draw.label(d),
+        }
 
     def _program_summary(self) -> dict[str, Any] | None:
         """The program shown (GET /api/v1/viewer/scene), None without one."""
