@@ -334,6 +334,10 @@ def legend(scene: Any, reg: Registry, data: SceneData) -> None:
             )  # fmt: skip
             reg.add(f"/legend/{name}", "legend_mark", level_mm=level)
     title = bottom + np.array([0.0, 0.0, height + 0.02])
-    text = "TCP error and correction, mm" if data.program is not None else "TCP error, mm"
+    quantities = ["TCP error"]
+    quantities += ["correction"] if data.program is not None else []
+    quantities += ["tracker residual"] if data.tracker is not None else []
+    text = f"{', '.join(quantities[:-1])} and {quantities[-1]}" if len(quantities) > 1 else ""
+    text = f"{text or quantities[0]}, mm"
     scene.add_label("/legend/title", text, position=title, anchor="bottom-center")
     reg.add("/legend/title", "legend_label", text=text)

@@ -114,6 +114,7 @@ def test_a_tracker_session_in_the_3d_view_has_the_apis_split_and_verdict_numbers
                 )
                 assert row.inner_text().split()[-1] == f"{mm:.3f}"
             assert view["colour_scale"]["max_mm"] >= val["after_max_mm"]
+            assert nodes["/legend/title"]["text"] == "TCP error and tracker residual, mm"
             shot(view_page, "viewer-tracker")
         finally:
             context.close()
