@@ -8,14 +8,17 @@ tracker result's own, the held-out ones the recalibration's validation numbers."
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import numpy as np
 import pytest
+import viser
 from fastapi.testclient import TestClient
 from sqlalchemy.orm import Session
 
 from app.models import MeasurementSession, ParameterVersion
 from app.recalibration import compute
-from app.viewer import data
+from app.viewer import data, draw, tracker_draw
 from multical.identify.tracker import calibrate_tracker, tracker_predictor
 from multical.kinematics.transforms import apply_T
 from multical.measurement.tracker import parse_tracker
@@ -23,6 +26,13 @@ from multical.robots.presets import preset
 from tests.app.recalibration.test_tracker_gate import N_POINTS, simulated_document
 from tests.support import verdicts
 from tests.support.world import World
+
+
+@pytest.fixture(scope="module")
+def server() -> Iterator[viser.ViserServer]:
+    s = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    yield s
+    s.stop()
 
 
 def _upload(client: TestClient, world: World) -> dict[str, int]:
@@ -45,7 +55,7 @@ def _upload(client: TestClient, world: World) -> dict[str, int]:
 
 
 def test_a_tracker_session_in_the_view_has_the_librarys_points_and_the_gates_numbers(
-    client: TestClient, world: World, db: Session
+    client: TestClient, world: World, db: Session, server: viser.ViserServer
 ) -> None:
     ids = _upload(client, world)
     doc = simulated_document()
@@ -65,6 +75,20 @@ def test_a_tracker_session_in_the_view_has_the_librarys_points_and_the_gates_num
     np.testing.assert_allclose(t.measured_base_mm, apply_T(nominal.T_base_I, m_I), atol=1e-6)
     mean = t.held_out_mean_mm
     assert mean is not None and mean > 1.0  # the simulated errors are far above the noise
+    # drawn on a real scene: the split's counts, the label saying which model
+    server.scene.reset()
+    reg = draw.Registry()
+    tracker_draw.tracker(server.scene, reg, scene, 100.0)
+    draw.legend(server.scene, reg, scene)
+    nodes = reg.nodes
+    assert nodes["/tracker/calibration"]["points"] == int((~held).sum()) == 45
+    assert nodes["/tracker/held_out"]["points"] == int(held.sum()) == 15
+    assert nodes["/tracker/residuals"]["points"] == N_POINTS
+    assert nodes["/tracker/label"]["text"] == (
+        f"tracker session {ids['session']}, nominal model (no version from this session yet): "
+        f"residual, mm, held out mean {mean:.3f}, max {t.held_out_max_mm:.3f}"
+    )
+    assert nodes["/legend/title"]["text"] == "TCP error and tracker residual, mm"
 
     inputs = compute.solve_inputs(db, ids["recal"])
     assert inputs is not None
