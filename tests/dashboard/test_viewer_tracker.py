@@ -14,11 +14,11 @@ from typing import Any
 import httpx
 import pytest
 
-from tests.app.recalibration.test_tracker_gate import N_POINTS, simulated_document
 from tests.support.api import ok
 from tests.support.dashboard import ADMIN, FIXTURE_MM, PASSWORD, create_user, login, shot
 from tests.support.liveserver import LiveServer
 from tests.support.liveserver import multical as admin_cli
+from tests.support.tracker import N_POINTS, simulated_document
 from tests.support.waits import wait_until
 
 pytestmark = pytest.mark.browser

@@ -23,8 +23,8 @@ from multical.identify.tracker import calibrate_tracker, tracker_predictor
 from multical.kinematics.transforms import apply_T
 from multical.measurement.tracker import parse_tracker
 from multical.robots.presets import preset
-from tests.app.recalibration.test_tracker_gate import N_POINTS, simulated_document
 from tests.support import verdicts
+from tests.support.tracker import N_POINTS, simulated_document
 from tests.support.world import World
 
 
