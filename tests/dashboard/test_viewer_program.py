@@ -22,9 +22,15 @@ from multical.compensation.programs import parse_program
 from tests.app.programs.controllers import calibrated, program
 from tests.app.programs.targets import JOINTS_DEG, known_targets
 from tests.support.api import ok
-from tests.support.dashboard import ADMIN, PASSWORD, create_user, login, shot
+from tests.support.dashboard import (
+    ADMIN,
+    PASSWORD,
+    admin_token,
+    login,
+    shot,
+    sqlite_server,
+)
 from tests.support.liveserver import LiveServer
-from tests.support.liveserver import multical as admin_cli
 from tests.support.waits import wait_until
 
 pytestmark = pytest.mark.browser
@@ -32,16 +38,13 @@ pytestmark = pytest.mark.browser
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
-    data_dir = tmp_path_factory.mktemp("viewer-program")
-    server = LiveServer(f"sqlite:///{data_dir / 'multical.sqlite3'}", data_dir)
-    yield server
-    server.stop()
+    with sqlite_server(tmp_path_factory.mktemp("viewer-program")) as server:
+        yield server
 
 
 @pytest.fixture(scope="module")
 def token(live: LiveServer) -> str:
-    create_user(live, ADMIN, PASSWORD, "admin")
-    return admin_cli(live.env, "admin", "create-token", "--user", ADMIN).split()[-1]
+    return admin_token(live)
 
 
 def _tool_points_mm(text: str) -> np.ndarray:

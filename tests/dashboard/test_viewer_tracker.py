@@ -15,9 +15,16 @@ import httpx
 import pytest
 
 from tests.support.api import ok
-from tests.support.dashboard import ADMIN, FIXTURE_MM, PASSWORD, create_user, login, shot
+from tests.support.dashboard import (
+    ADMIN,
+    FIXTURE_MM,
+    PASSWORD,
+    admin_token,
+    login,
+    shot,
+    sqlite_server,
+)
 from tests.support.liveserver import LiveServer
-from tests.support.liveserver import multical as admin_cli
 from tests.support.tracker import N_POINTS, simulated_document
 from tests.support.waits import wait_until
 
@@ -26,16 +33,13 @@ pytestmark = pytest.mark.browser
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
-    data_dir = tmp_path_factory.mktemp("viewer-tracker")
-    server = LiveServer(f"sqlite:///{data_dir / 'multical.sqlite3'}", data_dir)
-    yield server
-    server.stop()
+    with sqlite_server(tmp_path_factory.mktemp("viewer-tracker")) as server:
+        yield server
 
 
 @pytest.fixture(scope="module")
 def token(live: LiveServer) -> str:
-    create_user(live, ADMIN, PASSWORD, "admin")
-    return admin_cli(live.env, "admin", "create-token", "--user", ADMIN).split()[-1]
+    return admin_token(live)
 
 
 def _view_of(c: httpx.Client, session_id: int, version_id: int) -> dict[str, Any]:

@@ -14,6 +14,8 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -68,6 +70,22 @@ def simulated(tmp: Path, seed: int, per_position: int) -> tuple[dict[str, Any], 
     )
     subprocess.run([*cli, "calibrate", str(s), "-o", str(r)], check=True, capture_output=True)
     return json.loads(s.read_text()), json.loads(r.read_text())
+
+
+@contextmanager
+def sqlite_server(folder: Path) -> Iterator[LiveServer]:
+    """``multical serve`` on a new SQLite database in ``folder``, stopped afterwards."""
+    server = LiveServer(f"sqlite:///{folder / 'multical.sqlite3'}", folder)
+    try:
+        yield server
+    finally:
+        server.stop()
+
+
+def admin_token(live: LiveServer) -> str:
+    """The API token of the admin ``ADMIN`` (made here by the admin CLI)."""
+    create_user(live, ADMIN, PASSWORD, "admin")
+    return multical(live.env, "admin", "create-token", "--user", ADMIN).split()[-1]
 
 
 def create_user(live: LiveServer, username: str, password: str, role: str) -> None:

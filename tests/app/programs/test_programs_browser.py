@@ -27,9 +27,14 @@ from tests.app.programs.controllers import calibrated, changed_lines, program
 from tests.app.programs.targets import JOINTS_DEG, calibrations, known_targets
 from tests.compensation import programs_support as ps
 from tests.support.api import ok
-from tests.support.dashboard import ADMIN, FIXTURE_MM, PASSWORD, create_user, login
+from tests.support.dashboard import (
+    FIXTURE_MM,
+    admin_token,
+    create_user,
+    login,
+    sqlite_server,
+)
 from tests.support.liveserver import LiveServer
-from tests.support.liveserver import multical as admin_cli
 
 pytestmark = pytest.mark.browser
 OPERATOR, OPERATOR_PASSWORD = "olga-programs", "olga-programs-password-1"
@@ -37,18 +42,15 @@ OPERATOR, OPERATOR_PASSWORD = "olga-programs", "olga-programs-password-1"
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
-    data_dir = tmp_path_factory.mktemp("programs")
-    server = LiveServer(f"sqlite:///{data_dir / 'multical.sqlite3'}", data_dir)
-    yield server
-    server.stop()
+    with sqlite_server(tmp_path_factory.mktemp("programs")) as server:
+        yield server
 
 
 @pytest.fixture(scope="module")
 def token(live: LiveServer) -> str:
     """The admin's API token; the operator logs in to the pages."""
-    create_user(live, ADMIN, PASSWORD, "admin")
     create_user(live, OPERATOR, OPERATOR_PASSWORD, "operator")
-    return admin_cli(live.env, "admin", "create-token", "--user", ADMIN).split()[-1]
+    return admin_token(live)
 
 
 def test_a_stale_program_is_recompensated_from_the_robot_page(
