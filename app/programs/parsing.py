@@ -89,7 +89,14 @@ def parse_csv(raw: bytes) -> list[TargetIn]:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError:
         raise ProblemError(422, "the CSV body is not UTF-8 text", field="body") from None
-    rows = list(csv.reader(io.StringIO(text)))
+    # newline="": a lone CR ends a line as LF and CRLF do (else csv.Error, a server error)
+    reader = csv.reader(io.StringIO(text, newline=""))
+    try:
+        rows = list(reader)
+    except csv.Error as exc:  # e.g. a field over the reader's size limit
+        raise ProblemError(
+            422, f"line {reader.line_num}: the CSV cannot be read ({exc})", field="body"
+        ) from None
     if not rows or not any(c.strip() for c in rows[0]):
         raise ProblemError(
             422, "the CSV is empty; its first line is the header x_mm,y_mm,z_mm", field="body"

@@ -126,6 +126,11 @@ def test_a_given_version_and_csv_with_orientation(
         ("x_mm,y_mm,z_mm\n1,2,nan\n", "body.line[2].z_mm", "finite"),
         ("x_mm,y_mm,z_mm\n1,2,1e9\n", "body.line[2].z_mm", "less than or equal"),
         ("x_mm,y_mm,z_mm\n", "body", "no target"),
+        # a lone CR ends a line (it was csv.Error, a 500: found by the fuzz test)
+        ("\r\u00bb", "body", "the CSV is empty"),
+        ("x_mm,y_mm,z_mm\r1,2,3\r4,abc,6\r", "body.line[3].y_mm", "'abc' is not a number"),
+        # a field over the csv reader's size limit (also csv.Error)
+        ('x_mm,y_mm,z_mm\n"' + "1" * 200_000 + '",2,3\n', "body", "line 2: the CSV cannot"),
     ],
 )
 def test_csv_refusals_name_line_and_column(
