@@ -155,6 +155,27 @@ def test_malformed_programs_name_line_and_column(
     assert str(err.value).startswith(f"line {line}, column {column}:"), str(err.value)
 
 
+@pytest.mark.parametrize(
+    ("fmt", "old", "new"),
+    [
+        ("rapid", "pApproach := [[", "pApproach := [[1e999"),
+        ("krl", ",Y ", ",Y 1e999"),
+        ("urscript", "approach = p[", "approach = p[-1e999"),
+    ],
+)
+def test_a_number_beyond_float_range_is_refused(
+    fmt: str, old: str, new: str, request: pytest.FixtureRequest
+) -> None:
+    # 1e999 reads as inf: it went on to a "target out of reach" as if it were a far point
+    cell, make = CASES[fmt]
+    result = request.getfixturevalue(cell)
+    text, _ = make(result)
+    bad = re.sub(re.escape(old) + r"-?[0-9.]+", lambda _: new, text, count=1)
+    assert bad != text
+    with pytest.raises(multical.InputError, match="is not a finite number"):
+        compensate_program(bad, fmt, result, result.nominal)  # type: ignore[arg-type]
+
+
 def test_out_of_reach_target_is_refused(ur: multical.CalibrationResult) -> None:
     text, _ = ps.ur_program(ur)
     bad = re.sub(r"approach = p\[[^,]+", "approach = p[3.5", text, count=1)

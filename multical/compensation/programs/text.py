@@ -8,6 +8,7 @@ endings) as it was.
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -50,11 +51,14 @@ class Atom:
 
     def number(self, source: str, what: str) -> float:
         try:
-            return float(self.text)
+            value = float(self.text)
         except ValueError:
             raise ProgramError(
                 source, self.start, f"{what} {self.text!r} is not a number"
             ) from None
+        if not math.isfinite(value):  # 1e999 reads as inf: no pose, no joint
+            raise ProgramError(source, self.start, f"{what} {self.text!r} is not a finite number")
+        return value
 
     def integer(self, source: str, what: str) -> int:
         v = self.number(source, what)
