@@ -56,6 +56,12 @@ def register(sub: Any) -> None:
     who.add_argument("--cell", help="gateway token for this cell (name)")
     who.add_argument("--user", help="API token acting as this user")
     t.add_argument("--name", default="cli")
+    t.add_argument(
+        "--scope",
+        choices=["full", "programming"],
+        help="an API token's scope (default full): programming reaches only the offline-"
+        "programming routes (docs/authorization.md); operators and admins only",
+    )
     t.set_defaults(func=cmd_create_token)
     m = asub.add_parser("migrate", help="alembic upgrade head")
     m.set_defaults(func=cmd_migrate)
@@ -241,8 +247,12 @@ def cmd_create_token(args: argparse.Namespace) -> int:
     # here, not at the top: a command loads only the part of the service it runs
     from app.auth import service
     from app.db import unit_of_work
+    from app.errors import ProblemError
     from app.models import Cell, User
 
+    if args.cell is not None and args.scope is not None:
+        print("multical: error: --scope: a gateway token has no scope; use --user", file=sys.stderr)
+        return 2
     database = _database()
     try:
         with unit_of_work(database) as db:
@@ -257,7 +267,13 @@ def cmd_create_token(args: argparse.Namespace) -> int:
                 if user is None:
                     print(f"multical: error: --user: no user {args.user!r}", file=sys.stderr)
                     return 2
-                _, secret = service.create_api_token(db, user, args.name, None, None)
+                try:
+                    _, secret = service.create_api_token(
+                        db, user, args.name, None, None, args.scope or "full"
+                    )
+                except ProblemError as exc:
+                    print(f"multical: error: --scope: {exc.detail}", file=sys.stderr)
+                    return 2
     finally:
         database.engine.dispose()
     print(secret)

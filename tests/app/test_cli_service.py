@@ -48,6 +48,16 @@ def test_admin_commands_bootstrap_a_database(
     api = capsys.readouterr().out.strip()
     assert gateway.startswith("mcg_") and api.startswith("mco_")
     assert main(["admin", "create-token", "--user", "nobody"]) == 2
+    # an offline-programming tool's token from the command line; a viewer cannot have one
+    assert main(["admin", "create-token", "--user", "root", "--scope", "programming"]) == 0
+    capsys.readouterr()
+    monkeypatch.setattr(sys, "stdin", _Lines("another-long-password\n"))
+    assert main(["admin", "create-user", "v", "--role", "viewer", "--password-stdin"]) == 0
+    capsys.readouterr()
+    assert main(["admin", "create-token", "--user", "v", "--scope", "programming"]) == 2
+    assert "--scope: a programming token acts with the operator role" in capsys.readouterr().err
+    assert main(["admin", "create-token", "--cell", "press-1", "--scope", "full"]) == 2
+    assert "--scope: a gateway token has no scope" in capsys.readouterr().err
     engine = make_engine(url)
     with engine.connect() as conn:
         assert conn.scalar(select(User.role).where(User.username == "root")) == "admin"
@@ -55,8 +65,10 @@ def test_admin_commands_bootstrap_a_database(
         hashes = list(conn.scalars(select(GatewayToken.token_hash))) + list(
             conn.scalars(select(ApiToken.token_hash))
         )
+        scopes = sorted(conn.scalars(select(ApiToken.scope)))
     engine.dispose()
-    assert len(hashes) == 2 and gateway not in hashes and api not in hashes
+    assert len(hashes) == 3 and gateway not in hashes and api not in hashes
+    assert scopes == ["full", "programming"]
 
 
 def test_production_without_a_secret_is_refused(monkeypatch: pytest.MonkeyPatch) -> None:
