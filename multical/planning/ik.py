@@ -533,7 +533,62 @@ def _closed_refined(
             tcp_mdh, np.repeat(T, 8, axis=0)[flat_ok], flat[flat_ok], iterations=30
         )
     ok = flat_ok & (dp <= TOL_MM) & (dr <= TOL_RAD)
-    return q.reshape(n, 8, 6), dp.reshape(n, 8), dr.reshape(n, 8), ok.reshape(n, 8)
+    q8: Array = q.reshape(n, 8, 6)
+    dp8: Array = dp.reshape(n, 8)
+    dr8: Array = dr.reshape(n, 8)
+    ok8: NDArray[np.bool_] = ok.reshape(n, 8)
+    if st.spherical:
+        _flipped_wrists(tcp_mdh, T, q8, dp8, dr8, ok8)
+    return q8, dp8, dr8, ok8
+
+
+WRIST_FLIP = np.array([0.0, 0.0, 0.0, np.pi, 0.0, np.pi])
+FLIP_DAMPING = (None, 5.0, 1.0)
+"""A lost wrist flip is refined from its seed directly, then from damped least squares
+starts of these dampings (mm): near the singularity Newton's first step crosses it."""
+
+
+def _past_singular_rad(tcp_mdh: Array, q_rad: Array) -> Array:
+    """(n,) how far q5 is past the wrist singularity of the real table at q_rad (n, 6): the
+    signed angle about axis 5 from axis 4 to axis 6, folded into [-pi/2, pi/2) (parallel or
+    opposed axes are both singular). q5 = 0 on an ideal table; a calibrated table's
+    singularity lies a little off it, where the flip of a solution close by must be seeded
+    on the other side of it."""
+    _, J = pose_jacobian(tcp_mdh, q_rad)
+    u4, u5, u6 = J[:, 3:, 3], J[:, 3:, 4], J[:, 3:, 5]
+    phi = np.arctan2(np.einsum("ij,ij->i", u5, np.cross(u4, u6)), np.einsum("ij,ij->i", u4, u6))
+    return np.asarray((phi + np.pi / 2) % np.pi - np.pi / 2)
+
+
+def _flipped_wrists(
+    tcp_mdh: Array, T: Array, q: Array, dp: Array, dr: Array, ok: NDArray[np.bool_]
+) -> None:
+    """Near the wrist singularity (q5 ~ 0) both wrist candidates of a shoulder and elbow can
+    refine to the same solution (the calibrated table's Newton steps across q5 = 0), losing
+    the other. Seed the lost one, in place, with the found one's flip ``(q4 + pi, -q5,
+    q6 + pi)`` (exact for a spherical wrist whose axis 6 is along axis 4 at q5 = 0) and keep
+    it where it refines to a distinct solution."""
+    partner = np.arange(8) ^ 1
+    with np.errstate(invalid="ignore"):
+        same = np.abs(_wrap(q - q[:, partner])).max(axis=2) < CLUSTER_RAD
+    lost = ok[:, partner] & (~ok | (same & (np.arange(8) % 2 == 1)))
+    rows, slots = np.nonzero(lost)
+    if rows.size == 0:
+        return
+    found = q[rows, partner[slots]]
+    seed = found + WRIST_FLIP
+    seed[:, 4] = found[:, 4] - 2.0 * _past_singular_rad(tcp_mdh, found)
+    for damping in FLIP_DAMPING:  # Newton alone first, then damped starts: its basin is small
+        start = seed if damping is None else _dls(tcp_mdh, T[rows], seed, 40, damping)
+        q_f, dp_f, dr_f = refine(tcp_mdh, T[rows], start, iterations=30)
+        with np.errstate(invalid="ignore"):
+            distinct = np.abs(_wrap(q_f - found)).max(axis=1) >= CLUSTER_RAD
+        good = (dp_f <= TOL_MM) & (dr_f <= TOL_RAD) & distinct
+        r, b = rows[good], slots[good]
+        q[r, b], dp[r, b], dr[r, b], ok[r, b] = q_f[good], dp_f[good], dr_f[good], True
+        rows, slots, seed, found = rows[~good], slots[~good], seed[~good], found[~good]
+        if rows.size == 0:
+            return
 
 
 def solve_closed_form(tcp_mdh: Array, T_base_tcp: Array) -> Branches:

@@ -267,3 +267,20 @@ def test_refine_of_a_batch_is_refine_of_each_start() -> None:
         qi, dpi, _ = ik.refine(mdh, T[i : i + 1], start[i : i + 1])
         np.testing.assert_allclose(q[i], qi[0], rtol=0, atol=1e-12)
         assert abs(dp[i] - dpi[0]) <= 1e-12 + 1e-9 * dp[i]
+
+
+@pytest.mark.parametrize("name", ["staubli_tx90", "kuka_kr16", "abb_irb2600"])
+def test_near_the_wrist_singularity_no_solution_is_lost(name: str) -> None:
+    # A5 within 0.02 deg of 0: both wrist candidates of a shoulder and elbow used to refine
+    # to one solution (Newton steps across the table's singularity) and the other was lost;
+    # the closed form must find every solution a 400-start search finds
+    r = preset(name)
+    m = _calibrated(r.mdh, seed=11)
+    q = np.deg2rad([[20.0, -60.0, 80.0, 30.0, a5, -40.0] for a5 in (0.02, 0.005, -0.01)])
+    T = fk_pose(m, q)
+    b = ik.solve_closed_form(m, T)
+    general = ik.solve_general(m, T, seeds=400)
+    for i in range(len(q)):
+        assert _contains(b, i, q[i])
+        for sol in general.q_rad[i, : general.count[i]]:  # every solution the search finds
+            assert _contains(b, i, sol), np.rad2deg(sol)
