@@ -87,21 +87,6 @@ def choices(db: Session, robot_id: int, limit: int = 200) -> list[tuple[int, str
     return [(int(i), str(n), str(k), int(v)) for i, n, k, v in rows]
 
 
-def texts(db: Session, program_ids: list[int]) -> dict[int, tuple[str, str, str]]:
-    """Per program id its (kind, source, compensated)."""
-    if not program_ids:
-        return {}
-    rows = db.execute(
-        select(
-            CompensatedProgram.id,
-            CompensatedProgram.kind,
-            CompensatedProgram.source,
-            CompensatedProgram.compensated,
-        ).where(CompensatedProgram.id.in_(program_ids))
-    ).all()
-    return {int(i): (str(k), str(s), str(c)) for i, k, s, c in rows}
-
-
 def stamp(db: Session, program_id: int) -> tuple[int, int] | None:
     """Changes when the program is recompensated (its version) or deleted (None)."""
     row = db.execute(

@@ -7,10 +7,14 @@ commands: the corrected target the controller is given), and the **correction**
 library's own readers: a controller program's source and compensated text parsed by
 :func:`multical.compensation.programs.parse_program` (the tool point
 ``T_base_frame @ T_frame_tool``, as written, so the compensated point is the program's own
-rounded numbers), a target set's JSON as stored. An unreachable target (a target set's only:
-a controller program with one is refused, never stored) has no compensated point and no
-correction (NaN). The max and mean are over the reachable targets; the robot page's programs
-panel and the view's legend show the same numbers.
+rounded numbers), a target set's JSON as stored. A program whose joint targets were
+compensated as nominal (``joint_targets="nominal"``) has them among its targets, in the text's
+order: each one's tool point at the nominal model's forward kinematics (the flange table of
+the version it was made for, the compensation's), of the joints as taught (nominal) and as
+compensated (what the controller, keeping that model, now moves to). An unreachable target
+(a target set's only: a controller program with one is refused, never stored) has no
+compensated point and no correction (NaN). The max and mean are over the reachable targets;
+the robot page's programs panel and the view's legend show the same numbers.
 """
 
 from __future__ import annotations
@@ -22,8 +26,11 @@ import numpy as np
 from numpy.typing import NDArray
 from sqlalchemy.orm import Session
 
+from app.models import CompensatedProgram, ParameterVersion
 from app.programs import repository
-from multical.compensation.programs import parse_program
+from multical.compensation.programs import parse_joint_targets, parse_program
+from multical.identify.result import load_result
+from multical.kinematics.mdh import fk_pose
 from multical.measurement.errors import InputError
 
 F64 = NDArray[np.float64]
@@ -84,22 +91,37 @@ class Summary:
     problem: str | None = None
 
 
-def _tool_points_base_mm(text: str, kind: str) -> tuple[list[str], F64]:
+def _tool_points_base_mm(text: str, kind: str, nominal_mdh: F64 | None) -> tuple[list[str], F64]:
+    """Every target's tool point in the text order: the Cartesian ones as written and, with
+    ``nominal_mdh`` (joint targets compensated as nominal), the joint targets' at the nominal
+    model's forward kinematics with their tool."""
     targets = parse_program(text, kind)  # type: ignore[arg-type]
-    p = [(t.T_base_frame @ t.T_frame_tool)[:3, 3] for t in targets]
-    return [t.name for t in targets], np.asarray(p, dtype=float).reshape(-1, 3)
+    found = [(t.offset, t.name, (t.T_base_frame @ t.T_frame_tool)[:3, 3]) for t in targets]
+    if nominal_mdh is not None:
+        joints = parse_joint_targets(text, kind)  # type: ignore[arg-type]
+        if joints:
+            q = np.array([t.q_rad() for t in joints])
+            tool = np.array([t.T_flange_tool for t in joints])
+            p = (fk_pose(nominal_mdh, q) @ tool)[:, :3, 3]
+            found += [(t.offset, t.name, pi) for t, pi in zip(joints, p, strict=True)]
+    found.sort(key=lambda f: f[0])
+    points = np.asarray([f[2] for f in found], dtype=float).reshape(-1, 3)
+    return [f[1] for f in found], points
 
 
 def _xyz(doc: dict[str, object]) -> list[float]:
     return [float(doc[k]) for k in ("x_mm", "y_mm", "z_mm")]  # type: ignore[arg-type]
 
 
-def target_points(kind: str, source: str, compensated: str) -> TargetPoints:
-    """The targets of a stored program's texts (module doc); InputError when they cannot be
-    read or do not pair up."""
+def target_points(
+    kind: str, source: str, compensated: str, nominal_mdh: F64 | None = None
+) -> TargetPoints:
+    """The targets of a stored program's texts (module doc); with ``nominal_mdh`` (the
+    version's nominal flange table, for a program whose joint targets were compensated as
+    nominal) its joint targets too. InputError when they cannot be read or do not pair up."""
     if kind in CONTROLLER_FORMATS:
-        names, nominal = _tool_points_base_mm(source, kind)
-        _, corrected = _tool_points_base_mm(compensated, kind)
+        names, nominal = _tool_points_base_mm(source, kind, nominal_mdh)
+        _, corrected = _tool_points_base_mm(compensated, kind, nominal_mdh)
         if corrected.shape != nominal.shape:
             raise InputError(
                 "compensated", f"has {len(corrected)} targets; the source has {len(nominal)}"
@@ -131,16 +153,29 @@ def load(db: Session, robot_id: int, program_id: int) -> ProgramTargets | None:
     if found is None:
         return None
     program, version = found
-    points = target_points(program.kind, program.source, program.compensated)
+    points = _points(db, program)
     return ProgramTargets(program.id, program.name, program.kind, version, points)
+
+
+def _points(db: Session, program: CompensatedProgram) -> TargetPoints:
+    nominal_mdh = None
+    if program.joint_targets == "nominal":  # the model the compensation read them with
+        made_for = db.get(ParameterVersion, program.parameter_version_id)
+        if made_for is None:
+            raise InputError("parameter_version_id", "the version it was made for is gone")
+        nominal_mdh = load_result(made_for.result).nominal.mdh
+    return target_points(program.kind, program.source, program.compensated, nominal_mdh)
 
 
 def summaries(db: Session, program_ids: list[int]) -> dict[int, Summary]:
     """Per program its correction numbers (the robot page's programs panel)."""
     out = {}
-    for pid, (kind, source, compensated) in repository.texts(db, program_ids).items():
+    for pid in program_ids:
+        program = db.get(CompensatedProgram, pid)
+        if program is None:
+            continue
         try:
-            p = target_points(kind, source, compensated)
+            p = _points(db, program)
         except InputError as exc:
             out[pid] = Summary(None, None, 0, str(exc))
             continue

@@ -29,6 +29,7 @@ from app.robots.schemas import ParameterVersionCreate, RobotCreate
 from app.viewer import data, draw, program_draw, program_targets
 from app.viewer.access import ViewPath, parse_view
 from multical.compensation import compensate, compensate_program, target_frames
+from multical.compensation.programs import parse_joint_targets
 from multical.kinematics.mdh import fk_pose
 from multical.simulate import simulate_session
 from tests.app.programs.controllers import calibrated, program
@@ -63,6 +64,34 @@ def test_a_rapid_modules_points_and_corrections_against_the_library() -> None:
     c = pts.correction_mm
     assert pts.max_correction_mm == pytest.approx(c.max())
     assert pts.mean_correction_mm == pytest.approx(c.mean())
+
+
+@pytest.mark.parametrize("fmt", ["rapid", "urscript"])
+def test_joint_targets_compensated_as_nominal_are_among_the_points(fmt: str) -> None:
+    # they were left out (only the Cartesian targets were read), so a program's largest
+    # correction could be a joint target's that the view and the robot page did not show
+    model = {"rapid": "abb_irb2600", "urscript": "ur5e"}[fmt]
+    result_doc = calibrated(model, 3)
+    lib = multical.load_result(result_doc)
+    text = ps.rapid_joint_program(lib) if fmt == "rapid" else ps.ur_joint_program(lib)
+    out = compensate_program(text, fmt, lib, lib.nominal, joint_targets="nominal")  # type: ignore[arg-type]
+    cartesian = program_targets.target_points(fmt, text, out.text)
+    pts = program_targets.target_points(fmt, text, out.text, lib.nominal.mdh)
+    joints = parse_joint_targets(text, fmt)  # type: ignore[arg-type]
+    assert joints and len(pts.names) == len(cartesian.names) + len(joints)
+    assert list(pts.names) == [t.name for t in out.targets]  # the compensation's text order
+    for t in joints:
+        i = pts.names.index(t.name)
+        q = t.q_rad()[None]
+        nominal = (fk_pose(lib.nominal.mdh, q)[0] @ t.T_flange_tool)[:3, 3]
+        np.testing.assert_allclose(pts.nominal_base_mm[i], nominal, atol=1e-9)
+        # the compensated joints take the calibrated robot to that point; the nominal model
+        # puts them about the calibrated model's error away from it
+        error_mm = float(np.linalg.norm((fk_pose(lib.robot.mdh, q)[0] @ t.T_flange_tool)[:3, 3]
+                                        - nominal))  # fmt: skip
+        assert error_mm > 0.1, t.name
+        assert abs(pts.correction_mm[i] - error_mm) < 0.02, (t.name, pts.correction_mm[i])
+    assert pts.max_correction_mm is not None
 
 
 @dataclass(frozen=True)

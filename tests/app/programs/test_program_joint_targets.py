@@ -26,6 +26,7 @@ from sqlalchemy.orm import Session
 import multical
 from app.migrate import downgrade, upgrade
 from app.models import AuditEntry, CompensatedProgram, ParameterVersion
+from app.viewer import program_targets
 from multical.compensation import compensate_program
 from tests.app.programs.controllers import MODELS, calibrated, changed_lines
 from tests.compensation import programs_support as ps
@@ -127,6 +128,31 @@ def test_joint_targets_as_taught_are_kept_and_as_nominal_compensated(
         client.get(f"/api/v1/robots/{world.robots['A'].id}/programs", headers=world.auth("viewer"))
     )
     assert [p["joint_targets"] for p in listed["items"]] == ["nominal", "nominal", "as-taught"]
+
+
+def test_the_view_and_the_robot_page_count_the_joint_targets_read_as_nominal(
+    client: TestClient, world: World, db: Session, results: list[dict[str, Any]]
+) -> None:
+    # only the Cartesian targets were read for the 3D view's and the robot page's corrections
+    first = results[0]
+    _version(client, world, first)
+    source = ps.rapid_joint_program(multical.load_result(first))
+    answers = {}
+    for mode in ("as-taught", "nominal"):
+        r = _upload(client, world, source, f"name=Seam.mod&joint_targets={mode}")
+        assert r.status_code == 201, r.text
+        answers[mode] = r.json()
+    robot_id = world.robots["A"].id
+    for mode, out in answers.items():
+        shown = program_targets.load(db, robot_id, out["id"])
+        assert shown is not None
+        assert list(shown.points.names) == [t["name"] for t in out["targets"]], mode
+        summary = program_targets.summaries(db, [out["id"]])[out["id"]]
+        assert summary.max_correction_mm == shown.points.max_correction_mm
+    nominal = program_targets.load(db, robot_id, answers["nominal"]["id"])
+    assert nominal is not None and set(nominal.points.names) >= JOINT_NAMES
+    at = [nominal.points.names.index(n) for n in JOINT_NAMES]
+    assert (nominal.points.correction_mm[at] > 0.1).all()  # the version corrects them
 
 
 def test_a_recompensation_keeps_the_nominal_mode(
