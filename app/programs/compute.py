@@ -165,7 +165,13 @@ def compute_program(
     except InputError as exc:
         raise ProblemError(refusal, f"{fmt} program: {exc}", field=field) from None
     targets = [
-        ProgramTarget(name=t.name, line=t.line, residual_mm=t.residual_mm, reachable=t.reachable)
+        ProgramTarget(
+            name=t.name,
+            line=t.line,
+            residual_mm=t.residual_mm,
+            reachable=t.reachable,
+            joint_change_deg=t.joint_change_deg,
+        )
         for t in out.targets
     ]
     return ProgramComputation(b, out.text, targets, out.max_residual_mm, joint_targets)

@@ -157,12 +157,16 @@ class ProgramIn(Strict):
 class ProgramTarget(BaseModel):
     """One compensated target of a controller program (a Cartesian one, or a joint target read
     as nominal): its name and (1-based) line in the program, the predicted residual (mm) of the
-    calibrated robot at the compensated joints."""
+    calibrated robot at the compensated joints, and how far the compensation moved a joint."""
 
     name: str
     line: int
     residual_mm: float
     reachable: bool
+    joint_change_deg: float = Field(
+        description="the largest change of a joint from the program's own joints (deg): a "
+        "calibration's few tenths, more near a singularity"
+    )
 
 
 class ProgramUploadOut(ProgramOut):

@@ -183,6 +183,27 @@ def test_out_of_reach_target_is_refused(ur: multical.CalibrationResult) -> None:
         compensate_program(bad, "urscript", ur, ur.nominal)
 
 
+def test_a_target_at_a_joint_limit_is_refused_not_turned(
+    kuka: multical.CalibrationResult, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # XP1 at A1 = 184.999 deg, 0.001 deg inside the KR 16's limit: its correction (+0.2 deg)
+    # passes the limit, and the copy within the limits is a whole turn away; the program was
+    # rewritten with T 3 for T 2 (A1 negative): the controller would turn A1 by 360 deg
+    monkeypatch.setitem(ps.KRL_POINTS, "XP1", ([184.999, -80, 100, 30, 40, 50], 1, 3, "int"))
+    text, _ = ps.krl_program(kuka)
+    with pytest.raises(
+        multical.InputError, match=r"^line 11, column 12: target XP1: .* joint 1 a whole turn"
+    ):
+        compensate_program(text, "krl", kuka, kuka.nominal)
+    # the other side of the range: the correction points inwards, nothing is refused, and
+    # every target reports its largest joint change (a calibration's few tenths of a degree)
+    monkeypatch.setitem(ps.KRL_POINTS, "XP1", ([-184.999, -80, 100, 30, 40, 50], 1, 3, "int"))
+    text, _ = ps.krl_program(kuka)
+    out = compensate_program(text, "krl", kuka, kuka.nominal)
+    assert [t.name for t in out.targets] == ["XP1", "XP2", "XP3", "XP4"]
+    assert all(0.01 < t.joint_change_deg < 1.0 for t in out.targets), out.targets
+
+
 def test_compliant_robot_reached_through_a_program() -> None:
     """The paper's TX90 with joint compliance, rod sag and measurement noise, calibrated with
     the compliant model: the compensated RAPID program's tool points land within 0.05 mm on

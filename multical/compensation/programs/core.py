@@ -62,12 +62,15 @@ EXTENSIONS: dict[str, Format] = {".mod": "rapid", ".modx": "rapid", ".prg": "rap
 class TargetRecord:
     """One compensated target: name as in the program, line (1-based), residual_mm the
     calibrated model's tool point at the compensated joints minus the target, reachable (always
-    True in a returned program: an unreachable target is refused)."""
+    True in a returned program: an unreachable target is refused), joint_change_deg the
+    largest change of a joint from the program's own joints (the nominal model's on the
+    program's branch; a calibration's is a few tenths of a degree, more near a singularity)."""
 
     name: str
     line: int
     residual_mm: float
     reachable: bool
+    joint_change_deg: float
 
 
 @dataclass(frozen=True)
@@ -144,13 +147,14 @@ def compensate_program(
         what = "Cartesian" if joint_targets == "as-taught" else "Cartesian or joint"
         raise InputError("program", f"has no {what} targets to compensate ({fmt})")
     edits: Edits = []
-    residual = np.zeros(0)
+    residual, change = np.zeros(0), np.zeros(0)
     if targets:
-        edits, residual = _cartesian_edits(text, targets, result, nominal)
+        edits, residual, change = _cartesian_edits(text, targets, result, nominal)
     if joints:
-        joint_edits, joint_residual = _joint_edits(text, joints, result, nominal)
+        joint_edits, joint_residual, joint_change = _joint_edits(text, joints, result, nominal)
         edits += joint_edits
         residual = np.concatenate([residual, joint_residual])
+        change = np.concatenate([change, joint_change])
     out = text
     for atom, new in sorted(edits, key=lambda e: e[0].start, reverse=True):
         out = out[: atom.start] + new + out[atom.end :]
@@ -158,7 +162,11 @@ def compensate_program(
     order = np.argsort([t.offset for t in items], kind="stable")
     records = [
         TargetRecord(
-            items[i].name, text.count("\n", 0, items[i].offset) + 1, float(residual[i]), True
+            items[i].name,
+            text.count("\n", 0, items[i].offset) + 1,
+            float(residual[i]),
+            True,
+            float(np.rad2deg(change[i])),
         )
         for i in order
     ]
@@ -167,8 +175,10 @@ def compensate_program(
 
 def _cartesian_edits(
     text: str, targets: list[PoseTarget], result: CalibrationResult, nominal: Robot
-) -> tuple[Edits, Array]:
-    """Steps 2 to 4 for the Cartesian targets: the edits, and the residuals (n,) mm."""
+) -> tuple[Edits, Array, Array]:
+    """Steps 2 to 4 for the Cartesian targets: the edits, the residuals (n,) mm and each
+    target's largest joint change (n,) rad from the program's branch (0 where the nominal
+    model does not reach it: no joints of its own)."""
     seeds = program_branches(targets, nominal)
     prev = np.zeros(6)
     seed = np.zeros((len(targets), 6))
@@ -178,19 +188,24 @@ def _cartesian_edits(
     T_base_tool = np.array([t.T_base_frame @ t.T_frame_tool for t in targets])
     T_flange_tool = np.array([t.T_flange_tool for t in targets])
     q, residual = _calibrated(text, targets, "target", result, T_base_tool, T_flange_tool, seed)
+    own = np.array([s is not None for s in seeds])
+    _check_branch(text, [t for t, o in zip(targets, own, strict=True) if o], "target",
+                  seed[own], q[own], nominal)  # fmt: skip
+    change = np.where(own, np.abs(q - seed).max(axis=1), 0.0)
     corrected_T_base_tool = fk_pose(nominal.mdh, q) @ T_flange_tool
     flags = configuration_flags(structure(nominal.mdh), q)
     edits: Edits = []
     for i, t in enumerate(targets):
         T_frame_tool = inv_T(t.T_base_frame) @ corrected_T_base_tool[i]
         edits += t.render(T_frame_tool, q[i], flags[i])
-    return edits, residual
+    return edits, residual, change
 
 
 def _joint_edits(
     text: str, joints: list[JointTarget], result: CalibrationResult, nominal: Robot
-) -> tuple[Edits, Array]:
-    """The joint targets read as the nominal model's: the edits, and the residuals (m,) mm."""
+) -> tuple[Edits, Array, Array]:
+    """The joint targets read as the nominal model's: the edits, the residuals (m,) mm and
+    the largest joint change (m,) rad."""
     q_nom = np.array([t.q_rad() for t in joints])
     _check_limits(text, joints, q_nom, nominal)
     T_flange_tool = np.array([t.T_flange_tool for t in joints])
@@ -198,8 +213,9 @@ def _joint_edits(
     q, residual = _calibrated(
         text, joints, "joint target", result, T_base_tool, T_flange_tool, q_nom
     )
-    _check_branch(text, joints, q_nom, q, nominal)
-    return [e for t, qi in zip(joints, q, strict=True) for e in t.render(qi)], residual
+    _check_branch(text, joints, "joint target", q_nom, q, nominal)
+    edits = [e for t, qi in zip(joints, q, strict=True) for e in t.render(qi)]
+    return edits, residual, np.abs(q - q_nom).max(axis=1)
 
 
 def _check_limits(text: str, joints: list[JointTarget], q_nom: Array, nominal: Robot) -> None:
@@ -221,12 +237,18 @@ def _check_limits(text: str, joints: list[JointTarget], q_nom: Array, nominal: R
 
 
 def _check_branch(
-    text: str, joints: list[JointTarget], q_nom: Array, q: Array, nominal: Robot
+    text: str,
+    items: Sequence[PoseTarget | JointTarget],
+    what: str,
+    q_nom: Array,
+    q: Array,
+    nominal: Robot,
 ) -> None:
-    """Refuse a joint target whose compensated joints q (m, 6) rad are not on the branch of
-    q_nom (m, 6): another shoulder or elbow, or a joint a whole turn away. At a joint limit, or
-    near a wrist singularity (axis 5 near 0), the calibrated IK may find the pose only there,
-    which is not the program's motion."""
+    """Refuse a target whose compensated joints q (m, 6) rad are not on the branch of the
+    program's own q_nom (m, 6): another shoulder or elbow, or a joint a whole turn away. At a
+    joint limit, or near a singularity (axis 5 near 0), the calibrated IK may find the pose
+    only there: a Cartesian target's rewritten configuration data would then send the
+    controller elsewhere than the program went, a joint target's joints likewise."""
     st = structure(nominal.mdh)
     other_arm = np.any(
         configuration_flags(st, q_nom)[:, :2] != configuration_flags(st, q)[:, :2], axis=1
@@ -236,7 +258,7 @@ def _check_branch(
     if len(bad) == 0:
         return
     i = bad[0]
-    t = joints[i]
+    t = items[i]
     if other_arm[i]:
         where = "only on another arm branch (shoulder or elbow)"
     else:
@@ -245,9 +267,9 @@ def _check_branch(
     raise ProgramError(
         text,
         t.offset,
-        f"joint target {t.name}: within its joint limits the calibrated robot reaches its pose "
-        f"{where}: it is at a joint limit or near a singularity (axis 5 at 0 deg); move it, or "
-        "leave the joint targets as taught",
+        f"{what} {t.name}: within its joint limits the calibrated robot reaches its pose "
+        f"{where}: it is at a joint limit or near a singularity (axis 5 at 0 deg); move it"
+        + (", or leave the joint targets as taught" if what == "joint target" else ""),
     )
 
 

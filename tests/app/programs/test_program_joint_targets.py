@@ -105,6 +105,8 @@ def test_joint_targets_as_taught_are_kept_and_as_nominal_compensated(
     assert names == {t["name"] for t in taught_out["targets"]} | JOINT_NAMES
     assert {t["line"] for t in out["targets"] if t["name"] in JOINT_NAMES} == joint_lines
     assert all(t["reachable"] and t["residual_mm"] < 1e-6 for t in out["targets"])
+    # how far each target's joints moved: a calibration's few tenths of a degree
+    assert all(0.01 < t["joint_change_deg"] < 1.0 for t in out["targets"]), out["targets"]
     assert out["n_targets"] == len(out["targets"]) == len(taught_out["targets"]) + 3
     nominal_text = _download(client, world, out["id"])
     assert nominal_text == _library(first, source, "nominal")
