@@ -6,6 +6,12 @@ user and node map) each clause drives the nodes the bridge writes and waits (on 
 subscription) for what the PLC must answer; a clause that does not hold fails with what was
 seen and the rule to fix. The robot moves: ``target_joints_deg`` must be a safe pose. The
 time the PLC took to take each request up is reported against ``timing.handshake_timeout_s``.
+
+How long the robot may take to leave production once ``JobActive`` or ``StopFlag`` asks it
+to (the intermission each handshake clause waits for, the stop flag and job active clauses)
+is ``leave_production_s``: by default ``timing.move_timeout_s`` (a real robot may finish its
+cycle first); a test against the simulator, whose robot leaves production in its next scan,
+gives a shorter one, so a program that never leaves production fails or skips in seconds.
 """
 
 from __future__ import annotations
@@ -71,10 +77,20 @@ class _Skip(Exception):
 
 class Conformance:
     """The clauses over a connected ``link``; ``joints_deg`` the pose moved to, ``position``
-    the fixture position sent."""
+    the fixture position sent; ``leave_production_s`` (s, default ``timing.move_timeout_s``):
+    how long the robot may take to leave production (see the module doc)."""
 
-    def __init__(self, link: PlcLink, joints_deg: list[float], position: int = 1) -> None:
+    def __init__(
+        self,
+        link: PlcLink,
+        joints_deg: list[float],
+        position: int = 1,
+        leave_production_s: float | None = None,
+    ) -> None:
         self.link, self.joints, self.position = link, joints_deg, position
+        self.leave_production_s = (
+            link.timing.move_timeout_s if leave_production_s is None else leave_production_s
+        )
         self.report = Report()
         self._target = 900_000
 
@@ -95,11 +111,11 @@ class Conformance:
     async def _intermission(self) -> None:
         """The robot at an intermission, as the bridge has it for a job: JobActive set and
         Robot.State not producing (a request is taken up only then)."""
-        link, t = self.link, self.link.timing
+        link, wait_s = self.link, self.leave_production_s
         await link.write(job_active=True)
-        if not await link.until(lambda: self._v("robot_state") != "producing", t.move_timeout_s):
+        if not await link.until(lambda: self._v("robot_state") != "producing", wait_s):
             raise _Skip(
-                f"Robot.State stayed 'producing' for {t.move_timeout_s:g} s with JobActive set: "
+                f"Robot.State stayed 'producing' for {wait_s:g} s with JobActive set: "
                 "a request is taken up only at an intermission (the job active clause)"
             )
 
@@ -351,15 +367,21 @@ class Conformance:
             await link.write(**{signal: value})
             await self._until(
                 lambda: self._v("robot_state") != "producing",
-                t.move_timeout_s,
+                self.leave_production_s,
                 f"Robot.State other than 'producing' with {signal} = {value}",
             )
         finally:
             await link.write(**{signal: not value})
 
 
-async def plc_test(link: PlcLink, joints_deg: list[float], position: int = 1) -> Report:
-    """Connect ``link`` (its own task) and run every clause."""
+async def plc_test(
+    link: PlcLink,
+    joints_deg: list[float],
+    position: int = 1,
+    leave_production_s: float | None = None,
+) -> Report:
+    """Connect ``link`` (its own task) and run every clause (``leave_production_s``: see
+    :class:`Conformance`)."""
     stop = asyncio.Event()
     task = asyncio.create_task(link.run(stop))
     try:
@@ -371,7 +393,7 @@ async def plc_test(link: PlcLink, joints_deg: list[float], position: int = 1) ->
             waiter.cancel()
             why = link.refusal or link.last_error or "no answer"
             raise ConnectionError(f"PLC {link.plc.endpoint}: no session: {why}")
-        return await Conformance(link, joints_deg, position).run()
+        return await Conformance(link, joints_deg, position, leave_production_s).run()
     finally:
         stop.set()
         await asyncio.gather(task, return_exceptions=True)

@@ -12,7 +12,7 @@ import pytest
 from multical.cell import CellConfig
 from multical.cli.main import main
 from multical.gateway.config import PlcConfig, Timing
-from multical.gateway.conformance import Report, plc_test
+from multical.gateway.conformance import Conformance, Report, plc_test
 from multical.gateway.nodes import NodeMap
 from multical.gateway.plc import PlcLink
 from multical.gateway.simulator import PlcSimulator, SimulatorConfig, SimulatorThread
@@ -50,8 +50,18 @@ def _simulator(folder: Path, broken: frozenset[str] = frozenset()) -> SimulatorT
 def _run(endpoint: str) -> Report:
     config = PlcConfig(endpoint, "None", user="multical", password=PASSWORD)
     timing = Timing(reconnect_s=0.2, publish_ms=10.0, move_timeout_s=20.0, handshake_timeout_s=3.0)
+    # the simulated robot leaves production in the scan after JobActive or StopFlag (a
+    # reaction like a take-up: as long as handshake_timeout_s); a program that ignores
+    # them is timed out after that, not after move_timeout_s once per clause
+    link = PlcLink(config, NodeMap(), timing)
     # on a thread of its own: a browser test of the same worker may hold this thread's loop
-    return run_async(plc_test(PlcLink(config, NodeMap(), timing), JOINTS_DEG))
+    return run_async(plc_test(link, JOINTS_DEG, leave_production_s=timing.handshake_timeout_s))
+
+
+def test_the_robot_may_take_move_timeout_s_to_leave_production_by_default() -> None:
+    link = PlcLink(PlcConfig("opc.tcp://127.0.0.1:9", "None"), NodeMap(), Timing(move_timeout_s=42))
+    assert Conformance(link, JOINTS_DEG).leave_production_s == 42
+    assert Conformance(link, JOINTS_DEG, leave_production_s=3).leave_production_s == 3
 
 
 @pytest.mark.parametrize(
