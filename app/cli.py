@@ -165,6 +165,7 @@ def cmd_worker(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     settings = _settings()
     clock.install(clock.from_file(settings.clock_file))
+    clock.install_wall(clock.wall_from_file(settings.wall_clock_file))
     queue = Queue(settings)
     threads = args.threads or settings.worker_threads
     if threads < 1:

@@ -14,7 +14,10 @@ empty: the system clock). Three kinds:
   workers and virtual cells read it.
 
 Connection liveness stays on the wall clock (:func:`wall_now`): login sessions, token expiry and
-gateway heartbeats are about real seconds whatever the plant's time.
+gateway heartbeats are about real seconds whatever the plant's time. A test may install a
+wall clock of its own (:func:`install_wall`, ``MULTICAL_WALL_CLOCK_FILE``: a
+:class:`SharedClock` file at scale 1) and advance it past a timeout instead of waiting it
+out; without one it is the system's UTC time.
 """
 
 from __future__ import annotations
@@ -38,8 +41,9 @@ class Clock(Protocol):
 
 
 def wall_now() -> dt.datetime:
-    """Real UTC time, whatever clock is installed (sessions, tokens, heartbeats)."""
-    return dt.datetime.now(dt.UTC)
+    """Real UTC time, whatever plant clock is installed (sessions, tokens, heartbeats); a
+    test's wall clock if one is installed (:func:`install_wall`)."""
+    return dt.datetime.now(dt.UTC) if _wall is None else _wall.now()
 
 
 class SystemClock:
@@ -208,6 +212,19 @@ def measured_at_problem(
 
 
 _current: Clock = SystemClock()
+_wall: Clock | None = None
+
+
+def install_wall(clock: Clock | None) -> None:
+    """Make ``clock`` the process's wall clock (None: the system's), the app factory and
+    ``multical worker`` from ``MULTICAL_WALL_CLOCK_FILE``: tests only."""
+    global _wall
+    _wall = clock
+
+
+def wall_from_file(wall_clock_file: str | os.PathLike[str] | None) -> Clock | None:
+    """The wall clock a setting names: a :class:`SharedClock` file, or None (the system's)."""
+    return SharedClock(Path(wall_clock_file)) if wall_clock_file else None
 
 
 def install(clock: Clock) -> None:

@@ -83,6 +83,7 @@ def create_app(
     redact.install()  # before anything logs: no credential in any log (app.system.redact)
     clock = clock or clock_mod.from_file(settings.clock_file)
     clock_mod.install(clock)  # the plant's time for this process (app.clock)
+    clock_mod.install_wall(clock_mod.wall_from_file(settings.wall_clock_file))
     # FastAPIOffline: /docs and /redoc with Swagger UI / ReDoc served by the app itself (the
     # service works offline; FastAPI's default pages load them from a CDN)
     app = FastAPIOffline(

@@ -70,6 +70,9 @@ class Settings(BaseSettings):
     # the plant's clock (app.clock): empty = the system clock; else a multical.clock/1 file
     # shared with other processes (the demo's simulated time)
     clock_file: str = ""
+    # tests only: the wall clock of connection liveness (sessions, tokens, heartbeats) from a
+    # multical.clock/1 file at scale 1 the test advances past a timeout; empty = the system's
+    wall_clock_file: str = ""
     host: str = "127.0.0.1"
     port: int = Field(default=8000, ge=0, le=65535)
     # the viser 3D view, proxied at /viser/ (app.viewer, docs/operations.md)  # viewer

@@ -121,6 +121,21 @@ def _readings(offer: dict[str, Any], at: dt.datetime) -> list[dict[str, Any]]:
     ]  # fmt: skip
 
 
+def test_the_wall_clock_is_the_systems_unless_the_settings_name_a_file(tmp_path: Path) -> None:
+    """Liveness (sessions, tokens, heartbeats) is on the wall clock; a test's
+    MULTICAL_WALL_CLOCK_FILE is moved past a timeout instead of waited out."""
+    url = f"sqlite:///{tmp_path / 'multical.sqlite3'}"
+    wall = clock.SharedClock.create(tmp_path / "wall.json", scale=1.0)
+    try:
+        create_app(test_settings(url, wall_clock_file=str(wall.path)))
+        wall.advance(3600)
+        assert clock.wall_now() - dt.datetime.now(dt.UTC) > dt.timedelta(minutes=59)
+        create_app(test_settings(url))
+        assert clock.wall_now() - dt.datetime.now(dt.UTC) < dt.timedelta(minutes=59)
+    finally:
+        clock.install_wall(None)
+
+
 def test_the_service_runs_schedules_and_checks_on_its_clock(
     sim_client: TestClient, sim: clock.SimulatedClock, db: Session, world: World
 ) -> None:

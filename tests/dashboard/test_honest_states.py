@@ -1,5 +1,7 @@
 """Honest states in a real chromium against a real ``multical serve`` whose plant clock the
-test holds (a ``multical.clock/1`` file at scale 0, advanced by the test, never slept on):
+test holds (a ``multical.clock/1`` file at scale 0, advanced by the test, never slept on) and
+whose wall clock of liveness runs at real speed from a file too (``MULTICAL_WALL_CLOCK_FILE``),
+which a test advances past the heartbeat timeout instead of waiting it out:
 
 - the mount interlock: no mount prompt while the robot reports busy, the page saying why it
   waits; the prompt once the cell is stopped and the robot idle;
@@ -28,6 +30,7 @@ import pytest
 from playwright.sync_api import expect
 
 from app.clock import SharedClock
+from app.settings import Settings
 from multical.cell import CellConfig, GatewayClient, VirtualCell
 from tests.support.api import ok
 from tests.support.dashboard import ADMIN, FIXTURE_MM, PASSWORD, create_user, login, shot, simulated
@@ -39,12 +42,14 @@ pytestmark = pytest.mark.browser
 START = dt.datetime(2026, 12, 24, 8, 0, tzinfo=dt.UTC)
 BUMP_MM = (0.45, -0.4, 0.2)  # |b| = 0.64 mm: the demo's knocked device
 DEADLINE_S = 600.0  # a state a loaded machine takes long to reach; only a hung test meets it
+HEARTBEAT_TIMEOUT_S = float(Settings.model_fields["heartbeat_timeout_s"].default)  # the server's
 
 
 @dataclass
 class Plant:
     live: LiveServer
     clock: SharedClock
+    wall: SharedClock  # the server's wall clock (real speed; a test moves it past a timeout)
     token: str
     docs: tuple[dict[str, Any], dict[str, Any]]  # a simulated TX90 session and its result
     cells: dict[str, int] = field(default_factory=dict)
@@ -91,12 +96,14 @@ class Plant:
 def plant(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Plant]:
     data_dir = tmp_path_factory.mktemp("honest")
     clock = SharedClock.create(data_dir / "clock.json", start=START, scale=0.0)
+    wall = SharedClock.create(data_dir / "wall.json", scale=1.0)
     live = LiveServer(f"sqlite:///{data_dir / 'multical.sqlite3'}", data_dir,
-                      extra_env={"MULTICAL_CLOCK_FILE": str(clock.path)})  # fmt: skip
+                      extra_env={"MULTICAL_CLOCK_FILE": str(clock.path),
+                                 "MULTICAL_WALL_CLOCK_FILE": str(wall.path)})  # fmt: skip
     try:
         create_user(live, ADMIN, PASSWORD, "admin")
         token = multical(live.env, "admin", "create-token", "--user", ADMIN).split()[-1]
-        yield Plant(live, clock, token, simulated(data_dir, seed=3, per_position=8))
+        yield Plant(live, clock, wall, token, simulated(data_dir, seed=3, per_position=8))
     finally:
         print(live.log.read_text()[-3000:])
         live.stop()
@@ -407,13 +414,16 @@ def test_the_opcua_cells_connection_state(page: Any, plant: Plant, tmp_path: Pat
         expect(link).to_contain_text("behind the plant clock by 10 min")
         assert _status(page, "opc") == "behind"
 
-        # silent by the wall clock once the heartbeat timeout has passed (real seconds: the
-        # gateway's liveness is on the wall clock); the page reloaded until it says so
+        # silent by the wall clock once the heartbeat timeout has passed (the gateway's
+        # liveness is on the wall clock: the server's, moved past the timeout); the page
+        # reloaded until it says so
+        plant.wall.advance(HEARTBEAT_TIMEOUT_S + 1)
+
         def stale() -> bool:
             page.reload()
             return _status(page, "opc") == "stale"
 
-        wait_until(stale, "the bridge's cell shown stale", timeout_s=DEADLINE_S, every_s=5.0)
+        wait_until(stale, "the bridge's cell shown stale", timeout_s=DEADLINE_S, every_s=1.0)
         assert "service unreachable" in link.inner_text()
     finally:
         rig.close()
