@@ -1,7 +1,7 @@
-"""The 3D view through the app's proxy: drawn (pixels), the right scene per browser (the
-viewer's JSON scene summary), nothing of it without a login (page, data, WebSocket), nothing
-from the viewer process's own port without the proxy's key, and an open view closed when its
-login ends."""
+"""The 3D view through the app's proxy: drawn (pixels), the scene it shows (the viewer's JSON
+scene summary), nothing of it without a login (page, data, WebSocket), nothing from the
+viewer process's own port without the proxy's key, and an open view closed when its login
+ends. Its panel, embedded and per browser: test_viewer_panel.py."""
 
 from __future__ import annotations
 
@@ -43,53 +43,17 @@ from tests.support.dashboard import (
 )
 from tests.support.gateway import Gateway
 from tests.support.liveserver import LiveServer, free_port
+from tests.support.viewer import SLOW_MS, open_view, view_of
 from tests.support.waits import wait_until
 
 pytestmark = pytest.mark.browser
 SUBPROTOCOL = f"viser-v{viser.__version__}"
-# the browser's own waits: software WebGL on a loaded two-core machine renders a frame in
-# seconds, not milliseconds (a bound on a failure, not a synchronisation)
-SLOW_MS = 180_000
 
 
 @pytest.fixture
 def page(page: Any) -> Any:
     page.set_default_timeout(SLOW_MS)
     return page
-
-
-def _clients(fleet: Fleet) -> list[dict[str, Any]]:
-    with fleet.client() as c:
-        scene = c.get("/api/v1/viewer/scene")
-    assert scene.status_code == 200, scene.text
-    return list(scene.json()["clients"])
-
-
-def _view_of(fleet: Fleet, robot_id: int, **match: Any) -> dict[str, Any]:
-    """The one open view of ``robot_id`` (matching ``match``), once the viewer has it."""
-
-    seen: list[Any] = []
-    matched = [0]
-
-    def probe() -> dict[str, Any] | None:
-        seen[:] = _clients(fleet)
-        wanted = {"robot_id": robot_id, **match}
-        found = [v for v in seen if all(v[k] == x for k, x in wanted.items())]
-        matched[0] = len(found)
-        # exactly one: a closed page's view leaves the list once the viewer sees its socket
-        # close (tests/viewer/test_view_lifecycle.py), so two for the whole wait is a failure
-        return found[0] if len(found) == 1 else None
-
-    try:
-        return dict(
-            wait_until(probe, f"the view of robot {robot_id} {match}", timeout_s=300, every_s=0.2)
-        )
-    except AssertionError as exc:  # say what the viewer had instead (a CI run timed out here)
-        brief = [
-            {k: v.get(k) for k in ("client_id", "robot_id", "embedded", "session_id")} for v in seen
-        ]
-        many = f"{matched[0]} views matched" if matched[0] > 1 else "none matched"
-        raise AssertionError(f"{exc} ({many}); the viewer's views: {brief}") from None
 
 
 def _nodes(view: dict[str, Any]) -> dict[str, dict[str, Any]]:
@@ -104,28 +68,10 @@ def _drawn_fraction(png: bytes) -> tuple[float, float]:
     return float(away.mean()), float(img.mean(axis=2).std())
 
 
-def _open_view(page: Any, url: str) -> None:
-    """Navigate to a view page (its HTML is large: do not wait for every subresource)."""
-    page.goto(url, wait_until="domcontentloaded")
-
-
-def _robot_field(page: Any) -> Any:
-    return page.get_by_label("Robot", exact=True)
-
-
-def _shows_robot(page: Any, label: str) -> bool:
-    return bool(_robot_field(page).input_value() == label)
-
-
-def _pick_robot(page: Any, label: str) -> None:
-    _robot_field(page).click()
-    page.get_by_role("option", name=label).click()
-
-
 def test_the_3d_view_draws_the_scene(page: Any, fleet: Fleet) -> None:
     rid, sid = fleet.robots["cell-1"], fleet.sessions["calibration"]
     login(page, next_path="/")
-    _open_view(page, f"/viser/?robot_id={rid}&session_id={sid}")
+    open_view(page, f"/viser/?robot_id={rid}&session_id={sid}")
     assert re.search(rf"/viser/view/{rid}/{sid}/full/(\?|$)", page.url), page.url
     page.locator("canvas").first.wait_for()
     # the scene arrives over the proxied WebSocket; the GUI shows our legend once connected
@@ -140,7 +86,7 @@ def test_the_3d_view_draws_the_scene(page: Any, fleet: Fleet) -> None:
     assert (np.abs(img - np.array(COLOR_POSITION)).sum(axis=2) < 30).mean() < 0.02
     shot(page, "viewer")
 
-    view = _view_of(fleet, rid, session_id=sid)
+    view = view_of(fleet, rid, session_id=sid)
     nodes = _nodes(view)
     assert (view["calibrated"], view["embedded"]) == (True, False)
     n = fleet.n_readings["calibration"]
@@ -171,9 +117,9 @@ def test_the_error_map_with_its_legend_and_no_notice_over_it(page: Any, fleet: F
     hidden by the view)."""
     rid, sid = fleet.robots["cell-1"], fleet.sessions["calibration"]
     login(page, next_path="/")
-    _open_view(page, f"/viser/?robot_id={rid}&session_id={sid}")
+    open_view(page, f"/viser/?robot_id={rid}&session_id={sid}")
     page.get_by_text("Colour scale, mm").first.wait_for()
-    view = _view_of(fleet, rid, session_id=sid, embedded=False)
+    view = view_of(fleet, rid, session_id=sid, embedded=False)
     nodes = _nodes(view)
     em = view["error_map"]
     # the robot's active version (later tests of the module may have activated others:
@@ -255,8 +201,8 @@ def test_labels_do_not_overlap_at_the_default_camera(page: Any, fleet: Fleet) ->
     frame = page.frame_locator("iframe.viewer")
     frame.locator("canvas").first.wait_for()
     embedded = page.locator("iframe.viewer").bounding_box()
-    view = _view_of(fleet, rid, embedded=True)
-    _open_view(page, f"/viser/?robot_id={rid}")
+    view = view_of(fleet, rid, embedded=True)
+    open_view(page, f"/viser/?robot_id={rid}")
     alone = page.locator("canvas").first
     alone.wait_for()
     full = alone.bounding_box()
@@ -275,73 +221,6 @@ def test_labels_do_not_overlap_at_the_default_camera(page: Any, fleet: Fleet) ->
             lift = np.array([0.0, 0.0, 0.1 if j == 1 else 0.06])
             n["position_m"] = (np.array(n["datum_m"]) + lift).tolist()
     assert _overlaps(_label_boxes(old, full["width"], full["height"]))
-
-
-def test_the_robot_page_embeds_the_view_with_its_panel_collapsed(page: Any, fleet: Fleet) -> None:
-    rid = fleet.robots["cell-2"]
-    login(page, next_path=f"/robots/{rid}")
-    frame = page.frame_locator("iframe.viewer")
-    frame.locator("canvas").first.wait_for()
-    view = _view_of(fleet, rid, embedded=True)
-    assert view["calibrated"] is False and view["session_id"] is None
-    # collapsed: the panel shows its title only; its controls appear when it is opened
-    frame.get_by_text("MultiCal").first.wait_for()
-    assert _robot_field(frame).count() == 0
-    frame.get_by_text("MultiCal").first.click()
-    wait_until(
-        lambda: _robot_field(frame).input_value() == f"{rid}: tx90-cell-2",
-        "the panel opened",
-        timeout_s=300,
-        every_s=0.2,
-    )
-    _open_view(page, f"/viser/?robot_id={rid}")  # alone: the panel is open from the start
-    _robot_field(page).wait_for()
-    assert _robot_field(page).is_visible()
-
-
-def test_two_browsers_each_keep_their_own_robot(
-    browser: Any, live: LiveServer, fleet: Fleet
-) -> None:
-    r1, r2 = fleet.robots["cell-1"], fleet.robots["cell-2"]
-    label1, label2 = f"{r1}: tx90-cell-1", f"{r2}: tx90-cell-2"
-    contexts = [
-        browser.new_context(viewport={"width": 1280, "height": 800}, base_url=live.url)
-        for _ in range(2)
-    ]
-    try:
-        a, b = (ctx.new_page() for ctx in contexts)
-        for pg, rid in ((a, r1), (b, r2)):
-            pg.set_default_timeout(SLOW_MS)
-            login(pg, next_path="/")
-            _open_view(pg, f"/viser/?robot_id={rid}")
-            pg.get_by_text("Error map").first.wait_for()
-        for pg, label in ((a, label1), (b, label2)):
-            wait_until(
-                partial(_shows_robot, pg, label), f"{label} shown", timeout_s=300, every_s=0.2
-            )
-        # B opening robot 2 left A on robot 1 (one shared scene switched both)
-        assert _robot_field(a).input_value() == label1
-        # each changes its own: A to robot 2, then B to robot 1
-        _pick_robot(a, label2)
-        wait_until(
-            lambda: _robot_field(a).input_value() == label2,
-            "A on robot 2",
-            timeout_s=300,
-            every_s=0.2,
-        )
-        _pick_robot(b, label1)
-        wait_until(
-            lambda: _robot_field(b).input_value() == label1,
-            "B on robot 1",
-            timeout_s=300,
-            every_s=0.2,
-        )
-        assert _robot_field(a).input_value() == label2
-        views = {v["client_id"]: v["robot_id"] for v in _clients(fleet)}
-        assert sorted(views.values()).count(r1) >= 1 and sorted(views.values()).count(r2) >= 1
-    finally:
-        for ctx in contexts:
-            ctx.close()
 
 
 def test_no_page_no_data_no_scene_without_login(page: Any, live: LiveServer) -> None:
@@ -590,12 +469,12 @@ def test_a_recalibration_in_the_job_page(page: Any, live: LiveServer, fleet: Fle
             # newer, still empty one
             alone = page.context.new_page()
             alone.set_default_timeout(SLOW_MS)
-            _open_view(alone, f"/viser/?robot_id={rid}")
-            assert _view_of(fleet, rid, embedded=False)["session_id"] is None
+            open_view(alone, f"/viser/?robot_id={rid}")
+            assert view_of(fleet, rid, embedded=False)["session_id"] is None
             alone.close()
             for _ in range(5):
                 position = r["current_position"]
-                view = _view_of(fleet, rid, session_id=sid, next_position=position)
+                view = view_of(fleet, rid, session_id=sid, next_position=position)
                 nodes = _nodes(view)
                 assert nodes[f"/fixture/position_{position}"]["highlighted"] is True
                 assert nodes[f"/fixture/label_{position}"]["text"].endswith(" next")
@@ -612,7 +491,7 @@ def test_a_recalibration_in_the_job_page(page: Any, live: LiveServer, fleet: Fle
                 f"validation targets of recalibration {rec_id} (the job page's errors after "
                 "calibration)"
             )  # the view redraws itself once the validation is in
-            view = _view_of(fleet, rid, session_id=sid, next_position=None, error_quantity=quantity)
+            view = view_of(fleet, rid, session_id=sid, next_position=None, error_quantity=quantity)
             assert view["error_max_mm"] == pytest.approx(max(errors), abs=1e-9)
             assert _nodes(view)["/errors/points"]["points"] == len(errors)
             robot = c.get(f"/api/v1/robots/{rid}").json()
