@@ -11,7 +11,7 @@ import httpx
 import pytest
 from sqlalchemy import create_engine, text
 
-from tests.support.dashboard import ADMIN, Fleet, login, shot
+from tests.support.dashboard import ADMIN, Fleet, login, shot, without_3d_view
 from tests.support.liveserver import LiveServer
 
 pytestmark = pytest.mark.browser
@@ -150,6 +150,7 @@ def test_a_write_without_the_csrf_header_is_refused(page: Any, fleet: Fleet) -> 
 
 def test_thresholds_are_edited_through_the_api(page: Any, fleet: Fleet) -> None:
     rid = fleet.robots["cell-2"]
+    without_3d_view(page)  # the form is under test, not the view
     login(page, next_path=f"/robots/{rid}")
     page.get_by_label("Warning level (mm)").fill("0.25")
     page.get_by_label("Alarm level (mm)").fill("0.45")

@@ -160,6 +160,16 @@ def login(page: Any, username: str = ADMIN, password: str = PASSWORD, next_path:
     assert page.url.endswith(next_path), (page.url, next_path)
 
 
+def without_3d_view(page: Any) -> None:
+    """For a test of a page's other parts (its forms, its tables): the page's 3D view is not
+    loaded (every ``/viser/`` request is answered 204, so its iframe stays empty). Headless
+    Chromium draws the view with software WebGL and keeps drawing it: on a two-core machine
+    that takes the CPU the page's own clicks and the other test worker need (saving a robot's
+    thresholds: 54-61 s with the view, 10 s without, measured). The view itself is tested in
+    tests/dashboard/test_viewer*.py, and with its page in test_pages.py."""
+    page.route("**/viser/**", lambda route: route.fulfill(status=204, body=""))
+
+
 def shot(page: Any, name: str) -> Path:
     """A picture of the page as a person sees it: every 3D view on it has drawn its scene
     (``settle_views``), viser's software-WebGL notice is gone (the view hides it:

@@ -33,6 +33,7 @@ from tests.support.dashboard import (
     create_user,
     login,
     sqlite_server,
+    without_3d_view,
 )
 from tests.support.liveserver import LiveServer
 
@@ -84,6 +85,7 @@ def test_a_stale_program_is_recompensated_from_the_robot_page(
         context.set_default_timeout(120_000)  # ends only a hung test: the steps wait on state
         page = context.new_page()
         try:
+            without_3d_view(page)  # the programs card is under test, not the view
             login(page, OPERATOR, OPERATOR_PASSWORD, f"/robots/{robot}")
             row = page.locator(f"#program-{program}")
             row.locator("td.state", has_text="STALE").wait_for()
@@ -126,6 +128,7 @@ def test_a_rapid_module_uploaded_recompensated_and_downloaded_from_the_page(
         context.set_default_timeout(120_000)  # ends only a hung test: the steps wait on state
         page = context.new_page()
         try:
+            without_3d_view(page)  # the programs card is under test, not the view
             login(page, OPERATOR, OPERATOR_PASSWORD, f"/robots/{robot}")
             form = page.locator("#program-upload")
             # a module the parser refuses: the form says where, and nothing is stored
@@ -202,6 +205,7 @@ def test_a_module_with_offline_joint_targets_uploaded_as_nominal_from_the_page(
         context.set_default_timeout(120_000)  # ends only a hung test: the steps wait on state
         page = context.new_page()
         try:
+            without_3d_view(page)  # the programs card is under test, not the view
             login(page, OPERATOR, OPERATOR_PASSWORD, f"/robots/{robot}")
             form = page.locator("#program-upload")
             choice = form.get_by_label("Joint targets")
