@@ -33,7 +33,16 @@ from app.clock import SharedClock
 from app.settings import Settings
 from multical.cell import CellConfig, GatewayClient, VirtualCell
 from tests.support.api import ok
-from tests.support.dashboard import ADMIN, FIXTURE_MM, PASSWORD, create_user, login, shot, simulated
+from tests.support.dashboard import (
+    ADMIN,
+    FIXTURE_MM,
+    PASSWORD,
+    create_user,
+    login,
+    shot,
+    simulated,
+    without_3d_view,
+)
 from tests.support.liveserver import LiveServer, multical
 from tests.support.waits import wait_until
 
@@ -111,10 +120,12 @@ def plant(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Plant]:
 
 @pytest.fixture
 def page(browser: Any, plant: Plant) -> Iterator[Any]:
-    """A fresh, logged-out browser context at 1280x800 on this module's server."""
+    """A fresh, logged-out browser context at 1280x800 on this module's server, without the
+    pages' 3D views (none of these tests looks at one)."""
     context = browser.new_context(viewport={"width": 1280, "height": 800}, base_url=plant.live.url)
     context.set_default_timeout(120_000)  # only ends a hung test: the tests wait for states
     pg = context.new_page()
+    without_3d_view(pg)
     pg.on("dialog", lambda d: d.accept())
     yield pg
     context.close()
