@@ -97,6 +97,9 @@ class Settings(BaseSettings):
             )
         if len(self.secret_key) < 16:
             raise ValueError("MULTICAL_SECRET_KEY: use at least 16 characters")
+        if self.environment == "production" and self.wall_clock_file:
+            # it moves the clock of login sessions, token expiry and heartbeats
+            raise ValueError("MULTICAL_WALL_CLOCK_FILE: a test's setting; unset it in production")
         return self
 
     @property

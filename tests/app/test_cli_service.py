@@ -78,6 +78,17 @@ def test_production_without_a_secret_is_refused(monkeypatch: pytest.MonkeyPatch)
         main(["serve", "--port", "0"])
 
 
+def test_production_with_a_tests_wall_clock_is_refused(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    # the wall clock moves login sessions' and tokens' expiry: a test's setting only
+    monkeypatch.setenv("MULTICAL_ENVIRONMENT", "production")
+    monkeypatch.setenv("MULTICAL_SECRET_KEY", "a-production-secret-of-length")
+    monkeypatch.setenv("MULTICAL_WALL_CLOCK_FILE", str(tmp_path / "wall.json"))
+    with pytest.raises(SystemExit, match="MULTICAL_WALL_CLOCK_FILE: a test's setting"):
+        main(["serve", "--port", "0"])
+
+
 class _Lines:
     def __init__(self, text: str) -> None:
         self.lines = text.splitlines(keepends=True)
