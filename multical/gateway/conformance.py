@@ -12,6 +12,9 @@ to (the intermission each handshake clause waits for, the stop flag and job acti
 is ``leave_production_s``: by default ``timing.move_timeout_s`` (a real robot may finish its
 cycle first); a test against the simulator, whose robot leaves production in its next scan,
 gives a shorter one, so a program that never leaves production fails or skips in seconds.
+That wait is made once: after it, each clause that needs an intermission skips at once,
+saying so ("not tried: ..."), so a program ignoring ``JobActive`` is reported after one wait,
+not one per clause.
 """
 
 from __future__ import annotations
@@ -93,6 +96,7 @@ class Conformance:
         )
         self.report = Report()
         self._target = 900_000
+        self._no_intermission = ""  # why the robot never reached one: later clauses skip
 
     # -- helpers ---------------------------------------------------------------------------
     def _v(self, name: str) -> Any:
@@ -112,12 +116,15 @@ class Conformance:
         """The robot at an intermission, as the bridge has it for a job: JobActive set and
         Robot.State not producing (a request is taken up only then)."""
         link, wait_s = self.link, self.leave_production_s
+        if self._no_intermission:  # waited out once: every later clause would wait as long
+            raise _Skip(f"not tried: {self._no_intermission}")
         await link.write(job_active=True)
         if not await link.until(lambda: self._v("robot_state") != "producing", wait_s):
-            raise _Skip(
+            self._no_intermission = (
                 f"Robot.State stayed 'producing' for {wait_s:g} s with JobActive set: "
                 "a request is taken up only at an intermission (the job active clause)"
             )
+            raise _Skip(self._no_intermission)
 
     async def _write_request(self) -> tuple[int, int]:
         """Write a new request (target, sequence last, then Request)."""

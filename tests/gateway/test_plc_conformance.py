@@ -90,6 +90,11 @@ def test_a_program_breaking_one_rule_fails_that_clause(
     if broken != "v1":  # the old program has no sequence at all: everything after fails too
         assert [c.name for c in failed] == [clause], report.lines(3.0)
     assert not report.ok and failed[0].fix and failed[0].seen
+    if broken == "ignores_job_active":  # no intermission: waited out once, then not tried
+        skipped = [c.skipped for c in report.clauses if c.skipped]
+        assert skipped[0].startswith("Robot.State stayed 'producing'"), report.lines(3.0)
+        assert len(skipped) > 1, report.lines(3.0)
+        assert all(s == f"not tried: {skipped[0]}" for s in skipped[1:]), report.lines(3.0)
 
 
 def test_our_simulator_passes_every_clause_through_the_command(
