@@ -27,7 +27,7 @@ from app.deps import SessionDep, get_settings
 from app.models import MeasurementSession, Recalibration, Robot, User
 from app.monitoring.service import trend
 from app.programs import service as programs
-from app.recalibration import rollback, tracker
+from app.recalibration import rollback, uploaded
 from app.recalibration import service as recalibration
 from app.viewer import program_targets
 
@@ -155,6 +155,12 @@ def jobs_page(request: Request, db: SessionDep, user: PageUser) -> Response:
     )
 
 
+def _uploaded_words(rec: Recalibration) -> recalibration.UploadedWords | None:
+    """What the job page says of an uploaded session's job (None: the device's)."""
+    kind = recalibration.uploaded_kind(rec)
+    return None if kind is None else recalibration.UPLOADED_WORDS[kind]
+
+
 @router.get("/jobs/{recalibration_id}", response_class=HTMLResponse)
 def job_page(request: Request, recalibration_id: int, db: SessionDep, user: PageUser) -> Response:
     if user is None:
@@ -172,7 +178,7 @@ def job_page(request: Request, recalibration_id: int, db: SessionDep, user: Page
         rec=rec,
         out=out,
         is_admin=user.role == "admin",
-        tracker_job=recalibration.is_tracker(rec),
+        uploaded_job=_uploaded_words(rec),
         robot=db.get(Robot, rec.robot_id),
         rb=rollback.preview(db, candidate, rec) if rec.kind == "rollback" and candidate else None,
         now=clock.now(),
@@ -212,7 +218,7 @@ def session_page(request: Request, session_id: int, db: SessionDep, user: PageUs
         ms=ms,
         robot=db.get(Robot, ms.robot_id),
         readings=queries.readings(db, session_id),
-        tracker=tracker.of_session(db, ms),
+        uploaded=uploaded.of_session(db, ms),
     )
 
 

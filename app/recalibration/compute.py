@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import hashlib
 import itertools
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,8 +32,8 @@ from app.models import Job, MeasurementSession, ParameterVersion
 from app.models.jobs import JobPurpose, JobState, RecalibrationState
 from app.monitoring import service as monitoring
 from app.queue import Queue, after_commit
-from app.recalibration import repository, tracker
-from app.recalibration.service import SOLVE_TASK, fail, is_adaptive, is_tracker, position_job
+from app.recalibration import constraints, repository, tracker, uploaded
+from app.recalibration.service import SOLVE_TASK, fail, is_adaptive, position_job, uploaded_kind
 from app.robots import gate, kinematics
 from app.robots import service as robots
 from app.robots.schemas import ParameterVersionCreate
@@ -291,26 +292,36 @@ class Solved:
     n_readings: int
 
 
-def solve_inputs(db: Session, recal_id: int) -> SolveInputs | tracker.TrackerInputs | None:
-    """What the solve needs (an uploaded tracker session's: :mod:`app.recalibration.tracker`)."""
+UPLOADED_INPUTS = {"tracker": tracker.inputs, "constraints": constraints.inputs}
+UPLOADED_SOLVE: dict[str, Callable[[Any], uploaded.Solved | uploaded.Failed]] = {
+    "tracker": tracker.solve,
+    "constraints": constraints.solve,
+}
+"""Each uploaded kind's task steps (:mod:`app.recalibration.uploaded`), by its source."""
+
+
+def solve_inputs(db: Session, recal_id: int) -> SolveInputs | uploaded.Inputs[Any] | None:
+    """What the solve needs (an uploaded session's: :mod:`app.recalibration.uploaded`)."""
     recal = repository.find(db, recal_id)
     if recal is None or recal.state != S.SOLVING or recal.session_id is None:
         return None
-    if is_tracker(recal):
-        return tracker.inputs(db, recal)
+    kind = uploaded_kind(recal)
+    if kind is not None:
+        return UPLOADED_INPUTS[kind](db, recal)
     ms = db.get(MeasurementSession, recal.session_id)
     assert ms is not None
     return SolveInputs(recal.id, recal.attempt, export(db, ms), is_adaptive(recal))
 
 
 def solve(
-    inputs: SolveInputs | tracker.TrackerInputs,
-) -> Solved | Failed | tracker.TrackerSolved | tracker.TrackerFailed:
+    inputs: SolveInputs | uploaded.Inputs[Any],
+) -> Solved | Failed | uploaded.Solved | uploaded.Failed:
     """Identify from all positions' readings (weighted by the device's noise model for an
-    adaptive recalibration: its predictions assume that identification), or from a tracker
-    session's kept readings (:func:`app.recalibration.tracker.solve`)."""
-    if isinstance(inputs, tracker.TrackerInputs):
-        return tracker.solve(inputs)
+    adaptive recalibration: its predictions assume that identification), or from an
+    uploaded session's kept readings (:func:`app.recalibration.tracker.solve`,
+    :func:`app.recalibration.constraints.solve`)."""
+    if isinstance(inputs, uploaded.Inputs):
+        return UPLOADED_SOLVE[inputs.kind](inputs)
     try:
         noise = DeviceNoise().noise_model() if inputs.weighted else None
         result = calibrate(inputs.session, noise=noise)
@@ -323,22 +334,19 @@ def solve(
 
 def store_solution(
     db: Session,
-    inputs: SolveInputs | tracker.TrackerInputs,
-    outcome: Solved | Failed | tracker.TrackerSolved | tracker.TrackerFailed,
+    inputs: SolveInputs | uploaded.Inputs[Any],
+    outcome: Solved | Failed | uploaded.Solved | uploaded.Failed,
 ) -> None:
     """The candidate version, its check set (not current: it becomes current on approval)
-    and the validation check that measures it; then ``validating``. A tracker session's:
+    and the validation check that measures it; then ``validating``. An uploaded session's:
     the candidate and its verdict on the held-out readings; then ``awaiting_approval``."""
-    if isinstance(inputs, tracker.TrackerInputs):
-        assert isinstance(outcome, tracker.TrackerSolved | tracker.TrackerFailed)
-        tracker.store(db, inputs, outcome)
+    if isinstance(inputs, uploaded.Inputs):
+        assert isinstance(outcome, uploaded.Solved | uploaded.Failed)
+        uploaded.store(db, inputs, outcome)
         return
     assert isinstance(outcome, Solved | Failed)
-    # locked: a duplicate solve (re-enqueued by the recovery sweep while this one ran) that
-    # read the row first would otherwise add a second candidate and validation job before
-    # its compare-and-set fails (PostgreSQL; SQLite's BEGIN IMMEDIATE serialises anyway)
-    recal = repository.find(db, inputs.recal_id, for_update=True)
-    if recal is None or recal.attempt != inputs.attempt or recal.state != S.SOLVING:
+    recal = repository.still_solving(db, inputs.recal_id, inputs.attempt)  # locked
+    if recal is None:
         return
     if isinstance(outcome, Failed):
         fail(db, recal, S.SOLVING, outcome.reason)

@@ -10,7 +10,7 @@ from app import reactions
 from app.deps import CurrentOperator, CurrentViewer, PageDep, QueueDep, SessionDep
 from app.models.jobs import RecalibrationState
 from app.pagination import Page, paginate
-from app.recalibration import repository, rollback, service, tracker
+from app.recalibration import constraints, repository, rollback, service, tracker
 from app.recalibration.schemas import (
     ApproveIn,
     MountIn,
@@ -73,6 +73,38 @@ def upload_tracker_session(
     The answer is that recalibration (``source: tracker``; ``session_id`` the session)."""
     robot = get_robot(db, robot_id, "path.robot_id")
     return service.describe(db, tracker.upload(db, queue, robot, document, note, user))
+
+
+@router.post(
+    "/robots/{robot_id}/constraint-sessions",
+    response_model=RecalibrationOut,
+    status_code=201,
+    tags=["sessions"],
+)
+def upload_constraint_session(
+    robot_id: Id,
+    db: SessionDep,
+    user: CurrentOperator,
+    queue: QueueDep,
+    document: Annotated[
+        dict[str, Any],
+        Body(
+            description="a multical.session/2 document with a 'constraints' block (point "
+            "constraints over several placements; multical import mukca writes one)"
+        ),
+    ],
+    note: Annotated[str, Query(max_length=1000)] = "",
+) -> RecalibrationOut:
+    """Store a point-constraint session for the robot (validated by the library; a 422 names
+    the field and stores nothing) and identify it on the task queue: every 4th reading of
+    each placement's socket is held out, the setting (plain, Huber, ridges) is chosen by
+    joint-space cross-validation on the kept readings, and the candidate version is judged
+    on the held-out readings (the distance of the predicted ball centre from its fitted
+    socket, mm) by the approval gate, recorded with its levels, and approved as a
+    recalibration's (``POST /recalibrations/{id}/approve``). The answer is that
+    recalibration (``source: constraints``; ``session_id`` the session)."""
+    robot = get_robot(db, robot_id, "path.robot_id")
+    return service.describe(db, constraints.upload(db, queue, robot, document, note, user))
 
 
 @router.get("/recalibrations", response_model=Page[RecalibrationOut])

@@ -42,6 +42,18 @@ def find(db: Session, recal_id: int, *, for_update: bool = False) -> Recalibrati
     return db.get(Recalibration, recal_id, with_for_update=for_update)
 
 
+def still_solving(db: Session, recal_id: int, attempt: int) -> Recalibration | None:
+    """The recalibration, locked, if it is still solving at ``attempt`` (None: a duplicate
+    solve's store, or the row moved on). Locked: a duplicate solve (re-enqueued by the
+    recovery sweep while this one ran) that read the row first would otherwise add a second
+    candidate before its compare-and-set fails (PostgreSQL; SQLite's BEGIN IMMEDIATE
+    serialises anyway)."""
+    recal = find(db, recal_id, for_update=True)
+    if recal is None or recal.attempt != attempt or recal.state != RecalibrationState.SOLVING:
+        return None
+    return recal
+
+
 def of_session(db: Session, session_id: int) -> Recalibration | None:
     """The recalibration whose measurements are the session (its latest)."""
     return db.scalar(

@@ -105,10 +105,11 @@ class RecalibrationOut(ORM):
         description="recalibration: the five positions; rollback: a superseded version's "
         "fresh validation check before it is active again"
     )
-    source: Literal["device", "tracker"] = Field(
+    source: Literal["device", "tracker", "constraints"] = Field(
         "device",
         description="device: measured by the MultiCal device at the positions; tracker: "
-        "identified from an uploaded tracker session, validated on its held-out readings",
+        "identified from an uploaded tracker session, constraints: from an uploaded "
+        "point-constraint session, both validated on their held-out readings",
     )
     cell_id: int
     robot_id: int

@@ -8,9 +8,11 @@
       ──(a later version of the robot is activated)──> superseded
     (reject -> rejected; cancel -> cancelled; a task's or the gateway's failure -> failed)
 
-A tracker session uploaded for the robot (:mod:`app.recalibration.tracker`) enters at
-``solving``; its solve judges the candidate on the session's held-out readings and goes
-straight to ``awaiting_approval``, approved through the same gate.
+A tracker or point-constraint session uploaded for the robot
+(:mod:`app.recalibration.tracker`, :mod:`app.recalibration.constraints`; what they share:
+:mod:`app.recalibration.uploaded`) enters at ``solving``; its solve judges the candidate on
+the session's held-out readings and goes straight to ``awaiting_approval``, approved through
+the same gate.
 
 The plan comes from the planner (DETMAX over the pool, ordered for cell time) with the home
 position moved last, so the device ends where the checks run: the validation check measures
@@ -41,7 +43,7 @@ the dashboard's first render alike (:func:`describe`).
 from __future__ import annotations
 
 import logging
-from typing import Any
+from typing import Any, Literal, NamedTuple
 
 from sqlalchemy.orm import Session
 
@@ -186,11 +188,47 @@ def is_adaptive(recal: Recalibration) -> bool:
 TRACKER_FORMAT = "multical.tracker-gate/1"
 """``plan["format"]`` of a recalibration made from an uploaded tracker session
 (:mod:`app.recalibration.tracker`: solving -> awaiting_approval, no positions)."""
+CONSTRAINTS_FORMAT = "multical.constraints-gate/1"
+"""``plan["format"]`` of one made from an uploaded point-constraint session
+(:mod:`app.recalibration.constraints`: the same states)."""
+UploadedKind = Literal["tracker", "constraints"]
+UPLOADED_FORMATS: dict[str, UploadedKind] = {
+    TRACKER_FORMAT: "tracker",
+    CONSTRAINTS_FORMAT: "constraints",
+}
 
 
-def is_tracker(recal: Recalibration) -> bool:
-    """Made from an uploaded tracker session (:mod:`app.recalibration.tracker`)."""
-    return (recal.plan or {}).get("format") == TRACKER_FORMAT
+class UploadedWords(NamedTuple):
+    """What the operator reads of an uploaded kind: the session, what its candidate is
+    validated on, and the split."""
+
+    session: str
+    held_out: str
+    split: str
+
+
+UPLOADED_WORDS: dict[UploadedKind, UploadedWords] = {
+    "tracker": UploadedWords(
+        "tracker session",
+        "held-out tracker points",
+        "every 4th reading held out for the validation",
+    ),
+    "constraints": UploadedWords(
+        "point-constraint session",
+        "held-out point constraints",
+        "every 4th reading of each placement's socket held out for the validation",
+    ),
+}
+
+
+def uploaded_kind(recal: Recalibration) -> UploadedKind | None:
+    """The kind of uploaded session it was made from (None: measured by the device)."""
+    return UPLOADED_FORMATS.get((recal.plan or {}).get("format"))  # type: ignore[arg-type]
+
+
+def is_uploaded(recal: Recalibration) -> bool:
+    """Made from an uploaded tracker or point-constraint session (module doc)."""
+    return uploaded_kind(recal) is not None
 
 
 def current_position(recal: Recalibration) -> int | None:
@@ -402,7 +440,7 @@ def approve(
         override,
         revalidate=f"validating again (POST /api/v1/recalibrations/{recal.id}/revalidate)",
     )
-    if is_tracker(recal):  # no validation check at the device: its first check is the baseline
+    if is_uploaded(recal):  # no validation check at the device: its first check is the baseline
         monitoring.ensure_check_set(db, version.id)
     else:
         cs = db.get(CheckSet, recal.validation["check_set_id"])
@@ -446,11 +484,13 @@ def revalidate(db: Session, recal: Recalibration, actor: User) -> Job:
             field="path",
         )
     assert recal.validation is not None
-    if is_tracker(recal):
+    kind = uploaded_kind(recal)
+    if kind is not None:
+        noun = UPLOADED_WORDS[kind].session
         raise ProblemError(
             409,
-            "a tracker session's candidate is validated on its held-out readings; upload a "
-            "new tracker session to judge it again",
+            f"a {noun}'s candidate is validated on its held-out readings; upload a new {noun} "
+            "to judge it again",
             field="path",
         )
     cs = db.get(CheckSet, recal.validation["check_set_id"])
@@ -510,9 +550,10 @@ def next_action(
             f"Predicting the accuracy after batch {recal.step} and choosing the next "
             "configurations; nothing to do yet."
         )
+    kind = uploaded_kind(recal)
     if s == S.AWAITING_APPROVAL:
-        if is_tracker(recal) and verdict is not None and (changed or not verdict.passed):
-            return _tracker_decision(verdict, changed)
+        if kind is not None and verdict is not None and (changed or not verdict.passed):
+            return _uploaded_decision(kind, changed)
         return _decision(verdict, changed, rollback)
     text = {
         S.PLANNING: planning,
@@ -520,12 +561,7 @@ def next_action(
         f"Mount the device at position {pos}, then press Continue.",
         S.MEASURING: f"The robot is measuring at position {pos}; keep the cell clear "
         "(the robot must be idle).",
-        S.SOLVING: (
-            "Identifying the new parameters from the tracker session and scoring its held-out "
-            "readings; nothing to do yet."
-            if is_tracker(recal)
-            else "Identifying the new parameters; nothing to do yet."
-        ),
+        S.SOLVING: _solving(recal, kind),
         S.VALIDATING: (
             "Leave the device at the home position: the robot runs the check targets of the "
             "version to roll back to (its fresh check)."
@@ -544,19 +580,38 @@ def next_action(
     return text or f"Ended ({s}): {recal.reason or 'no reason given'}."
 
 
-def _tracker_decision(verdict: gate.Verdict, changed: str | None) -> str:
-    """A tracker session's candidate that cannot be approved as judged: it is validated on
+def _solving(recal: Recalibration, kind: UploadedKind | None) -> str:
+    """What the solve task is doing (a point-constraint session's takes a while: the
+    setting is chosen by cross-validation first)."""
+    if kind is None:
+        return "Identifying the new parameters; nothing to do yet."
+    plan = recal.plan or {}
+    if kind == "constraints":
+        return (
+            f"Choosing the setting: {len(plan.get('settings') or [])} settings by joint-space "
+            f"cross-validation on the kept readings ({plan.get('n_folds')} folds, "
+            f"{len(plan.get('seeds') or [])} seeds), then identifying with the chosen one and "
+            "scoring the held-out readings; nothing to do yet."
+        )
+    return (
+        "Identifying the new parameters from the tracker session and scoring its held-out "
+        "readings; nothing to do yet."
+    )
+
+
+def _uploaded_decision(kind: UploadedKind, changed: str | None) -> str:
+    """An uploaded session's candidate that cannot be approved as judged: it is validated on
     the session's held-out readings, so judging it again is uploading the session again."""
+    noun, held, _ = UPLOADED_WORDS[kind]
     if changed is not None:
         return (
             f"{changed[0].upper()}{changed[1:]}. A verdict stays as it was judged: upload the "
-            "tracker session again to judge a new candidate against the levels now, or reject "
-            "this one."
+            f"{noun} again to judge a new candidate against the levels now, or reject this one."
         )
     return (
-        "The candidate FAILED on the held-out tracker points and cannot be approved: reject it "
-        "and measure again (a new tracker session or a recalibration), or an admin may "
-        "override with a written reason."
+        f"The candidate FAILED on the {held} and cannot be approved: reject it and measure "
+        f"again (a new {noun} or a recalibration), or an admin may override with a written "
+        "reason."
     )
 
 
@@ -681,7 +736,7 @@ def describe(
     return RecalibrationOut(
         id=recal.id,
         kind="rollback" if recal.kind == "rollback" else "recalibration",
-        source="tracker" if is_tracker(recal) else "device",
+        source=uploaded_kind(recal) or "device",
         cell_id=recal.cell_id,
         robot_id=recal.robot_id,
         state=recal.state,

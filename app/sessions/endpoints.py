@@ -21,6 +21,7 @@ def _out(db: Any, ms: MeasurementSession, n_readings: int | None = None) -> Sess
     out = SessionOut.model_validate(ms)
     out.n_readings = repository.n_readings(db, ms.id) if n_readings is None else n_readings
     out.n_points = service.n_points(ms)
+    out.n_constraints = service.n_constraints(ms)
     return out
 
 
@@ -61,8 +62,8 @@ def list_readings(
 
 @router.get("/sessions/{session_id}/export")
 def export_session(session_id: Id, db: SessionDep, user: CurrentViewer) -> JSONResponse:
-    """The session as a multical.session/1 download, an uploaded tracker session as
-    multical.session/2 (`multical calibrate` reads either)."""
+    """The session as a multical.session/1 download, an uploaded tracker or point-constraint
+    session as multical.session/2 (`multical calibrate` reads either)."""
     ms = repository.get(db, session_id)
     return JSONResponse(
         service.export(db, ms),

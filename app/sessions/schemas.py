@@ -33,6 +33,11 @@ class SessionOut(ORM):
     n_points: int | None = Field(
         None, description="an uploaded tracker session's points (it has no device readings)"
     )
+    n_constraints: int | None = Field(
+        None,
+        description="an uploaded point-constraint session's readings over all its placements "
+        "(it has no device readings)",
+    )
 
 
 class ReadingOut(ORM):

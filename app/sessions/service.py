@@ -16,10 +16,17 @@ from multical.measurement.errors import InputError
 from multical.measurement.session import session_from_dict
 
 FORMAT = "multical.session/1"
-TRACKER_FORMAT = "multical.session/2"
+SESSION_V2_FORMAT = "multical.session/2"
 TRACKER_SOURCE = "tracker"
 """``source`` of an uploaded tracker session: its document (robot and ``tracker`` section)
 is kept in ``setup``; it has no device readings (app/recalibration/tracker.py)."""
+CONSTRAINTS_SOURCE = "constraints"
+"""``source`` of an uploaded point-constraint session: its document (robot and
+``constraints`` block) is kept in ``setup``; no device readings
+(app/recalibration/constraints.py)."""
+UPLOADED_SOURCES = (TRACKER_SOURCE, CONSTRAINTS_SOURCE)
+"""The uploaded sessions identified by the service's gate: ``source`` is also the name of
+the document's section kept in ``setup``."""
 
 
 def setup_of_cell(db: Session, cell: Cell) -> tuple[dict[str, Any], int, int | None, int | None]:
@@ -71,10 +78,7 @@ def new_gateway_session(
 # what a device session's upload does not store, and where each goes instead
 OTHER_KINDS = {
     "tracker": "tracker points go to POST /api/v1/robots/{robot_id}/tracker-sessions",
-    "constraints": (
-        "point constraints are identified by `multical calibrate`; upload its result as a "
-        "parameter version"
-    ),
+    "constraints": ("point constraints go to POST /api/v1/robots/{robot_id}/constraint-sessions"),
 }
 
 
@@ -136,23 +140,34 @@ def upload(db: Session, body: SessionUpload, actor: User) -> MeasurementSession:
 
 
 def n_points(ms: MeasurementSession) -> int | None:
-    """The tracker points of an uploaded tracker session (None: a session of readings)."""
+    """The tracker points of an uploaded tracker session (None: another session)."""
     if ms.source != TRACKER_SOURCE:
         return None
     return len((ms.setup.get("tracker") or {}).get("points") or [])
 
 
-def tracker_document(ms: MeasurementSession) -> dict[str, Any]:
-    """An uploaded tracker session as multical.session/2 (``multical calibrate`` reads it)."""
-    return {"format": TRACKER_FORMAT, "robot": dict(ms.setup["robot"]),
-            "tracker": ms.setup["tracker"]}  # fmt: skip
+def n_constraints(ms: MeasurementSession) -> int | None:
+    """The readings of an uploaded point-constraint session, over all its placements (None:
+    another session)."""
+    if ms.source != CONSTRAINTS_SOURCE:
+        return None
+    groups = (ms.setup.get("constraints") or {}).get("placements") or []
+    return sum(len(g.get("readings") or []) for g in groups)
+
+
+def uploaded_document(ms: MeasurementSession) -> dict[str, Any]:
+    """An uploaded tracker or point-constraint session as multical.session/2 (``multical
+    calibrate`` reads it)."""
+    assert ms.source in UPLOADED_SOURCES
+    return {"format": SESSION_V2_FORMAT, "robot": dict(ms.setup["robot"]),
+            ms.source: ms.setup[ms.source]}  # fmt: skip
 
 
 def export(db: Session, ms: MeasurementSession) -> dict[str, Any]:
     """The session as multical.session/1 (readings in the order received), or an uploaded
-    tracker session as multical.session/2."""
-    if ms.source == TRACKER_SOURCE:
-        return tracker_document(ms)
+    tracker or point-constraint session as multical.session/2."""
+    if ms.source in UPLOADED_SOURCES:
+        return uploaded_document(ms)
     readings = repository.readings(db, ms.id)
     doc: dict[str, Any] = {"format": FORMAT}
     for key in ("robot", "rod", "fixture"):

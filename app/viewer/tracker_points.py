@@ -7,7 +7,7 @@ identified model's target at the reading's joints (:func:`multical.identify.trac
 tracker_predictor` on the ``tracker_result`` the version carries), mapped the same way. The
 **residual** is ``measured - prediction`` (base frame, mm); its length is the instrument
 frame's ``|m_I - prediction_I|``, the number the recalibration's validation scores. The
-readings split as the service's gate splits them (:func:`app.recalibration.tracker.
+readings split as the service's gate splits them (:func:`app.recalibration.uploaded.
 held_out`): the calibration points identified the model, every 4th is held out; the held-out
 mean and max are the recalibration's ``after_mean_mm`` / ``after_max_mm`` (the session page's
 "Held out, candidate" row), recomputed here from the stored version.
@@ -27,10 +27,10 @@ from numpy.typing import NDArray
 from sqlalchemy.orm import Session
 
 from app.models import MeasurementSession, Robot
-from app.recalibration.tracker import held_out
+from app.recalibration.uploaded import held_out
 from app.robots import repository as robots
 from app.robots.kinematics import library_robot
-from app.sessions.service import TRACKER_SOURCE, tracker_document
+from app.sessions.service import TRACKER_SOURCE, uploaded_document
 from multical.identify.tracker import calibrate_tracker, tracker_predictor
 from multical.kinematics.transforms import apply_T
 from multical.measurement.errors import InputError
@@ -106,7 +106,7 @@ def load(db: Session, robot: Robot, ms: MeasurementSession) -> TrackerPoints | N
     the version's tracker result cannot be read, or the nominal fit fails."""
     if ms.source != TRACKER_SOURCE:
         return None
-    session = parse_tracker(tracker_document(ms), library_robot(robot))
+    session = parse_tracker(uploaded_document(ms), library_robot(robot))
     kept, out = held_out(session.n_readings)
     mask = np.zeros(session.n_readings, dtype=bool)
     mask[out] = True

@@ -16,29 +16,11 @@ from multical.identify import constraints as C
 from multical.identify.constraint_selection import joint_space_folds, select_setting
 from multical.identify.constraints import ball_in_base_mm, calibrate_constraints, mukca_spread_mm
 from multical.identify.parameters import error_names
-from multical.kinematics.mdh import tcp_jacobian
 from multical.measurement.constraints import ConstraintSession, load_constraints
 from multical.measurement.errors import InputError
 from multical.robots.presets import preset
-
-SOCKETS_X_MM = np.array([0.0, 50.0])
-TOOL_TRUE_MM = np.array([30.0, -12.0, 150.0])
-TOOL_START_MM = np.array([29.0, -11.0, 151.5])
-
-
-def _ik(mdh: np.ndarray, tool: np.ndarray, q0: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """Joints near q0 putting the ball at target (Gauss-Newton, minimum-norm steps)."""
-    q = q0.copy()
-    aug_tool = [np.arctan2(tool[1], tool[0]), tool[2], np.hypot(tool[0], tool[1]), 0.0, 0.0]
-    aug = np.vstack([mdh, aug_tool])
-    for _ in range(50):
-        p, J = tcp_jacobian(aug, np.append(q, 0.0)[None])
-        r = target - p[0]
-        if np.linalg.norm(r) < 1e-12:
-            break
-        q += np.linalg.lstsq(J[0][:, 0 : 5 * len(q) : 5], r, rcond=None)[0]
-    assert np.linalg.norm(ball_in_base_mm(mdh, tool, q[None])[0] - target) < 1e-9
-    return q
+from tests.support.constraints import CENTRES_RAD, SOCKETS_X_MM, TOOL_START_MM, TOOL_TRUE_MM
+from tests.support.constraints import ik_to_ball as _ik
 
 
 def simulate(errors: dict[str, float], n_per_socket: int = 12, seed: int = 1) -> ConstraintSession:
@@ -51,8 +33,7 @@ def simulate(errors: dict[str, float], n_per_socket: int = 12, seed: int = 1) ->
     truth = flat.reshape(robot.mdh.shape)
     rng = np.random.default_rng(seed)
     q_all, place, socket = [], [], []
-    centres = np.array([[0.3, -0.6, 1.2, 0.2, 0.8, 0.1], [-0.5, -0.3, 1.6, -0.4, 0.6, 0.3],
-                        [0.9, -0.8, 1.0, 0.5, 1.0, -0.2]])  # fmt: skip
+    centres = CENTRES_RAD
     for j, qc in enumerate(centres):
         c = ball_in_base_mm(truth, TOOL_TRUE_MM, qc[None])[0]
         u = rng.normal(size=3)

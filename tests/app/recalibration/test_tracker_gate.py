@@ -11,22 +11,26 @@ axis, the instrument frame somewhere in the cell, 0.01 mm of tracker noise.
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
 from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
-from sqlalchemy import func, select
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from app.models import CheckSet, MeasurementSession, ParameterVersion, Recalibration
+from app.models import CheckSet, ParameterVersion
 from app.recalibration import compute
-from app.robots.schemas import RobotCreate
-from tests.support import verdicts
 from tests.support.api import assert_problem, login
 from tests.support.tracker import N_POINTS, NOISE_MM, simulated_document
-from tests.support.world import FIXTURE_MM, World
+from tests.support.uploaded import (
+    activate_example,
+    assert_recorded_verdict,
+    assert_residual_rows,
+    counts,
+    robot_of_document,
+)
+from tests.support.world import World
 
 REALDATA = Path(__file__).resolve().parents[3] / ".." / "shared" / "realdata"
 
@@ -38,33 +42,12 @@ def _solve(db: Session, recal_id: int) -> None:
     compute.store_solution(db, inputs, compute.solve(inputs))
 
 
-def _counts(db: Session) -> tuple[int, int, int]:
-    return tuple(  # type: ignore[return-value]
-        db.scalar(select(func.count()).select_from(t))
-        for t in (MeasurementSession, Recalibration, ParameterVersion)
-    )
-
-
-def _activate_example(client: TestClient, world: World) -> dict[str, Any]:
-    """v1: the example calibration of cell A, activated (the robot's version before)."""
-    robot = world.robots["A"]
-    admin = world.auth("admin")
-    _, result = verdicts.load_example()
-    v = client.post(
-        f"/api/v1/robots/{robot.id}/parameter-versions", json={"result": result}, headers=admin
-    )
-    assert v.status_code == 201, v.text
-    r = client.post(f"/api/v1/parameter-versions/{v.json()['id']}/activate", headers=admin)
-    assert r.status_code == 200, r.text
-    return v.json()
-
-
 def test_a_tracker_session_goes_upload_candidate_gate_approval_active(
     client: TestClient, world: World, db: Session
 ) -> None:
     robot = world.robots["A"]
     op = world.auth("operator")
-    v1 = _activate_example(client, world)
+    v1 = activate_example(client, world)
     r = client.post(
         f"/api/v1/robots/{robot.id}/tracker-sessions",
         json=simulated_document(),
@@ -98,13 +81,7 @@ def test_a_tracker_session_goes_upload_candidate_gate_approval_active(
     assert val["before_mean_mm"] > 10 * val["after_mean_mm"]
     assert val["residual_max_mm"] < 6 * NOISE_MM
     # the verdict: recorded, with the levels and the numbers it rests on
-    assert verdict["recorded"] and verdict["passed"] and verdict["basis"] == "validation"
-    assert (verdict["warning_mm"], verdict["alarm_mm"]) == (
-        robot.warning_level_mm,
-        robot.alarm_level_mm,
-    )
-    assert verdict["after_max_mm"] == pytest.approx(val["after_max_mm"])
-    assert verdict["before_max_mm"] == pytest.approx(val["before_max_mm"])
+    assert_recorded_verdict(verdict, val, robot)
     assert f"{val['after_max_mm']:.3f} mm" in verdict["summary"]
     cand = db.get_one(ParameterVersion, rec["candidate_version_id"])
     assert cand.status == "candidate" and cand.session_id == up["session_id"]
@@ -121,13 +98,7 @@ def test_a_tracker_session_goes_upload_candidate_gate_approval_active(
     page = client.get(f"/sessions/{up['session_id']}")
     assert page.status_code == 200, page.text
     assert f'<span id="tracker-points">{N_POINTS} points</span>' in page.text
-    for row, (mean, mx) in {
-        "tracker-fit": (val["residual_mean_mm"], val["residual_max_mm"]),
-        "tracker-after": (val["after_mean_mm"], val["after_max_mm"]),
-        "tracker-before": (val["before_mean_mm"], val["before_max_mm"]),
-    }.items():
-        tr = page.text.split(f'<tr id="{row}">', 1)[1].split("</tr>", 1)[0]
-        assert re.findall(r'<td class="num">([0-9.]+) mm</td>', tr) == [f"{mean:.3f}", f"{mx:.3f}"]
+    assert_residual_rows(page.text, "tracker", val)
     assert "PASSED (validation)" in page.text and f'href="/jobs/{up["id"]}"' in page.text
     job = client.get(f"/jobs/{up['id']}")
     assert job.status_code == 200 and 'data-job-action="approve"' in job.text
@@ -168,7 +139,7 @@ def test_a_bad_tracker_document_is_refused_naming_the_field_and_nothing_is_store
 ) -> None:
     doc = simulated_document()
     edit(doc)
-    before = _counts(db)
+    before = counts(db)
     r = client.post(
         f"/api/v1/robots/{world.robots['A'].id}/tracker-sessions",
         json=doc,
@@ -176,7 +147,7 @@ def test_a_bad_tracker_document_is_refused_naming_the_field_and_nothing_is_store
     )
     problem = assert_problem(r, 422, field)
     assert problem["detail"]
-    assert _counts(db) == before
+    assert counts(db) == before
 
 
 def test_too_few_points_after_the_split_says_so(client: TestClient, world: World) -> None:
@@ -196,28 +167,10 @@ def test_the_real_ur5_tracker_session_gives_a_candidate_with_a_sensible_verdict(
     folder = REALDATA.resolve() / "pauljac_ur5_jacobi2025"
     if not (folder / "data").is_dir():
         pytest.skip(f"the real UR5 data set is not at {folder} (docs/realdata.md)")
-    from app.models import Cell, Fixture, Rod
-    from app.robots import service as robots
     from multical.io.realdata import pauljac_ur5_jacobi2025
 
     doc = pauljac_ur5_jacobi2025(folder, "grid").to_dict()
-    cell = Cell(name="cell-ur5")
-    db.add(cell)
-    db.flush()
-    robot = robots.create_robot(
-        db,
-        RobotCreate(
-            cell_id=cell.id,
-            name="ur5",
-            model=doc["robot"]["model"],
-            nominal_mdh=doc["robot"]["mdh"],
-            joint_limits_deg=doc["robot"]["joint_limits_deg"],
-        ),
-    )
-    db.add(Rod(cell_id=cell.id, name="rod", l1_mm=125.0, l2_mm=500.0, gamma_deg=90.0))
-    db.add(Fixture(cell_id=cell.id, name="plate", positions_mm=FIXTURE_MM, home_position=1,
-                   base_origin_mm=[400.0, 0.0, 0.0], base_yaw_deg=0.0))  # fmt: skip
-    db.commit()
+    robot = robot_of_document(db, doc, "ur5")
     r = client.post(
         f"/api/v1/robots/{robot.id}/tracker-sessions", json=doc, headers=world.auth("operator")
     )
@@ -240,7 +193,7 @@ def test_a_candidate_over_the_warning_level_on_its_held_out_points_is_not_approv
     client: TestClient, world: World, db: Session
 ) -> None:
     robot = world.robots["A"]
-    _activate_example(client, world)
+    activate_example(client, world)
     robot.warning_level_mm, robot.alarm_level_mm = 0.005, 0.01  # below the tracker's noise
     db.commit()
     op = world.auth("operator")
