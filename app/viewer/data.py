@@ -35,7 +35,8 @@ from app.models import (
 from app.models.jobs import RECALIBRATION_FINAL
 from app.programs import repository as programs
 from app.robots.kinematics import library_robot
-from app.viewer import labels, program_targets, tracker_points, workspace
+from app.sessions.service import CONSTRAINTS_SOURCE
+from app.viewer import constraint_points, labels, program_targets, tracker_points, workspace
 from app.viewer.colours import ColourScale
 from app.viewer.errors import ErrorMap, check_map, validation_map
 from multical.identify import load_result
@@ -235,10 +236,14 @@ def _tracker(
 ) -> tuple[tracker_points.TrackerPoints | None, str | None]:
     if ms is None:
         return None, None
+    constraints = ms.source == CONSTRAINTS_SOURCE
     try:
+        if constraints:
+            return constraint_points.load(db, robot, ms), None
         return tracker_points.load(db, robot, ms), None
     except InputError as exc:
-        return None, f"tracker session {ms.id} cannot be drawn: {exc}"
+        what = "point-constraint" if constraints else "tracker"
+        return None, f"{what} session {ms.id} cannot be drawn: {exc}"
 
 
 def load(
@@ -316,7 +321,7 @@ def load(
     home_rad = _home(np.asarray(drawn_mdh, dtype=float))
     framed = np.vstack([fixture_base, measured]) if len(fixture_base) else measured
     if tracker is not None:  # its points in view
-        framed = np.vstack([framed, tracker.measured_base_mm])
+        framed = np.vstack([framed, tracker.anchor_base_mm, tracker.measured_base_mm])
     if not len(framed):  # nothing measured: the robot's base and its ball, upright
         q_home = home_rad if home_rad is not None else np.zeros(len(drawn_mdh))
         framed = np.vstack([np.zeros(3), fk_tcp(np.asarray(drawn_mdh, float), q_home[None])])

@@ -336,7 +336,9 @@ def legend(scene: Any, reg: Registry, data: SceneData) -> None:
     title = bottom + np.array([0.0, 0.0, height + 0.02])
     quantities = ["TCP error"]
     quantities += ["correction"] if data.program is not None else []
-    quantities += ["tracker residual"] if data.tracker is not None else []
+    if data.tracker is not None:
+        kind = "constraint" if data.tracker.kind == "constraints" else "tracker"
+        quantities.append(f"{kind} residual")
     text = f"{', '.join(quantities[:-1])} and {quantities[-1]}" if len(quantities) > 1 else ""
     text = f"{text or quantities[0]}, mm"
     scene.add_label("/legend/title", text, position=title, anchor="bottom-center")

@@ -1,10 +1,12 @@
-"""Draw a tracker session's points (:mod:`app.viewer.tracker_points`) onto one browser's
-scene, metres, base frame: the measured points the model was identified on (circles,
-``/tracker/calibration``) and the held-out validation points (larger diamonds,
-``/tracker/held_out``), each coloured by its residual |measured - model prediction| in mm on
-the view's colour scale, with its residual vector from the measured point along
-``measured - prediction``, drawn ``scale`` times its length like the error vectors
-(``/tracker/residuals``); one label naming the session, the model and the held-out numbers."""
+"""Draw an uploaded session's readings (:mod:`app.viewer.tracker_points`) onto one browser's
+scene, metres, base frame: the readings the model was identified on (circles,
+``/tracker/calibration``) and the held-out validation readings (larger diamonds,
+``/tracker/held_out``), each coloured by its residual in mm on the view's colour scale, with
+its residual vector drawn ``scale`` times its length like the error vectors
+(``/tracker/residuals``); one label naming the session, the model and the held-out numbers.
+A tracker session's reading is its measured point, its residual ``measured - prediction``
+from it; a point-constraint session's is the model's predicted ball centre, its residual
+``socket - ball`` from it, and the fitted sockets are drawn too (``/tracker/sockets``)."""
 
 from __future__ import annotations
 
@@ -28,17 +30,18 @@ def label(data: SceneData) -> str:
     numbers = (
         f", held out mean {mean:.3f}, max {top:.3f}" if mean is not None and top is not None else ""
     )
-    return f"tracker session {t.session_id}, {t.model}: residual, mm{numbers}"
+    what = "point-constraint" if t.kind == "constraints" else "tracker"
+    return f"{what} session {t.session_id}, {t.model}: residual, mm{numbers}"
 
 
 def tracker(scene: Any, reg: Registry, data: SceneData, scale: float) -> None:
-    """The tracker session's points and residuals (not a tracker session: nothing)."""
+    """The uploaded session's readings and residuals (no uploaded session: nothing)."""
     reg.drop_prefix("/tracker")
     t = data.tracker
     if t is None or not len(t.held_out):
         return
-    measured_m = (t.measured_base_mm * M_PER_MM).astype(np.float32)
-    residual_m = (t.residual_base_mm * M_PER_MM).astype(np.float32)
+    measured_m = (t.anchor_base_mm * M_PER_MM).astype(np.float32)
+    residual_m = (t.residual_base_mm * M_PER_MM).astype(np.float32)  # constraints: to the socket
     rgb = data.scale.colours(t.residual_mm)
     extra = {"session_id": t.session_id, "version_id": t.version_id, "model": t.model}
     for name, part, shape, size, mean, top in (
@@ -52,6 +55,13 @@ def tracker(scene: Any, reg: Registry, data: SceneData, scale: float) -> None:
             point_shape=shape, precision="float32",
         )  # fmt: skip
         reg.add(name, "point_cloud", int(part.sum()), mean_mm=mean, max_mm=top, **extra)
+    sockets_m = (t.sockets_base_mm * M_PER_MM).astype(np.float32)
+    if len(sockets_m):
+        scene.add_point_cloud(
+            "/tracker/sockets", points=sockets_m, colors=np.full((len(sockets_m), 3), 40, np.uint8),
+            point_size=0.03, point_shape="square", precision="float32",
+        )  # fmt: skip
+        reg.add("/tracker/sockets", "point_cloud", len(sockets_m), **extra)
     tips = measured_m + residual_m * np.float32(scale)
     segments = np.stack([measured_m, tips], axis=1).astype(np.float32)
     scene.add_line_segments(

@@ -54,6 +54,24 @@ class TrackerPoints:
     predicted_base_mm: F64
     held_out: NDArray[np.bool_]
     T_base_I: F64
+    kind: str = "tracker"
+    """``constraints``: a point-constraint session (:mod:`app.viewer.constraint_points`):
+    ``measured_base_mm`` is each reading's socket as the model fitted it, ``T_base_I`` the
+    identity."""
+
+    @property
+    def anchor_base_mm(self) -> F64:
+        """(n, 3) where a reading is drawn, mm: a tracker's measured point, a point
+        constraint's predicted ball centre (its socket is shared by many readings)."""
+        return self.predicted_base_mm if self.kind == "constraints" else self.measured_base_mm
+
+    @property
+    def sockets_base_mm(self) -> F64:
+        """(m, 3) the distinct fitted sockets of a point-constraint session, mm (none for a
+        tracker session)."""
+        if self.kind != "constraints":
+            return np.zeros((0, 3))
+        return np.asarray(np.unique(self.measured_base_mm.round(9), axis=0), dtype=float)
 
     @property
     def residual_base_mm(self) -> F64:

@@ -203,13 +203,24 @@ class ClientView:
         )
 
     def tracker_legend(self) -> str:
-        """The tracker session's paragraph of the legend (empty: not a tracker session)."""
+        """The uploaded session's paragraph of the legend (empty: none shown)."""
         d = self._data
         if d is None or (d.tracker is None and d.tracker_problem is None):
             return ""
         if d.tracker is None:
-            return f"**Tracker session**: {d.tracker_problem}\n\n"
+            return f"**Uploaded session**: {d.tracker_problem}\n\n"
         t = d.tracker
+        if t.kind == "constraints":
+            return (
+                f"**Point-constraint session {t.session_id}** ({len(t.held_out)} readings, "
+                f"base frame), model: {t.model}. {t.n_calibration} calibration readings "
+                "(circles, at the model's predicted ball centre: the model was identified on "
+                f"them) and {t.n_held_out} held-out readings (larger diamonds: every 4th of "
+                "each placement's socket, the validation), each with its residual vector to "
+                f"its fitted socket (dark squares) drawn x{self.vector_scale:g}, coloured by "
+                "the **residual, mm** (the ball's distance from its socket). The session "
+                "page's held-out numbers are in the table.\n\n"
+            )
         return (
             f"**Tracker session {t.session_id}** ({len(t.held_out)} points, base frame: the "
             "instrument-frame points mapped by the identified instrument frame), model: "
@@ -239,10 +250,15 @@ class ClientView:
         if d.tracker is not None:
             t = d.tracker
             which = f"v{t.version}" if t.version is not None else "nominal"
-            rows.append((f"tracker held out, {which}: mean", t.held_out_mean_mm))
-            rows.append((f"tracker held out, {which}: max", t.held_out_max_mm))
-            rows.append((f"tracker calibration points, {which}: mean", t.calibration_mean_mm))
-            rows.append((f"tracker calibration points, {which}: max", t.calibration_max_mm))
+            kind, cal = (
+                ("point constraints", "calibration readings")
+                if t.kind == "constraints"
+                else ("tracker", "tracker calibration points")
+            )
+            rows.append((f"{kind} held out, {which}: mean", t.held_out_mean_mm))
+            rows.append((f"{kind} held out, {which}: max", t.held_out_max_mm))
+            rows.append((f"{cal}, {which}: mean", t.calibration_mean_mm))
+            rows.append((f"{cal}, {which}: max", t.calibration_max_mm))
         return rows
 
     def numbers_table(self) -> str:
@@ -403,7 +419,8 @@ class ClientView:
             }
 
     def _tracker_summary(self) -> dict[str, Any] | None:
-        """The tracker session shown (GET /api/v1/viewer/scene), None without one."""
+        """The uploaded session shown (GET /api/v1/viewer/scene; ``kind``: tracker or
+        constraints), None without one."""
         d = self._data
         if d is None or d.tracker is None:
             return (
@@ -411,6 +428,7 @@ class ClientView:
             )
         t = d.tracker
         return {
+            "kind": t.kind,
             "session_id": t.session_id,
             "version_id": t.version_id,
             "version": t.version,

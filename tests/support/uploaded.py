@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 from typing import Any
 
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import func, select
@@ -12,10 +13,29 @@ from sqlalchemy.orm import Session
 
 from app.models import Cell, Fixture, MeasurementSession, ParameterVersion, Recalibration, Rod
 from app.models import Robot as RobotRow
+from app.recalibration import compute, uploaded
 from app.robots import service as robots
 from app.robots.schemas import RobotCreate
 from tests.support import verdicts
 from tests.support.world import FIXTURE_MM, World
+
+_SOLVED: dict[bytes, Any] = {}
+
+
+def solve_once(db: Session, recal_id: int) -> None:
+    """The solve task's body (app/recalibration/tasks.py) on the test's connection; the pure
+    step (seconds for a point-constraint session's cross-validation) is memoised by its
+    inputs for the test process, so tests that upload the same session solve it once."""
+    inputs = compute.solve_inputs(db, recal_id)
+    assert isinstance(inputs, uploaded.Inputs)
+    s = inputs.session
+    key = b"".join(
+        np.ascontiguousarray(a).tobytes()
+        for a in (s.joints_rad, s.robot.mdh, inputs.before_mdh, inputs.T_base_W)
+    )
+    if key not in _SOLVED:
+        _SOLVED[key] = compute.solve(inputs)
+    compute.store_solution(db, inputs, _SOLVED[key])
 
 
 def counts(db: Session) -> tuple[int, int, int]:

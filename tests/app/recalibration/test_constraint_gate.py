@@ -13,8 +13,8 @@ held-out ball in its socket; the failed verdict is judged on levels below round-
 refusals take it with 0.01 mm of seat error.
 
 The solve is pure and takes seconds (200 fits of the cross-validation): each distinct input
-is solved once per test process (``_solve``'s memo) and stored by the task's own
-``store_solution`` in every test that needs it.
+is solved once per test process (``tests.support.uploaded.solve_once``) and stored by the
+task's own ``store_solution`` in every test that needs it.
 """
 
 from __future__ import annotations
@@ -22,14 +22,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.models import AuditEntry, CheckSet, ParameterVersion
-from app.recalibration import compute, uploaded
 from multical.identify.constraint_selection import SETTINGS
 from tests.app.programs.targets import JOINTS_DEG, known_targets
 from tests.support.api import assert_problem, login
@@ -41,27 +39,12 @@ from tests.support.uploaded import (
     assert_residual_rows,
     counts,
     robot_of_document,
+    solve_once,
 )
 from tests.support.world import World
 
 REALDATA = Path(__file__).resolve().parents[3] / ".." / "shared" / "realdata"
 N_READINGS = 48  # 3 placements x 2 sockets x 8
-_SOLVED: dict[bytes, Any] = {}
-
-
-def _solve(db: Session, recal_id: int) -> None:
-    """The solve task's body (app/recalibration/tasks.py) on the test's connection, the pure
-    step memoised by its inputs (module doc)."""
-    inputs = compute.solve_inputs(db, recal_id)
-    assert isinstance(inputs, uploaded.Inputs)
-    s = inputs.session
-    key = b"".join(
-        np.ascontiguousarray(a).tobytes()
-        for a in (s.joints_rad, s.robot.mdh, inputs.before_mdh, inputs.T_base_W)
-    )
-    if key not in _SOLVED:
-        _SOLVED[key] = compute.solve(inputs)
-    compute.store_solution(db, inputs, _SOLVED[key])
 
 
 def _upload(client: TestClient, world: World, doc: dict[str, Any], who: str = "operator") -> Any:
@@ -96,7 +79,7 @@ def test_a_constraint_session_goes_upload_candidate_gate_approval_active(
     assert exported["format"] == "multical.session/2" and "tracker" not in exported
     assert exported["constraints"] == simulated_document(noise_mm=0.0)["constraints"]
 
-    _solve(db, up["id"])
+    solve_once(db, up["id"])
     rec = client.get(f"/api/v1/recalibrations/{up['id']}", headers=op).json()
     assert rec["state"] == "awaiting_approval", rec["reason"]
     val, verdict = rec["validation"], rec["verdict"]
@@ -176,7 +159,7 @@ def test_a_failed_verdict_is_approved_only_by_an_admins_audited_override(
     op = world.auth("operator")
     r = _upload(client, world, simulated_document(noise_mm=0.0))
     assert r.status_code == 201, r.text
-    _solve(db, r.json()["id"])
+    solve_once(db, r.json()["id"])
     rec = client.get(f"/api/v1/recalibrations/{r.json()['id']}", headers=op).json()
     verdict = rec["verdict"]
     assert rec["state"] == "awaiting_approval" and not verdict["passed"]
@@ -302,7 +285,7 @@ def test_the_real_gen3_lite_front_placement_gives_a_candidate_with_a_sensible_ve
         f"/api/v1/robots/{robot.id}/constraint-sessions", json=doc, headers=world.auth("operator")
     )
     assert r.status_code == 201, r.text
-    _solve(db, r.json()["id"])
+    solve_once(db, r.json()["id"])
     rec = client.get(f"/api/v1/recalibrations/{r.json()['id']}", headers=world.auth("viewer"))
     rec = rec.json()
     assert rec["state"] == "awaiting_approval", rec["reason"]
