@@ -7,7 +7,7 @@ identified model's target at the reading's joints (:func:`multical.identify.trac
 tracker_predictor` on the ``tracker_result`` the version carries), mapped the same way. The
 **residual** is ``measured - prediction`` (base frame, mm); its length is the instrument
 frame's ``|m_I - prediction_I|``, the number the recalibration's validation scores. The
-readings split as the service's gate splits them (:func:`app.recalibration.tracker.
+readings split as the service's gate splits them (:func:`app.recalibration.uploaded.
 held_out`): the calibration points identified the model, every 4th is held out; the held-out
 mean and max are the recalibration's ``after_mean_mm`` / ``after_max_mm`` (the session page's
 "Held out, candidate" row), recomputed here from the stored version.
@@ -27,10 +27,10 @@ from numpy.typing import NDArray
 from sqlalchemy.orm import Session
 
 from app.models import MeasurementSession, Robot
-from app.recalibration.tracker import held_out
+from app.recalibration.uploaded import held_out
 from app.robots import repository as robots
 from app.robots.kinematics import library_robot
-from app.sessions.service import TRACKER_SOURCE, tracker_document
+from app.sessions.service import TRACKER_SOURCE, uploaded_document
 from multical.identify.tracker import calibrate_tracker, tracker_predictor
 from multical.kinematics.transforms import apply_T
 from multical.measurement.errors import InputError
@@ -54,6 +54,24 @@ class TrackerPoints:
     predicted_base_mm: F64
     held_out: NDArray[np.bool_]
     T_base_I: F64
+    kind: str = "tracker"
+    """``constraints``: a point-constraint session (:mod:`app.viewer.constraint_points`):
+    ``measured_base_mm`` is each reading's socket as the model fitted it, ``T_base_I`` the
+    identity."""
+
+    @property
+    def anchor_base_mm(self) -> F64:
+        """(n, 3) where a reading is drawn, mm: a tracker's measured point, a point
+        constraint's predicted ball centre (its socket is shared by many readings)."""
+        return self.predicted_base_mm if self.kind == "constraints" else self.measured_base_mm
+
+    @property
+    def sockets_base_mm(self) -> F64:
+        """(m, 3) the distinct fitted sockets of a point-constraint session, mm (none for a
+        tracker session)."""
+        if self.kind != "constraints":
+            return np.zeros((0, 3))
+        return np.asarray(np.unique(self.measured_base_mm.round(9), axis=0), dtype=float)
 
     @property
     def residual_base_mm(self) -> F64:
@@ -106,7 +124,7 @@ def load(db: Session, robot: Robot, ms: MeasurementSession) -> TrackerPoints | N
     the version's tracker result cannot be read, or the nominal fit fails."""
     if ms.source != TRACKER_SOURCE:
         return None
-    session = parse_tracker(tracker_document(ms), library_robot(robot))
+    session = parse_tracker(uploaded_document(ms), library_robot(robot))
     kept, out = held_out(session.n_readings)
     mask = np.zeros(session.n_readings, dtype=bool)
     mask[out] = True
