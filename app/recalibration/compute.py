@@ -315,12 +315,16 @@ def solve_inputs(db: Session, recal_id: int) -> SolveInputs | uploaded.Inputs[An
 
 def solve(
     inputs: SolveInputs | uploaded.Inputs[Any],
+    on_step: constraints.Step | None = None,
 ) -> Solved | Failed | uploaded.Solved | uploaded.Failed:
     """Identify from all positions' readings (weighted by the device's noise model for an
     adaptive recalibration: its predictions assume that identification), or from an
     uploaded session's kept readings (:func:`app.recalibration.tracker.solve`,
-    :func:`app.recalibration.constraints.solve`)."""
+    :func:`app.recalibration.constraints.solve`, which reports its cross-validation's steps
+    to ``on_step``)."""
     if isinstance(inputs, uploaded.Inputs):
+        if inputs.kind == "constraints":
+            return constraints.solve(inputs, on_step)
         return UPLOADED_SOLVE[inputs.kind](inputs)
     try:
         noise = DeviceNoise().noise_model() if inputs.weighted else None

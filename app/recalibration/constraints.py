@@ -48,6 +48,7 @@ with its standard errors, the ball offset and the placements' socket lines) is k
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, replace
 from typing import Any
 
@@ -68,6 +69,8 @@ from multical.measurement.errors import InputError
 from multical.robots.model import Robot as LibraryRobot
 
 ConstraintInputs = Inputs[ConstraintSession]
+Step = Callable[[int, int], None]
+"""A solve's progress: (steps done, steps in all)."""
 N_FOLDS = 5
 SEEDS = (0, 1, 2, 3, 4)
 """The cross-validation of the setting, as ``multical calibrate`` runs it (module doc)."""
@@ -184,15 +187,24 @@ def distances_mm(res: ConstraintResult, readings: ConstraintSession) -> np.ndarr
     return d
 
 
-def solve(inputs: ConstraintInputs) -> Solved | Failed:
+def solve(inputs: ConstraintInputs, on_step: Step | None = None) -> Solved | Failed:
     """Choose the setting on the kept readings, identify with it, score the candidate and
-    the version before it on the held-out ones (module doc). Pure: no session."""
+    the version before it on the held-out ones (module doc). Pure: no session; ``on_step``
+    (done, total) is called after each setting's score on one seed's folds (the job's
+    progress: ``len(SETTINGS) * len(SEEDS)`` steps)."""
     s = inputs.session
     kept, out = split(s)
     train, test = s.subset(kept), s.subset(out)
+    total, done = len(SETTINGS) * len(SEEDS), [0]
+
+    def scored() -> None:
+        done[0] += 1
+        if on_step is not None:
+            on_step(done[0], total)
+
     try:
         sel = select_setting(train, SETTINGS, folds="joint-space", n_folds=n_folds(train),
-                             seeds=SEEDS)  # fmt: skip
+                             seeds=SEEDS, on_score=scored)  # fmt: skip
         res = calibrate_constraints(train, **SETTINGS[sel.chosen])
         base = replace(train, robot=train.robot.with_mdh(inputs.before_mdh))
         before = calibrate_constraints(base, parameters=[])

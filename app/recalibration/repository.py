@@ -54,6 +54,14 @@ def still_solving(db: Session, recal_id: int, attempt: int) -> Recalibration | N
     return recal
 
 
+def record_solve_progress(db: Session, recal_id: int, done: int, total: int) -> None:
+    """A solve's steps so far (``plan["solve_steps"]``: [done, total]) while it is solving;
+    another state (cancelled meanwhile) is left alone."""
+    recal = find(db, recal_id, for_update=True)
+    if recal is not None and recal.state == RecalibrationState.SOLVING:
+        recal.plan = {**(recal.plan or {}), "solve_steps": [done, total]}
+
+
 def of_session(db: Session, session_id: int) -> Recalibration | None:
     """The recalibration whose measurements are the session (its latest)."""
     return db.scalar(

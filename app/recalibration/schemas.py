@@ -56,6 +56,12 @@ class RecalibrationProgress(ORM):
     positions_total: int
     readings: int
     readings_expected: int
+    solve_steps_done: int | None = Field(
+        None,
+        description="while solving a point-constraint session: the cross-validation's steps "
+        "done (one setting scored on one seed's folds); None otherwise",
+    )
+    solve_steps_total: int | None = Field(None, description="its steps in all")
 
 
 class AdaptiveBatchOut(ORM):

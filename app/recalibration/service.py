@@ -655,10 +655,13 @@ def progress(
     """readings: the count when the caller has it (a list counts its page at once)."""
     plan = recal.plan or {}
     expected = sum(len(p["targets"]) for p in plan.get("positions", []))
+    steps = plan.get("solve_steps") if recal.state == RecalibrationState.SOLVING else None
     return RecalibrationProgress(
         **positions_progress(recal),
         readings=repository.calibration_readings(db, recal.id) if readings is None else readings,
         readings_expected=expected,
+        solve_steps_done=steps[0] if steps else None,
+        solve_steps_total=steps[1] if steps else None,
     )
 
 

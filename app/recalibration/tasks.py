@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from app.db import unit_of_work
 from app.queue import TaskContext, task
-from app.recalibration import compute
+from app.recalibration import compute, repository
 from app.recalibration.service import PLAN_TASK, SOLVE_TASK, VALIDATE_TASK
 
 
@@ -30,8 +30,13 @@ def solve_recalibration(ctx: TaskContext, recal_id: int) -> None:
     """Identify from all positions' readings; a candidate version; the validation check."""
     with unit_of_work(ctx.database) as db:
         inputs = compute.solve_inputs(db, recal_id)
+
+    def step(done: int, total: int) -> None:  # the job page's live progress
+        with unit_of_work(ctx.database) as db:
+            repository.record_solve_progress(db, recal_id, done, total)
+
     if inputs is not None:
-        outcome = compute.solve(inputs)
+        outcome = compute.solve(inputs, step)
         with unit_of_work(ctx.database) as db:
             compute.store_solution(db, inputs, outcome)
 

@@ -28,6 +28,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app.models import AuditEntry, CheckSet, ParameterVersion
+from app.recalibration import compute, repository
 from multical.identify.constraint_selection import SETTINGS
 from tests.app.programs.targets import JOINTS_DEG, known_targets
 from tests.support.api import assert_problem, login
@@ -297,3 +298,41 @@ def test_the_real_gen3_lite_front_placement_gives_a_candidate_with_a_sensible_ve
     assert val["selection"]["chosen"] in SETTINGS
     assert verdict["recorded"]
     assert verdict["passed"] == (val["after_max_mm"] < robot.warning_level_mm)
+
+
+class _Enough(Exception):
+    """Stops the solve after the steps the test looks at."""
+
+
+def test_the_job_shows_the_cross_validations_steps_while_it_solves(
+    client: TestClient, world: World, db: Session
+) -> None:
+    # the solve's steps reach the API and the job page as the task records them (the task's
+    # own callback: tasks.solve_recalibration), one per setting scored on one seed's folds
+    op = world.auth("operator")
+    activate_example(client, world)
+    r = _upload(client, world, simulated_document(noise_mm=0.0))
+    assert r.status_code == 201, r.text
+    recal_id = r.json()["id"]
+    before = client.get(f"/api/v1/recalibrations/{recal_id}", headers=op).json()["progress"]
+    assert before["solve_steps_done"] is None and before["solve_steps_total"] is None
+    inputs = compute.solve_inputs(db, recal_id)
+    assert inputs is not None
+    seen = []
+
+    def step(done: int, total: int) -> None:
+        repository.record_solve_progress(db, recal_id, done, total)
+        db.flush()  # the task's unit of work commits it
+        api = client.get(f"/api/v1/recalibrations/{recal_id}", headers=op).json()["progress"]
+        seen.append((api["solve_steps_done"], api["solve_steps_total"]))
+        if done == 3:
+            login(client, "operator")
+            page = client.get(f"/jobs/{recal_id}").text
+            assert f"3 of {total} cross-validation steps" in page
+            assert f'<progress max="{total}" value="3"' in page
+            raise _Enough
+
+    with pytest.raises(_Enough):
+        compute.solve(inputs, step)
+    total = len(SETTINGS) * 5  # 8 settings x 5 fold seeds
+    assert seen == [(1, total), (2, total), (3, total)]
