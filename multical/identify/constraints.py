@@ -70,11 +70,18 @@ def mukca_spread_mm(ball_base_mm: Array, socket_index: NDArray[np.int64]) -> flo
 
 
 def tangent_basis(u: Array) -> Array:
-    """(3, 2) orthonormal basis of the plane normal to the unit vector u (3,)."""
-    a = np.array([1.0, 0.0, 0.0]) if abs(u[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    b1 = a - (a @ u) * u
-    b1 /= np.linalg.norm(b1)
-    return np.stack([b1, np.cross(u, b1)], axis=1)
+    """(3, 2) orthonormal basis of the plane normal to the unit vector u (3,): b1 = a - (a.u)u
+    normalised (a = x, or y where u is near x), then u x b1. On floats, not numpy's cross: it
+    is called for every placement at every step, and np.cross on one (3,) vector cost a
+    third of a point-constraint cross-validation's time."""
+    ux, uy, uz = float(u[0]), float(u[1]), float(u[2])
+    if abs(ux) < 0.9:  # a = x
+        bx, by, bz = 1.0 - ux * ux, -ux * uy, -ux * uz
+    else:  # a = y
+        bx, by, bz = -uy * ux, 1.0 - uy * uy, -uy * uz
+    n = math.sqrt(bx * bx + by * by + bz * bz)
+    bx, by, bz = bx / n, by / n, bz / n
+    return np.array([[bx, uy * bz - uz * by], [by, uz * bx - ux * bz], [bz, ux * by - uy * bx]])
 
 
 @dataclass(frozen=True)
