@@ -85,6 +85,9 @@ class ViewerProcess:
         with _guarded_serve(self._guard):
             self.server = viser.ViserServer(host=host, port=port, label="MultiCal", verbose=False)
         self.server.scene.set_up_direction("+z")
+        # no shadows: they say nothing about accuracy, and on a panel PC without a GPU (software
+        # WebGL) their extra pass is a seventh of the view's rendering time
+        self.server.scene.configure_default_lights(True, cast_shadow=False)
         # a TX90 cell spans about 1.5 m: look at the workspace from front-right (the labels'
         # layout assumes this camera)
         self.server.initial_camera.position = labels.CAMERA_POSITION_M
