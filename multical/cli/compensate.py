@@ -19,7 +19,9 @@ A program (RAPID ``.mod``, KRL ``.dat``, URScript ``.script``; or ``--format``) 
 with every Cartesian target corrected for the controller's nominal model, every other byte as
 it was; a target that cannot be compensated stops the command with its line and column.
 ``--joint-targets nominal`` compensates its joint targets too, read as the nominal model's
-(computed offline); the default ``as-taught`` leaves them as they are.
+(computed offline); the default ``as-taught`` leaves them as they are. A target whose
+compensated joints turn a joint more than ``--max-joint-change-deg`` (default 5) from the
+program's own is refused: that happens near a singularity, not from a calibration.
 """
 
 from __future__ import annotations
@@ -35,7 +37,12 @@ from rich.table import Table
 
 from multical.cli import render
 from multical.cli.errors import UsageError
-from multical.compensation.programs import EXTENSIONS, JOINT_MODES, compensate_program
+from multical.compensation.programs import (
+    EXTENSIONS,
+    JOINT_MODES,
+    MAX_JOINT_CHANGE_DEG,
+    compensate_program,
+)
 from multical.compensation.programs.core import Format
 from multical.compensation.targets import (
     Compensation,
@@ -68,6 +75,8 @@ def cmd_compensate(args: argparse.Namespace) -> int:
         return _program(args)
     if args.format is not None or args.joint_targets is not None:
         raise UsageError("--format and --joint-targets apply to --program only")
+    if args.max_joint_change_deg is not None:
+        raise UsageError("--max-joint-change-deg applies to --program only")
     tracker = _tracker_document(args.result)
     if tracker is not None:
         tool = tracker_tool_from_dict(tracker, args.result)
@@ -149,7 +158,16 @@ def _program(args: argparse.Namespace) -> int:
         text = fh.read()
     try:
         out = compensate_program(
-            text, fmt, result, result.nominal, joint_targets=args.joint_targets or "as-taught"
+            text,
+            fmt,
+            result,
+            result.nominal,
+            joint_targets=args.joint_targets or "as-taught",
+            max_joint_change_deg=(
+                MAX_JOINT_CHANGE_DEG
+                if args.max_joint_change_deg is None
+                else args.max_joint_change_deg
+            ),
         )
     except InputError as exc:
         raise InputError(args.program, str(exc)) from None
@@ -159,8 +177,11 @@ def _program(args: argparse.Namespace) -> int:
     table.add_column("target")
     table.add_column("line", justify="right")
     table.add_column("residual_mm", justify="right")
+    table.add_column("joint_change_deg", justify="right")
     for rec in out.targets:
-        table.add_row(rec.name, str(rec.line), f"{rec.residual_mm:.2e}")
+        table.add_row(
+            rec.name, str(rec.line), f"{rec.residual_mm:.2e}", f"{rec.joint_change_deg:.3f}"
+        )
     con = render.console()
     con.print(table)
     con.print(
@@ -192,6 +213,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         choices=JOINT_MODES,
         help="the program's joint targets: as-taught (default) leaves them as they are, "
         "nominal compensates them as joints computed with the nominal model (offline)",
+    )
+    c.add_argument(
+        "--max-joint-change-deg",
+        type=float,
+        help="the largest change of a joint a compensated target may make (default "
+        f"{MAX_JOINT_CHANGE_DEG:g} deg; more happens near a singularity: raise it only after "
+        "checking the path)",
     )
     c.add_argument(
         "-o",

@@ -204,6 +204,43 @@ def test_a_target_at_a_joint_limit_is_refused_not_turned(
     assert all(0.01 < t.joint_change_deg < 1.0 for t in out.targets), out.targets
 
 
+def test_a_target_near_the_wrist_singularity_is_refused_unless_allowed(
+    kuka: multical.CalibrationResult, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # XP1 with axis 5 at 0.3 deg: the calibration's ~0.25 deg correction turns axes 4 and 6 by
+    # ~16 deg the opposite ways; at 2 deg the same correction is 2.5 deg, within the default
+    for a5, change in ((2.0, (2.0, 3.0)), (0.3, (15.0, 17.0))):
+        monkeypatch.setitem(ps.KRL_POINTS, "XP1", ([20, -80, 100, 30, a5, 50], 1, 3, "int"))
+        text, _ = ps.krl_program(kuka)
+        if a5 == 0.3:
+            with pytest.raises(
+                multical.InputError,
+                match=r"^line 11, column 12: target XP1: compensated, joint 4 turns 15\.8 deg .*"
+                r"limit is 5 deg.*allow 16 deg with max_joint_change_deg",
+            ):
+                compensate_program(text, "krl", kuka, kuka.nominal)
+            with pytest.raises(multical.InputError, match=r"turns 15\.8 deg .*limit is 15 deg"):
+                compensate_program(text, "krl", kuka, kuka.nominal, max_joint_change_deg=15)
+        out = compensate_program(text, "krl", kuka, kuka.nominal, max_joint_change_deg=16)
+        xp1 = next(t for t in out.targets if t.name == "XP1")
+        assert change[0] < xp1.joint_change_deg < change[1], xp1
+        assert all(t.joint_change_deg < 1.0 for t in out.targets if t.name != "XP1")
+    for bad in (0.0, -1.0, float("nan"), float("inf"), 361.0):
+        with pytest.raises(multical.InputError, match=r"^max_joint_change_deg: .*above 0"):
+            compensate_program(text, "krl", kuka, kuka.nominal, max_joint_change_deg=bad)
+
+
+def test_a_joint_target_read_as_nominal_near_the_singularity_is_refused(
+    kuka: multical.CalibrationResult, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setitem(ps.KRL_JOINTS, "XJ2", ([-30, -100, 110, -15, 0.3, -200], np.eye(4)))
+    text = ps.krl_joint_program(kuka)
+    out = compensate_program(text, "krl", kuka, kuka.nominal)  # as taught: kept, not checked
+    assert "XJ2" not in [t.name for t in out.targets]
+    with pytest.raises(multical.InputError, match=r"joint target XJ2: compensated, joint \d"):
+        compensate_program(text, "krl", kuka, kuka.nominal, joint_targets="nominal")
+
+
 def test_compliant_robot_reached_through_a_program() -> None:
     """The paper's TX90 with joint compliance, rod sag and measurement noise, calibrated with
     the compliant model: the compensated RAPID program's tool points land within 0.05 mm on

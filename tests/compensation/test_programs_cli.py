@@ -88,3 +88,24 @@ def test_cli_joint_targets_option(tmp_path: Path, abb: multical.CalibrationResul
     p = _run(str(r), "--program", str(prog), "--joint-targets", "nominal", "-o", "x.mod")
     assert p.returncode == 2
     assert f"{prog}: line 11, column 40: joint target jWeld: joint 2 = 170.0 deg" in p.stderr
+
+
+def test_cli_max_joint_change_option(
+    tmp_path: Path, kuka: multical.CalibrationResult, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    r, result = _result_file(tmp_path, kuka)
+    monkeypatch.setitem(ps.KRL_POINTS, "XP1", ([20, -80, 100, 30, 0.3, 50], 1, 3, "int"))
+    text, _ = ps.krl_program(result)
+    prog = tmp_path / "seam.dat"
+    prog.write_text(text)
+    out = tmp_path / "out.dat"
+    p = _run(str(r), "--program", str(prog), "-o", str(out))
+    assert p.returncode == 2 and not out.exists()
+    assert f"{prog}: line 11, column 12: target XP1: compensated, joint 4 turns" in p.stderr
+    p = _run(str(r), "--program", str(prog), "--max-joint-change-deg", "16", "-o", str(out))
+    assert p.returncode == 0, p.stderr
+    expected = compensate_program(text, "krl", result, result.nominal, max_joint_change_deg=16)
+    assert out.read_text() == expected.text
+    assert "joint_change_deg" in p.stdout and "15.785" in p.stdout, p.stdout
+    p = _run(str(r), "t.csv", "--max-joint-change-deg", "16", "-o", str(tmp_path / "o.csv"))
+    assert p.returncode == 2 and "applies to --program only" in p.stderr

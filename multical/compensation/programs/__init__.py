@@ -3,6 +3,7 @@
 from multical.compensation.programs.core import (
     EXTENSIONS,
     JOINT_MODES,
+    MAX_JOINT_CHANGE_DEG,
     JointMode,
     ProgramCompensation,
     TargetRecord,
@@ -15,6 +16,7 @@ from multical.compensation.programs.text import ProgramError
 __all__ = [
     "EXTENSIONS",
     "JOINT_MODES",
+    "MAX_JOINT_CHANGE_DEG",
     "JointMode",
     "ProgramCompensation",
     "ProgramError",

@@ -15,6 +15,12 @@ Per target, in the program's order:
    in the same program frame, ``inv(T_base_frame) @ fk_nominal(q) @ T_flange_tool``, with the
    configuration data of ``q``: the nominal controller's own IK turns it back into ``q``.
 
+A target whose compensated joints move a joint more than ``max_joint_change_deg`` (default
+:data:`MAX_JOINT_CHANGE_DEG`) from the program's own is refused: a calibration changes joints
+by tenths of a degree, and more happens only near a singularity, where a small correction
+turns axes 4 and 6 by large opposite amounts and the robot would not move between its targets
+as taught. A larger limit is the caller's explicit choice (the service audits it).
+
 Joint targets are left as they are (``joint_targets="as-taught"``: joints taught on the robot
 are where the operator put them), or read as the nominal model's (``"nominal"``: computed
 offline with it): each ``q_nom``, within the nominal joint limits, means the tool point
@@ -25,6 +31,7 @@ the joints ``q`` written back (step 3 on that pose). The IK matches the whole fl
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
@@ -47,6 +54,10 @@ Array = NDArray[np.float64]
 Format = Literal["rapid", "krl", "urscript"]
 JointMode = Literal["as-taught", "nominal"]
 JOINT_MODES: tuple[JointMode, ...] = ("as-taught", "nominal")
+MAX_JOINT_CHANGE_DEG = 5.0
+"""The largest change of a joint a compensated target may make by default, deg: a
+calibration's corrections are 0.2-0.3 deg on the test cells; 5 deg is reached only within about
+1 deg of the wrist singularity (axis 5 at 0)."""
 PARSERS = {"rapid": rapid.parse, "krl": krl.parse, "urscript": urscript.parse}
 JOINT_PARSERS = {
     "rapid": rapid.parse_joints,
@@ -131,10 +142,18 @@ def compensate_program(
     nominal: Robot,
     *,
     joint_targets: JointMode = "as-taught",
+    max_joint_change_deg: float = MAX_JOINT_CHANGE_DEG,
 ) -> ProgramCompensation:
     """The program with every Cartesian target compensated, and its joint targets left as they
     are or, ``joint_targets="nominal"``, compensated as the nominal model's (module doc); every
-    other byte unchanged. nominal : the model the controller keeps (flange table, limits)."""
+    other byte unchanged. nominal : the model the controller keeps (flange table, limits).
+    A target turning a joint more than ``max_joint_change_deg`` is refused (module doc)."""
+    if not (math.isfinite(max_joint_change_deg) and 0 < max_joint_change_deg <= 360):
+        raise InputError(
+            "max_joint_change_deg",
+            f"{max_joint_change_deg!r} is not a limit in deg: give a number above 0 and at most "
+            f"360 (default {MAX_JOINT_CHANGE_DEG:g})",
+        )
     if joint_targets not in JOINT_MODES:
         raise InputError(
             "joint_targets", f"{joint_targets!r} is not one of {', '.join(JOINT_MODES)}"
@@ -147,7 +166,7 @@ def compensate_program(
         what = "Cartesian" if joint_targets == "as-taught" else "Cartesian or joint"
         raise InputError("program", f"has no {what} targets to compensate ({fmt})")
     edits: Edits = []
-    residual, change = np.zeros(0), np.zeros(0)
+    residual, change = np.zeros(0), np.zeros((0, 6))
     if targets:
         edits, residual, change = _cartesian_edits(text, targets, result, nominal)
     if joints:
@@ -160,13 +179,14 @@ def compensate_program(
         out = out[: atom.start] + new + out[atom.end :]
     items: list[PoseTarget | JointTarget] = [*targets, *joints]
     order = np.argsort([t.offset for t in items], kind="stable")
+    _check_change(text, [items[i] for i in order], change[order], max_joint_change_deg)
     records = [
         TargetRecord(
             items[i].name,
             text.count("\n", 0, items[i].offset) + 1,
             float(residual[i]),
             True,
-            float(np.rad2deg(change[i])),
+            float(np.rad2deg(np.abs(change[i]).max())),
         )
         for i in order
     ]
@@ -177,8 +197,8 @@ def _cartesian_edits(
     text: str, targets: list[PoseTarget], result: CalibrationResult, nominal: Robot
 ) -> tuple[Edits, Array, Array]:
     """Steps 2 to 4 for the Cartesian targets: the edits, the residuals (n,) mm and each
-    target's largest joint change (n,) rad from the program's branch (0 where the nominal
-    model does not reach it: no joints of its own)."""
+    target's joint changes (n, 6) rad from the program's branch (0 where the nominal model
+    does not reach it: no joints of its own)."""
     seeds = program_branches(targets, nominal)
     prev = np.zeros(6)
     seed = np.zeros((len(targets), 6))
@@ -191,7 +211,7 @@ def _cartesian_edits(
     own = np.array([s is not None for s in seeds])
     _check_branch(text, [t for t, o in zip(targets, own, strict=True) if o], "target",
                   seed[own], q[own], nominal)  # fmt: skip
-    change = np.where(own, np.abs(q - seed).max(axis=1), 0.0)
+    change = np.where(own[:, None], q - seed, 0.0)
     corrected_T_base_tool = fk_pose(nominal.mdh, q) @ T_flange_tool
     flags = configuration_flags(structure(nominal.mdh), q)
     edits: Edits = []
@@ -205,7 +225,7 @@ def _joint_edits(
     text: str, joints: list[JointTarget], result: CalibrationResult, nominal: Robot
 ) -> tuple[Edits, Array, Array]:
     """The joint targets read as the nominal model's: the edits, the residuals (m,) mm and
-    the largest joint change (m,) rad."""
+    the joint changes (m, 6) rad."""
     q_nom = np.array([t.q_rad() for t in joints])
     _check_limits(text, joints, q_nom, nominal)
     T_flange_tool = np.array([t.T_flange_tool for t in joints])
@@ -215,7 +235,7 @@ def _joint_edits(
     )
     _check_branch(text, joints, "joint target", q_nom, q, nominal)
     edits = [e for t, qi in zip(joints, q, strict=True) for e in t.render(qi)]
-    return edits, residual, np.abs(q - q_nom).max(axis=1)
+    return edits, residual, q - q_nom
 
 
 def _check_limits(text: str, joints: list[JointTarget], q_nom: Array, nominal: Robot) -> None:
@@ -270,6 +290,32 @@ def _check_branch(
         f"{what} {t.name}: within its joint limits the calibrated robot reaches its pose "
         f"{where}: it is at a joint limit or near a singularity (axis 5 at 0 deg); move it"
         + (", or leave the joint targets as taught" if what == "joint target" else ""),
+    )
+
+
+def _check_change(
+    text: str, items: Sequence[PoseTarget | JointTarget], change_rad: Array, limit_deg: float
+) -> None:
+    """Refuse the first target (text order) whose joint changes ``change_rad`` (n, 6) pass
+    ``limit_deg`` (module doc), naming the joint, its change and the way out."""
+    change_deg = np.rad2deg(np.abs(change_rad)).reshape(-1, 6)
+    bad = np.flatnonzero(change_deg.max(axis=1, initial=0.0) > limit_deg)
+    if len(bad) == 0:
+        return
+    i = int(bad[0])
+    t = items[i]
+    k = int(np.argmax(change_deg[i]))
+    what = "joint target" if isinstance(t, JointTarget) else "target"
+    raise ProgramError(
+        text,
+        t.offset,
+        f"{what} {t.name}: compensated, joint {k + 1} turns {change_deg[i, k]:.1f} deg from the "
+        f"program's own (the limit is {limit_deg:g} deg; a calibration's corrections are "
+        "tenths of a degree): near a singularity (axis 5 near 0 deg) a small correction turns "
+        "axes 4 and 6 by large opposite amounts, and the robot would not move between its "
+        "targets as taught; move the target away from the singularity, or allow "
+        f"{math.ceil(change_deg[i].max()):g} deg with max_joint_change_deg (an explicit "
+        "override: check the path before running it)",
     )
 
 
