@@ -30,6 +30,7 @@ from app.programs import service as programs
 from app.recalibration import rollback, uploaded
 from app.recalibration import service as recalibration
 from app.viewer import program_targets
+from multical.compensation.programs import MAX_JOINT_CHANGE_DEG
 
 router = APIRouter()
 
@@ -119,6 +120,7 @@ def robot_page(request: Request, robot_id: int, db: SessionDep, user: PageUser) 
         programs=program_rows,
         corrections=program_targets.summaries(db, [p.id for p in program_rows]),
         programs_total=programs_total,
+        default_joint_change_deg=MAX_JOINT_CHANGE_DEG,
     )
 
 

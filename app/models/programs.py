@@ -21,12 +21,18 @@ class CompensatedProgram(Base):
     computed on every read, never stored. A recompensation rewrites ``compensated`` and
     ``parameter_version_id`` in place (audited with the version it replaced), reading the
     joint targets as ``joint_targets`` says: ``as-taught`` (kept) or ``nominal`` (compensated;
-    docs/compensation.md), as chosen at the upload (a target set: as-taught)."""
+    docs/compensation.md), as chosen at the upload (a target set: as-taught), and with the
+    joint-change limit chosen there (``max_joint_change_deg``)."""
 
     __tablename__ = "compensated_programs"
     __table_args__ = (
         CheckConstraint("kind IN ('targets', 'rapid', 'krl', 'urscript')", name="kind"),
         CheckConstraint("joint_targets IN ('as-taught', 'nominal')", name="joint_targets"),
+        CheckConstraint(
+            "max_joint_change_deg IS NULL OR "
+            "(max_joint_change_deg > 0 AND max_joint_change_deg <= 360)",
+            name="max_joint_change_deg",
+        ),
     )
 
     id: Mapped[int] = mapped_column(primary_key=True)
@@ -40,6 +46,9 @@ class CompensatedProgram(Base):
     joint_targets: Mapped[str] = mapped_column(
         String(16), default="as-taught", server_default="as-taught"
     )
+    # the largest change of a joint a compensated target was allowed, deg (None: the
+    # library's default; larger is an audited override a recompensation keeps)
+    max_joint_change_deg: Mapped[float | None]
     source: Mapped[str] = mapped_column(Text)
     compensated: Mapped[str] = mapped_column(Text)
     # the outcome in two numbers, for lists: targets (or motion points) compensated, and the

@@ -22,7 +22,7 @@ from app.programs.schemas import (
     TargetIn,
 )
 from app.robots import repository as robots
-from multical.compensation.programs import compensate_program
+from multical.compensation.programs import MAX_JOINT_CHANGE_DEG, compensate_program
 from multical.compensation.targets import ROD_DOWN_RPY_RAD, compensate, target_frames
 from multical.export.urdf import rpy_from_R
 from multical.identify.result import load_result
@@ -138,6 +138,7 @@ class ProgramComputation:
     targets: list[ProgramTarget]
     max_residual_mm: float
     joint_targets: JointTargets = "as-taught"
+    max_joint_change_deg: float | None = None  # None: the library's default
 
 
 def compute_program(
@@ -147,12 +148,14 @@ def compute_program(
     field: str,
     refusal: int = 422,
     joint_targets: JointTargets = "as-taught",
+    max_joint_change_deg: float | None = None,
 ) -> ProgramComputation:
     """``text`` with every Cartesian target compensated with version ``b`` for the
     controller's nominal model (docs/compensation.md), its joint targets kept (``as-taught``)
     or compensated as the nominal model's (``nominal``), every other byte as it was. A program
     the parser or the robot refuses is answered ``refusal`` with the library's sentence
-    (``line L, column C: ...``) under ``field``. Pure numbers: holds no session."""
+    (``line L, column C: ...``) under ``field``; so is a target turning a joint more than
+    ``max_joint_change_deg`` (None: the library's default). Pure numbers: holds no session."""
     result = load_result(b.result)
     if result.robot.n_joints != 6:
         raise ProblemError(
@@ -161,7 +164,12 @@ def compute_program(
             field=field,
         )
     try:
-        out = compensate_program(text, fmt, result, result.nominal, joint_targets=joint_targets)
+        out = compensate_program(
+            text, fmt, result, result.nominal, joint_targets=joint_targets,
+            max_joint_change_deg=(
+                MAX_JOINT_CHANGE_DEG if max_joint_change_deg is None else max_joint_change_deg
+            ),
+        )  # fmt: skip
     except InputError as exc:
         raise ProblemError(refusal, f"{fmt} program: {exc}", field=field) from None
     targets = [
@@ -174,7 +182,9 @@ def compute_program(
         )
         for t in out.targets
     ]
-    return ProgramComputation(b, out.text, targets, out.max_residual_mm, joint_targets)
+    return ProgramComputation(
+        b, out.text, targets, out.max_residual_mm, joint_targets, max_joint_change_deg
+    )
 
 
 @dataclass(frozen=True)
@@ -190,15 +200,17 @@ class Recompensation:
     kind: str = "targets"
     source: str = ""
     joint_targets: JointTargets = "as-taught"
+    max_joint_change_deg: float | None = None
 
 
 def recompute(plan: Recompensation) -> CompensationOut | ProgramComputation:
     """A planned recompensation's computation (no session): the stored targets, or the
-    stored program source with its stored joint-target mode (a target the new version cannot
-    reach: 409 naming its line)."""
+    stored program source with its stored joint-target mode and joint-change limit (a target
+    the new version cannot reach, or turns a joint past the limit: 409 naming its line)."""
     if plan.kind in PROGRAM_FORMATS:
         fmt: ProgramFormat = plan.kind
         return compute_program(
-            plan.basis, plan.source, fmt, "path.program_id", 409, plan.joint_targets
-        )
+            plan.basis, plan.source, fmt, "path.program_id", 409, plan.joint_targets,
+            plan.max_joint_change_deg,
+        )  # fmt: skip
     return compute(plan.basis, plan.targets, "source.targets")

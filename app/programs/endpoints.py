@@ -17,6 +17,7 @@ from app.errors import ProblemError
 from app.pagination import Page
 from app.programs import compute, parsing, repository, service
 from app.programs.schemas import (
+    JOINT_CHANGE_HELP,
     CompensateIn,
     CompensationOut,
     JointTargets,
@@ -154,6 +155,9 @@ async def upload_program(
             "nominal (computed with the nominal model: compensated)"
         ),
     ] = None,
+    max_joint_change_deg: Annotated[
+        float | None, Query(gt=0, le=360, description=f"text body: {JOINT_CHANGE_HELP}")
+    ] = None,
 ) -> ProgramUploadOut:
     """Compensate a controller program (ABB RAPID, KUKA KRL, Universal Robots script) with a
     parameter version of the robot (default: the active one; 409 when none is active) and
@@ -165,8 +169,11 @@ async def upload_program(
     the joint targets are kept (``joint_targets`` as-taught, the default: taught on the robot)
     or, nominal (computed offline with the nominal model), compensated too; every other byte
     as it was. The mode is stored with the program and a recompensation keeps it. The answer
-    has the predicted residual (mm) per target. A program the parser refuses,
-    or with a target out of reach, is a 422 naming its line and column; nothing is stored.
+    has the predicted residual (mm) and the largest joint change (deg) per target. A program
+    the parser refuses, with a target out of reach, or with a target turning a joint more
+    than ``max_joint_change_deg`` (default 5 deg: near a singularity), is a 422 naming its
+    line and column; nothing is stored. A larger ``max_joint_change_deg`` is an explicit
+    override: stored with the program (a recompensation keeps it) and audited.
     The parse and the computation run holding no database session."""
     raw = await request.body()
     media = _media(request)
@@ -179,17 +186,21 @@ async def upload_program(
         fmt = parsing.program_format(format, name, "query.format")
         field, version_field = "body", "query.version_id"
         mode: JointTargets = joint_targets or "as-taught"
+        limit = max_joint_change_deg
     elif media == "application/json" or media.endswith("+json"):
         given = {"name": name, "format": format, "version_id": version_id,
-                 "joint_targets": joint_targets}  # fmt: skip
+                 "joint_targets": joint_targets,
+                 "max_joint_change_deg": max_joint_change_deg}  # fmt: skip
         if any(v is not None for v in given.values()):
             raise ProblemError(
                 422,
-                "with a JSON body, give name, format, version_id and joint_targets in the body",
+                "with a JSON body, give name, format, version_id, joint_targets and "
+                "max_joint_change_deg in the body",
                 field=f"query.{next(k for k, v in given.items() if v is not None)}",
             )
         body: ProgramIn = await run_in_threadpool(parsing.parse_program_json, raw)
         text, name, version_id, mode = body.text, body.name, body.version_id, body.joint_targets
+        limit = body.max_joint_change_deg
         fmt = parsing.program_format(body.format, name, "body.format")
         field, version_field = "body.text", "body.version_id"
     else:
@@ -202,7 +213,9 @@ async def upload_program(
     database: Database = request.app.state.database
     async with database.turn(write=False):
         basis = await run_in_threadpool(_basis, database, robot_id, version_id, version_field)
-    comp = await run_in_threadpool(compute.compute_program, basis, text, fmt, field, 422, mode)
+    comp = await run_in_threadpool(
+        compute.compute_program, basis, text, fmt, field, 422, mode, limit
+    )
     async with database.turn(write=True):
         stored = await run_in_threadpool(_store_program, database, comp, text, fmt, name, user)
     return ProgramUploadOut(**stored.model_dump(), targets=comp.targets)
@@ -266,15 +279,23 @@ def get_program(program_id: Id, db: SessionDep, user: CurrentReader) -> ProgramD
 
 @router.post("/programs/{program_id}/recompensate", response_model=ProgramDetail)
 async def recompensate(
-    program_id: Id, request: Request, user: CurrentProgrammerApart
+    program_id: Id,
+    request: Request,
+    user: CurrentProgrammerApart,
+    max_joint_change_deg: Annotated[
+        float | None,
+        Query(gt=0, le=360, description=f"{JOINT_CHANGE_HELP}; default: the program's own"),
+    ] = None,
 ) -> ProgramDetail:
     """Compute the program again with the robot's active version (in place, audited with
     the version it replaced); one made for the active version is answered as it is. The
-    computation runs holding no database session; 409 if another version was activated
-    meanwhile."""
+    joint-change limit is the program's own unless ``max_joint_change_deg`` gives another
+    (stored with it; above the default an audited override). The computation runs holding no
+    database session; 409 if another version was activated meanwhile, or if a target cannot
+    be compensated (out of reach, off its branch, past the limit), naming its line."""
     database: Database = request.app.state.database
     async with database.turn(write=False):
-        plan = await run_in_threadpool(_plan, database, program_id)
+        plan = await run_in_threadpool(_plan, database, program_id, max_joint_change_deg)
     if plan is not None:
         out = await run_in_threadpool(compute.recompute, plan)
         async with database.turn(write=True):
@@ -283,9 +304,11 @@ async def recompensate(
         return await run_in_threadpool(_read, database, program_id)
 
 
-def _plan(database: Database, program_id: int) -> compute.Recompensation | None:
+def _plan(
+    database: Database, program_id: int, limit: float | None
+) -> compute.Recompensation | None:
     with database.session(write=False) as db:
-        return service.plan_recompensation(db, repository.get(db, program_id))
+        return service.plan_recompensation(db, repository.get(db, program_id), limit)
 
 
 def _apply(

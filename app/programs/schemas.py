@@ -8,7 +8,7 @@ from typing import Literal
 from pydantic import BaseModel, Field, model_validator
 
 from app.schemas import BodyId, Finite, JointDeg, Strict
-from multical.compensation.programs import JointMode
+from multical.compensation.programs import MAX_JOINT_CHANGE_DEG, JointMode
 
 MAX_TARGETS = 10_000
 """Targets per request: a whole offline program's points, and a bounded computation."""
@@ -107,6 +107,13 @@ class CompensationOut(BaseModel):
     program_id: int | None = Field(description="the stored program (null unless store)")
 
 
+JOINT_CHANGE_HELP = (
+    f"the largest change of a joint a compensated target may make, deg (default "
+    f"{MAX_JOINT_CHANGE_DEG:g}: a calibration's corrections are tenths of a degree, more "
+    "happens near a singularity); a larger value is an explicit override, audited"
+)
+
+
 class ProgramOut(BaseModel):
     """A stored compensated program. ``stale``: made for a version other than the robot's
     active one (computed now); a PLC refuses to start it (docs/gateway.md)."""
@@ -123,6 +130,14 @@ class ProgramOut(BaseModel):
     state: str = Field(description="'current', or 'STALE: made for version N, active is M'")
     joint_targets: JointTargets = Field(
         description="how its joint targets were read: as-taught (kept) or nominal (compensated)"
+    )
+    max_joint_change_deg: float | None = Field(
+        description="the largest change of a joint a compensated target was allowed (deg): "
+        "the default, or an override given at the upload; null for a target set (no program "
+        "branch to compare with)"
+    )
+    joint_change_override: bool = Field(
+        description="the limit is above the default: an explicit, audited override"
     )
     n_targets: int
     n_reachable: int
@@ -152,6 +167,7 @@ class ProgramIn(Strict):
         description="as-taught: joint targets taught on the robot, left byte for byte; "
         "nominal: computed with the nominal model (offline programming), compensated",
     )
+    max_joint_change_deg: float | None = Field(None, gt=0, le=360, description=JOINT_CHANGE_HELP)
 
 
 class ProgramTarget(BaseModel):

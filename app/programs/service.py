@@ -35,7 +35,7 @@ from app.programs.schemas import (
     TargetIn,
 )
 from app.robots import repository as robots
-from multical.compensation.programs import EXTENSIONS
+from multical.compensation.programs import EXTENSIONS, MAX_JOINT_CHANGE_DEG
 
 # -- storing ---------------------------------------------------------------------------------
 
@@ -79,21 +79,53 @@ def store_program(
     b, n = comp.basis, len(comp.targets)
     program = repository.add(db, CompensatedProgram(
         robot_id=b.robot_id, name=name, kind=fmt, parameter_version_id=b.version_id,
-        joint_targets=comp.joint_targets, source=source, compensated=comp.text, n_targets=n,
-        n_reachable=n, max_residual_mm=comp.max_residual_mm, created_by_id=actor.id,
+        joint_targets=comp.joint_targets, max_joint_change_deg=comp.max_joint_change_deg,
+        source=source, compensated=comp.text, n_targets=n, n_reachable=n,
+        max_residual_mm=comp.max_residual_mm, created_by_id=actor.id,
     ))  # fmt: skip
     audit.record(
         db, actor, "compensated_program.create", "compensated_program", program.id,
         robot_id=program.robot_id, kind=fmt, parameter_version_id=b.version_id,
-        joint_targets=comp.joint_targets, n_targets=n, n_reachable=n,
+        joint_targets=comp.joint_targets, max_joint_change_deg=joint_change_limit(program),
+        n_targets=n, n_reachable=n,
     )  # fmt: skip
+    if joint_change_override(program):
+        _audit_override(db, actor, program, comp)
     return program
 
 
-def plan_recompensation(db: Session, program: CompensatedProgram) -> Recompensation | None:
+def _audit_override(
+    db: Session, actor: User, program: CompensatedProgram, comp: ProgramComputation
+) -> None:
+    """The joint-change override: who allowed which limit, and the targets that needed it."""
+    audit.record(
+        db, actor, "compensated_program.joint_change_override", "compensated_program",
+        program.id, robot_id=program.robot_id, name=program.name,
+        parameter_version_id=comp.basis.version_id,
+        max_joint_change_deg=joint_change_limit(program), default_deg=MAX_JOINT_CHANGE_DEG,
+        largest_joint_change_deg=max((t.joint_change_deg for t in comp.targets), default=0.0),
+        targets_past_default=[t.name for t in comp.targets
+                              if t.joint_change_deg > MAX_JOINT_CHANGE_DEG],
+    )  # fmt: skip
+
+
+def joint_change_limit(program: CompensatedProgram) -> float:
+    """The joint-change limit the program is computed with, deg (its own, or the default)."""
+    limit = program.max_joint_change_deg
+    return MAX_JOINT_CHANGE_DEG if limit is None else float(limit)
+
+
+def joint_change_override(program: CompensatedProgram) -> bool:
+    return joint_change_limit(program) > MAX_JOINT_CHANGE_DEG
+
+
+def plan_recompensation(
+    db: Session, program: CompensatedProgram, limit: float | None = None
+) -> Recompensation | None:
     """The recompensation of a stale program (a controller program's joint targets read as
-    when it was stored); None for one made for the active version (nothing to do); 409 when
-    the robot has no active version."""
+    when it was stored, with its joint-change limit unless ``limit`` gives another); None
+    for one made for the active version (nothing to do); 409 when the robot has no active
+    version."""
     active = robots.active_version(db, program.robot_id)
     if active is None:
         raise ProblemError(
@@ -107,6 +139,7 @@ def plan_recompensation(db: Session, program: CompensatedProgram) -> Recompensat
         return Recompensation(
             program.id, program.parameter_version_id, basis_of(active), [], program.kind,
             program.source, _joint_targets(program),
+            program.max_joint_change_deg if limit is None else limit,
         )  # fmt: skip
     targets = [TargetIn.model_validate(t) for t in json.loads(program.source)["targets"]]
     return Recompensation(program.id, program.parameter_version_id, basis_of(active), targets)
@@ -129,8 +162,9 @@ def apply_recompensation(
     db: Session, plan: Recompensation, out: CompensationOut | ProgramComputation, actor: User
 ) -> CompensatedProgram:
     """Store a recompensation computed outside the session, in place; audited with the
-    version it replaced. Refused (409) when the active version changed meanwhile; a program
-    another request recompensated meanwhile is left as that one made it."""
+    version it replaced (and a joint-change limit raised past the default: an override, also
+    audited). Refused (409) when the active version changed meanwhile; a program another
+    request recompensated meanwhile is left as that one made it."""
     program = repository.get(db, plan.program_id)
     active = robots.active_version(db, program.robot_id)
     if active is None or active.id != plan.basis.version_id:
@@ -146,13 +180,20 @@ def apply_recompensation(
     program.parameter_version_id, program.compensated = active.id, compensated
     program.n_targets, program.n_reachable = n_targets, n_reachable
     program.max_residual_mm = max_residual_mm
+    before = joint_change_limit(program)
+    if program.kind in PROGRAM_FORMATS:
+        program.max_joint_change_deg = plan.max_joint_change_deg
     db.flush()
     audit.record(
         db, actor, "compensated_program.recompensate", "compensated_program", program.id,
         robot_id=program.robot_id, previous_version_id=plan.made_for_id,
         parameter_version_id=active.id, joint_targets=program.joint_targets,
+        max_joint_change_deg=joint_change_limit(program),
         n_targets=n_targets, n_reachable=n_reachable, max_residual_mm=max_residual_mm,
     )  # fmt: skip
+    raised = joint_change_limit(program) != before and joint_change_override(program)
+    if isinstance(out, ProgramComputation) and raised:  # a new override: audited as one
+        _audit_override(db, actor, program, out)
     return program
 
 
@@ -184,6 +225,8 @@ def describe(row: Any, detail: bool = False) -> ProgramOut:
     values = {
         "id": program.id, "robot_id": program.robot_id, "name": program.name,
         "kind": program.kind, "joint_targets": program.joint_targets,
+        "max_joint_change_deg": None if program.kind == "targets" else joint_change_limit(program),
+        "joint_change_override": joint_change_override(program),
         "parameter_version_id": program.parameter_version_id,
         "parameter_version": made_for, "active_parameter_version_id": active_id,
         "active_parameter_version": active,

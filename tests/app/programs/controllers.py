@@ -7,12 +7,15 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from fastapi.testclient import TestClient
 
 import multical
 from multical.cli.plan import default_fixture
 from multical.robots.presets import preset
 from multical.simulate.session import SimulationNoise, paper_virtual_robot, simulate_session
 from tests.compensation import programs_support as ps
+from tests.support.api import ok
+from tests.support.world import World
 
 PROGRAMS = {"rapid": ps.rapid_program, "krl": ps.krl_program, "urscript": ps.ur_program}
 """Per format the test program (from the calibration's nominal model) and its target lines."""
@@ -45,3 +48,21 @@ def changed_lines(a: str, b: str) -> set[int]:
     la, lb = a.splitlines(keepends=True), b.splitlines(keepends=True)
     assert len(la) == len(lb), "a line was added or removed"
     return {i for i, (x, y) in enumerate(zip(la, lb, strict=True), start=1) if x != y}
+
+
+def activate_version(client: TestClient, world: World, result: dict[str, Any]) -> int:
+    """``result`` posted as a parameter version of robot A and activated; its id."""
+    op = world.auth("operator")
+    url = f"/api/v1/robots/{world.robots['A'].id}/parameter-versions"
+    v = ok(client.post(url, json={"result": result}, headers=op))
+    ok(client.post(f"/api/v1/parameter-versions/{v['id']}/activate", headers=op))
+    return int(v["id"])
+
+
+def upload_text(client: TestClient, world: World, text: str, query: str) -> Any:
+    """``text`` uploaded as a program of robot A (``text/plain``, the query as given)."""
+    return client.post(
+        f"/api/v1/robots/{world.robots['A'].id}/programs?{query}",
+        content=text.encode("utf-8"),
+        headers=world.auth("operator") | {"Content-Type": "text/plain"},
+    )

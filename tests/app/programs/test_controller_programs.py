@@ -25,7 +25,15 @@ from sqlalchemy.orm import Session
 import multical
 from app.models import AuditEntry
 from multical.compensation import compensate_program
-from tests.app.programs.controllers import FILE_NAMES, MODELS, calibrated, changed_lines, program
+from tests.app.programs.controllers import (
+    FILE_NAMES,
+    MODELS,
+    activate_version,
+    calibrated,
+    changed_lines,
+    program,
+    upload_text,
+)
 from tests.support.api import assert_problem, ok
 from tests.support.world import World
 
@@ -39,22 +47,6 @@ def results() -> dict[str, list[dict[str, Any]]]:
     }
 
 
-def _version(client: TestClient, world: World, result: dict[str, Any]) -> int:
-    op = world.auth("operator")
-    url = f"/api/v1/robots/{world.robots['A'].id}/parameter-versions"
-    v = ok(client.post(url, json={"result": result}, headers=op))
-    ok(client.post(f"/api/v1/parameter-versions/{v['id']}/activate", headers=op))
-    return int(v["id"])
-
-
-def _upload(client: TestClient, world: World, text: str, query: str) -> Any:
-    return client.post(
-        f"/api/v1/robots/{world.robots['A'].id}/programs?{query}",
-        content=text.encode("utf-8"),
-        headers=world.auth("operator") | {"Content-Type": "text/plain"},
-    )
-
-
 def _listed(client: TestClient, world: World) -> dict[str, Any]:
     url = f"/api/v1/robots/{world.robots['A'].id}/programs"
     return dict(ok(client.get(url, headers=world.auth("viewer"))))
@@ -65,12 +57,12 @@ def test_a_program_is_compensated_stored_and_downloaded(
     client: TestClient, world: World, results: dict[str, list[dict[str, Any]]], fmt: str
 ) -> None:
     result = results[fmt][0]
-    v1 = _version(client, world, result)
+    v1 = activate_version(client, world, result)
     text, target_lines = program(fmt, result)
     if fmt == "krl":
         text = text.replace("\n", "\r\n")  # a file from a Windows controller PC
     name = FILE_NAMES[fmt]
-    r = _upload(client, world, text, f"name={name}")  # the format from the extension
+    r = upload_text(client, world, text, f"name={name}")  # the format from the extension
     assert r.status_code == 201, r.text
     out = r.json()
     assert (out["kind"], out["name"], out["parameter_version_id"]) == (fmt, name, v1)
@@ -99,16 +91,16 @@ def test_a_stale_program_is_recompensated_with_the_new_values(
     client: TestClient, world: World, db: Session, results: dict[str, list[dict[str, Any]]]
 ) -> None:
     first, second = results["rapid"]
-    v1 = _version(client, world, first)
+    v1 = activate_version(client, world, first)
     text, target_lines = program("rapid", first)
-    made = _upload(client, world, text, "name=cell4&format=rapid")  # no extension: given
+    made = upload_text(client, world, text, "name=cell4&format=rapid")  # no extension: given
     assert made.status_code == 201, made.text
     pid = made.json()["id"]
     viewer, op = world.auth("viewer"), world.auth("operator")
     before = client.get(f"/api/v1/programs/{pid}/download", headers=viewer)
     assert 'filename="cell4.mod"' in before.headers["content-disposition"]
 
-    v2 = _version(client, world, second)
+    v2 = activate_version(client, world, second)
     listed = _listed(client, world)["items"][0]
     assert listed["stale"] is True
     assert listed["state"] == "STALE: made for version 1, active is version 2"
@@ -150,11 +142,13 @@ def test_a_refused_program_names_line_and_column_and_is_not_stored(
     new: str,
     where: str,
 ) -> None:
-    _version(client, world, results[fmt][0])
+    activate_version(client, world, results[fmt][0])
     text, _ = program(fmt, results[fmt][0])
     bad = re.sub(old, new, text, count=1)
     assert bad != text
-    problem = assert_problem(_upload(client, world, bad, f"name={FILE_NAMES[fmt]}"), 422, "body")
+    problem = assert_problem(
+        upload_text(client, world, bad, f"name={FILE_NAMES[fmt]}"), 422, "body"
+    )
     assert where in problem["detail"], problem
     # the same through the dashboard's JSON body
     body = {"text": bad, "name": "p", "format": fmt}
@@ -170,18 +164,20 @@ def test_requests_the_service_refuses(
     client: TestClient, world: World, results: dict[str, list[dict[str, Any]]]
 ) -> None:
     text, _ = program("urscript", results["urscript"][0])
-    problem = assert_problem(_upload(client, world, text, "name=a.script"), 409, "path.robot_id")
+    problem = assert_problem(
+        upload_text(client, world, text, "name=a.script"), 409, "path.robot_id"
+    )
     assert "no active parameter version" in problem["detail"]
-    _version(client, world, results["urscript"][0])
+    activate_version(client, world, results["urscript"][0])
     assert (
         "extension"
-        in assert_problem(_upload(client, world, text, "name=seam.txt"), 422, "query.format")[
+        in assert_problem(upload_text(client, world, text, "name=seam.txt"), 422, "query.format")[
             "detail"
         ]
     )
-    assert_problem(_upload(client, world, text, "format=urscript"), 422, "query.name")
-    assert_problem(_upload(client, world, text, "name=a&format=vplus"), 422, "query.format")
-    assert_problem(_upload(client, world, "  \n", "name=a.script"), 422, "body")
+    assert_problem(upload_text(client, world, text, "format=urscript"), 422, "query.name")
+    assert_problem(upload_text(client, world, text, "name=a&format=vplus"), 422, "query.format")
+    assert_problem(upload_text(client, world, "  \n", "name=a.script"), 422, "body")
     r = client.post(
         f"/api/v1/robots/{world.robots['A'].id}/programs?name=a.script",
         content=b"def p():\n  x = \xff\nend\n",

@@ -28,7 +28,13 @@ from app.migrate import downgrade, upgrade
 from app.models import AuditEntry, CompensatedProgram, ParameterVersion
 from app.viewer import program_targets
 from multical.compensation import compensate_program
-from tests.app.programs.controllers import MODELS, calibrated, changed_lines
+from tests.app.programs.controllers import (
+    MODELS,
+    activate_version,
+    calibrated,
+    changed_lines,
+    upload_text,
+)
 from tests.compensation import programs_support as ps
 from tests.support.api import assert_problem, ok
 from tests.support.databases import BACKENDS
@@ -42,22 +48,6 @@ JOINT_NAMES = set(ps.RAPID_JOINTS)  # jHome, jWeld and the inline MoveAbsJ
 def results() -> list[dict[str, Any]]:
     """The RAPID robot calibrated twice (two error draws: two versions' tables)."""
     return [calibrated(MODELS["rapid"], seed) for seed in (3, 5)]
-
-
-def _version(client: TestClient, world: World, result: dict[str, Any]) -> int:
-    op = world.auth("operator")
-    url = f"/api/v1/robots/{world.robots['A'].id}/parameter-versions"
-    v = ok(client.post(url, json={"result": result}, headers=op))
-    ok(client.post(f"/api/v1/parameter-versions/{v['id']}/activate", headers=op))
-    return int(v["id"])
-
-
-def _upload(client: TestClient, world: World, body: str, query: str) -> Any:
-    return client.post(
-        f"/api/v1/robots/{world.robots['A'].id}/programs?{query}",
-        content=body.encode("utf-8"),
-        headers=world.auth("operator") | {"Content-Type": "text/plain"},
-    )
 
 
 def _download(client: TestClient, world: World, program_id: int) -> str:
@@ -81,12 +71,12 @@ def test_joint_targets_as_taught_are_kept_and_as_nominal_compensated(
     client: TestClient, world: World, results: list[dict[str, Any]]
 ) -> None:
     first = results[0]
-    _version(client, world, first)
+    activate_version(client, world, first)
     source = ps.rapid_joint_program(multical.load_result(first))
     joint_lines = _joint_lines(source)
     assert len(joint_lines) == 3
 
-    taught = _upload(client, world, source, "name=Seam.mod")  # the default
+    taught = upload_text(client, world, source, "name=Seam.mod")  # the default
     assert taught.status_code == 201, taught.text
     taught_out = taught.json()
     assert taught_out["joint_targets"] == "as-taught"
@@ -97,7 +87,7 @@ def test_joint_targets_as_taught_are_kept_and_as_nominal_compensated(
     assert not changed_lines(source, taught_text) & joint_lines
     assert changed_lines(source, taught_text) == {t["line"] for t in taught_out["targets"]}
 
-    nominal = _upload(client, world, source, "name=Seam.mod&joint_targets=nominal")
+    nominal = upload_text(client, world, source, "name=Seam.mod&joint_targets=nominal")
     assert nominal.status_code == 201, nominal.text
     out = nominal.json()
     assert out["joint_targets"] == "nominal"
@@ -137,11 +127,11 @@ def test_the_view_and_the_robot_page_count_the_joint_targets_read_as_nominal(
 ) -> None:
     # only the Cartesian targets were read for the 3D view's and the robot page's corrections
     first = results[0]
-    _version(client, world, first)
+    activate_version(client, world, first)
     source = ps.rapid_joint_program(multical.load_result(first))
     answers = {}
     for mode in ("as-taught", "nominal"):
-        r = _upload(client, world, source, f"name=Seam.mod&joint_targets={mode}")
+        r = upload_text(client, world, source, f"name=Seam.mod&joint_targets={mode}")
         assert r.status_code == 201, r.text
         answers[mode] = r.json()
     robot_id = world.robots["A"].id
@@ -161,14 +151,14 @@ def test_a_recompensation_keeps_the_nominal_mode(
     client: TestClient, world: World, db: Session, results: list[dict[str, Any]]
 ) -> None:
     first, second = results
-    v1 = _version(client, world, first)
+    v1 = activate_version(client, world, first)
     source = ps.rapid_joint_program(multical.load_result(first))
-    made = _upload(client, world, source, "name=Seam.mod&joint_targets=nominal")
+    made = upload_text(client, world, source, "name=Seam.mod&joint_targets=nominal")
     assert made.status_code == 201, made.text
     pid = made.json()["id"]
     before = _download(client, world, pid)
 
-    v2 = _version(client, world, second)
+    v2 = activate_version(client, world, second)
     again = ok(client.post(f"/api/v1/programs/{pid}/recompensate", headers=world.auth("operator")))
     assert again["parameter_version_id"] == v2 and again["stale"] is False
     assert again["joint_targets"] == "nominal"
@@ -192,9 +182,9 @@ def test_a_recompensation_keeps_the_nominal_mode(
 def test_a_joint_target_mode_other_than_the_two_is_refused(
     client: TestClient, world: World, results: list[dict[str, Any]]
 ) -> None:
-    _version(client, world, results[0])
+    activate_version(client, world, results[0])
     source = ps.rapid_joint_program(multical.load_result(results[0]))
-    r = _upload(client, world, source, "name=Seam.mod&joint_targets=computed")
+    r = upload_text(client, world, source, "name=Seam.mod&joint_targets=computed")
     problem = assert_problem(r, 422, "query.joint_targets")
     assert "'as-taught'" in problem["detail"] and "'nominal'" in problem["detail"], problem
     url = f"/api/v1/robots/{world.robots['A'].id}/programs"

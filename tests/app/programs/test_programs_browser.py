@@ -230,3 +230,53 @@ def test_a_module_with_offline_joint_targets_uploaded_as_nominal_from_the_page(
     expected = compensate_program(text, "rapid", lib, lib.nominal, joint_targets="nominal").text
     assert downloaded == expected.encode("utf-8")
     assert expected != compensate_program(text, "rapid", lib, lib.nominal).text
+
+
+def test_a_near_singular_target_needs_the_forms_joint_change_override(
+    live: LiveServer, browser: Any, token: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A KRL target with axis 5 at 0.3 deg: the form's upload is refused, its error naming the
+    target, its joint change and the 5 deg limit, and nothing is stored; with the form's joint
+    change limit at 16 deg it is stored, and the table marks the limit as an override."""
+    result = calibrated("kuka_kr16", 3)
+    lib = multical.load_result(result)
+    monkeypatch.setitem(ps.KRL_POINTS, "XP1", ([20, -80, 100, 30, 0.3, 50], 1, 3, "int"))
+    text, _ = ps.krl_program(lib)
+    with httpx.Client(
+        base_url=live.url, headers={"Authorization": f"Bearer {token}"}, timeout=120
+    ) as c:
+        cell = ok(c.post("/api/v1/cells", json={"name": "cell-singular"}))["id"]
+        robot = ok(c.post("/api/v1/robots", json={"cell_id": cell, "name": "kr16-wrist"}))["id"]
+        v1 = ok(c.post(f"/api/v1/robots/{robot}/parameter-versions", json={"result": result}))
+        ok(c.post(f"/api/v1/parameter-versions/{v1['id']}/activate"))
+
+        context = browser.new_context(viewport={"width": 1280, "height": 900}, base_url=live.url)
+        context.set_default_timeout(120_000)  # ends only a hung test: the steps wait on state
+        page = context.new_page()
+        try:
+            without_3d_view(page)  # the programs card is under test, not the view
+            login(page, OPERATOR, OPERATOR_PASSWORD, f"/robots/{robot}")
+            form = page.locator("#program-upload")
+            limit = form.get_by_label("Joint change limit, deg (empty: 5)")
+            assert limit.input_value() == ""
+            form.get_by_label("Program file").set_input_files(
+                files=[{"name": "WRIST.dat", "mimeType": "text/plain",
+                        "buffer": text.encode("utf-8")}]
+            )  # fmt: skip
+            page.wait_for_function("() => document.querySelector('#program-text').name === 'text'")
+            form.get_by_label("File name").fill("WRIST.dat")
+            form.get_by_role("button", name="Compensate and store").click()
+            error = page.locator("#program-upload-error", has_text="target XP1: compensated")
+            error.wait_for()
+            said = error.inner_text()
+            assert "joint 4 turns 15." in said and "the limit is 5 deg" in said, said
+            assert ok(c.get(f"/api/v1/robots/{robot}/programs"))["total"] == 0
+            limit.fill("16")
+            with page.expect_navigation():
+                form.get_by_role("button", name="Compensate and store").click()
+            listed = ok(c.get(f"/api/v1/robots/{robot}/programs"))["items"]
+            assert [(p["name"], p["max_joint_change_deg"]) for p in listed] == [("WRIST.dat", 16)]
+            shown = page.locator(f"#program-{listed[0]['id']} td.joint-change-limit").inner_text()
+            assert shown == "16 deg, override", shown
+        finally:
+            context.close()
