@@ -15,6 +15,7 @@ is stored nominal, shown so in the table, and downloads with its joint targets c
 from __future__ import annotations
 
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +53,30 @@ def token(live: LiveServer) -> str:
     """The admin's API token; the operator logs in to the pages."""
     create_user(live, OPERATOR, OPERATOR_PASSWORD, "operator")
     return admin_token(live)
+
+
+def _robot_with_version(c: httpx.Client, cell_name: str, name: str, result: dict[str, Any]) -> int:
+    """A new cell and robot with ``result`` as its active version; the robot's id."""
+    cell = ok(c.post("/api/v1/cells", json={"name": cell_name}))["id"]
+    robot = int(ok(c.post("/api/v1/robots", json={"cell_id": cell, "name": name}))["id"])
+    v1 = ok(c.post(f"/api/v1/robots/{robot}/parameter-versions", json={"result": result}))
+    ok(c.post(f"/api/v1/parameter-versions/{v1['id']}/activate"))
+    return robot
+
+
+@contextmanager
+def _programs_page(browser: Any, live: LiveServer, robot: int) -> Iterator[Any]:
+    """The robot's page, the operator logged in, its 3D view left empty (the programs card is
+    under test, not the view)."""
+    context = browser.new_context(viewport={"width": 1280, "height": 900}, base_url=live.url)
+    context.set_default_timeout(120_000)  # ends only a hung test: the steps wait on state
+    try:
+        page = context.new_page()
+        without_3d_view(page)
+        login(page, OPERATOR, OPERATOR_PASSWORD, f"/robots/{robot}")
+        yield page
+    finally:
+        context.close()
 
 
 def test_a_stale_program_is_recompensated_from_the_robot_page(
@@ -196,17 +221,8 @@ def test_a_module_with_offline_joint_targets_uploaded_as_nominal_from_the_page(
     with httpx.Client(
         base_url=live.url, headers={"Authorization": f"Bearer {token}"}, timeout=120
     ) as c:
-        cell = ok(c.post("/api/v1/cells", json={"name": "cell-joints"}))["id"]
-        robot = ok(c.post("/api/v1/robots", json={"cell_id": cell, "name": "irb-joints"}))["id"]
-        v1 = ok(c.post(f"/api/v1/robots/{robot}/parameter-versions", json={"result": result}))
-        ok(c.post(f"/api/v1/parameter-versions/{v1['id']}/activate"))
-
-        context = browser.new_context(viewport={"width": 1280, "height": 900}, base_url=live.url)
-        context.set_default_timeout(120_000)  # ends only a hung test: the steps wait on state
-        page = context.new_page()
-        try:
-            without_3d_view(page)  # the programs card is under test, not the view
-            login(page, OPERATOR, OPERATOR_PASSWORD, f"/robots/{robot}")
+        robot = _robot_with_version(c, "cell-joints", "irb-joints", result)
+        with _programs_page(browser, live, robot) as page:
             form = page.locator("#program-upload")
             choice = form.get_by_label("Joint targets")
             assert choice.input_value() == "as-taught"
@@ -224,8 +240,6 @@ def test_a_module_with_offline_joint_targets_uploaded_as_nominal_from_the_page(
             pid = listed[0]["id"]
             cell_text = page.locator(f"#program-{pid} td.joint-targets").inner_text()
             assert cell_text == "compensated (nominal)", cell_text
-        finally:
-            context.close()
         downloaded = c.get(f"/api/v1/programs/{pid}/download").content
     expected = compensate_program(text, "rapid", lib, lib.nominal, joint_targets="nominal").text
     assert downloaded == expected.encode("utf-8")
@@ -245,17 +259,8 @@ def test_a_near_singular_target_needs_the_forms_joint_change_override(
     with httpx.Client(
         base_url=live.url, headers={"Authorization": f"Bearer {token}"}, timeout=120
     ) as c:
-        cell = ok(c.post("/api/v1/cells", json={"name": "cell-singular"}))["id"]
-        robot = ok(c.post("/api/v1/robots", json={"cell_id": cell, "name": "kr16-wrist"}))["id"]
-        v1 = ok(c.post(f"/api/v1/robots/{robot}/parameter-versions", json={"result": result}))
-        ok(c.post(f"/api/v1/parameter-versions/{v1['id']}/activate"))
-
-        context = browser.new_context(viewport={"width": 1280, "height": 900}, base_url=live.url)
-        context.set_default_timeout(120_000)  # ends only a hung test: the steps wait on state
-        page = context.new_page()
-        try:
-            without_3d_view(page)  # the programs card is under test, not the view
-            login(page, OPERATOR, OPERATOR_PASSWORD, f"/robots/{robot}")
+        robot = _robot_with_version(c, "cell-singular", "kr16-wrist", result)
+        with _programs_page(browser, live, robot) as page:
             form = page.locator("#program-upload")
             limit = form.get_by_label("Joint change limit, deg (empty: 5)")
             assert limit.input_value() == ""
@@ -278,5 +283,3 @@ def test_a_near_singular_target_needs_the_forms_joint_change_override(
             assert [(p["name"], p["max_joint_change_deg"]) for p in listed] == [("WRIST.dat", 16)]
             shown = page.locator(f"#program-{listed[0]['id']} td.joint-change-limit").inner_text()
             assert shown == "16 deg, override", shown
-        finally:
-            context.close()
