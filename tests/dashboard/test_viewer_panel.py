@@ -31,13 +31,23 @@ def page(page: Any) -> Any:
     return page
 
 
+def _newest_session(fleet: Fleet, robot_id: int) -> int | None:
+    with fleet.client() as c:
+        r = c.get("/api/v1/sessions", params={"robot_id": robot_id, "limit": 200})
+    assert r.status_code == 200, r.text
+    ids = [s["id"] for s in r.json()["items"] if s["n_readings"] > 0]
+    return max(ids, default=None)
+
+
 def test_the_robot_page_embeds_the_view_with_its_panel_collapsed(page: Any, fleet: Fleet) -> None:
     rid = fleet.robots["cell-2"]
     login(page, next_path=f"/robots/{rid}")
     frame = page.frame_locator("iframe.viewer")
     frame.locator("canvas").first.wait_for()
     view = view_of(fleet, rid, embedded=True)
-    assert view["calibrated"] is False and view["session_id"] is None
+    # not pinned: it follows the robot's newest session with readings (the worker's other
+    # tests may have added checks to this robot of the shared fleet)
+    assert view["calibrated"] is False and view["session_id"] == _newest_session(fleet, rid)
     # collapsed: the panel shows its title only; its controls appear when it is opened
     frame.get_by_text("MultiCal").first.wait_for()
     assert robot_field(frame).count() == 0
