@@ -79,6 +79,16 @@ def _programs_page(browser: Any, live: LiveServer, robot: int) -> Iterator[Any]:
         context.close()
 
 
+def _choose_program(page: Any, form: Any, name: str, text: str) -> None:
+    """``text`` chosen in the upload form's file input as the file ``name`` (read into the
+    hidden text field by static/api.js), and its file name filled in."""
+    form.get_by_label("Program file").set_input_files(
+        files=[{"name": name, "mimeType": "text/plain", "buffer": text.encode("utf-8")}]
+    )
+    page.wait_for_function("() => document.querySelector('#program-text').name === 'text'")
+    form.get_by_label("File name").fill(name)
+
+
 def test_a_stale_program_is_recompensated_from_the_robot_page(
     live: LiveServer, browser: Any, token: str
 ) -> None:
@@ -158,23 +168,13 @@ def test_a_rapid_module_uploaded_recompensated_and_downloaded_from_the_page(
             form = page.locator("#program-upload")
             # a module the parser refuses: the form says where, and nothing is stored
             bad = text.replace("MoveL pWeld1,", "MoveL Offs(pWeld1,0,0,10),", 1)
-            form.get_by_label("Program file").set_input_files(
-                files=[{"name": "Bad.mod", "mimeType": "text/plain",
-                        "buffer": bad.encode("utf-8")}]
-            )  # fmt: skip
-            page.wait_for_function("() => document.querySelector('#program-text').name === 'text'")
-            form.get_by_label("File name").fill("Bad.mod")
+            _choose_program(page, form, "Bad.mod", bad)
             form.get_by_role("button", name="Compensate and store").click()
             error = page.locator("#program-upload-error", has_text="line 15, column 15")
             error.wait_for()
             assert "Program file Bad.mod" in error.inner_text(), error.inner_text()
             assert ok(c.get(f"/api/v1/robots/{robot}/programs"))["total"] == 0
-            form.get_by_label("Program file").set_input_files(
-                files=[{"name": "Seam.mod", "mimeType": "text/plain",
-                        "buffer": text.encode("utf-8")}]
-            )  # fmt: skip
-            page.wait_for_function("() => document.querySelector('#program-text').name === 'text'")
-            form.get_by_label("File name").fill("Seam.mod")
+            _choose_program(page, form, "Seam.mod", text)
             with page.expect_navigation():  # the form's call, then the page reloads
                 form.get_by_role("button", name="Compensate and store").click()
             listed = ok(c.get(f"/api/v1/robots/{robot}/programs"))["items"]
@@ -226,12 +226,7 @@ def test_a_module_with_offline_joint_targets_uploaded_as_nominal_from_the_page(
             form = page.locator("#program-upload")
             choice = form.get_by_label("Joint targets")
             assert choice.input_value() == "as-taught"
-            form.get_by_label("Program file").set_input_files(
-                files=[{"name": "Olp.mod", "mimeType": "text/plain",
-                        "buffer": text.encode("utf-8")}]
-            )  # fmt: skip
-            page.wait_for_function("() => document.querySelector('#program-text').name === 'text'")
-            form.get_by_label("File name").fill("Olp.mod")
+            _choose_program(page, form, "Olp.mod", text)
             choice.select_option(label="computed with the nominal model (compensate)")
             with page.expect_navigation():
                 form.get_by_role("button", name="Compensate and store").click()
@@ -264,12 +259,7 @@ def test_a_near_singular_target_needs_the_forms_joint_change_override(
             form = page.locator("#program-upload")
             limit = form.get_by_label("Joint change limit, deg (empty: 5)")
             assert limit.input_value() == ""
-            form.get_by_label("Program file").set_input_files(
-                files=[{"name": "WRIST.dat", "mimeType": "text/plain",
-                        "buffer": text.encode("utf-8")}]
-            )  # fmt: skip
-            page.wait_for_function("() => document.querySelector('#program-text').name === 'text'")
-            form.get_by_label("File name").fill("WRIST.dat")
+            _choose_program(page, form, "WRIST.dat", text)
             form.get_by_role("button", name="Compensate and store").click()
             error = page.locator("#program-upload-error", has_text="target XP1: compensated")
             error.wait_for()
